@@ -48,15 +48,19 @@ from .switching import CRUISE
 from .vehicle import EgoState, Plant, tyre_forces_of
 
 #: The per-substep log: column names (as the Recorder keeps them) and their dtypes.
+#: ``aeb_target``: the sensor reports a leader and it is an AEB target (Algorithm 1's
+#: "braking/slow moving leading vehicle detected"); ``leader_detected``: a leader is
+#: there at all (true gap). Accelerations are signed (negative = braking):
+#: ``ego_accel_mps2``, ``desired_accel_mps2`` (= -|a_desired| of the supervisor).
 LOG_COLUMNS = (
     "time_s", "gap_m", "threshold_m", "ego_position_m", "ego_speed_mps", "lead_speed_mps", "leader_detected",
-    "measured_gap_m", "measured_lead_speed_mps", "measured_leader_detected", "desired_speed_mps",
-    "desired_decel_mps2", "mode", "ego_accel_mps2", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
+    "measured_gap_m", "measured_lead_speed_mps", "aeb_target", "desired_speed_mps",
+    "desired_accel_mps2", "mode", "ego_accel_mps2", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
     "wheel_speed_front_radps", "wheel_speed_rear_radps", "brake_torque_front_Nm", "brake_torque_rear_Nm",
     "brake_torque_cmd_front_Nm", "brake_torque_cmd_rear_Nm", "drive_torque_front_Nm", "drive_torque_rear_Nm",
     "normal_load_front_N", "normal_load_rear_N",
 )
-_LOG_DTYPES = {"leader_detected": bool, "measured_leader_detected": bool, "mode": np.int8}
+_LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8}
 _N_LOG = len(LOG_COLUMNS)
 _PY_SCALARS = {float, int, bool}
 _MAX_ITER = 25          # Newton iterations per step (aeb.integrator.backward_euler_step's default)
@@ -137,7 +141,7 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             if record:
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
                 row = (float(steps0 + k) * h, gap, thr, x0, v0, lead_v_now, 1.0 if det else 0.0, mgap, mv, 1.0 if mdet else 0.0, vd,
-                       decel, float(mode), accel, lam_f, lam_r, slip_ref, slip_ref, w0f, w0r, tbf, tbr, cbf, cbr,
+                       -decel, float(mode), accel, lam_f, lam_r, slip_ref, slip_ref, w0f, w0r, tbf, tbr, cbf, cbr,
                        cdf, cdr, fz_f, fz_r)
                 for c in range(len(row)):
                     log[c, k, i] = row[c]
@@ -147,6 +151,16 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             w[i, 1] = wrn
             out[0, i] = accel
         out[1, i] = gap_min
+
+
+def kernel_cached() -> bool:
+    """Whether the compiled ego kernel is in numba's disk cache (else the first
+    :meth:`Ego.advance` compiles it, about 10 s). A hint for progress messages only."""
+    try:
+        import os
+        return os.path.exists(_advance_kernel._cache._cache_file._index_path)
+    except AttributeError:   # another numba version's internals: assume cached, say nothing
+        return True
 
 
 class Ego:

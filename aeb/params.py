@@ -323,6 +323,15 @@ class ModelParams:
         _positive(self, "slip_speed_floor_mps", "rest_speed_mps")
 
 
+#: The range of ego steps in which the integrator and controllers are shown accurate [s]:
+#: a full-braking stop from 100 km/h within 1 % of the 0.1 ms answer, with SMC and with LQR
+#: (measured by ``benchmarks/step_accuracy.py``, checked by ``tests/step_range_test.py``).
+#: Scenario files and the command line accept only ego steps in this range; ``EgoConfig``
+#: itself accepts any step in (0, 0.1] s, for studies of the numerics.
+EGO_STEP_MIN_S = 1e-5
+EGO_STEP_MAX_S = 2e-3
+
+
 @dataclass(frozen=True)
 class EgoConfig:
     """Everything that defines one ego vehicle and its AEB.

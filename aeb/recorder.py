@@ -18,11 +18,22 @@ import numpy as np
 class Recorder:
     """Column-wise history of a batch simulation."""
 
-    def __init__(self) -> None:
+    def __init__(self, every: int = 1) -> None:
+        """``every``: keep one sample in ``every`` of each packed block (its first; 1 keeps all).
+
+        Decimation saves memory in long runs: with ``every`` equal to the substeps per
+        outer step, a packed block keeps only its first row, the state at the start of
+        the outer step. :meth:`expand_last` puts the last block back at full resolution
+        (the co-simulation does so for the step in which a contact happens).
+        """
+        if int(every) != every or every < 1:
+            raise ValueError(f"Recorder: every = {every!r} must be a whole number >= 1")
+        self.every = int(every)
         self._names: tuple[str, ...] | None = None
         # chunks in order: a dict {name: (samples, ...) array}, or (names, block (columns, samples, n), dtypes)
         self._chunks: list = []
         self._len = 0
+        self._last_full: np.ndarray | None = None   # the last packed block before decimation
 
     def _check_names(self, names) -> None:
         names = tuple(names)
@@ -51,8 +62,28 @@ class Recorder:
         it); columns listed in ``dtypes`` are cast to that dtype by :meth:`columns`.
         """
         self._check_names(names)
+        if self.every > 1:
+            self._last_full = block
+            block = np.ascontiguousarray(block[:, ::self.every])   # a copy: the full block is not kept alive
         self._chunks.append((self._names, block, dtypes or {}))
         self._len += block.shape[1]
+
+    def expand_last(self) -> None:
+        """Replace the last packed block by its full-resolution original (no-op without decimation)."""
+        if self._last_full is None or not self._chunks or isinstance(self._chunks[-1], dict):
+            return
+        names, block, dtypes = self._chunks[-1]
+        self._chunks[-1] = (names, self._last_full, dtypes)
+        self._len += self._last_full.shape[1] - block.shape[1]
+        self._last_full = None
+
+    @property
+    def last_block_rows(self) -> int:
+        """Samples kept of the last record call."""
+        if not self._chunks:
+            return 0
+        last = self._chunks[-1]
+        return next(iter(last.values())).shape[0] if isinstance(last, dict) else last[1].shape[1]
 
     def __len__(self) -> int:
         return self._len

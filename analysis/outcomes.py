@@ -6,17 +6,22 @@ One record (a flat dict, one row of a results table) per run:
 * ``impact_speed_kmh``, ``impact_relative_speed_kmh``: ego speed and closing speed at the
   first contact (NaN without contact) [km/h]
 * ``min_gap_m``, ``final_gap_m``: smallest and last bumper gap to the leader [m]
-  (NaN if there never was a leader)
-* ``min_ttc_s``: smallest time to collision gap / closing speed while closing [s]
+  (NaN if there never was a leader, or none at the end)
+* ``min_ttc_s``: smallest time to collision, gap / closing speed while closing [s]; >= 0
+  (0 at contact), NaN if the ego never closes in on a leader
 * ``t_first_activation_s``: first AEB braking (EMERGENCY or STOPPING) [s]
 * ``n_activations``: AEB interventions, counting a new one only after the AEB has been off
   for at least ``REARM_S`` (the rule has no hysteresis and flickers at its threshold, so
   raw mode switches would count milliseconds, not interventions)
-* ``peak_decel_mps2``: largest ego deceleration [m/s^2]
+* ``peak_decel_mps2``: largest ego deceleration, a magnitude >= 0 [m/s^2]
 * ``follower_collision``, ``min_follower_gap_m``: contact of the vehicle behind with the
   ego, and its closest bumper gap [m] (NaN without a follower)
 * ``leader_changes``: how often the leader id changed (cut-ins, cut-outs)
 * ``sim_time_s``: simulated time [s]
+
+The trace's conventions: a quantity of an absent vehicle (no leader, no follower) is
+NaN; accelerations are signed (negative = braking); decelerations in the record are
+magnitudes.
 * plus the paper command's keys (:func:`analysis.paper_metrics.paper_summary`).
 """
 
@@ -60,10 +65,11 @@ def outcome_record(trace: pd.DataFrame) -> dict:
     has_leader = np.isfinite(gap)
     contact = np.flatnonzero(has_leader & (gap <= 0.0))
     closing = v - vl
-    ttc = np.where(has_leader & (closing > 0.0), gap / np.where(closing > 0, closing, 1.0), np.inf)
+    # TTC >= 0: at and after contact it is 0, not a negative number
+    ttc = np.where(has_leader & (closing > 0.0), np.maximum(gap, 0.0) / np.where(closing > 0, closing, 1.0), np.inf)
     braking = np.isin(trace["mode"].astype(str).to_numpy(), BRAKING_MODES)
     accel = trace["ego_accel_mps2"].to_numpy(dtype=float)
-    fgap = trace["follower_gap_m"].to_numpy(dtype=float) if "follower_gap_m" in trace else np.full(len(t), np.inf)
+    fgap = trace["follower_gap_m"].to_numpy(dtype=float) if "follower_gap_m" in trace else np.full(len(t), np.nan)
     leaders = trace["leader_id"].astype(str).to_numpy() if "leader_id" in trace else np.array([""])
     record = {
         "collision": bool(contact.size),

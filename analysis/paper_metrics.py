@@ -13,6 +13,10 @@ import numpy as np
 import pandas as pd
 
 BRAKING_MODES = ("emergency", "stopping")
+#: The slip error is reported only over a first emergency phase at least this long [s]:
+#: a shorter phase is mostly the slip build-up, and its mean error says nothing about
+#: how well the slip controller holds the peak.
+MIN_SLIP_PHASE_S = 0.5
 
 
 def _first_time(trace: pd.DataFrame, mask: np.ndarray) -> float:
@@ -21,11 +25,17 @@ def _first_time(trace: pd.DataFrame, mask: np.ndarray) -> float:
 
 
 def release_and_reengage(trace: pd.DataFrame) -> tuple[float, float]:
-    """(t_release_s, t_reengage_s): the first end of an emergency phase (the AEB releases
-    and the speed regulator takes over) and the first AEB braking after it; NaN if none."""
+    """(t_release_s, t_reengage_s): the paper's t1 and t2.
+
+    t1 is the first end of an AEB braking phase while the ego still moves (the AEB
+    releases and the speed regulator takes over), t2 the first AEB braking after it.
+    NaN where there is none: an AEB that brakes the ego to rest and lets go only then
+    has not released in the paper's sense.
+    """
     mode = trace["mode"].astype(str).to_numpy()
     braking = np.isin(mode, BRAKING_MODES)
     released = np.flatnonzero(braking[:-1] & ~braking[1:]) + 1
+    released = released[trace["ego_speed_mps"].to_numpy()[released] > 0.0]
     if released.size == 0:
         return math.nan, math.nan
     t = trace["time_s"].to_numpy()
@@ -46,8 +56,15 @@ def first_emergency_phase(trace: pd.DataFrame) -> pd.DataFrame:
 
 
 def slip_error_pct(phase: pd.DataFrame, axle: str) -> float:
-    """Mean |lambda - lambda_ref| / lambda_ref over ``phase`` in %, for axle "front" or "rear"."""
+    """Mean |lambda - lambda_ref| / lambda_ref over ``phase`` in %, for axle "front" or "rear".
+
+    NaN for a phase shorter than :data:`MIN_SLIP_PHASE_S`.
+    """
     if phase.empty:
+        return math.nan
+    t = phase["time_s"].to_numpy()
+    step = t[1] - t[0] if t.size > 1 else 0.0
+    if t[-1] - t[0] + step < MIN_SLIP_PHASE_S - 1e-9:
         return math.nan
     ref = phase[f"slip_ref_{axle}"].to_numpy()
     return float(np.mean(np.abs(phase[f"slip_{axle}"].to_numpy() - ref) / ref) * 100.0)
@@ -57,11 +74,12 @@ def paper_summary(trace: pd.DataFrame) -> dict:
     """The paper command's summary keys (without ``controller`` and ``wall_time_s``).
 
     * collision: bumper gap <= 0 at any step (judged on our trace, not by SUMO)
-    * min_gap_m, final_gap_m: smallest and last gap [m]
+    * min_gap_m, final_gap_m: smallest and last gap [m] (NaN where there is no leader)
     * t_release_s, t_reengage_s: see :func:`release_and_reengage` [s]
-    * t_stop_s: first time the ego is at rest [s]
-    * stopping_distance_m: ego travel from the first AEB braking to rest [m]
+    * t_stop_s: first time the ego is at rest [s] (NaN if it never is)
+    * stopping_distance_m: ego travel from the first AEB braking to rest [m] (NaN without both)
     * slip_error_pct_front / _rear: mean relative slip error over the first emergency phase [%]
+      (NaN if that phase lasts less than :data:`MIN_SLIP_PHASE_S`)
     """
     gap = trace["gap_m"].to_numpy()
     t_rel, t_re = release_and_reengage(trace)
@@ -74,7 +92,7 @@ def paper_summary(trace: pd.DataFrame) -> dict:
     phase = first_emergency_phase(trace)
     return {
         "collision": bool(np.any(gap <= 0.0)),
-        "min_gap_m": float(np.min(gap)),
+        "min_gap_m": float(np.nanmin(gap)) if np.isfinite(gap).any() else math.nan,
         "final_gap_m": float(gap[-1]),
         "t_release_s": t_rel,
         "t_reengage_s": t_re,

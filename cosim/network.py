@@ -1,13 +1,16 @@
 """SUMO road networks used by the co-simulation, and how to (re)build them.
 
-The only network for now is a straight, single-lane, 3000 m road (edge
-``"road"``, lane ``"road_0"``, speed limit 40 m/s).  Its plain-XML sources
-(``straight.nod.xml``, ``straight.edg.xml``) and the generated
-``straight.net.xml`` live in the repository's ``sumo_nets`` directory.  The
-generated file is committed so that simulations never depend on a build step;
-:func:`build_straight_road` and ``python -m cosim.network`` regenerate it, and
-the tests check that a fresh build is identical to the committed file apart
-from netconvert's header comment (see :func:`strip_header`).
+Two networks (:data:`NETWORKS`): a straight, single-lane, 3000 m test road
+(edge ``"road"``, lane ``"road_0"``, speed limit 69.45 m/s, just above the
+250 km/h the scenario schema allows the ego) and a 3-lane 5000 m road for
+stochastic traffic (36.12 m/s, so that 130 km/h = 36.111 m/s fits).  Their
+plain-XML sources (``*.nod.xml``, ``*.edg.xml``) and the generated ``*.net.xml``
+live in the data package ``sumo_nets`` (top level of the repository, shipped in
+the wheel as package data and located with ``importlib.resources``).  The
+generated files are committed so that simulations never depend on a build step;
+:func:`build_named` and ``python -m cosim.network`` regenerate them, and the
+tests check that a fresh build is identical to the committed file apart from
+netconvert's header comment (see :func:`strip_header`).
 
 Importing this module sets ``SUMO_HOME`` (if unset) to the directory of the
 ``eclipse-sumo`` wheel.  SUMO tools look up their XML schemas relative to
@@ -20,7 +23,9 @@ import os
 import re
 import subprocess
 import sys
+from importlib.resources import files
 from pathlib import Path
+from typing import NamedTuple
 
 import sumo
 import sumolib
@@ -28,14 +33,26 @@ import sumolib
 if not os.environ.get("SUMO_HOME"):
     os.environ["SUMO_HOME"] = sumo.SUMO_HOME
 
-NET_DIR: Path = (Path(__file__).resolve().parent.parent / "sumo_nets").resolve()
-"""Directory holding the plain-XML sources and the generated SUMO networks."""
+
+def _net_dir() -> Path:
+    """The directory of the ``sumo_nets`` data package (a real directory: SUMO reads files)."""
+    where = files("sumo_nets")
+    if not isinstance(where, Path):
+        raise RuntimeError(
+            f"the SUMO networks are not a file-system directory ({where!r}): "
+            "install aeb-cosim as plain files (pip install), not as a zip archive"
+        )
+    return where.resolve()
+
+
+NET_DIR: Path = _net_dir()
+"""Directory holding the plain-XML sources and the generated SUMO networks (package ``sumo_nets``)."""
 
 STRAIGHT_NODES: Path = NET_DIR / "straight.nod.xml"
 """Plain-XML nodes of the straight road: ``start`` at (0, 0), ``end`` at (3000, 0), m."""
 
 STRAIGHT_EDGES: Path = NET_DIR / "straight.edg.xml"
-"""Plain-XML edge of the straight road: ``road``, 1 lane, 40 m/s."""
+"""Plain-XML edge of the straight road: ``road``, 1 lane, 69.45 m/s (250.02 km/h)."""
 
 STRAIGHT_NET: Path = NET_DIR / "straight.net.xml"
 """The committed, generated SUMO network of the straight road."""
@@ -44,15 +61,40 @@ MULTILANE_NODES: Path = NET_DIR / "multilane.nod.xml"
 """Plain-XML nodes of the multi-lane road: ``start`` at (0, 0), ``end`` at (5000, 0), m."""
 
 MULTILANE_EDGES: Path = NET_DIR / "multilane.edg.xml"
-"""Plain-XML edge of the multi-lane road: ``road``, 3 lanes, 36.11 m/s (130 km/h)."""
+"""Plain-XML edge of the multi-lane road: ``road``, 3 lanes, 36.12 m/s (130.03 km/h)."""
 
 MULTILANE_NET: Path = NET_DIR / "multilane.net.xml"
 """The committed, generated SUMO network of the multi-lane road (stochastic traffic)."""
 
-#: The committed networks by name: (nodes, edges, net, number of lanes, length in m).
-NETWORKS: dict[str, tuple[Path, Path, Path, int, float]] = {
-    "straight": (STRAIGHT_NODES, STRAIGHT_EDGES, STRAIGHT_NET, 1, 3000.0),
-    "multilane": (MULTILANE_NODES, MULTILANE_EDGES, MULTILANE_NET, 3, 5000.0),
+
+class Road(NamedTuple):
+    """One committed network: its files and the figures the simulation relies on.
+
+    A tuple, so that index access keeps working (``road[3]`` is ``lanes``,
+    ``road[4]`` is ``length_m``).  ``speed_limit_mps`` is the lane speed written
+    in the committed ``net`` file (a test reads it back with sumolib).
+    """
+
+    nodes: Path
+    """Plain-XML nodes (``*.nod.xml``)."""
+    edges: Path
+    """Plain-XML edges (``*.edg.xml``)."""
+    net: Path
+    """The committed, generated network (``*.net.xml``)."""
+    lanes: int
+    """Number of lanes of the edge ``road``."""
+    length_m: float
+    """Length of the edge ``road``, m."""
+    speed_limit_mps: float
+    """Speed limit of every lane of ``road``, m/s."""
+
+
+#: The committed networks by name.  The straight road allows 69.45 m/s (250.02 km/h, just
+#: above the 250 km/h the scenario schema allows the ego: a 180 km/h motorway AEB test fits);
+#: the 3-lane road allows 36.12 m/s, so that 130 km/h (36.111 m/s) fits.
+NETWORKS: dict[str, Road] = {
+    "straight": Road(STRAIGHT_NODES, STRAIGHT_EDGES, STRAIGHT_NET, 1, 3000.0, 69.45),
+    "multilane": Road(MULTILANE_NODES, MULTILANE_EDGES, MULTILANE_NET, 3, 5000.0, 36.12),
 }
 
 #: Name of the one lane of the straight road.
@@ -167,8 +209,8 @@ def build_named(name: str, out_file: Path | None = None) -> Path:
     """Build one of :data:`NETWORKS` (by default over its committed .net.xml)."""
     if name not in NETWORKS:
         raise ValueError(f"unknown network {name!r}: allowed {sorted(NETWORKS)}")
-    nodes, edges, net, _, _ = NETWORKS[name]
-    return build_network(nodes, edges, net if out_file is None else Path(out_file))
+    road = NETWORKS[name]
+    return build_network(road.nodes, road.edges, road.net if out_file is None else Path(out_file))
 
 
 def main(argv: list[str] | None = None) -> int:

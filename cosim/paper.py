@@ -6,7 +6,7 @@ the lead (exact manoeuvre, ballistic update); the ego is :class:`aeb.ego.Ego`, w
 every SUMO step receives the lead's rear-bumper position and speed and advances its
 own substeps. A collision is a bumper gap <= 0 in our trace.
 
-It is the preset ``scenarios/paper.toml`` as a dataclass with the command's step
+It is the preset ``cosim/scenarios/paper.toml`` as a dataclass with the command's step
 options, run by the generic runner :func:`cosim.run.run_scenario` (two-way bridge; the
 lead is an AEB target from t = 0, as the paper tracks it). The run ends when both
 vehicles have been at rest for 0.5 s (the paper's "threat repelled and both speeds
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from aeb.params import _check
+from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S, _check
 from aeb.slip_lqr import GainSchedule
 from analysis.paper_metrics import paper_summary
 from cosim.run import run_scenario
@@ -59,15 +59,16 @@ class PaperScenario:
         _check("lead_decel_mps2", self.lead_decel_mps2, lo=0.0, hi=15.0, lo_open=True)
         _check("mu", self.mu, lo=0.0, hi=1.5, lo_open=True)
         _check("margin_m", self.margin_m, lo=0.0, hi=50.0)
-        _check("ego_step_s", self.ego_step_s, lo=0.0, hi=0.1, lo_open=True)
+        _check("ego_step_s", self.ego_step_s, lo=EGO_STEP_MIN_S, hi=EGO_STEP_MAX_S)
         _check("sumo_step_s", self.sumo_step_s, lo=0.0, hi=1.0, lo_open=True)
         _check("max_duration_s", self.max_duration_s, lo=0.0, hi=600.0, lo_open=True)
         ratio = self.sumo_step_s / self.ego_step_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}")
+        self.scenario()   # the scenario's own checks (SUMO's whole milliseconds, speed limits): fail here, not mid-run
 
     def scenario(self, controller: str = "smc") -> Scenario:
-        """The same scenario as a :class:`cosim.scenario.Scenario` (what ``scenarios/paper.toml`` holds)."""
+        """The same scenario as a :class:`cosim.scenario.Scenario` (what ``cosim/scenarios/paper.toml`` holds)."""
         return Scenario(name="paper", road="straight", duration_s=self.max_duration_s, controller=controller,
                         ego_speed_kmh=self.speed_kmh, ego_start_m=self.ego_start_m, road_friction=self.mu,
                         margin_m=self.margin_m, ego_step_s=self.ego_step_s, sumo_step_s=self.sumo_step_s,

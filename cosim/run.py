@@ -19,26 +19,33 @@ after braking, is slower than a moving target. The outcome's ``end_reason`` says
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
 
-from aeb.ego import Ego
+from tqdm import tqdm
+
+from aeb.ego import LOG_COLUMNS, Ego, kernel_cached
 from aeb.params import ActuatorParams, EgoConfig, SupervisorParams, TyreParams
 from aeb.recorder import Recorder
 from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import outcome_record
 from cosim.bridge import EgoBridge
 from aeb.switching import MODE_NAMES
-from cosim.scenario import Scenario
+from cosim.scenario import Scenario, ScenarioError
 
 KMH = 1.0 / 3.6             # km/h -> m/s
 
 BRAKING_LEADER_MPS2 = 2.0   # a leader decelerating harder than this is a threat [m/s^2]
 SETTLE_S = 0.5              # end once ego (and leader) have been at rest this long [s]
 END_OF_ROAD_M = 20.0        # end the run this far before the end of the road [m]
+#: Columns the runner adds per SUMO step (repeated over the ego substeps of the step).
+SUMO_COLUMNS = ("leader_id", "lead_accel_mps2", "follower_id", "follower_gap_m", "follower_speed_mps",
+                "sumo_collision")
 
 
 @dataclass
@@ -51,12 +58,63 @@ class RunResult:
 
 
 def trace_frame(recorder: Recorder, vehicle: int = 0) -> pd.DataFrame:
-    """The per-step log of one ego of a batch as a DataFrame (SI units in column names)."""
+    """The per-step log of one ego of a batch as a DataFrame (SI units in column names).
+
+    Conventions: a quantity of a vehicle that is not there (no leader, no follower, or a
+    leader the sensor does not report) is NaN, never inf; an absent vehicle's id is "".
+    Accelerations are signed, negative when braking.
+    """
     cols = {k: v[:, vehicle] for k, v in recorder.columns().items()}
     df = pd.DataFrame(cols)
     df["mode"] = pd.Categorical(df["mode"].map(MODE_NAMES), categories=list(MODE_NAMES.values()))
+    absent = ~df["leader_detected"].to_numpy(dtype=bool)
+    for c in ("gap_m", "lead_speed_mps"):
+        df.loc[absent, c] = np.nan
+    unseen = ~np.isfinite(df["measured_gap_m"].to_numpy())
+    for c in ("measured_gap_m", "measured_lead_speed_mps"):
+        df.loc[unseen, c] = np.nan
     df["lead_position_m"] = df["ego_position_m"] + df["gap_m"]
     return df
+
+
+def log_bytes_estimate(sc: Scenario) -> float:
+    """Memory the per-step log of ``sc`` needs at its peak [bytes] (an upper estimate).
+
+    Rows: one per ego step, or per SUMO step with a decimated trace. Each row holds the
+    ego's log columns plus the SUMO columns as 8-byte values; building the DataFrame
+    holds about three copies at once (packed blocks, columns, frame).
+    """
+    step = sc.ego_step_s if sc.effective_trace_resolution() == "ego_step" else sc.sumo_step_s
+    rows = sc.duration_s / step
+    columns = len(LOG_COLUMNS) + len(SUMO_COLUMNS) + 1
+    return 3.0 * rows * columns * 8.0
+
+
+def available_memory_bytes() -> float:
+    """Memory available to a new allocation [bytes]: MemAvailable on Linux, else physical memory."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+
+
+def check_log_fits(sc: Scenario, available_bytes: float | None = None) -> None:
+    """Refuse, before the run, a log that would take more than half the available memory."""
+    need = log_bytes_estimate(sc)
+    have = available_memory_bytes() if available_bytes is None else available_bytes
+    if need > 0.5 * have:
+        res = sc.effective_trace_resolution()
+        raise ScenarioError(
+            f"duration_s = {sc.duration_s:g} with ego_step_s = {sc.ego_step_s:g} and trace_resolution = "
+            f"{res!r} needs a log of about {need / 1e9:.1f} GB, more than half of the {have / 1e9:.1f} GB available; "
+            "use trace_resolution = \"sumo_step\", a larger ego_step_s or a shorter duration_s")
 
 
 def friction_tyre(value) -> TyreParams:
@@ -84,30 +142,25 @@ def lead_setup(sc: Scenario):
     """(initial gap [m], initial speed [m/s], speed profile, length [m]) of the scripted lead, or None."""
     from cosim import manoeuvre as mv
     if sc.ncap is not None:
-        test = ncap_test(sc)
+        test = sc.ncap_test()
         return test.initial_gap_m, test.target_profile().speed(0.0), test.target_profile(), 4.5
     if sc.lead is None:
         return None
     L = sc.lead
-    v0 = L.speed_kmh * KMH
     if L.csv:
-        profile = mv.RecordedSpeedTrace.from_csv(L.csv)
+        profile = L.recorded_trace()
         v0 = profile.speed(0.0)
     else:
+        v0 = L.initial_speed_kmh * KMH
         segs = [mv.Hold(s.hold_s) if s.hold_s is not None
                 else mv.ChangeSpeed(s.change_to_kmh * KMH, s.accel_mps2, ramp_s=s.ramp_s) for s in L.segments]
-        profile = mv.PiecewiseProfile(v0, tuple(segs), t_start_s=L.start_delay_s)
+        profile = mv.PiecewiseProfile(v0, tuple(segs), t_start_s=L.start_delay_s or 0.0)
     return L.gap_m, v0, profile, L.length_m
 
 
 def ncap_test(sc: Scenario):
     """The :class:`cosim.ncap.NcapTest` a scenario with an [ncap] table describes."""
-    from cosim.ncap import NcapTest
-    n = sc.ncap
-    target = {"CCRs": 0.0, "CCRm": 20.0, "CCRb": 50.0}[n.family] if n.target_speed_kmh is None else n.target_speed_kmh
-    if n.family == "CCRb":
-        return NcapTest(n.family, sc.ego_speed_kmh, target, n.target_decel_mps2, n.headway_m)
-    return NcapTest(n.family, sc.ego_speed_kmh, target)
+    return sc.ncap_test()
 
 
 def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_speed: float) -> bool:
@@ -115,8 +168,16 @@ def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_spee
     return bool(leader_id) and (leader_speed < ego_speed or leader_accel < -BRAKING_LEADER_MPS2)
 
 
-def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None) -> RunResult:
-    """Run ``sc`` (optionally with another controller) and return trace and outcome."""
+def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None,
+                 progress: bool = False) -> RunResult:
+    """Run ``sc`` (optionally with another controller) and return trace and outcome.
+
+    ``progress``: show simulated and wall time on a terminal (tqdm; nothing when stderr
+    is not a terminal), and say so when the ego kernel is about to be compiled.
+    Raises :class:`cosim.scenario.ScenarioError` before starting SUMO if the log would
+    not fit in memory (:func:`check_log_fits`).
+    """
+    check_log_fits(sc)
     t_wall = time.perf_counter()
     rng = np.random.default_rng(sc.seed)
     cfg = ego_config(sc, controller)
@@ -124,19 +185,27 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     dt = sc.sumo_step_s
     v0 = sc.ego_speed_kmh * KMH
     sub = int(round(dt / sc.ego_step_s))
-    sumo_cols: dict[str, list] = {"leader_id": [], "follower_id": [], "follower_gap_m": [], "follower_speed_mps": [],
-                                  "sumo_collision": []}
-    rec = Recorder()
+    sumo_cols: dict[str, list] = {k: [] for k in SUMO_COLUMNS}
+    rows_per_step: list[int] = []
+    rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1)
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
+    n_steps = int(round(sc.duration_s / dt))
+    if progress and not kernel_cached():
+        print("aeb-cosim: compiling the ego kernel (first run after installing or editing aeb/, about 10 s; "
+              "cached after) ...", file=sys.stderr, flush=True)
+    bar = tqdm(total=round(n_steps * dt, 3), unit="s", unit_scale=False, desc=f"{sc.name} {cfg.controller} (sim s)",
+               disable=None if progress else True, leave=False,
+               bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]")
     with EgoBridge(road=sc.road, step_s=dt, seed=sc.seed, rng=rng, ego_lane=sc.ego_lane,
                    ego_front_m=sc.ego_start_m, ego_speed_mps=v0, lead=lead_spec, traffic=sc.traffic,
-                   ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m) as bridge:
+                   ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m) as bridge, bar:
         sur = bridge.start()
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
         rest_since = None
         end_reason = "duration"
-        for k in range(int(round(sc.duration_s / dt))):
+        steps_done = 0
+        for k in range(n_steps):
             ego_v = float(ego.state.speed_mps[0])
             ego_x = float(ego.state.position_m[0])
             threat = (is_threat(sur.leader_id, sur.leader_speed_mps, sur.leader_accel_mps2, ego_v)
@@ -150,14 +219,20 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                 driver_cmd = bridge.driver_speed(driver, ego_v, gap, lead_v)
             min_gap = ego.advance(dt, lead_x, lead_v, bool(sur.leader_id), rec, lead_accel_mps2=lead_a,
                                   driver_speed_mps=driver_cmd, target=threat)
-            for key, val in (("leader_id", sur.leader_id), ("follower_id", sur.follower_id),
-                             ("follower_gap_m", sur.follower_gap_m), ("follower_speed_mps", sur.follower_speed_mps),
+            steps_done = k + 1
+            for key, val in (("leader_id", sur.leader_id), ("lead_accel_mps2", sur.leader_accel_mps2),
+                             ("follower_id", sur.follower_id), ("follower_gap_m", sur.follower_gap_m),
+                             ("follower_speed_mps", sur.follower_speed_mps),
                              ("sumo_collision", bool(sur.sumo_collisions))):
                 sumo_cols[key].append(val)
             if sur.leader_id and min_gap[0] <= 0.0:
-                end_reason = "contact"   # judged on our gap
+                end_reason = "contact"   # judged on our gap; this step's log is kept at full resolution
+                rec.expand_last()
+                rows_per_step.append(rec.last_block_rows)
                 break
+            rows_per_step.append(rec.last_block_rows)
             t_next = (k + 1) * dt
+            bar.update(dt)
             lead_next = lead[2].speed(t_next) if lead is not None else None
             sur = bridge.step(ego.state.position_m[0], ego.state.speed_mps[0], lead_next)
             lead_still = (not sur.leader_id) or sur.leader_speed_mps == 0.0
@@ -176,13 +251,20 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             else:
                 rest_since = None
         hard_braking_events = bridge.hard_braking_events
+        rejected_arrivals = getattr(bridge, "rejected_arrivals", 0)
     trace = trace_frame(rec)
-    for key, vals in sumo_cols.items():   # per SUMO step -> per ego substep (sub rows each)
+    repeats = np.asarray(rows_per_step, dtype=np.int64)
+    for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
         dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
-        trace[key] = np.repeat(np.asarray(vals, dtype=dtype), sub)
+        col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
+        if key == "follower_gap_m":
+            col[~np.isfinite(col)] = np.nan   # no follower: NaN, as every absent vehicle's quantity
+        trace[key] = col
     outcome = outcome_record(trace)
     outcome.update({"scenario": sc.name, "controller": cfg.controller, "end_reason": end_reason,
-                    "hard_braking_events": hard_braking_events,
+                    "sim_time_s": steps_done * dt,
+                    "trace_resolution": sc.effective_trace_resolution(),
+                    "hard_braking_events": hard_braking_events, "rejected_arrivals": rejected_arrivals,
                     "wall_time_s": time.perf_counter() - t_wall})
     if sc.ncap is not None:
         from cosim.ncap import impact_score
@@ -193,7 +275,13 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
 
 
 def run_ncap_test(test, controller: str) -> dict:
-    """One Euro NCAP test as a results row; an exception becomes the row's ``error``."""
+    """One Euro NCAP test as a results row; an exception becomes the row's ``error``.
+
+    The row holds the test's inputs (the test fields, and the scenario's as
+    :func:`cosim.outputs.scenario_record` gives them, ``scenario_toml`` included) and its
+    outcome, ``end_reason`` and ``final_gap_m`` among them.
+    """
+    from cosim.outputs import scenario_record
     from cosim.scenario import load_scenario
 
     row = {"controller": controller, "family": test.family, "test_id": test.test_id,
@@ -203,11 +291,12 @@ def run_ncap_test(test, controller: str) -> dict:
         overrides = [f"ego_speed_kmh={test.ego_speed_kmh}", f"ncap.target_speed_kmh={test.target_speed_kmh}"]
         if test.family == "CCRb":
             overrides += [f"ncap.target_decel_mps2={test.target_decel_mps2}", f"ncap.headway_m={test.headway_m}"]
-        result = run_scenario(load_scenario(test.family.lower(), overrides), controller)
-        o = result.outcome
+        sc = replace(load_scenario(test.family.lower(), overrides), controller=controller)
+        row.update(scenario_record(sc))
+        o = run_scenario(sc).outcome
         row.update({k: o[k] for k in ("collision", "impact_speed_kmh", "impact_relative_speed_kmh", "min_gap_m",
-                                      "min_ttc_s", "t_first_activation_s", "peak_decel_mps2", "sim_time_s",
-                                      "wall_time_s")})
+                                      "final_gap_m", "min_ttc_s", "t_first_activation_s", "peak_decel_mps2",
+                                      "end_reason", "sim_time_s", "wall_time_s")})
         row["score"] = o["score"]
     except Exception as exc:  # noqa: BLE001 - one failed test must not lose the others' results
         row["error"] = f"{type(exc).__name__}: {exc}"

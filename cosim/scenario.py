@@ -9,8 +9,8 @@ unknown key is an error, never silently ignored.
 
 Layout of a file (all keys optional except ``name``; units in the key names)::
 
-    name = "ccrs"
-    road = "straight"            # "straight" (1 lane, 3 km) or "multilane" (3 lanes, 5 km)
+    name = "ccrs"                # required: letters, digits, ".", "_", "-" (it names the output folder)
+    road = "straight"            # "straight" (1 lane, 3 km, 250 km/h) or "multilane" (3 lanes, 5 km, 130 km/h)
     duration_s = 10.0
     seed = 1
     controller = "smc"           # "smc" or "lqr"
@@ -21,19 +21,31 @@ Layout of a file (all keys optional except ``name``; units in the key names)::
     road_friction = "dry"        # preset ("dry", "wet", "snow", "ice") or a peak friction D
     assumed_friction = "same"    # what the controller believes: "same", a preset or a number
     margin_m = 1.0
-    ego_step_s = 0.001
+    ego_step_s = 0.001           # within the integrator's accuracy range (aeb.params.EGO_STEP_MIN_S/MAX_S)
     sumo_step_s = 0.01
+    trace_resolution = "auto"    # per-step log: "ego_step", "sumo_step", or "auto" (ego_step up to
+                                 # LONG_RUN_S of simulated time, sumo_step beyond)
 
     [lead]                       # a scripted lead in the ego's lane
     gap_m = 10.0                 # bumper to bumper at t = 0
-    speed_kmh = 100.0
+    speed_kmh = 100.0            # default 100; not with csv
+    start_delay_s = 0.0          # the segments start after this; not with csv
     segments = [{ change_to_kmh = 0.0, accel_mps2 = 8.0 }, { hold_s = 2.0 }]
-    # or: csv = "lead.csv"       # a recorded speed trace (columns time_s, speed_mps)
+    # or: csv = "lead.csv"       # a recorded speed trace (columns time_s, speed_mps), relative to
+                                 # the scenario file; its first sample gives the initial speed
 
     [ncap]                       # instead of [lead]: a Euro NCAP car-to-car rear test
-    family = "CCRs"              # CCRs, CCRm, CCRb; ego speed from ego_speed_kmh
-    target_decel_mps2 = 6.0      # CCRb only
-    headway_m = 12.0             # CCRb only
+    family = "CCRs"              # CCRs, CCRm, CCRb; ego speed from ego_speed_kmh (> 0)
+    target_speed_kmh = 20.0      # CCRs: 0 only; CCRm: default 20, below the ego; CCRb: default 50
+    target_decel_mps2 = 6.0      # CCRb only (default 6)
+    headway_m = 12.0             # CCRb only (default 12)
+
+Every speed (ego, set speed, lead, lead segments and CSV trace, NCAP target) must be
+within the road's speed limit (:data:`SPEED_LIMIT_KMH`, read from the network), since
+SUMO refuses a vehicle faster than its lane allows. Whatever loads also runs: an NCAP
+table is checked by building its :class:`cosim.ncap.NcapTest`, and a lead CSV is read
+and checked (rows, numbers, times, speeds, an acceleration of at most
+:data:`MAX_TRACE_ACCEL_MPS2`) when the scenario is built.
 
     [traffic]                    # stochastic traffic around the ego (see TrafficSpec)
     [sensor]                     # optional sensor model (see aeb.sensor when present)
@@ -47,6 +59,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -57,15 +70,29 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S
 from cosim.network import NETWORKS
 
-SCENARIO_DIR = (Path(__file__).resolve().parent.parent / "scenarios").resolve()
 ROADS = tuple(NETWORKS)
 LANES = {name: net[3] for name, net in NETWORKS.items()}
 ROAD_LENGTH_M = {name: net[4] for name, net in NETWORKS.items()}
+#: Each road's speed limit [m/s], as its committed network says (SUMO refuses faster vehicles).
+SPEED_LIMIT_MPS = {name: net[5] for name, net in NETWORKS.items()}
+#: The same in km/h, rounded down to 0.1 km/h for messages and the schema.
+SPEED_LIMIT_KMH = {name: math.floor(v * 3.6 * 10 + 1e-9) / 10 for name, v in SPEED_LIMIT_MPS.items()}
 FRICTION_NAMES = ("dry", "wet", "snow", "ice")
 CAR_FOLLOWING = ("EIDM", "IDM", "Krauss")
 NCAP_FAMILIES = ("CCRs", "CCRm", "CCRb")
+TRACE_RESOLUTIONS = ("auto", "ego_step", "sumo_step")
+#: ``trace_resolution = "auto"`` logs every ego step up to this much simulated time [s]
+#: and one row per SUMO step beyond (an hour at 1 ms would be 3.6 million rows).
+LONG_RUN_S = 120.0
+#: A recorded lead trace may not accelerate or brake harder than this [m/s^2]
+#: (the bound of a scripted segment's ``accel_mps2``; a car brakes at about 10).
+MAX_TRACE_ACCEL_MPS2 = 15.0
+#: What a scenario name may look like: it names the default output folder.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+KMH = 1.0 / 3.6
 
 
 class ScenarioError(ValueError):
@@ -163,16 +190,67 @@ class LeadSpec:
     """A scripted lead vehicle in the ego's lane, ``gap_m`` ahead at t = 0."""
 
     gap_m: float = num(10.0, 0.0, 1000.0, lo_open=True)
-    speed_kmh: float = num(100.0, 0.0, 250.0)
-    start_delay_s: float = num(0.0, 0.0, 600.0)
+    speed_kmh: float | None = num(None, 0.0, 250.0, optional=True)
+    start_delay_s: float | None = num(None, 0.0, 600.0, optional=True)
     segments: tuple[LeadSegment, ...] = ()
     csv: str = text("")
     length_m: float = num(4.5, 1.0, 20.0)
+
+    #: Initial speed when ``speed_kmh`` is not given and there is no CSV trace [km/h].
+    DEFAULT_SPEED_KMH = 100.0
 
     def __post_init__(self) -> None:
         _validate(self, "lead.")
         if self.csv and self.segments:
             raise ScenarioError("lead: give either segments or csv, not both")
+        if self.csv:
+            for key in ("speed_kmh", "start_delay_s"):
+                if getattr(self, key) is not None:
+                    raise ScenarioError(f"lead.{key} = {getattr(self, key)!r} cannot be used with lead.csv: the trace "
+                                        "starts at t = 0 with its own first speed; remove one of them")
+            self.recorded_trace()   # read and checked now: what loads must run
+
+    @property
+    def initial_speed_kmh(self) -> float:
+        """The lead's speed at t = 0 [km/h]: the CSV trace's first sample, ``speed_kmh``, or 100."""
+        if self.csv:
+            return self.recorded_trace().speeds_mps[0] / KMH
+        return self.DEFAULT_SPEED_KMH if self.speed_kmh is None else self.speed_kmh
+
+    def max_speed_kmh(self) -> float:
+        """The highest speed the lead's profile reaches [km/h] (for the road's speed limit)."""
+        if self.csv:
+            return max(self.recorded_trace().speeds_mps) / KMH
+        return max([self.initial_speed_kmh] + [g.change_to_kmh for g in self.segments if g.change_to_kmh is not None])
+
+    def recorded_trace(self):
+        """The CSV speed trace as a :class:`cosim.manoeuvre.RecordedSpeedTrace`, checked.
+
+        Raises :class:`ScenarioError` naming ``lead.csv`` for a missing or unreadable file,
+        a file that is not UTF-8, a bad row (the trace's own checks: columns, numbers,
+        NaN/inf, negative speed, times from 0 and strictly rising) and an acceleration
+        beyond :data:`MAX_TRACE_ACCEL_MPS2` between two samples.
+        """
+        from cosim.manoeuvre import RecordedSpeedTrace
+        where = f"lead.csv = {self.csv!r}"
+        path = Path(self.csv)
+        if not path.is_file():
+            raise ScenarioError(f"{where}: no such file" + (" (it is a folder)" if path.is_dir() else ""))
+        try:
+            trace = RecordedSpeedTrace.from_csv(path)
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(f"{where}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+        except OSError as exc:
+            raise ScenarioError(f"{where}: cannot read it: {exc.strerror or exc}") from None
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {str(exc).removeprefix(f'{path}: ')}") from None
+        t, v = trace.times_s, trace.speeds_mps
+        for i in range(len(t) - 1):
+            a = (v[i + 1] - v[i]) / (t[i + 1] - t[i])
+            if abs(a) > MAX_TRACE_ACCEL_MPS2:
+                raise ScenarioError(f"{where}: rows {i + 1}-{i + 2} (t = {t[i]:g}-{t[i + 1]:g} s) imply an acceleration "
+                                    f"of {a:.4g} m/s^2; allowed |a| <= {MAX_TRACE_ACCEL_MPS2:g} m/s^2")
+        return trace
 
 
 @dataclass(frozen=True)
@@ -180,12 +258,42 @@ class NcapSpec:
     """A Euro NCAP car-to-car rear test; the ego speed is the scenario's ego_speed_kmh."""
 
     family: str = choice("CCRs", NCAP_FAMILIES)
-    target_speed_kmh: float | None = num(None, 0.0, 100.0, optional=True)
-    target_decel_mps2: float = num(6.0, 0.0, 10.0, lo_open=True)
-    headway_m: float = num(12.0, 1.0, 200.0)
+    target_speed_kmh: float | None = num(None, 0.0, 250.0, optional=True)
+    target_decel_mps2: float | None = num(None, 0.0, 10.0, lo_open=True, optional=True)
+    headway_m: float | None = num(None, 1.0, 200.0, optional=True)
+
+    #: Defaults per family when a field is not given (the protocol's values).
+    DEFAULT_TARGET_SPEED_KMH = {"CCRs": 0.0, "CCRm": 20.0, "CCRb": 50.0}
+    CCRB_DEFAULT_DECEL_MPS2 = 6.0
+    CCRB_DEFAULT_HEADWAY_M = 12.0
 
     def __post_init__(self) -> None:
         _validate(self, "ncap.")
+        if self.family != "CCRb":
+            for key, why in (("headway_m", "its gap follows from TTC = 4 s"),
+                             ("target_decel_mps2", "its target does not brake")):
+                if getattr(self, key) is not None:
+                    raise ScenarioError(f"ncap.{key} = {getattr(self, key)!r} is only for CCRb; "
+                                        f"{self.family} does not use it ({why})")
+
+    def test(self, ego_speed_kmh: float):
+        """The :class:`cosim.ncap.NcapTest` this table describes at ``ego_speed_kmh``.
+
+        Raises :class:`ScenarioError` for a combination the protocol does not define
+        (an ego at rest, a moving CCRs target, a CCRm target not slower than the ego).
+        """
+        from cosim.ncap import NcapTest
+        target = self.DEFAULT_TARGET_SPEED_KMH[self.family] if self.target_speed_kmh is None else self.target_speed_kmh
+        try:
+            if self.family == "CCRb":
+                decel = self.CCRB_DEFAULT_DECEL_MPS2 if self.target_decel_mps2 is None else self.target_decel_mps2
+                headway = self.CCRB_DEFAULT_HEADWAY_M if self.headway_m is None else self.headway_m
+                return NcapTest("CCRb", ego_speed_kmh, target, decel, headway)
+            return NcapTest(self.family, ego_speed_kmh, target)
+        except ValueError as exc:
+            msg = str(exc)
+            msg = msg if msg.startswith("ego_speed_kmh") else "ncap." + msg
+            raise ScenarioError(f"{self.family} test: {msg}") from None
 
 
 @dataclass(frozen=True)
@@ -276,8 +384,9 @@ class Scenario:
     road_friction: str | float = choice("dry", FRICTION_NAMES, allow_number=True)
     assumed_friction: str | float = choice("same", ("same",) + FRICTION_NAMES, allow_number=True)
     margin_m: float = num(1.0, 0.0, 50.0)
-    ego_step_s: float = num(1e-3, 0.0, 0.1, lo_open=True)
+    ego_step_s: float = num(1e-3, EGO_STEP_MIN_S, EGO_STEP_MAX_S)
     sumo_step_s: float = num(0.01, 0.001, 1.0)
+    trace_resolution: str = choice("auto", TRACE_RESOLUTIONS)
     lead: LeadSpec | None = None
     ncap: NcapSpec | None = None
     traffic: TrafficSpec | None = None
@@ -286,8 +395,22 @@ class Scenario:
 
     def __post_init__(self) -> None:
         _validate(self, "")
+        if not NAME_PATTERN.fullmatch(self.name):
+            raise ScenarioError(f"name = {self.name!r}: expected 1-100 letters, digits, '.', '_' or '-', starting "
+                                "with a letter or digit (it names the output folder)")
         if self.lead is not None and self.ncap is not None:
             raise ScenarioError("give either [lead] or [ncap], not both")
+        for key, section in (("lead", LeadSpec), ("ncap", NcapSpec), ("traffic", TrafficSpec),
+                             ("sensor", SensorSpec), ("actuator", ActuatorSpec)):
+            value = getattr(self, key)
+            if value is not None and not isinstance(value, section):
+                raise ScenarioError(f"{key}: expected a {section.__name__}, got {type(value).__name__}")
+        self._check_speed_limits()
+        if self.ncap is not None:
+            test = self.ncap.test(self.ego_speed_kmh)
+            if self.ego_start_m + test.initial_gap_m + 4.5 > ROAD_LENGTH_M[self.road]:
+                raise ScenarioError(f"ego_start_m = {self.ego_start_m}: the {test.test_id} target starts "
+                                    f"{test.initial_gap_m:.1f} m ahead, beyond the end of road {self.road!r}")
         if self.ego_lane >= LANES[self.road]:
             raise ScenarioError(f"ego_lane = {self.ego_lane}: road {self.road!r} has lanes 0..{LANES[self.road] - 1}")
         room = ROAD_LENGTH_M[self.road] - 50.0
@@ -303,6 +426,35 @@ class Scenario:
             raise ScenarioError(f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}")
         if abs(self.sumo_step_s * 1000 - round(self.sumo_step_s * 1000)) > 1e-9:
             raise ScenarioError(f"sumo_step_s = {self.sumo_step_s}: SUMO counts time in whole milliseconds")
+
+    def _check_speed_limits(self) -> None:
+        """Every speed the scenario asks of a vehicle is within the road's speed limit."""
+        limit_mps, limit_kmh = SPEED_LIMIT_MPS[self.road], SPEED_LIMIT_KMH[self.road]
+        speeds = [("ego_speed_kmh", self.ego_speed_kmh), ("ego_set_speed_kmh", self.ego_set_speed_kmh)]
+        if self.lead is not None:
+            if self.lead.csv:
+                speeds.append(("lead.csv (highest speed of the trace)", self.lead.max_speed_kmh()))
+            else:
+                speeds.append(("lead.speed_kmh", self.lead.initial_speed_kmh))
+                speeds += [(f"lead.segments[{i}].change_to_kmh", g.change_to_kmh) for i, g in enumerate(self.lead.segments)]
+        if self.ncap is not None and self.ncap.target_speed_kmh is not None:
+            speeds.append(("ncap.target_speed_kmh", self.ncap.target_speed_kmh))
+        for key, kmh in speeds:
+            if kmh is not None and kmh * KMH > limit_mps + 1e-9:
+                other = [r for r in ROADS if SPEED_LIMIT_MPS[r] >= kmh * KMH]
+                hint = f"; road {other[0]!r} allows {SPEED_LIMIT_KMH[other[0]]:g} km/h" if other else ""
+                raise ScenarioError(f"{key} = {kmh:g} km/h is above the speed limit of road {self.road!r}: "
+                                    f"allowed <= {limit_kmh:g} km/h{hint}")
+
+    def effective_trace_resolution(self) -> str:
+        """"ego_step" or "sumo_step": what ``trace_resolution`` means for this run."""
+        if self.trace_resolution != "auto":
+            return self.trace_resolution
+        return "ego_step" if self.duration_s <= LONG_RUN_S else "sumo_step"
+
+    def ncap_test(self):
+        """The :class:`cosim.ncap.NcapTest` of the ``[ncap]`` table (None without one)."""
+        return None if self.ncap is None else self.ncap.test(self.ego_speed_kmh)
 
 
 SECTIONS: dict[str, type] = {"lead": LeadSpec, "ncap": NcapSpec, "traffic": TrafficSpec,
@@ -362,34 +514,45 @@ def scenario_to_dict(sc: Scenario) -> dict:
 
 
 def _resolve(name_or_path: str | Path) -> Path:
+    """A scenario file: the path if it exists, else a preset of that name (``ccrs`` or ``ccrs.toml``)."""
+    from cosim.presets import preset_names, preset_path
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
+    if p.exists():
         return p
-    candidate = SCENARIO_DIR / f"{name_or_path}.toml"
-    if candidate.exists():
-        return candidate
-    known = sorted(q.stem for q in SCENARIO_DIR.glob("*.toml"))
-    raise ScenarioError(f"no scenario file {str(name_or_path)!r} and no preset of that name; presets: {', '.join(known)}")
+    preset = preset_path(p.stem if p.suffix == ".toml" and p.parent == Path(".") else str(name_or_path))
+    if preset is not None:
+        return preset
+    what = "no scenario file" if p.suffix == ".toml" or len(p.parts) > 1 else "no scenario file and no preset"
+    raise ScenarioError(f"{what} {str(name_or_path)!r}; presets: {', '.join(preset_names())}")
 
 
 def load_scenario(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
-    """Read a scenario TOML file (or a preset name from ``scenarios/``) and apply overrides."""
+    """Read a scenario TOML file (or a preset name, see :mod:`cosim.presets`) and apply overrides.
+
+    A lead CSV named in the file is found relative to the file; one given by an override
+    (``--set lead.csv=...``) relative to the working folder. Every error is a
+    :class:`ScenarioError` whose message starts with the file's name.
+    """
     path = _resolve(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path.name}: not valid TOML: {exc}") from None
-    try:
-        sc = apply_overrides(scenario_from_dict(data), overrides) if overrides else scenario_from_dict(data)
-        if sc.lead is not None and sc.lead.csv:
-            csv = Path(sc.lead.csv)
-            csv = csv if csv.is_absolute() else (path.parent / csv)   # relative to the scenario file
-            if not csv.is_file():
-                raise ScenarioError(f"lead.csv = {sc.lead.csv!r}: no such file ({csv})")
-            sc = dataclasses.replace(sc, lead=dataclasses.replace(sc.lead, csv=str(csv.resolve())))
-        return sc
+        if path.is_dir():
+            raise ScenarioError(f"scenario {str(path)!r} is a folder, not a TOML file")
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(f"not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+        except OSError as exc:
+            raise ScenarioError(f"cannot read the scenario file: {exc.strerror or exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"not valid TOML: {exc}") from None
+        if "name" not in data:
+            raise ScenarioError("name is required (e.g. name = \"my-test\"; it names the output folder)")
+        lead = data.get("lead")
+        if isinstance(lead, dict) and isinstance(lead.get("csv"), str) and lead["csv"]:
+            csv = Path(lead["csv"])
+            lead["csv"] = str((csv if csv.is_absolute() else path.parent / csv).resolve())
+        sc = scenario_from_dict(data)
+        return apply_overrides(sc, overrides) if overrides else sc
     except ScenarioError as exc:
         raise ScenarioError(f"{path.name}: {exc}") from None
 

@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8"?>
 
-<!-- generated on 2026-12-13T02:19:15.754902+00:00 by Eclipse SUMO netconvert 1.28.0
+<!-- generated on 2026-12-13T15:42:08.738389+00:00 by Eclipse SUMO netconvert 1.28.0
 <netconvertConfiguration xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/netconvertConfiguration.xsd">
 
     <input>
@@ -33,9 +33,9 @@
     <location netOffset="0.00,0.00" convBoundary="0.00,0.00,5000.00,0.00" origBoundary="0.00,0.00,5000.00,0.00" projParameter="!"/>
 
     <edge id="road" from="start" to="end" priority="1">
-        <lane id="road_0" index="0" speed="36.11" length="5000.00" shape="0.00,-8.00 5000.00,-8.00"/>
-        <lane id="road_1" index="1" speed="36.11" length="5000.00" shape="0.00,-4.80 5000.00,-4.80"/>
-        <lane id="road_2" index="2" speed="36.11" length="5000.00" shape="0.00,-1.60 5000.00,-1.60"/>
+        <lane id="road_0" index="0" speed="36.12" length="5000.00" shape="0.00,-8.00 5000.00,-8.00"/>
+        <lane id="road_1" index="1" speed="36.12" length="5000.00" shape="0.00,-4.80 5000.00,-4.80"/>
+        <lane id="road_2" index="2" speed="36.12" length="5000.00" shape="0.00,-1.60 5000.00,-1.60"/>
     </edge>
 
     <junction id="end" type="dead_end" x="5000.00" y="0.00" incLanes="road_0 road_1 road_2" intLanes="" shape="5000.00,-9.60 5000.00,0.00"/>

@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8"?>
 
-<!-- generated on 2026-12-13T02:00:07.296243+00:00 by Eclipse SUMO netconvert 1.28.0
+<!-- generated on 2026-12-13T15:42:08.587691+00:00 by Eclipse SUMO netconvert 1.28.0
 <netconvertConfiguration xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/netconvertConfiguration.xsd">
 
     <input>
@@ -33,7 +33,7 @@
     <location netOffset="0.00,0.00" convBoundary="0.00,0.00,3000.00,0.00" origBoundary="0.00,0.00,3000.00,0.00" projParameter="!"/>
 
     <edge id="road" from="start" to="end" priority="1">
-        <lane id="road_0" index="0" speed="40.00" length="3000.00" shape="0.00,-1.60 3000.00,-1.60"/>
+        <lane id="road_0" index="0" speed="69.45" length="3000.00" shape="0.00,-1.60 3000.00,-1.60"/>
     </edge>
 
     <junction id="end" type="dead_end" x="3000.00" y="0.00" incLanes="road_0" intLanes="" shape="3000.00,-3.20 3000.00,0.00"/>

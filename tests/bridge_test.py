@@ -95,7 +95,12 @@ def test_no_leader_no_aeb():
     sc = Scenario(name="alone", road="straight", duration_s=3.0, ego_speed_kmh=80.0)
     r = run_scenario(sc)
     assert (r.trace["mode"] == "cruise").all()
-    assert np.isinf(r.trace["gap_m"]).all()
+    # no leader: every leader quantity is NaN (one convention for an absent vehicle)
+    for c in ("gap_m", "lead_speed_mps", "lead_position_m", "measured_gap_m", "measured_lead_speed_mps"):
+        assert r.trace[c].isna().all(), c
+    assert (r.trace["leader_id"] == "").all() and not r.trace["aeb_target"].any()
+    assert r.outcome["sim_time_s"] == pytest.approx(3.0) and r.outcome["end_reason"] == "duration"
+    assert math.isnan(r.outcome["min_gap_m"]) and math.isnan(r.outcome["min_ttc_s"])
     assert r.outcome["n_activations"] == 0 and not r.outcome["collision"]
     assert r.trace["ego_speed_mps"].iloc[-1] == pytest.approx(80 / 3.6, abs=0.05)
 

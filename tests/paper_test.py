@@ -63,10 +63,10 @@ def test_slip_tracking_in_the_first_emergency_phase(run):
 def test_speed_stays_physical(run):
     tr = run.trace
     v = tr["ego_speed_mps"].to_numpy()
-    # NaN/inf by definition: no slip target outside EMERGENCY, no follower on the paper's road
+    # NaN by definition: no slip target outside EMERGENCY, no follower on the paper's road
     numeric = tr.select_dtypes("number").drop(columns=["slip_ref_front", "slip_ref_rear", "follower_gap_m",
                                                        "follower_speed_mps"])
-    assert tr["follower_id"].eq("").all() and np.isinf(tr["follower_gap_m"]).all()
+    assert tr["follower_id"].eq("").all() and tr["follower_gap_m"].isna().all() and tr["follower_speed_mps"].isna().all()
     assert np.all(np.isfinite(numeric.to_numpy(dtype=float)))
     assert tr["slip_ref_front"].notna().sum() > 1000  # a target exists in emergency phases
     assert np.all(v >= 0)
@@ -111,7 +111,7 @@ def test_paper_command_writes_summary_traces_and_figures(tmp_path, capsys):
     for c in ("smc", "lqr"):
         tr = pd.read_parquet(out / f"trace_{c}.parquet")
         for col in ("time_s", "gap_m", "threshold_m", "ego_speed_mps", "lead_speed_mps", "desired_speed_mps",
-                    "desired_decel_mps2", "mode", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
+                    "desired_accel_mps2", "mode", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
                     "brake_torque_front_Nm", "brake_torque_rear_Nm", "normal_load_front_N", "normal_load_rear_N"):
             assert col in tr.columns
     figs = sorted(p.name for p in (out / "figures").glob("*.png"))
@@ -133,8 +133,11 @@ def test_paper_command_rejects_bad_input(args, message, capsys):
 
 
 def test_paper_command_rejects_incompatible_steps(tmp_path, capsys):
-    assert main(["paper", "--ego-step", "0.003", "--sumo-step", "0.01", "--out", str(tmp_path)]) == 2
+    assert main(["paper", "--ego-step", "0.0015", "--sumo-step", "0.01", "--out", str(tmp_path)]) == 2
     assert "whole multiple" in capsys.readouterr().err
+    # outside the integrator's accuracy range (aeb.params.EGO_STEP_MIN_S/MAX_S): named with the range
+    assert main(["paper", "--ego-step", "0.003", "--sumo-step", "0.03", "--out", str(tmp_path)]) == 2
+    assert "ego_step_s = 0.003 is out of range: allowed 1e-05 <= ego_step_s <= 0.002" in capsys.readouterr().err
 
 
 def test_scenario_validation_names_the_field():

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from cosim.scenario import (SCENARIO_DIR, LeadSegment, LeadSpec, Scenario, ScenarioError, TrafficSpec,
+from cosim.presets import preset_names
+from cosim.scenario import (LeadSegment, LeadSpec, Scenario, ScenarioError, TrafficSpec,
                             apply_overrides, load_scenario, scenario_from_dict, scenario_to_dict)
 
-PRESETS = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+PRESETS = preset_names()
 
 
 def test_presets_shipped():
@@ -97,5 +98,5 @@ def test_lead_csv_is_relative_to_the_scenario_file_and_must_exist(tmp_path):
     f.write_text('name = "s"\n[lead]\ncsv = "trace.csv"\n')
     assert load_scenario(f).lead.csv == str((tmp_path / "trace.csv").resolve())
     f.write_text('name = "s"\n[lead]\ncsv = "missing.csv"\n')
-    with pytest.raises(ScenarioError, match="lead.csv = 'missing.csv': no such file"):
+    with pytest.raises(ScenarioError, match="lead.csv = '.*missing.csv': no such file"):
         load_scenario(f)

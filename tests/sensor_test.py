@@ -180,7 +180,7 @@ def test_ideal_sensor_logs_the_true_gap_as_measured() -> None:
     cols = approach_stopped_leader(SensorParams())
     np.testing.assert_array_equal(cols["measured_gap_m"], cols["gap_m"])
     np.testing.assert_array_equal(cols["measured_lead_speed_mps"], cols["lead_speed_mps"])
-    np.testing.assert_array_equal(cols["measured_leader_detected"], cols["leader_detected"])
+    np.testing.assert_array_equal(cols["aeb_target"], cols["leader_detected"])
 
 
 @pytest.fixture(scope="module")

@@ -104,7 +104,7 @@ def test_desired_speed_integrates_the_demand_and_is_held_afterwards() -> None:
         ego.advance(OUTER, lead_x, 15.0, True, recorder=rec)
         lead_x += 15.0 * OUTER
     c = rec.columns()
-    braking_time = np.count_nonzero(c["desired_decel_mps2"][:, 0] > 0) * ego.config.step_s
+    braking_time = np.count_nonzero(c["desired_accel_mps2"][:, 0] < 0) * ego.config.step_s
     assert braking_time > 0.1
     v_des = ego.controller.regulator.desired_speed_mps[0]
     assert v_des == pytest.approx(25.0 - D * G * braking_time, rel=1e-9)
