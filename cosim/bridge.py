@@ -75,7 +75,7 @@ def _vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: 
     ]
     if traffic is not None:
         cf = traffic.car_following
-        extra = f' sigma="0.5" sigmaStep="{traffic.sigma_step_s}"' if cf == "Krauss" else ""
+        extra = f' sigma="0.5" sigmaStep="{traffic.sigma_step_s or traffic.DEFAULT_SIGMA_STEP_S}"' if cf == "Krauss" else ""
         sf = f'normc({traffic.speed_factor_mean},{traffic.speed_factor_std},0.2,2.0)'
         lc = "" if traffic.lane_changes else ' lcStrategic="-1" lcSpeedGain="0" lcKeepRight="0" lcCooperative="0"'
         lines += [

@@ -1,23 +1,33 @@
 """Command line of the toolkit.
 
-    aeb-cosim paper [--controller smc|lqr|both] [--out DIR] [--ego-step S] [--sumo-step S]
-    aeb-cosim run SCENARIO [--controller smc|lqr] [--set key=value ...] [--out DIR]
-    aeb-cosim ncap [--controller smc|lqr|both] [--out DIR]
+    aeb-cosim paper [--controller smc|lqr|both] [--out DIR] [--ego-step S] [--sumo-step S] [--force]
+    aeb-cosim run SCENARIO [--controller smc|lqr] [--set key=value ...] [--out DIR] [--force]
+    aeb-cosim ncap [--controller smc|lqr|both] [--subset] [--out DIR] [--force]
 
 With no arguments (``aeb-cosim`` or ``aeb-cosim paper``) both controllers run and the
 results go to ``results/paper``. Writes ``DIR/summary.json``,
 ``DIR/trace_<controller>.parquet`` and ``DIR/figures/*.png``, and prints a table.
+
+Every command records its inputs in ``DIR/run.toml`` and writes each result file
+atomically (:mod:`cosim.outputs`). A folder holding the results of other inputs is
+refused unless ``--force`` (which removes only this tool's files); with the same inputs
+``paper`` and ``run`` rewrite them and ``ncap`` resumes, running only the tests that
+are not finished (a test that failed runs again). ``ncap`` saves each test as it ends
+in ``DIR/ncap.parts/``; Ctrl-C exits with 130 and keeps them.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
 import pandas as pd
+
+from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S
+from cosim import outputs
+from cosim.outputs import OutputError
 
 #: What the paper reports (section 3, Figures 3-12), printed beside our results.
 PAPER_REPORTS = {
@@ -47,10 +57,12 @@ def _parser() -> argparse.ArgumentParser:
     paper.add_argument("--out", type=Path, default=Path("results/paper"),
                        help="output folder (default: results/paper)")
     paper.add_argument("--ego-step", type=_positive_seconds, default=1e-3,
-                       help="ego control/integration step in s (default 0.001)")
+                       help=f"ego control/integration step in s, {EGO_STEP_MIN_S:g} to {EGO_STEP_MAX_S:g} (the range in "
+                            "which the integrator is shown accurate; default 0.001)")
     paper.add_argument("--sumo-step", type=_positive_seconds, default=0.01,
                        help="SUMO step in s, a whole multiple of the ego step (default 0.01)")
     paper.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    paper.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     run = sub.add_parser("run", help="run one scenario (a TOML file or a preset name from scenarios/)")
     run.add_argument("scenario", help="path to a .toml file, or a preset: paper, ccrs, ccrm, ccrb, traffic")
@@ -59,23 +71,26 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario field, e.g. --set ego_speed_kmh=60 or --set traffic.warmup_s=30")
     run.add_argument("--out", type=Path, default=None, help="output folder (default: results/runs/<scenario name>)")
+    run.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     ncap = sub.add_parser("ncap", help="run the Euro NCAP CCRs/CCRm/CCRb grid")
     ncap.add_argument("--controller", choices=("smc", "lqr", "both"), default="both")
     ncap.add_argument("--out", type=Path, default=Path("results/ncap"), help="output folder (default: results/ncap)")
     ncap.add_argument("--subset", action="store_true", help="only a small representative subset of the grid")
+    ncap.add_argument("--force", action="store_true",
+                      help=FORCE_HELP + "; without it, the same command continues an interrupted grid")
     return p
 
 
-def _json_value(v):
-    if isinstance(v, float) and math.isnan(v):
-        return None
-    return v
+#: Help text of ``--force`` (all three commands).
+FORCE_HELP = ("replace the results of a different run in the output folder (removes only the files this "
+              "tool writes there)")
 
 
 def run_paper_command(args: argparse.Namespace) -> int:
     from analysis.figures import paper_figures
     from cosim.paper import PaperScenario, run_paper
+    from cosim.scenario import scenario_to_dict
 
     try:
         scenario = PaperScenario(ego_step_s=args.ego_step, sumo_step_s=args.sumo_step)
@@ -84,15 +99,23 @@ def run_paper_command(args: argparse.Namespace) -> int:
         return 2
     controllers = ["smc", "lqr"] if args.controller == "both" else [args.controller]
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    manifest = outputs.make_manifest("paper", _argv(args), {
+        "controllers": controllers, "scenarios": {c: scenario_to_dict(scenario.scenario(c)) for c in controllers}})
+    outputs.claim_out_dir(out, manifest, args.force)
     summaries = []
-    for c in controllers:
-        run = run_paper(c, scenario)
-        run.trace.to_parquet(out / f"trace_{c}.parquet", index=False)
-        if not args.no_figures:
-            paper_figures(run.trace, c, out / "figures", run.summary["t_release_s"], run.summary["t_reengage_s"])
-        summaries.append(run.summary)
-    _write_json(out / "summary.json", summaries)
+    try:
+        for c in controllers:
+            run = run_paper(c, scenario)
+            outputs.write_parquet(out / f"trace_{c}.parquet", run.trace)
+            if not args.no_figures:
+                outputs.write_figures(out / "figures", lambda tmp, run=run, c=c: paper_figures(
+                    run.trace, c, tmp, run.summary["t_release_s"], run.summary["t_reengage_s"]))
+            summaries.append(run.summary)
+            _write_json(out / "summary.json", summaries)   # after each controller: a finished one is kept
+    except KeyboardInterrupt:
+        return _interrupted("paper", f"{len(summaries)} of {len(controllers)} controller(s) finished, "
+                                     f"their results are in {out}/")
+    outputs.finish_manifest(out, manifest)
     print(results_table(summaries).to_string())
     print(f"\nego step {scenario.ego_step_s} s, SUMO step {scenario.sumo_step_s} s; results in {out}/")
     return 0
@@ -112,12 +135,8 @@ def results_table(summaries: list[dict]) -> pd.DataFrame:
 
 
 def _write_json(path: Path, obj) -> None:
-    """A summary (dict) or a list of them as JSON, NaN written as null."""
-    if isinstance(obj, list):
-        obj = [{k: _json_value(v) for k, v in o.items()} for o in obj]
-    else:
-        obj = {k: _json_value(v) for k, v in obj.items()}
-    path.write_text(json.dumps(obj, indent=2, default=str) + "\n")
+    """A summary (dict) or a list of them as JSON, NaN written as null, atomically."""
+    outputs.write_json(path, obj)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -130,15 +149,58 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"aeb-cosim run: {exc}", file=sys.stderr)
         return 2
     out: Path = args.out or Path("results") / "runs" / scenario.name
-    out.mkdir(parents=True, exist_ok=True)
-    result = run_scenario(scenario, args.controller)
-    result.trace.to_parquet(out / "trace.parquet", index=False)
+    manifest = outputs.make_manifest("run", _argv(args), _run_inputs(scenario, args.controller))
+    outputs.claim_out_dir(out, manifest, args.force)
+    try:
+        result = run_scenario(scenario, args.controller, progress=True)
+    except KeyboardInterrupt:
+        return _interrupted("run", f"before the run finished; nothing new was written to {out}/")
+    outputs.write_parquet(out / "trace.parquet", result.trace)
     _write_json(out / "summary.json", result.outcome)
+    outputs.finish_manifest(out, manifest)
     width = max(len(k) for k in result.outcome)
     for k, v in result.outcome.items():
         print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")
     print(f"\nresults in {out}/")
     return 0
+
+
+def _argv(args: argparse.Namespace) -> list[str]:
+    """The command line as typed (recorded in run.toml)."""
+    return list(getattr(args, "argv", None) or ["aeb-cosim", *sys.argv[1:]])
+
+
+def _interrupted(command: str, detail: str) -> int:
+    """Ctrl-C: one line on stderr saying what is kept where; exit status 130 (128 + SIGINT)."""
+    print(f"aeb-cosim {command}: interrupted; {detail}", file=sys.stderr)
+    return 130
+
+
+def _run_inputs(scenario, controller: str | None) -> dict:
+    """The inputs ``aeb-cosim run`` records: the resolved scenario (controller override applied)
+    and the SHA-256 of a lead CSV trace, whose contents the scenario only names."""
+    import dataclasses
+    import hashlib
+
+    from cosim.scenario import scenario_to_dict
+    resolved = scenario if controller is None else dataclasses.replace(scenario, controller=controller)
+    inputs: dict = {"scenario": scenario_to_dict(resolved)}
+    if resolved.lead is not None and resolved.lead.csv:
+        csv = Path(resolved.lead.csv)
+        inputs["files"] = {"lead_csv": {"path": str(csv), "sha256": hashlib.sha256(csv.read_bytes()).hexdigest()}}
+    return inputs
+
+
+def _ncap_inputs(controllers: list[str], tests) -> dict:
+    """The inputs ``aeb-cosim ncap`` records: controllers, each test's fields, and the
+    resolved preset scenario of each family (what a test changes of it are its fields)."""
+    from cosim.ncap import FAMILIES
+    from cosim.scenario import load_scenario, scenario_to_dict
+    fields = ("test_id", "family", "ego_speed_kmh", "target_speed_kmh", "target_decel_mps2", "headway_m")
+    families = [f for f in FAMILIES if any(t.family == f for t in tests)]
+    return {"controllers": list(controllers),
+            "tests": [{k: getattr(t, k) for k in fields} for t in tests],
+            "presets": {f.lower(): scenario_to_dict(load_scenario(f.lower())) for f in families}}
 
 
 def ncap_command(args: argparse.Namespace) -> int:
@@ -150,13 +212,30 @@ def ncap_command(args: argparse.Namespace) -> int:
     controllers = ["smc", "lqr"] if args.controller == "both" else [args.controller]
     tests = ncap_subset() if args.subset else ncap_grid()
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for c in controllers:
-        for test in tqdm(tests, desc=f"NCAP {c}", unit="test"):
-            rows.append(run_ncap_test(test, c))   # a failing test is a row with its error, not a crash
-    df = pd.DataFrame(rows)
-    df.to_parquet(out / "ncap.parquet", index=False)
+    manifest = outputs.make_manifest("ncap", _argv(args), _ncap_inputs(controllers, tests))
+    same = outputs.claim_out_dir(out, manifest, args.force)
+    store = outputs.ChunkStore(out / outputs.PARTS_DIR)
+    keys = [(c, t.test_id) for c in controllers for t in tests]
+    rows = store.finished(keys) if same else {}   # a test that failed (an error row) runs again
+    if rows:
+        print(f"resuming: {len(rows)} of {len(keys)} tests done in {store.folder}/, "
+              f"running the other {len(keys) - len(rows)}", flush=True)
+    try:
+        for c in controllers:
+            todo = [t for t in tests if (c, t.test_id) not in rows]
+            with tqdm(total=len(tests), initial=len(tests) - len(todo), desc=f"NCAP {c}", unit="test") as bar:
+                for test in todo:
+                    row = run_ncap_test(test, c)   # a failing test is a row with its error, not a crash
+                    store.save(row)                # on disk as soon as it ends
+                    rows[(c, test.test_id)] = row
+                    bar.update()
+    except KeyboardInterrupt:
+        saved = sum(store.path(*k).is_file() for k in keys)   # counted on disk: what a resume will find
+        return _interrupted("ncap", f"{saved} of {len(keys)} tests finished, kept in {store.folder}/; "
+                                    "run the same command again to continue")
+    df = pd.DataFrame([rows[k] for k in keys])
+    outputs.write_parquet(out / "ncap.parquet", df)
+    outputs.finish_manifest(out, manifest)
     show = ["controller", "test_id", "ego_speed_kmh", "target_speed_kmh", "collision", "impact_speed_kmh", "score"]
     print(df[[c for c in show if c in df]].to_string(index=False))
     ok = df[df["error"] == ""]
@@ -171,18 +250,23 @@ def ncap_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = sys.argv[1:] if argv is None else list(argv)
+    typed = ["aeb-cosim", *argv]
     if not argv or argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         argv = ["paper", *argv]
     args = _parser().parse_args(argv)
-    if args.command == "paper":
-        return run_paper_command(args)
-    if args.command == "run":
-        return run_command(args)
-    if args.command == "ncap":
-        return ncap_command(args)
-    _parser().print_help()
-    return 2
+    args.argv = typed
+    commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command}
+    if args.command not in commands:
+        _parser().print_help()
+        return 2
+    try:
+        return commands[args.command](args)
+    except OutputError as exc:   # a bad or stale --out, a full disk: one line, no traceback
+        print(f"aeb-cosim {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return _interrupted(args.command, "every file already written is complete (each is replaced atomically)")
 
 
 if __name__ == "__main__":

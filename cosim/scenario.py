@@ -322,7 +322,7 @@ class TrafficSpec:
 
     flow_veh_per_h_per_lane: float = num(1200.0, 0.0, 3000.0)
     car_following: str = choice("EIDM", CAR_FOLLOWING)
-    sigma_step_s: float = num(1.0, 0.0, 60.0, lo_open=True)
+    sigma_step_s: float | None = num(None, 0.0, 60.0, lo_open=True, optional=True)   # Krauss only (default 1 s)
     speed_factor_mean: float = num(1.0, 0.2, 2.0)
     speed_factor_std: float = num(0.1, 0.0, 0.5)
     truck_share: float = num(0.1, 0.0, 1.0)
@@ -330,8 +330,14 @@ class TrafficSpec:
     lane_changes: bool = True
     hard_braking: HardBrakingSpec = field(default_factory=HardBrakingSpec)
 
+    #: Krauss's sigmaStep when ``sigma_step_s`` is not given [s].
+    DEFAULT_SIGMA_STEP_S = 1.0
+
     def __post_init__(self) -> None:
         _validate(self, "traffic.")
+        if self.sigma_step_s is not None and self.car_following != "Krauss":
+            raise ScenarioError(f"traffic.sigma_step_s = {self.sigma_step_s!r} is only for car_following = \"Krauss\" "
+                                f"(its driver imperfection); {self.car_following} does not use it")
         if not isinstance(self.lane_changes, bool):
             raise ScenarioError(f"traffic.lane_changes = {self.lane_changes!r}: expected true or false")
 

@@ -203,3 +203,10 @@ def test_cli_reports_bad_input_in_one_line_without_traceback(tmp_path):
 def test_nan_is_never_a_valid_number():
     with pytest.raises(ScenarioError, match="ego_speed_kmh"):
         Scenario(ego_speed_kmh=math.nan)
+
+
+def test_krauss_only_fields_are_errors_with_other_models():
+    with pytest.raises(ScenarioError, match="traffic.sigma_step_s = 2.0 is only for car_following = \"Krauss\""):
+        load_scenario("traffic", ["traffic.sigma_step_s=2.0"])
+    sc = load_scenario("traffic", ["traffic.car_following=\"Krauss\"", "traffic.sigma_step_s=2.0"])
+    assert sc.traffic.sigma_step_s == 2.0
