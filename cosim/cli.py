@@ -64,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     paper.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     paper.add_argument("--force", action="store_true", help=FORCE_HELP)
 
-    run = sub.add_parser("run", help="run one scenario (a TOML file or a preset name from scenarios/)")
+    run = sub.add_parser("run", help="run one scenario (a TOML file, or a preset name: see cosim/scenarios/)")
     run.add_argument("scenario", help="path to a .toml file, or a preset: paper, ccrs, ccrm, ccrb, traffic")
     run.add_argument("--controller", choices=("smc", "lqr"), default=None,
                      help="override the scenario's controller")
@@ -140,11 +140,12 @@ def _write_json(path: Path, obj) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from cosim.run import run_scenario
+    from cosim.run import check_log_fits, run_scenario
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario, args.overrides)
+        check_log_fits(scenario)   # before anything is written
     except ScenarioError as exc:
         print(f"aeb-cosim run: {exc}", file=sys.stderr)
         return 2

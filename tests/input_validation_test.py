@@ -210,3 +210,12 @@ def test_krauss_only_fields_are_errors_with_other_models():
         load_scenario("traffic", ["traffic.sigma_step_s=2.0"])
     sc = load_scenario("traffic", ["traffic.car_following=\"Krauss\"", "traffic.sigma_step_s=2.0"])
     assert sc.traffic.sigma_step_s == 2.0
+
+
+def test_cli_refuses_a_log_that_cannot_fit_before_writing(tmp_path):
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "traffic", "--set", "duration_s=3600",
+                        "--set", "ego_step_s=1e-5", "--set", 'trace_resolution="ego_step"', "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "needs a log of about" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert not out.exists()
