@@ -41,6 +41,9 @@ from cosim.scenario import Scenario, ScenarioError
 KMH = 1.0 / 3.6             # km/h -> m/s
 
 BRAKING_LEADER_MPS2 = 2.0   # a leader decelerating harder than this is a threat [m/s^2]
+#: A leader is "slower than the ego" only when the closing speed exceeds this [m/s]
+#: (0.18 km/h): a leader at the ego's speed, up to SUMO's rounding of it, is no threat.
+CLOSING_TOLERANCE_MPS = 0.05
 SETTLE_S = 0.5              # end once ego (and leader) have been at rest this long [s]
 END_OF_ROAD_M = 20.0        # end the run this far before the end of the road [m]
 #: Columns the runner adds per SUMO step (repeated over the ego substeps of the step).
@@ -164,8 +167,10 @@ def ncap_test(sc: Scenario):
 
 
 def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_speed: float) -> bool:
-    """Algorithm 1's condition on the leader: present and slower than the ego, or braking."""
-    return bool(leader_id) and (leader_speed < ego_speed or leader_accel < -BRAKING_LEADER_MPS2)
+    """Algorithm 1's condition on the leader: present and slower than the ego (by more than
+    :data:`CLOSING_TOLERANCE_MPS`), or braking harder than :data:`BRAKING_LEADER_MPS2`."""
+    return bool(leader_id) and (leader_speed < ego_speed - CLOSING_TOLERANCE_MPS
+                                or leader_accel < -BRAKING_LEADER_MPS2)
 
 
 def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None,
@@ -190,6 +195,8 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1)
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
     n_steps = int(round(sc.duration_s / dt))
+    # when the lead's scripted manoeuvre is over (0 for a constant speed; inf for none)
+    manoeuvre_end_s = getattr(lead[2], "t_end_s", 0.0) if lead is not None else math.inf
     if progress and not kernel_cached():
         print("aeb-cosim: compiling the ego kernel (first run after installing or editing aeb/, about 10 s; "
               "cached after) ...", file=sys.stderr, flush=True)
@@ -236,9 +243,11 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             lead_next = lead[2].speed(t_next) if lead is not None else None
             sur = bridge.step(ego.state.position_m[0], ego.state.speed_mps[0], lead_next)
             lead_still = (not sur.leader_id) or sur.leader_speed_mps == 0.0
-            if (sc.ncap is not None and sur.leader_id and sur.leader_speed_mps > 0.0
-                    and ego.state.speed_mps[0] < sur.leader_speed_mps and ego.has_braked[0]):
-                end_reason = "slower_than_target"   # Euro NCAP: the test ends here
+            if (sc.ncap is not None and sur.leader_id and sur.leader_speed_mps > 0.0 and t_next >= manoeuvre_end_s
+                    and ego.state.speed_mps[0] < sur.leader_speed_mps + CLOSING_TOLERANCE_MPS and ego.has_braked[0]):
+                # Euro NCAP: the test ends when the ego, having braked, no longer closes in (within the
+                # threat rule's tolerance), once the target's manoeuvre is over
+                end_reason = "slower_than_target"
                 break
             if ego.state.position_m[0] >= bridge.length_m - END_OF_ROAD_M:
                 end_reason = "end_of_road"
@@ -269,8 +278,11 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     if sc.ncap is not None:
         from cosim.ncap import impact_score
         test = ncap_test(sc)
-        outcome.update({"family": test.family, "test_id": test.test_id,
-                        "score": impact_score(test.family, outcome["impact_relative_speed_kmh"])})
+        # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
+        complete = end_reason == "contact" or steps_done * dt >= manoeuvre_end_s - 1e-9
+        outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,
+                        "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete
+                        else math.nan})
     return RunResult(sc, trace, outcome)
 
 
@@ -298,6 +310,9 @@ def run_ncap_test(test, controller: str) -> dict:
                                       "final_gap_m", "min_ttc_s", "t_first_activation_s", "peak_decel_mps2",
                                       "end_reason", "sim_time_s", "wall_time_s")})
         row["score"] = o["score"]
+        if not o["manoeuvre_complete"]:   # ended before the target's manoeuvre played out: a failed test, not a pass
+            row["error"] = (f"IncompleteTest: the run ended ({o['end_reason']}) at t = {o['sim_time_s']:g} s, "
+                            "before the target's manoeuvre was over")
     except Exception as exc:  # noqa: BLE001 - one failed test must not lose the others' results
         row["error"] = f"{type(exc).__name__}: {exc}"
     return row
