@@ -46,6 +46,9 @@ BRAKING_LEADER_MPS2 = 2.0   # a leader decelerating harder than this is a threat
 CLOSING_TOLERANCE_MPS = 0.05
 SETTLE_S = 0.5              # end once ego (and leader) have been at rest this long [s]
 END_OF_ROAD_M = 20.0        # end the run this far before the end of the road [m]
+#: Gravity for the lead's friction limit: a scripted lead brakes and accelerates at most
+#: at D * g, D the road's peak friction (the ego's plant uses VehicleParams.g_mps2, also 9.81).
+LEAD_G_MPS2 = 9.81
 #: Columns the runner adds per SUMO step (repeated over the ego substeps of the step).
 SUMO_COLUMNS = ("leader_id", "lead_accel_mps2", "follower_id", "follower_gap_m", "follower_speed_mps",
                 "sumo_collision")
@@ -195,6 +198,11 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1)
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
     n_steps = int(round(sc.duration_s / dt))
+    # the scripted lead's commanded speed [m/s], its friction limit [m/s^2], what it really did
+    lead_cmd = lead[1] if lead is not None else math.nan
+    lead_limit_mps2 = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
+    lead_capped, lead_peak_decel = False, 0.0
+    manoeuvre_over = False   # the lead's profile has ended and the lead (friction-capped) has caught up with it
     # when the lead's scripted manoeuvre is over (0 for a constant speed; inf for none)
     manoeuvre_end_s = getattr(lead[2], "t_end_s", 0.0) if lead is not None else math.inf
     if progress and not kernel_cached():
@@ -240,10 +248,18 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             rows_per_step.append(rec.last_block_rows)
             t_next = (k + 1) * dt
             bar.update(dt)
-            lead_next = lead[2].speed(t_next) if lead is not None else None
+            lead_next = None
+            if lead is not None:
+                # the scripted lead is on the same road: it cannot brake (or accelerate) harder than mu g
+                wanted = lead[2].speed(t_next)
+                lead_next = min(max(wanted, lead_cmd - lead_limit_mps2 * dt), lead_cmd + lead_limit_mps2 * dt)
+                lead_capped |= abs(lead_next - wanted) > 1e-9
+                lead_peak_decel = max(lead_peak_decel, (lead_cmd - lead_next) / dt)
+                lead_cmd = lead_next
+                manoeuvre_over = t_next >= manoeuvre_end_s and abs(lead_next - wanted) <= 1e-9
             sur = bridge.step(ego.state.position_m[0], ego.state.speed_mps[0], lead_next)
             lead_still = (not sur.leader_id) or sur.leader_speed_mps == 0.0
-            if (sc.ncap is not None and sur.leader_id and sur.leader_speed_mps > 0.0 and t_next >= manoeuvre_end_s
+            if (sc.ncap is not None and sur.leader_id and sur.leader_speed_mps > 0.0 and manoeuvre_over
                     and ego.state.speed_mps[0] < sur.leader_speed_mps + CLOSING_TOLERANCE_MPS and ego.has_braked[0]):
                 # Euro NCAP: the test ends when the ego, having braked, no longer closes in (within the
                 # threat rule's tolerance), once the target's manoeuvre is over
@@ -273,13 +289,15 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     outcome.update({"scenario": sc.name, "controller": cfg.controller, "end_reason": end_reason,
                     "sim_time_s": steps_done * dt,
                     "trace_resolution": sc.effective_trace_resolution(),
+                    "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
+                    "lead_decel_capped": lead_capped,
                     "hard_braking_events": hard_braking_events, "rejected_arrivals": rejected_arrivals,
                     "wall_time_s": time.perf_counter() - t_wall})
     if sc.ncap is not None:
         from cosim.ncap import impact_score
         test = ncap_test(sc)
         # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
-        complete = end_reason == "contact" or steps_done * dt >= manoeuvre_end_s - 1e-9
+        complete = end_reason == "contact" or manoeuvre_over
         outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,
                         "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete
                         else math.nan})
