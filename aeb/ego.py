@@ -130,14 +130,14 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
                 vg, wgf, wgr = v0, w0f, w0r
-            vn, wfn, wrn, _, conv, _, _ = newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h, m, g, lr,
+            vn, wfn, wrn, _, conv, _, _, v_dyn = newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h, m, g, lr,
                                                        L, hc, R, J, B, C, D, floor, rest, _MAX_ITER, _TOL_SPEED_MPS)
             if not conv:
                 unconverged[i] += 1
             inc_v[i] = vn - v0
             inc_w[i, 0] = wfn - w0f
             inc_w[i, 1] = wrn - w0r
-            accel = (vn - v0) / h
+            accel = (v_dyn - v0) / h   # the dynamics' acceleration: the snap to rest is not one
             if record:
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
                 row = (float(steps0 + k) * h, gap, thr, x0, v0, lead_v_now, 1.0 if det else 0.0, mgap, mv, 1.0 if mdet else 0.0, vd,

@@ -168,7 +168,11 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
     Newton step from there can jump across the slip curve and cycle; the line search
     makes every accepted step reduce the error.
 
-    Returns (V, omega_f, omega_r, iterations, converged, locked_f, locked_r).
+    Returns (V, omega_f, omega_r, iterations, converged, locked_f, locked_r, V_dynamics):
+    ``V_dynamics`` is the speed the equations give, before the snap to exact rest (below
+    ``rest_speed``, see the module docstring); the vehicle's acceleration is judged on it, since
+    removing the last millimetre per second is numerics, not a deceleration (at a 0.1 ms step it
+    would read as 10 m/s^2 more than the friction allows).
     """
     v = max(vg, 0.0)
     wf = max(wgf, 0.0)
@@ -227,9 +231,10 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
             conv = True
             break
     # exact rest: slow, wheels not spinning faster than the road, nothing driving
+    v_dynamics = v
     if v < rest_speed and wf * R <= rest_speed and wr * R <= rest_speed and tdf <= 0.0 and tdr <= 0.0:
         v, wf, wr = 0.0, 0.0, 0.0
-    return v, wf, wr, iters, conv, lock_f, lock_r
+    return v, wf, wr, iters, conv, lock_f, lock_r, v_dynamics
 
 
 @njit(cache=True)
@@ -249,7 +254,7 @@ def _backward_euler_kernel(v0s, w0s, vgs, wgs, tb, td, h, m, g, lr, L, hc, R, J,
     conv = np.zeros(n, dtype=np.bool_)
     locked = np.zeros((n, 2), dtype=np.bool_)
     for i in range(n):
-        (v_out[i], w_out[i, 0], w_out[i, 1], iters[i], conv[i], locked[i, 0], locked[i, 1]) = newton_solve(
+        (v_out[i], w_out[i, 0], w_out[i, 1], iters[i], conv[i], locked[i, 0], locked[i, 1], _) = newton_solve(
             v0s[i], w0s[i, 0], w0s[i, 1], vgs[i], wgs[i, 0], wgs[i, 1], tb[i, 0], tb[i, 1], td[i, 0], td[i, 1],
             h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol)
     return v_out, w_out, iters, conv, locked

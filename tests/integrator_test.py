@@ -266,3 +266,18 @@ def test_ego_batch_equals_each_ego_alone() -> None:
         np.testing.assert_allclose(batch.state.wheel_speed_radps[i], e.state.wheel_speed_radps[0], rtol=1e-12, atol=1e-12)
     # the scenario really exercised different behaviours
     assert batch.state.speed_mps[0] < 8.0 and batch.state.speed_mps[3] == pytest.approx(15.0)
+
+
+@pytest.mark.parametrize("step_s", [1e-3, 1e-4])
+@pytest.mark.parametrize("controller", ["smc", "lqr"])
+def test_logged_deceleration_never_exceeds_the_friction_limit(step_s, controller):
+    """The snap to exact rest (below 1 mm/s) is numerics, not a deceleration: judged on the
+    dynamics' own speed, the logged deceleration stays within D g at every step size (at
+    0.1 ms it used to read 10.46 m/s^2 against D g = 8.83)."""
+    cfg = EgoConfig(controller=controller, step_s=step_s)
+    _, _, cols, _ = stops.full_braking_stop(cfg, 100 / 3.6)
+    accel = cols["ego_accel_mps2"][:, 0]
+    limit = TyreParams().D * cfg.vehicle.g_mps2
+    assert -accel.min() <= limit * (1 + 1e-6)
+    assert -accel.min() > 0.97 * limit          # it does brake at the peak
+    assert cols["ego_speed_mps"][-1, 0] < 1e-3  # and the run did reach rest
