@@ -171,8 +171,11 @@ def ncap_test(sc: Scenario):
 
 def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_speed: float) -> bool:
     """Algorithm 1's condition on the leader: present and slower than the ego (by more than
-    :data:`CLOSING_TOLERANCE_MPS`), or braking harder than :data:`BRAKING_LEADER_MPS2`."""
+    :data:`CLOSING_TOLERANCE_MPS`), standing while the ego moves, or braking harder than
+    :data:`BRAKING_LEADER_MPS2`. (A standing leader stays a target down to the ego's own
+    standstill, so the AEB holds the ego behind it instead of letting go at 0.05 m/s.)"""
     return bool(leader_id) and (leader_speed < ego_speed - CLOSING_TOLERANCE_MPS
+                                or (leader_speed <= 0.0 < ego_speed)
                                 or leader_accel < -BRAKING_LEADER_MPS2)
 
 

@@ -23,6 +23,8 @@ def test_is_threat_has_a_closing_tolerance():
     assert not is_threat("t", v - 0.9 * CLOSING_TOLERANCE_MPS, 0.0, v)
     assert is_threat("t", v - 1.1 * CLOSING_TOLERANCE_MPS, 0.0, v)
     assert is_threat("t", v, -2.5, v) and not is_threat("", 0.0, -9.0, v)
+    # a standing leader is a target to a moving ego, however slow (no release just before rest)
+    assert is_threat("t", 0.0, 0.0, 0.5 * CLOSING_TOLERANCE_MPS) and not is_threat("t", 0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize("speed_kmh, headway_m", [(50.0, 10.0), (70.0, 15.0), (90.0, 20.0)])
