@@ -35,7 +35,7 @@ from .slip_lqr import GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_
 from .slip_smc import smc_torque_of
 from .speed_regulator import (SpeedRegulator, desired_speed_step, driver_desired_speed, load_shares,
                               pid_torque_one)
-from .supervisor import supervise_one
+from .supervisor import supervise_held_one, supervisor_state
 from .switching import CRUISE, EMERGENCY, STOPPING, mode_of
 from .tyre import slip_for_friction_of
 from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
@@ -43,7 +43,9 @@ from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
 # indices into AEBController.params_vector (the controller's parameters as compiled code takes them)
 (P_R, P_J, P_M, P_G, P_LF, P_LR, P_L, P_H, P_MG, P_FLOOR, P_B, P_C, P_D, P_MARGIN, P_VMIN, P_STOP,
  P_KP, P_KI, P_KD, P_N, P_RESUME, P_ETA, P_A, P_TB_MAX, P_TD_MAX, P_PID_BRAKE, P_PID_DRIVE) = range(27)
-N_PARAMS = 27
+# the supervisor's timing (SupervisorParams.sample_time_s as ego steps, hysteresis, dwell, intervention end)
+(P_SAMPLE_STEPS, P_HYST, P_DWELL, P_INTERVENTION_END) = range(27, 31)
+N_PARAMS = 31
 
 
 @dataclass
@@ -62,19 +64,24 @@ class ControlOutput:
 
 @njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
 def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip):
+                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
     gap [m], detection, and the driver's speed command [m/s] (NaN: none). Updates the
-    state arrays at ``i`` (desired speed, PID, LQR reference). Returns
+    state arrays at ``i`` (desired speed, PID, LQR reference, the supervisor's timing
+    state ``sup_state``, see :func:`aeb.supervisor.supervise_held_one`). The
+    supervisor's decision is sampled and held as ``SupervisorParams`` says; during an
+    AEB intervention the PID regulator never drives (drive limit 0). Returns
     (brake_f, brake_r, drive_f, drive_r [N m], mode, threshold [m], |a_desired| [m/s^2],
     desired speed [m/s], slip target (NaN outside EMERGENCY), measured slip f, r).
     """
     R = par[P_R]
     g = par[P_G]
     mu_peak = par[P_D]
-    thr, brake, decel, ok = supervise_one(v, gap, detected, mu_peak, par[P_MARGIN], par[P_VMIN], g)   # 1.
+    thr, brake, decel, ok, intervention = supervise_held_one(                                         # 1.
+        i, v, gap, detected, mu_peak, par[P_MARGIN], par[P_VMIN], g, dt, par[P_SAMPLE_STEPS], par[P_HYST],
+        par[P_DWELL], par[P_INTERVENTION_END], sup_state)
     mode = mode_of(brake, ok)                                                                          # 2.
     vd = desired_speed_step(desired[i], decel, dt)                                   # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par[P_RESUME], dt)
@@ -109,6 +116,8 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         br = (par[P_MG] - fzs_f) * mu_stop * R
     # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
     limit = par[P_PID_DRIVE] if vd >= v else par[P_PID_BRAKE]
+    if intervention and vd >= v:
+        limit = 0.0   # no drive during an AEB intervention; sat at 0 also stops the integrator winding up
     total = pid_torque_one(i, vd, v, mode == CRUISE, limit, dt, par[P_KP], par[P_KI], par[P_KD], par[P_N],
                            integral, derivative, prev_error, pid_active)
     if mode == CRUISE:
@@ -119,6 +128,9 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         br = fmax(-per_r, 0.0)
         df = fmax(per_f, 0.0)
         dr = fmax(per_r, 0.0)
+        if intervention:   # a braking derivative kick with vd >= v may be negative: never drive anyway
+            df = 0.0
+            dr = 0.0
     bf = fmin(fmax(bf, 0.0), par[P_TB_MAX])
     br = fmin(fmax(br, 0.0), par[P_TB_MAX])
     df = fmin(fmax(df, 0.0), par[P_TD_MAX])
@@ -128,7 +140,7 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
 
 @njit(cache=True)
 def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, derivative, prev_error, pid_active,
-                   use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip):
+                   use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state):
     n = v.shape[0]
     brake = np.empty((n, 2))
     drive = np.empty((n, 2))
@@ -142,7 +154,8 @@ def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, deri
         (brake[i, 0], brake[i, 1], drive[i, 0], drive[i, 1], mode[i], thr[i], decel[i], vd[i], sr,
          slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par,
                                                desired, integral, derivative, prev_error, pid_active, use_lqr,
-                                               speed_ref, engaged, gains, slips, speeds, max_design_slip)
+                                               speed_ref, engaged, gains, slips, speeds, max_design_slip,
+                                               sup_state)
         slip_ref[i, 0] = sr
         slip_ref[i, 1] = sr
     return brake, drive, mode, thr, decel, vd, slip_ref, slip
@@ -188,6 +201,10 @@ class AEBController:
         par[P_ETA], par[P_A] = smc.eta, smc.a
         par[P_TB_MAX], par[P_TD_MAX] = act.max_brake_torque_Nm, act.max_drive_torque_Nm
         par[P_PID_BRAKE], par[P_PID_DRIVE] = self._pid_limit_brake, self._pid_limit_drive
+        par[P_SAMPLE_STEPS] = sup.sample_steps(config.step_s)
+        par[P_HYST], par[P_DWELL], par[P_INTERVENTION_END] = (sup.release_hysteresis_m, sup.min_dwell_s,
+                                                              sup.intervention_end_s)
+        self.supervisor_state = supervisor_state(self.n)   # sampled decision, dwell, intervention (in place)
         self.params_vector = par
         if self.lqr is None:   # placeholders of the right types for the compiled kernel
             self._lqr_dummy = (np.zeros((self.n, 2)), np.zeros(self.n, dtype=bool), np.zeros((2, 2, 2, 2)),
@@ -202,7 +219,8 @@ class AEBController:
                    float(sch.max_design_slip))
         else:
             lqr = (False,) + self._lqr_dummy
-        return (self.params_vector, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active) + lqr
+        return ((self.params_vector, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active) + lqr
+                + (self.supervisor_state,))
 
     def step(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, gap_m: np.ndarray,
              leader_detected: np.ndarray, dt: float, driver_speed_mps: np.ndarray | None = None) -> ControlOutput:

@@ -72,7 +72,7 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                     sensor_ideal, count0, sensor_par, z, buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
                     has_braked, unconverged, out, record, log,
                     par, desired, integral, derivative, prev_error, pid_active,
-                    use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip):
+                    use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state):
     """``K`` substeps of ``h`` seconds for every vehicle; see :meth:`Ego.advance` for the physics.
 
     ``inp`` (6, n) holds this outer step's inputs: leader rear bumper [m], speed [m/s],
@@ -115,7 +115,7 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
                 i, v0, w0f, w0r, mgap, mdet, driver, h, par, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip)
+                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state)
             if mode != CRUISE:
                 has_braked[i] = True
             # applied torque, first-order lag

@@ -203,16 +203,61 @@ class SupervisorParams:
     stop_decel_fraction : fraction of mu*g the stopping brake asks for below
         ``min_speed_mps`` [-]. Below 1 so that its open-loop torque stays on the stable
         side of the friction peak; 0.95 costs 5 cm of stopping distance from 4 m/s.
+
+    Timing of the decision (not in the paper; the defaults, all 0, are the paper's rule
+    evaluated at every ego step, bit-identical to the code before these fields existed):
+
+    sample_time_s : the supervisor decides every ``sample_time_s`` [s] and its whole
+        output (threshold, brake, |a_desired|, slip_control_ok) is held between samples
+        (zero-order hold on the ego's own clock: a whole number of ego steps, see
+        :meth:`sample_steps`); 0 = every ego step. A real AEB decides at its sensor
+        cycle, 10-50 ms.
+    release_hysteresis_m : a braking decision is released only when the gap exceeds the
+        threshold of eq. (2.2.1.1.2) by more than this [m]; braking still starts at the
+        threshold itself.
+    min_dwell_s : a braking decision is held at least this long [s] before it may be
+        released. Only the release waits: a braking decision is never delayed.
+    intervention_end_s : an AEB intervention starts at a braking decision and ends
+        once the supervisor has let go for at least ``intervention_end_s`` [s] while
+        no AEB target is reported (no leader, or a leader that is no threat: not
+        slower than the ego and not braking hard). An ego at rest behind a stopped
+        leader thus stays in it until the leader is gone or no threat. During an
+        intervention the PID regulator may brake but never drive (its drive limit is
+        0, so its integrator does not wind up either). 0 = no intervention beyond the
+        braking decisions themselves (the paper: the PID drives as soon as the rule
+        lets go).
     """
 
     margin_m: float = 1.0
     min_speed_mps: float = 4.0
     stop_decel_fraction: float = 0.95
+    sample_time_s: float = 0.0
+    release_hysteresis_m: float = 0.0
+    min_dwell_s: float = 0.0
+    intervention_end_s: float = 0.0
 
     def __post_init__(self) -> None:
         _non_negative(self, "margin_m", "min_speed_mps")
         _check("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
                lo=0.0, hi=1.0, lo_open=True)
+        _check("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
+        _check("SupervisorParams.release_hysteresis_m", self.release_hysteresis_m, lo=0.0, hi=50.0)
+        _check("SupervisorParams.min_dwell_s", self.min_dwell_s, lo=0.0, hi=10.0)
+        _check("SupervisorParams.intervention_end_s", self.intervention_end_s, lo=0.0, hi=60.0)
+
+    def sample_steps(self, step_s: float) -> int:
+        """The supervisor's sample period as a whole number of ego steps (>= 1).
+
+        ``sample_time_s = 0`` is every ego step (the paper). Otherwise it must be a whole
+        multiple of ``step_s`` (within 1e-6 of a step); ValueError if not.
+        """
+        if self.sample_time_s == 0.0:
+            return 1
+        k = round(self.sample_time_s / step_s)
+        if k < 1 or abs(k * step_s - self.sample_time_s) > 1e-6 * step_s:
+            raise ValueError(f"SupervisorParams.sample_time_s = {self.sample_time_s!r} must be a whole multiple "
+                             f"of the ego step {step_s!r} s")
+        return k
 
 
 @dataclass(frozen=True)

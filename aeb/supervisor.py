@@ -58,6 +58,68 @@ def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2):
     return thr, brake, decel, v > min_speed_mps
 
 
+#: Columns of the supervisor's timing state (one row per vehicle, float64), see
+#: :func:`supervise_held_one` and :class:`aeb.params.SupervisorParams`.
+(S_COUNTDOWN, S_THRESHOLD, S_BRAKE, S_DECEL, S_OK, S_BRAKE_TIME, S_RELEASE_TIME, S_INTERVENTION) = range(8)
+N_SUPERVISOR_STATE = 8
+
+
+def supervisor_state(n: int) -> np.ndarray:
+    """A fresh timing state for ``n`` vehicles: a sample is due, no braking, no intervention."""
+    st = np.zeros((n, N_SUPERVISOR_STATE))
+    st[:, S_RELEASE_TIME] = np.inf
+    return st
+
+
+@njit(cache=True, inline="always")   # array argument: inlined, no call and refcount cost
+def supervise_held_one(i, v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, dt, sample_steps,
+                       hysteresis_m, min_dwell_s, intervention_end_s, state):
+    """The rule of :func:`supervise_one` sampled, with release hysteresis and minimum dwell.
+
+    Every ``sample_steps`` calls (ego steps of ``dt`` [s]) the rule is evaluated on the
+    current measurements; in between, the last decision is held (zero-order hold). A
+    braking decision that the rule would drop is kept while the gap is still within
+    ``hysteresis_m`` of the threshold (eq. 2.2.1.1.2 plus the hysteresis) or while it
+    has lasted less than ``min_dwell_s``; the rule's start of braking is never delayed.
+    With sample_steps = 1 and hysteresis = dwell = 0 this is :func:`supervise_one`
+    exactly (the paper).
+
+    Updates ``state[i]`` (columns ``S_*``). Returns (threshold [m], brake, |a_desired|
+    [m/s^2], slip_control_ok, intervention): ``intervention`` is True from a braking
+    decision until the rule has let go for at least ``intervention_end_s`` with no AEB
+    target reported (``detected`` False: no leader, or one that is no threat, e.g.
+    slower than the ego no more). With intervention_end_s = 0 it is True only while
+    braking (the paper: nothing outlasts the braking decision).
+    """
+    if state[i, S_COUNTDOWN] <= 0.0:
+        thr, brake, decel, ok = supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2)
+        held = state[i, S_BRAKE] != 0.0
+        if held and not brake:
+            keep = (detected and gap <= thr + hysteresis_m) or state[i, S_BRAKE_TIME] < min_dwell_s
+            if keep:
+                brake = True
+                decel = mu_peak * g_mps2            # eq. (2.2.1.1.3), as when braking
+        if brake and not held:
+            state[i, S_BRAKE_TIME] = 0.0
+        state[i, S_THRESHOLD] = thr
+        state[i, S_BRAKE] = 1.0 if brake else 0.0
+        state[i, S_DECEL] = decel
+        state[i, S_OK] = 1.0 if ok else 0.0
+        state[i, S_COUNTDOWN] = sample_steps
+    state[i, S_COUNTDOWN] -= 1.0
+    brake = state[i, S_BRAKE] != 0.0
+    if brake:
+        state[i, S_BRAKE_TIME] += dt
+        state[i, S_RELEASE_TIME] = 0.0
+        state[i, S_INTERVENTION] = 1.0
+    else:
+        state[i, S_RELEASE_TIME] += dt
+        if intervention_end_s == 0.0 or (state[i, S_RELEASE_TIME] >= intervention_end_s and not detected):
+            state[i, S_INTERVENTION] = 0.0
+    return (state[i, S_THRESHOLD], brake, state[i, S_DECEL], state[i, S_OK] != 0.0,
+            state[i, S_INTERVENTION] != 0.0)
+
+
 @njit(cache=True)
 def _supervise_batch(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2):
     n = v.shape[0]

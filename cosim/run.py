@@ -132,7 +132,12 @@ def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
     """The ego of Table 1 with the scenario's friction, estimate, margin, steps and options."""
     tyre = friction_tyre(sc.road_friction)
     assumed = None if sc.assumed_friction == "same" else friction_tyre(sc.assumed_friction)
-    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed, supervisor=SupervisorParams(margin_m=sc.margin_m),
+    sv = sc.supervisor
+    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed,
+                    supervisor=SupervisorParams(margin_m=sc.margin_m, sample_time_s=sv.sample_time_s,
+                                                release_hysteresis_m=sv.release_hysteresis_m,
+                                                min_dwell_s=sv.min_dwell_s,
+                                                intervention_end_s=sv.intervention_end_s),
                     controller=controller or sc.controller, step_s=sc.ego_step_s,
                     actuator=ActuatorParams(brake_lag_s=sc.actuator.brake_lag_s))
     from aeb.sensor import SensorParams

@@ -50,6 +50,11 @@ and checked (rows, numbers, times, speeds, an acceleration of at most
     [traffic]                    # stochastic traffic around the ego (see TrafficSpec)
     [sensor]                     # optional sensor model (see aeb.sensor when present)
     [actuator]                   # optional brake lag
+    [supervisor]                 # when the AEB decides (see SupervisorSpec; realistic defaults)
+    sample_time_s = 0.01         # decide every 10 ms, hold between (0 = every ego step, the paper)
+    release_hysteresis_m = 0.5   # release only 0.5 m beyond the threshold
+    min_dwell_s = 0.1            # hold a braking decision at least 0.1 s
+    intervention_end_s = 1.0     # no drive until released for 1 s with no AEB target in sight
 
 The dataclasses below mirror that layout; :func:`load_scenario` reads a file,
 :func:`scenario_from_dict` a dict, :func:`apply_overrides` applies ``--set`` pairs.
@@ -374,6 +379,30 @@ class ActuatorSpec:
 
 
 @dataclass(frozen=True)
+class SupervisorSpec:
+    """When and how the AEB supervisor decides (:class:`aeb.params.SupervisorParams`).
+
+    The defaults are a realistic AEB: it decides at a 10 ms sensor cycle, releases only
+    0.5 m beyond the threshold, holds a braking decision at least 0.1 s, and an
+    intervention (no drive torque) lasts until the supervisor has let go for 1 s with no
+    AEB target in sight (a leader slower than the ego is still one). The ``paper`` preset sets all four to 0: the rule at
+    every ego step, as in the paper (see ``benchmarks/chatter.py`` for what each costs).
+    ``sample_time_s`` must be 0 or a whole multiple of ``ego_step_s``.
+    """
+
+    sample_time_s: float = num(0.01, 0.0, 0.1)
+    release_hysteresis_m: float = num(0.5, 0.0, 10.0)
+    min_dwell_s: float = num(0.1, 0.0, 2.0)
+    intervention_end_s: float = num(1.0, 0.0, 60.0)
+
+    #: The paper's timing: the rule evaluated at every ego step, nothing held.
+    PAPER = {"sample_time_s": 0.0, "release_hysteresis_m": 0.0, "min_dwell_s": 0.0, "intervention_end_s": 0.0}
+
+    def __post_init__(self) -> None:
+        _validate(self, "supervisor.")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One co-simulation scenario (see the module docstring for the file layout)."""
 
@@ -398,6 +427,7 @@ class Scenario:
     traffic: TrafficSpec | None = None
     sensor: SensorSpec = field(default_factory=SensorSpec)
     actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
+    supervisor: SupervisorSpec = field(default_factory=SupervisorSpec)
 
     def __post_init__(self) -> None:
         _validate(self, "")
@@ -407,7 +437,7 @@ class Scenario:
         if self.lead is not None and self.ncap is not None:
             raise ScenarioError("give either [lead] or [ncap], not both")
         for key, section in (("lead", LeadSpec), ("ncap", NcapSpec), ("traffic", TrafficSpec),
-                             ("sensor", SensorSpec), ("actuator", ActuatorSpec)):
+                             ("sensor", SensorSpec), ("actuator", ActuatorSpec), ("supervisor", SupervisorSpec)):
             value = getattr(self, key)
             if value is not None and not isinstance(value, section):
                 raise ScenarioError(f"{key}: expected a {section.__name__}, got {type(value).__name__}")
@@ -432,6 +462,10 @@ class Scenario:
             raise ScenarioError(f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}")
         if abs(self.sumo_step_s * 1000 - round(self.sumo_step_s * 1000)) > 1e-9:
             raise ScenarioError(f"sumo_step_s = {self.sumo_step_s}: SUMO counts time in whole milliseconds")
+        ts = self.supervisor.sample_time_s
+        if ts > 0.0 and (round(ts / self.ego_step_s) < 1 or abs(ts / self.ego_step_s - round(ts / self.ego_step_s)) > 1e-6):
+            raise ScenarioError(f"supervisor.sample_time_s = {ts} must be 0 or a whole multiple of "
+                                f"ego_step_s = {self.ego_step_s}")
 
     def _check_speed_limits(self) -> None:
         """Every speed the scenario asks of a vehicle is within the road's speed limit."""
@@ -464,7 +498,7 @@ class Scenario:
 
 
 SECTIONS: dict[str, type] = {"lead": LeadSpec, "ncap": NcapSpec, "traffic": TrafficSpec,
-                             "sensor": SensorSpec, "actuator": ActuatorSpec}
+                             "sensor": SensorSpec, "actuator": ActuatorSpec, "supervisor": SupervisorSpec}
 
 
 def _build(cls, data: Any, path: str):
