@@ -250,3 +250,36 @@ def test_scenario_rejects_a_sample_time_off_the_ego_clock() -> None:
         load_scenario("ccrs", ["supervisor.min_dwell_s=-1"])
     with pytest.raises(ScenarioError, match="unknown key"):
         load_scenario("ccrs", ["supervisor.hysteresis=1"])
+
+
+# -- Euro NCAP CCRm at 70 km/h through SUMO (the NCAP presets take the realistic timing) ----------------
+@pytest.fixture(scope="module")
+def ccrm_runs():
+    from cosim.run import run_scenario
+    from cosim.scenario import SupervisorSpec, load_scenario
+    cache = {}
+
+    def get(controller, step_s, paper=False):
+        key = (controller, step_s, paper)
+        if key not in cache:
+            sets = ["ego_speed_kmh=70", f"controller={controller}", f"ego_step_s={step_s!r}"]
+            if paper:
+                sets += [f"supervisor.{k}={v!r}" for k, v in SupervisorSpec.PAPER.items()]
+            cache[key] = run_scenario(load_scenario("ccrm", sets)).trace
+        return cache[key]
+    return get
+
+
+@pytest.mark.parametrize("controller", ["smc", "lqr"])
+def test_ccrm70_switches_bounded_step_independent_and_never_drives(ccrm_runs, controller: str) -> None:
+    m = {h: chatter_metrics(ccrm_runs(controller, h)) for h in (1e-3, 1e-4)}
+    for h, mh in m.items():
+        assert 0 < mh["max_switches_1s"] <= 20
+        tr = ccrm_runs(controller, h)
+        start, _ = intervention_window(tr)
+        assert tr[["drive_torque_front_Nm", "drive_torque_rear_Nm"]].to_numpy()[start:].max() == 0.0
+        assert mh["min_release_s"] > 0.01
+        assert tr["gap_m"].min() > 0.0
+    assert abs(m[1e-4]["switches"] - m[1e-3]["switches"]) <= 0.10 * m[1e-3]["switches"]
+    # the same test with the paper's rule chatters several hundred times a second
+    assert chatter_metrics(ccrm_runs(controller, 1e-3, paper=True))["switches_per_s"] > 200.0
