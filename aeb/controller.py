@@ -15,6 +15,22 @@ Per sample, for each vehicle (Figure 2 of the paper):
 5. the active low-level block: SMC or LQR (EMERGENCY), the stopping brake
    (STOPPING) or the PID regulator with the load allocation K (CRUISE).
 
+The supervisor's decision is sampled and held, with release hysteresis and a minimum
+dwell, as :class:`aeb.params.SupervisorParams` says (all off by default: the paper's rule
+at every sample); during an AEB intervention (same place) the PID never drives.
+
+The desired speed at a switch. Eq. (2.2.1.2.1) integrates the *demanded* deceleration
+mu g in EMERGENCY and STOPPING and is frozen in CRUISE (unless a driver command moves it);
+nothing resets it to the measured speed. At EMERGENCY -> CRUISE the PID restarts
+bumpless (integral and derivative 0) on the error V_desired - V it finds: negative when
+the ego decelerated less than mu g during the slip build-up (the PID then brakes),
+positive when the PID's own braking in the previous CRUISE phase took V below the frozen
+V_desired (the PID would drive). At CRUISE -> EMERGENCY V_desired resumes integrating
+from its held value. Measured at the releases of the paper scenario with the paper's
+rule (``benchmarks/chatter.py``): -0.72 to -0.01 m/s with SMC, -0.005 to +0.54 m/s
+with LQR, which drives with up to 1.3 kN m between pulses; with the realistic timing
+-0.08 to -0.03 and -0.005 to +0.02 m/s, and no drive at all (the drive limit is 0).
+
 The composition is the compiled scalar :func:`control_one`, which calls each block's
 own compiled equations; the ego's batch kernel (:mod:`aeb.ego`) calls it per vehicle
 and substep, and :meth:`AEBController.step` is a batch wrapper over it. The
