@@ -95,7 +95,8 @@ def supervise_held_one(i, v, gap, detected, mu_peak, margin_m, min_speed_mps, g_
         thr, brake, decel, ok = supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2)
         held = state[i, S_BRAKE] != 0.0
         if held and not brake:
-            keep = (detected and gap <= thr + hysteresis_m) or state[i, S_BRAKE_TIME] < min_dwell_s
+            # times are sums of dt: compared half a step early so rounding cannot add a step
+            keep = (detected and gap <= thr + hysteresis_m) or state[i, S_BRAKE_TIME] < min_dwell_s - 0.5 * dt
             if keep:
                 brake = True
                 decel = mu_peak * g_mps2            # eq. (2.2.1.1.3), as when braking
@@ -112,10 +113,10 @@ def supervise_held_one(i, v, gap, detected, mu_peak, margin_m, min_speed_mps, g_
         state[i, S_BRAKE_TIME] += dt
         state[i, S_RELEASE_TIME] = 0.0
         state[i, S_INTERVENTION] = 1.0
-    else:
-        state[i, S_RELEASE_TIME] += dt
-        if intervention_end_s == 0.0 or (state[i, S_RELEASE_TIME] >= intervention_end_s and not detected):
+    else:   # S_RELEASE_TIME: time let go before this step
+        if intervention_end_s == 0.0 or (state[i, S_RELEASE_TIME] >= intervention_end_s - 0.5 * dt and not detected):
             state[i, S_INTERVENTION] = 0.0
+        state[i, S_RELEASE_TIME] += dt
     return (state[i, S_THRESHOLD], brake, state[i, S_DECEL], state[i, S_OK] != 0.0,
             state[i, S_INTERVENTION] != 0.0)
 

@@ -119,7 +119,7 @@ def test_intervention_ends_after_release_with_no_target() -> None:
     held(p, dt, [(v, thr - 1.0, True)], st)
     out = held(p, dt, [(v, math.inf, False)] * 1100, st)
     interv = np.array([o[4] for o in out])
-    assert interv[:999].all() and not interv[1000:].any()
+    assert interv[:1000].all() and not interv[1000:].any()   # exactly 1 s of release
     assert st[0, S_BRAKE] == 0.0
 
 
@@ -283,3 +283,27 @@ def test_ccrm70_switches_bounded_step_independent_and_never_drives(ccrm_runs, co
     assert abs(m[1e-4]["switches"] - m[1e-3]["switches"]) <= 0.10 * m[1e-3]["switches"]
     # the same test with the paper's rule chatters several hundred times a second
     assert chatter_metrics(ccrm_runs(controller, 1e-3, paper=True))["switches_per_s"] > 200.0
+
+
+@pytest.mark.parametrize("step_s", [1e-3, 1e-4])
+def test_drive_returns_only_when_the_intervention_is_over(step_s: float) -> None:
+    """Brake for a close leader for 0.5 s, then the leader is gone and a driver asks for 25 m/s:
+    no drive torque until the supervisor has let go for intervention_end_s = 1 s, drive after."""
+    cfg = EgoConfig(step_s=step_s, supervisor=REALISTIC)
+    ego = Ego(cfg, 20.0, 0.0)
+    rec = Recorder()
+    for j in range(300):
+        t = j * OUTER_S
+        present = t < 0.5
+        ego.advance(OUTER_S, 15.0 if present else math.nan, 0.0, present, rec, driver_speed_mps=25.0)
+    tr = trace_frame(rec)
+    t = tr["time_s"].to_numpy()
+    braking = tr["mode"].astype(str).isin(["emergency", "stopping"]).to_numpy()
+    assert braking[0]
+    released = t[np.flatnonzero(braking)[-1] + 1]
+    assert 0.5 <= released <= 0.5 + REALISTIC.sample_time_s + 1e-9   # let go at the first sample without the leader
+    drive = tr[["drive_torque_front_Nm", "drive_torque_rear_Nm"]].to_numpy().sum(axis=1)
+    end = released + REALISTIC.intervention_end_s
+    assert np.all(drive[t < end - 0.5 * step_s] == 0.0)
+    assert drive[(t > end) & (t < end + 0.1)].min() > 0.0   # the driver's command is served again at once
+    assert tr["ego_speed_mps"].iloc[-1] > tr["ego_speed_mps"].to_numpy()[t < end].min()
