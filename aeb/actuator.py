@@ -69,3 +69,176 @@ class BrakeLag:
         else:
             self.torque_Nm = lag_update(self.torque_Nm, np.asarray(command_Nm, dtype=float), self.gain)
         return self.torque_Nm.copy()
+
+
+# --------------------------------------------------------------------------------------
+# The brake as a chain: command -> dead time -> rate limit -> first-order lag -> applied torque
+#
+# A real friction brake does not act at once (field notes, "Brake actuator dynamics"):
+# EEC 71/320 (Bosch, Automotive Brake Systems, 1995, p. 18) allows a passenger car
+# 0.36 s from the pedal to 75 % of full braking, response time (the force starts to
+# act) plus build-up time; a hydraulic system usually applies in under 0.1 s
+# (Limpert); a vendor AEB example models the brake as a first-order lag of 0.07 s.
+# The model, per axle, with u the lag's input:
+#
+#     c(t)  = T_cmd(t - Td)                          dead time (ring buffer of whole steps)
+#     |du/dt| <= r,  u -> c                         rate limit (per step: |u_k - u_k-1| <= r h)
+#     tau dT/dt = u - T                             first-order lag, exact for u held over a step
+#
+# Order: the dead time first (nothing moves before the valves open and the pump
+# runs); the rate limit on the lag's input, so that the applied torque's slope is
+# bounded by r too (the lag's increments are a first-order filter of u's increments,
+# d_k+1 = (1 - g) d_k + g (u_k+1 - u_k), so |d| <= r h); the lag last, as the
+# pressure build-up in the calipers. Each stage is a bit-identical pass-through at 0.
+
+#: Realistic hydraulic brake (not the default; the default is the paper's instantaneous
+#: brake). Dead time 20 ms (response before the pressure rises; with the lag below the
+#: brake reaches 75 % at 20 + 70 ln 4 = 117 ms, inside EEC 71/320's 0.36 s and near
+#: Limpert's "below 0.1 s" application time); first-order lag 70 ms (the vendor AEB
+#: example); rate limit 30 kN m/s (the 3.0 kN m front-axle peak torque of Table 1's car
+#: in 0.1 s, Limpert's application time). Keyword arguments of ActuatorParams.
+HYDRAULIC_BRAKE = {"dead_time_s": 0.02, "brake_lag_s": 0.07, "torque_rate_limit_Nmps": 3.0e4}
+
+
+def dead_steps_of(dead_time_s: float, step_s: float) -> int:
+    """Dead time as whole ego steps, round(Td / h) [-]."""
+    return int(round(dead_time_s / step_s))
+
+
+def feedback_ratio_of(lag_s: float, feedback_time_s: float, step_s: float) -> float:
+    """g_c / g = (1 - exp(-h / tau_c)) / (1 - exp(-h / tau)) [-], 0 when the feedback is off.
+
+    Off when tau_c = 0, tau = 0 or tau_c >= tau (the brake is already as fast as asked).
+    """
+    if feedback_time_s <= 0.0 or lag_s <= 0.0 or feedback_time_s >= lag_s:
+        return 0.0
+    return math.expm1(-step_s / feedback_time_s) / math.expm1(-step_s / lag_s)
+
+
+@njit(cache=True, inline="always")
+def actuator_one(i, axle, command_Nm, slot, dead_steps, rate_step_Nm, lag_gain, buf, held, torque):
+    """One ego step of one axle's brake chain; returns the applied torque T(t + h) [N m].
+
+    ``slot`` = (step count) % dead_steps is the ring-buffer cell of the oldest command;
+    ``rate_step_Nm`` = r h (0: no limit); ``lag_gain`` = 1 - exp(-h / tau) (1: no lag).
+    Updates ``buf`` (n, N, 2), ``held`` (n, 2, the lag's input u) and ``torque`` (n, 2).
+    """
+    if dead_steps > 0:                     # dead time: the command of Td ago comes out
+        c = buf[i, slot, axle]
+        buf[i, slot, axle] = command_Nm
+    else:
+        c = command_Nm
+    if rate_step_Nm > 0.0:                 # rate limit on the lag's input
+        u0 = held[i, axle]
+        c = u0 + min(max(c - u0, -rate_step_Nm), rate_step_Nm)
+    held[i, axle] = c
+    if lag_gain < 1.0:                     # exact first-order lag, u held over the step
+        torque[i, axle] = lag_update(torque[i, axle], c, lag_gain)
+    else:
+        torque[i, axle] = c
+    return torque[i, axle]
+
+
+@njit(cache=True, inline="always")
+def predicted_state(i, axle, slot, dead_steps, rate_step_Nm, lag_gain, buf, held, torque):
+    """(T, u) [N m] when a command issued now starts to act: the chain run over the
+    ``dead_steps`` commands already in the buffer (a Smith-type predictor with the exact
+    actuator model); the present state when there is no dead time."""
+    T = torque[i, axle]
+    u = held[i, axle]
+    for j in range(dead_steps):
+        c = buf[i, (slot + j) % dead_steps, axle]
+        if rate_step_Nm > 0.0:
+            c = u + min(max(c - u, -rate_step_Nm), rate_step_Nm)
+        u = c
+        T = lag_update(T, u, lag_gain) if lag_gain < 1.0 else u
+    return T, u
+
+
+@njit(cache=True, inline="always")
+def feedback_command(desired_Nm, predicted_Nm, ratio, max_Nm, rate_tau_Nm=0.0):
+    """Actuator-state feedback: command T_p + (g_c / g) (T_des - T_p), clipped to [0, max] [N m].
+
+    Unsaturated, the lag then closes g_c of the error T_des - T_p per step, the exact
+    step response of a first-order loop with time constant tau_c (any step size).
+
+    With a rate limit r (``rate_tau_Nm`` = r tau > 0) the lag's input u cannot jump back,
+    and a u far above T keeps raising T after the command turns: a lag at T driven by
+    a u that then ramps at r towards T_des peaks at u - r tau ln(1 + (u - T) / (r tau))
+    (where dT/dt = 0, i.e. u = T, solving tau dT/dt = u - T for the ramp). The command
+    is therefore also kept where that peak stays at T_des (and mirrored for release):
+    the brake builds (and releases) at the fastest rate that does not overshoot.
+    """
+    u = predicted_Nm + ratio * (desired_Nm - predicted_Nm)
+    if rate_tau_Nm > 0.0:
+        rt = rate_tau_Nm
+        if desired_Nm > predicted_Nm:      # building: largest u with peak(u) <= T_des
+            lo, hi = desired_Nm, max(max_Nm, desired_Nm)
+            if hi - rt * math.log1p((hi - predicted_Nm) / rt) > desired_Nm:
+                for _ in range(40):
+                    mid = 0.5 * (lo + hi)
+                    if mid - rt * math.log1p((mid - predicted_Nm) / rt) > desired_Nm:
+                        hi = mid
+                    else:
+                        lo = mid
+                u = min(u, lo)
+        elif desired_Nm < predicted_Nm:    # releasing: smallest u with trough(u) >= T_des
+            lo, hi = min(0.0, desired_Nm), desired_Nm
+            if lo + rt * math.log1p((predicted_Nm - lo) / rt) < desired_Nm:
+                for _ in range(40):
+                    mid = 0.5 * (lo + hi)
+                    if mid + rt * math.log1p((predicted_Nm - mid) / rt) < desired_Nm:
+                        lo = mid
+                    else:
+                        hi = mid
+                u = max(u, hi)
+    return min(max(u, 0.0), max_Nm)
+
+
+class BrakeActuator:
+    """The brake chain (dead time, rate limit, first-order lag) for a batch of egos.
+
+    Parameters
+    ----------
+    dead_time_s : Td [s], >= 0, rounded to whole steps
+    rate_limit_Nmps : r [N m/s], >= 0 (0: no limit)
+    lag_s : tau [s], >= 0 (0: no lag)
+    n : batch size
+    step_s : ego step h [s], > 0
+
+    State (numpy arrays, updated in place by the ego kernel): ``torque_Nm`` (n, 2)
+    applied torque, ``held_Nm`` (n, 2) the lag's input u, ``buffer_Nm`` (n, N, 2) the
+    commands in the dead time; ``count`` the steps taken (the ring index).
+    """
+
+    def __init__(self, dead_time_s: float, rate_limit_Nmps: float, lag_s: float, n: int, step_s: float) -> None:
+        for name, val in (("dead_time_s", dead_time_s), ("rate_limit_Nmps", rate_limit_Nmps)):
+            if not (math.isfinite(val) and val >= 0.0):
+                raise ValueError(f"BrakeActuator {name} = {val!r} is out of range: allowed 0.0 <= {name}")
+        self.lag = BrakeLag(lag_s, n, step_s)
+        self.step_s = float(step_s)
+        self.dead_steps = dead_steps_of(dead_time_s, step_s)
+        self.rate_step_Nm = float(rate_limit_Nmps) * self.step_s
+        self.torque_Nm = self.lag.torque_Nm
+        self.held_Nm = np.zeros((n, 2))
+        self.buffer_Nm = np.zeros((n, max(self.dead_steps, 1), 2))
+        self.count = 0
+
+    @property
+    def lag_gain(self) -> float:
+        return self.lag.gain
+
+    def apply(self, command_Nm: np.ndarray) -> np.ndarray:
+        """Advance one ego step with ``command_Nm`` (n, 2); return the applied torque (n, 2) [N m] (a copy)."""
+        cmd = np.asarray(command_Nm, dtype=float)
+        _apply_batch(cmd, self.count % max(self.dead_steps, 1), self.dead_steps, self.rate_step_Nm,
+                     self.lag.gain, self.buffer_Nm, self.held_Nm, self.torque_Nm)
+        self.count += 1
+        return self.torque_Nm.copy()
+
+
+@njit(cache=True)
+def _apply_batch(cmd, slot, dead_steps, rate_step, gain, buf, held, torque):
+    for i in range(cmd.shape[0]):
+        for axle in range(2):
+            actuator_one(i, axle, cmd[i, axle], slot, dead_steps, rate_step, gain, buf, held, torque)

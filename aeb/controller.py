@@ -42,8 +42,8 @@ from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
 
 # indices into AEBController.params_vector (the controller's parameters as compiled code takes them)
 (P_R, P_J, P_M, P_G, P_LF, P_LR, P_L, P_H, P_MG, P_FLOOR, P_B, P_C, P_D, P_MARGIN, P_VMIN, P_STOP,
- P_KP, P_KI, P_KD, P_N, P_RESUME, P_ETA, P_A, P_TB_MAX, P_TD_MAX, P_PID_BRAKE, P_PID_DRIVE) = range(27)
-N_PARAMS = 27
+ P_KP, P_KI, P_KD, P_N, P_RESUME, P_ETA, P_A, P_TB_MAX, P_TD_MAX, P_PID_BRAKE, P_PID_DRIVE, P_REACT) = range(28)
+N_PARAMS = 28
 
 
 @dataclass
@@ -74,7 +74,7 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     R = par[P_R]
     g = par[P_G]
     mu_peak = par[P_D]
-    thr, brake, decel, ok = supervise_one(v, gap, detected, mu_peak, par[P_MARGIN], par[P_VMIN], g)   # 1.
+    thr, brake, decel, ok = supervise_one(v, gap, detected, mu_peak, par[P_MARGIN], par[P_VMIN], g, par[P_REACT])   # 1.
     mode = mode_of(brake, ok)                                                                          # 2.
     vd = desired_speed_step(desired[i], decel, dt)                                   # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par[P_RESUME], dt)
@@ -184,6 +184,7 @@ class AEBController:
         par[P_B], par[P_C], par[P_D] = tyre.B, tyre.C, tyre.D
         sup, pid, smc = config.supervisor, config.pid, config.smc
         par[P_MARGIN], par[P_VMIN], par[P_STOP] = sup.margin_m, sup.min_speed_mps, sup.stop_decel_fraction
+        par[P_REACT] = sup.reaction_time_s   # reaction distance V t_r in the threshold (0: the paper)
         par[P_KP], par[P_KI], par[P_KD], par[P_N], par[P_RESUME] = pid.kp, pid.ki, pid.kd, pid.filter_N, pid.resume_accel_mps2
         par[P_ETA], par[P_A] = smc.eta, smc.a
         par[P_TB_MAX], par[P_TD_MAX] = act.max_brake_torque_Nm, act.max_drive_torque_Nm

@@ -37,15 +37,15 @@ import numpy as np
 from numba import njit
 
 from ._num import fmin
-from .actuator import BrakeLag, lag_update
+from .actuator import BrakeActuator, actuator_one, feedback_command, feedback_ratio_of, predicted_state
 from .controller import AEBController, control_one
 from .integrator import newton_solve, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
-from .slip_lqr import GainSchedule
-from .switching import CRUISE
-from .vehicle import EgoState, Plant, tyre_forces_of
+from .slip_lqr import GainSchedule, restart_reference
+from .switching import CRUISE, EMERGENCY
+from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 
 #: The per-substep log: column names (as the Recorder keeps them) and their dtypes.
 #: ``aeb_target``: the sensor reports a leader and it is an AEB target (Algorithm 1's
@@ -69,7 +69,7 @@ _TOL_SPEED_MPS = 1e-7   # Newton tolerance on V and omega*R [m/s] (same default)
 
 @njit(cache=True)
 def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, plant_par, lag_torque,
-                    sensor_ideal, count0, sensor_par, z, buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
+                    act_held, act_buf, sensor_ideal, count0, sensor_par, z, buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
                     has_braked, unconverged, out, record, log,
                     par, desired, integral, derivative, prev_error, pid_active,
                     use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip):
@@ -82,13 +82,16 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
     unconverged, ``out`` (2, n) = (last acceleration [m/s^2], smallest gap [m]) and
     (if ``record``) the log block (columns of LOG_COLUMNS, K, n).
     ``plant_par`` = (m, g, lr, L, h_cg, R, J, B, C, D, floor, rest_speed, m g, lag on,
-    lag gain) of the true plant and brake; ``sensor_par`` = (gap std, speed std,
+    lag gain, dead-time steps, rate limit per step [N m], feedback ratio g_c/g, max
+    brake torque [N m], r tau [N m], peak torque front, rear [N m]) of the true plant and brake (:mod:`aeb.actuator`; ``act_held``,
+    ``act_buf`` its rate-limit and dead-time state); ``sensor_par`` = (gap std, speed std,
     dropout probability, latency steps); ``z`` (3, K, n) the sensor's random numbers.
     """
     m, g, lr, L, hc, R, J = plant_par[0], plant_par[1], plant_par[2], plant_par[3], plant_par[4], plant_par[5], plant_par[6]
     B, C, D, floor, rest, mg = plant_par[7], plant_par[8], plant_par[9], plant_par[10], plant_par[11], plant_par[12]
-    lag_on = plant_par[13] != 0.0
-    lag_gain = plant_par[14]
+    lag_gain = plant_par[14] if plant_par[13] != 0.0 else 1.0
+    dead_steps, rate_step, fb_ratio, tb_max = int(plant_par[15]), plant_par[16], plant_par[17], plant_par[18]
+    rate_tau = plant_par[19]   # r tau [N m] (0: no rate limit)
     gap_std, speed_std, dropout_p, latency_steps = sensor_par[0], sensor_par[1], sensor_par[2], int(sensor_par[3])
     n = v.shape[0]
     for i in range(n):
@@ -118,14 +121,20 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                 pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip)
             if mode != CRUISE:
                 has_braked[i] = True
-            # applied torque, first-order lag
-            if lag_on:
-                lag_torque[i, 0] = lag_update(lag_torque[i, 0], cbf, lag_gain)
-                lag_torque[i, 1] = lag_update(lag_torque[i, 1], cbr, lag_gain)
-            else:
-                lag_torque[i, 0] = cbf
-                lag_torque[i, 1] = cbr
-            tbf, tbr = lag_torque[i, 0], lag_torque[i, 1]
+            # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
+            slot = (steps0 + k) % dead_steps if dead_steps > 0 else 0
+            emergency = mode == EMERGENCY
+            if fb_ratio > 0.0 and emergency:   # slip control: actuator-state feedback on the predicted torque
+                tpf, _ = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+                tpr, _ = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+                # with a dead time or a rate limit the feedback never aims above the torque the
+                # modelled tyre holds at its peak (an overshoot could not be taken back in time)
+                cbf = feedback_command(min(cbf, plant_par[20]), tpf, fb_ratio, tb_max, rate_tau)
+                cbr = feedback_command(min(cbr, plant_par[21]), tpr, fb_ratio, tb_max, rate_tau)
+            # the LQR's speed reference restarts while the brake still builds up at full command
+            building = fb_ratio > 0.0 and use_lqr and emergency and max(cbf, cbr) >= tb_max
+            tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+            tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
             if has_increment or k > 0:   # Newton predictor: last step's increment
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
@@ -145,12 +154,26 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                        cdf, cdr, fz_f, fz_r)
                 for c in range(len(row)):
                     log[c, k, i] = row[c]
+            if building:
+                restart_reference(i, speed_ref, vn)
             x[i] = trapezoid_position(x0, v0, vn, h)
             v[i] = vn
             w[i, 0] = wfn
             w[i, 1] = wrn
             out[0, i] = accel
         out[1, i] = gap_min
+
+
+def peak_torques_of(config: EgoConfig) -> tuple[float, float]:
+    """Brake torque per axle [N m] that holds the controller's tyre at its friction peak while the car
+    decelerates at D g: eq. (2.2.2.3) with d lambda/dt = 0, F_i = D F_iz (loads of eq. 2.1.4-2.1.5 at
+    mu = D on both axles), dV/dt = -D g, lambda = lambda*:  T_i = D F_iz R + I (1 - lambda*) D g / R.
+    More torque than this can only drive the wheel past the peak towards lock."""
+    p, t = config.vehicle, config.assumed_tyre
+    mg = p.mass_kg * p.g_mps2
+    fz_f = front_load_of(t.D, t.D, mg, p.lr_m, p.h_m, p.wheelbase_m)
+    wheel = p.wheel_inertia_kgm2 * (1.0 - t.peak_slip) * t.D * p.g_mps2 / p.wheel_radius_m
+    return t.D * fz_f * p.wheel_radius_m + wheel, t.D * (mg - fz_f) * p.wheel_radius_m + wheel
 
 
 def kernel_cached() -> bool:
@@ -191,7 +214,10 @@ class Ego:
         self.state = EgoState.rolling(initial_speed_mps, initial_position_m, config.vehicle.wheel_radius_m)
         self.controller = AEBController(config, self.state.speed_mps, lqr_schedule)
         self.sensor = LeadSensor(config.sensor, self.state.n, config.step_s, rng)
-        self.brake_lag = BrakeLag(config.actuator.brake_lag_s, self.state.n, config.step_s)
+        act = config.actuator
+        self.brake_actuator = BrakeActuator(act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s,
+                                            self.state.n, config.step_s)
+        self.brake_lag = self.brake_actuator.lag
         self.time_s = 0.0
         self._steps = 0
         self.last_accel_mps2 = np.zeros(self.state.n)
@@ -203,7 +229,15 @@ class Ego:
                                     p.wheel_inertia_kgm2, t.B, t.C, t.D, mp.slip_speed_floor_mps,
                                     mp.rest_speed_mps, p.mass_kg * p.g_mps2])
         lag = self.brake_lag
-        self._plant_par = np.append(self._plant_par, [float(lag.tau_s != 0.0), lag.gain])
+        ba = self.brake_actuator
+        self._plant_par = np.append(self._plant_par, [float(lag.tau_s != 0.0), lag.gain, ba.dead_steps,
+                                                      ba.rate_step_Nm,
+                                                      feedback_ratio_of(act.brake_lag_s, act.feedback_time_s,
+                                                                        config.step_s),
+                                                      act.max_brake_torque_Nm,
+                                                      act.torque_rate_limit_Nmps * act.brake_lag_s,
+                                                      *(peak_torques_of(config) if ba.dead_steps > 0 or ba.rate_step_Nm > 0
+                                                        else (np.inf, np.inf))])
         self._sensor_par = np.array(self.sensor.kernel_params(), dtype=float)
         self._sensor_ideal = config.sensor.is_ideal
         self._inc_v = np.zeros(self.state.n)          # Newton predictor, updated in place by the kernel
@@ -275,7 +309,8 @@ class Ego:
         out = np.empty((2, n))
         _advance_kernel(
             K, h, self._steps, self._increment is not None, inp, x, v, w, self._inc_v, self._inc_w,
-            self._plant_par, self.brake_lag.torque_Nm, ideal, sensor._count, self._sensor_par, z,
+            self._plant_par, self.brake_lag.torque_Nm, self.brake_actuator.held_Nm,
+            self.brake_actuator.buffer_Nm, ideal, sensor._count, self._sensor_par, z,
             sensor._buf_gap, sensor._buf_speed, sensor._buf_det, sensor._held_gap, sensor._held_speed,
             sensor._held_det, self.has_braked, self.unconverged_steps, out, record, log,
             *self.controller.kernel_args())

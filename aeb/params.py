@@ -137,16 +137,41 @@ class ActuatorParams:
     pressure build-up), see :mod:`aeb.actuator`. The default 0 is the paper's
     assumption g ("brake actuation delays are neglected"): no lag, bit-identical to a
     plant without the lag. Allowed 0 <= tau <= 1 s. The drive motors are not lagged.
+
+    The brake is a chain, per axle (:mod:`aeb.actuator`): command -> dead time
+    ``dead_time_s`` -> torque rate limit ``torque_rate_limit_Nmps`` -> first-order lag
+    ``brake_lag_s`` -> applied torque. Every stage is off at 0 (the default, the
+    paper's assumption g), and the chain is then a bit-identical pass-through.
+
+    dead_time_s : pure delay of the command [s], 0 <= Td <= 1 s (valves, pump start,
+        clearance); applied as round(Td / step) whole ego steps
+    torque_rate_limit_Nmps : largest |dT/dt| of the lag's input [N m/s], >= 0, 0 = no
+        limit; the lag's output then never changes faster than this either
+    feedback_time_s : time constant tau_c [s] of the controllers' actuator-state
+        feedback (0 = off, today's controllers): the brake command is
+        T_p + (g_c / g) (T_des - T_p), with T_p the applied torque predicted at the
+        end of the dead time, g = 1 - exp(-h / tau), g_c = 1 - exp(-h / tau_c), so
+        the applied torque follows the slip controller's T_des with tau_c instead of
+        tau while the command stays within [0, max_brake_torque_Nm]. Only acts with
+        brake_lag_s > tau_c. Allowed 0 <= tau_c <= 1 s.
+
+    Realistic values (:data:`aeb.actuator.HYDRAULIC_BRAKE`, not the default):
+    Td = 20 ms, tau = 70 ms, 30 kN m/s, see :mod:`aeb.actuator` for their sources.
     """
 
     max_brake_torque_Nm: float = 4000.0
     max_drive_torque_Nm: float = 2000.0
     brake_lag_s: float = 0.0
+    dead_time_s: float = 0.0
+    torque_rate_limit_Nmps: float = 0.0
+    feedback_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "max_brake_torque_Nm")
-        _non_negative(self, "max_drive_torque_Nm")
+        _non_negative(self, "max_drive_torque_Nm", "torque_rate_limit_Nmps")
         _check("ActuatorParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=1.0)
+        _check("ActuatorParams.dead_time_s", self.dead_time_s, lo=0.0, hi=1.0)
+        _check("ActuatorParams.feedback_time_s", self.feedback_time_s, lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -203,14 +228,20 @@ class SupervisorParams:
     stop_decel_fraction : fraction of mu*g the stopping brake asks for below
         ``min_speed_mps`` [-]. Below 1 so that its open-loop torque stays on the stable
         side of the friction peak; 0.95 costs 5 cm of stopping distance from 4 m/s.
+    reaction_time_s : brake reaction time t_r [s] the threshold of eq. (2.2.1.1.2) allows
+        for: it adds the reaction distance V * t_r (0 = the paper). Set it to the brake's
+        delay (e.g. ActuatorParams.dead_time_s + brake_lag_s) when the brake is not
+        instantaneous. Allowed 0 <= t_r <= 2 s.
     """
 
     margin_m: float = 1.0
     min_speed_mps: float = 4.0
     stop_decel_fraction: float = 0.95
+    reaction_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         _non_negative(self, "margin_m", "min_speed_mps")
+        _check("SupervisorParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=2.0)
         _check("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
                lo=0.0, hi=1.0, lo_open=True)
 

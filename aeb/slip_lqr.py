@@ -109,6 +109,22 @@ def lqr_torque_one(i, speed_mps, wf, wr, slip_ref_f, slip_ref_r, active, dt, spe
     return tf, tr
 
 
+@njit(cache=True, inline="always")
+def restart_reference(i, speed_ref, speed_mps):
+    """Put the reference speeds of vehicle ``i`` back on the measured speed [m/s].
+
+    With a lagged brake (:mod:`aeb.actuator`) the car cannot follow the reference
+    trajectory of eq. (2.2.3.3) while the brake is still building up; a reference
+    started at the first sample would run ahead by the build-up's lost speed, and the
+    speed feedback of eq. (2.2.3.11) would then hold the slip above its target for the
+    rest of the stop. The ego kernel calls this at every sample at which the brake is
+    commanded at its limit (still building up), so the trajectory starts, at the
+    measured speed, when the brake has caught up.
+    """
+    speed_ref[i, 0] = speed_mps
+    speed_ref[i, 1] = speed_mps
+
+
 @njit(cache=True)
 def _gain_batch(gains, slips, speeds, slip, speed):
     n = slip.shape[0]

@@ -43,15 +43,22 @@ class SupervisorOutput:
 
 
 @njit(cache=True)
-def threshold_of(v, mu_peak, margin_m, g_mps2):
-    """Delta x_thres = V^2 / (2 mu g) + margin [m], eq. (2.2.1.1.1)-(2.2.1.1.2) (scalars or arrays)."""
-    return v * v / (2.0 * mu_peak * g_mps2) + margin_m
+def threshold_of(v, mu_peak, margin_m, g_mps2, reaction_time_s=0.0):
+    """Delta x_thres = V^2 / (2 mu g) + margin [+ V t_r] [m], eq. (2.2.1.1.1)-(2.2.1.1.2) (scalars or arrays).
+
+    ``reaction_time_s`` t_r [s] (SupervisorParams.reaction_time_s; 0 = the paper) adds the
+    distance V t_r covered before a delayed brake acts.
+    """
+    thr = v * v / (2.0 * mu_peak * g_mps2) + margin_m
+    if reaction_time_s != 0.0:
+        thr = thr + v * reaction_time_s
+    return thr
 
 
 @njit(cache=True)
-def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2):
+def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, reaction_time_s=0.0):
     """Algorithms 1-2 for one vehicle: (threshold [m], brake, |a_desired| [m/s^2], slip_control_ok)."""
-    thr = threshold_of(v, mu_peak, margin_m, g_mps2)
+    thr = threshold_of(v, mu_peak, margin_m, g_mps2, reaction_time_s)
     brake = detected and gap <= thr
     # eq. (2.2.1.1.3): V^2 / (2 x_br,min) with x_br,min = V^2/(2 mu g) is exactly mu g
     decel = mu_peak * g_mps2 if brake else 0.0
@@ -59,7 +66,7 @@ def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2):
 
 
 @njit(cache=True)
-def _supervise_batch(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2):
+def _supervise_batch(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, reaction_time_s):
     n = v.shape[0]
     thr = np.empty(n)
     brake = np.empty(n, dtype=np.bool_)
@@ -67,7 +74,7 @@ def _supervise_batch(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2)
     ok = np.empty(n, dtype=np.bool_)
     for i in range(n):
         thr[i], brake[i], decel[i], ok[i] = supervise_one(v[i], gap[i], detected[i], mu_peak[i], margin_m,
-                                                          min_speed_mps, g_mps2)
+                                                          min_speed_mps, g_mps2, reaction_time_s)
     return thr, brake, decel, ok
 
 
@@ -92,5 +99,6 @@ def supervise(speed_mps: np.ndarray, gap_m: np.ndarray, leader_detected: np.ndar
     n = v.shape[0]
     thr, brake, decel, ok = _supervise_batch(vec(v, n), vec(gap_m, n), vec(leader_detected, n, bool),
                                              vec(mu_peak, n), float(params.margin_m),
-                                             float(params.min_speed_mps), float(g_mps2))
+                                             float(params.min_speed_mps), float(g_mps2),
+                                             float(params.reaction_time_s))
     return SupervisorOutput(thr, brake, decel, ok)

@@ -132,9 +132,13 @@ def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
     """The ego of Table 1 with the scenario's friction, estimate, margin, steps and options."""
     tyre = friction_tyre(sc.road_friction)
     assumed = None if sc.assumed_friction == "same" else friction_tyre(sc.assumed_friction)
-    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed, supervisor=SupervisorParams(margin_m=sc.margin_m),
+    a = sc.actuator
+    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed,
+                    supervisor=SupervisorParams(margin_m=sc.margin_m, reaction_time_s=a.reaction_time_s),
                     controller=controller or sc.controller, step_s=sc.ego_step_s,
-                    actuator=ActuatorParams(brake_lag_s=sc.actuator.brake_lag_s))
+                    actuator=ActuatorParams(brake_lag_s=a.brake_lag_s, dead_time_s=a.dead_time_s,
+                                            torque_rate_limit_Nmps=a.torque_rate_limit_Nmps,
+                                            feedback_time_s=a.feedback_time_s))
     from aeb.sensor import SensorParams
     s = sc.sensor
     return replace(cfg, sensor=SensorParams(gap_noise_std_m=s.gap_noise_std_m, speed_noise_std_mps=s.speed_noise_std_mps,

@@ -49,7 +49,12 @@ and checked (rows, numbers, times, speeds, an acceleration of at most
 
     [traffic]                    # stochastic traffic around the ego (see TrafficSpec)
     [sensor]                     # optional sensor model (see aeb.sensor when present)
-    [actuator]                   # optional brake lag
+    [actuator]                   # optional real brake (aeb.params.ActuatorParams), all 0 = the paper's
+    dead_time_s = 0.02           # pure delay [s]
+    brake_lag_s = 0.07           # first-order build-up time constant [s]
+    torque_rate_limit_Nmps = 3e4 # largest torque slope [N m/s], 0 = none
+    feedback_time_s = 0.002      # the controllers' actuator-state feedback tau_c [s], 0 = off
+    reaction_time_s = 0.09       # the supervisor's threshold adds V * this [s], 0 = the paper
 
 The dataclasses below mirror that layout; :func:`load_scenario` reads a file,
 :func:`scenario_from_dict` a dict, :func:`apply_overrides` applies ``--set`` pairs.
@@ -365,9 +370,18 @@ class SensorSpec:
 
 @dataclass(frozen=True)
 class ActuatorSpec:
-    """First-order brake actuator lag (off by default: the paper neglects it)."""
+    """The brake chain and its compensation (all off by default: the paper neglects brake delays).
+
+    See :class:`aeb.params.ActuatorParams` (dead time, rate limit, first-order lag,
+    actuator-state feedback) and :class:`aeb.params.SupervisorParams` (``reaction_time_s``:
+    the threshold of eq. (2.2.1.1.2) adds V * reaction_time_s).
+    """
 
     brake_lag_s: float = num(0.0, 0.0, 1.0)
+    dead_time_s: float = num(0.0, 0.0, 1.0)
+    torque_rate_limit_Nmps: float = num(0.0, 0.0, 1.0e7)
+    feedback_time_s: float = num(0.0, 0.0, 1.0)
+    reaction_time_s: float = num(0.0, 0.0, 2.0)
 
     def __post_init__(self) -> None:
         _validate(self, "actuator.")
