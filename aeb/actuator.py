@@ -105,14 +105,29 @@ def dead_steps_of(dead_time_s: float, step_s: float) -> int:
     return int(round(dead_time_s / step_s))
 
 
-def feedback_ratio_of(lag_s: float, feedback_time_s: float, step_s: float) -> float:
-    """g_c / g = (1 - exp(-h / tau_c)) / (1 - exp(-h / tau)) [-], 0 when the feedback is off.
+def feedback_ratio_of(lag_s: float, feedback_time_s: float, step_s: float, dead_time_s: float = 0.0,
+                      rate_limit_Nmps: float = 0.0) -> float:
+    """g_c / g = (1 - exp(-h / tau_c)) / (1 - exp(-h / tau)) [-], at least 1; 0 when the feedback is off.
 
-    Off when tau_c = 0, tau = 0 or tau_c >= tau (the brake is already as fast as asked).
+    Off when tau_c = 0 or the brake is instantaneous (no lag, dead time or rate limit).
+    When the lag is already as fast as tau_c (tau <= tau_c) the ratio is 1: the command is
+    the slip controller's torque, through the predictor, the no-overshoot rule and the
+    peak-torque cap of the ego kernel.
     """
-    if feedback_time_s <= 0.0 or lag_s <= 0.0 or feedback_time_s >= lag_s:
+    if feedback_time_s <= 0.0 or (lag_s <= 0.0 and dead_time_s <= 0.0 and rate_limit_Nmps <= 0.0):
         return 0.0
+    if lag_s <= feedback_time_s:
+        return 1.0
     return math.expm1(-step_s / feedback_time_s) / math.expm1(-step_s / lag_s)
+
+
+def equivalent_delay_s(dead_time_s: float, lag_s: float, rate_limit_Nmps: float, full_torque_Nm: float) -> float:
+    """Delay [s] by which the chain's response to a step to ``full_torque_Nm`` lags an ideal brake
+    (the time shift of its centroid): Td + tau + T_full / (2 r) (a ramp of T_full / r seconds
+    lags by half its length; no rate limit: no term). The braking distance an ideal brake
+    would not lose is about V times this: a value for SupervisorParams.reaction_time_s."""
+    ramp = full_torque_Nm / (2.0 * rate_limit_Nmps) if rate_limit_Nmps > 0.0 else 0.0
+    return dead_time_s + lag_s + ramp
 
 
 @njit(cache=True, inline="always")

@@ -124,15 +124,19 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
             slot = (steps0 + k) % dead_steps if dead_steps > 0 else 0
             emergency = mode == EMERGENCY
+            upf = upr = 0.0
             if fb_ratio > 0.0 and emergency:   # slip control: actuator-state feedback on the predicted torque
-                tpf, _ = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
-                tpr, _ = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+                tpf, upf = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+                tpr, upr = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
                 # with a dead time or a rate limit the feedback never aims above the torque the
                 # modelled tyre holds at its peak (an overshoot could not be taken back in time)
                 cbf = feedback_command(min(cbf, plant_par[20]), tpf, fb_ratio, tb_max, rate_tau)
                 cbr = feedback_command(min(cbr, plant_par[21]), tpr, fb_ratio, tb_max, rate_tau)
-            # the LQR's speed reference restarts while the brake still builds up at full command
-            building = fb_ratio > 0.0 and use_lqr and emergency and max(cbf, cbr) >= tb_max
+            # the LQR's speed reference restarts while the brake still builds up: commanded at its
+            # limit, or its input still ramping at the rate limit
+            building = False
+            if fb_ratio > 0.0 and use_lqr and emergency:
+                building = max(cbf, cbr) >= tb_max or (rate_step > 0.0 and max(cbf - upf, cbr - upr) > rate_step)
             tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
             tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
             if has_increment or k > 0:   # Newton predictor: last step's increment
@@ -233,7 +237,8 @@ class Ego:
         self._plant_par = np.append(self._plant_par, [float(lag.tau_s != 0.0), lag.gain, ba.dead_steps,
                                                       ba.rate_step_Nm,
                                                       feedback_ratio_of(act.brake_lag_s, act.feedback_time_s,
-                                                                        config.step_s),
+                                                                        config.step_s, act.dead_time_s,
+                                                                        act.torque_rate_limit_Nmps),
                                                       act.max_brake_torque_Nm,
                                                       act.torque_rate_limit_Nmps * act.brake_lag_s,
                                                       *(peak_torques_of(config) if ba.dead_steps > 0 or ba.rate_step_Nm > 0

@@ -11,7 +11,8 @@ Each runs both slip controllers at first-order brake lags tau = 0, 20, 50, 100, 
 - before: ``ActuatorParams(brake_lag_s=tau)`` with today's controllers and supervisor;
 - after: the same brake with the controllers' actuator-state feedback
   (``feedback_time_s`` = :data:`FEEDBACK_TIME_S`) and the supervisor's reaction distance
-  (``SupervisorParams.reaction_time_s`` = dead time + tau).
+  (``SupervisorParams.reaction_time_s`` = aeb.actuator.equivalent_delay_s: dead time + tau
+  + (front peak-friction torque) / (2 r)).
 
 ``--dead-time`` and ``--rate-limit`` add the other two stages of the brake to both columns
 (e.g. ``--dead-time 0.02 --rate-limit 3e4``, aeb.actuator.HYDRAULIC_BRAKE).
@@ -31,7 +32,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,8 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from aeb.ego import Ego                                    # noqa: E402
+from aeb.actuator import equivalent_delay_s                # noqa: E402
+from aeb.ego import Ego, peak_torques_of                   # noqa: E402
 from aeb.params import ActuatorParams, EgoConfig, SupervisorParams  # noqa: E402
 from aeb.recorder import Recorder                          # noqa: E402
 from aeb.switching import MODE_NAMES                       # noqa: E402
@@ -76,8 +78,9 @@ def config(controller: str, lag_s: float, after: bool, step_s: float = 1e-3, dea
     """The ego with this brake; ``after`` adds the feedback and the reaction distance."""
     act = ActuatorParams(brake_lag_s=lag_s, dead_time_s=dead_time_s, torque_rate_limit_Nmps=rate_limit_Nmps,
                          feedback_time_s=FEEDBACK_TIME_S if after else 0.0)
-    sup = SupervisorParams(reaction_time_s=(dead_time_s + lag_s) if after else 0.0)
-    return EgoConfig(controller=controller, step_s=step_s, actuator=act, supervisor=sup)
+    cfg = EgoConfig(controller=controller, step_s=step_s, actuator=act)
+    react = equivalent_delay_s(dead_time_s, lag_s, rate_limit_Nmps, peak_torques_of(cfg)[0]) if after else 0.0
+    return replace(cfg, supervisor=SupervisorParams(reaction_time_s=react))
 
 
 def run(case: Case, cfg: EgoConfig, max_time_s: float = 15.0) -> dict:

@@ -17,8 +17,8 @@ import pytest
 
 import stops
 
-from aeb.actuator import (HYDRAULIC_BRAKE, BrakeActuator, BrakeLag, feedback_command, feedback_ratio_of,
-                          predicted_state)
+from aeb.actuator import (HYDRAULIC_BRAKE, BrakeActuator, BrakeLag, equivalent_delay_s, feedback_command,
+                          feedback_ratio_of, predicted_state)
 from aeb.params import ActuatorParams, EgoConfig, SupervisorParams
 from aeb.supervisor import braking_threshold, supervise, threshold_of
 
@@ -132,8 +132,43 @@ def test_feedback_makes_the_lag_a_first_order_loop_with_tau_c(h: float) -> None:
         ys.append(act.apply(np.full((1, 2), u))[0, 0])
         ts.append((k + 1) * h)
     np.testing.assert_allclose(ys, target * -np.expm1(-np.array(ts) / tau_c), rtol=1e-9)
-    assert feedback_ratio_of(0.0, tau_c, h) == 0.0 and feedback_ratio_of(tau, 0.0, h) == 0.0
-    assert feedback_ratio_of(0.004, tau_c, h) == 0.0    # a brake already faster than tau_c
+    assert feedback_ratio_of(0.0, tau_c, h) == 0.0 and feedback_ratio_of(tau, 0.0, h) == 0.0   # off
+    assert feedback_ratio_of(0.004, tau_c, h) == 1.0    # a lag already faster than tau_c: no gain
+    assert feedback_ratio_of(0.0, tau_c, h, dead_time_s=0.02) == 1.0
+
+
+def test_rate_limited_feedback_does_not_overshoot() -> None:
+    """Lag 70 ms and 30 kN m/s: the feedback builds to 1500 N m; the applied torque exceeds it by
+    less than one step of the rate limit (the rule is exact for the continuous ramp; the held
+    ramp of the sampled chain leads it by at most r h), an excess that falls with the step."""
+    tau, r, target = 0.07, 3.0e4, 1500.0
+    over = {}
+    for h in STEPS:
+        n = int(round(0.6 / h))
+        act = BrakeActuator(0.0, r, tau, 1, h)
+        ratio = feedback_ratio_of(tau, 0.002, h, rate_limit_Nmps=r)
+        ys = []
+        for _ in range(n):
+            u = feedback_command(target, act.torque_Nm[0, 0], ratio, 4000.0, r * tau)
+            ys.append(act.apply(np.full((1, 2), u))[0, 0])
+        ys = np.array(ys)
+        over[h] = ys.max() - target
+        assert over[h] <= r * h
+        assert ys[-1] == pytest.approx(target, rel=1e-3)
+        # and it is faster than the plain chain with the target as its command
+        plain = BrakeActuator(0.0, r, tau, 1, h)
+        slow = np.array([plain.apply(np.full((1, 2), target))[0, 0] for _ in range(n)])
+        assert np.argmax(ys >= 0.9 * target) < 0.7 * np.argmax(slow >= 0.9 * target)
+    assert over[1e-4] < 0.2 * max(over[1e-3], 1e-9)
+
+
+def test_equivalent_delay_is_the_centroid_shift_of_the_step_response() -> None:
+    """Td + tau + T / (2 r): the integral of (A - T(t)) / A over the response, measured."""
+    td, tau, r, A, h = 0.02, 0.07, 3.0e4, 3000.0, 1e-4
+    t, y = step_response(BrakeActuator(td, r, tau, 1, h), A, 1.5)
+    measured = float(np.sum(A - y) * h / A)
+    assert measured == pytest.approx(equivalent_delay_s(td, tau, r, A), abs=2 * h)
+    assert equivalent_delay_s(td, tau, 0.0, A) == td + tau
 
 
 # --------------------------------------------------------------------------------------
@@ -259,3 +294,21 @@ def test_paper_scenario_avoided_with_100_ms_lag_at_both_steps(controller: str) -
         assert not r["collision"], h
     assert res[1e-3]["min_gap_m"] == pytest.approx(res[1e-4]["min_gap_m"], abs=0.02)
     assert res[1e-3]["slip_error_pct"] == pytest.approx(res[1e-4]["slip_error_pct"], rel=0.1)
+
+
+def test_hydraulic_chain_table_after_rows_are_all_clear() -> None:
+    """With 20 ms dead time and 30 kN m/s on top of every lag, no row collides after the change,
+    while before it every CCRs row collides (the plain controllers lock the wheels)."""
+    df = bd.table(1e-3, dead_time_s=0.02, rate_limit_Nmps=3.0e4)
+    after, before = df[df.variant == "after"], df[df.variant == "before"]
+    assert not after.collision.any(), after[after.collision]
+    assert before[before.case != "paper"].collision.all()
+    assert (after.slip_error_pct < 30.0).all()
+
+
+@pytest.mark.parametrize("controller", ["smc", "lqr"])
+def test_hydraulic_chain_paper_and_ccrs100_at_both_steps(controller: str) -> None:
+    for case in ("paper", "CCRs100"):
+        res = {h: bd.run(bd.CASES[case], bd.config(controller, 0.07, True, h, 0.02, 3.0e4)) for h in STEPS}
+        assert not any(r["collision"] for r in res.values()), case
+        assert res[1e-3]["min_gap_m"] == pytest.approx(res[1e-4]["min_gap_m"], abs=0.05), case
