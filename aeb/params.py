@@ -147,13 +147,16 @@ class ActuatorParams:
         clearance); applied as round(Td / step) whole ego steps
     torque_rate_limit_Nmps : largest |dT/dt| of the lag's input [N m/s], >= 0, 0 = no
         limit; the lag's output then never changes faster than this either
-    feedback_time_s : time constant tau_c [s] of the controllers' actuator-state
-        feedback (0 = off, today's controllers): the brake command is
-        T_p + (g_c / g) (T_des - T_p), with T_p the applied torque predicted at the
-        end of the dead time, g = 1 - exp(-h / tau), g_c = 1 - exp(-h / tau_c), so
+    feedback_time_s : time constant tau_c [s] of the slip controllers' actuator-state
+        feedback (0 = off, today's controllers; acts in EMERGENCY only, and only if some
+        stage of the chain is on): the brake command is T_p + (g_c / g) (T_des - T_p),
+        with T_p the applied torque predicted at the end of the dead time,
+        g = 1 - exp(-h / tau), g_c = 1 - exp(-h / tau_c) (ratio 1 if tau <= tau_c), so
         the applied torque follows the slip controller's T_des with tau_c instead of
-        tau while the command stays within [0, max_brake_torque_Nm]. Only acts with
-        brake_lag_s > tau_c. Allowed 0 <= tau_c <= 1 s.
+        tau while the command stays within [0, max_brake_torque_Nm]; under a rate limit
+        it builds without overshoot, and with a dead time or rate limit T_des is capped
+        at the modelled peak-friction torque (:func:`aeb.actuator.feedback_command`,
+        :func:`aeb.ego.peak_torques_of`). Allowed 0 <= tau_c <= 1 s.
 
     Realistic values (:data:`aeb.actuator.HYDRAULIC_BRAKE`, not the default):
     Td = 20 ms, tau = 70 ms, 30 kN m/s, see :mod:`aeb.actuator` for their sources.

@@ -54,7 +54,8 @@ and checked (rows, numbers, times, speeds, an acceleration of at most
     brake_lag_s = 0.07           # first-order build-up time constant [s]
     torque_rate_limit_Nmps = 3e4 # largest torque slope [N m/s], 0 = none
     feedback_time_s = 0.002      # the controllers' actuator-state feedback tau_c [s], 0 = off
-    reaction_time_s = 0.09       # the supervisor's threshold adds V * this [s], 0 = the paper
+    reaction_time_s = 0.14       # the supervisor's threshold adds V * this [s], 0 = the paper
+                                 # (aeb.actuator.equivalent_delay_s: 0.02 + 0.07 + 3000 / (2 * 3e4))
 
 The dataclasses below mirror that layout; :func:`load_scenario` reads a file,
 :func:`scenario_from_dict` a dict, :func:`apply_overrides` applies ``--set`` pairs.
