@@ -61,7 +61,9 @@ from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
  P_KP, P_KI, P_KD, P_N, P_RESUME, P_ETA, P_A, P_TB_MAX, P_TD_MAX, P_PID_BRAKE, P_PID_DRIVE) = range(27)
 # the supervisor's timing (SupervisorParams.sample_time_s as ego steps, hysteresis, dwell, intervention end)
 (P_SAMPLE_STEPS, P_HYST, P_DWELL, P_INTERVENTION_END) = range(27, 31)
-N_PARAMS = 31
+# the reaction time of the threshold (SupervisorParams.reaction_time_s)
+P_REACT = 31
+N_PARAMS = 32
 
 
 @dataclass
@@ -97,7 +99,7 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     mu_peak = par[P_D]
     thr, brake, decel, ok, intervention = supervise_held_one(                                         # 1.
         i, v, gap, detected, mu_peak, par[P_MARGIN], par[P_VMIN], g, dt, par[P_SAMPLE_STEPS], par[P_HYST],
-        par[P_DWELL], par[P_INTERVENTION_END], sup_state)
+        par[P_DWELL], par[P_INTERVENTION_END], sup_state, par[P_REACT])
     mode = mode_of(brake, ok)                                                                          # 2.
     vd = desired_speed_step(desired[i], decel, dt)                                   # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par[P_RESUME], dt)
@@ -213,6 +215,7 @@ class AEBController:
         par[P_B], par[P_C], par[P_D] = tyre.B, tyre.C, tyre.D
         sup, pid, smc = config.supervisor, config.pid, config.smc
         par[P_MARGIN], par[P_VMIN], par[P_STOP] = sup.margin_m, sup.min_speed_mps, sup.stop_decel_fraction
+        par[P_REACT] = sup.reaction_time_s   # reaction distance V t_r in the threshold (0: the paper)
         par[P_KP], par[P_KI], par[P_KD], par[P_N], par[P_RESUME] = pid.kp, pid.ki, pid.kd, pid.filter_N, pid.resume_accel_mps2
         par[P_ETA], par[P_A] = smc.eta, smc.a
         par[P_TB_MAX], par[P_TD_MAX] = act.max_brake_torque_Nm, act.max_drive_torque_Nm
