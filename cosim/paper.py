@@ -23,7 +23,7 @@ from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S, _check
 from aeb.slip_lqr import GainSchedule
 from analysis.paper_metrics import paper_summary
 from cosim.run import run_scenario
-from cosim.scenario import LeadSegment, LeadSpec, Scenario, SensorSpec, SupervisorSpec
+from cosim.scenario import ActuatorSpec, LeadSegment, LeadSpec, Scenario, SensorSpec, SupervisorSpec
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,8 @@ class PaperScenario:
                         lead=LeadSpec(gap_m=self.gap_m, speed_kmh=self.speed_kmh,
                                       segments=(LeadSegment(change_to_kmh=0.0, accel_mps2=self.lead_decel_mps2),)),
                         sensor=SensorSpec(target_rule="any"),
-                        supervisor=SupervisorSpec(**SupervisorSpec.PAPER))   # the rule at every ego step
+                        supervisor=SupervisorSpec(**SupervisorSpec.PAPER),   # the rule at every ego step
+                        actuator=ActuatorSpec(**ActuatorSpec.PAPER))         # an instantaneous brake
 
 
 @dataclass

@@ -376,18 +376,29 @@ class SensorSpec:
 
 @dataclass(frozen=True)
 class ActuatorSpec:
-    """The brake chain and its compensation (all off by default: the paper neglects brake delays).
+    """The brake chain and its compensation.
 
     See :class:`aeb.params.ActuatorParams` (dead time, rate limit, first-order lag,
     actuator-state feedback) and :class:`aeb.params.SupervisorParams` (``reaction_time_s``:
     the threshold of eq. (2.2.1.1.2) adds V * reaction_time_s).
+
+    The defaults are a real hydraulic brake (:data:`aeb.actuator.HYDRAULIC_BRAKE`: 20 ms
+    dead time, 30 kN m/s rate limit, 70 ms lag, 75 % of full braking after 117 ms; EEC
+    71/320 allows 0.36 s) with the controllers' actuator-state feedback (2 ms) and the
+    brake's equivalent delay as reaction time (0.02 + 0.07 + 3000 / (2 * 3e4) = 0.14 s,
+    :func:`aeb.actuator.equivalent_delay_s`). The ``paper`` preset sets all five to 0:
+    the paper's instantaneous brake (its assumption g).
     """
 
-    brake_lag_s: float = num(0.0, 0.0, 1.0)
-    dead_time_s: float = num(0.0, 0.0, 1.0)
-    torque_rate_limit_Nmps: float = num(0.0, 0.0, 1.0e7)
-    feedback_time_s: float = num(0.0, 0.0, 1.0)
-    reaction_time_s: float = num(0.0, 0.0, 2.0)
+    brake_lag_s: float = num(0.07, 0.0, 1.0)
+    dead_time_s: float = num(0.02, 0.0, 1.0)
+    torque_rate_limit_Nmps: float = num(3.0e4, 0.0, 1.0e7)
+    feedback_time_s: float = num(0.002, 0.0, 1.0)
+    reaction_time_s: float = num(0.14, 0.0, 2.0)
+
+    #: The paper's brake: instantaneous, no compensation.
+    PAPER = {"brake_lag_s": 0.0, "dead_time_s": 0.0, "torque_rate_limit_Nmps": 0.0, "feedback_time_s": 0.0,
+             "reaction_time_s": 0.0}
 
     def __post_init__(self) -> None:
         _validate(self, "actuator.")

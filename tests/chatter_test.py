@@ -26,6 +26,9 @@ MU = 0.9
 V0 = 100 / 3.6
 OUTER_S = 0.01
 REALISTIC = SupervisorParams(sample_time_s=0.01, release_hysteresis_m=0.5, min_dwell_s=0.1, intervention_end_s=1.0)
+#: what the non-paper presets get: the realistic timing plus the hydraulic brake's reaction time
+PRESET_SUPERVISOR = SupervisorParams(sample_time_s=0.01, release_hysteresis_m=0.5, min_dwell_s=0.1,
+                                     intervention_end_s=1.0, reaction_time_s=0.14)
 PAPER = SupervisorParams()
 _SCHEDULES: dict = {}
 
@@ -230,9 +233,9 @@ def test_ego_config_passes_the_supervisor_section_on() -> None:
 
 @pytest.mark.parametrize("name", ["ccrs", "ccrm", "ccrb", "traffic"])
 def test_presets_but_paper_take_the_realistic_timing(name: str) -> None:
-    from cosim.scenario import SupervisorSpec, load_scenario
+    from cosim.scenario import ActuatorSpec, SupervisorSpec, load_scenario
     assert load_scenario(name).supervisor == SupervisorSpec()
-    assert ego_config(load_scenario(name)).supervisor == REALISTIC
+    assert ego_config(load_scenario(name)).supervisor == PRESET_SUPERVISOR
 
 
 def test_paper_scenario_keeps_the_paper_rule() -> None:
@@ -256,7 +259,7 @@ def test_scenario_rejects_a_sample_time_off_the_ego_clock() -> None:
 @pytest.fixture(scope="module")
 def ccrm_runs():
     from cosim.run import run_scenario
-    from cosim.scenario import SupervisorSpec, load_scenario
+    from cosim.scenario import ActuatorSpec, SupervisorSpec, load_scenario
     cache = {}
 
     def get(controller, step_s, paper=False):
@@ -265,6 +268,8 @@ def ccrm_runs():
             sets = ["ego_speed_kmh=70", f"controller={controller}", f"ego_step_s={step_s!r}"]
             if paper:
                 sets += [f"supervisor.{k}={v!r}" for k, v in SupervisorSpec.PAPER.items()]
+                # and the paper's instantaneous brake: the chatter is the paper rule's on the paper's brake
+                sets += [f"actuator.{k}={v!r}" for k, v in ActuatorSpec.PAPER.items()]
             cache[key] = run_scenario(load_scenario("ccrm", sets)).trace
         return cache[key]
     return get

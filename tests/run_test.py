@@ -131,13 +131,21 @@ def test_end_reason(name, overrides, reason):
 
 def test_contact_ends_the_run():
     """A lead that stops dead 5 m ahead of a 50 km/h ego cannot be avoided: the run ends at contact."""
-    from cosim.scenario import LeadSpec, Scenario
-    sc = Scenario(name="crash", ego_speed_kmh=50.0, duration_s=5.0,
-                  lead=LeadSpec(gap_m=5.0, speed_kmh=0.0))
+    from dataclasses import replace
+
+    from cosim.scenario import ActuatorSpec, LeadSpec, Scenario
+    v0 = 50 / 3.6
+    # physics: braking at the friction peak from the first instant still hits at sqrt(v0^2 - 2 D g gap)
+    best = np.sqrt(v0 ** 2 - 2 * 0.9 * 9.81 * 5.0) * 3.6
+    # the paper's instantaneous brake comes within 1 km/h of that bound
+    sc = Scenario(name="crash", ego_speed_kmh=50.0, duration_s=5.0, lead=LeadSpec(gap_m=5.0, speed_kmh=0.0),
+                  actuator=ActuatorSpec(**ActuatorSpec.PAPER))
     o = run_scenario(sc).outcome
     assert o["collision"] and o["end_reason"] == "contact"
     assert o["impact_relative_speed_kmh"] == pytest.approx(o["impact_speed_kmh"])
-    # physics: braking at the friction peak from the first instant still hits at sqrt(v0^2 - 2 D g gap)
-    v0 = 50 / 3.6
-    best = np.sqrt(v0 ** 2 - 2 * 0.9 * 9.81 * 5.0) * 3.6
     assert best <= o["impact_speed_kmh"] <= best + 1.0
+    # the default hydraulic brake starts braking later: never below the bound, and about as a pure
+    # delay of its equivalent delay (0.14 s) would hit, sqrt(v0^2 - 2 D g (gap - v0 t_eq))
+    o = run_scenario(replace(sc, actuator=ActuatorSpec())).outcome
+    delayed = np.sqrt(v0 ** 2 - 2 * 0.9 * 9.81 * (5.0 - v0 * 0.14)) * 3.6
+    assert o["collision"] and best + 1.0 < o["impact_speed_kmh"] <= delayed + 1.0

@@ -15,7 +15,7 @@ import pytest
 from aeb.recorder import Recorder
 from analysis.paper_metrics import MIN_SLIP_PHASE_S
 from cosim.run import run_scenario
-from cosim.scenario import load_scenario
+from cosim.scenario import ActuatorSpec, load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -67,15 +67,17 @@ def test_ttc_is_never_negative(ice_contact):
 
 
 def test_paper_metrics_that_do_not_apply_are_nan():
-    # CCRs-60 on a dry road: the AEB brakes the ego to rest and lets go only then: no t1, t2
-    r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=60"]))
+    # CCRs-60 on a dry road, the paper's instantaneous brake (so that its slip error is the
+    # controller's alone): the AEB brakes the ego to rest and lets go only then: no t1, t2
+    instant = [f"actuator.{k}={v!r}" for k, v in ActuatorSpec.PAPER.items()]
+    r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=60"] + instant))
     o = r.outcome
     assert o["end_reason"] == "at_rest" and not o["collision"]
     assert math.isnan(o["t_release_s"]) and math.isnan(o["t_reengage_s"])
     assert o["t_stop_s"] > o["t_first_activation_s"] > 0
     assert 0.0 <= o["slip_error_pct_front"] < 2.0       # a full emergency phase of > 0.5 s: meaningful
     # CCRs-20: the emergency phase above 4 m/s lasts less than MIN_SLIP_PHASE_S: no slip error
-    r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=20"]))
+    r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=20"] + instant))
     phase = (r.trace["mode"] == "emergency").sum() * 0.001
     assert 0 < phase < MIN_SLIP_PHASE_S
     assert math.isnan(r.outcome["slip_error_pct_front"]) and math.isnan(r.outcome["slip_error_pct_rear"])
