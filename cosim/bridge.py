@@ -47,6 +47,9 @@ EGO_MIN_GAP_M = 2.5
 # speed mode for a vehicle under a hard-braking event: all checks but "regard max decel" (bit 2)
 SPEED_MODE_HARD_BRAKE = 27
 SPEED_MODE_DEFAULT = 31
+# at most this many arrivals per lane wait for room at the road's start (a queue of about
+# 200 m upstream); a further arrival is dropped and counted in ``rejected_arrivals``
+MAX_WAITING_PER_LANE = 30
 _ACTIVE: "EgoBridge | None" = None   # the bridge that holds this process's libsumo simulation
 
 
@@ -103,6 +106,15 @@ class EgoBridge:
     traffic : stochastic traffic, or None; it runs alone for ``traffic.warmup_s`` first
     ego_length_m : the ego's length [m]
     sensor_range_m : leaders farther than this are not reported [m]
+    max_waiting_per_lane : arrivals of one lane that may wait for room at the road's start
+
+    A Poisson arrival is added to SUMO at the road's start (``depart="now"``); while the
+    lane's entry is occupied it waits there, and SUMO retries it every step. When
+    ``max_waiting_per_lane`` earlier arrivals of its lane are still waiting (a queue that
+    reaches back to the start, e.g. behind an ego at rest), the arrival is dropped and
+    counted in :attr:`rejected_arrivals`; its random draws are made all the same, so the
+    numpy stream does not depend on what is rejected. Without a cap the backlog grows
+    for ever: at 1800 veh/h a blocked lane adds one waiting vehicle every 2 s.
 
     The ego and the lead are loaded as route-file vehicles with ``insertionChecks="none"``
     departing at the end of the warm-up: SUMO then puts them exactly where asked at the
@@ -115,7 +127,7 @@ class EgoBridge:
                  ego_lane: int, ego_front_m: float, ego_speed_mps: float,
                  lead: tuple[float, float, float] | None = None,
                  traffic: TrafficSpec | None = None, ego_length_m: float = 4.5,
-                 sensor_range_m: float = 200.0) -> None:
+                 sensor_range_m: float = 200.0, max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> None:
         self.road = road
         self.net_file, self.lanes, self.length_m = NETWORKS[road][2], NETWORKS[road][3], NETWORKS[road][4]
         self.step_s = step_s
@@ -132,10 +144,10 @@ class EgoBridge:
         vehicles = [f'    <route id="{ROUTE_ID}" edges="road"/>']
         if lead is not None:
             vehicles.append(f'    <vehicle id="{LEAD_ID}" type="{LEAD_TYPE}" route="{ROUTE_ID}" depart="{self.insert_s:.3f}" '
-                            f'departLane="{ego_lane}" departPos="{lead[0] + lead[2]:.6f}" '
-                            f'departSpeed="{lead[1]:.6f}" insertionChecks="none"/>')
+                            f'departLane="{ego_lane}" departPos="{float(lead[0] + lead[2])!r}" '
+                            f'departSpeed="{float(lead[1])!r}" insertionChecks="none"/>')
         vehicles.append(f'    <vehicle id="{EGO_ID}" type="{EGO_TYPE}" route="{ROUTE_ID}" depart="{self.insert_s:.3f}" '
-                        f'departLane="{ego_lane}" departPos="{ego_front_m:.6f}" departSpeed="{ego_speed_mps:.6f}" '
+                        f'departLane="{ego_lane}" departPos="{float(ego_front_m)!r}" departSpeed="{float(ego_speed_mps)!r}" '
                         f'insertionChecks="none"/>')
         routes.write_text("<routes>\n" + "\n".join(vehicles) + "\n</routes>\n")
         self._ego_spec = (ego_lane, ego_front_m, ego_speed_mps)
@@ -161,9 +173,12 @@ class EgoBridge:
         self._next_id = 0
         self._next_arrival = None
         self._braking: dict[str, tuple[float, float]] = {}  # vehicle -> (decel, end time)
+        self._waiting: dict[str, int] = {}   # our arrivals added to SUMO and maybe not yet entered -> lane
+        self.max_waiting_per_lane = int(max_waiting_per_lane)
         self.ego_lane = ego_lane
         self.lead_present = lead is not None
         self.hard_braking_events = 0
+        self.rejected_arrivals = 0           # arrivals dropped because their lane's entry queue was full
 
     # -- set-up ------------------------------------------------------------------------
     @property
@@ -241,7 +256,11 @@ class EgoBridge:
 
     # -- traffic -----------------------------------------------------------------------
     def _spawn_traffic(self) -> None:
-        """Poisson arrivals per lane at the road's start (numpy Generator: reproducible)."""
+        """Poisson arrivals per lane at the road's start (numpy Generator: reproducible).
+
+        An arrival whose lane already has ``max_waiting_per_lane`` arrivals waiting to
+        enter is dropped (counted in ``rejected_arrivals``); its draws are made anyway.
+        """
         tr = self.traffic
         if tr is None or tr.flow_veh_per_h_per_lane <= 0:
             return
@@ -249,16 +268,34 @@ class EgoBridge:
         now = self.time_s
         if self._next_arrival is None:
             self._next_arrival = now + self.rng.exponential(1.0 / rate, self.lanes)
+        waiting = None   # per lane, asked of SUMO only in a step with an arrival
         for lane in range(self.lanes):
             while self._next_arrival[lane] <= now + 1e-9:
                 vtype = "truck" if (lane == 0 and self.rng.random() < tr.truck_share) else "car"
                 vid = f"t{self._next_id}"
                 self._next_id += 1
-                libsumo.vehicle.add(vid, ROUTE_ID, typeID=vtype, depart="now", departLane=str(lane),
-                                    departPos="base", departSpeed="max")
-                if not tr.lane_changes:
-                    libsumo.vehicle.setLaneChangeMode(vid, 0)
+                if waiting is None:
+                    waiting = self._waiting_per_lane()
+                if waiting[lane] >= self.max_waiting_per_lane:
+                    self.rejected_arrivals += 1
+                else:
+                    libsumo.vehicle.add(vid, ROUTE_ID, typeID=vtype, depart="now", departLane=str(lane),
+                                        departPos="base", departSpeed="max")
+                    if not tr.lane_changes:
+                        libsumo.vehicle.setLaneChangeMode(vid, 0)
+                    self._waiting[vid] = lane
+                    waiting[lane] += 1
                 self._next_arrival[lane] += self.rng.exponential(1.0 / rate)
+
+    def _waiting_per_lane(self) -> list[int]:
+        """How many of our arrivals wait to enter, per lane (SUMO's pending insertions)."""
+        if self._waiting:
+            pending = set(libsumo.simulation.getPendingVehicles())
+            self._waiting = {vid: lane for vid, lane in self._waiting.items() if vid in pending}
+        counts = [0] * self.lanes
+        for lane in self._waiting.values():
+            counts[lane] += 1
+        return counts
 
     def _hard_braking(self, ego_front_m: float) -> None:
         """Start, continue and end random hard-braking events of traffic vehicles near the ego."""
@@ -268,8 +305,10 @@ class EgoBridge:
         hb = tr.hard_braking
         now = self.time_s
         v = libsumo.vehicle
+        ids = v.getIDList()   # once per step; its order (by id) is the order of the draws
+        present = set(ids) if self._braking else ()
         for vid, (decel, end) in list(self._braking.items()):
-            if vid not in v.getIDList():
+            if vid not in present:
                 del self._braking[vid]
             elif now >= end or v.getSpeed(vid) <= 0.0:
                 v.setSpeed(vid, -1)                    # back to its car-following model
@@ -278,7 +317,7 @@ class EgoBridge:
             else:
                 v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
         p = 1.0 - math.exp(-hb.rate_per_veh_h * self.step_s / 3600.0)
-        for vid in v.getIDList():
+        for vid in ids:
             if vid in (EGO_ID, LEAD_ID) or vid in self._braking:
                 continue
             if abs(v.getLanePosition(vid) - ego_front_m) > hb.radius_m:

@@ -288,7 +288,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             else:
                 rest_since = None
         hard_braking_events = bridge.hard_braking_events
-        rejected_arrivals = getattr(bridge, "rejected_arrivals", 0)
+        rejected_arrivals = bridge.rejected_arrivals
     trace = trace_frame(rec)
     repeats = np.asarray(rows_per_step, dtype=np.int64)
     for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
