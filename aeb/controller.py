@@ -63,7 +63,11 @@ from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
 (P_SAMPLE_STEPS, P_HYST, P_DWELL, P_INTERVENTION_END) = range(27, 31)
 # the reaction time of the threshold (SupervisorParams.reaction_time_s)
 P_REACT = 31
-N_PARAMS = 32
+# the stopping brake's slip limit [-] (SupervisorParams.stop_slip_limit_ratio * believed lambda*; 0: off)
+P_STOP_SLIP = 32
+N_PARAMS = 33
+# columns of AEBController.stopping_state: last sampled speed [m/s], limiter engaged front, rear (1/0)
+(ST_V_PREV, ST_LIM_F, ST_LIM_R) = range(3)
 
 
 @dataclass
@@ -80,9 +84,31 @@ class ControlOutput:
     slip_measured: np.ndarray      # (n, 2)
 
 
+@njit(cache=True)
+def stopping_limit_torque_of(slip, slip_limit, speed_mps, load_N, accel_mps2, eta, a, J, R, g):
+    """Brake torque [N m] of one axle that holds its slip at ``slip_limit`` whatever the road's friction.
+
+    The stopping brake's slip limit (an ABS's job). The torque the wheel transmits is
+    estimated from the measured deceleration, not from the believed tyre: with equal
+    friction use on both axles the road gives mu_hat = |a_x| / g (``accel_mps2`` = a_x,
+    negative when braking), and this axle's force is F_hat = mu_hat F_z (``load_N`` F_z
+    at that deceleration). The torque is then the SMC's law of eq. (2.2.2.11) around the
+    limit, in its linear zone, with F_hat in its equivalent control:
+
+        T = F_hat R - I (1 - lambda) a_x / R - eta a I V / R (lambda - lambda_lim)
+
+    so d lambda/dt = -eta a (lambda - lambda_lim) in (2.2.2.3), a first-order decay at
+    eta a = 200 1/s (5 ms): resolved by a 1 ms step and not a bang-bang. The gain scales
+    with V like the wheel's own slip dynamics, so it stays 200 1/s down to rest.
+    """
+    mu_hat = max(-accel_mps2, 0.0) / g
+    return smc_torque_of(slip, slip_limit, speed_mps, mu_hat * load_N, accel_mps2, eta, a, J, R)
+
+
 @njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
 def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state):
+                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
+                stop_state):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
@@ -90,7 +116,9 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     state arrays at ``i`` (desired speed, PID, LQR reference, the supervisor's timing
     state ``sup_state``, see :func:`aeb.supervisor.supervise_held_one`). The
     supervisor's decision is sampled and held as ``SupervisorParams`` says; during an
-    AEB intervention the PID regulator never drives (drive limit 0). Returns
+    AEB intervention the PID regulator never drives (drive limit 0). ``stop_state`` (n, 3)
+    holds the last sampled speed (for the measured deceleration a_x = (V - V_prev) / dt
+    [m/s^2]) and whether the stopping brake's slip limit is engaged per axle. Returns
     (brake_f, brake_r, drive_f, drive_r [N m], mode, threshold [m], |a_desired| [m/s^2],
     desired speed [m/s], slip target (NaN outside EMERGENCY), measured slip f, r).
     """
@@ -132,6 +160,30 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         fzs_f = front_load_of(mu_stop, mu_stop, par[P_MG], par[P_LR], par[P_H], par[P_L])
         bf = fzs_f * mu_stop * R
         br = (par[P_MG] - fzs_f) * mu_stop * R
+    # the slip limit (an ABS's job), for the slip controllers' torque and the stopping brake alike:
+    # engaged per axle once the measured slip exceeds lim during an AEB braking (it stays engaged
+    # until the PID takes over), then T = min(T, the torque that holds lim at the measured
+    # deceleration). With the friction known the slip never reaches lim (2 lambda*): no effect.
+    lim = par[P_STOP_SLIP]
+    if mode != CRUISE and lim > 0.0:
+        if lam_f > lim:
+            stop_state[i, ST_LIM_F] = 1.0
+        if lam_r > lim:
+            stop_state[i, ST_LIM_R] = 1.0
+        if stop_state[i, ST_LIM_F] != 0.0 or stop_state[i, ST_LIM_R] != 0.0:
+            a_x = (v - stop_state[i, ST_V_PREV]) / dt   # measured deceleration (odometry), m/s^2
+            mu_hat = max(-a_x, 0.0) / g
+            fzh_f = front_load_of(mu_hat, mu_hat, par[P_MG], par[P_LR], par[P_H], par[P_L])
+            if stop_state[i, ST_LIM_F] != 0.0:
+                bf = fmin(bf, stopping_limit_torque_of(lam_f, lim, v, fzh_f, a_x, par[P_ETA], par[P_A],
+                                                       par[P_J], R, g))
+            if stop_state[i, ST_LIM_R] != 0.0:
+                br = fmin(br, stopping_limit_torque_of(lam_r, lim, v, par[P_MG] - fzh_f, a_x, par[P_ETA],
+                                                       par[P_A], par[P_J], R, g))
+    else:
+        stop_state[i, ST_LIM_F] = 0.0
+        stop_state[i, ST_LIM_R] = 0.0
+    stop_state[i, ST_V_PREV] = v
     # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
     limit = par[P_PID_DRIVE] if vd >= v else par[P_PID_BRAKE]
     if intervention and vd >= v:
@@ -158,7 +210,7 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
 
 @njit(cache=True)
 def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, derivative, prev_error, pid_active,
-                   use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state):
+                   use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state, stop_state):
     n = v.shape[0]
     brake = np.empty((n, 2))
     drive = np.empty((n, 2))
@@ -173,7 +225,7 @@ def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, deri
          slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par,
                                                desired, integral, derivative, prev_error, pid_active, use_lqr,
                                                speed_ref, engaged, gains, slips, speeds, max_design_slip,
-                                               sup_state)
+                                               sup_state, stop_state)
         slip_ref[i, 0] = sr
         slip_ref[i, 1] = sr
     return brake, drive, mode, thr, decel, vd, slip_ref, slip
@@ -216,6 +268,7 @@ class AEBController:
         sup, pid, smc = config.supervisor, config.pid, config.smc
         par[P_MARGIN], par[P_VMIN], par[P_STOP] = sup.margin_m, sup.min_speed_mps, sup.stop_decel_fraction
         par[P_REACT] = sup.reaction_time_s   # reaction distance V t_r in the threshold (0: the paper)
+        par[P_STOP_SLIP] = sup.stop_slip_limit_ratio * tyre.peak_slip   # the stopping brake's slip limit
         par[P_KP], par[P_KI], par[P_KD], par[P_N], par[P_RESUME] = pid.kp, pid.ki, pid.kd, pid.filter_N, pid.resume_accel_mps2
         par[P_ETA], par[P_A] = smc.eta, smc.a
         par[P_TB_MAX], par[P_TD_MAX] = act.max_brake_torque_Nm, act.max_drive_torque_Nm
@@ -224,6 +277,8 @@ class AEBController:
         par[P_HYST], par[P_DWELL], par[P_INTERVENTION_END] = (sup.release_hysteresis_m, sup.min_dwell_s,
                                                               sup.intervention_end_s)
         self.supervisor_state = supervisor_state(self.n)   # sampled decision, dwell, intervention (in place)
+        self.stopping_state = np.zeros((self.n, 3))        # V_prev, slip limit engaged f, r (in place)
+        self.stopping_state[:, ST_V_PREV] = v0             # a_x = 0 at the first sample
         self.params_vector = par
         if self.lqr is None:   # placeholders of the right types for the compiled kernel
             self._lqr_dummy = (np.zeros((self.n, 2)), np.zeros(self.n, dtype=bool), np.zeros((2, 2, 2, 2)),
@@ -239,7 +294,7 @@ class AEBController:
         else:
             lqr = (False,) + self._lqr_dummy
         return ((self.params_vector, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active) + lqr
-                + (self.supervisor_state,))
+                + (self.supervisor_state, self.stopping_state))
 
     def step(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, gap_m: np.ndarray,
              leader_detected: np.ndarray, dt: float, driver_speed_mps: np.ndarray | None = None) -> ControlOutput:

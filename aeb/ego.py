@@ -72,7 +72,7 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                     act_held, act_buf, sensor_ideal, count0, sensor_par, z, buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
                     has_braked, unconverged, out, record, log,
                     par, desired, integral, derivative, prev_error, pid_active,
-                    use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state):
+                    use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state, stop_state):
     """``K`` substeps of ``h`` seconds for every vehicle; see :meth:`Ego.advance` for the physics.
 
     ``inp`` (6, n) holds this outer step's inputs: leader rear bumper [m], speed [m/s],
@@ -118,14 +118,17 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
                 i, v0, w0f, w0r, mgap, mdet, driver, h, par, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state)
+                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
+                stop_state)
             if mode != CRUISE:
                 has_braked[i] = True
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
             slot = (steps0 + k) % dead_steps if dead_steps > 0 else 0
             emergency = mode == EMERGENCY
             upf = upr = 0.0
-            if fb_ratio > 0.0 and emergency:   # slip control: actuator-state feedback on the predicted torque
+            # the stopping brake's slip limit, once engaged, is slip control too (aeb.controller.stopping_limit_torque_of)
+            limiting = mode != CRUISE and (stop_state[i, 1] != 0.0 or stop_state[i, 2] != 0.0)
+            if fb_ratio > 0.0 and (emergency or limiting):   # slip control: actuator-state feedback on the predicted torque
                 tpf, upf = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
                 tpr, upr = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
                 # with a dead time or a rate limit the feedback never aims above the torque the

@@ -231,6 +231,13 @@ class SupervisorParams:
     stop_decel_fraction : fraction of mu*g the stopping brake asks for below
         ``min_speed_mps`` [-]. Below 1 so that its open-loop torque stays on the stable
         side of the friction peak; 0.95 costs 5 cm of stopping distance from 4 m/s.
+    stop_slip_limit_ratio : the stopping brake's own slip limit (an ABS's), as a multiple
+        of the believed tyre's peak slip lambda* [-]; 0 = off (the open-loop brake alone).
+        A wheel of a stopping brake whose slip exceeds ratio * lambda* has its torque
+        limited from then on until the STOPPING phase ends (see
+        :func:`aeb.controller.stopping_limit_torque_of`). Default 2: 0.144 on the believed
+        dry tyre, twice the slip at which the open-loop torque of a right friction belief
+        could ever put it, so on a road whose friction is known it never engages.
 
     Timing of the decision (not in the paper; the defaults, all 0, are the paper's rule
     evaluated at every ego step, bit-identical to the code before these fields existed):
@@ -263,6 +270,7 @@ class SupervisorParams:
     margin_m: float = 1.0
     min_speed_mps: float = 4.0
     stop_decel_fraction: float = 0.95
+    stop_slip_limit_ratio: float = 2.0
     sample_time_s: float = 0.0
     release_hysteresis_m: float = 0.0
     min_dwell_s: float = 0.0
@@ -274,6 +282,7 @@ class SupervisorParams:
         _check("SupervisorParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=2.0)
         _check("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
                lo=0.0, hi=1.0, lo_open=True)
+        _check("SupervisorParams.stop_slip_limit_ratio", self.stop_slip_limit_ratio, lo=0.0, hi=100.0)
         _check("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
         _check("SupervisorParams.release_hysteresis_m", self.release_hysteresis_m, lo=0.0, hi=50.0)
         _check("SupervisorParams.min_dwell_s", self.min_dwell_s, lo=0.0, hi=10.0)

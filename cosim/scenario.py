@@ -420,6 +420,9 @@ class SupervisorSpec:
     release_hysteresis_m: float = num(0.5, 0.0, 10.0)
     min_dwell_s: float = num(0.1, 0.0, 2.0)
     intervention_end_s: float = num(1.0, 0.0, 60.0)
+    #: the slip limit of the AEB's braking, a multiple of the believed peak slip lambda* (0: off);
+    #: :attr:`aeb.params.SupervisorParams.stop_slip_limit_ratio`. It never engages when the friction is known.
+    stop_slip_limit_ratio: float = num(2.0, 0.0, 100.0)
 
     #: The paper's timing: the rule evaluated at every ego step, nothing held.
     PAPER = {"sample_time_s": 0.0, "release_hysteresis_m": 0.0, "min_dwell_s": 0.0, "intervention_end_s": 0.0}
