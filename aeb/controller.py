@@ -160,12 +160,14 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         fzs_f = front_load_of(mu_stop, mu_stop, par[P_MG], par[P_LR], par[P_H], par[P_L])
         bf = fzs_f * mu_stop * R
         br = (par[P_MG] - fzs_f) * mu_stop * R
-    # the slip limit (an ABS's job), for the slip controllers' torque and the stopping brake alike:
-    # engaged per axle once the measured slip exceeds lim during an AEB braking (it stays engaged
-    # until the PID takes over), then T = min(T, the torque that holds lim at the measured
+    # the stopping brake's slip limit (an ABS's job; the slip controllers still stand down below 4 m/s):
+    # engaged per axle once the measured slip exceeds lim in STOPPING (it stays engaged until the
+    # STOPPING phase ends), then T = min(open-loop T, the torque that holds lim at the measured
     # deceleration). With the friction known the slip never reaches lim (2 lambda*): no effect.
+    # (Not in EMERGENCY: there a limit from the believed tyre lies below the peak slip of snow and
+    # ice, 0.31 and 0.39, and lengthened the dry-believing stop on ice by 16 %; see the README.)
     lim = par[P_STOP_SLIP]
-    if mode != CRUISE and lim > 0.0:
+    if mode == STOPPING and lim > 0.0:
         if lam_f > lim:
             stop_state[i, ST_LIM_F] = 1.0
         if lam_r > lim:

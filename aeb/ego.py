@@ -44,7 +44,7 @@ from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
 from .slip_lqr import GainSchedule, restart_reference
-from .switching import CRUISE, EMERGENCY
+from .switching import CRUISE, EMERGENCY, STOPPING
 from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 
 #: The per-substep log: column names (as the Recorder keeps them) and their dtypes.
@@ -127,7 +127,7 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             emergency = mode == EMERGENCY
             upf = upr = 0.0
             # the stopping brake's slip limit, once engaged, is slip control too (aeb.controller.stopping_limit_torque_of)
-            limiting = mode != CRUISE and (stop_state[i, 1] != 0.0 or stop_state[i, 2] != 0.0)
+            limiting = mode == STOPPING and (stop_state[i, 1] != 0.0 or stop_state[i, 2] != 0.0)
             if fb_ratio > 0.0 and (emergency or limiting):   # slip control: actuator-state feedback on the predicted torque
                 tpf, upf = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
                 tpr, upr = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)

@@ -231,13 +231,16 @@ class SupervisorParams:
     stop_decel_fraction : fraction of mu*g the stopping brake asks for below
         ``min_speed_mps`` [-]. Below 1 so that its open-loop torque stays on the stable
         side of the friction peak; 0.95 costs 5 cm of stopping distance from 4 m/s.
-    stop_slip_limit_ratio : the stopping brake's own slip limit (an ABS's), as a multiple
+    stop_slip_limit_ratio : the stopping brake's own slip limit (an ABS's, below
+        ``min_speed_mps`` only), as a multiple
         of the believed tyre's peak slip lambda* [-]; 0 = off (the open-loop brake alone).
         A wheel of a stopping brake whose slip exceeds ratio * lambda* has its torque
         limited from then on until the STOPPING phase ends (see
         :func:`aeb.controller.stopping_limit_torque_of`). Default 2: 0.144 on the believed
-        dry tyre, twice the slip at which the open-loop torque of a right friction belief
-        could ever put it, so on a road whose friction is known it never engages.
+        dry tyre. The slip controllers aim at lambda* and the open-loop torque (0.95 mu)
+        keeps the slip below it, so with the friction known and an instantaneous brake it
+        does not engage (the paper scenario is bit-identical); through a lagged brake without
+        feedback, or on a road slipperier than believed, it does.
 
     Timing of the decision (not in the paper; the defaults, all 0, are the paper's rule
     evaluated at every ego step, bit-identical to the code before these fields existed):

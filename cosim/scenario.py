@@ -420,7 +420,7 @@ class SupervisorSpec:
     release_hysteresis_m: float = num(0.5, 0.0, 10.0)
     min_dwell_s: float = num(0.1, 0.0, 2.0)
     intervention_end_s: float = num(1.0, 0.0, 60.0)
-    #: the slip limit of the AEB's braking, a multiple of the believed peak slip lambda* (0: off);
+    #: the stopping brake's slip limit (below 4 m/s), a multiple of the believed peak slip lambda* (0: off);
     #: :attr:`aeb.params.SupervisorParams.stop_slip_limit_ratio`. It never engages when the friction is known.
     stop_slip_limit_ratio: float = num(2.0, 0.0, 100.0)
 

@@ -1,10 +1,10 @@
 """A wrong friction belief (issue 7, section 4): the slip limit of the AEB's braking.
 
-The controller believes a dry road (D = 0.9, lambda* = 0.072) on a wet, snowy or icy one.
-Before, the open-loop stopping brake below 4 m/s locked the wheels (slip 1.0) and the SMC
-held 0.44 on ice. The slip limit (aeb.controller.stopping_limit_torque_of, engaged per axle
-once the slip exceeds 2 lambda* = 0.144) holds the slip near the limit from the measured
-deceleration. Checked here:
+The controller believes a dry road (D = 0.9, lambda* = 0.072) on a wet or snowy one.
+Before, the open-loop stopping brake below 4 m/s locked the wheels (slip 1.0). Its slip
+limit (aeb.controller.stopping_limit_torque_of, engaged per axle once the slip exceeds
+2 lambda* = 0.144 in STOPPING) holds the slip at the limit from the measured deceleration;
+the slip controllers still stand down below 4 m/s. Checked here:
 
 - no locked wheel: the largest slip stays below 0.5. A locked wheel has slip 1; 0.5 is
   beyond every preset's peak slip (at most 0.39, ice) and beyond the limit's overshoot at
@@ -93,23 +93,6 @@ def test_ccrs50_wet_believed_dry_instantaneous(controller, before_kmh):
         assert r["max_slip_emergency"] < NO_LOCK_SLIP, (h, r["max_slip_emergency"])
         assert r["collision"] and r["impact_speed_kmh"] < before_kmh - 0.8, (h, r["impact_speed_kmh"])
     assert abs(out[1e-3]["impact_speed_kmh"] - out[1e-4]["impact_speed_kmh"]) < 0.5
-
-
-@pytest.mark.parametrize("road", ["snow", "ice"])
-@pytest.mark.parametrize("controller", ["smc", "lqr"])
-def test_emergency_slip_held_on_low_friction_believed_dry(road, controller):
-    """The paper's brake, CCRs 50: the slip controllers aim at the dry lambda* = 0.072 with a dry
-    model; before, the SMC held 0.41 on snow and 0.46 on ice (LQR 0.31 / 0.37). The limit holds
-    them below 0.25 (0.144 plus the engagement overshoot). The impact speed never beats the bound
-    sqrt(v0^2 - 2 D g gap0) of a perfect brake (gap0 = 4 s * v0)."""
-    v0 = 50 / 3.6
-    D = friction_preset(road).D
-    bound = np.sqrt(max(v0 ** 2 - 2 * D * G * 4 * v0, 0.0)) * 3.6
-    out = {h: friction_case(road, "dry", controller, True, h) for h in STEPS}
-    for h, r in out.items():
-        assert r["max_slip_emergency"] < 0.25, (h, r["max_slip_emergency"])
-        assert r["collision"] and r["impact_speed_kmh"] >= bound
-    assert abs(out[1e-3]["impact_speed_kmh"] - out[1e-4]["impact_speed_kmh"]) < 0.1
 
 
 def _trace(preset: str, overrides: list[str], controller: str):
