@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from aeb.switching import EMERGENCY, STOPPING  # noqa: E402
+from aeb.switching import EMERGENCY, MODE_NAMES, STOPPING  # noqa: E402
 from cosim.run import run_scenario  # noqa: E402
 from cosim.scenario import ActuatorSpec, SupervisorSpec, load_scenario  # noqa: E402
 
@@ -44,10 +44,9 @@ def friction_case(road: str, believed: str, controller: str, instantaneous: bool
     res = run_scenario(sc)
     tr, o = res.trace, res.outcome
     slip = np.maximum(tr["slip_front"].to_numpy(), tr["slip_rear"].to_numpy())
-    mode = tr["mode"].to_numpy()
-    # the log's mode is a name or the int8 code, depending on the frame builder
-    is_em = (mode == "emergency") | (mode == EMERGENCY) if mode.dtype == object else mode == EMERGENCY
-    is_st = (mode == "stopping") | (mode == STOPPING) if mode.dtype == object else mode == STOPPING
+    mode = tr["mode"].astype(str).to_numpy()   # the trace's mode is a name (aeb.switching.MODE_NAMES)
+    is_em = mode == MODE_NAMES[EMERGENCY]
+    is_st = mode == MODE_NAMES[STOPPING]
     return {"collision": bool(o["collision"]), "impact_speed_kmh": o["impact_speed_kmh"],
             "min_gap_m": o["min_gap_m"],
             "max_slip_emergency": float(slip[is_em].max()) if is_em.any() else math.nan,

@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aeb.actuator import HYDRAULIC_BRAKE
 from aeb.ego import Ego
-from aeb.params import EgoConfig, SupervisorParams
+from aeb.params import ActuatorParams, EgoConfig, SupervisorParams
 from aeb.recorder import Recorder
 from aeb.road import friction_preset
 from aeb.switching import STOPPING
@@ -42,13 +43,16 @@ STEPS = (1e-3, 1e-4)
 NO_LOCK_SLIP = 0.5
 
 
-def _stop(road: str, step_s: float, ratio: float = 2.0, v0: float = 3.9):
+def _stop(road: str, step_s: float, ratio: float = 2.0, v0: float = 3.9, hydraulic: bool = False):
     """An ego at ``v0`` [m/s] (below 4 m/s: STOPPING from the start of braking) behind a stationary
     leader 2 m ahead, the paper's instantaneous brake, the controller believing dry. Returns
     (largest slip in STOPPING [-], median slip in STOPPING above 1 m/s [-], distance from the first
-    braking to rest [m])."""
+    braking to rest [m], time with a wheel above NO_LOCK_SLIP [s]). ``hydraulic``: the presets' brake
+    (aeb.actuator.HYDRAULIC_BRAKE with the 2 ms actuator-state feedback) instead."""
     cfg = EgoConfig(tyre=friction_preset(road), controller_tyre=friction_preset("dry"), step_s=step_s,
                     supervisor=SupervisorParams(stop_slip_limit_ratio=ratio))
+    if hydraulic:
+        cfg = replace(cfg, actuator=ActuatorParams(**HYDRAULIC_BRAKE, feedback_time_s=0.002))
     ego = Ego(cfg, v0, 0.0)
     rec = Recorder()
     for _ in range(1000):
@@ -63,7 +67,8 @@ def _stop(road: str, step_s: float, ratio: float = 2.0, v0: float = 3.9):
     x = c["ego_position_m"]
     v = c["ego_speed_mps"]
     first = int(np.argmax(mode != 0))
-    return slip[st].max(), float(np.median(slip[st & (v > 1.0)])), float(ego.state.position_m[0] - x[first])
+    return (slip[st].max(), float(np.median(slip[st & (v > 1.0)])), float(ego.state.position_m[0] - x[first]),
+            float((slip[st] > NO_LOCK_SLIP).sum() * step_s))
 
 
 @pytest.mark.parametrize("road", ["wet", "snow"])
@@ -71,7 +76,7 @@ def test_stopping_brake_does_not_lock_on_overestimated_friction(road):
     D = friction_preset(road).D
     lim = 2.0 * friction_preset("dry").peak_slip
     res = {h: _stop(road, h) for h in STEPS}
-    for h, (peak, med, dist) in res.items():
+    for h, (peak, med, dist, _) in res.items():
         assert peak < NO_LOCK_SLIP, (road, h, peak)
         assert abs(med - lim) < 0.01, (road, h, med)          # held at the limit, not bang-bang around it
         assert dist >= 3.9 ** 2 / (2 * D * G), (road, h, dist)   # never beats the real road's friction
@@ -80,6 +85,25 @@ def test_stopping_brake_does_not_lock_on_overestimated_friction(road):
     # without the limit the same stop locks the wheels (the check can fail)
     for h in STEPS:
         assert _stop(road, h, ratio=0.0)[0] > 0.99
+
+
+@pytest.mark.parametrize("road", ["wet", "snow"])
+def test_stopping_brake_through_the_hydraulic_brake_unlocks(road):
+    """Through the presets' brake (20 ms dead time, 70 ms lag, 30 kN m/s) the limit cannot stop the
+    first lock: the open-loop torque above the road's peak is already in the dead time when the slip
+    passes 0.144. It releases it, and the wheel then rolls to rest: measured 0.099 s locked on wet
+    and 0.146-0.148 s on snow at both steps, against 0.34 s of 0.69 s and 1.26 s of 1.50 s without
+    the limit. The time locked is physics (dead time and lag), the same at 1 ms and 0.1 ms."""
+    D = friction_preset(road).D
+    res = {h: _stop(road, h, hydraulic=True) for h in STEPS}
+    for h, (_, med, dist, locked) in res.items():
+        assert locked < 0.16, (road, h, locked)
+        assert med < NO_LOCK_SLIP, (road, h, med)              # most of the stop rolls
+        assert dist >= 3.9 ** 2 / (2 * D * G), (road, h, dist)
+    assert abs(res[1e-3][3] - res[1e-4][3]) < 0.005
+    assert abs(res[1e-3][2] - res[1e-4][2]) / res[1e-4][2] < 2e-3
+    for h in STEPS:
+        assert _stop(road, h, ratio=0.0, hydraulic=True)[3] > 0.3
 
 
 @pytest.mark.parametrize("controller, before_kmh", [("smc", 9.9), ("lqr", 8.4)])
@@ -110,3 +134,27 @@ def test_known_friction_unchanged(preset, overrides, controller):
     assert on.equals(off)
     slip = np.maximum(on["slip_front"], on["slip_rear"])
     assert slip.max() < 2.0 * friction_preset("dry").peak_slip
+
+
+def test_dry_stopping_through_a_lagged_brake_same_at_both_steps():
+    """Dry road, friction known: CCRs 100, LQR, a 20 ms brake lag with the feedback
+    (benchmarks/brake_delay.py, 'after'). The lag carries the EMERGENCY torque into STOPPING.
+    Without the limit the front wheel locked at 3.9 m/s at a 1 ms step (slip 1.0, minimum gap
+    0.81 m) but not at 0.1 ms (slip 0.06): a lock that followed the step size, numerics. With the
+    limit both steps give the same stop: slip below 0.25 and 1.00 m short of the target."""
+    import brake_delay as bd
+
+    def run(h, ratio):
+        cfg = bd.config("lqr", 0.02, True, h)
+        cfg = replace(cfg, supervisor=replace(cfg.supervisor, stop_slip_limit_ratio=ratio))
+        r = bd.run(bd.CASES["CCRs100"], cfg)
+        tr = r["trace"]
+        st = (tr["mode"].astype(str) == "stopping").to_numpy()   # the trace's mode is a name
+        assert not r["collision"]
+        return float(np.maximum(tr.slip_front, tr.slip_rear).to_numpy()[st].max()), r["min_gap_m"]
+
+    assert run(1e-3, 0.0)[0] > 0.99 and run(1e-4, 0.0)[0] < 0.25    # before: the answer followed the step
+    for h in STEPS:
+        peak, gap = run(h, 2.0)
+        assert peak < 0.25, (h, peak)
+        assert gap == pytest.approx(1.0, abs=0.01), (h, gap)
