@@ -15,6 +15,11 @@ Per sample, for each vehicle (Figure 2 of the paper):
 5. the active low-level block: SMC or LQR (EMERGENCY), the stopping brake
    (STOPPING) or the PID regulator with the load allocation K (CRUISE).
 
+The stopping brake has a slip limit of its own (an ABS's; the slip controllers still stand
+down below 4 m/s): once a wheel's slip exceeds ``SupervisorParams.stop_slip_limit_ratio``
+times the believed lambda*, its torque is at most the one that holds that slip at the
+measured deceleration (:func:`stopping_limit_torque_of`), until STOPPING ends.
+
 The supervisor's decision is sampled and held, with release hysteresis and a minimum
 dwell, as :class:`aeb.params.SupervisorParams` says (all off by default: the paper's rule
 at every sample); during an AEB intervention (same place) the PID never drives.
