@@ -20,6 +20,13 @@ down below 4 m/s): once a wheel's slip exceeds ``SupervisorParams.stop_slip_limi
 times the believed lambda*, its torque is at most the one that holds that slip at the
 measured deceleration (:func:`stopping_limit_torque_of`), until STOPPING ends.
 
+The road-friction estimate of EMERGENCY (a road wetter than believed, through a brake with
+delay): mu_est is the largest measured deceleration |a_x| / g of the intervention. Once a
+wheel's slip exceeds ``SupervisorParams.emergency_slip_limit`` (0.5, past the peak of every
+preset) each axle's torque is capped, until the intervention ends, at the torque that holds the
+believed tyre at its peak on a road of peak friction mu_est (:func:`peak_torque_at_of`). It
+cannot stop the first lock through a dead time, but the next ones are not commanded.
+
 The supervisor's decision is sampled and held, with release hysteresis and a minimum
 dwell, as :class:`aeb.params.SupervisorParams` says (all off by default: the paper's rule
 at every sample); during an AEB intervention (same place) the PID never drives.
@@ -45,6 +52,7 @@ state lives in the blocks' numpy arrays, which the kernels update in place.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,9 +78,12 @@ from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
 P_REACT = 31
 # the stopping brake's slip limit [-] (SupervisorParams.stop_slip_limit_ratio * believed lambda*; 0: off)
 P_STOP_SLIP = 32
-N_PARAMS = 33
-# columns of AEBController.stopping_state: last sampled speed [m/s], limiter engaged front, rear (1/0)
-(ST_V_PREV, ST_LIM_F, ST_LIM_R) = range(3)
+# the slip controllers' slip limit in EMERGENCY and the slip then held [-] (SupervisorParams; 0: off)
+P_EM_SLIP = 33
+N_PARAMS = 34
+# columns of AEBController.stopping_state: last sampled speed [m/s], stopping limiter engaged front,
+# rear (1/0), friction estimate engaged (1/0), largest measured deceleration of the intervention [m/s^2]
+(ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX) = range(5)
 
 
 @dataclass
@@ -108,6 +119,19 @@ def stopping_limit_torque_of(slip, slip_limit, speed_mps, load_N, accel_mps2, et
     """
     mu_hat = max(-accel_mps2, 0.0) / g
     return smc_torque_of(slip, slip_limit, speed_mps, mu_hat * load_N, accel_mps2, eta, a, J, R)
+
+
+@njit(cache=True)
+def peak_torque_at_of(mu, mg, lr, h, L, R, J, g, B, C):
+    """Brake torque per axle [N m] that holds the believed tyre shape (B, C: peak slip
+    lambda* = tan(pi / (2 C)) / B) at its peak on a road whose peak friction is ``mu``
+    while the car decelerates at mu g: eq. (2.2.2.3) with d lambda/dt = 0, F_i = mu F_iz
+    (loads at mu on both axles), T_i = mu F_iz R + J (1 - lambda*) mu g / R
+    (:func:`aeb.ego.peak_torques_of` at D = mu). Returns (front, rear)."""
+    lam = math.tan(math.pi / (2.0 * C)) / B
+    fz_f = front_load_of(mu, mu, mg, lr, h, L)
+    wheel = J * (1.0 - lam) * mu * g / R
+    return mu * fz_f * R + wheel, mu * (mg - fz_f) * R + wheel
 
 
 @njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
@@ -159,6 +183,29 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         accel = acceleration_of(F_f, F_r, par[P_M])
         bf = smc_torque_of(lam_f, slip_ref, v, F_f, accel, par[P_ETA], par[P_A], par[P_J], R)
         br = smc_torque_of(lam_r, slip_ref, v, F_r, accel, par[P_ETA], par[P_A], par[P_J], R)
+    # road-friction estimate for a road wetter than believed (EMERGENCY): mu_est is the largest
+    # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds P_EM_SLIP
+    # (0.5: past the peak of every preset) the friction peak has been passed, and from then on to
+    # the end of the intervention each axle's torque is capped at the one that holds the believed
+    # tyre shape at the peak friction mu_est (peak_torque_at_of), instead of the believed tyre's
+    # peak: through a brake with dead time and lag the next lock is then not commanded. With the
+    # friction known the slip never reaches 0.5: no effect.
+    em_lim = par[P_EM_SLIP]
+    if em_lim > 0.0:
+        if mode == CRUISE and not intervention:
+            stop_state[i, ST_EM] = 0.0
+            stop_state[i, ST_AMAX] = 0.0
+        elif emergency:
+            a_x = (v - stop_state[i, ST_V_PREV]) / dt   # measured deceleration (odometry), m/s^2
+            stop_state[i, ST_AMAX] = fmax(stop_state[i, ST_AMAX], -a_x)
+            if lam_f > em_lim or lam_r > em_lim:
+                stop_state[i, ST_EM] = 1.0
+            if stop_state[i, ST_EM] != 0.0:
+                mu_est = fmin(stop_state[i, ST_AMAX] / g, mu_peak)
+                cap_f, cap_r = peak_torque_at_of(mu_est, par[P_MG], par[P_LR], par[P_H], par[P_L], R, par[P_J],
+                                                 g, par[P_B], par[P_C])
+                bf = fmin(bf, cap_f)
+                br = fmin(br, cap_r)
     if mode == STOPPING:
         # open-loop stopping brake: T_i = F_iz mu_stop R at the loads of that deceleration
         mu_stop = par[P_STOP] * mu_target
@@ -276,6 +323,7 @@ class AEBController:
         par[P_MARGIN], par[P_VMIN], par[P_STOP] = sup.margin_m, sup.min_speed_mps, sup.stop_decel_fraction
         par[P_REACT] = sup.reaction_time_s   # reaction distance V t_r in the threshold (0: the paper)
         par[P_STOP_SLIP] = sup.stop_slip_limit_ratio * tyre.peak_slip   # the stopping brake's slip limit
+        par[P_EM_SLIP] = sup.emergency_slip_limit   # the friction estimate's slip trigger (0: off)
         par[P_KP], par[P_KI], par[P_KD], par[P_N], par[P_RESUME] = pid.kp, pid.ki, pid.kd, pid.filter_N, pid.resume_accel_mps2
         par[P_ETA], par[P_A] = smc.eta, smc.a
         par[P_TB_MAX], par[P_TD_MAX] = act.max_brake_torque_Nm, act.max_drive_torque_Nm
@@ -284,7 +332,7 @@ class AEBController:
         par[P_HYST], par[P_DWELL], par[P_INTERVENTION_END] = (sup.release_hysteresis_m, sup.min_dwell_s,
                                                               sup.intervention_end_s)
         self.supervisor_state = supervisor_state(self.n)   # sampled decision, dwell, intervention (in place)
-        self.stopping_state = np.zeros((self.n, 3))        # V_prev, slip limit engaged f, r (in place)
+        self.stopping_state = np.zeros((self.n, 5))        # V_prev, slip limits engaged f, r (in place)
         self.stopping_state[:, ST_V_PREV] = v0             # a_x = 0 at the first sample
         self.params_vector = par
         if self.lqr is None:   # placeholders of the right types for the compiled kernel

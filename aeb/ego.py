@@ -132,7 +132,9 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                 tpf, upf = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
                 tpr, upr = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
                 # with a dead time or a rate limit the feedback never aims above the torque the
-                # modelled tyre holds at its peak (an overshoot could not be taken back in time)
+                # modelled tyre holds at its peak (an overshoot could not be taken back in time); past
+                # the peak of a road wetter than believed, control_one's friction estimate has already
+                # capped cbf, cbr lower, at the peak of mu_est = max |a_x| / g (aeb.controller, P_EM_SLIP)
                 cbf = feedback_command(min(cbf, plant_par[20]), tpf, fb_ratio, tb_max, rate_tau)
                 cbr = feedback_command(min(cbr, plant_par[21]), tpr, fb_ratio, tb_max, rate_tau)
             # the LQR's speed reference restarts while the brake still builds up: commanded at its

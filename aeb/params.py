@@ -241,6 +241,12 @@ class SupervisorParams:
         keeps the slip below it, so with the friction known and an instantaneous brake it
         does not engage (the paper scenario is bit-identical); through a lagged brake without
         feedback, or on a road slipperier than believed, it does.
+    emergency_slip_limit : the trigger of the road-friction estimate in EMERGENCY [-]
+        (absolute slip; 0 = off). The estimate mu_est is the largest measured deceleration
+        |a_x| / g of the intervention; once a wheel's slip exceeds this limit (past the peak
+        of every road preset, peak slips 0.07-0.39) each axle's brake torque is capped until
+        the intervention ends at the torque that holds the believed tyre at its peak on a road
+        of peak friction mu_est (:func:`aeb.controller.peak_torque_at_of`). Default 0.5.
 
     Timing of the decision (not in the paper; the defaults, all 0, are the paper's rule
     evaluated at every ego step, bit-identical to the code before these fields existed):
@@ -274,6 +280,7 @@ class SupervisorParams:
     min_speed_mps: float = 4.0
     stop_decel_fraction: float = 0.95
     stop_slip_limit_ratio: float = 2.0
+    emergency_slip_limit: float = 0.5
     sample_time_s: float = 0.0
     release_hysteresis_m: float = 0.0
     min_dwell_s: float = 0.0
@@ -286,6 +293,7 @@ class SupervisorParams:
         _check("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
                lo=0.0, hi=1.0, lo_open=True)
         _check("SupervisorParams.stop_slip_limit_ratio", self.stop_slip_limit_ratio, lo=0.0, hi=100.0)
+        _check("SupervisorParams.emergency_slip_limit", self.emergency_slip_limit, lo=0.0, hi=1.0)
         _check("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
         _check("SupervisorParams.release_hysteresis_m", self.release_hysteresis_m, lo=0.0, hi=50.0)
         _check("SupervisorParams.min_dwell_s", self.min_dwell_s, lo=0.0, hi=10.0)

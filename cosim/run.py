@@ -143,6 +143,7 @@ def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
                                                 min_dwell_s=sv.min_dwell_s,
                                                 intervention_end_s=sv.intervention_end_s,
                                                 stop_slip_limit_ratio=sv.stop_slip_limit_ratio,
+                                                emergency_slip_limit=sv.emergency_slip_limit,
                                                 reaction_time_s=a.reaction_time_s),
                     controller=controller or sc.controller, step_s=sc.ego_step_s,
                     actuator=ActuatorParams(brake_lag_s=a.brake_lag_s, dead_time_s=a.dead_time_s,

@@ -423,6 +423,9 @@ class SupervisorSpec:
     #: the stopping brake's slip limit (below 4 m/s), a multiple of the believed peak slip lambda* (0: off);
     #: :attr:`aeb.params.SupervisorParams.stop_slip_limit_ratio`. It never engages when the friction is known.
     stop_slip_limit_ratio: float = num(2.0, 0.0, 100.0)
+    #: the slip that triggers the road-friction estimate's torque cap in EMERGENCY (0: off);
+    #: :attr:`aeb.params.SupervisorParams.emergency_slip_limit`. It never engages when the friction is known.
+    emergency_slip_limit: float = num(0.5, 0.0, 1.0)
 
     #: The paper's timing: the rule evaluated at every ego step, nothing held.
     PAPER = {"sample_time_s": 0.0, "release_hysteresis_m": 0.0, "min_dwell_s": 0.0, "intervention_end_s": 0.0}
