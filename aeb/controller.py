@@ -207,8 +207,13 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
                 bf = fmin(bf, cap_f)
                 br = fmin(br, cap_r)
     if mode == STOPPING:
-        # open-loop stopping brake: T_i = F_iz mu_stop R at the loads of that deceleration
-        mu_stop = par[P_STOP] * mu_target
+        # open-loop stopping brake: T_i = F_iz mu_stop R at the loads of that deceleration; once the
+        # road-friction estimate has engaged in EMERGENCY (the road is wetter than believed), it asks
+        # for a fraction of mu_est instead of the believed friction (with the friction known: no effect)
+        mu_base = mu_target
+        if em_lim > 0.0 and stop_state[i, ST_EM] != 0.0:
+            mu_base = fmin(mu_target, stop_state[i, ST_AMAX] / g)
+        mu_stop = par[P_STOP] * mu_base
         fzs_f = front_load_of(mu_stop, mu_stop, par[P_MG], par[P_LR], par[P_H], par[P_L])
         bf = fzs_f * mu_stop * R
         br = (par[P_MG] - fzs_f) * mu_stop * R

@@ -142,3 +142,23 @@ def test_hydraulic_full_stop_believed_dry_shorter_and_physical(road, gain_m, con
         assert dist[h, 0.5] >= bound, (h, dist[h, 0.5], bound)
         assert dist[h, 0.5] < dist[h, 0.0] - gain_m, (h, dist[h, 0.5], dist[h, 0.0])
     assert dist[1e-4, 0.5] == pytest.approx(dist[1e-3, 0.5], rel=5e-3)
+
+
+@pytest.mark.parametrize("controller", ["smc", "lqr"])
+def test_no_locked_wheel_in_the_stopping_phase_with_the_default_brake(controller):
+    """Wet road believed dry, the presets' hydraulic brake: once the estimate has engaged in
+    EMERGENCY the stopping brake asks for 0.95 mu_est g, not 0.95 of the believed friction, so
+    no wheel locks below 4 m/s, at both steps with the same answer (the LQR's stopping slip
+    used to be 1.00 at 1 ms and 0.44 at 0.1 ms: numerics)."""
+    from cosim.run import run_scenario
+    from cosim.scenario import load_scenario
+    peaks = []
+    for step in ("0.001", "0.0001"):
+        r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=50", "road_friction=wet", "assumed_friction=dry",
+                                                "duration_s=40", f"ego_step_s={step}"]), controller)
+        tr = r.trace
+        stopping = tr[tr["mode"] == "stopping"]
+        assert len(stopping) > 0 and r.outcome["end_reason"] == "contact"   # the phase was played out
+        peaks.append(float(stopping[["slip_front", "slip_rear"]].max().max()))
+    assert max(peaks) < 0.15                        # about the wet tyre's peak slip (0.09), far from locked
+    assert abs(peaks[0] - peaks[1]) < 0.01
