@@ -111,7 +111,7 @@ def run_paper_command(args: argparse.Namespace) -> int:
                 outputs.write_figures(out / "figures", lambda tmp, run=run, c=c: paper_figures(
                     run.trace, c, tmp, run.summary["t_release_s"], run.summary["t_reengage_s"]))
             summaries.append(run.summary)
-            _write_json(out / "summary.json", summaries)   # after each controller: a finished one is kept
+            outputs.write_json(out / "summary.json", summaries)   # after each controller: a finished one is kept
     except KeyboardInterrupt:
         return _interrupted("paper", f"{len(summaries)} of {len(controllers)} controller(s) finished, "
                                      f"their results are in {out}/")
@@ -134,11 +134,6 @@ def results_table(summaries: list[dict]) -> pd.DataFrame:
     return df.map(lambda v: f"{v:.3f}" if isinstance(v, float) and not isinstance(v, bool) else v)
 
 
-def _write_json(path: Path, obj) -> None:
-    """A summary (dict) or a list of them as JSON, NaN written as null, atomically."""
-    outputs.write_json(path, obj)
-
-
 def run_command(args: argparse.Namespace) -> int:
     from cosim.run import check_log_fits, run_scenario
     from cosim.scenario import ScenarioError, load_scenario
@@ -157,7 +152,7 @@ def run_command(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return _interrupted("run", f"before the run finished; nothing new was written to {out}/")
     outputs.write_parquet(out / "trace.parquet", result.trace)
-    _write_json(out / "summary.json", result.outcome)
+    outputs.write_json(out / "summary.json", result.outcome)
     outputs.finish_manifest(out, manifest)
     width = max(len(k) for k in result.outcome)
     for k, v in result.outcome.items():

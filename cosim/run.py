@@ -175,11 +175,6 @@ def lead_setup(sc: Scenario):
     return L.gap_m, v0, profile, L.length_m
 
 
-def ncap_test(sc: Scenario):
-    """The :class:`cosim.ncap.NcapTest` a scenario with an [ncap] table describes."""
-    return sc.ncap_test()
-
-
 def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_speed: float) -> bool:
     """Algorithm 1's condition on the leader: present and slower than the ego (by more than
     :data:`CLOSING_TOLERANCE_MPS`), standing while the ego moves, or braking harder than
@@ -254,12 +249,13 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                              ("follower_speed_mps", sur.follower_speed_mps),
                              ("sumo_collision", bool(sur.sumo_collisions))):
                 sumo_cols[key].append(val)
-            if sur.leader_id and min_gap[0] <= 0.0:
-                end_reason = "contact"   # judged on our gap; this step's log is kept at full resolution
-                rec.expand_last()
-                rows_per_step.append(rec.last_block_rows)
-                break
+            contact = bool(sur.leader_id) and min_gap[0] <= 0.0   # judged on our gap
+            if contact:
+                rec.expand_last()   # the contact step's log is kept at full resolution
             rows_per_step.append(rec.last_block_rows)
+            if contact:
+                end_reason = "contact"
+                break
             t_next = (k + 1) * dt
             bar.update(dt)
             lead_next = None
@@ -309,7 +305,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                     "wall_time_s": time.perf_counter() - t_wall})
     if sc.ncap is not None:
         from cosim.ncap import impact_score
-        test = ncap_test(sc)
+        test = sc.ncap_test()
         # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
         complete = end_reason == "contact" or manoeuvre_over
         outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,

@@ -233,7 +233,7 @@ def test_ego_config_passes_the_supervisor_section_on() -> None:
 
 @pytest.mark.parametrize("name", ["ccrs", "ccrm", "ccrb", "traffic"])
 def test_presets_but_paper_take_the_realistic_timing(name: str) -> None:
-    from cosim.scenario import ActuatorSpec, SupervisorSpec, load_scenario
+    from cosim.scenario import SupervisorSpec, load_scenario
     assert load_scenario(name).supervisor == SupervisorSpec()
     assert ego_config(load_scenario(name)).supervisor == PRESET_SUPERVISOR
 
