@@ -46,8 +46,8 @@ with LQR, which drives with up to 1.3 kN m between pulses; with the realistic ti
 The composition is the compiled scalar :func:`control_one`, which calls each block's
 own compiled equations; the ego's batch kernel (:mod:`aeb.ego`) calls it per vehicle
 and substep, and :meth:`AEBController.step` is a batch wrapper over it. The
-controller's parameters are unpacked once into a float vector (indices ``P_*``), its
-state lives in the blocks' numpy arrays, which the kernels update in place.
+controller's parameters are one record per vehicle of a structured array (fields
+:data:`CONTROLLER_FIELDS`, read by name), so a batch may mix vehicles; its state lives in the blocks' numpy arrays, which the kernels update in place.
 """
 
 from __future__ import annotations
@@ -69,18 +69,71 @@ from .switching import CRUISE, EMERGENCY, STOPPING, mode_of
 from .tyre import slip_for_friction_of
 from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
 
-# indices into AEBController.params_vector (the controller's parameters as compiled code takes them)
-(P_R, P_J, P_M, P_G, P_LF, P_LR, P_L, P_H, P_MG, P_FLOOR, P_B, P_C, P_D, P_MARGIN, P_VMIN, P_STOP,
- P_KP, P_KI, P_KD, P_N, P_RESUME, P_ETA, P_A, P_TB_MAX, P_TD_MAX, P_PID_BRAKE, P_PID_DRIVE) = range(27)
-# the supervisor's timing (SupervisorParams.sample_time_s as ego steps, hysteresis, dwell, intervention end)
-(P_SAMPLE_STEPS, P_HYST, P_DWELL, P_INTERVENTION_END) = range(27, 31)
-# the reaction time of the threshold (SupervisorParams.reaction_time_s)
-P_REACT = 31
-# the stopping brake's slip limit [-] (SupervisorParams.stop_slip_limit_ratio * believed lambda*; 0: off)
-P_STOP_SLIP = 32
-# the slip controllers' slip limit in EMERGENCY and the slip then held [-] (SupervisorParams; 0: off)
-P_EM_SLIP = 33
-N_PARAMS = 34
+#: The controller's parameters as the compiled code takes them: one record per vehicle of a
+#: numpy structured array (all float64), read by name (``par.margin_m``). A parameter is
+#: added here and in :func:`controller_params`, nowhere else. The vehicle and tyre are the
+#: controller's own model: ``tyre_*`` is the *assumed* tyre (its friction estimate).
+CONTROLLER_FIELDS: tuple[tuple[str, str], ...] = (
+    ("wheel_radius_m", "R [m]"), ("wheel_inertia_kgm2", "I [kg m^2]"), ("mass_kg", "m [kg]"),
+    ("g_mps2", "g [m/s^2]"), ("lf_m", "CG to front axle [m]"), ("lr_m", "CG to rear axle [m]"),
+    ("wheelbase_m", "L [m]"), ("h_cg_m", "CG height [m]"), ("weight_N", "m g [N]"),
+    ("slip_floor_mps", "speed floor of the slip definition [m/s]"),
+    ("tyre_B", "assumed magic-formula B"), ("tyre_C", "assumed C"), ("tyre_D", "assumed peak friction D"),
+    ("margin_m", "safety margin of eq. (2.2.1.1.2) [m]"), ("min_speed_mps", "slip control below this speed off [m/s]"),
+    ("stop_decel_fraction", "stopping brake's fraction of mu g"),
+    ("kp", "PID P"), ("ki", "PID I"), ("kd", "PID D"), ("pid_filter_N", "PID derivative filter N [1/s]"),
+    ("resume_accel_mps2", "driver command's resume acceleration [m/s^2]"),
+    ("smc_eta", "SMC eta"), ("smc_a", "SMC a"),
+    ("max_brake_Nm", "brake torque limit per axle [N m]"), ("max_drive_Nm", "drive torque limit per axle [N m]"),
+    ("pid_brake_limit_Nm", "PID sat(.) braking [N m]"), ("pid_drive_limit_Nm", "PID sat(.) driving [N m]"),
+    ("sample_steps", "supervisor sample time in ego steps (0: every step)"),
+    ("release_hysteresis_m", "supervisor release hysteresis [m]"), ("min_dwell_s", "supervisor minimum dwell [s]"),
+    ("intervention_end_s", "intervention end after release [s]"),
+    ("reaction_time_s", "reaction time in the threshold [s]"),
+    ("stop_slip_limit", "stopping brake's slip limit (ratio * believed lambda*; 0: off)"),
+    ("emergency_slip_limit", "slip that engages the road-friction estimate in EMERGENCY (0: off)"),
+    ("use_lqr", "1: gain-scheduled LQR slip control, 0: SMC"),
+    ("lqr_schedule", "index of the vehicle's LQR gain schedule in the stacked schedules"),
+    ("lqr_max_design_slip", "the schedule's largest design slip [-]"),
+)
+CONTROLLER_DTYPE = np.dtype([(name, np.float64) for name, _ in CONTROLLER_FIELDS])
+
+
+def controller_params(config: EgoConfig, schedule_index: int = 0,
+                      schedule: GainSchedule | None = None) -> dict[str, float]:
+    """The values of :data:`CONTROLLER_FIELDS` for one vehicle with ``config`` (SI units).
+
+    ``schedule_index``/``schedule``: where the vehicle's LQR gain schedule sits among the
+    stacked schedules its kernel receives, and the schedule (for its largest design slip).
+    """
+    tyre, veh, act = config.assumed_tyre, config.vehicle, config.actuator
+    sup, pid, smc = config.supervisor, config.pid, config.smc
+    mg = veh.mass_kg * veh.g_mps2
+    mu_peak = tyre.D
+    return {
+        "wheel_radius_m": veh.wheel_radius_m, "wheel_inertia_kgm2": veh.wheel_inertia_kgm2, "mass_kg": veh.mass_kg,
+        "g_mps2": veh.g_mps2, "lf_m": veh.lf_m, "lr_m": veh.lr_m, "wheelbase_m": veh.wheelbase_m, "h_cg_m": veh.h_m,
+        "weight_N": mg, "slip_floor_mps": config.model.slip_speed_floor_mps,
+        "tyre_B": tyre.B, "tyre_C": tyre.C, "tyre_D": tyre.D,
+        "margin_m": sup.margin_m, "min_speed_mps": sup.min_speed_mps, "stop_decel_fraction": sup.stop_decel_fraction,
+        "kp": pid.kp, "ki": pid.ki, "kd": pid.kd, "pid_filter_N": pid.filter_N, "resume_accel_mps2": pid.resume_accel_mps2,
+        "smc_eta": smc.eta, "smc_a": smc.a,
+        "max_brake_Nm": act.max_brake_torque_Nm, "max_drive_Nm": act.max_drive_torque_Nm,
+        # sat(.) of eq. (2.2.1.2.3): adhesion limit mu m g R, and the actuators' total
+        "pid_brake_limit_Nm": min(mu_peak * mg * veh.wheel_radius_m, 2 * act.max_brake_torque_Nm),
+        "pid_drive_limit_Nm": min(mu_peak * mg * veh.wheel_radius_m, 2 * act.max_drive_torque_Nm),
+        "sample_steps": sup.sample_steps(config.step_s),
+        "release_hysteresis_m": sup.release_hysteresis_m, "min_dwell_s": sup.min_dwell_s,
+        "intervention_end_s": sup.intervention_end_s,
+        "reaction_time_s": sup.reaction_time_s,   # reaction distance V t_r in the threshold (0: the paper)
+        "stop_slip_limit": sup.stop_slip_limit_ratio * tyre.peak_slip,   # the stopping brake's slip limit
+        "emergency_slip_limit": sup.emergency_slip_limit,   # the friction estimate's slip trigger (0: off)
+        "use_lqr": 1.0 if config.controller == "lqr" else 0.0,
+        "lqr_schedule": float(schedule_index),
+        "lqr_max_design_slip": float(schedule.max_design_slip) if schedule is not None else 0.0,
+    }
+
+
 # columns of AEBController.stopping_state: last sampled speed [m/s], stopping limiter engaged front,
 # rear (1/0), friction estimate engaged (1/0), largest measured deceleration of the intervention [m/s^2]
 (ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX) = range(5)
@@ -151,22 +204,22 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     (brake_f, brake_r, drive_f, drive_r [N m], mode, threshold [m], |a_desired| [m/s^2],
     desired speed [m/s], slip target (NaN outside EMERGENCY), measured slip f, r).
     """
-    R = par[P_R]
-    g = par[P_G]
-    mu_peak = par[P_D]
+    R = par.wheel_radius_m
+    g = par.g_mps2
+    mu_peak = par.tyre_D
     thr, brake, decel, ok, intervention = supervise_held_one(                                         # 1.
-        i, v, gap, detected, mu_peak, par[P_MARGIN], par[P_VMIN], g, dt, par[P_SAMPLE_STEPS], par[P_HYST],
-        par[P_DWELL], par[P_INTERVENTION_END], sup_state, par[P_REACT])
+        i, v, gap, detected, mu_peak, par.margin_m, par.min_speed_mps, g, dt, par.sample_steps, par.release_hysteresis_m,
+        par.min_dwell_s, par.intervention_end_s, sup_state, par.reaction_time_s)
     mode = mode_of(brake, ok)                                                                          # 2.
     vd = desired_speed_step(desired[i], decel, dt)                                   # 3. eq. (2.2.1.2.1)
-    vd = driver_desired_speed(vd, driver_speed, brake, par[P_RESUME], dt)
+    vd = driver_desired_speed(vd, driver_speed, brake, par.resume_accel_mps2, dt)
     desired[i] = vd
     # measured slip, modelled friction, loads and forces (the controller's own tyre model)
     lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre_forces_of(
-        v, wf, wr, R, par[P_FLOOR], par[P_B], par[P_C], par[P_D], par[P_MG], par[P_LR], par[P_H], par[P_L])
+        v, wf, wr, R, par.slip_floor_mps, par.tyre_B, par.tyre_C, par.tyre_D, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
     # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
     mu_target = fmin(decel / g, mu_peak)
-    slip_ref = slip_for_friction_of(mu_target, par[P_B], par[P_C], par[P_D])
+    slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
     emergency = mode == EMERGENCY
     bf = 0.0
     br = 0.0
@@ -175,22 +228,22 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     # 5. the active low-level block
     if use_lqr:
         tf, tr = lqr_torque_one(i, v, wf, wr, slip_ref, slip_ref, emergency, dt, speed_ref, engaged,
-                                gains, slips, speeds, max_design_slip, par[P_B], par[P_C], par[P_D],
-                                par[P_M], par[P_LF], par[P_LR], par[P_H], par[P_L], R, par[P_J], g)
+                                gains, slips, speeds, max_design_slip, par.tyre_B, par.tyre_C, par.tyre_D,
+                                par.mass_kg, par.lf_m, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g)
         if emergency:
             bf, br = tf, tr
     elif emergency:
-        accel = acceleration_of(F_f, F_r, par[P_M])
-        bf = smc_torque_of(lam_f, slip_ref, v, F_f, accel, par[P_ETA], par[P_A], par[P_J], R)
-        br = smc_torque_of(lam_r, slip_ref, v, F_r, accel, par[P_ETA], par[P_A], par[P_J], R)
+        accel = acceleration_of(F_f, F_r, par.mass_kg)
+        bf = smc_torque_of(lam_f, slip_ref, v, F_f, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
+        br = smc_torque_of(lam_r, slip_ref, v, F_r, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
     # road-friction estimate for a road wetter than believed (EMERGENCY): mu_est is the largest
-    # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds P_EM_SLIP
+    # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds emergency_slip_limit
     # (0.5: past the peak of every preset) the friction peak has been passed, and from then on to
     # the end of the intervention each axle's torque is capped at the one that holds the believed
     # tyre shape at the peak friction mu_est (peak_torque_at_of), instead of the believed tyre's
     # peak: through a brake with dead time and lag the next lock is then not commanded. With the
     # friction known the slip never reaches 0.5: no effect.
-    em_lim = par[P_EM_SLIP]
+    em_lim = par.emergency_slip_limit
     if em_lim > 0.0:
         if mode == CRUISE and not intervention:
             stop_state[i, ST_EM] = 0.0
@@ -202,8 +255,8 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
                 stop_state[i, ST_EM] = 1.0
             if stop_state[i, ST_EM] != 0.0:
                 mu_est = fmin(stop_state[i, ST_AMAX] / g, mu_peak)
-                cap_f, cap_r = peak_torque_at_of(mu_est, par[P_MG], par[P_LR], par[P_H], par[P_L], R, par[P_J],
-                                                 g, par[P_B], par[P_C])
+                cap_f, cap_r = peak_torque_at_of(mu_est, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2,
+                                                 g, par.tyre_B, par.tyre_C)
                 bf = fmin(bf, cap_f)
                 br = fmin(br, cap_r)
     if mode == STOPPING:
@@ -213,17 +266,17 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         mu_base = mu_target
         if em_lim > 0.0 and stop_state[i, ST_EM] != 0.0:
             mu_base = fmin(mu_target, stop_state[i, ST_AMAX] / g)
-        mu_stop = par[P_STOP] * mu_base
-        fzs_f = front_load_of(mu_stop, mu_stop, par[P_MG], par[P_LR], par[P_H], par[P_L])
+        mu_stop = par.stop_decel_fraction * mu_base
+        fzs_f = front_load_of(mu_stop, mu_stop, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
         bf = fzs_f * mu_stop * R
-        br = (par[P_MG] - fzs_f) * mu_stop * R
+        br = (par.weight_N - fzs_f) * mu_stop * R
     # the stopping brake's slip limit (an ABS's job; the slip controllers still stand down below 4 m/s):
     # engaged per axle once the measured slip exceeds lim in STOPPING (it stays engaged until the
     # STOPPING phase ends), then T = min(open-loop T, the torque that holds lim at the measured
     # deceleration). With the friction known the slip never reaches lim (2 lambda*): no effect.
     # (Not in EMERGENCY: there a limit from the believed tyre lies below the peak slip of snow and
     # ice, 0.31 and 0.39, and lengthened the dry-believing stop on ice by 16 %; see the README.)
-    lim = par[P_STOP_SLIP]
+    lim = par.stop_slip_limit
     if mode == STOPPING and lim > 0.0:
         if lam_f > lim:
             stop_state[i, ST_LIM_F] = 1.0
@@ -232,22 +285,22 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         if stop_state[i, ST_LIM_F] != 0.0 or stop_state[i, ST_LIM_R] != 0.0:
             a_x = (v - stop_state[i, ST_V_PREV]) / dt   # measured deceleration (odometry), m/s^2
             mu_hat = max(-a_x, 0.0) / g
-            fzh_f = front_load_of(mu_hat, mu_hat, par[P_MG], par[P_LR], par[P_H], par[P_L])
+            fzh_f = front_load_of(mu_hat, mu_hat, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
             if stop_state[i, ST_LIM_F] != 0.0:
-                bf = fmin(bf, stopping_limit_torque_of(lam_f, lim, v, fzh_f, a_x, par[P_ETA], par[P_A],
-                                                       par[P_J], R, g))
+                bf = fmin(bf, stopping_limit_torque_of(lam_f, lim, v, fzh_f, a_x, par.smc_eta, par.smc_a,
+                                                       par.wheel_inertia_kgm2, R, g))
             if stop_state[i, ST_LIM_R] != 0.0:
-                br = fmin(br, stopping_limit_torque_of(lam_r, lim, v, par[P_MG] - fzh_f, a_x, par[P_ETA],
-                                                       par[P_A], par[P_J], R, g))
+                br = fmin(br, stopping_limit_torque_of(lam_r, lim, v, par.weight_N - fzh_f, a_x, par.smc_eta,
+                                                       par.smc_a, par.wheel_inertia_kgm2, R, g))
     else:
         stop_state[i, ST_LIM_F] = 0.0
         stop_state[i, ST_LIM_R] = 0.0
     stop_state[i, ST_V_PREV] = v
     # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
-    limit = par[P_PID_DRIVE] if vd >= v else par[P_PID_BRAKE]
+    limit = par.pid_drive_limit_Nm if vd >= v else par.pid_brake_limit_Nm
     if intervention and vd >= v:
         limit = 0.0   # no drive during an AEB intervention; sat at 0 also stops the integrator winding up
-    total = pid_torque_one(i, vd, v, mode == CRUISE, limit, dt, par[P_KP], par[P_KI], par[P_KD], par[P_N],
+    total = pid_torque_one(i, vd, v, mode == CRUISE, limit, dt, par.kp, par.ki, par.kd, par.pid_filter_N,
                            integral, derivative, prev_error, pid_active)
     if mode == CRUISE:
         k_f, k_r = load_shares(fz_f, fz_r)
@@ -260,10 +313,10 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         if intervention:   # a braking derivative kick with vd >= v may be negative: never drive anyway
             df = 0.0
             dr = 0.0
-    bf = fmin(fmax(bf, 0.0), par[P_TB_MAX])
-    br = fmin(fmax(br, 0.0), par[P_TB_MAX])
-    df = fmin(fmax(df, 0.0), par[P_TD_MAX])
-    dr = fmin(fmax(dr, 0.0), par[P_TD_MAX])
+    bf = fmin(fmax(bf, 0.0), par.max_brake_Nm)
+    br = fmin(fmax(br, 0.0), par.max_brake_Nm)
+    df = fmin(fmax(df, 0.0), par.max_drive_Nm)
+    dr = fmin(fmax(dr, 0.0), par.max_drive_Nm)
     return bf, br, df, dr, mode, thr, decel, vd, (slip_ref if emergency else np.nan), lam_f, lam_r
 
 
@@ -281,7 +334,7 @@ def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, deri
     slip = np.empty((n, 2))
     for i in range(n):
         (brake[i, 0], brake[i, 1], drive[i, 0], drive[i, 1], mode[i], thr[i], decel[i], vd[i], sr,
-         slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par,
+         slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par[i],
                                                desired, integral, derivative, prev_error, pid_active, use_lqr,
                                                speed_ref, engaged, gains, slips, speeds, max_design_slip,
                                                sup_state, stop_state)
@@ -313,33 +366,15 @@ class AEBController:
         if config.controller == "lqr":
             schedule = lqr_schedule or gain_schedule(config.vehicle, tyre, config.lqr)
             self.lqr = ScheduledLQRSlipControl(schedule, config.vehicle, tyre, self.n)
-        act = config.actuator
-        veh = config.vehicle
-        mg = veh.mass_kg * veh.g_mps2
-        # sat(.) of eq. (2.2.1.2.3): adhesion limit mu m g R, and the actuators' total
-        self._pid_limit_brake = min(self.mu_peak * mg * veh.wheel_radius_m, 2 * act.max_brake_torque_Nm)
-        self._pid_limit_drive = min(self.mu_peak * mg * veh.wheel_radius_m, 2 * act.max_drive_torque_Nm)
-        par = np.empty(N_PARAMS)
-        par[P_R], par[P_J], par[P_M], par[P_G] = veh.wheel_radius_m, veh.wheel_inertia_kgm2, veh.mass_kg, veh.g_mps2
-        par[P_LF], par[P_LR], par[P_L], par[P_H], par[P_MG] = veh.lf_m, veh.lr_m, veh.wheelbase_m, veh.h_m, mg
-        par[P_FLOOR] = config.model.slip_speed_floor_mps
-        par[P_B], par[P_C], par[P_D] = tyre.B, tyre.C, tyre.D
-        sup, pid, smc = config.supervisor, config.pid, config.smc
-        par[P_MARGIN], par[P_VMIN], par[P_STOP] = sup.margin_m, sup.min_speed_mps, sup.stop_decel_fraction
-        par[P_REACT] = sup.reaction_time_s   # reaction distance V t_r in the threshold (0: the paper)
-        par[P_STOP_SLIP] = sup.stop_slip_limit_ratio * tyre.peak_slip   # the stopping brake's slip limit
-        par[P_EM_SLIP] = sup.emergency_slip_limit   # the friction estimate's slip trigger (0: off)
-        par[P_KP], par[P_KI], par[P_KD], par[P_N], par[P_RESUME] = pid.kp, pid.ki, pid.kd, pid.filter_N, pid.resume_accel_mps2
-        par[P_ETA], par[P_A] = smc.eta, smc.a
-        par[P_TB_MAX], par[P_TD_MAX] = act.max_brake_torque_Nm, act.max_drive_torque_Nm
-        par[P_PID_BRAKE], par[P_PID_DRIVE] = self._pid_limit_brake, self._pid_limit_drive
-        par[P_SAMPLE_STEPS] = sup.sample_steps(config.step_s)
-        par[P_HYST], par[P_DWELL], par[P_INTERVENTION_END] = (sup.release_hysteresis_m, sup.min_dwell_s,
-                                                              sup.intervention_end_s)
+        row = controller_params(config, 0, self.lqr.schedule if self.lqr is not None else None)
+        self._pid_limit_brake, self._pid_limit_drive = row["pid_brake_limit_Nm"], row["pid_drive_limit_Nm"]
+        par = np.empty(self.n, dtype=CONTROLLER_DTYPE)   # one record per vehicle, all alike here
+        for name, value in row.items():
+            par[name] = value
         self.supervisor_state = supervisor_state(self.n)   # sampled decision, dwell, intervention (in place)
         self.stopping_state = np.zeros((self.n, 5))        # V_prev, slip limits engaged f, r (in place)
         self.stopping_state[:, ST_V_PREV] = v0             # a_x = 0 at the first sample
-        self.params_vector = par
+        self.params = par
         if self.lqr is None:   # placeholders of the right types for the compiled kernel
             self._lqr_dummy = (np.zeros((self.n, 2)), np.zeros(self.n, dtype=bool), np.zeros((2, 2, 2, 2)),
                                np.array([0.0, 1.0]), np.array([0.0, 1.0]), 0.0)
@@ -353,7 +388,7 @@ class AEBController:
                    float(sch.max_design_slip))
         else:
             lqr = (False,) + self._lqr_dummy
-        return ((self.params_vector, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active) + lqr
+        return ((self.params, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active) + lqr
                 + (self.supervisor_state, self.stopping_state))
 
     def step(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, gap_m: np.ndarray,

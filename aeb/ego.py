@@ -33,17 +33,20 @@ the sensor's own order (:meth:`aeb.sensor.LeadSensor.draw`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from ._num import fmin
 from .actuator import BrakeActuator, actuator_one, feedback_command, feedback_ratio_of, predicted_state
-from .controller import AEBController, control_one
+from .controller import CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params
 from .integrator import newton_solve, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
-from .slip_lqr import GainSchedule, restart_reference
+from .supervisor import supervisor_state
+from .slip_lqr import GainSchedule, gain_schedule, restart_reference
 from .switching import CRUISE, EMERGENCY, STOPPING
 from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 
@@ -67,34 +70,92 @@ _MAX_ITER = 25          # Newton iterations per step (aeb.integrator.backward_eu
 _TOL_SPEED_MPS = 1e-7   # Newton tolerance on V and omega*R [m/s] (same default)
 
 
+#: The true plant's and brake chain's parameters per vehicle, after :data:`CONTROLLER_FIELDS`
+#: in :data:`EGO_DTYPE` (one record per vehicle, read by name in the kernel). ``road_*`` is
+#: the real tyre-road friction (the controller's belief is ``tyre_*``).
+PLANT_FIELDS: tuple[tuple[str, str], ...] = (
+    ("plant_mass_kg", "m [kg]"), ("plant_g_mps2", "g [m/s^2]"), ("plant_lr_m", "CG to rear axle [m]"),
+    ("plant_wheelbase_m", "L [m]"), ("plant_h_cg_m", "CG height [m]"), ("plant_wheel_radius_m", "R [m]"),
+    ("plant_wheel_inertia_kgm2", "I [kg m^2]"), ("road_B", "magic-formula B"), ("road_C", "C"),
+    ("road_D", "peak friction D"), ("plant_slip_floor_mps", "slip definition's speed floor [m/s]"),
+    ("plant_rest_speed_mps", "snap to rest below [m/s]"), ("plant_weight_N", "m g [N]"),
+    ("brake_lag_gain", "1 - exp(-h / tau) (1: no lag)"), ("brake_dead_steps", "dead time in ego steps"),
+    ("brake_rate_step_Nm", "rate limit per ego step [N m] (0: none)"),
+    ("brake_feedback_ratio", "actuator-state feedback g_c / g (0: off)"), ("brake_max_Nm", "largest brake torque [N m]"),
+    ("brake_rate_tau_Nm", "r tau [N m] (0: no rate limit)"),
+    ("brake_peak_front_Nm", "torque holding the believed tyre at its peak, front [N m]"),
+    ("brake_peak_rear_Nm", "the same, rear [N m]"),
+    ("sensor_ideal", "1: the sensor passes the true leader through"),
+)
+EGO_DTYPE = np.dtype([(name, np.float64) for name, _ in CONTROLLER_FIELDS + PLANT_FIELDS])
+
+#: What the kernel accumulates per vehicle over a run, substep by substep (the outcome
+#: computed online, with no log): see :meth:`Ego.outcome_record`. All float64.
+OUTCOME_FIELDS: tuple[tuple[str, str], ...] = (
+    ("rows", "ego steps taken"), ("min_gap_m", "smallest gap to a detected leader [m] (inf: none)"),
+    ("final_gap_m", "gap at the last step [m] (inf: no leader)"), ("min_ttc_s", "smallest TTC [s] (inf: never closing)"),
+    ("contact", "1 once gap <= 0"), ("impact_speed_mps", "ego speed at the first contact [m/s]"),
+    ("impact_closing_mps", "closing speed at the first contact [m/s]"),
+    ("first_brake_s", "first AEB braking (EMERGENCY or STOPPING) [s]"), ("n_activations", "AEB interventions"),
+    ("braking", "1 while the AEB brakes"), ("last_release_s", "time of the last release [s]"),
+    ("peak_decel_mps2", "largest deceleration [m/s^2]"),
+)
+OUTCOME_DTYPE = np.dtype([(name, np.float64) for name, _ in OUTCOME_FIELDS])
+
+
+def fresh_outcome(acc: np.ndarray) -> None:
+    """Reset outcome accumulators (records of :data:`OUTCOME_DTYPE`) to "nothing seen yet"."""
+    acc["rows"] = 0.0
+    acc["min_gap_m"] = np.inf
+    acc["final_gap_m"] = np.inf
+    acc["min_ttc_s"] = np.inf
+    acc["contact"] = 0.0
+    acc["impact_speed_mps"] = np.nan
+    acc["impact_closing_mps"] = np.nan
+    acc["first_brake_s"] = np.nan
+    acc["n_activations"] = 0.0
+    acc["braking"] = 0.0
+    acc["last_release_s"] = -np.inf
+    acc["peak_decel_mps2"] = 0.0
+
+
 @njit(cache=True)
-def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, plant_par, lag_torque,
-                    act_held, act_buf, sensor_ideal, count0, sensor_par, z, buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
-                    has_braked, unconverged, out, record, log,
-                    par, desired, integral, derivative, prev_error, pid_active,
-                    use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state, stop_state):
-    """``K`` substeps of ``h`` seconds for every vehicle; see :meth:`Ego.advance` for the physics.
+def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_w, lag_torque, act_held, act_buf,
+                    s_count, s_pool, s_cursor, s_gap_std, s_speed_std, s_dropout, s_latency,
+                    buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
+                    has_braked, unconverged, out, acc, rearm_s, record, log,
+                    desired, integral, derivative, prev_error, pid_active, speed_ref, engaged,
+                    gains, slips, speeds, sup_state, stop_state):
+    """``K`` substeps of ``h`` seconds for every active vehicle; see :meth:`Ego.advance` for the physics.
 
     ``inp`` (6, n) holds this outer step's inputs: leader rear bumper [m], speed [m/s],
     acceleration [m/s^2], detected (1/0), AEB target (1/0), driver speed command
-    [m/s] (NaN: none). Updates in place the plant state (x, v, w), the Newton
-    predictor (inc_v, inc_w), the lag, sensor and controller state, has_braked,
-    unconverged, ``out`` (2, n) = (last acceleration [m/s^2], smallest gap [m]) and
-    (if ``record``) the log block (columns of LOG_COLUMNS, K, n).
-    ``plant_par`` = (m, g, lr, L, h_cg, R, J, B, C, D, floor, rest_speed, m g, lag on,
-    lag gain, dead-time steps, rate limit per step [N m], feedback ratio g_c/g, max
-    brake torque [N m], r tau [N m], peak torque front, rear [N m]) of the true plant and brake (:mod:`aeb.actuator`; ``act_held``,
-    ``act_buf`` its rate-limit and dead-time state); ``sensor_par`` = (gap std, speed std,
-    dropout probability, latency steps); ``z`` (3, K, n) the sensor's random numbers.
+    [m/s] (NaN: none). ``par`` (n,) records of :data:`EGO_DTYPE`: each vehicle's
+    controller, plant, brake and sensor parameters, by name. Updates in place the plant
+    state (x, v, w), the Newton predictor (inc_v, inc_w, has_inc), the step counters, the
+    brake chain (:mod:`aeb.actuator`), sensor and controller state, has_braked,
+    unconverged, ``out`` (2, n) = (last acceleration [m/s^2], smallest gap [m]), the
+    outcome accumulators ``acc`` (:data:`OUTCOME_DTYPE`) and (if ``record``) the log
+    block (columns of LOG_COLUMNS, K, n). ``gains``, ``slips``, ``speeds``: the stacked LQR
+    gain schedules; vehicle i uses number ``par[i].lqr_schedule``. The sensor's random
+    numbers are read from ``s_pool`` (3, n, POOL) at the vehicle's cursor.
     """
-    m, g, lr, L, hc, R, J = plant_par[0], plant_par[1], plant_par[2], plant_par[3], plant_par[4], plant_par[5], plant_par[6]
-    B, C, D, floor, rest, mg = plant_par[7], plant_par[8], plant_par[9], plant_par[10], plant_par[11], plant_par[12]
-    lag_gain = plant_par[14] if plant_par[13] != 0.0 else 1.0
-    dead_steps, rate_step, fb_ratio, tb_max = int(plant_par[15]), plant_par[16], plant_par[17], plant_par[18]
-    rate_tau = plant_par[19]   # r tau [N m] (0: no rate limit)
-    gap_std, speed_std, dropout_p, latency_steps = sensor_par[0], sensor_par[1], sensor_par[2], int(sensor_par[3])
     n = v.shape[0]
     for i in range(n):
+        if not active[i]:
+            continue
+        p = par[i]
+        m, g, lr, L, hc = p.plant_mass_kg, p.plant_g_mps2, p.plant_lr_m, p.plant_wheelbase_m, p.plant_h_cg_m
+        R, J, B, C, D = p.plant_wheel_radius_m, p.plant_wheel_inertia_kgm2, p.road_B, p.road_C, p.road_D
+        floor, rest, mg = p.plant_slip_floor_mps, p.plant_rest_speed_mps, p.plant_weight_N
+        lag_gain, dead_steps, rate_step = p.brake_lag_gain, int(p.brake_dead_steps), p.brake_rate_step_Nm
+        fb_ratio, tb_max, rate_tau = p.brake_feedback_ratio, p.brake_max_Nm, p.brake_rate_tau_Nm
+        ideal = p.sensor_ideal != 0.0
+        use_lqr = p.use_lqr != 0.0
+        sch = int(p.lqr_schedule)
+        gains_i, slips_i, speeds_i = gains[sch], slips[sch], speeds[sch]
+        gap_std, speed_std, dropout_p, latency_steps = s_gap_std[i], s_speed_std[i], s_dropout[i], s_latency[i]
+        steps0 = steps[i]
         lx, lv, la = inp[0, i], inp[1, i], inp[2, i]
         det = inp[3, i] != 0.0
         target = inp[4, i] != 0.0
@@ -108,17 +169,18 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             gap = lead_now - x[i] if det else np.inf
             gap_min = fmin(gap_min, gap)
             lead_v_now = lv + la * tau
-            if sensor_ideal:
+            if ideal:
                 mgap, mv, mdet = gap, lead_v_now, det
             else:
-                mgap, mv, mdet = sense_one(i, count0 + k, gap, lead_v_now, det, z[0, k, i], z[1, k, i],
-                                           z[2, k, i], gap_std, speed_std, dropout_p, latency_steps, buf_gap,
+                c = s_cursor[i] + k
+                mgap, mv, mdet = sense_one(i, s_count[i] + k, gap, lead_v_now, det, s_pool[0, i, c], s_pool[1, i, c],
+                                           s_pool[2, i, c], gap_std, speed_std, dropout_p, latency_steps, buf_gap,
                                            buf_speed, buf_det, held_gap, held_speed, held_det)
             mdet = mdet and target
             x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
-                i, v0, w0f, w0r, mgap, mdet, driver, h, par, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
+                i, v0, w0f, w0r, mgap, mdet, driver, h, p, desired, integral, derivative, prev_error,
+                pid_active, use_lqr, speed_ref, engaged, gains_i, slips_i, speeds_i, p.lqr_max_design_slip, sup_state,
                 stop_state)
             if mode != CRUISE:
                 has_braked[i] = True
@@ -134,9 +196,9 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                 # with a dead time or a rate limit the feedback never aims above the torque the
                 # modelled tyre holds at its peak (an overshoot could not be taken back in time); past
                 # the peak of a road wetter than believed, control_one's friction estimate has already
-                # capped cbf, cbr lower, at the peak of mu_est = max |a_x| / g (aeb.controller, P_EM_SLIP)
-                cbf = feedback_command(min(cbf, plant_par[20]), tpf, fb_ratio, tb_max, rate_tau)
-                cbr = feedback_command(min(cbr, plant_par[21]), tpr, fb_ratio, tb_max, rate_tau)
+                # capped cbf, cbr lower, at the peak of mu_est = max |a_x| / g (aeb.controller)
+                cbf = feedback_command(min(cbf, p.brake_peak_front_Nm), tpf, fb_ratio, tb_max, rate_tau)
+                cbr = feedback_command(min(cbr, p.brake_peak_rear_Nm), tpr, fb_ratio, tb_max, rate_tau)
             # the LQR's speed reference restarts while the brake still builds up: commanded at its
             # limit, or its input still ramping at the rate limit
             building = False
@@ -144,7 +206,7 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
                 building = max(cbf, cbr) >= tb_max or (rate_step > 0.0 and max(cbf - upf, cbr - upr) > rate_step)
             tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
             tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
-            if has_increment or k > 0:   # Newton predictor: last step's increment
+            if has_inc[i] or k > 0:   # Newton predictor: last step's increment
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
                 vg, wgf, wgr = v0, w0f, w0r
@@ -156,9 +218,33 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             inc_w[i, 0] = wfn - w0f
             inc_w[i, 1] = wrn - w0r
             accel = (v_dyn - v0) / h   # the dynamics' acceleration: the snap to rest is not one
+            t_row = float(steps0 + k) * h
+            # the outcome, online (analysis.outcomes.outcome_record on the same rows gives the same)
+            a = acc[i]
+            a.rows += 1.0
+            if det:
+                a.min_gap_m = fmin(a.min_gap_m, gap)
+                closing = v0 - lead_v_now
+                if closing > 0.0:
+                    a.min_ttc_s = fmin(a.min_ttc_s, max(gap, 0.0) / closing)
+                if gap <= 0.0 and a.contact == 0.0:
+                    a.contact = 1.0
+                    a.impact_speed_mps = v0
+                    a.impact_closing_mps = closing
+            a.final_gap_m = gap
+            braking_now = mode != CRUISE
+            if braking_now and a.braking == 0.0:
+                if a.n_activations == 0.0 or t_row - a.last_release_s >= rearm_s:
+                    a.n_activations += 1.0
+                if a.first_brake_s != a.first_brake_s:   # NaN: the first braking of the run
+                    a.first_brake_s = t_row
+            elif a.braking != 0.0 and not braking_now:
+                a.last_release_s = t_row
+            a.braking = 1.0 if braking_now else 0.0
+            a.peak_decel_mps2 = max(a.peak_decel_mps2, -accel)
             if record:
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
-                row = (float(steps0 + k) * h, gap, thr, x0, v0, lead_v_now, 1.0 if det else 0.0, mgap, mv, 1.0 if mdet else 0.0, vd,
+                row = (t_row, gap, thr, x0, v0, lead_v_now, 1.0 if det else 0.0, mgap, mv, 1.0 if mdet else 0.0, vd,
                        -decel, float(mode), accel, lam_f, lam_r, slip_ref, slip_ref, w0f, w0r, tbf, tbr, cbf, cbr,
                        cdf, cdr, fz_f, fz_r)
                 for c in range(len(row)):
@@ -171,6 +257,8 @@ def _advance_kernel(K, h, steps0, has_increment, inp, x, v, w, inc_v, inc_w, pla
             w[i, 1] = wrn
             out[0, i] = accel
         out[1, i] = gap_min
+        steps[i] = steps0 + K
+        has_inc[i] = True
 
 
 def peak_torques_of(config: EgoConfig) -> tuple[float, float]:
@@ -195,23 +283,85 @@ def kernel_cached() -> bool:
         return True
 
 
+def ego_params(config: EgoConfig, schedule_index: int = 0, schedule: GainSchedule | None = None) -> dict[str, float]:
+    """The values of :data:`EGO_DTYPE` for one vehicle with ``config`` (SI units)."""
+    p, t, mp, act = config.vehicle, config.tyre, config.model, config.actuator
+    row = controller_params(config, schedule_index, schedule)
+    chain = BrakeActuator(act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s, 1, config.step_s)
+    delayed = chain.dead_steps > 0 or chain.rate_step_Nm > 0
+    peak_f, peak_r = peak_torques_of(config) if delayed else (np.inf, np.inf)
+    row.update({
+        "plant_mass_kg": p.mass_kg, "plant_g_mps2": p.g_mps2, "plant_lr_m": p.lr_m, "plant_wheelbase_m": p.wheelbase_m,
+        "plant_h_cg_m": p.h_m, "plant_wheel_radius_m": p.wheel_radius_m, "plant_wheel_inertia_kgm2": p.wheel_inertia_kgm2,
+        "road_B": t.B, "road_C": t.C, "road_D": t.D, "plant_slip_floor_mps": mp.slip_speed_floor_mps,
+        "plant_rest_speed_mps": mp.rest_speed_mps, "plant_weight_N": p.mass_kg * p.g_mps2,
+        "brake_lag_gain": chain.lag.gain if chain.lag.tau_s != 0.0 else 1.0,
+        "brake_dead_steps": float(chain.dead_steps), "brake_rate_step_Nm": chain.rate_step_Nm,
+        "brake_feedback_ratio": feedback_ratio_of(act.brake_lag_s, act.feedback_time_s, config.step_s,
+                                                  act.dead_time_s, act.torque_rate_limit_Nmps),
+        "brake_max_Nm": act.max_brake_torque_Nm, "brake_rate_tau_Nm": act.torque_rate_limit_Nmps * act.brake_lag_s,
+        "brake_peak_front_Nm": peak_f, "brake_peak_rear_Nm": peak_r,
+        "sensor_ideal": 1.0 if config.sensor.is_ideal else 0.0,
+    })
+    return row
+
+
+class _Schedules:
+    """The LQR gain schedules of a batch, stacked for the kernel; vehicles refer to them by index."""
+
+    def __init__(self) -> None:
+        self._index: dict[int, int] = {}
+        self._items: list[GainSchedule] = []
+        self.gains = np.zeros((1, 2, 2, 2, 2))          # a placeholder for an SMC-only batch
+        self.slips = np.array([[0.0, 1.0]])
+        self.speeds = np.array([[0.0, 1.0]])
+
+    def index_of(self, schedule: GainSchedule | None) -> int:
+        if schedule is None:
+            return 0
+        key = id(schedule)
+        if key in self._index:
+            return self._index[key]
+        if self._items and (schedule.gains.shape != self._items[0].gains.shape):
+            raise ValueError("Ego: LQR gain schedules of one batch must have the same grid sizes "
+                             f"({schedule.gains.shape} vs {self._items[0].gains.shape})")
+        self._items.append(schedule)
+        self._index[key] = len(self._items) - 1
+        self.gains = np.stack([sc.gains for sc in self._items])
+        self.slips = np.stack([sc.slips for sc in self._items])
+        self.speeds = np.stack([sc.speeds_mps for sc in self._items])
+        return self._index[key]
+
+
 class Ego:
     """A batch of AEB-equipped ego vehicles.
 
     Parameters
     ----------
-    config : vehicle, tyre, controller choice and step size
+    config : vehicle, tyre, controller choice and step size (of every vehicle; one
+        vehicle can be given another with :meth:`reset_vehicle`, as long as the step is the same)
     initial_speed_mps : (n,) or scalar, speeds at t = 0 with free-rolling wheels [m/s]
     initial_position_m : (n,) or scalar front-bumper positions [m]
     lqr_schedule : optional shared LQR gain schedule
     rng : random generator of the leader sensor; required only if ``config.sensor`` has
-        noise or dropouts (ValueError otherwise), unused if not
+        noise or dropouts (ValueError otherwise), unused if not. Vehicle i's sensor streams
+        are spawned from it (:class:`aeb.sensor.LeadSensor`).
+
+    A batch may mix vehicles: each has its own record of parameters (:attr:`params`,
+    fields :data:`EGO_DTYPE`), its own state, step counter, sensor streams and outcome
+    accumulators (:attr:`outcome`), so a vehicle's run is the same alone or inside a
+    batch. :meth:`reset_vehicle` puts a new vehicle in a slot (a Monte Carlo batch
+    refills the slot of a finished scenario); :attr:`active` says which slots advance.
 
     Raises
     ------
     ValueError
         if the sensor needs random numbers and ``rng`` is None
     """
+
+    #: An AEB intervention counts as new only after the AEB was off this long [s]
+    #: (:data:`analysis.outcomes.REARM_S`; the co-simulation sets it from there).
+    rearm_s = 1.0
 
     def __init__(self, config: EgoConfig, initial_speed_mps, initial_position_m=0.0,
                  lqr_schedule: GainSchedule | None = None, *, rng: np.random.Generator | None = None) -> None:
@@ -221,45 +371,121 @@ class Ego:
         self.config = config
         self.plant = Plant(config.vehicle, config.tyre, config.model)
         self.state = EgoState.rolling(initial_speed_mps, initial_position_m, config.vehicle.wheel_radius_m)
+        n = self.state.n
+        self.configs: list[EgoConfig] = [config] * n
         self.controller = AEBController(config, self.state.speed_mps, lqr_schedule)
-        self.sensor = LeadSensor(config.sensor, self.state.n, config.step_s, rng)
+        self.sensor = LeadSensor(config.sensor, n, config.step_s, rng)
         act = config.actuator
-        self.brake_actuator = BrakeActuator(act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s,
-                                            self.state.n, config.step_s)
+        self.brake_actuator = BrakeActuator(act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s, n,
+                                            config.step_s)
         self.brake_lag = self.brake_actuator.lag
         self.time_s = 0.0
         self._steps = 0
-        self.last_accel_mps2 = np.zeros(self.state.n)
-        self.has_braked = np.zeros(self.state.n, dtype=bool)   # any AEB braking so far
-        self.unconverged_steps = np.zeros(self.state.n, dtype=np.int64)  # Newton diagnostics
-        self._increment: tuple[np.ndarray, np.ndarray] | None = None  # last step's (dV, domega), Newton predictor
-        p, t, mp = config.vehicle, config.tyre, config.model
-        self._plant_par = np.array([p.mass_kg, p.g_mps2, p.lr_m, p.wheelbase_m, p.h_m, p.wheel_radius_m,
-                                    p.wheel_inertia_kgm2, t.B, t.C, t.D, mp.slip_speed_floor_mps,
-                                    mp.rest_speed_mps, p.mass_kg * p.g_mps2])
-        lag = self.brake_lag
-        ba = self.brake_actuator
-        self._plant_par = np.append(self._plant_par, [float(lag.tau_s != 0.0), lag.gain, ba.dead_steps,
-                                                      ba.rate_step_Nm,
-                                                      feedback_ratio_of(act.brake_lag_s, act.feedback_time_s,
-                                                                        config.step_s, act.dead_time_s,
-                                                                        act.torque_rate_limit_Nmps),
-                                                      act.max_brake_torque_Nm,
-                                                      act.torque_rate_limit_Nmps * act.brake_lag_s,
-                                                      *(peak_torques_of(config) if ba.dead_steps > 0 or ba.rate_step_Nm > 0
-                                                        else (np.inf, np.inf))])
-        self._sensor_par = np.array(self.sensor.kernel_params(), dtype=float)
-        self._sensor_ideal = config.sensor.is_ideal
-        self._inc_v = np.zeros(self.state.n)          # Newton predictor, updated in place by the kernel
-        self._inc_w = np.zeros((self.state.n, 2))
-        self._inputs = np.empty((6, self.state.n))
-        self._no_draws = np.zeros((3, 0, 0))    # the ideal sensor draws nothing
+        self.steps = np.zeros(n, dtype=np.int64)         # ego steps per vehicle (its own clock)
+        self._has_inc = np.zeros(n, dtype=bool)          # the Newton predictor has an increment
+        self.active = np.ones(n, dtype=bool)             # slots that advance
+        self.last_accel_mps2 = np.zeros(n)
+        self.has_braked = np.zeros(n, dtype=bool)   # any AEB braking so far
+        self.unconverged_steps = np.zeros(n, dtype=np.int64)  # Newton diagnostics
+        self._schedules = _Schedules()
+        lqr = self.controller.lqr
+        if lqr is not None:
+            self._speed_ref, self._engaged = lqr.speed_ref_mps, lqr.engaged
+        else:
+            self._speed_ref, self._engaged = np.zeros((n, 2)), np.zeros(n, dtype=bool)
+        schedule = lqr.schedule if lqr is not None else None
+        self.params = np.empty(n, dtype=EGO_DTYPE)
+        for name, value in ego_params(config, self._schedules.index_of(schedule), schedule).items():
+            self.params[name] = value
+        self.outcome = np.empty(n, dtype=OUTCOME_DTYPE)
+        fresh_outcome(self.outcome)
+        self._inc_v = np.zeros(n)          # Newton predictor, updated in place by the kernel
+        self._inc_w = np.zeros((n, 2))
+        self._inputs = np.empty((6, n))
         self._no_log = np.empty((_N_LOG, 0, 0))
         self._last_duration, self._last_K = None, 0
 
     @property
     def n(self) -> int:
         return self.state.n
+
+    def reset_vehicle(self, i: int, config: EgoConfig, initial_speed_mps: float, initial_position_m: float,
+                      lqr_schedule: GainSchedule | None = None, *, rng: np.random.Generator | None = None) -> None:
+        """Put a new vehicle with ``config`` into slot ``i``: at rest in every state, rolling at
+        ``initial_speed_mps`` [m/s] from ``initial_position_m`` [m], its clock and outcome at 0.
+
+        ``config.step_s`` must be the batch's. ``lqr_schedule``: the vehicle's gain schedule
+        (built from ``config`` when it uses the LQR and none is given). ``rng``: as in the
+        constructor, for this vehicle alone (its sensor streams are ``rng.spawn(3)``). The
+        vehicle then runs exactly as it would alone in a batch of one.
+        """
+        if config.step_s != self.config.step_s:
+            raise ValueError(f"Ego.reset_vehicle: step_s = {config.step_s} differs from the batch's {self.config.step_s}")
+        if config.sensor.is_random and rng is None:
+            raise ValueError("Ego.reset_vehicle: EgoConfig.sensor has noise or dropouts, so it needs rng=...")
+        i = int(i)
+        r = config.vehicle.wheel_radius_m
+        st = EgoState(self.state.position_m.copy(), self.state.speed_mps.copy(), self.state.wheel_speed_radps.copy())
+        st.position_m[i] = initial_position_m
+        st.speed_mps[i] = initial_speed_mps
+        st.wheel_speed_radps[i] = initial_speed_mps / r
+        self.state = st
+        schedule = None
+        if config.controller == "lqr":
+            schedule = lqr_schedule or gain_schedule(config.vehicle, config.assumed_tyre, config.lqr)
+        row = ego_params(config, self._schedules.index_of(schedule), schedule)
+        for name, value in row.items():
+            self.params[name][i] = value
+        ctl = self.controller
+        reg = ctl.regulator
+        reg.desired_speed_mps[i] = initial_speed_mps
+        reg.integral[i] = reg.derivative[i] = reg.prev_error[i] = 0.0
+        reg.active[i] = False
+        ctl.supervisor_state[i] = supervisor_state(1)[0]
+        ctl.stopping_state[i] = 0.0
+        ctl.stopping_state[i, ST_V_PREV] = initial_speed_mps
+        self._speed_ref[i] = 0.0
+        self._engaged[i] = False
+        self.sensor.reset_vehicle(i, config.sensor, rng)
+        ba = self.brake_actuator
+        dead = int(row["brake_dead_steps"])
+        if dead > ba.buffer_Nm.shape[1]:   # a longer dead time than the batch had: grow the ring buffers
+            grown = np.zeros((self.n, dead, 2))
+            grown[:, :ba.buffer_Nm.shape[1]] = ba.buffer_Nm
+            ba.buffer_Nm = grown
+        ba.buffer_Nm[i] = 0.0
+        ba.held_Nm[i] = 0.0
+        ba.torque_Nm[i] = 0.0
+        self.steps[i] = 0
+        self._has_inc[i] = False
+        self._inc_v[i] = 0.0
+        self._inc_w[i] = 0.0
+        self.last_accel_mps2[i] = 0.0
+        self.has_braked[i] = False
+        self.unconverged_steps[i] = 0
+        fresh_outcome(self.outcome[i:i + 1])
+        self.configs[i] = config
+        self.active[i] = True
+
+    def outcome_record(self, i: int = 0) -> dict:
+        """Vehicle ``i``'s outcome so far, computed online (the kernel's accumulators).
+
+        The same numbers :func:`analysis.outcomes.outcome_record` computes from a full
+        (ego-step) trace of the same run: ``collision``, ``impact_speed_kmh``,
+        ``impact_relative_speed_kmh``, ``min_gap_m``, ``final_gap_m``, ``min_ttc_s``,
+        ``t_first_activation_s``, ``n_activations``, ``peak_decel_mps2``, and ``ego_steps``.
+        """
+        a = self.outcome[i]
+        def finite(x):
+            return float(x) if np.isfinite(x) else math.nan
+        contact = bool(a["contact"])
+        return {"collision": contact,
+                "impact_speed_kmh": float(a["impact_speed_mps"]) * 3.6 if contact else math.nan,
+                "impact_relative_speed_kmh": float(a["impact_closing_mps"]) * 3.6 if contact else math.nan,
+                "min_gap_m": finite(a["min_gap_m"]), "final_gap_m": finite(a["final_gap_m"]),
+                "min_ttc_s": finite(a["min_ttc_s"]), "t_first_activation_s": float(a["first_brake_s"]),
+                "n_activations": int(a["n_activations"]), "peak_decel_mps2": float(a["peak_decel_mps2"]),
+                "ego_steps": int(a["rows"])}
 
     def substeps_for(self, duration_s: float) -> int:
         """Number of ego steps in ``duration_s``; it must be a whole multiple of the step."""
@@ -271,7 +497,7 @@ class Ego:
     def advance(self, duration_s: float, lead_rear_pos_m, lead_speed_mps, leader_detected,
                 recorder: Recorder | None = None, lead_accel_mps2=0.0, driver_speed_mps=None,
                 target=None) -> np.ndarray:
-        """Advance all egos by ``duration_s`` with the leader information of this outer step.
+        """Advance all active egos by ``duration_s`` with the leader information of this outer step.
 
         Parameters
         ----------
@@ -290,7 +516,8 @@ class Ego:
 
         Returns
         -------
-        (n,) the smallest gap seen at the substeps [m] (<= 0 means contact)
+        (n,) the smallest gap seen at the substeps [m] (<= 0 means contact; inf for an
+        inactive slot)
         """
         h = self.config.step_s
         n = self.n
@@ -312,24 +539,26 @@ class Ego:
         v = np.array(s.speed_mps, dtype=float, order="C")
         w = np.array(s.wheel_speed_radps, dtype=float, order="C")
         sensor = self.sensor
-        ideal = self._sensor_ideal
-        z = self._no_draws if ideal else sensor.draw(K)
+        sensor.ensure(K)
         record = recorder is not None
         log = np.empty((_N_LOG, K, n)) if record else self._no_log
         out = np.empty((2, n))
+        out[1] = np.inf
+        ctl = self.controller
+        reg = ctl.regulator
+        sch = self._schedules
+        ba = self.brake_actuator
         _advance_kernel(
-            K, h, self._steps, self._increment is not None, inp, x, v, w, self._inc_v, self._inc_w,
-            self._plant_par, self.brake_lag.torque_Nm, self.brake_actuator.held_Nm,
-            self.brake_actuator.buffer_Nm, ideal, sensor._count, self._sensor_par, z,
-            sensor._buf_gap, sensor._buf_speed, sensor._buf_det, sensor._held_gap, sensor._held_speed,
-            sensor._held_det, self.has_braked, self.unconverged_steps, out, record, log,
-            *self.controller.kernel_args())
-        if not ideal:
-            sensor._count += K
+            K, h, self.active, inp, self.params, self.steps, self._has_inc, x, v, w, self._inc_v, self._inc_w,
+            ba.torque_Nm, ba.held_Nm, ba.buffer_Nm,
+            sensor._count, sensor.pool, sensor.cursor, *sensor.kernel_params(), *sensor.kernel_state(),
+            self.has_braked, self.unconverged_steps, out, self.outcome, float(self.rearm_s), record, log,
+            reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
+            self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state, ctl.stopping_state)
+        sensor.advance(K)
         if record:
             recorder.record_packed(LOG_COLUMNS, log, _LOG_DTYPES)
         self.state = EgoState(x, v, w)
-        self._increment = (self._inc_v, self._inc_w)
         self.last_accel_mps2 = out[0]
         self._steps += K
         self.time_s = self._steps * h

@@ -20,15 +20,17 @@ flag, and returns what the controller gets. Per step, for each vehicle of the ba
 
 With the default :class:`SensorParams` (all zero) :meth:`LeadSensor.measure` returns
 its inputs unchanged, bit for bit, and draws no random numbers: the paper's case is
-exact. Randomness comes only from the ``numpy.random.Generator`` passed in; the draws
-per step are fixed (n normals per noisy channel, n uniforms for dropouts, whatever
-the detections), so one seed gives one run.
+exact. Randomness comes only from the ``numpy.random.Generator`` passed in. Each vehicle
+has its own three streams (gap noise, speed noise, dropouts), spawned from that generator
+(``rng.spawn``), and each stream is consumed one number per ego step, so what a vehicle
+sees depends only on its own generator: the same vehicle gives the same run alone or
+inside a batch of any size (the Monte Carlo batches rely on it). A batch may mix sensor
+settings: every setting is a per-vehicle array (:meth:`LeadSensor.reset_vehicle`).
 
 The per-vehicle sample is the compiled :func:`sense_one`, which the ego's batch
 kernel (:mod:`aeb.ego`) calls inside its substep loop; the random numbers are drawn
-beforehand in Python from the ``Generator``, per step and in the order above, so the
-stream is the same whether the sensor is stepped by :meth:`LeadSensor.measure` or by
-the ego's kernel.
+beforehand in blocks (:attr:`LeadSensor.POOL` steps per stream), which the kernel reads
+through a per-vehicle cursor.
 """
 
 from __future__ import annotations
@@ -70,17 +72,22 @@ def sense_one(i, count, gap, speed, det, z_gap, z_speed, u, gap_std, speed_std, 
 
 
 @njit(cache=True)
-def _sense_batch(count, gap, speed, det, z_gap, z_speed, u, gap_std, speed_std, dropout_p, latency_steps,
+def _sense_batch(count, gap, speed, det, pool, cursor, gap_std, speed_std, dropout_p, latency_steps,
                  buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det):
     n = gap.shape[0]
     og = np.empty(n)
     osp = np.empty(n)
     od = np.empty(n, dtype=np.bool_)
     for i in range(n):
-        og[i], osp[i], od[i] = sense_one(i, count, gap[i], speed[i], det[i], z_gap[i], z_speed[i], u[i],
-                                         gap_std, speed_std, dropout_p, latency_steps, buf_gap, buf_speed,
-                                         buf_det, held_gap, held_speed, held_det)
+        c = cursor[i]
+        og[i], osp[i], od[i] = sense_one(i, count[i], gap[i], speed[i], det[i], pool[0, i, c], pool[1, i, c],
+                                         pool[2, i, c], gap_std[i], speed_std[i], dropout_p[i], latency_steps[i],
+                                         buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det)
     return og, osp, od
+
+
+def _latency_steps(params: SensorParams, step_s: float) -> int:
+    return int(round(params.latency_s / step_s))
 
 
 class LeadSensor:
@@ -88,16 +95,21 @@ class LeadSensor:
 
     Parameters
     ----------
-    params : noise, latency and dropout settings
+    params : noise, latency and dropout settings (of every vehicle; change one with
+        :meth:`reset_vehicle`)
     n : batch size
     step_s : ego step [s] (the interval between calls); sets the latency in steps
-    rng : random generator; required if ``params`` has noise or dropouts, else unused
+    rng : random generator; required if ``params`` has noise or dropouts, else unused.
+        Vehicle i's streams are children 3i, 3i + 1, 3i + 2 of ``rng.spawn(3 n)``.
 
     Raises
     ------
     ValueError
         if the sensor is random and ``rng`` is None, or ``step_s`` is not positive
     """
+
+    #: Random numbers drawn at once per stream (the kernel reads them through a cursor).
+    POOL = 1024
 
     def __init__(self, params: SensorParams, n: int, step_s: float,
                  rng: np.random.Generator | None = None) -> None:
@@ -107,17 +119,72 @@ class LeadSensor:
             raise ValueError("LeadSensor: SensorParams with noise or dropouts needs a numpy.random.Generator (rng)")
         self.params = params
         self.n = int(n)
-        self.rng = rng
-        self.latency_steps = int(round(params.latency_s / step_s))
+        self.step_s = float(step_s)
+        self.latency_steps = _latency_steps(params, step_s)
+        n = self.n
+        self.gap_std = np.full(n, float(params.gap_noise_std_m))
+        self.speed_std = np.full(n, float(params.speed_noise_std_mps))
+        self.dropout_p = np.full(n, float(params.dropout_probability))
+        self.latency = np.full(n, self.latency_steps, dtype=np.int64)
+        self.ideal = np.full(n, params.is_ideal, dtype=bool)
         size = self.latency_steps + 1
-        self._buf_gap = np.empty((size, self.n))
-        self._buf_speed = np.empty((size, self.n))
-        self._buf_det = np.zeros((size, self.n), dtype=bool)
-        self._count = 0   # samples pushed so far
+        self._buf_gap = np.empty((size, n))
+        self._buf_speed = np.empty((size, n))
+        self._buf_det = np.zeros((size, n), dtype=bool)
+        self._count = np.zeros(n, dtype=np.int64)   # samples pushed so far, per vehicle
         # last delivered measurement (what a dropout repeats); none yet
-        self._held_gap = np.full(self.n, np.inf)
-        self._held_speed = np.full(self.n, np.nan)
-        self._held_det = np.zeros(self.n, dtype=bool)
+        self._held_gap = np.full(n, np.inf)
+        self._held_speed = np.full(n, np.nan)
+        self._held_det = np.zeros(n, dtype=bool)
+        self._streams: list = [None] * n
+        if params.is_random:
+            children = rng.spawn(3 * n)
+            self._streams = [tuple(children[3 * i:3 * i + 3]) for i in range(n)]
+        self.pool = np.zeros((3, n, self.POOL))
+        self.cursor = np.full(n, self.POOL, dtype=np.int64)   # at the end: refilled before use
+
+    def reset_vehicle(self, i: int, params: SensorParams, rng: np.random.Generator | None = None) -> None:
+        """Give vehicle ``i`` a fresh sensor with ``params`` and its own streams from ``rng.spawn(3)``."""
+        if params.is_random and rng is None:
+            raise ValueError("LeadSensor: SensorParams with noise or dropouts needs a numpy.random.Generator (rng)")
+        lat = _latency_steps(params, self.step_s)
+        if lat + 1 > self._buf_gap.shape[0]:   # grow the ring buffers (a vehicle uses its first lat + 1 rows)
+            extra = lat + 1 - self._buf_gap.shape[0]
+            self._buf_gap = np.vstack([self._buf_gap, np.empty((extra, self.n))])
+            self._buf_speed = np.vstack([self._buf_speed, np.empty((extra, self.n))])
+            self._buf_det = np.vstack([self._buf_det, np.zeros((extra, self.n), dtype=bool)])
+        self.gap_std[i] = params.gap_noise_std_m
+        self.speed_std[i] = params.speed_noise_std_mps
+        self.dropout_p[i] = params.dropout_probability
+        self.latency[i] = lat
+        self.ideal[i] = params.is_ideal
+        self._buf_det[:, i] = False
+        self._count[i] = 0
+        self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
+        self._streams[i] = tuple(rng.spawn(3)) if params.is_random else None
+        self.cursor[i] = self.POOL
+
+    def _refill(self, i: int) -> None:
+        gens = self._streams[i]
+        if self.gap_std[i] > 0.0:
+            self.pool[0, i] = gens[0].standard_normal(self.POOL)
+        if self.speed_std[i] > 0.0:
+            self.pool[1, i] = gens[1].standard_normal(self.POOL)
+        if self.dropout_p[i] > 0.0:
+            self.pool[2, i] = gens[2].random(self.POOL)
+        self.cursor[i] = 0
+
+    def ensure(self, steps: int) -> None:
+        """Make at least ``steps`` random numbers per stream available at every random vehicle's cursor."""
+        if steps > self.POOL:
+            raise ValueError(f"LeadSensor: {steps} steps at once is more than POOL = {self.POOL}")
+        for i in np.flatnonzero(~self.ideal & (self.cursor + steps > self.POOL)):
+            self._refill(int(i))
+
+    def advance(self, steps: int) -> None:
+        """After ``steps`` samples taken by the kernel: move the counters and the random vehicles' cursors."""
+        self._count += steps
+        self.cursor[~self.ideal] += steps
 
     def measure(self, gap_m, lead_speed_mps, detected) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One ego step: the true (n,) gap [m], lead speed [m/s] and detection in, the measured ones out.
@@ -128,42 +195,21 @@ class LeadSensor:
         lead_speed_mps : (n,) measured lead speed [m/s]
         detected : (n,) bool, whether the sensor reports a leader
         """
-        p = self.params
-        if p.is_ideal:
+        if self.ideal.all():
             return gap_m, lead_speed_mps, detected
         n = self.n
         gap = np.broadcast_to(np.asarray(gap_m, dtype=float), (n,)).copy()
         speed = np.broadcast_to(np.asarray(lead_speed_mps, dtype=float), (n,)).copy()
         det = np.broadcast_to(np.asarray(detected, dtype=bool), (n,)).copy()
-        z = self.draw(1)
-        out = _sense_batch(self._count, gap, speed, det, z[0, 0], z[1, 0], z[2, 0], *self.kernel_params(),
-                           *self.kernel_state())
-        self._count += 1
+        self.ensure(1)
+        out = _sense_batch(self._count, gap, speed, det, self.pool, np.minimum(self.cursor, self.POOL - 1),
+                           *self.kernel_params(), *self.kernel_state())
+        self.advance(1)
         return out
 
-    def draw(self, steps: int) -> np.ndarray:
-        """The random numbers of the next ``steps`` sensor steps, (3, steps, n): gap normals, speed normals, uniforms.
-
-        Per step and in this order: n normals for the gap (if it is noisy), n for the
-        speed (if noisy), n uniforms (if there are dropouts); the rows of the unused
-        channels are zeros and draw nothing.
-        """
-        p, n = self.params, self.n
-        z = np.zeros((3, steps, n))
-        for k in range(steps):
-            if p.gap_noise_std_m > 0.0:
-                z[0, k] = self.rng.standard_normal(n)
-            if p.speed_noise_std_mps > 0.0:
-                z[1, k] = self.rng.standard_normal(n)
-            if p.dropout_probability > 0.0:
-                z[2, k] = self.rng.random(n)
-        return z
-
     def kernel_params(self) -> tuple:
-        """(gap std, speed std, dropout probability, latency steps) as :func:`sense_one` takes them."""
-        p = self.params
-        return (float(p.gap_noise_std_m), float(p.speed_noise_std_mps), float(p.dropout_probability),
-                int(self.latency_steps))
+        """Per-vehicle (gap std, speed std, dropout probability, latency steps) arrays."""
+        return (self.gap_std, self.speed_std, self.dropout_p, self.latency)
 
     def kernel_state(self) -> tuple:
         """The arrays :func:`sense_one` updates in place: ring buffers and the held measurement."""
