@@ -170,6 +170,29 @@ def predicted_state(i, axle, slot, dead_steps, rate_step_Nm, lag_gain, buf, held
     return T, u
 
 
+@njit(cache=True)
+def _y_minus_log_root(c):
+    """The root y >= 1 of y - ln y = c (c >= 1) [-], to the last bits.
+
+    Newton from above: y - ln y is convex and increasing for y > 1, so iterates from a
+    start above the root fall monotonically onto it. Near c = 1 (a double root at y = 1)
+    the start is 1 + sqrt(2 (c - 1)) + (c - 1), just above the root (its series is 1 + s + s^2 / 3 + ...,
+    s = sqrt(2 (c - 1))).
+    """
+    d = c - 1.0
+    if d <= 0.0:
+        return 1.0
+    y = 1.0 + math.sqrt(2.0 * d) + d if d < 0.5 else 2.0 * c
+    for _ in range(60):
+        step = (y - math.log(y) - c) / (1.0 - 1.0 / y)
+        if not step > 0.0:     # at the root (or the rounding below it): done
+            break
+        y -= step
+        if step <= 1e-16 * y:
+            break
+    return y
+
+
 @njit(cache=True, inline="always")
 def feedback_command(desired_Nm, predicted_Nm, ratio, max_Nm, rate_tau_Nm=0.0):
     """Actuator-state feedback: command T_p + (g_c / g) (T_des - T_p), clipped to [0, max] [N m].
@@ -183,30 +206,22 @@ def feedback_command(desired_Nm, predicted_Nm, ratio, max_Nm, rate_tau_Nm=0.0):
     (where dT/dt = 0, i.e. u = T, solving tau dT/dt = u - T for the ramp). The command
     is therefore also kept where that peak stays at T_des (and mirrored for release):
     the brake builds (and releases) at the fastest rate that does not overshoot.
+    With y = 1 + |u - T| / (r tau) both conditions read y - ln y = 1 + |T_des - T| / (r tau),
+    solved by :func:`_y_minus_log_root`.
     """
     u = predicted_Nm + ratio * (desired_Nm - predicted_Nm)
     if rate_tau_Nm > 0.0:
         rt = rate_tau_Nm
         if desired_Nm > predicted_Nm:      # building: largest u with peak(u) <= T_des
-            lo, hi = desired_Nm, max(max_Nm, desired_Nm)
+            hi = max(max_Nm, desired_Nm)
             if hi - rt * math.log1p((hi - predicted_Nm) / rt) > desired_Nm:
-                for _ in range(40):
-                    mid = 0.5 * (lo + hi)
-                    if mid - rt * math.log1p((mid - predicted_Nm) / rt) > desired_Nm:
-                        hi = mid
-                    else:
-                        lo = mid
-                u = min(u, lo)
+                y = _y_minus_log_root(1.0 + (desired_Nm - predicted_Nm) / rt)
+                u = min(u, max(predicted_Nm + rt * (y - 1.0), desired_Nm))
         elif desired_Nm < predicted_Nm:    # releasing: smallest u with trough(u) >= T_des
-            lo, hi = min(0.0, desired_Nm), desired_Nm
+            lo = min(0.0, desired_Nm)
             if lo + rt * math.log1p((predicted_Nm - lo) / rt) < desired_Nm:
-                for _ in range(40):
-                    mid = 0.5 * (lo + hi)
-                    if mid + rt * math.log1p((predicted_Nm - mid) / rt) < desired_Nm:
-                        lo = mid
-                    else:
-                        hi = mid
-                u = max(u, hi)
+                y = _y_minus_log_root(1.0 + (predicted_Nm - desired_Nm) / rt)
+                u = max(u, min(predicted_Nm - rt * (y - 1.0), desired_Nm))
     return min(max(u, 0.0), max_Nm)
 
 

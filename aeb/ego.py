@@ -555,7 +555,7 @@ class Ego:
             self.has_braked, self.unconverged_steps, out, self.outcome, float(self.rearm_s), record, log,
             reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
             self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state, ctl.stopping_state)
-        sensor.advance(K)
+        sensor.advance(K, self.active)
         if record:
             recorder.record_packed(LOG_COLUMNS, log, _LOG_DTYPES)
         self.state = EgoState(x, v, w)

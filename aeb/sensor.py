@@ -181,10 +181,15 @@ class LeadSensor:
         for i in np.flatnonzero(~self.ideal & (self.cursor + steps > self.POOL)):
             self._refill(int(i))
 
-    def advance(self, steps: int) -> None:
-        """After ``steps`` samples taken by the kernel: move the counters and the random vehicles' cursors."""
-        self._count += steps
-        self.cursor[~self.ideal] += steps
+    def advance(self, steps: int, active: np.ndarray | None = None) -> None:
+        """After ``steps`` samples taken by the kernel: move the counters and the random vehicles'
+        cursors (of the ``active`` vehicles only, if given: the others took no samples)."""
+        if active is None:
+            self._count += steps
+            self.cursor[~self.ideal] += steps
+        else:
+            self._count[active] += steps
+            self.cursor[active & ~self.ideal] += steps
 
     def measure(self, gap_m, lead_speed_mps, detected) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One ego step: the true (n,) gap [m], lead speed [m/s] and detection in, the measured ones out.

@@ -9,9 +9,12 @@ A row holds ``sample_id``, ``controller``, the sampled values (by their dotted f
 names), the outcome columns of :data:`OUTCOME_COLUMNS`, ``status`` ("ok" or "failed")
 and ``error`` ("" when ok). A sample that raises becomes a failed row; the others go on.
 
-The implementation here is the straightforward one: :func:`cosim.run.run_scenario` per
-(sample, controller). (The multi-scenario SUMO path replaces its inside; the contract,
-rows and columns, stays.)
+How: lead-vehicle samples (no traffic, the straight road) run many at a time in one
+SUMO, each on its own road (:class:`cosim.multiroad.SharedRoads`), with the outcome
+computed online; the others (traffic) run one at a time through
+:func:`cosim.run.run_scenario` without a trace. Both give the same outcome as
+``aeb-cosim run`` of the sample's scenario (tested). A kept trace comes from re-running
+the sample alone with its log (same outcome, so the same run).
 """
 
 from __future__ import annotations
@@ -66,32 +69,109 @@ def trace_path(trace_dir: Path, sample_id: int, controller: str) -> Path:
     return Path(trace_dir) / f"{int(sample_id)}_{controller}.parquet"
 
 
-def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none",
-              trace_dir: Path | None = None) -> Iterator[dict]:
-    """Rows of every (sample, controller), as they finish.
+def _row(sample, controller: str) -> dict:
+    return {"sample_id": int(sample.sample_id), "controller": controller, **dict(sample.values)}
 
-    ``samples``: :class:`cosim.batch_config.Sample` objects (``sample_id``, ``values``,
-    ``scenario``). ``traces``: "none", "collisions" (keep the trace of runs with a
-    collision) or "all"; kept traces go to ``trace_dir`` (required unless "none").
-    """
+
+def _failed(row: dict, exc: BaseException) -> dict:
+    row.update(failed_outcome())
+    row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    return row
+
+
+def _alone(sample, controller: str, traces: str, trace_dir: Path | None) -> dict:
+    """One (sample, controller) through run_scenario; a trace only if it is to be kept."""
     from dataclasses import replace
 
     from cosim.outputs import write_parquet
     from cosim.run import run_scenario
 
+    row = _row(sample, controller)
+    try:
+        keep = traces == "all"
+        res = run_scenario(replace(sample.scenario, controller=controller), trace=keep)
+        row.update(outcome_columns(res.outcome))
+        row.update(status="ok", error="")
+        if keep:
+            write_parquet(trace_path(trace_dir, sample.sample_id, controller), res.trace)
+        elif traces == "collisions" and res.outcome["collision"]:
+            _keep_trace(sample, controller, trace_dir)
+    except Exception as exc:  # noqa: BLE001 - one failed sample must not lose the others
+        _failed(row, exc)
+    return row
+
+
+def _keep_trace(sample, controller: str, trace_dir: Path) -> None:
+    """Re-run a sample alone with its log (the same run: the outcome does not depend on the path)."""
+    from dataclasses import replace
+
+    from cosim.outputs import write_parquet
+    from cosim.run import run_scenario
+
+    res = run_scenario(replace(sample.scenario, controller=controller))
+    write_parquet(trace_path(trace_dir, sample.sample_id, controller), res.trace)
+
+
+def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none",
+              trace_dir: Path | None = None, slots: int | None = None) -> Iterator[dict]:
+    """Rows of every (sample, controller), as they finish (not in input order).
+
+    ``samples``: :class:`cosim.batch_config.Sample` objects (``sample_id``, ``values``,
+    ``scenario``). ``traces``: "none", "collisions" (keep the trace of runs with a
+    collision) or "all"; kept traces go to ``trace_dir`` (required unless "none").
+    ``slots``: scenarios at a time in one SUMO (default :data:`cosim.multiroad.DEFAULT_SLOTS`).
+    """
+    from cosim.multiroad import DEFAULT_SLOTS, SharedRoads, can_share
+
     if traces not in TRACE_CHOICES:
         raise ValueError(f"traces = {traces!r}: expected one of {', '.join(TRACE_CHOICES)}")
+    if traces != "none" and trace_dir is None:
+        raise ValueError(f"traces = {traces!r} needs a trace_dir")
     controllers = list(controllers)
+    samples = list(samples)
+    shared: dict[tuple, list] = {}
+    alone = []
     for sample in samples:
         for controller in controllers:
-            row = {"sample_id": int(sample.sample_id), "controller": controller, **dict(sample.values)}
-            try:
-                res = run_scenario(replace(sample.scenario, controller=controller))
-                row.update(outcome_columns(res.outcome))
-                row.update(status="ok", error="")
-                if traces == "all" or (traces == "collisions" and res.outcome["collision"]):
-                    write_parquet(trace_path(trace_dir, sample.sample_id, controller), res.trace)
-            except Exception as exc:  # noqa: BLE001 - one failed sample must not lose the others
-                row.update(failed_outcome())
-                row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
-            yield row
+            sc = sample.scenario
+            if traces != "all" and not can_share(sc):
+                shared.setdefault((sc.sumo_step_s, sc.ego_step_s), []).append((sample, controller))
+            else:
+                alone.append((sample, controller))
+    for (sumo_step, ego_step), jobs in shared.items():
+        by_key = {(s.sample_id, c): s for s, c in jobs}
+        done: set = set()
+        failed_rows: list[dict] = []
+
+        def on_error(key, controller, exc, _by=by_key, _out=failed_rows):
+            _out.append(_failed(_row(_by[key], controller), exc))
+
+        try:
+            with SharedRoads(min(slots or DEFAULT_SLOTS, len(jobs)), sumo_step, ego_step) as roads:
+                for (sid, controller), c, outcome in roads.run((((s.sample_id, c), s.scenario, c) for s, c in jobs),
+                                                                on_error=lambda k, c, e: on_error(k, c, e)):
+                    sample = by_key[(sid, controller)]
+                    row = _row(sample, controller)
+                    row.update(outcome_columns(outcome))
+                    row.update(status="ok", error="")
+                    if traces == "collisions" and outcome["collision"]:
+                        try:
+                            _keep_trace(sample, controller, trace_dir)
+                        except Exception as exc:  # noqa: BLE001
+                            row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
+                    done.add((sid, controller))
+                    yield row
+                    while failed_rows:
+                        r = failed_rows.pop()
+                        done.add((r["sample_id"], r["controller"]))
+                        yield r
+        except Exception:  # noqa: BLE001 - SUMO failed under the shared roads: the rest run alone
+            pass
+        for r in failed_rows:
+            done.add((r["sample_id"], r["controller"]))
+            yield r
+        for sample, controller in jobs:
+            if (sample.sample_id, controller) not in done:
+                yield _alone(sample, controller, traces, trace_dir)
+    for sample, controller in alone:
+        yield _alone(sample, controller, traces, trace_dir)

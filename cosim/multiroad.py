@@ -40,14 +40,16 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import libsumo
+from libsumo import _libsumo as _ls
 import numpy as np
+from numba import njit
 
 from aeb.ego import Ego
 from aeb.slip_lqr import gain_schedule
 from analysis.outcomes import REARM_S
 from cosim import bridge as br
 from cosim.network import NETWORKS, build_network
-from cosim.run import (CLOSING_TOLERANCE_MPS, END_OF_ROAD_M, KMH, LEAD_G_MPS2, SETTLE_S, ego_config, friction_tyre,
+from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M, KMH, LEAD_G_MPS2, SETTLE_S, ego_config, friction_tyre,
                        is_threat, lead_setup)
 from cosim.scenario import Scenario
 
@@ -101,9 +103,60 @@ def roads_network(k: int, folder: Path | None = None) -> Path:
     return net
 
 
+@njit(cache=True)
+def _lead_commands(wanted, v0, limit_step, t_end, dt):
+    """The scripted lead's commands with its friction cap, as run_scenario makes them step by step.
+
+    ``wanted`` (N + 1,): the profile's speed at k dt (k = 0 unused); ``limit_step``: D g dt
+    [m/s]. Returns, per step k: the command [m/s], whether any command so far was capped,
+    the largest commanded deceleration so far [m/s^2], whether the manoeuvre is over.
+    """
+    n = wanted.shape[0]
+    cmd = np.empty(n)
+    capped = np.zeros(n, dtype=np.bool_)
+    peak = np.zeros(n)
+    over = np.zeros(n, dtype=np.bool_)
+    cmd[0] = v0
+    c, cap, pk = v0, False, 0.0
+    for k in range(1, n):
+        w = wanted[k]
+        nxt = min(max(w, c - limit_step), c + limit_step)
+        cap = cap or abs(nxt - w) > 1e-9
+        pk = max(pk, (c - nxt) / dt)
+        c = nxt
+        cmd[k] = nxt
+        capped[k] = cap
+        peak[k] = pk
+        over[k] = k * dt >= t_end and abs(nxt - w) <= 1e-9
+    return cmd, capped, peak, over
+
+
+def profile_speeds(profile, times_s: np.ndarray) -> np.ndarray:
+    """``profile.speed(t)`` at every time of ``times_s``, the same floats as the scalar calls.
+
+    Vectorised for :class:`cosim.manoeuvre.PiecewiseProfile` (same expression, same
+    order of operations); any other profile is called per time.
+    """
+    from cosim.manoeuvre import PiecewiseProfile
+    t = np.asarray(times_s, dtype=float)
+    if isinstance(profile, PiecewiseProfile):
+        pieces = profile._pieces
+        starts = np.array([p.t0_s for p in pieces])
+        i = np.searchsorted(starts, t, side="right") - 1
+        ok = i >= 0
+        ii = np.where(ok, i, 0)
+        col = {name: np.array([getattr(p, name) for p in pieces])[ii]
+               for name in ("t0_s", "v0_mps", "a0_mps2", "jerk_mps3", "v_lo_mps", "v_hi_mps")}
+        tau = t - col["t0_s"]
+        v = col["v0_mps"] + tau * (col["a0_mps2"] + 0.5 * col["jerk_mps3"] * tau)
+        v = np.minimum(np.maximum(v, col["v_lo_mps"]), col["v_hi_mps"])
+        return np.where(ok, v, float(profile.initial_speed_mps))
+    return np.array([profile.speed(float(x)) for x in t])
+
+
 @dataclass
 class _Slot:
-    """One scenario in progress on road ``j`` (Python-side bookkeeping of run_scenario's loop)."""
+    """One scenario in progress on road ``j``: what run_scenario's loop keeps in Python."""
 
     key: object
     sc: Scenario
@@ -111,25 +164,14 @@ class _Slot:
     j: int
     ego_id: str
     lead_id: str
-    profile: object
-    lead_cmd: float
-    lead_limit: float
-    manoeuvre_end_s: float
-    n_steps: int
+    cmd: np.ndarray          # the lead's command per step [m/s], capped at D g
+    capped: np.ndarray       # any command capped up to this step
+    peak: np.ndarray         # largest commanded lead deceleration up to this step [m/s^2]
+    over: np.ndarray         # the lead's manoeuvre is over at this step
     sensor_range_m: float
-    threat_rule: bool
-    ncap: bool
-    steps_done: int = 0
-    lead_capped: bool = False
-    lead_peak_decel: float = 0.0
-    manoeuvre_over: bool = False
-    rest_since: float | None = None
     leader_changes: int = 0
     prev_leader: str | None = None
-    end_reason: str = ""
-    sur: tuple = ("", math.inf, math.nan, math.nan)
-    starting: bool = True      # added this step; runs from the next one
-    extra: dict = field(default_factory=dict)
+    lead_id_now: str = ""
 
 
 class SharedRoads:
@@ -164,8 +206,20 @@ class SharedRoads:
         self._lead_types: dict[float, str] = {}
         self._ego_types: dict[float, str] = {}
         self._n_added = 0
+        self._lanes = [f"road{j}_0" for j in range(self.K)]
         self.ego: Ego | None = None
         self.slots: list[_Slot | None] = [None] * self.K
+        K = self.K
+        self.starting = np.zeros(K, dtype=bool)      # added, runs from the next step
+        self.steps_done = np.zeros(K, dtype=np.int64)
+        self.n_steps = np.zeros(K, dtype=np.int64)
+        self.rest_since = np.full(K, np.nan)         # at rest behind a standing leader since [s]
+        self.threat_rule = np.zeros(K, dtype=bool)
+        self.ncap = np.zeros(K, dtype=bool)
+        self.end = np.zeros(K, dtype=np.int64)       # END_REASONS code, 0 while running
+        self._cmd = np.zeros((K, 1))                 # the lead's command per slot and step [m/s]
+        self._over = np.zeros((K, 1), dtype=bool)    # the lead's manoeuvre is over, per slot and step
+        self._rows = np.arange(K)
 
     # -- vehicle types of a given length ------------------------------------------------
     def _vtype(self, base: str, length_m: float, cache: dict) -> str:
@@ -181,12 +235,17 @@ class SharedRoads:
         cfg = ego_config(sc, controller)
         rng = np.random.default_rng(sc.seed)
         v0 = sc.ego_speed_kmh * KMH
-        lead = lead_setup(sc)
-        gap0, lead_v0, profile, lead_len = lead
+        gap0, lead_v0, profile, lead_len = lead_setup(sc)
         if self.ego is None:
-            self.ego = Ego(cfg, np.full(self.K, v0), np.zeros(self.K), rng=rng if cfg.sensor.is_random else None)
+            # built with a throw-away generator: every slot gets its scenario's own in reset_vehicle
+            self.ego = Ego(cfg, np.full(self.K, v0), np.zeros(self.K), rng=np.random.default_rng(0))
             self.ego.rearm_s = REARM_S
             self.ego.active[:] = False
+        n_steps = int(round(sc.duration_s / self.dt))
+        wanted = profile_speeds(profile, np.arange(n_steps + 1) * self.dt)
+        limit = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
+        cmd, capped, peak, over = _lead_commands(wanted, float(lead_v0), limit * self.dt,
+                                                 float(getattr(profile, "t_end_s", 0.0)), self.dt)
         sched = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr) if cfg.controller == "lqr" else None
         self.ego.reset_vehicle(j, cfg, v0, sc.ego_start_m, sched, rng=rng)
         self.ego.active[j] = False   # from the next step
@@ -207,30 +266,33 @@ class SharedRoads:
             vmod.setLaneChangeMode(vid, 0)
             vmod.setSpeed(vid, float(speed))
         self.slots[j] = _Slot(key=key, sc=sc, controller=cfg.controller, j=j, ego_id=ego_id, lead_id=lead_id,
-                              profile=profile, lead_cmd=lead_v0,
-                              lead_limit=friction_tyre(sc.road_friction).D * LEAD_G_MPS2,
-                              manoeuvre_end_s=getattr(profile, "t_end_s", 0.0),
-                              n_steps=int(round(sc.duration_s / self.dt)), sensor_range_m=sc.sensor.range_m,
-                              threat_rule=sc.sensor.target_rule == "threat", ncap=sc.ncap is not None)
+                              cmd=cmd, capped=capped, peak=peak, over=over, sensor_range_m=sc.sensor.range_m)
+        if n_steps + 1 > self._cmd.shape[1]:   # a longer scenario than any so far: room for its steps
+            width = max(n_steps + 1, 2 * self._cmd.shape[1])
+            self._cmd = np.pad(self._cmd, ((0, 0), (0, width - self._cmd.shape[1])))
+            self._over = np.pad(self._over, ((0, 0), (0, width - self._over.shape[1])))
+        self._cmd[j, :n_steps + 1] = cmd
+        self._over[j, :n_steps + 1] = over
+        self.starting[j] = True
+        self.steps_done[j] = 0
+        self.n_steps[j] = n_steps
+        self.rest_since[j] = np.nan
+        self.threat_rule[j] = sc.sensor.target_rule == "threat"
+        self.ncap[j] = sc.ncap is not None
+        self.end[j] = 0
 
-    def _surroundings(self, s: _Slot) -> tuple:
-        v = libsumo.vehicle
-        lead = v.getLeader(s.ego_id, s.sensor_range_m)
-        if lead and lead[0] and lead[1] + br.EGO_MIN_GAP_M <= s.sensor_range_m:
-            lid = lead[0]
-            return lid, lead[1] + br.EGO_MIN_GAP_M, v.getSpeed(lid), v.getAcceleration(lid)
-        return "", math.inf, math.nan, math.nan
-
-    def _finish(self, s: _Slot) -> tuple:
-        """(key, controller, outcome) of a finished slot; its vehicles leave SUMO."""
-        j = s.j
+    def _finish(self, j: int) -> tuple:
+        """(key, controller, outcome) of the finished slot ``j``; its vehicles leave SUMO."""
+        s = self.slots[j]
+        k = int(self.steps_done[j])
         o = self.ego.outcome_record(j)
         o.pop("ego_steps")
+        reason = END_REASONS[int(self.end[j])]
         o.update({"follower_collision": False, "min_follower_gap_m": math.nan, "leader_changes": s.leader_changes,
-                  "sim_time_s": s.steps_done * self.dt, "end_reason": s.end_reason,
-                  "lead_peak_decel_mps2": s.lead_peak_decel, "lead_decel_capped": s.lead_capped,
+                  "sim_time_s": k * self.dt, "end_reason": reason,
+                  "lead_peak_decel_mps2": float(s.peak[k]), "lead_decel_capped": bool(s.capped[k]),
                   "hard_braking_events": 0, "rejected_arrivals": 0,
-                  "manoeuvre_complete": s.end_reason == "contact" or s.manoeuvre_over,
+                  "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
                   "unconverged_steps": int(self.ego.unconverged_steps[j])})
         for vid in (s.ego_id, s.lead_id):
             try:
@@ -251,12 +313,12 @@ class SharedRoads:
         (key, controller, exception) if given, else raised; the others go on.
         """
         jobs = iter(jobs)
-        dt = self.dt
+        dt, K = self.dt, self.K
         pending = True
 
         def refill() -> None:
             nonlocal pending
-            for j in range(self.K):
+            for j in range(K):
                 while pending and self.slots[j] is None:
                     try:
                         key, sc, controller = next(jobs)
@@ -274,84 +336,80 @@ class SharedRoads:
                         on_error(key, controller, exc)
                         self.slots[j] = None
 
+        get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
+        move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
+        lid_ok = np.zeros(K, dtype=bool)
+        gap, ls, la = np.full(K, math.inf), np.full(K, math.nan), np.full(K, math.nan)
+        ego_min_gap = br.EGO_MIN_GAP_M
+        self.slots[:] = [None] * K
         refill()
-        vmod = libsumo.vehicle
-        K = self.K
-        lead_x, lead_v, lead_a = np.zeros(K), np.zeros(K), np.zeros(K)
-        det, target = np.zeros(K, dtype=bool), np.zeros(K, dtype=bool)
         while any(s is not None for s in self.slots):
             ego = self.ego
+            running = ego.active.copy()   # started and not finished
             # 1. the egos advance on what SUMO reported after the last step (run_scenario's loop body)
-            running = [s for s in self.slots if s is not None and not s.starting]
-            for s in running:
-                j = s.j
-                lid, gap, ls, la = s.sur
-                ev = float(ego.state.speed_mps[j])
-                ex = float(ego.state.position_m[j])
-                threat = is_threat(lid, ls, la, ev) if s.threat_rule else bool(lid)
-                lead_x[j] = ex + gap if lid else ex + 1e9
-                lead_v[j] = ls if lid else 0.0
-                lead_a[j] = la if lid else 0.0
-                det[j] = bool(lid)
-                target[j] = threat
-                if lid != s.prev_leader and s.prev_leader is not None:
-                    s.leader_changes += 1
-                s.prev_leader = lid
-            v_start = ego.state.speed_mps.copy()
-            x_start = ego.state.position_m.copy()
-            min_gap = ego.advance(dt, lead_x, lead_v, det, None, lead_accel_mps2=lead_a, target=target)
+            ev, ex = ego.state.speed_mps, ego.state.position_m
+            closing_ok = (ls < ev - CLOSING_TOLERANCE_MPS) | ((ls <= 0.0) & (ev > 0.0)) | (la < -BRAKING_LEADER_MPS2)
+            target = lid_ok & np.where(self.threat_rule, closing_ok, True)
+            lead_x = np.where(lid_ok, ex + gap, ex + 1e9)
+            lead_v = np.where(lid_ok, ls, 0.0)
+            lead_a = np.where(lid_ok, la, 0.0)
+            v_start = ev.copy()
+            min_gap = ego.advance(dt, lead_x, lead_v, lid_ok.copy(), None, lead_accel_mps2=lead_a, target=target)
             x_end, v_end = ego.state.position_m, ego.state.speed_mps
-            ended = []
-            for s in running:
-                j = s.j
-                s.steps_done += 1
-                if det[j] and min_gap[j] <= 0.0:   # contact, judged on our gap
-                    s.end_reason = "contact"
-                    ended.append(s)
-                    continue
-                t_next = s.steps_done * dt
-                wanted = s.profile.speed(t_next)
-                nxt = min(max(wanted, s.lead_cmd - s.lead_limit * dt), s.lead_cmd + s.lead_limit * dt)
-                s.lead_capped |= abs(nxt - wanted) > 1e-9
-                s.lead_peak_decel = max(s.lead_peak_decel, (s.lead_cmd - nxt) / dt)
-                s.lead_cmd = nxt
-                s.manoeuvre_over = t_next >= s.manoeuvre_end_s and abs(nxt - wanted) <= 1e-9
-                # 2. mirror the ego (SUMO then moves it by dt (v_prev + v_new) / 2 in the step) and drive the lead
-                vmod.moveTo(s.ego_id, f"road{j}_0", float(x_end[j]) - dt * 0.5 * (float(v_start[j]) + float(v_end[j])))
-                vmod.setSpeed(s.ego_id, float(v_end[j]))
-                vmod.setSpeed(s.lead_id, float(nxt))
-            for s in ended:
-                yield self._finish(s)
+            self.steps_done[running] += 1
+            contact = running & lid_ok & (min_gap <= 0.0)   # judged on our gap
+            self.end[contact] = END_CODE["contact"]
+            # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads
+            cmd_pos = (x_end - dt * 0.5 * (v_start + v_end)).tolist()
+            v_new = v_end.tolist()
+            lead_next = self._cmd[self._rows, np.minimum(self.steps_done, self._cmd.shape[1] - 1)].tolist()
+            slots, lanes = self.slots, self._lanes
+            for j in np.flatnonzero(running & ~contact).tolist():
+                s = slots[j]
+                move_to(s.ego_id, lanes[j], cmd_pos[j], 0)
+                set_speed(s.ego_id, v_new[j])
+                set_speed(s.lead_id, lead_next[j])
+            for j in np.flatnonzero(contact):
+                yield self._finish(int(j))
             # 3. SUMO steps every road at once
             libsumo.simulationStep()
+            # 4. what each ego sees now; a slot added before the step starts running
             for j, s in enumerate(self.slots):
                 if s is None:
                     continue
-                if s.starting:   # its vehicles stand at their start now: it runs from this step
-                    s.starting = False
-                    ego.active[j] = True
-                    s.sur = self._surroundings(s)
-                    continue
-                s.sur = lid, gap, ls, la = self._surroundings(s)
-                ev, exj = float(ego.state.speed_mps[j]), float(ego.state.position_m[j])
-                t_next = s.steps_done * dt
-                lead_still = (not lid) or ls == 0.0
-                if (s.ncap and lid and ls > 0.0 and s.manoeuvre_over and ev < ls + CLOSING_TOLERANCE_MPS
-                        and ego.has_braked[j]):
-                    s.end_reason = "slower_than_target"
-                elif exj >= self.length_m - END_OF_ROAD_M:
-                    s.end_reason = "end_of_road"
+                r = get_leader(s.ego_id, s.sensor_range_m)
+                lid = r[0]
+                if lid and r[1] + ego_min_gap <= s.sensor_range_m:
+                    lid_ok[j] = True
+                    gap[j] = r[1] + ego_min_gap
+                    ls[j] = get_speed(lid)
+                    la[j] = get_accel(lid)
                 else:
-                    if ev == 0.0 and lead_still:
-                        s.rest_since = t_next if s.rest_since is None else s.rest_since
-                        if t_next - s.rest_since >= SETTLE_S - 1e-9:
-                            s.end_reason = "at_rest"
-                    else:
-                        s.rest_since = None
-                    if not s.end_reason and s.steps_done >= s.n_steps:
-                        s.end_reason = "duration"
-                if s.end_reason:
-                    yield self._finish(s)
+                    lid, lid_ok[j], gap[j], ls[j], la[j] = "", False, math.inf, math.nan, math.nan
+                if self.starting[j]:
+                    self.starting[j] = False
+                    ego.active[j] = True
+                elif lid != s.lead_id_now:
+                    s.leader_changes += 1
+                s.lead_id_now = lid
+            # 5. the end conditions of run_scenario, in its order
+            ev, ex = ego.state.speed_mps, ego.state.position_m
+            k = self.steps_done
+            over = self._over[self._rows, np.minimum(k, self._over.shape[1] - 1)]
+            t_next = k * dt
+            live = running & ~contact
+            slower = (live & self.ncap & lid_ok & (ls > 0.0) & over & (ev < ls + CLOSING_TOLERANCE_MPS)
+                      & ego.has_braked)
+            road_end = live & ~slower & (ex >= self.length_m - END_OF_ROAD_M)
+            rest_ok = live & ~slower & ~road_end & (ev == 0.0) & (~lid_ok | (ls == 0.0))
+            self.rest_since = np.where(rest_ok, np.where(np.isnan(self.rest_since), t_next, self.rest_since), np.nan)
+            at_rest = rest_ok & (t_next - self.rest_since >= SETTLE_S - 1e-9)
+            duration = live & ~slower & ~road_end & ~at_rest & (k >= self.n_steps)
+            for name, mask in (("slower_than_target", slower), ("end_of_road", road_end), ("at_rest", at_rest),
+                               ("duration", duration)):
+                self.end[mask] = END_CODE[name]
+            for j in np.flatnonzero(live & (self.end > 0)):
+                yield self._finish(int(j))
             refill()
 
     def close(self) -> None:
@@ -365,3 +423,8 @@ class SharedRoads:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+#: How a scenario ended (``end_reason``), as the runner codes it.
+END_REASONS = ("", "contact", "slower_than_target", "end_of_road", "at_rest", "duration")
+END_CODE = {name: i for i, name in enumerate(END_REASONS)}

@@ -33,7 +33,7 @@ from aeb.ego import LOG_COLUMNS, Ego, kernel_cached
 from aeb.params import ActuatorParams, EgoConfig, SupervisorParams, TyreParams
 from aeb.recorder import Recorder
 from aeb.slip_lqr import GainSchedule
-from analysis.outcomes import outcome_record
+from analysis.outcomes import REARM_S, outcome_record
 from cosim.bridge import EgoBridge
 from aeb.switching import MODE_NAMES
 from cosim.scenario import Scenario, ScenarioError
@@ -186,15 +186,22 @@ def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_spee
 
 
 def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None,
-                 progress: bool = False) -> RunResult:
+                 progress: bool = False, trace: bool = True) -> RunResult:
     """Run ``sc`` (optionally with another controller) and return trace and outcome.
+
+    ``trace=False``: keep no per-step log (the result's ``trace`` is None) and compute
+    the outcome online, from the ego kernel's accumulators and per-step bookkeeping of
+    the follower and the leader id (what a Monte Carlo batch does); the outcome's keys
+    are then those of :data:`cosim.batch_runner.OUTCOME_COLUMNS` plus the run's own (no
+    paper summary), with the same values as from the full log.
 
     ``progress``: show simulated and wall time on a terminal (tqdm; nothing when stderr
     is not a terminal), and say so when the ego kernel is about to be compiled.
     Raises :class:`cosim.scenario.ScenarioError` before starting SUMO if the log would
     not fit in memory (:func:`check_log_fits`).
     """
-    check_log_fits(sc)
+    if trace:
+        check_log_fits(sc)
     t_wall = time.perf_counter()
     rng = np.random.default_rng(sc.seed)
     cfg = ego_config(sc, controller)
@@ -204,7 +211,8 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     sub = int(round(dt / sc.ego_step_s))
     sumo_cols: dict[str, list] = {k: [] for k in SUMO_COLUMNS}
     rows_per_step: list[int] = []
-    rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1)
+    rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1) if trace else None
+    fol_contact, fol_min_gap, leader_changes, prev_leader = False, math.inf, 0, None
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
     n_steps = int(round(sc.duration_s / dt))
     # the scripted lead's commanded speed [m/s], its friction limit [m/s^2], what it really did
@@ -225,6 +233,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                    ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m) as bridge, bar:
         sur = bridge.start()
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
+        ego.rearm_s = REARM_S
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
         rest_since = None
         end_reason = "duration"
@@ -244,15 +253,21 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             min_gap = ego.advance(dt, lead_x, lead_v, bool(sur.leader_id), rec, lead_accel_mps2=lead_a,
                                   driver_speed_mps=driver_cmd, target=threat)
             steps_done = k + 1
-            for key, val in (("leader_id", sur.leader_id), ("lead_accel_mps2", sur.leader_accel_mps2),
-                             ("follower_id", sur.follower_id), ("follower_gap_m", sur.follower_gap_m),
-                             ("follower_speed_mps", sur.follower_speed_mps),
-                             ("sumo_collision", bool(sur.sumo_collisions))):
-                sumo_cols[key].append(val)
             contact = bool(sur.leader_id) and min_gap[0] <= 0.0   # judged on our gap
-            if contact:
-                rec.expand_last()   # the contact step's log is kept at full resolution
-            rows_per_step.append(rec.last_block_rows)
+            if rec is not None:
+                for key, val in (("leader_id", sur.leader_id), ("lead_accel_mps2", sur.leader_accel_mps2),
+                                 ("follower_id", sur.follower_id), ("follower_gap_m", sur.follower_gap_m),
+                                 ("follower_speed_mps", sur.follower_speed_mps),
+                                 ("sumo_collision", bool(sur.sumo_collisions))):
+                    sumo_cols[key].append(val)
+                if contact:
+                    rec.expand_last()   # the contact step's log is kept at full resolution
+                rows_per_step.append(rec.last_block_rows)
+            else:   # the outcome's follower and leader-id parts, online
+                fol_contact |= sur.follower_gap_m <= 0.0
+                fol_min_gap = min(fol_min_gap, sur.follower_gap_m)
+                leader_changes += prev_leader is not None and sur.leader_id != prev_leader
+                prev_leader = sur.leader_id
             if contact:
                 end_reason = "contact"
                 break
@@ -287,21 +302,30 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                 rest_since = None
         hard_braking_events = bridge.hard_braking_events
         rejected_arrivals = bridge.rejected_arrivals
-    trace = trace_frame(rec)
-    repeats = np.asarray(rows_per_step, dtype=np.int64)
-    for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
-        dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
-        col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
-        if key == "follower_gap_m":
-            col[~np.isfinite(col)] = np.nan   # no follower: NaN, as every absent vehicle's quantity
-        trace[key] = col
-    outcome = outcome_record(trace)
+    if rec is not None:
+        log = trace_frame(rec)
+        repeats = np.asarray(rows_per_step, dtype=np.int64)
+        for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
+            dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
+            col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
+            if key == "follower_gap_m":
+                col[~np.isfinite(col)] = np.nan   # no follower: NaN, as every absent vehicle's quantity
+            log[key] = col
+        outcome = outcome_record(log)
+    else:
+        log = None
+        outcome = ego.outcome_record(0)
+        outcome.pop("ego_steps")
+        outcome.update({"follower_collision": bool(fol_contact),
+                        "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
+                        "leader_changes": int(leader_changes)})
     outcome.update({"scenario": sc.name, "controller": cfg.controller, "end_reason": end_reason,
                     "sim_time_s": steps_done * dt,
                     "trace_resolution": sc.effective_trace_resolution(),
                     "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
                     "lead_decel_capped": lead_capped,
                     "hard_braking_events": hard_braking_events, "rejected_arrivals": rejected_arrivals,
+                    "unconverged_steps": int(ego.unconverged_steps[0]),
                     "wall_time_s": time.perf_counter() - t_wall})
     if sc.ncap is not None:
         from cosim.ncap import impact_score
@@ -311,7 +335,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,
                         "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete
                         else math.nan})
-    return RunResult(sc, trace, outcome)
+    return RunResult(sc, log, outcome)
 
 
 def run_ncap_test(test, controller: str) -> dict:

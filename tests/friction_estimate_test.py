@@ -117,9 +117,11 @@ def test_known_friction_unchanged(preset, overrides, controller, step):
 
 # full-braking stops from 50 km/h through the hydraulic brake, believed dry, estimate on / off
 # (measured: wet SMC 14.87 / 17.22 m, LQR 14.78 / 17.38; snow 35.23 / 38.74, 37.18 / 39.69;
-# ice 102.75 / 104.77, 108.45 / 108.93; 0.1 ms within 0.2 % of 1 ms)
+# ice SMC 102.92 / 104.77, LQR 108.63 / 108.93; 0.1 ms within 0.2 % of 1 ms). The LQR's gain on
+# ice is small (0.301 m at 1 ms; at 0.1 ms 0.308 m with the rate-limit feedback's old bisection,
+# 0.298 m with its exact root, aeb.actuator._y_minus_log_root): the bound for ice is 0.25 m.
 @pytest.mark.parametrize("controller", ["smc", "lqr"])
-@pytest.mark.parametrize("road, gain_m", [("wet", 2.0), ("snow", 2.0), ("ice", 0.3)])
+@pytest.mark.parametrize("road, gain_m", [("wet", 2.0), ("snow", 2.0), ("ice", 0.25)])
 def test_hydraulic_full_stop_believed_dry_shorter_and_physical(road, gain_m, controller):
     """The estimate shortens the stop on every road wetter than believed (by at least ``gain_m``),
     no stop beats v^2 / (2 D g) of the real road, and 1 ms and 0.1 ms agree within 0.5 %. On snow
