@@ -636,18 +636,55 @@ def _parse_value(text_value: str):
         return text_value  # a bare word: a string
 
 
+def set_dotted(data: dict, key: str, value, where: str | None = None) -> None:
+    """Set ``value`` at the dotted ``key`` of a scenario dict (as :func:`scenario_to_dict` gives).
+
+    A part names a key of a table (a missing section is created, as ``--set`` does), or,
+    where the node is a list, is a non-negative integer indexing it:
+    ``lead.segments.0.accel_mps2`` is the first segment's rate. ``where`` starts the
+    messages (default ``--set KEY``). Raises :class:`ScenarioError` for a part that is no
+    table, a list index that is not a number or out of range; an unknown key is left to
+    :func:`scenario_from_dict` (which names it).
+    """
+    where = where or f"--set {key}"
+    parts = key.strip().split(".")
+    node: Any = data
+    for i, p in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            name = ".".join(parts[:i])
+            if not p.isdigit():
+                raise ScenarioError(f"{where}: {name} is a list; index it with a number 0..{len(node) - 1}, "
+                                    f"not {p!r}" if node else f"{where}: {name} is an empty list")
+            idx = int(p)
+            if idx >= len(node):
+                have = f"has {len(node)} item(s), 0..{len(node) - 1}" if node else "is empty"
+                raise ScenarioError(f"{where}: index {idx} is out of range: {name} {have}")
+            if last:
+                node[idx] = value
+            else:
+                node = node[idx]
+            continue
+        if not isinstance(node, dict):
+            raise ScenarioError(f"{where}: {parts[i - 1]} is not a section")
+        if last:
+            node[p] = value
+        else:
+            node = node.setdefault(p, {})
+            if not isinstance(node, (dict, list)):
+                raise ScenarioError(f"{where}: {p} is not a section")
+
+
 def apply_overrides(sc: Scenario, overrides) -> Scenario:
-    """Apply ``key=value`` pairs (dotted keys for sections: ``traffic.warmup_s=30``)."""
+    """Apply ``key=value`` pairs (dotted keys for sections: ``traffic.warmup_s=30``).
+
+    A numeric part indexes a list: ``lead.segments.0.accel_mps2=6`` sets the first lead
+    segment's rate (see :func:`set_dotted`).
+    """
     data = scenario_to_dict(sc)
     for item in overrides:
         if "=" not in item:
             raise ScenarioError(f"--set {item!r}: expected key=value")
         key, raw = item.split("=", 1)
-        parts = key.strip().split(".")
-        node = data
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ScenarioError(f"--set {key}: {p} is not a section")
-        node[parts[-1]] = _parse_value(raw.strip())
+        set_dotted(data, key.strip(), _parse_value(raw.strip()))
     return scenario_from_dict(data)

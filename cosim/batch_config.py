@@ -1,0 +1,928 @@
+"""The batch definition file of ``aeb-cosim batch``: what to sample, how, and its checks.
+
+A batch is one base scenario, a few of its fields drawn from distributions, ``n``
+samples of them, and the controllers that each run every sample (on the same resolved
+scenario with the same seed: common random numbers, so controller comparisons are
+paired). This module reads and validates the file and makes the samples; it runs
+nothing (:mod:`cosim.batch` schedules, :mod:`cosim.batch_runner` runs).
+
+Layout of a file (TOML; units in the key names, as in a scenario file)::
+
+    name = "lead_braking_mc"      # required: letters, digits, ".", "_", "-" (it names the output)
+    base = "paper"                # required: a preset name or a scenario file, relative to this file
+    controllers = ["smc", "lqr"]  # required: each of CONTROLLERS, no repeats
+    n = 1000                      # required: samples, 1 .. 10_000_000 (--n overrides)
+    seed = 1                      # default 0: 0 .. 2**63 - 1 (--seed overrides)
+    method = "sobol"              # default "random": "random", "sobol" or "lhs"
+
+    [set]                         # optional: fixed overrides of the base, as --set key=value
+    duration_s = 5.0
+    "lead.segments.0.ramp_s" = 0.5   # a dotted key (quoted), or a nested table [set.lead]
+    "actuator.dead_time_s" = 0.02
+
+    [fields]                      # the sampled fields by their dotted --set names, in this order
+    "ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 80.0 }
+    "lead.time_headway_s" = { dist = "normal", mean = 1.2, std = 0.3, low = 0.5, high = 3.0 }
+    "road_friction" = { dist = "choice", values = ["dry", "wet"], p = [0.7, 0.3] }
+    "sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, high = 0.2 }
+    "actuator.brake_lag_s" = { dist = "fixed", value = 0.07 }
+
+(each field may also be its own table, ``[fields."ego_speed_kmh"]`` with ``dist = ...``
+on the lines below). The distributions (:class:`Distribution`):
+
+========== ============================ =================================================
+dist       parameters                   value
+========== ============================ =================================================
+uniform    low < high                   uniform on [low, high)
+normal     mean, std > 0; low, high     normal, truncated to [low, high] when given
+lognormal  mu, sigma > 0; low >= 0, high exp(normal(mu, sigma)), truncated when given
+choice     values; p (default equal)    one of values, with probabilities p (sum 1)
+fixed      value                        always value (a column of every row; no dimension)
+========== ============================ =================================================
+
+Unknown keys anywhere are errors naming them. ``name``, ``seed`` and ``controller`` of
+the scenario can be neither set nor sampled: a sample's name is ``<base name>-<id>``,
+its seed is derived (below) and the controllers are the batch's.
+
+Sampled fields
+--------------
+Any scenario field by its dotted name as ``--set`` knows it (``ego_speed_kmh``,
+``road_friction``, ``assumed_friction``, ``lead.gap_m``, ``lead.start_delay_s``,
+``lead.segments.0.accel_mps2`` (a numeric part indexes a list), ``ncap.headway_m``,
+``sensor.latency_s``, ``actuator.brake_lag_s``, ``traffic.car_following``,
+``traffic.hard_braking.rate_per_veh_h``, ...). The field's section (``[lead]``,
+``[ncap]``, ``[traffic]``) must exist in the base (or be created by ``[set]``). An integer
+field (``ego_lane``) takes a ``choice`` or ``fixed`` of integers. Derived fields
+(:data:`DERIVED_FIELDS`), computed per sample after the plain fields:
+
+* ``lead.time_headway_s``: the initial time gap [s]; sets ``lead.gap_m`` = headway x
+  the sample's ego speed [m/s]. The base needs a ``[lead]`` (for an NCAP base sample
+  ``ncap.headway_m``, the CCRb gap in metres, directly).
+* ``lead.speed_offset_kmh``: the lead's initial speed minus the ego's [km/h]; sets
+  ``lead.speed_kmh`` = the sample's ego speed + offset (``fixed`` 0: a lead at the
+  ego's speed, as in CCRb).
+
+A derived field and the field it sets cannot both be sampled.
+
+Sampling and reproducibility
+----------------------------
+Each sample maps a point ``u`` of the unit cube (one dimension per non-fixed field, in
+file order) through each distribution's inverse CDF (:meth:`Distribution.ppf`). With
+``ss = numpy.random.SeedSequence(seed, spawn_key=(sample_id,))``:
+
+* ``random``: ``u = default_rng(ss.spawn(1)[0]).random(d)`` (the child is built directly
+  as ``SeedSequence(seed, spawn_key=(sample_id, 0))``).
+* ``sobol``: point ``sample_id`` of ``scipy.stats.qmc.Sobol(d, scramble=True)`` seeded with
+  ``default_rng(SeedSequence(seed, spawn_key=(2**32,)))`` (the engine is kept, so a
+  contiguous range costs one fast-forward).
+* ``lhs``: row ``sample_id`` of one ``qmc.LatinHypercube(d).random(n)`` design seeded with
+  ``default_rng(SeedSequence(seed, spawn_key=(2**32 + 1,)))``, made once and kept
+  (n <= :data:`LHS_MAX_N`).
+
+For ``random`` and ``sobol`` a sample depends only on (seed, sample_id): growing ``n``
+keeps the samples already made. For ``lhs`` it depends on (seed, n, sample_id). The
+scenario's own seed (SUMO's and the sensor noise's) is
+``int(ss.generate_state(1, uint32)[0]) >> 1``, in [0, 2**31 - 1] and independent of ``u``.
+
+Validation (:func:`batch_config_from_dict`, :func:`load_batch_config`), before any run
+------------------------------------------------------------------------------------
+Every error is a :class:`BatchConfigError` starting with the file's name and naming the
+key, the value and what is allowed. Checked: the keys and their types and ranges; each
+distribution's parameters; the base and ``[set]``; each field against the base (an
+unknown name is the scenario layer's "unknown key"); then each field at each extreme of
+its :meth:`Distribution.support` with the others at their medians, and the corners of
+all supports (all combinations when there are at most :data:`MAX_CORNERS`, else all at
+their low and all at their high ends). An unbounded distribution on any scenario field
+is therefore an error (give low/high to truncate). :func:`load_batch_config` also builds
+every sample's scenario (the first :data:`CHECK_FIRST` only when n >
+:data:`CHECK_ALL_MAX_N`); about 0.1 ms per sample.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import json
+import math
+import re
+import sys
+import warnings
+from dataclasses import dataclass, field, fields as dc_fields
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from cosim.scenario import (KMH, NAME_PATTERN, SECTIONS, HardBrakingSpec, LeadSegment, LeadSpec, Scenario,
+                            ScenarioError, TrafficSpec, _parse_value, load_scenario, scenario_from_dict,
+                            scenario_to_dict, set_dotted)
+
+__all__ = ["BatchConfig", "BatchConfigError", "CONTROLLERS", "DERIVED_FIELDS", "DISTRIBUTIONS", "Distribution",
+           "METHODS", "Sample", "batch_config_from_dict", "load_batch_config"]
+
+#: The controllers a batch may run (every sample runs each of them).
+CONTROLLERS = ("smc", "lqr")
+#: The ways of placing the samples in the unit cube.
+METHODS = ("random", "sobol", "lhs")
+#: The distribution kinds and their parameters: (required, optional).
+DISTRIBUTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "uniform": (("low", "high"), ()),
+    "normal": (("mean", "std"), ("low", "high")),
+    "lognormal": (("mu", "sigma"), ("low", "high")),
+    "choice": (("values",), ("p",)),
+    "fixed": (("value",), ()),
+}
+#: Derived fields: name -> (the field it sets, what it is).
+DERIVED_FIELDS = {
+    "lead.time_headway_s": ("lead.gap_m", "lead.gap_m = time headway x ego speed [m/s]"),
+    "lead.speed_offset_kmh": ("lead.speed_kmh", "lead.speed_kmh = ego_speed_kmh + offset"),
+}
+N_MIN, N_MAX = 1, 10_000_000
+SEED_MAX = 2**63 - 1
+#: Latin hypercube designs are held in memory (n x d floats): at most this many samples.
+LHS_MAX_N = 1_000_000
+#: Corner check: all combinations of the support extremes up to this many, else all-low/all-high.
+MAX_CORNERS = 1024
+#: load_batch_config builds every sample up to this n, else the first CHECK_FIRST.
+CHECK_ALL_MAX_N = 100_000
+CHECK_FIRST = 1000
+#: Scenario fields the batch owns: neither set nor sampled.
+RESERVED = ("name", "seed", "controller")
+#: spawn_key of the Sobol' scrambling and of the LHS design (above any sample id).
+SOBOL_KEY, LHS_KEY = 2**32, 2**32 + 1
+#: The unbounded inverse CDFs are evaluated at u clipped to [U_EPS, 1 - U_EPS] (about 8.2 sigma).
+U_EPS = 2.0**-53
+
+TOP_KEYS = ("name", "base", "controllers", "n", "seed", "method", "set", "fields")
+
+
+class BatchConfigError(ScenarioError):
+    """A batch file is invalid; the message starts with the file name and names the key."""
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _plain(v):
+    """A numpy scalar as the plain Python value."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
+# -- distributions ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Distribution:
+    """One sampled field's distribution (see the module docstring's table).
+
+    Parameters
+    ----------
+    kind : str
+        "uniform", "normal", "lognormal", "choice" or "fixed".
+    low, high : float, optional
+        uniform: the range (required). normal, lognormal: truncation bounds (optional).
+    mean, std : float, optional
+        normal: mean and standard deviation (std > 0), in the field's unit.
+    mu, sigma : float, optional
+        lognormal: mean and standard deviation of the logarithm (sigma > 0).
+    values : tuple, optional
+        choice: the values (strings, numbers or booleans).
+    p : tuple of float, optional
+        choice: their probabilities (non-negative, summing to 1 within 1e-9); default equal.
+    value : optional
+        fixed: the value.
+
+    Raises
+    ------
+    BatchConfigError
+        For a missing, unknown or invalid parameter; the message starts with the
+        parameter (``std = -1: expected > 0``).
+    """
+
+    kind: str
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    std: float | None = None
+    mu: float | None = None
+    sigma: float | None = None
+    values: tuple | None = None
+    p: tuple | None = None
+    value: Any = None
+    _cum: tuple = field(default=(), init=False, repr=False, compare=False)
+    _cdf: tuple = field(default=(), init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.kind not in DISTRIBUTIONS:
+            raise BatchConfigError(f"dist = {self.kind!r}: allowed {', '.join(map(repr, DISTRIBUTIONS))}")
+        required, optional = DISTRIBUTIONS[self.kind]
+        params = ("low", "high", "mean", "std", "mu", "sigma", "values", "p", "value")
+        for name in params:
+            given = getattr(self, name) is not None
+            if name in required and not given:
+                raise BatchConfigError(f"{name} is required for dist = {self.kind!r} "
+                                       f"(parameters: {', '.join(required + optional)})")
+            if given and name not in required + optional:
+                raise BatchConfigError(f"{name} = {getattr(self, name)!r} is not a parameter of dist = {self.kind!r}; "
+                                       f"allowed: {', '.join(required + optional)}")
+        for name in ("low", "high", "mean", "std", "mu", "sigma"):
+            v = getattr(self, name)
+            if v is not None:
+                if not _is_number(v) or not math.isfinite(v):
+                    raise BatchConfigError(f"{name} = {v!r}: expected a finite number")
+                object.__setattr__(self, name, float(v))
+        getattr(self, f"_check_{self.kind}")()
+
+    def _check_bounds(self) -> None:
+        if self.low is not None and self.high is not None and not self.low < self.high:
+            raise BatchConfigError(f"high = {self.high:g}: expected > low = {self.low:g}")
+
+    def _check_uniform(self) -> None:
+        self._check_bounds()
+
+    def _check_normal(self) -> None:
+        if not self.std > 0:
+            raise BatchConfigError(f"std = {self.std:g}: expected > 0")
+        self._check_bounds()
+        self._set_truncation(self.mean, self.std, self.low, self.high)
+
+    def _check_lognormal(self) -> None:
+        if not self.sigma > 0:
+            raise BatchConfigError(f"sigma = {self.sigma:g}: expected > 0")
+        if self.low is not None and self.low < 0:
+            raise BatchConfigError(f"low = {self.low:g}: expected >= 0 (a lognormal value is positive)")
+        self._check_bounds()
+        lo = None if self.low is None or self.low == 0 else math.log(self.low)
+        hi = None if self.high is None else math.log(self.high)
+        self._set_truncation(self.mu, self.sigma, lo, hi)
+
+    def _set_truncation(self, mean, std, lo, hi) -> None:
+        """Keep the standard normal CDF at the (log) truncation bounds, and check the mass."""
+        from scipy.special import ndtr
+        a = -math.inf if lo is None else (lo - mean) / std
+        b = math.inf if hi is None else (hi - mean) / std
+        # in the upper tail work with the mirror image, where the CDF values are precise
+        flip = a > 0
+        ca, cb = (float(ndtr(-b)), float(ndtr(-a))) if flip else (float(ndtr(a)), float(ndtr(b)))
+        if not cb - ca > 1e-12:
+            raise BatchConfigError(f"low = {self.low!r}, high = {self.high!r}: the truncation interval holds "
+                                   f"no probability (it is {min(abs(a), abs(b)):.3g} standard deviations "
+                                   f"from the {'mean' if self.kind == 'normal' else 'median'}); expected a "
+                                   "range that overlaps the distribution")
+        object.__setattr__(self, "_cdf", (ca, cb, flip, lo is not None or hi is not None))
+
+    def _check_choice(self) -> None:
+        vals = self.values
+        if not isinstance(vals, (list, tuple)) or not vals:
+            raise BatchConfigError(f"values = {vals!r}: expected a non-empty list")
+        for v in vals:
+            if not isinstance(v, (str, int, float, bool)) or (isinstance(v, float) and not math.isfinite(v)):
+                raise BatchConfigError(f"values = {list(vals)!r}: {v!r} is not a string, finite number or boolean")
+        object.__setattr__(self, "values", tuple(_plain(v) for v in vals))
+        p = self.p
+        if p is None:
+            probs = [1.0 / len(vals)] * len(vals)
+        else:
+            if not isinstance(p, (list, tuple)) or len(p) != len(vals):
+                raise BatchConfigError(f"p = {p!r}: expected a list of {len(vals)} probabilities, one per value")
+            for x in p:
+                if not _is_number(x) or not math.isfinite(x) or x < 0:
+                    raise BatchConfigError(f"p = {list(p)!r}: {x!r} is not a probability: expected numbers >= 0")
+            total = math.fsum(p)
+            if abs(total - 1.0) > 1e-9:
+                raise BatchConfigError(f"p = {list(p)!r}: the probabilities sum to {total!r}: expected 1 (within 1e-9)")
+            probs = [float(x) for x in p]
+            object.__setattr__(self, "p", tuple(probs))
+        cum = list(itertools.accumulate(probs))
+        object.__setattr__(self, "_cum", tuple(c / cum[-1] for c in cum))
+
+    def _check_fixed(self) -> None:
+        v = self.value
+        if not isinstance(v, (str, int, float, bool)) or (isinstance(v, float) and not math.isfinite(v)):
+            raise BatchConfigError(f"value = {v!r}: expected a string, finite number or boolean")
+        object.__setattr__(self, "value", _plain(v))
+
+    # -- sampling -------------------------------------------------------------------
+    def _truncated_normal_ppf(self, u: float, mean: float, std: float) -> float:
+        from scipy.special import ndtri
+        ca, cb, flip, truncated = self._cdf
+        u = min(max(u, U_EPS), 1.0 - U_EPS) if not truncated else u
+        if flip:
+            z = -float(ndtri(cb - u * (cb - ca)))
+        else:
+            z = float(ndtri(ca + u * (cb - ca)))
+        return mean + std * z
+
+    def ppf(self, u: float):
+        """The value at the uniform number ``u`` in [0, 1): the inverse CDF.
+
+        uniform, normal and lognormal give a float (truncated ones within [low, high];
+        untruncated ones evaluate at u clipped to [2**-53, 1 - 2**-53]); choice the first
+        value whose cumulative probability exceeds ``u``; fixed its value (``u`` ignored).
+        """
+        k = self.kind
+        if k == "fixed":
+            return self.value
+        u = float(u)
+        if k == "uniform":
+            return min(self.low + u * (self.high - self.low), self.high)
+        if k == "choice":
+            i = min(bisect.bisect_right(self._cum, u), len(self.values) - 1)
+            return self.values[i]
+        if k == "normal":
+            x = self._truncated_normal_ppf(u, self.mean, self.std)
+        else:
+            x = math.exp(self._truncated_normal_ppf(u, self.mu, self.sigma))
+        if self.low is not None:
+            x = max(x, self.low)
+        if self.high is not None:
+            x = min(x, self.high)
+        return x
+
+    def support(self) -> list:
+        """The extreme values it can produce (to validate against): [low, high] for a
+        numeric kind (-inf / inf where unbounded, 0 for an untruncated lognormal's low
+        end), every value of nonzero probability for choice, [value] for fixed."""
+        k = self.kind
+        if k == "fixed":
+            return [self.value]
+        if k == "choice":
+            probs = self.p or (1.0,) * len(self.values)
+            return [v for v, q in zip(self.values, probs) if q > 0]
+        if k == "uniform":
+            return [self.low, self.high]
+        low_default = -math.inf if k == "normal" else 0.0
+        return [low_default if self.low is None else self.low, math.inf if self.high is None else self.high]
+
+    def median(self):
+        """The value at u = 0.5 (the others' value when one field is checked at its extremes)."""
+        return self.ppf(0.5)
+
+    def to_dict(self) -> dict:
+        """Its table in a batch file: ``dist`` and the given parameters."""
+        out: dict[str, Any] = {"dist": self.kind}
+        required, optional = DISTRIBUTIONS[self.kind]
+        for name in required + optional:
+            v = getattr(self, name)
+            if v is not None:
+                out[name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, table: dict) -> "Distribution":
+        """A distribution from its table in a batch file (``dist`` plus parameters)."""
+        if not isinstance(table, dict):
+            raise BatchConfigError(f" = {table!r}: expected a table with dist = ... and its parameters")
+        if "dist" not in table:
+            raise BatchConfigError(f".dist is required: one of {', '.join(map(repr, DISTRIBUTIONS))}")
+        kind = table["dist"]
+        if kind not in DISTRIBUTIONS:
+            raise BatchConfigError(f".dist = {kind!r}: allowed {', '.join(map(repr, DISTRIBUTIONS))}")
+        required, optional = DISTRIBUTIONS[kind]
+        unknown = sorted(set(table) - {"dist", *required, *optional})
+        if unknown:
+            raise BatchConfigError(f": unknown key(s) {', '.join(unknown)} for dist = {kind!r}; "
+                                   f"allowed: dist, {', '.join(required + optional)}")
+        kwargs = {k: v for k, v in table.items() if k != "dist"}
+        for k in ("values", "p"):
+            if isinstance(kwargs.get(k), list):
+                kwargs[k] = tuple(kwargs[k])
+        try:
+            return cls(kind, **kwargs)
+        except BatchConfigError as exc:
+            raise BatchConfigError(f".{exc}") from None
+
+
+# -- samples ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Sample:
+    """One sample of a batch.
+
+    Attributes
+    ----------
+    sample_id : int
+        Its index, 0 .. n - 1.
+    values : dict
+        Dotted field name -> the value drawn (plain float, int, str or bool), every
+        field of the batch including the fixed ones, in the file's order.
+    scenario : Scenario
+        The base scenario with the values applied, named ``<base name>-<sample_id>``,
+        with the derived seed. Every controller runs this same scenario.
+    """
+
+    sample_id: int
+    values: dict
+    scenario: Scenario
+
+
+def _copy(v):
+    """A copy of a scenario dict's nested dicts and lists (the leaves are immutable)."""
+    if isinstance(v, dict):
+        return {k: _copy(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_copy(x) for x in v]
+    return v
+
+
+def scenario_seed(seed: int, sample_id: int) -> int:
+    """The scenario seed of sample ``sample_id``: in [0, 2**31 - 1], from
+    ``SeedSequence(seed, spawn_key=(sample_id,)).generate_state`` (not the u stream)."""
+    state = np.random.SeedSequence(seed, spawn_key=(sample_id,)).generate_state(1, np.uint32)
+    return int(state[0]) >> 1
+
+
+def _qmc_engine(cls, d: int, key: int, seed: int, **kw):
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
+    try:
+        return cls(d, rng=rng, **kw)
+    except TypeError:  # pragma: no cover - scipy < 1.15
+        return cls(d, seed=rng, **kw)
+
+
+def _toml_value(v) -> str:
+    """``v`` as a TOML value on one line (what ``--set key=value`` parses back)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)   # a TOML basic string for these escapes
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        keys = (k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k) for k in v)
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in zip(keys, v.values())) + " }"
+    raise BatchConfigError(f"{v!r}: not a TOML value")
+
+
+def _flatten(table: dict, prefix: str = "") -> dict:
+    """A nested table as dotted keys -> values (``[set.lead]`` gap_m -> "lead.gap_m")."""
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _field_meta(path: str):
+    """The ``num``/``choice`` metadata of a dotted scenario field (None if not a plain field)."""
+    cls, parts = Scenario, path.split(".")
+    for i, p in enumerate(parts):
+        fmap = {f.name: f for f in dc_fields(cls)}
+        if p not in fmap:
+            return None
+        if i == len(parts) - 1:
+            return fmap[p].metadata or None
+        if cls is Scenario and p in SECTIONS:
+            cls = SECTIONS[p]
+        elif cls is TrafficSpec and p == "hard_braking":
+            cls = HardBrakingSpec
+        elif cls is LeadSpec and p == "segments" and i + 1 < len(parts) and parts[i + 1].isdigit():
+            return _field_meta_segment(parts[i + 2:])
+        else:
+            return None
+    return None
+
+
+def _field_meta_segment(rest):
+    if len(rest) != 1:
+        return None
+    fmap = {f.name: f for f in dc_fields(LeadSegment)}
+    return fmap[rest[0]].metadata if rest[0] in fmap else None
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """A validated batch definition (see the module docstring for the file layout).
+
+    Attributes
+    ----------
+    name : str
+        The batch's name (it names the output).
+    base : str
+        The base scenario: a preset name, or the scenario file's absolute path.
+    controllers : tuple of str
+        The controllers every sample runs (from :data:`CONTROLLERS`).
+    n, seed : int
+        Number of samples and the batch seed.
+    method : str
+        "random", "sobol" or "lhs".
+    fields : dict of str to Distribution
+        Sampled fields in dimension order (the fixed ones take no dimension).
+    base_overrides : tuple of str
+        The ``[set]`` table as ``key=value`` strings applied to the base (as ``--set``).
+
+    Build one with :func:`load_batch_config` or :func:`batch_config_from_dict`, which
+    validate it; constructed directly it is checked only when samples are made. Not
+    safe to share between threads (it keeps a Sobol' engine).
+    """
+
+    name: str
+    base: str
+    controllers: tuple[str, ...]
+    n: int
+    seed: int
+    method: str
+    fields: dict
+    base_overrides: tuple[str, ...] = ()
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    # pickling: keep the base (a remote worker may not see its file), drop the engines
+    def __getstate__(self):
+        state = {f.name: getattr(self, f.name) for f in dc_fields(self)}
+        state["_cache"] = {k: v for k, v in self._cache.items() if k == "base"}
+        return state
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+
+    # -- the base -----------------------------------------------------------------------
+    def base_scenario(self) -> Scenario:
+        """The base scenario with ``[set]`` applied (loaded once)."""
+        return self._base()[0]
+
+    def _base(self):
+        if "base" not in self._cache:
+            sc = load_scenario(self.base, list(self.base_overrides))
+            self._cache["base"] = (sc, scenario_to_dict(sc))
+        return self._cache["base"]
+
+    @property
+    def dims(self) -> list[str]:
+        """The non-fixed fields, in dimension order."""
+        return [k for k, d in self.fields.items() if d.kind != "fixed"]
+
+    def sampled_columns(self) -> list[str]:
+        """The dotted names of all fields, non-fixed and fixed: the value columns of a row."""
+        return list(self.fields)
+
+    # -- unit cube ----------------------------------------------------------------------
+    def _check_ids(self, ids) -> list[int]:
+        out = []
+        for i in ids:
+            if isinstance(i, bool):
+                raise ValueError(f"sample id {i!r}: expected an integer in [0, {self.n - 1}]")
+            try:
+                k = int(i.__index__())
+            except AttributeError:
+                raise ValueError(f"sample id {i!r}: expected an integer in [0, {self.n - 1}]") from None
+            if not 0 <= k < self.n:
+                raise ValueError(f"sample id {k}: expected an integer in [0, {self.n - 1}] (n = {self.n})")
+            out.append(k)
+        return out
+
+    def _unit(self, ids: list[int]) -> np.ndarray:
+        """The points u (len(ids) x d) of the samples ``ids``."""
+        d = len(self.dims)
+        if d == 0 or not ids:
+            return np.zeros((len(ids), d))
+        if self.method == "random":
+            return np.array([np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0))).random(d)
+                             for i in ids])
+        if self.method == "lhs":
+            if "lhs" not in self._cache:
+                from scipy.stats import qmc
+                self._cache["lhs"] = _qmc_engine(qmc.LatinHypercube, d, LHS_KEY, self.seed).random(self.n)
+            return self._cache["lhs"][ids]
+        return self._sobol(ids, d)
+
+    def _sobol(self, ids: list[int], d: int) -> np.ndarray:
+        from scipy.stats import qmc
+        if "sobol" not in self._cache:
+            self._cache["sobol"] = _qmc_engine(qmc.Sobol, d, SOBOL_KEY, self.seed, scramble=True)
+        eng = self._cache["sobol"]
+        order = sorted(range(len(ids)), key=ids.__getitem__)
+        out = np.empty((len(ids), d))
+        j = 0
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*balance properties.*")
+            while j < len(order):
+                start = ids[order[j]]
+                end = j
+                while end + 1 < len(order) and ids[order[end + 1]] in (ids[order[end]], ids[order[end]] + 1):
+                    end += 1
+                stop = ids[order[end]] + 1
+                if start < eng.num_generated:
+                    eng.reset()
+                if start > eng.num_generated:   # (fast_forward(0) raises)
+                    eng.fast_forward(start - eng.num_generated)
+                block = eng.random(stop - start)
+                for t in range(j, end + 1):
+                    out[order[t]] = block[ids[order[t]] - start]
+                j = end + 1
+        return out
+
+    # -- building -----------------------------------------------------------------------
+    def values_at(self, u) -> dict:
+        """The field values at the unit-cube point ``u`` (one number per non-fixed field)."""
+        out, j = {}, 0
+        for name, dist in self.fields.items():
+            if dist.kind == "fixed":
+                out[name] = dist.value
+            else:
+                out[name] = _plain(dist.ppf(u[j]))
+                j += 1
+        return out
+
+    def _data(self, values: dict) -> dict:
+        """The base scenario dict with ``values`` applied (plain fields, then derived)."""
+        data = _copy(self._base()[1])
+        for name, v in values.items():
+            if name not in DERIVED_FIELDS:
+                set_dotted(data, name, v, where=f'fields."{name}" = {v!r}')
+        ego_kmh = data.get("ego_speed_kmh", Scenario.ego_speed_kmh)
+        for name, v in values.items():
+            if name == "lead.time_headway_s":
+                set_dotted(data, "lead.gap_m", v * ego_kmh * KMH, where=f'fields."{name}" = {v!r}')
+            elif name == "lead.speed_offset_kmh":
+                set_dotted(data, "lead.speed_kmh", ego_kmh + v, where=f'fields."{name}" = {v!r}')
+        return data
+
+    def scenario_for(self, values: dict, sample_id: int) -> Scenario:
+        """The scenario of sample ``sample_id`` with the field ``values`` (raises ScenarioError)."""
+        data = self._data(values)
+        base_name = self._base()[0].name
+        suffix = f"-{sample_id}"
+        data["name"] = base_name[:100 - len(suffix)] + suffix
+        data["seed"] = scenario_seed(self.seed, sample_id)
+        return scenario_from_dict(data)
+
+    def _make(self, sample_id: int, u) -> Sample:
+        values = self.values_at(u)
+        try:
+            sc = self.scenario_for(values, sample_id)
+        except ScenarioError as exc:
+            shown = ", ".join(f"{k} = {v!r}" for k, v in values.items())
+            raise BatchConfigError(f"{self.name}: sample {sample_id} ({shown}): {exc}") from None
+        return Sample(sample_id, values, sc)
+
+    def sample(self, sample_id: int) -> Sample:
+        """Sample ``sample_id`` (0 .. n - 1); the same whether made alone or in :meth:`samples`."""
+        ids = self._check_ids([sample_id])
+        return self._make(ids[0], self._unit(ids)[0])
+
+    def samples(self, ids: Iterable[int] | None = None) -> list[Sample]:
+        """The samples ``ids`` (default all, ``range(n)``), in that order."""
+        ids = self._check_ids(range(self.n) if ids is None else ids)
+        u = self._unit(ids)
+        return [self._make(i, u[k]) for k, i in enumerate(ids)]
+
+    def to_dict(self) -> dict:
+        """The batch as plain data (TOML-writable) that :func:`batch_config_from_dict` reads back equal."""
+        out: dict[str, Any] = {"name": self.name, "base": self.base, "controllers": list(self.controllers),
+                               "n": self.n, "seed": self.seed, "method": self.method}
+        if self.base_overrides:
+            out["set"] = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in self.base_overrides)}
+        out["fields"] = {k: d.to_dict() for k, d in self.fields.items()}
+        return out
+
+
+# -- reading and checking -----------------------------------------------------------------
+def _int_in(key: str, v, lo: int, hi: int, how: str = "") -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise BatchConfigError(f"{key} = {v!r}{how}: expected an integer in [{lo}, {hi}]")
+    return int(v)
+
+
+def _resolve_base(base, base_dir: Path | None) -> str:
+    from cosim.presets import preset_names, preset_path
+    if not isinstance(base, str) or not base:
+        raise BatchConfigError(f"base = {base!r}: expected a preset name or a scenario file path")
+    p = Path(base)
+    if not p.is_absolute():
+        p = (base_dir or Path.cwd()) / p
+    if p.is_file():
+        return str(p.resolve())
+    if preset_path(base) is not None:
+        return base
+    raise BatchConfigError(f"base = {base!r}: no scenario file {str(p)!r} and no preset of that name; "
+                           f"presets: {', '.join(preset_names())}")
+
+
+def _parse_fields(table) -> dict:
+    if not isinstance(table, dict):
+        raise BatchConfigError(f"fields = {table!r}: expected a table of field = {{ dist = ... }}")
+    flat: dict[str, Any] = {}
+
+    def walk(t: dict, prefix: str) -> None:
+        for k, v in t.items():
+            name = f"{prefix}{k}"
+            if isinstance(v, dict) and "dist" not in v and v and all(isinstance(x, dict) for x in v.values()):
+                walk(v, name + ".")   # [fields.lead.gap_m] unquoted: a namespace
+            else:
+                flat[name] = v
+    walk(table, "")
+    out = {}
+    for name, t in flat.items():
+        where = f'fields."{name}"'
+        if name.split(".")[0] in RESERVED and "." not in name:
+            raise BatchConfigError(f"{where}: the batch owns the scenario's {name} (sample name <base>-<id>, "
+                                   "seed derived from the batch seed, controllers = [...]); it cannot be sampled")
+        try:
+            out[name] = Distribution.from_dict(t)
+        except BatchConfigError as exc:
+            raise BatchConfigError(f"{where}{exc}") from None
+    for name, (target, _) in DERIVED_FIELDS.items():
+        if name in out and target in out:
+            raise BatchConfigError(f'fields."{name}" and fields."{target}" both set {target}; sample one of them')
+    return out
+
+
+def _parse_set(table) -> tuple[str, ...]:
+    if not isinstance(table, dict):
+        raise BatchConfigError(f"set = {table!r}: expected a table of scenario fields (as --set key=value)")
+    out = []
+    for key, v in _flatten(table).items():
+        if key in RESERVED:
+            raise BatchConfigError(f'set."{key}": the batch owns the scenario\'s {key} (sample name <base>-<id>, '
+                                   "seed derived from the batch seed, controllers = [...]); remove it")
+        if key in DERIVED_FIELDS:
+            raise BatchConfigError(f'set."{key}": a derived field can only be sampled (or fixed) in [fields]')
+        out.append(f"{key}={_toml_value(v)}")
+    return tuple(out)
+
+
+def _check_fields(cfg: BatchConfig) -> None:
+    """Each field against the base, then the extremes of the supports (module docstring)."""
+    base_sc, base_data = cfg._base()
+    medians = {k: _plain(d.median()) for k, d in cfg.fields.items()}
+    # 1. each field: its section exists, its name is known, a value applies
+    for name, dist in cfg.fields.items():
+        where = f'fields."{name}"'
+        section = name.split(".")[0]
+        if name == "lead.time_headway_s" and base_sc.lead is None:
+            alt = "; for an NCAP base sample ncap.headway_m (the CCRb gap) directly" if base_sc.ncap else ""
+            raise BatchConfigError(f"{where}: the base scenario has no [lead] (time headway sets lead.gap_m){alt}")
+        if section in ("lead", "ncap", "traffic") and getattr(base_sc, section) is None:
+            raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no [{section}]; "
+                                   f"sample a field it has, or create [{section}] with [set]")
+        try:
+            cfg.scenario_for({name: medians[name]}, 0)
+        except ScenarioError as exc:
+            raise BatchConfigError(f"{where} = {medians[name]!r} (its median) on base {base_sc.name!r}: {exc}") from None
+    # 2. each field at each extreme, the others at their medians
+    for name, dist in cfg.fields.items():
+        meta = None if name in DERIVED_FIELDS else _field_meta(name)
+        for v in dist.support():
+            try:
+                cfg.scenario_for({**medians, name: v}, 0)
+            except ScenarioError as exc:
+                if isinstance(v, float) and math.isinf(v):
+                    side, bound = ("below", "lo") if v < 0 else ("above", "hi")
+                    limit = f" {meta[bound]:g}" if meta and meta.get(bound) is not None else " any bound"
+                    raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce values {side}{limit}; '
+                                           f"give low/high to truncate ({exc})") from None
+                raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce {v!r} (an extreme of '
+                                       f"its support, the other fields at their medians): {exc}") from None
+    # 3. the corners of all supports together
+    names = list(cfg.fields)
+    supports = [cfg.fields[k].support() for k in names]
+    if math.prod(len(s) for s in supports) <= MAX_CORNERS:
+        corners = itertools.product(*supports)
+        what = "a corner of the fields' supports"
+    else:
+        corners = [[s[0] for s in supports], [s[-1] for s in supports]]
+        what = "the fields all at the low / all at the high end of their supports"
+    for corner in corners:
+        values = dict(zip(names, (_plain(c) for c in corner)))
+        try:
+            cfg.scenario_for(values, 0)
+        except ScenarioError as exc:
+            shown = ", ".join(f"{k} = {v!r}" for k, v in values.items())
+            raise BatchConfigError(f"fields: {what} ({shown}) is no valid scenario: {exc}") from None
+
+
+def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str | Path | None = None,
+                           n: int | None = None, seed: int | None = None) -> BatchConfig:
+    """Build and validate a :class:`BatchConfig` from the structure of a batch file.
+
+    Parameters
+    ----------
+    data : dict
+        The file's content (see the module docstring).
+    source : str
+        What starts every error message (the file's name).
+    base_dir : path, optional
+        Where a relative ``base`` path is found (default the working folder).
+    n, seed : int, optional
+        Replace the file's ``n`` / ``seed`` (``--n``, ``--seed``).
+
+    Raises
+    ------
+    BatchConfigError
+        For anything invalid, the message starting with ``source``. The samples
+        themselves are not built (see :func:`load_batch_config`); the supports' extremes are.
+    """
+    label = Path(source).name if source != "<dict>" else source
+    try:
+        if not isinstance(data, dict):
+            raise BatchConfigError(f"expected a table, got {data!r}")
+        unknown = sorted(set(data) - set(TOP_KEYS))
+        if unknown:
+            raise BatchConfigError(f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(TOP_KEYS)}")
+        for key in ("name", "base", "controllers", "n"):
+            if key not in data:
+                raise BatchConfigError(f"{key} is required")
+        name = data["name"]
+        if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+            raise BatchConfigError(f"name = {name!r}: expected 1-100 letters, digits, '.', '_' or '-', starting "
+                                   "with a letter or digit (it names the output)")
+        ctl = data["controllers"]
+        if not isinstance(ctl, (list, tuple)) or not ctl:
+            raise BatchConfigError(f"controllers = {ctl!r}: expected a non-empty list of {', '.join(map(repr, CONTROLLERS))}")
+        for c in ctl:
+            if c not in CONTROLLERS:
+                raise BatchConfigError(f"controllers = {list(ctl)!r}: {c!r} is not a controller; allowed "
+                                       f"{', '.join(map(repr, CONTROLLERS))}")
+        if len(set(ctl)) != len(ctl):
+            raise BatchConfigError(f"controllers = {list(ctl)!r}: each controller once")
+        n_value = _int_in("n", data["n"], N_MIN, N_MAX) if n is None else _int_in("n", n, N_MIN, N_MAX, " (--n)")
+        seed_raw = data.get("seed", 0)
+        seed_value = _int_in("seed", seed_raw, 0, SEED_MAX) if seed is None else _int_in("seed", seed, 0, SEED_MAX,
+                                                                                           " (--seed)")
+        method = data.get("method", "random")
+        if method not in METHODS:
+            raise BatchConfigError(f"method = {method!r}: allowed {', '.join(map(repr, METHODS))}")
+        if method == "lhs" and n_value > LHS_MAX_N:
+            raise BatchConfigError(f"n = {n_value} with method = \"lhs\": a Latin hypercube design is held in "
+                                   f"memory, allowed n <= {LHS_MAX_N}; use method = \"sobol\"")
+        base = _resolve_base(data["base"], Path(base_dir) if base_dir is not None else None)
+        overrides = _parse_set(data.get("set", {}))
+        dists = _parse_fields(data.get("fields", {}))
+        cfg = BatchConfig(name, base, tuple(ctl), n_value, seed_value, method, dists, overrides)
+        try:
+            cfg._base()
+        except ScenarioError as exc:
+            where = "base with [set]" if overrides else "base"
+            raise BatchConfigError(f"{where} = {data['base']!r}: {exc}") from None
+        _check_fields(cfg)
+        return cfg
+    except BatchConfigError as exc:
+        raise BatchConfigError(f"{label}: {exc}") from None
+
+
+def check_samples(cfg: BatchConfig, source: str = "<dict>", chunk: int = 10_000) -> int:
+    """Build the samples' scenarios (all up to :data:`CHECK_ALL_MAX_N`, else the first
+    :data:`CHECK_FIRST`) and return how many; raises BatchConfigError naming a bad one."""
+    label = Path(source).name if source != "<dict>" else source
+    count = cfg.n if cfg.n <= CHECK_ALL_MAX_N else CHECK_FIRST
+    try:
+        for start in range(0, count, chunk):
+            cfg.samples(range(start, min(count, start + chunk)))
+    except BatchConfigError as exc:
+        raise BatchConfigError(f"{label}: {str(exc).removeprefix(cfg.name + ': ')}") from None
+    return count
+
+
+def load_batch_config(path: str | Path, n: int | None = None, seed: int | None = None) -> BatchConfig:
+    """Read, validate and check a batch file (see the module docstring).
+
+    Parameters
+    ----------
+    path : path
+        The batch TOML file; a relative ``base`` is found beside it.
+    n, seed : int, optional
+        Replace the file's ``n`` and ``seed`` (``--n``, ``--seed``).
+
+    Returns
+    -------
+    BatchConfig
+        Validated, and every sample's scenario built once (the first 1000 when
+        n > 100 000), so that no run starts on an invalid batch.
+
+    Raises
+    ------
+    BatchConfigError
+        Starting with the file's name, naming the key, value and what is allowed.
+    """
+    path = Path(path)
+    try:
+        try:
+            text_ = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise BatchConfigError(f"not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+        except OSError as exc:
+            raise BatchConfigError(f"cannot read the batch file: {exc.strerror or exc}") from None
+        try:
+            data = tomllib.loads(text_)
+        except tomllib.TOMLDecodeError as exc:
+            raise BatchConfigError(f"not valid TOML: {exc}") from None
+    except BatchConfigError as exc:
+        raise BatchConfigError(f"{path.name}: {exc}") from None
+    cfg = batch_config_from_dict(data, str(path), base_dir=path.parent, n=n, seed=seed)
+    check_samples(cfg, str(path))
+    return cfg
