@@ -169,6 +169,11 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _shown(v) -> str:
+    """``v`` for a message, a tuple shown as the list it was in the file."""
+    return repr(list(v)) if isinstance(v, tuple) else repr(v)
+
+
 def _plain(v):
     """A numpy scalar as the plain Python value."""
     return v.item() if isinstance(v, np.generic) else v
@@ -273,12 +278,12 @@ class Distribution:
                                    f"no probability (it is {min(abs(a), abs(b)):.3g} standard deviations "
                                    f"from the {'mean' if self.kind == 'normal' else 'median'}); expected a "
                                    "range that overlaps the distribution")
-        object.__setattr__(self, "_cdf", (ca, cb, flip, lo is not None or hi is not None))
+        object.__setattr__(self, "_cdf", (ca, cb, flip))
 
     def _check_choice(self) -> None:
         vals = self.values
         if not isinstance(vals, (list, tuple)) or not vals:
-            raise BatchConfigError(f"values = {vals!r}: expected a non-empty list")
+            raise BatchConfigError(f"values = {_shown(vals)}: expected a non-empty list")
         for v in vals:
             if not isinstance(v, (str, int, float, bool)) or (isinstance(v, float) and not math.isfinite(v)):
                 raise BatchConfigError(f"values = {list(vals)!r}: {v!r} is not a string, finite number or boolean")
@@ -288,7 +293,7 @@ class Distribution:
             probs = [1.0 / len(vals)] * len(vals)
         else:
             if not isinstance(p, (list, tuple)) or len(p) != len(vals):
-                raise BatchConfigError(f"p = {p!r}: expected a list of {len(vals)} probabilities, one per value")
+                raise BatchConfigError(f"p = {_shown(p)}: expected a list of {len(vals)} probabilities, one per value")
             for x in p:
                 if not _is_number(x) or not math.isfinite(x) or x < 0:
                     raise BatchConfigError(f"p = {list(p)!r}: {x!r} is not a probability: expected numbers >= 0")
@@ -309,8 +314,8 @@ class Distribution:
     # -- sampling -------------------------------------------------------------------
     def _truncated_normal_ppf(self, u: float, mean: float, std: float) -> float:
         from scipy.special import ndtri
-        ca, cb, flip, truncated = self._cdf
-        u = min(max(u, U_EPS), 1.0 - U_EPS) if not truncated else u
+        ca, cb, flip = self._cdf
+        u = min(max(u, U_EPS), 1.0 - U_EPS)   # an unbounded side ends at about 8.2 sigma, not at inf
         if flip:
             z = -float(ndtri(cb - u * (cb - ca)))
         else:
@@ -320,8 +325,9 @@ class Distribution:
     def ppf(self, u: float):
         """The value at the uniform number ``u`` in [0, 1): the inverse CDF.
 
-        uniform, normal and lognormal give a float (truncated ones within [low, high];
-        untruncated ones evaluate at u clipped to [2**-53, 1 - 2**-53]); choice the first
+        uniform, normal and lognormal give a float (within [low, high] where given;
+        normal and lognormal are evaluated at u clipped to [2**-53, 1 - 2**-53], so an
+        unbounded side ends about 8.2 standard deviations out, not at inf); choice the first
         value whose cumulative probability exceeds ``u``; fixed its value (``u`` ignored).
         """
         k = self.kind
@@ -729,7 +735,7 @@ def _parse_fields(table) -> dict:
     out = {}
     for name, t in flat.items():
         where = f'fields."{name}"'
-        if name.split(".")[0] in RESERVED and "." not in name:
+        if name in RESERVED:
             raise BatchConfigError(f"{where}: the batch owns the scenario's {name} (sample name <base>-<id>, "
                                    "seed derived from the batch seed, controllers = [...]); it cannot be sampled")
         try:
@@ -752,7 +758,10 @@ def _parse_set(table) -> tuple[str, ...]:
                                    "seed derived from the batch seed, controllers = [...]); remove it")
         if key in DERIVED_FIELDS:
             raise BatchConfigError(f'set."{key}": a derived field can only be sampled (or fixed) in [fields]')
-        out.append(f"{key}={_toml_value(v)}")
+        try:
+            out.append(f"{key}={_toml_value(v)}")
+        except BatchConfigError as exc:
+            raise BatchConfigError(f'set."{key}" = {exc}') from None
     return tuple(out)
 
 
