@@ -62,7 +62,9 @@ field (``ego_lane``) takes a ``choice`` or ``fixed`` of integers. Derived fields
   ``lead.speed_kmh`` = the sample's ego speed + offset (``fixed`` 0: a lead at the
   ego's speed, as in CCRb).
 
-A derived field and the field it sets cannot both be sampled.
+A derived field and the field it sets cannot both be sampled. A sample's ``values``
+(a batch row's value columns, :meth:`BatchConfig.sampled_columns`) are the fields as
+drawn, fixed ones included; what a derived field sets is in the sample's scenario.
 
 Sampling and reproducibility
 ----------------------------
@@ -88,11 +90,13 @@ Validation (:func:`batch_config_from_dict`, :func:`load_batch_config`), before a
 ------------------------------------------------------------------------------------
 Every error is a :class:`BatchConfigError` starting with the file's name and naming the
 key, the value and what is allowed. Checked: the keys and their types and ranges; each
-distribution's parameters; the base and ``[set]``; each field against the base (an
-unknown name is the scenario layer's "unknown key"); then each field at each extreme of
-its :meth:`Distribution.support` with the others at their medians, and the corners of
-all supports (all combinations when there are at most :data:`MAX_CORNERS`, else all at
-their low and all at their high ends). An unbounded distribution on any scenario field
+distribution's parameters; the base and ``[set]``; each field against the base (its
+section, its list indices, an unknown name with the scenario layer's "unknown key", a
+continuous distribution on an integer field); then each field at each extreme of its
+:meth:`Distribution.support` (every value of a choice) with the others at their medians
+(u = 0.5), and the corners of all supports together (all combinations when there are
+at most :data:`MAX_CORNERS`, e.g. ten two-valued fields, else all at their low and all
+at their high ends). An unbounded distribution on any scenario field
 is therefore an error (give low/high to truncate). :func:`load_batch_config` also builds
 every sample's scenario (the first :data:`CHECK_FIRST` only when n >
 :data:`CHECK_ALL_MAX_N`); about 0.1 ms per sample.
@@ -484,14 +488,15 @@ def _flatten(table: dict, prefix: str = "") -> dict:
 
 
 def _field_meta(path: str):
-    """The ``num``/``choice`` metadata of a dotted scenario field (None if not a plain field)."""
+    """The ``num``/``choice`` metadata of a dotted scenario field: empty for a field without
+    (``traffic.lane_changes``), None for a name the scenario does not have."""
     cls, parts = Scenario, path.split(".")
     for i, p in enumerate(parts):
         fmap = {f.name: f for f in dc_fields(cls)}
         if p not in fmap:
             return None
         if i == len(parts) - 1:
-            return fmap[p].metadata or None
+            return fmap[p].metadata
         if cls is Scenario and p in SECTIONS:
             cls = SECTIONS[p]
         elif cls is TrafficSpec and p == "hard_braking":
@@ -779,10 +784,21 @@ def _check_fields(cfg: BatchConfig) -> None:
         if section in ("lead", "ncap", "traffic") and getattr(base_sc, section) is None:
             raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no [{section}]; "
                                    f"sample a field it has, or create [{section}] with [set]")
-        try:
-            cfg.scenario_for({name: medians[name]}, 0)
+        if name in DERIVED_FIELDS:
+            continue
+        try:   # the path: sections, list indices (values are checked below)
+            set_dotted(_copy(base_data), name, medians[name], where=where)
         except ScenarioError as exc:
-            raise BatchConfigError(f"{where} = {medians[name]!r} (its median) on base {base_sc.name!r}: {exc}") from None
+            raise BatchConfigError(str(exc)) from None
+        meta = _field_meta(name)
+        if meta is None:   # a name the scenario does not have: the scenario layer's message
+            try:
+                cfg.scenario_for({name: medians[name]}, 0)
+            except ScenarioError as exc:
+                raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no such field: {exc}") from None
+        elif meta.get("kind") == "int" and dist.kind in ("uniform", "normal", "lognormal"):
+            raise BatchConfigError(f"{where}: {dist.kind} gives fractional values but {name} is an integer; "
+                                   'use dist = "choice" (or "fixed") with integer values')
     # 2. each field at each extreme, the others at their medians
     for name, dist in cfg.fields.items():
         meta = None if name in DERIVED_FIELDS else _field_meta(name)
@@ -795,8 +811,9 @@ def _check_fields(cfg: BatchConfig) -> None:
                     limit = f" {meta[bound]:g}" if meta and meta.get(bound) is not None else " any bound"
                     raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce values {side}{limit}; '
                                            f"give low/high to truncate ({exc})") from None
-                raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce {v!r} (an extreme of '
-                                       f"its support, the other fields at their medians): {exc}") from None
+                which = "one of its values" if dist.kind == "choice" else "an extreme of its support"
+                raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce {v!r} ({which}, '
+                                       f"the other fields at their medians): {exc}") from None
     # 3. the corners of all supports together
     names = list(cfg.fields)
     supports = [cfg.fields[k].support() for k in names]

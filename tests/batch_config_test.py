@@ -271,7 +271,8 @@ BAD_FIELDS = [
     ('"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [1.0] }',
      'fields."road_friction".p = [1.0]: expected a list of 2'),
     ('"road_friction" = { dist = "choice", values = [] }', 'fields."road_friction".values = []'),
-    ('"road_friction" = { dist = "choice", values = ["dry", "mud"] }', 'fields."road_friction"'),
+    ('"road_friction" = { dist = "choice", values = ["mud", "dry"] }',
+     'fields."road_friction": choice on road_friction can produce \'mud\''),
     ('"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.0 }',
      'fields."sensor.latency_s".sigma = 0: expected > 0'),
     ('"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, low = -1.0, high = 0.1 }',
@@ -287,13 +288,17 @@ BAD_FIELDS = [
     ('"lead.segments.0.accel_mps2" = { dist = "uniform", low = 0.0, high = 5.0 }',
      'fields."lead.segments.0.accel_mps2": uniform on lead.segments.0.accel_mps2 can produce 0.0'),
     ('"lead.segments.1.accel_mps2" = { dist = "uniform", low = 1.0, high = 5.0 }',
-     'fields."lead.segments.1.accel_mps2"'),
-    ('"lead.nosuch" = { dist = "uniform", low = 1.0, high = 5.0 }', 'fields."lead.nosuch" = 3.0 (its median) on base '
-     "'paper': lead: unknown key(s) nosuch"),
-    ('"nosuch" = { dist = "fixed", value = 1 }', "fields.\"nosuch\" = 1 (its median) on base 'paper': scenario: unknown"),
+     'fields."lead.segments.1.accel_mps2": index 1 is out of range: lead.segments has 1 item(s), 0..0'),
+    ('"lead.nosuch" = { dist = "uniform", low = 1.0, high = 5.0 }',
+     "fields.\"lead.nosuch\": the base scenario 'paper' has no such field: lead: unknown key(s) nosuch"),
+    ('"nosuch" = { dist = "fixed", value = 1 }',
+     "fields.\"nosuch\": the base scenario 'paper' has no such field: scenario: unknown key(s) nosuch"),
+    ('"ego_speed_kmh.x" = { dist = "fixed", value = 1 }', 'fields."ego_speed_kmh.x": ego_speed_kmh is not a section'),
     ('"traffic.flow_veh_per_h_per_lane" = { dist = "fixed", value = 1000.0 }',
      "fields.\"traffic.flow_veh_per_h_per_lane\": the base scenario 'paper' has no [traffic]"),
-    ('"ego_lane" = { dist = "uniform", low = 0.0, high = 1.0 }', 'fields."ego_lane" = 0.5 (its median)'),
+    ('"ego_lane" = { dist = "uniform", low = 0.0, high = 1.0 }',
+     'fields."ego_lane": uniform gives fractional values but ego_lane is an integer; use dist = "choice"'),
+    ('"ego_lane" = { dist = "choice", values = [0, 1] }', 'fields."ego_lane": choice on ego_lane can produce 1'),
     ('"seed" = { dist = "fixed", value = 1 }', 'fields."seed": the batch owns'),
     ('"controller" = { dist = "choice", values = ["smc", "lqr"] }', 'fields."controller": the batch owns'),
     ('"lead.gap_m" = { dist = "fixed", value = 10.0 }\n"lead.time_headway_s" = { dist = "fixed", value = 1.0 }',
@@ -480,3 +485,17 @@ def test_building_10000_samples_is_quick(tmp_path):
     t = time.perf_counter()
     load_batch_config(f)
     assert time.perf_counter() - t < 10.0
+
+
+def test_large_batches_check_only_the_first_samples_and_a_bad_sample_is_named():
+    from cosim.batch_config import CHECK_FIRST, check_samples
+    big = batch_config_from_dict({"name": "t", "base": "paper", "controllers": ["smc"], "n": 200_000,
+                                  "fields": {"margin_m": {"dist": "uniform", "low": 0.5, "high": 2.0}}})
+    assert check_samples(big) == CHECK_FIRST
+    # built directly, nothing is checked until a sample is made; then the sample is named
+    raw = BatchConfig("raw", "paper", ("smc",), 3, 0, "random",
+                      {"ego_speed_kmh": Distribution("uniform", low=300.0, high=400.0)})
+    with pytest.raises(BatchConfigError, match=r"^raw: sample 1 \(ego_speed_kmh = 3\d\d\.\d+\): ego_speed_kmh = "):
+        raw.sample(1)
+    with pytest.raises(BatchConfigError, match=r"^x.toml: sample 0 \(ego_speed_kmh = "):
+        check_samples(raw, "x.toml")
