@@ -795,7 +795,8 @@ def _check_fields(cfg: BatchConfig) -> None:
             try:
                 cfg.scenario_for({name: medians[name]}, 0)
             except ScenarioError as exc:
-                raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no such field: {exc}") from None
+                raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no such field: "
+                                       f"{exc}") from None
         elif meta.get("kind") == "int" and dist.kind in ("uniform", "normal", "lognormal"):
             raise BatchConfigError(f"{where}: {dist.kind} gives fractional values but {name} is an integer; "
                                    'use dist = "choice" (or "fixed") with integer values')
@@ -869,7 +870,8 @@ def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str 
                                    "with a letter or digit (it names the output)")
         ctl = data["controllers"]
         if not isinstance(ctl, (list, tuple)) or not ctl:
-            raise BatchConfigError(f"controllers = {ctl!r}: expected a non-empty list of {', '.join(map(repr, CONTROLLERS))}")
+            raise BatchConfigError(f"controllers = {ctl!r}: expected a non-empty list of "
+                                   f"{', '.join(map(repr, CONTROLLERS))}")
         for c in ctl:
             if c not in CONTROLLERS:
                 raise BatchConfigError(f"controllers = {list(ctl)!r}: {c!r} is not a controller; allowed "
