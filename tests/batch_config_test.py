@@ -98,7 +98,8 @@ def test_scenario_seed_name_and_common_scenario(tmp_path):
 
 def test_long_base_name_is_truncated_keeping_the_id(tmp_path):
     (tmp_path / "s.toml").write_text(f'name = "{"x" * 100}"\n[lead]\ngap_m = 20.0\n')
-    cfg = load_batch_config(write(tmp_path, base="s.toml", n=12000, fields=THREE.splitlines()[0]))
+    cfg = batch_config_from_dict({"name": "t", "base": "s.toml", "controllers": ["smc"], "n": 12000},
+                                 base_dir=tmp_path)   # (load_batch_config would build all 12000)
     name = cfg.sample(11999).scenario.name
     assert len(name) == 100 and name.endswith("-11999")
 
@@ -216,10 +217,10 @@ SAMPLEABLE = [
 @pytest.mark.parametrize("base, key, dist, check", SAMPLEABLE, ids=[s[1] for s in SAMPLEABLE])
 def test_every_listed_field_can_be_sampled(tmp_path, base, key, dist, check):
     kind, _, params = dist.partition(", ")
-    line = f'"{key}" = {{ dist = "{kind}", {params} }}\n'
-    cfg = load_batch_config(write(tmp_path, line + '"ego_speed_kmh" = { dist = "uniform", low = 40.0, high = 60.0 }\n'
-                                  if key not in ("ego_speed_kmh", "ncap.target_decel_mps2", "ncap.headway_m")
-                                  else line, base=base, n=12))
+    lines = f'"{key}" = {{ dist = "{kind}", {params} }}\n'
+    if base == "paper" and key != "ego_speed_kmh":   # with the ego speed sampled too (derived fields use it)
+        lines += '"ego_speed_kmh" = { dist = "uniform", low = 40.0, high = 60.0 }\n'
+    cfg = load_batch_config(write(tmp_path, lines, base=base, n=12))
     seen = set()
     for s in cfg.samples():
         assert check(s.scenario, s.values[key]), (key, s.values)
@@ -475,7 +476,8 @@ def test_one_sample_of_each_example_runs(example):
     cfg = load_batch_config(EXAMPLES / example, n=1)
     sample = cfg.sample(0)
     res = run_scenario(replace(sample.scenario, controller=cfg.controllers[0]))
-    assert res.outcome["end_reason"] in ("duration", "collision", "stopped") or res.outcome["end_reason"]
+    assert res.outcome["sim_time_s"] > 0 and isinstance(res.outcome["end_reason"], str)
+    assert len(res.trace) > 0
 
 
 @pytest.mark.slow
