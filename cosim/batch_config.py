@@ -718,8 +718,9 @@ def _resolve_base(base, base_dir: Path | None) -> str:
         p = (base_dir or Path.cwd()) / p
     if p.is_file():
         return str(p.resolve())
-    if preset_path(base) is not None:
-        return base
+    name = base[:-5] if base.endswith(".toml") else base
+    if preset_path(name) is not None:   # "ccrb" or "ccrb.toml", as load_scenario takes them
+        return name
     raise BatchConfigError(f"base = {base!r}: no scenario file {str(p)!r} and no preset of that name; "
                            f"presets: {', '.join(preset_names())}")
 

@@ -240,6 +240,10 @@ def test_nested_table_syntax_for_fields_and_set(tmp_path):
     assert s.actuator.brake_lag_s == 0.1 and s.lead.start_delay_s == 1.0 and 10.0 <= s.lead.gap_m <= 20.0
 
 
+def test_base_preset_with_suffix(tmp_path):
+    assert load_batch_config(write(tmp_path, base="ccrb.toml", n=2)).base == "ccrb"
+
+
 def test_no_fields_is_a_seed_only_batch(tmp_path):
     cfg = load_batch_config(write(tmp_path, "", base="traffic", method="sobol", n=5))
     assert cfg.sampled_columns() == []
