@@ -373,7 +373,12 @@ class SharedRoads:
                 yield self._finish(int(j))
             # 3. SUMO steps every road at once
             libsumo.simulationStep()
-            # 4. what each ego sees now; a slot added before the step starts running
+            # 4. what each ego sees now; a slot added before the step starts running. The lead's speed
+            #    and acceleration are what SUMO reports for a vehicle under setSpeed with speed mode 0:
+            #    the command and (command - previous command) / dt, bit for bit (tested)
+            kk = np.minimum(self.steps_done, self._cmd.shape[1] - 1)
+            cmd_now = self._cmd[self._rows, kk]
+            acc_now = np.where(kk > 0, (cmd_now - self._cmd[self._rows, np.maximum(kk - 1, 0)]) / dt, 0.0)
             for j, s in enumerate(self.slots):
                 if s is None:
                     continue
@@ -382,8 +387,12 @@ class SharedRoads:
                 if lid and r[1] + ego_min_gap <= s.sensor_range_m:
                     lid_ok[j] = True
                     gap[j] = r[1] + ego_min_gap
-                    ls[j] = get_speed(lid)
-                    la[j] = get_accel(lid)
+                    if lid == s.lead_id:
+                        ls[j] = cmd_now[j]
+                        la[j] = acc_now[j]
+                    else:   # not this road's lead (cannot happen on a road of its own): ask SUMO
+                        ls[j] = get_speed(lid)
+                        la[j] = get_accel(lid)
                 else:
                     lid, lid_ok[j], gap[j], ls[j], la[j] = "", False, math.inf, math.nan, math.nan
                 if self.starting[j]:

@@ -1,0 +1,136 @@
+"""Many scenarios in one SUMO (cosim.multiroad.SharedRoads) give what each gives alone.
+
+Alone = :func:`cosim.run.run_scenario` with its full per-step log and
+:func:`analysis.outcomes.outcome_record`; shared = K scenarios side by side on
+disconnected roads, egos advanced together, outcomes computed online. Tested on a mix
+of the things that differ per vehicle (controller, friction, sensor noise and latency,
+brake chain, margin, NCAP family), at several K, on the paper scenario and on the
+whole Euro NCAP grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from analysis.outcomes import outcome_record
+from cosim.batch_runner import OUTCOME_COLUMNS, outcome_columns, run_chunk
+from cosim.multiroad import SharedRoads, can_share, profile_speeds
+from cosim.run import run_scenario
+from cosim.scenario import load_scenario
+
+TOL = 1e-9
+
+
+def _mixed_scenarios():
+    """Twelve scenarios that differ in everything a vehicle's record carries."""
+    rng = np.random.default_rng(5)
+    out = []
+    for i in range(12):
+        base = ("ccrs", "ccrm", "ccrb")[i % 3]
+        ov = [f"ego_speed_kmh={rng.uniform(20, 80):.3f}", f"seed={i}"]
+        if i % 4 == 1:
+            ov += ["sensor.gap_noise_std_m=0.2", "sensor.latency_s=0.05", "sensor.dropout_probability=0.05"]
+        if i % 5 == 2:
+            ov += ["road_friction='wet'", "assumed_friction='dry'"]
+        if i % 6 == 3:
+            ov += ["actuator.dead_time_s=0.05", "margin_m=2.5"]
+        out.append((i, load_scenario(base, ov), "lqr" if i % 2 else "smc"))
+    return out
+
+
+def _same(a: dict, b: dict, keys) -> list:
+    bad = []
+    for k in keys:
+        x, y = a[k], b[k]
+        if isinstance(x, float) and isinstance(y, float):
+            if not ((math.isnan(x) and math.isnan(y)) or abs(x - y) <= TOL):
+                bad.append((k, x, y))
+        elif x != y:
+            bad.append((k, x, y))
+    return bad
+
+
+@pytest.fixture(scope="module")
+def alone():
+    jobs = _mixed_scenarios()
+    return jobs, {i: outcome_columns(run_scenario(replace(sc, controller=c)).outcome) for i, sc, c in jobs}
+
+
+@pytest.mark.parametrize("slots", [1, 5, 12])
+def test_shared_equals_alone(alone, slots):
+    """Every outcome column agrees to 1e-9, whatever the number of roads (1, 5, 12)."""
+    jobs, ref = alone
+    with SharedRoads(slots, 0.01, 0.001) as roads:
+        got = {k: outcome_columns(o) for k, c, o in roads.run(jobs)}
+    assert set(got) == set(ref)
+    for i in ref:
+        assert _same(ref[i], got[i], OUTCOME_COLUMNS) == [], i
+    # the scenarios played out: each ran to an end of its own (a CCRm at 23 km/h starts 3.6 m behind
+    # the target and is over in 0.2 s), and most braked, the noisy ones too
+    assert all(ref[i]["sim_time_s"] >= 0.1 and ref[i]["end_reason"] in ("at_rest", "slower_than_target", "duration",
+                                                                          "contact") for i in ref)
+    assert sum(not math.isnan(ref[i]["t_first_activation_s"]) for i in ref) >= 9
+
+
+def test_online_outcome_equals_the_trace_outcome():
+    """The kernel's online accumulators give outcome_record's numbers on the same run."""
+    for i, sc, c in _mixed_scenarios()[:6]:
+        res = run_scenario(replace(sc, controller=c))
+        offline = outcome_record(res.trace)
+        online = run_scenario(replace(sc, controller=c), trace=False).outcome
+        assert _same(offline, online, OUTCOME_COLUMNS.keys() & offline.keys()) == [], (i, sc.name)
+        assert res.trace is not None and len(res.trace) > 200
+
+
+def test_paper_scenario_through_the_batched_path():
+    """The paper's scenario gives the same outcome in a batch as through run_scenario (both controllers)."""
+    sc = load_scenario("paper")
+    assert can_share(sc) == ""
+    sample = SimpleNamespace(sample_id=0, values={}, scenario=sc)
+    rows = {r["controller"]: r for r in run_chunk([sample], ["smc", "lqr"])}
+    for c in ("smc", "lqr"):
+        ref = outcome_columns(run_scenario(replace(sc, controller=c)).outcome)
+        assert rows[c]["status"] == "ok"
+        assert _same(ref, rows[c], OUTCOME_COLUMNS) == []
+        assert rows[c]["end_reason"] == "at_rest" and not rows[c]["collision"]
+        assert rows[c]["final_gap_m"] == pytest.approx(0.94, abs=0.01)   # the paper summary's 0.939 / 0.940
+
+
+def test_ncap_grid_through_the_batched_path():
+    """All 30 Euro NCAP tests, both controllers, 60 at once on shared roads: the single-run numbers."""
+    from cosim.ncap import ncap_grid
+
+    def scenario(t):
+        ov = [f"ego_speed_kmh={t.ego_speed_kmh}", f"ncap.target_speed_kmh={t.target_speed_kmh}"]
+        if t.family == "CCRb":
+            ov += [f"ncap.target_decel_mps2={t.target_decel_mps2}", f"ncap.headway_m={t.headway_m}"]
+        return load_scenario(t.family.lower(), ov)
+
+    tests = ncap_grid()
+    assert len(tests) == 30
+    jobs = [((t.test_id, c), scenario(t), c) for t in tests for c in ("smc", "lqr")]
+    with SharedRoads(len(jobs), 0.01, 0.001) as roads:
+        got = {k: o for k, c, o in roads.run(jobs)}
+    for (tid, c), sc, _ in jobs:
+        ref = run_scenario(replace(sc, controller=c)).outcome
+        assert _same(ref, got[(tid, c)], OUTCOME_COLUMNS) == [], (tid, c)
+        assert got[(tid, c)]["manoeuvre_complete"] == ref["manoeuvre_complete"]
+
+
+def test_profile_speeds_are_the_scalar_calls():
+    sc = load_scenario("ccrb", ["ncap.target_decel_mps2=4", "ego_speed_kmh=50"])
+    prof = sc.ncap_test().target_profile()
+    t = np.arange(700) * 0.01
+    assert np.array_equal(profile_speeds(prof, t), np.array([prof.speed(float(x)) for x in t]))
+
+
+def test_what_cannot_share_runs_alone():
+    assert "traffic" in can_share(load_scenario("traffic"))
+    assert can_share(load_scenario("ccrs")) == ""
+    with SharedRoads(2, 0.01, 0.001) as roads, pytest.raises(ValueError, match="cannot run on this SharedRoads"):
+        list(roads.run([(0, load_scenario("traffic", ["duration_s=1"]), "smc")]))
