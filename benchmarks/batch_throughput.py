@@ -1,0 +1,235 @@
+"""Throughput of ``aeb-cosim batch`` beside the naive path and beside SUMO alone (issue 8, item 8).
+
+In one run, on the same sampled scenarios of the shipped examples:
+
+(a) batched: :func:`cosim.batch.run_batch` with ``--workers W`` (lead scenarios many per
+    SUMO process on shared roads, traffic one per process from a reused warm state);
+(b) naive: today's :func:`cosim.run.run_scenario` in a loop in one process (with its
+    per-step log, its own warm-up per traffic sample), on the first ``--naive-*`` runs;
+(c) bare SUMO: SUMO alone moving the same vehicles, no ego model and no TraCI call
+    beyond ``simulationStep``: for the lead scenarios, each road of the shared-road
+    network holds each scenario's two vehicles for the scenario's simulated time
+    (SUMO's own car-following drives them); for traffic, each sample's own warm-up and
+    run on the motorway with its flow as SUMO ``<flow>``s of the same rate and types.
+
+Rates are (sample, controller) runs per wall second; "per core" divides by the
+workers. ``traffic_step_overhead``: the batched traffic run's cost per SUMO step of the
+30 simulated seconds (ego, bridge and injection included, warm-up excluded) over bare
+SUMO's per step on the same samples (its run phase only). The last line is one JSON object.
+
+    python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 24] [--workers 2]
+                                          [--naive-lead 200] [--naive-traffic 6]
+
+With the example's two controllers, ``--lead-n 5000`` is 10,000 lead-scenario runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+EXAMPLES = HERE.parent / "examples"
+
+
+def batched(config_path: Path, n: int, workers: int, out: Path, overrides: dict | None = None) -> tuple[float, int, object]:
+    """Wall time [s] and rows of a fresh ``run_batch`` of the first ``n`` samples."""
+    from cosim.batch import run_batch
+    from cosim.batch_config import load_batch_config
+
+    cfg = load_batch_config(config_path, n=n)
+    t = time.perf_counter()
+    summary = run_batch(cfg, out, workers=workers, progress=False, force=True)
+    return time.perf_counter() - t, summary, cfg
+
+
+def naive(cfg, runs: int) -> tuple[float, int]:
+    """Wall time [s] of run_scenario (with its log) over the first ``runs`` (sample, controller) pairs."""
+    from cosim.run import run_scenario
+
+    pairs = [(s, c) for s in cfg.samples(range(min(cfg.n, runs))) for c in cfg.controllers][:runs]
+    run_scenario(replace(pairs[0][0].scenario, controller=pairs[0][1]))   # imports and kernel load, not timed
+    t = time.perf_counter()
+    for s, c in pairs:
+        run_scenario(replace(s.scenario, controller=c))
+    return time.perf_counter() - t, len(pairs)
+
+
+def bare_lead(results, slots: int = 100, step_s: float = 0.01) -> float:
+    """Wall time [s] of SUMO stepping the same lead scenarios' vehicles on shared roads (steps only)."""
+    import libsumo
+
+    from cosim.multiroad import roads_network
+    from cosim.run import lead_setup
+    rows = results
+    K = slots
+    net = roads_network(K)
+    tmp = Path(tempfile.mkdtemp(prefix="aeb-bare-"))
+    lines = ['<routes>', '    <vType id="car" length="4.5" minGap="2.5" accel="2.6" decel="9" sigma="0" speedDev="0"/>']
+    lines += [f'    <route id="r{j}" edges="road{j}"/>' for j in range(K)]
+    t_free = [0.0] * K
+    vehicles = []
+    for i, (sc, sim_time) in enumerate(rows):
+        j = min(range(K), key=t_free.__getitem__)   # the road that frees first, as the batch refills slots
+        t0 = round(t_free[j] / step_s) * step_s
+        gap, v_lead, _, length = lead_setup(sc)
+        v0 = sc.ego_speed_kmh / 3.6
+        x_end = min(sc.ego_start_m + gap + length + v_lead * sim_time + 5.0, 2990.0)
+        for vid, pos, v in ((f"l{i}", sc.ego_start_m + gap + length, v_lead), (f"e{i}", sc.ego_start_m, v0)):
+            vehicles.append((t0, f'    <vehicle id="{vid}" type="car" route="r{j}" depart="{t0:.2f}" departPos="{pos:.3f}" '
+                                 f'departSpeed="{v:.3f}" arrivalPos="{min(pos + v * sim_time + 1.0, 2990.0):.3f}" '
+                                 'insertionChecks="none"/>'))
+        t_free[j] = t0 + sim_time + step_s
+    vehicles.sort(key=lambda x: x[0])
+    lines += [v for _, v in vehicles] + ['</routes>']
+    (tmp / "r.rou.xml").write_text("\n".join(lines) + "\n")
+    libsumo.start(["sumo", "-n", str(net), "-r", str(tmp / "r.rou.xml"), "--step-length", f"{step_s}",
+                   "--step-method.ballistic", "true", "--no-step-log", "true", "--no-warnings", "true",
+                   "--time-to-teleport", "-1", "--collision.action", "none"])
+    n_steps = int(math.ceil(max(t_free) / step_s)) + 1
+    t = time.perf_counter()
+    for _ in range(n_steps):
+        libsumo.simulationStep()
+    dt = time.perf_counter() - t
+    libsumo.close()
+    return dt
+
+
+def _bare_traffic_child(payload: str) -> None:
+    """One sample's SUMO alone (its own warm-up and run), in this process; prints the timings as JSON."""
+    import libsumo
+
+    from cosim import bridge as br
+    from cosim.network import NETWORKS
+    from cosim.scenario import scenario_from_dict
+    sc = scenario_from_dict(json.loads(payload))
+    tr = sc.traffic
+    road = NETWORKS[sc.road]
+    tmp = Path(tempfile.mkdtemp(prefix="aeb-bare-tr-"))
+    (tmp / "t.add.xml").write_text(br._vtype_xml(tr, 4.5, 4.5))
+    rate = tr.flow_veh_per_h_per_lane / 3600.0
+    end = tr.warmup_s + sc.duration_s
+    flows = [f'    <route id="{br.ROUTE_ID}" edges="road"/>']
+    for lane in range(road.lanes):
+        share = tr.truck_share if lane == 0 else 0.0
+        for vtype, p in (("car", 1.0 - share), ("truck", share)):
+            if p > 0 and rate > 0:
+                flows.append(f'    <flow id="f{lane}{vtype}" type="{vtype}" route="{br.ROUTE_ID}" begin="0" end="{end}" '
+                             f'period="exp({rate * p:.6f})" departLane="{lane}" departPos="base" departSpeed="max"/>')
+    (tmp / "t.rou.xml").write_text("<routes>\n" + "\n".join(flows) + "\n</routes>\n")
+    libsumo.start(["sumo", "-n", str(road.net), "-a", str(tmp / "t.add.xml"), "-r", str(tmp / "t.rou.xml"),
+                   "--step-length", f"{sc.sumo_step_s:.3f}", "--step-method.ballistic", "true",
+                   "--seed", str(sc.seed), "--no-step-log", "true", "--no-warnings", "true",
+                   "--time-to-teleport", "-1", "--default.speeddev", "0"])
+    n_warm = int(round(tr.warmup_s / sc.sumo_step_s))
+    n_run = int(round(sc.duration_s / sc.sumo_step_s))
+    t = time.perf_counter()
+    for _ in range(n_warm):
+        libsumo.simulationStep()
+    t_warm = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(n_run):
+        libsumo.simulationStep()
+    t_run = time.perf_counter() - t
+    libsumo.close()
+    print(json.dumps({"warm_s": t_warm, "run_s": t_run, "run_steps": n_run}))
+
+
+def bare_traffic(scenarios) -> tuple[float, float, int]:
+    """(total wall [s], run-phase wall [s], run-phase steps) of SUMO alone for each traffic sample."""
+    import subprocess
+
+    from cosim.scenario import scenario_to_dict
+    total = run = 0.0
+    steps = 0
+    for sc in scenarios:
+        out = subprocess.run([sys.executable, __file__, "--bare-traffic-child", json.dumps(scenario_to_dict(sc))],
+                             capture_output=True, text=True, check=True)
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        total += r["warm_s"] + r["run_s"]
+        run += r["run_s"]
+        steps += r["run_steps"]
+    return total, run, steps
+
+
+def traffic_run_phase(cfg, samples: int) -> tuple[float, int]:
+    """Run-phase wall [s] and SUMO steps of the batched traffic path (run_scenario without a log,
+    warm-up excluded) on the first ``samples`` samples, with the config's first controller."""
+    from cosim.run import run_scenario
+
+    wall = 0.0
+    steps = 0
+    for s in cfg.samples(range(samples)):
+        o = run_scenario(replace(s.scenario, controller=cfg.controllers[0]), trace=False).outcome
+        wall += o["wall_time_s"] - o.get("warmup_wall_s", 0.0)
+        steps += int(round(o["sim_time_s"] / s.scenario.sumo_step_s))
+    return wall, steps
+
+
+def main() -> int:
+    if len(sys.argv) > 2 and sys.argv[1] == "--bare-traffic-child":
+        _bare_traffic_child(sys.argv[2])
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lead-n", type=int, default=5000, help="lead samples (x the example's 2 controllers)")
+    ap.add_argument("--traffic-n", type=int, default=24, help="traffic samples (x 2 controllers)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--naive-lead", type=int, default=200, help="lead runs of the naive path")
+    ap.add_argument("--naive-traffic", type=int, default=6, help="traffic runs of the naive path")
+    args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="aeb-batch-bench-"))
+    import pandas as pd
+
+    # -- lead-vehicle scenarios ------------------------------------------------------------------
+    t_b, summ, cfg = batched(EXAMPLES / "lead_braking_mc.toml", args.lead_n, args.workers, work / "lead")
+    table = pd.read_parquet(work / "lead" / "results.parquet")
+    runs = len(table)
+    print(f"lead batched: {runs} runs ({(table.status == 'ok').sum()} ok) in {t_b:.1f} s with {args.workers} "
+          f"workers = {runs / t_b:.1f} runs/s ({runs / t_b / args.workers:.1f} per core); "
+          f"collisions {int(table.collision.sum())}", flush=True)
+    t_n, n_n = naive(cfg, args.naive_lead)
+    print(f"lead naive:   {n_n} runs in {t_n:.1f} s = {n_n / t_n:.1f} runs/s (one core)", flush=True)
+    by_id = {s.sample_id: s.scenario for s in cfg.samples()}
+    rows = [(by_id[int(r.sample_id)], float(r.sim_time_s)) for r in table.itertuples() if r.status == "ok"]
+    t_s = bare_lead(rows)
+    print(f"lead bare SUMO: {len(rows)} runs' vehicles in {t_s:.1f} s = {len(rows) / t_s:.1f} runs/s (one core)",
+          flush=True)
+    lead_b, lead_n, lead_s = runs / t_b, n_n / t_n, len(rows) / t_s
+
+    # -- traffic ---------------------------------------------------------------------------------
+    t_tb, _, tcfg = batched(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.workers, work / "traffic")
+    ttable = pd.read_parquet(work / "traffic" / "results.parquet")
+    truns = len(ttable)
+    print(f"traffic batched: {truns} runs in {t_tb:.1f} s = {truns / t_tb:.2f} runs/s "
+          f"({truns / t_tb / args.workers:.2f} per core)", flush=True)
+    t_tn, n_tn = naive(tcfg, args.naive_traffic)
+    print(f"traffic naive:   {n_tn} runs in {t_tn:.1f} s = {n_tn / t_tn:.2f} runs/s (one core)", flush=True)
+    scen = [s.scenario for s in tcfg.samples(range(args.traffic_n))]
+    t_ts, t_run_bare, steps_bare = bare_traffic(scen)
+    # bare SUMO does each sample once; each sample runs once per controller in the batch
+    bare_per_s = len(scen) / t_ts
+    print(f"traffic bare SUMO: {len(scen)} samples in {t_ts:.1f} s = {bare_per_s:.2f} samples/s (one core); "
+          f"run phase {t_run_bare / steps_bare * 1e3:.3f} ms per step", flush=True)
+    m = min(args.traffic_n, 8)
+    t_run_b, steps_b = traffic_run_phase(tcfg, m)
+    t_run_bare_m, steps_bare_m = bare_traffic(scen[:m])[1:]
+    overhead = (t_run_b / steps_b) / (t_run_bare_m / steps_bare_m)
+    print(f"traffic run phase, first {m} samples: batched {t_run_b / steps_b * 1e3:.3f} ms per step, "
+          f"bare SUMO {t_run_bare_m / steps_bare_m * 1e3:.3f} ms per step: x {overhead:.3f}", flush=True)
+    print(json.dumps({"lead_scenarios": runs, "lead_batched_per_s": round(lead_b, 2),
+                      "lead_naive_per_s": round(lead_n, 2), "lead_bare_sumo_per_s": round(lead_s, 2),
+                      "traffic_scenarios": truns, "traffic_batched_per_s": round(truns / t_tb, 3),
+                      "traffic_naive_per_s": round(n_tn / t_tn, 3), "traffic_bare_sumo_per_s": round(bare_per_s, 3),
+                      "traffic_step_overhead": round(overhead, 3), "workers": args.workers}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
