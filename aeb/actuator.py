@@ -155,6 +155,26 @@ def actuator_one(i, axle, command_Nm, slot, dead_steps, rate_step_Nm, lag_gain, 
 
 
 @njit(cache=True, inline="always")
+def advance_prediction(i, axle, command_Nm, rate_step_Nm, lag_gain, pred_held, pred_torque):
+    """Carry the dead-time prediction of :func:`predicted_state` one step on, with the command
+    just put into the dead-time buffer: the chain's rate limit and lag applied to it from the
+    last prediction. The prediction is the chain run over the buffered commands from the
+    present state; one step later the present state has taken the oldest of them, and the
+    newest has joined: the same commands in the same order, so the same floating-point
+    operations as :func:`predicted_state`, at one step per ego step instead of ``dead_steps``.
+    """
+    c = command_Nm
+    if rate_step_Nm > 0.0:
+        u0 = pred_held[i, axle]
+        c = u0 + min(max(c - u0, -rate_step_Nm), rate_step_Nm)
+    pred_held[i, axle] = c
+    if lag_gain < 1.0:
+        pred_torque[i, axle] = lag_update(pred_torque[i, axle], c, lag_gain)
+    else:
+        pred_torque[i, axle] = c
+
+
+@njit(cache=True, inline="always")
 def predicted_state(i, axle, slot, dead_steps, rate_step_Nm, lag_gain, buf, held, torque):
     """(T, u) [N m] when a command issued now starts to act: the chain run over the
     ``dead_steps`` commands already in the buffer (a Smith-type predictor with the exact
@@ -252,6 +272,9 @@ class BrakeActuator:
         self.torque_Nm = self.lag.torque_Nm
         self.held_Nm = np.zeros((n, 2))
         self.buffer_Nm = np.zeros((n, max(self.dead_steps, 1), 2))
+        # (T, u) once every buffered command has acted (:func:`advance_prediction`); all zero = at rest
+        self.pred_torque_Nm = np.zeros((n, 2))
+        self.pred_held_Nm = np.zeros((n, 2))
         self.count = 0
 
     @property

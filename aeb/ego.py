@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from ._num import fmin
-from .actuator import BrakeActuator, actuator_one, feedback_command, feedback_ratio_of, predicted_state
+from .actuator import BrakeActuator, actuator_one, advance_prediction, feedback_command, feedback_ratio_of
 from .controller import CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params
 from .integrator import newton_solve, trapezoid_position
 from .params import EgoConfig
@@ -121,6 +121,7 @@ def fresh_outcome(acc: np.ndarray) -> None:
 
 @njit(cache=True)
 def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_w, lag_torque, act_held, act_buf,
+                    pred_torque, pred_held,
                     s_count, s_pool, s_cursor, s_gap_std, s_speed_std, s_dropout, s_latency,
                     buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
                     has_braked, unconverged, out, acc, rearm_s, record, log,
@@ -191,8 +192,12 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             # the stopping brake's slip limit, once engaged, is slip control too (aeb.controller.stopping_limit_torque_of)
             limiting = mode == STOPPING and (stop_state[i, 1] != 0.0 or stop_state[i, 2] != 0.0)
             if fb_ratio > 0.0 and (emergency or limiting):   # slip control: actuator-state feedback on the predicted torque
-                tpf, upf = predicted_state(i, 0, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
-                tpr, upr = predicted_state(i, 1, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+                if dead_steps > 0:   # the dead time's prediction, carried along (aeb.actuator.advance_prediction)
+                    tpf, upf = pred_torque[i, 0], pred_held[i, 0]
+                    tpr, upr = pred_torque[i, 1], pred_held[i, 1]
+                else:
+                    tpf, upf = lag_torque[i, 0], act_held[i, 0]
+                    tpr, upr = lag_torque[i, 1], act_held[i, 1]
                 # with a dead time or a rate limit the feedback never aims above the torque the
                 # modelled tyre holds at its peak (an overshoot could not be taken back in time); past
                 # the peak of a road wetter than believed, control_one's friction estimate has already
@@ -206,6 +211,9 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 building = max(cbf, cbr) >= tb_max or (rate_step > 0.0 and max(cbf - upf, cbr - upr) > rate_step)
             tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
             tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+            if dead_steps > 0:
+                advance_prediction(i, 0, cbf, rate_step, lag_gain, pred_held, pred_torque)
+                advance_prediction(i, 1, cbr, rate_step, lag_gain, pred_held, pred_torque)
             if has_inc[i] or k > 0:   # Newton predictor: last step's increment
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
@@ -456,6 +464,8 @@ class Ego:
         ba.buffer_Nm[i] = 0.0
         ba.held_Nm[i] = 0.0
         ba.torque_Nm[i] = 0.0
+        ba.pred_torque_Nm[i] = 0.0
+        ba.pred_held_Nm[i] = 0.0
         self.steps[i] = 0
         self._has_inc[i] = False
         self._inc_v[i] = 0.0
@@ -550,7 +560,7 @@ class Ego:
         ba = self.brake_actuator
         _advance_kernel(
             K, h, self.active, inp, self.params, self.steps, self._has_inc, x, v, w, self._inc_v, self._inc_w,
-            ba.torque_Nm, ba.held_Nm, ba.buffer_Nm,
+            ba.torque_Nm, ba.held_Nm, ba.buffer_Nm, ba.pred_torque_Nm, ba.pred_held_Nm,
             sensor._count, sensor.pool, sensor.cursor, *sensor.kernel_params(), *sensor.kernel_state(),
             self.has_braked, self.unconverged_steps, out, self.outcome, float(self.rearm_s), record, log,
             reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,

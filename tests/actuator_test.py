@@ -177,3 +177,22 @@ def test_lag_makes_the_lqr_stop_longer() -> None:
     assert dist >= V0**2 / (2 * D * G)
     assert 0.0 < dist - base < 2.5 * V0 * 0.1
     assert np.all(cols["brake_torque_front_Nm"] >= 0) and np.all(cols["brake_torque_front_Nm"] <= 4000.0)
+
+
+@pytest.mark.parametrize("dead_time_s, rate, lag", [(0.02, 3e4, 0.07), (0.005, 0.0, 0.05), (0.03, 1e4, 0.0)])
+def test_carried_prediction_is_the_buffer_run_bit_for_bit(dead_time_s, rate, lag):
+    """advance_prediction, one step per ego step, gives predicted_state's (T, u) exactly, every step."""
+    from aeb.actuator import BrakeActuator, actuator_one, advance_prediction, predicted_state
+
+    h = 1e-3
+    ba = BrakeActuator(dead_time_s, rate, lag, 1, h)
+    gain = ba.lag_gain
+    rng = np.random.default_rng(3)
+    for k in range(400):
+        slot = k % ba.dead_steps
+        expect = (predicted_state(0, 0, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm,
+                                  ba.torque_Nm))
+        assert (ba.pred_torque_Nm[0, 0], ba.pred_held_Nm[0, 0]) == expect, k
+        c = float(rng.uniform(0.0, 3000.0)) if k % 50 < 30 else 0.0
+        actuator_one(0, 0, c, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm, ba.torque_Nm)
+        advance_prediction(0, 0, c, ba.rate_step_Nm, gain, ba.pred_held_Nm, ba.pred_torque_Nm)
