@@ -442,8 +442,7 @@ class Ego:
         if config.controller == "lqr":
             schedule = lqr_schedule or gain_schedule(config.vehicle, config.assumed_tyre, config.lqr)
         row = ego_params(config, self._schedules.index_of(schedule), schedule)
-        for name, value in row.items():
-            self.params[name][i] = value
+        self.params[i] = tuple(row[name] for name in EGO_DTYPE.names)
         ctl = self.controller
         reg = ctl.regulator
         reg.desired_speed_mps[i] = initial_speed_mps
