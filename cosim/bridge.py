@@ -22,14 +22,37 @@ collisions reported and not acted on (``--collision.action warn``) and no telepo
 (``--time-to-teleport -1``). Our code judges ego-into-lead contact (gap <= 0) and
 records follower-into-ego contact from the follower gap; SUMO's own list is kept too.
 
+Traffic randomness is ours, drawn from numpy Generators, never SUMO's shared vType RNG:
+each arrival's lane-0 truck choice and its speed factor (SUMO's ``normc`` truncated normal,
+:func:`truncated_normal`) are drawn by the bridge and set with ``vehicle.setSpeedFactor``
+(the vTypes carry ``speedFactor="1"``, so SUMO draws nothing at insertion).
+
+Warm-up (see :func:`warm_state`): the traffic's warm-up runs in its own libsumo session with
+its own numpy stream and SUMO seed, ends with ``simulation.saveState``, and every run with
+traffic starts a fresh session that loads that state (``--load-state``); the ego and the lead
+then enter from the route file one step later. A pool of warm states
+(``TrafficSpec.warmup_pool`` = P >= 1) is made once per traffic configuration and process and
+reused: sample ``seed`` starts from state j = :func:`warmup_index` (seed, P). A loaded state
+does NOT reproduce exactly a warm-up that went on without save/load (SUMO 1.28, precision 17,
+even with ``--save-state.rng``: positions differ by ~1e-4 m after 5 s, EIDM's internal
+driver state is not in the file), so every traffic run goes through save -> load, pooled or
+not, the first run or a later one: a sample's outcome depends only on its scenario.
+
+Hard braking is event driven (see :meth:`EgoBridge._hard_braking`).
+
 libsumo holds one simulation per process; open one bridge at a time.
 """
 
 from __future__ import annotations
 
+import atexit
+import hashlib
+import heapq
+import json
 import math
+import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import libsumo
@@ -51,6 +74,18 @@ SPEED_MODE_DEFAULT = 31
 # 200 m upstream); a further arrival is dropped and counted in ``rejected_arrivals``
 MAX_WAITING_PER_LANE = 30
 _ACTIVE: "EgoBridge | None" = None   # the bridge that holds this process's libsumo simulation
+#: Cars' speed factors: SUMO's ``normc(mean, std, 0.2, 2.0)`` (its passenger default is
+#: normc(1, 0.1, 0.2, 2)), bounds [-] of the truncated normal drawn by :func:`truncated_normal`.
+CAR_SPEED_FACTOR_BOUNDS = (0.2, 2.0)
+#: Trucks' speed factor: normc(mean, std, min, max) [-], as the truck vType had it.
+TRUCK_SPEED_FACTOR = (1.0, 0.05, 0.5, 1.2)
+#: Bump when the warm-up procedure changes: it is part of every warm state's cache key.
+WARMUP_VERSION = 1
+#: SeedSequence spawn keys of the streams derived from a scenario seed.
+_WARMUP_STREAM = 0x5741524D      # pool 0: the run's own warm-up
+_POOL_INDEX_STREAM = 0x504F4F4C  # pool P >= 1: which warm state the sample starts from
+#: SUMO writes a state's positions, speeds and speed factors with this many digits.
+STATE_PRECISION = 17
 
 
 @dataclass(frozen=True)
@@ -68,6 +103,33 @@ class Surroundings:
     sumo_collisions: tuple[tuple[str, str], ...]  # (collider, victim) pairs SUMO reported this step
 
 
+def truncated_normal(rng: np.random.Generator, mean: float, std: float, lo: float, hi: float) -> float:
+    """A normal draw truncated to [lo, hi] by rejection, as SUMO's ``normc(mean, std, lo, hi)``.
+
+    SUMO's ``Distribution_Parameterized::sample`` draws again while the value lies
+    outside [lo, hi]; with ``std <= 0`` it returns ``mean`` without drawing. Same here.
+    """
+    if std <= 0.0:
+        return float(mean)
+    while True:
+        x = mean + std * rng.standard_normal()
+        if lo <= x <= hi:
+            return float(x)
+
+
+def _traffic_vtype_lines(traffic: TrafficSpec) -> list[str]:
+    """The traffic mix's vTypes ("car", "truck"); speed factors are set per vehicle."""
+    cf = traffic.car_following
+    extra = f' sigma="0.5" sigmaStep="{traffic.sigma_step_s or traffic.DEFAULT_SIGMA_STEP_S}"' if cf == "Krauss" else ""
+    lc = "" if traffic.lane_changes else ' lcStrategic="-1" lcSpeedGain="0" lcKeepRight="0" lcCooperative="0"'
+    return [
+        f'    <vType id="car" vClass="passenger" carFollowModel="{cf}" length="4.5" minGap="2.5" accel="2.6" '
+        f'decel="4.5" emergencyDecel="9" tau="1.0" speedFactor="1"{extra}{lc}/>',
+        f'    <vType id="truck" vClass="truck" carFollowModel="{cf}" length="12" minGap="3" accel="1.3" '
+        f'decel="4" emergencyDecel="7" tau="1.2" maxSpeed="25" speedFactor="1"{extra}{lc}/>',
+    ]
+
+
 def _vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float) -> str:
     """Vehicle types: the ego (external), a scripted lead, and the traffic mix."""
     lines = [
@@ -77,17 +139,230 @@ def _vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: 
         f'emergencyDecel="10" maxSpeed="70" speedDev="0" color="0,0,1"/>',
     ]
     if traffic is not None:
-        cf = traffic.car_following
-        extra = f' sigma="0.5" sigmaStep="{traffic.sigma_step_s or traffic.DEFAULT_SIGMA_STEP_S}"' if cf == "Krauss" else ""
-        sf = f'normc({traffic.speed_factor_mean},{traffic.speed_factor_std},0.2,2.0)'
-        lc = "" if traffic.lane_changes else ' lcStrategic="-1" lcSpeedGain="0" lcKeepRight="0" lcCooperative="0"'
-        lines += [
-            f'    <vType id="car" vClass="passenger" carFollowModel="{cf}" length="4.5" minGap="2.5" accel="2.6" '
-            f'decel="4.5" emergencyDecel="9" tau="1.0" speedFactor="{sf}"{extra}{lc}/>',
-            f'    <vType id="truck" vClass="truck" carFollowModel="{cf}" length="12" minGap="3" accel="1.3" '
-            f'decel="4" emergencyDecel="7" tau="1.2" maxSpeed="25" speedFactor="normc(1,0.05,0.5,1.2)"{extra}{lc}/>',
-        ]
+        lines += _traffic_vtype_lines(traffic)
     return "<additional>\n" + "\n".join(lines) + "\n</additional>\n"
+
+
+def _sumo_args(net_file: Path, add: Path, routes: Path, step_s: float, seed: int) -> list[str]:
+    """The SUMO command line of every session (warm-up and run)."""
+    return ["sumo", "-n", str(net_file), "-a", str(add), "-r", str(routes),
+            "--step-length", f"{step_s:.3f}", "--step-method.ballistic", "true",
+            "--collision.action", "warn", "--collision.mingap-factor", "0",
+            "--time-to-teleport", "-1", "--seed", str(int(seed)),
+            "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
+            "--default.speeddev", "0", "--eager-insert", "true"]
+
+
+class _Arrivals:
+    """Poisson arrivals per lane at the road's start, drawn from a numpy Generator.
+
+    Per arrival, in this order: the vehicle type (lane 0 only: a truck with probability
+    ``truck_share``), its speed factor (:func:`truncated_normal`), then the next arrival
+    time of its lane. The draws are made whether the arrival is added or dropped (its
+    lane's entry queue full), so the stream does not depend on what is rejected.
+    ``on_add(vid, rng)`` is called after a vehicle is added (the bridge draws its first
+    hard-braking event time there).
+    """
+
+    def __init__(self, traffic: TrafficSpec, lanes: int, max_waiting_per_lane: int,
+                 next_id: int = 0, waiting: dict[str, int] | None = None, rejected: int = 0) -> None:
+        self.traffic = traffic
+        self.lanes = lanes
+        self.max_waiting_per_lane = int(max_waiting_per_lane)
+        self.next_id = next_id
+        self.next_arrival: np.ndarray | None = None
+        self.waiting: dict[str, int] = dict(waiting or {})   # added to SUMO, maybe not yet entered -> lane
+        self.rejected = rejected
+
+    def spawn(self, rng: np.random.Generator, now: float, on_add=None) -> None:
+        tr = self.traffic
+        if tr.flow_veh_per_h_per_lane <= 0:
+            return
+        rate = tr.flow_veh_per_h_per_lane / 3600.0
+        if self.next_arrival is None:
+            self.next_arrival = now + rng.exponential(1.0 / rate, self.lanes)
+        waiting = None   # per lane, asked of SUMO only in a step with an arrival
+        lo, hi = CAR_SPEED_FACTOR_BOUNDS
+        for lane in range(self.lanes):
+            while self.next_arrival[lane] <= now + 1e-9:
+                truck = lane == 0 and rng.random() < tr.truck_share
+                if truck:
+                    speed_factor = truncated_normal(rng, *TRUCK_SPEED_FACTOR)
+                else:
+                    speed_factor = truncated_normal(rng, tr.speed_factor_mean, tr.speed_factor_std, lo, hi)
+                vid = f"t{self.next_id}"
+                self.next_id += 1
+                if waiting is None:
+                    waiting = self.waiting_per_lane()
+                if waiting[lane] >= self.max_waiting_per_lane:
+                    self.rejected += 1
+                else:
+                    libsumo.vehicle.add(vid, ROUTE_ID, typeID="truck" if truck else "car", depart="now",
+                                        departLane=str(lane), departPos="base", departSpeed="max")
+                    libsumo.vehicle.setSpeedFactor(vid, speed_factor)
+                    if not tr.lane_changes:
+                        libsumo.vehicle.setLaneChangeMode(vid, 0)
+                    self.waiting[vid] = lane
+                    waiting[lane] += 1
+                    if on_add is not None:
+                        on_add(vid, rng)
+                self.next_arrival[lane] += rng.exponential(1.0 / rate)
+
+    def waiting_per_lane(self) -> list[int]:
+        """How many of our arrivals wait to enter, per lane (SUMO's pending insertions)."""
+        if self.waiting:
+            pending = set(libsumo.simulation.getPendingVehicles())
+            self.waiting = {vid: lane for vid, lane in self.waiting.items() if vid in pending}
+        counts = [0] * self.lanes
+        for lane in self.waiting.values():
+            counts[lane] += 1
+        return counts
+
+
+# -- warm states -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class WarmState:
+    """A saved warm-up: SUMO's state file and the bridge's own bookkeeping at its time.
+
+    ``time_s`` is the state's simulation time [s]; ``next_id`` the next traffic id;
+    ``waiting`` the arrivals still waiting to enter, as (id, lane) pairs; ``rejected``
+    the arrivals dropped during the warm-up; ``index`` the pool index (None: the run's
+    own warm-up, pool 0); ``key`` the hex digest it is cached under.
+    """
+
+    path: Path
+    time_s: float
+    next_id: int
+    waiting: tuple[tuple[str, int], ...]
+    rejected: int
+    index: int | None
+    key: str
+
+
+#: Traffic fields that act only after the warm-up (not part of a warm state's key).
+POST_WARMUP_FIELDS = ("hard_braking", "warmup_pool")
+_NET_DIGEST: dict[str, str] = {}
+_WARM_CACHE: dict[str, WarmState] = {}
+_CACHE_DIR: Path | None = None
+
+
+def _cache_dir() -> Path:
+    """This process's warm-state directory (removed at exit)."""
+    global _CACHE_DIR
+    if _CACHE_DIR is None or not _CACHE_DIR.exists():
+        _CACHE_DIR = Path(tempfile.mkdtemp(prefix="aeb-warm-"))
+        atexit.register(shutil.rmtree, _CACHE_DIR, True)
+    return _CACHE_DIR
+
+
+def clear_warm_cache() -> None:
+    """Forget (and delete) this process's cached warm states."""
+    for ws in _WARM_CACHE.values():
+        ws.path.unlink(missing_ok=True)
+    _WARM_CACHE.clear()
+
+
+def warmup_config(road: str, traffic: TrafficSpec, step_s: float, max_waiting_per_lane: int) -> dict:
+    """Everything a warm-up's outcome depends on, but its seed (JSON-able).
+
+    The road (name and network file digest), the traffic fields the warm-up uses (all
+    but :data:`POST_WARMUP_FIELDS`), the traffic vTypes as written, the SUMO step [s],
+    the entry-queue cap, SUMO's version and :data:`WARMUP_VERSION`.
+    """
+    net_file = Path(NETWORKS[road][2])
+    if road not in _NET_DIGEST:
+        _NET_DIGEST[road] = hashlib.sha256(net_file.read_bytes()).hexdigest()
+    spec = {f.name: getattr(traffic, f.name) for f in fields(traffic) if f.name not in POST_WARMUP_FIELDS}
+    return {"version": WARMUP_VERSION, "sumo": libsumo.getVersion()[1], "road": road, "net": _NET_DIGEST[road],
+            "traffic": spec, "vtypes": _traffic_vtype_lines(traffic), "step_s": round(float(step_s), 9),
+            "max_waiting_per_lane": int(max_waiting_per_lane), "state_precision": STATE_PRECISION}
+
+
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
+
+
+def warmup_index(seed: int, pool: int) -> int:
+    """Which of the ``pool`` warm states sample ``seed`` starts from: a hash of the seed mod pool."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(_POOL_INDEX_STREAM,))
+    return int(ss.generate_state(1, np.uint64)[0] % np.uint64(pool))
+
+
+def warmup_seed(road: str, traffic: TrafficSpec, step_s: float, seed: int,
+                max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> tuple[np.random.SeedSequence, int | None, str]:
+    """(SeedSequence of the warm-up, pool index or None, cache key) for a sample ``seed``.
+
+    ``traffic.warmup_pool`` = 0: the warm-up is seeded by the sample seed alone (its
+    own stream, not the sample's). P >= 1: by (the configuration's digest, j) with
+    j = :func:`warmup_index` (seed, P), never by the sample.
+    """
+    config = warmup_config(road, traffic, step_s, max_waiting_per_lane)
+    pool = traffic.warmup_pool
+    if pool == 0:
+        ss, index = np.random.SeedSequence(int(seed), spawn_key=(_WARMUP_STREAM,)), None
+    else:
+        index = warmup_index(seed, pool)
+        ss = np.random.SeedSequence(int(_digest(config), 16), spawn_key=(index,))
+    return ss, index, _digest({"config": config, "entropy": str(ss.entropy), "spawn_key": list(ss.spawn_key)})
+
+
+def make_warm_state(road: str, traffic: TrafficSpec, step_s: float, ss: np.random.SeedSequence, path: Path,
+                    max_waiting_per_lane: int = MAX_WAITING_PER_LANE, index: int | None = None,
+                    key: str = "") -> WarmState:
+    """Run a warm-up in its own libsumo session and save its state to ``path``.
+
+    The session has the traffic only (no ego, no lead), SUMO seed and numpy Generator
+    both from ``ss`` (streams 0 and 1), no hard braking, and runs
+    round(warmup_s / step_s) - 1 steps: the run's session then makes one more traffic
+    step and the step in which the ego enters, as a run without a state did. The state
+    is written with :data:`STATE_PRECISION` digits and without SUMO's RNG states (the
+    run's SUMO randomness comes from the run's own seed).
+    """
+    n_warm = int(round(traffic.warmup_s / step_s))
+    sumo_seed = int(np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key + (0,)).generate_state(1)[0] & 0x7FFFFFFF)
+    rng = np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key + (1,)))
+    lanes = NETWORKS[road][3]
+    with tempfile.TemporaryDirectory(prefix="aeb-warmup-") as tmp:
+        add, routes = Path(tmp) / "traffic.add.xml", Path(tmp) / "road.rou.xml"
+        add.write_text("<additional>\n" + "\n".join(_traffic_vtype_lines(traffic)) + "\n</additional>\n")
+        routes.write_text(f'<routes>\n    <route id="{ROUTE_ID}" edges="road"/>\n</routes>\n')
+        args = _sumo_args(NETWORKS[road][2], add, routes, step_s, sumo_seed)
+        args += ["--save-state.precision", str(STATE_PRECISION)]
+        try:
+            libsumo.start(args)
+        except Exception as exc:
+            raise RuntimeError(f"SUMO failed to start the warm-up: {exc}") from exc
+        try:
+            arrivals = _Arrivals(traffic, lanes, max_waiting_per_lane)
+            for _ in range(n_warm - 1):
+                arrivals.spawn(rng, libsumo.simulation.getTime())
+                libsumo.simulationStep()
+            arrivals.waiting_per_lane()      # prune the entered ones
+            libsumo.simulation.saveState(str(path))
+            time_s = libsumo.simulation.getTime()
+        finally:
+            libsumo.close()
+    return WarmState(Path(path), time_s, arrivals.next_id, tuple(arrivals.waiting.items()), arrivals.rejected,
+                     index, key)
+
+
+def warm_state(road: str, traffic: TrafficSpec, step_s: float, seed: int, workdir: Path,
+               max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> WarmState:
+    """The warm state a run with sample ``seed`` starts from (made now, or cached).
+
+    Pool 0: made in ``workdir`` (the bridge's own directory) for this run only. Pool
+    P >= 1: looked up in this process's cache by :func:`warmup_seed`'s key, made and
+    cached there on a miss.
+    """
+    ss, index, key = warmup_seed(road, traffic, step_s, seed, max_waiting_per_lane)
+    if index is None:
+        return make_warm_state(road, traffic, step_s, ss, Path(workdir) / "warm.xml", max_waiting_per_lane, None, key)
+    ws = _WARM_CACHE.get(key)
+    if ws is None or not ws.path.exists():
+        ws = make_warm_state(road, traffic, step_s, ss, _cache_dir() / f"{key[:32]}.xml", max_waiting_per_lane,
+                             index, key)
+        _WARM_CACHE[key] = ws
+    return ws
 
 
 class EgoBridge:
@@ -97,13 +372,15 @@ class EgoBridge:
     ----------
     road : a name of :data:`cosim.network.NETWORKS`
     step_s : SUMO step [s], whole milliseconds
-    seed : SUMO's random seed (traffic speed factors, lane-change dawdling)
-    rng : numpy Generator for our own randomness (arrivals, hard-braking events)
+    seed : the sample seed: SUMO's random seed of the run (car-following noise,
+        lane-change dawdling), and what the warm-up seed / pool index derive from
+    rng : numpy Generator of the sample (arrivals after the warm-up, hard-braking events)
     ego_lane, ego_front_m, ego_speed_mps : where the ego enters (lane index, front-bumper
         lane position [m]) and at which speed [m/s]
     lead : (rear-bumper position [m], speed [m/s], length [m]) of a scripted lead in the
         ego's lane, or None
     traffic : stochastic traffic, or None; it runs alone for ``traffic.warmup_s`` first
+        (a warm state, :func:`warm_state`)
     ego_length_m : the ego's length [m]
     sensor_range_m : leaders farther than this are not reported [m]
     max_waiting_per_lane : arrivals of one lane that may wait for room at the road's start
@@ -112,15 +389,21 @@ class EgoBridge:
     lane's entry is occupied it waits there, and SUMO retries it every step. When
     ``max_waiting_per_lane`` earlier arrivals of its lane are still waiting (a queue that
     reaches back to the start, e.g. behind an ego at rest), the arrival is dropped and
-    counted in :attr:`rejected_arrivals`; its random draws are made all the same, so the
-    numpy stream does not depend on what is rejected. Without a cap the backlog grows
-    for ever: at 1800 veh/h a blocked lane adds one waiting vehicle every 2 s.
+    counted in :attr:`rejected_arrivals` (warm-up included); its random draws are made all
+    the same, so the numpy stream does not depend on what is rejected. Without a cap the
+    backlog grows for ever: at 1800 veh/h a blocked lane adds one waiting vehicle every 2 s.
+
+    With traffic and ``warmup_s`` >= one step, the run's session starts from a warm state
+    (``--load-state``) at ``insert_s - step_s``; the sample's arrivals start there (fresh
+    exponential inter-arrival times from ``rng``: the same Poisson process), the hard-braking
+    clocks of the loaded vehicles are drawn (in id order), and the ego enters in the
+    second step. Ids of new arrivals continue the warm-up's.
 
     The ego and the lead are loaded as route-file vehicles with ``insertionChecks="none"``
-    departing at the end of the warm-up: SUMO then puts them exactly where asked at the
-    asked speed, even where its own drivers would find the gap too short (a CCRb test
-    starts 12 m behind a 50 km/h target). Traffic vehicles overlapping the ego's place
-    are removed just before.
+    departing at ``insert_s``: SUMO then puts them exactly where asked at the asked speed,
+    even where its own drivers would find the gap too short (a CCRb test starts 12 m
+    behind a 50 km/h target). Traffic vehicles overlapping the ego's place are removed
+    just before.
     """
 
     def __init__(self, *, road: str, step_s: float, seed: int, rng: np.random.Generator,
@@ -128,6 +411,9 @@ class EgoBridge:
                  lead: tuple[float, float, float] | None = None,
                  traffic: TrafficSpec | None = None, ego_length_m: float = 4.5,
                  sensor_range_m: float = 200.0, max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> None:
+        global _ACTIVE
+        if _ACTIVE is not None and _ACTIVE._open:
+            raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
         self.road = road
         self.net_file, self.lanes, self.length_m = NETWORKS[road][2], NETWORKS[road][3], NETWORKS[road][4]
         self.step_s = step_s
@@ -135,11 +421,22 @@ class EgoBridge:
         self.rng = rng
         self.sensor_range_m = sensor_range_m
         self.ego_length_m = ego_length_m
+        self._open = False
         lead_length_m = lead[2] if lead is not None else 4.5
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
         add.write_text(_vtype_xml(traffic, ego_length_m, lead_length_m))
-        self.insert_s = round(traffic.warmup_s / step_s) * step_s if traffic is not None else 0.0
+        n_warm = int(round(traffic.warmup_s / step_s)) if traffic is not None else 0
+        self.insert_s = n_warm * step_s
+        self.warm_state: WarmState | None = None
+        try:
+            if n_warm >= 1:
+                self.warm_state = warm_state(road, traffic, step_s, seed, Path(self._tmp.name), max_waiting_per_lane)
+        except Exception:
+            self._tmp.cleanup()
+            raise
+        # steps of the run's session before the ego's first surroundings (the ego enters in the last)
+        self._pre_steps = 2 if self.warm_state is not None else n_warm + 1
         routes = Path(self._tmp.name) / "ego.rou.xml"
         vehicles = [f'    <route id="{ROUTE_ID}" edges="road"/>']
         if lead is not None:
@@ -151,17 +448,9 @@ class EgoBridge:
                         f'insertionChecks="none"/>')
         routes.write_text("<routes>\n" + "\n".join(vehicles) + "\n</routes>\n")
         self._ego_spec = (ego_lane, ego_front_m, ego_speed_mps)
-        args = ["sumo", "-n", str(self.net_file), "-a", str(add), "-r", str(routes),
-                "--step-length", f"{step_s:.3f}", "--step-method.ballistic", "true",
-                "--collision.action", "warn", "--collision.mingap-factor", "0",
-                "--time-to-teleport", "-1", "--seed", str(int(seed)),
-                "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
-                "--default.speeddev", "0", "--eager-insert", "true"]
-        global _ACTIVE
-        if _ACTIVE is not None and _ACTIVE._open:
-            self._tmp.cleanup()
-            raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
-        self._open = False
+        args = _sumo_args(self.net_file, add, routes, step_s, seed)
+        if self.warm_state is not None:
+            args += ["--load-state", str(self.warm_state.path)]
         try:
             libsumo.start(args)
         except Exception as exc:  # libsumo's own message is terse; SUMO printed the details
@@ -170,15 +459,38 @@ class EgoBridge:
         self._open = True
         _ACTIVE = self
         self._lane_y = [libsumo.lane.getShape(f"road_{i}")[0][1] for i in range(self.lanes)]
-        self._next_id = 0
-        self._next_arrival = None
+        ws = self.warm_state
+        self._arrivals = (_Arrivals(traffic, self.lanes, max_waiting_per_lane,
+                                    *((ws.next_id, dict(ws.waiting), ws.rejected) if ws is not None else ()))
+                          if traffic is not None else None)
         self._braking: dict[str, tuple[float, float]] = {}  # vehicle -> (decel, end time)
-        self._waiting: dict[str, int] = {}   # our arrivals added to SUMO and maybe not yet entered -> lane
+        self._events: list[tuple[float, int, str]] = []    # (time [s], sequence number, vehicle): a heap
+        self._event_seq = 0
+        hb = traffic.hard_braking if traffic is not None else None
+        self._hb_rate_per_s = hb.rate_per_veh_h / 3600.0 if hb is not None else 0.0
         self.max_waiting_per_lane = int(max_waiting_per_lane)
         self.ego_lane = ego_lane
         self.lead_present = lead is not None
         self.hard_braking_events = 0
-        self.rejected_arrivals = 0           # arrivals dropped because their lane's entry queue was full
+
+    # bookkeeping of the arrivals (names the tests and benchmarks use)
+    @property
+    def rejected_arrivals(self) -> int:
+        """Arrivals dropped because their lane's entry queue was full (warm-up included)."""
+        return self._arrivals.rejected if self._arrivals is not None else 0
+
+    @property
+    def _next_id(self) -> int:
+        return self._arrivals.next_id if self._arrivals is not None else 0
+
+    @property
+    def _next_arrival(self):
+        return self._arrivals.next_arrival if self._arrivals is not None else None
+
+    @property
+    def warmup_index(self) -> int | None:
+        """The pool index of the warm state this run started from (None: own warm-up or none)."""
+        return self.warm_state.index if self.warm_state is not None else None
 
     # -- set-up ------------------------------------------------------------------------
     @property
@@ -186,12 +498,17 @@ class EgoBridge:
         return libsumo.simulation.getTime()
 
     def start(self) -> Surroundings:
-        """Run the traffic warm-up, insert the ego (and lead) and return what the ego sees at t = 0."""
+        """Run the traffic warm-up (or load it), insert the ego (and lead) and return what the ego sees at t = 0."""
         lane, front, _ = self._ego_spec
-        n_warm = int(round(self.insert_s / self.step_s))
-        for k in range(n_warm + 1):
+        if self.warm_state is not None and self._hb_rate_per_s > 0:
+            # the loaded traffic's hard-braking clocks, drawn in insertion (id) order
+            ours = [vid for vid in libsumo.vehicle.getIDList() + libsumo.simulation.getPendingVehicles()
+                    if vid[:1] == "t" and vid[1:].isdigit()]
+            for vid in sorted(set(ours), key=lambda x: int(x[1:])):
+                self._schedule(vid, self.time_s, self.rng)
+        for k in range(self._pre_steps):
             self._spawn_traffic()
-            if k == n_warm:
+            if k == self._pre_steps - 1:
                 self._clear_place(lane, front)
             libsumo.simulationStep()
         present = libsumo.vehicle.getIDList()
@@ -256,79 +573,67 @@ class EgoBridge:
 
     # -- traffic -----------------------------------------------------------------------
     def _spawn_traffic(self) -> None:
-        """Poisson arrivals per lane at the road's start (numpy Generator: reproducible).
-
-        An arrival whose lane already has ``max_waiting_per_lane`` arrivals waiting to
-        enter is dropped (counted in ``rejected_arrivals``); its draws are made anyway.
-        """
-        tr = self.traffic
-        if tr is None or tr.flow_veh_per_h_per_lane <= 0:
+        """The sample's Poisson arrivals (see :class:`_Arrivals`), each with its hard-braking clock."""
+        if self._arrivals is None:
             return
-        rate = tr.flow_veh_per_h_per_lane / 3600.0
-        now = self.time_s
-        if self._next_arrival is None:
-            self._next_arrival = now + self.rng.exponential(1.0 / rate, self.lanes)
-        waiting = None   # per lane, asked of SUMO only in a step with an arrival
-        for lane in range(self.lanes):
-            while self._next_arrival[lane] <= now + 1e-9:
-                vtype = "truck" if (lane == 0 and self.rng.random() < tr.truck_share) else "car"
-                vid = f"t{self._next_id}"
-                self._next_id += 1
-                if waiting is None:
-                    waiting = self._waiting_per_lane()
-                if waiting[lane] >= self.max_waiting_per_lane:
-                    self.rejected_arrivals += 1
-                else:
-                    libsumo.vehicle.add(vid, ROUTE_ID, typeID=vtype, depart="now", departLane=str(lane),
-                                        departPos="base", departSpeed="max")
-                    if not tr.lane_changes:
-                        libsumo.vehicle.setLaneChangeMode(vid, 0)
-                    self._waiting[vid] = lane
-                    waiting[lane] += 1
-                self._next_arrival[lane] += self.rng.exponential(1.0 / rate)
+        self._arrivals.spawn(self.rng, self.time_s, self._schedule_new if self._hb_rate_per_s > 0 else None)
 
-    def _waiting_per_lane(self) -> list[int]:
-        """How many of our arrivals wait to enter, per lane (SUMO's pending insertions)."""
-        if self._waiting:
-            pending = set(libsumo.simulation.getPendingVehicles())
-            self._waiting = {vid: lane for vid, lane in self._waiting.items() if vid in pending}
-        counts = [0] * self.lanes
-        for lane in self._waiting.values():
-            counts[lane] += 1
-        return counts
+    def _schedule_new(self, vid: str, rng: np.random.Generator) -> None:
+        self._schedule(vid, self.time_s, rng)
+
+    def _schedule(self, vid: str, after_s: float, rng: np.random.Generator) -> None:
+        """Draw ``vid``'s next hard-braking event time: ``after_s`` + Exp(rate) [s]."""
+        t = after_s + rng.exponential(1.0 / self._hb_rate_per_s)
+        heapq.heappush(self._events, (t, self._event_seq, vid))
+        self._event_seq += 1
 
     def _hard_braking(self, ego_front_m: float) -> None:
-        """Start, continue and end random hard-braking events of traffic vehicles near the ego."""
-        tr = self.traffic
-        if tr is None or tr.hard_braking.rate_per_veh_h <= 0:
+        """Continue and end ongoing hard-braking events, start those whose time has come.
+
+        Event driven: each traffic vehicle carries the time of its next event, drawn
+        when it is added (or, for a loaded warm state, at the load, in id order) as an
+        exponential with rate ``rate_per_veh_h``; a heap holds them. In a step at time t
+        every event with time <= t is handled: a vehicle on the road, not braking and
+        within ``radius_m`` of the ego's front brakes (deceleration and duration drawn
+        now), any other just draws its next time; a vehicle that left the road is
+        dropped. This is the per-step Bernoulli of probability 1 - exp(-rate * step)
+        for each eligible vehicle that the bridge used before (the probability of at
+        least one event of a Poisson process within a step), thinned by eligibility: the
+        same process in distribution, at a cost per event instead of per vehicle and step.
+        """
+        if self._hb_rate_per_s <= 0:
             return
-        hb = tr.hard_braking
+        hb = self.traffic.hard_braking
         now = self.time_s
         v = libsumo.vehicle
-        ids = v.getIDList()   # once per step; its order (by id) is the order of the draws
-        present = set(ids) if self._braking else ()
         for vid, (decel, end) in list(self._braking.items()):
-            if vid not in present:
+            try:
+                speed = v.getSpeed(vid)
+            except libsumo.TraCIException:      # it left the road
                 del self._braking[vid]
-            elif now >= end or v.getSpeed(vid) <= 0.0:
+                continue
+            if now >= end or speed <= 0.0:
                 v.setSpeed(vid, -1)                    # back to its car-following model
                 v.setSpeedMode(vid, SPEED_MODE_DEFAULT)
                 del self._braking[vid]
             else:
-                v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
-        p = 1.0 - math.exp(-hb.rate_per_veh_h * self.step_s / 3600.0)
-        for vid in ids:
-            if vid in (EGO_ID, LEAD_ID) or vid in self._braking:
-                continue
-            if abs(v.getLanePosition(vid) - ego_front_m) > hb.radius_m:
-                continue
-            if self.rng.random() < p:
-                decel = self.rng.uniform(hb.decel_min_mps2, hb.decel_max_mps2)
-                duration = self.rng.uniform(hb.duration_min_s, hb.duration_max_s)
-                self._braking[vid] = (decel, now + duration)
-                v.setSpeedMode(vid, SPEED_MODE_HARD_BRAKE)
-                v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
-                self.hard_braking_events += 1
+                v.setSpeed(vid, max(speed - decel * self.step_s, 0.0))
+        events = self._events
+        while events and events[0][0] <= now:
+            t, _, vid = heapq.heappop(events)
+            if vid not in self._braking:
+                try:
+                    pos = v.getLanePosition(vid)     # a vehicle still waiting to enter: -2^30
+                except libsumo.TraCIException:       # it left the road (or was removed): no more events
+                    continue
+                if abs(pos - ego_front_m) <= hb.radius_m:
+                    decel = self.rng.uniform(hb.decel_min_mps2, hb.decel_max_mps2)
+                    duration = self.rng.uniform(hb.duration_min_s, hb.duration_max_s)
+                    self._braking[vid] = (decel, now + duration)
+                    v.setSpeedMode(vid, SPEED_MODE_HARD_BRAKE)
+                    v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
+                    self.hard_braking_events += 1
+            self._schedule(vid, t, self.rng)
 
     # -- clean-up ----------------------------------------------------------------------
     def close(self) -> None:

@@ -309,7 +309,15 @@ class NcapSpec:
 
 @dataclass(frozen=True)
 class HardBrakingSpec:
-    """Random hard-braking events injected into SUMO vehicles (a Poisson process per vehicle)."""
+    """Random hard-braking events injected into SUMO vehicles (a Poisson process per vehicle).
+
+    Each traffic vehicle brakes at the events of a Poisson process of rate
+    ``rate_per_veh_h`` [1/h] that fall while it is on the road, within ``radius_m`` [m] of
+    the ego's front and not already braking; an event brakes it at a deceleration drawn
+    uniformly from [``decel_min_mps2``, ``decel_max_mps2``] for a duration drawn from
+    [``duration_min_s``, ``duration_max_s``] (or to rest). No events during the warm-up.
+    The bridge draws the event times per vehicle (:meth:`cosim.bridge.EgoBridge._hard_braking`).
+    """
 
     rate_per_veh_h: float = num(0.0, 0.0, 3600.0)
     decel_min_mps2: float = num(4.0, 0.0, 12.0, lo_open=True)
@@ -329,7 +337,20 @@ class HardBrakingSpec:
 @dataclass(frozen=True)
 class TrafficSpec:
     """Stochastic traffic on the multi-lane road: random arrivals, a vehicle-type mix with
-    a spread of desired speeds, a car-following model, lane changes, hard braking."""
+    a spread of desired speeds, a car-following model, lane changes, hard braking.
+
+    ``speed_factor_mean`` / ``speed_factor_std``: each car's speed factor (desired speed
+    over the lane's limit) is a normal draw truncated to [0.2, 2.0] by rejection, SUMO's
+    ``normc(mean, std, 0.2, 2.0)``; trucks: normc(1, 0.05, 0.5, 1.2). The bridge draws
+    them from the run's numpy Generator, not SUMO's vType RNG.
+
+    ``warmup_pool``: 0 (default) every run makes its own warm-up of ``warmup_s``, seeded
+    by the scenario seed (a stream of its own, not the sample's). P >= 1: runs start from
+    one of P warm states of this traffic configuration, number j = hash(seed) mod P, each
+    made once per process by a warm-up seeded by (configuration, j) only; the traffic
+    after the warm-up (arrivals, hard braking, sensor) comes from the sample's seed. See
+    :func:`cosim.bridge.warm_state`.
+    """
 
     flow_veh_per_h_per_lane: float = num(1200.0, 0.0, 3000.0)
     car_following: str = choice("EIDM", CAR_FOLLOWING)
@@ -339,6 +360,7 @@ class TrafficSpec:
     truck_share: float = num(0.1, 0.0, 1.0)
     warmup_s: float = num(60.0, 0.0, 600.0)
     lane_changes: bool = True
+    warmup_pool: int = num(0, 0, 100000, integer=True)
     hard_braking: HardBrakingSpec = field(default_factory=HardBrakingSpec)
 
     #: Krauss's sigmaStep when ``sigma_step_s`` is not given [s].

@@ -90,7 +90,7 @@ def test_full_ncap_grid(controller):
 
 
 def test_traffic_run_with_driver_and_hard_braking():
-    sc = load_scenario("traffic", ["duration_s=8", "traffic.warmup_s=30", "ego_start_m=500", "seed=3"])
+    sc = load_scenario("traffic", ["duration_s=8", "traffic.warmup_s=30", "ego_start_m=500", "seed=2"])
     r = run_scenario(sc)
     o = r.outcome
     assert OUTCOME_KEYS <= set(o)
