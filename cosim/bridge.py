@@ -511,6 +511,9 @@ class EgoBridge:
             if k == self._pre_steps - 1:
                 self._clear_place(lane, front)
             libsumo.simulationStep()
+        # a traffic vehicle that changed into the ego's lane during the insertion step (SUMO's
+        # lane changes are instantaneous; the more likely the longer the step): removed too
+        self._clear_place(lane, front)
         present = libsumo.vehicle.getIDList()
         for vid in (EGO_ID,) + ((LEAD_ID,) if self.lead_present else ()):
             if vid not in present:
@@ -522,8 +525,11 @@ class EgoBridge:
         return self.surroundings(())
 
     def _clear_place(self, lane: int, front_m: float, behind_m: float = 30.0) -> None:
-        """Remove traffic vehicles in the ego's lane from ``behind_m`` behind its rear to 60 m ahead."""
+        """Remove traffic vehicles in the ego's lane from ``behind_m`` behind its rear to 60 m ahead
+        (never the ego or the lead)."""
         for vid in libsumo.lane.getLastStepVehicleIDs(f"road_{lane}"):
+            if vid in (EGO_ID, LEAD_ID):
+                continue
             pos = libsumo.vehicle.getLanePosition(vid)
             if front_m - self.ego_length_m - behind_m <= pos <= front_m + 60.0:
                 libsumo.vehicle.remove(vid)

@@ -165,3 +165,14 @@ def test_speed_factors_are_sumo_normc_from_our_rng():
     ref = stats.truncnorm((0.5 - 1.0) / 0.3, (1.5 - 1.0) / 0.3, loc=1.0, scale=0.3)
     assert stats.kstest(x, ref.cdf).pvalue > 1e-3
     assert truncated_normal(rng, 1.2, 0.0, 0.2, 2.0) == 1.2
+
+
+@pytest.mark.parametrize("step, seed", [(0.05, 24), (0.1, 7)])
+def test_no_vehicle_overlaps_the_ego_at_insertion(step, seed):
+    """A traffic vehicle that changes into the ego's lane during the insertion step is
+    removed too: no contact at t = 0. (Before, these cases started with the ego inside a
+    car, -1.7 m and -0.97 m; SUMO's lane changes are instantaneous and a longer step makes
+    one at the ego's place more likely.)"""
+    r = run_scenario(load_scenario("traffic", ["duration_s=1", f"seed={seed}", f"sumo_step_s={step}"]))
+    assert not r.outcome["collision"]
+    assert r.trace["gap_m"].dropna().iloc[0] > 30.0
