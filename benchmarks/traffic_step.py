@@ -11,6 +11,22 @@ Wilson 95 % intervals, the min-gap distributions with two-sample KS p-values aga
 10 ms, hard-braking events and the wall time per run [s]. The last line is JSON.
 
     python benchmarks/traffic_step.py [--n N] [--steps 0.01 0.05 0.1] [--duration S] [--set key=value ...]
+
+Measured (2-core machine shared with others, N = 60, duration 30 s, pool 0; 2026-12-13):
+
+    SUMO step                         10 ms           50 ms           100 ms
+    ego into leader              0/60 [0, .060]  0/60 [0, .060]  0/60 [0, .060]
+    follower into ego            0/60 [0, .060]  0/60 [0, .060]  0/60 [0, .060]
+    near miss (min TTC < 1 s)    2/60 [.009,.114] 0/60 [0, .060] 0/60 [0, .060]
+    min gap mean, q05, q50 [m]   38.9 3.6 36.4   40.0 10.4 35.1  40.9 13.4 38.3   KS p .99 / .93
+    hard-braking events per run  11.3            11.5            11.4
+    wall per run [s]             1.61            0.41 (3.9x)     0.25 (6.3x)
+
+No distribution test tells the steps apart at N = 60, but the close encounters thin out at
+the coarser steps (the min-gap q05 and the near misses): a coarser step is a model change,
+to be validated on the tail before use. (Before the bridge cleared the ego's place again
+after the insertion step, 5 of the 120 coarse-step runs started with the ego inside a car
+that had changed lanes into its place during that step.)
 """
 
 from __future__ import annotations
