@@ -12,6 +12,22 @@ between the arms, hard-braking events per run and the wall time per run [s]. The
 line is JSON.
 
     python benchmarks/warmup_reuse.py [--n N] [--pool P] [--duration S] [--set key=value ...]
+
+Measured (2-core machine shared with others, N = 120 per arm, P = 8, duration 30 s; 2026-12-13):
+
+                                 fresh (pool 0)        pool 8
+    ego into leader              0/120 [0, .031]       0/120 [0, .031]
+    follower into ego            0/120 [0, .031]       0/120 [0, .031]
+    near miss (min TTC < 1 s)    2/120 [.005, .059]    4/120 [.013, .083]
+    min gap mean, q05, q50 [m]   41.8  5.4  38.7       40.0  3.9  37.7     KS p = 0.80
+    min follower gap mean, q50   37.0  30.9            39.9  31.8          KS p = 0.13
+    min TTC q05, q50 [s]         1.58  5.89            1.20  5.38          KS p = 0.59
+    hard-braking events per run  10.97                 11.60
+    wall per run [s]             1.53 (median 1.43)    0.98 (median 0.86)  1.56x
+
+No collisions in either arm; the distributions do not differ detectably at N = 120. Note
+that 120 pooled samples share 8 warm states: their outcomes are not independent draws of
+the warm traffic (the pool's between-state variance is that of 8 states, not 120).
 """
 
 from __future__ import annotations
