@@ -114,7 +114,7 @@ def traffic_scenario(seed: int) -> Scenario:
 
 def test_same_seed_same_traffic_and_outcome():
     a, b, c = (run_scenario(traffic_scenario(s)) for s in (7, 7, 8))
-    strip = lambda o: {k: v for k, v in o.items() if k != "wall_time_s"}  # noqa: E731
+    strip = lambda o: {k: v for k, v in o.items() if k not in ("wall_time_s", "warmup_wall_s")}  # noqa: E731
     assert strip(a.outcome) == strip(b.outcome) or all(
         (x == y) or (isinstance(x, float) and math.isnan(x) and math.isnan(y))
         for x, y in zip(strip(a.outcome).values(), strip(b.outcome).values()))

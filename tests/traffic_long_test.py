@@ -111,7 +111,7 @@ def test_a_run_that_drops_nothing_is_the_run_without_a_cap(monkeypatch):
     uncapped = run.run_scenario(sc)
     assert capped.outcome["rejected_arrivals"] == 0 and capped.outcome["hard_braking_events"] > 0
     pd.testing.assert_frame_equal(capped.trace, uncapped.trace, check_exact=True)
-    drop = ("wall_time_s",)
+    drop = ("wall_time_s", "warmup_wall_s")
     assert ({k: v for k, v in capped.outcome.items() if k not in drop}.keys()
             == {k: v for k, v in uncapped.outcome.items() if k not in drop}.keys())
     for k, a in capped.outcome.items():

@@ -36,7 +36,7 @@ def pooled(seed: int, *extra: str):
 def digest(result) -> str:
     """A hash of the trace (every column, exact) and of the outcome without wall time."""
     h = hashlib.sha256(pd.util.hash_pandas_object(result.trace, index=True).to_numpy().tobytes())
-    o = {k: v for k, v in result.outcome.items() if k != "wall_time_s"}
+    o = {k: v for k, v in result.outcome.items() if k not in ("wall_time_s", "warmup_wall_s")}
     h.update(json.dumps(o, sort_keys=True, default=repr).encode())
     return h.hexdigest()
 
