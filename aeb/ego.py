@@ -548,7 +548,9 @@ class Ego:
         v = np.array(s.speed_mps, dtype=float, order="C")
         w = np.array(s.wheel_speed_radps, dtype=float, order="C")
         sensor = self.sensor
-        sensor.ensure(K)
+        ideal = sensor.all_ideal   # then nothing to draw or count (the kernel never calls the sensor)
+        if not ideal:
+            sensor.ensure(K)
         record = recorder is not None
         log = np.empty((_N_LOG, K, n)) if record else self._no_log
         out = np.empty((2, n))
@@ -564,7 +566,8 @@ class Ego:
             self.has_braked, self.unconverged_steps, out, self.outcome, float(self.rearm_s), record, log,
             reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
             self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state, ctl.stopping_state)
-        sensor.advance(K, self.active)
+        if not ideal:
+            sensor.advance(K, self.active)
         if record:
             recorder.record_packed(LOG_COLUMNS, log, _LOG_DTYPES)
         self.state = EgoState(x, v, w)

@@ -142,6 +142,7 @@ class LeadSensor:
             self._streams = [tuple(children[3 * i:3 * i + 3]) for i in range(n)]
         self.pool = np.zeros((3, n, self.POOL))
         self.cursor = np.full(n, self.POOL, dtype=np.int64)   # at the end: refilled before use
+        self._update_ideal()
 
     def reset_vehicle(self, i: int, params: SensorParams, rng: np.random.Generator | None = None) -> None:
         """Give vehicle ``i`` a fresh sensor with ``params`` and its own streams from ``rng.spawn(3)``."""
@@ -163,6 +164,7 @@ class LeadSensor:
         self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
         self._streams[i] = tuple(rng.spawn(3)) if params.is_random else None
         self.cursor[i] = self.POOL
+        self._update_ideal()
 
     def _refill(self, i: int) -> None:
         gens = self._streams[i]
@@ -174,8 +176,19 @@ class LeadSensor:
             self.pool[2, i] = gens[2].random(self.POOL)
         self.cursor[i] = 0
 
+    @property
+    def all_ideal(self) -> bool:
+        """No vehicle's sensor changes anything (no noise, latency or dropouts): nothing to draw or count."""
+        return self._all_ideal
+
+    def _update_ideal(self) -> None:
+        self._all_ideal = bool(self.ideal.all())
+        self._any_random = any(g is not None for g in self._streams)
+
     def ensure(self, steps: int) -> None:
         """Make at least ``steps`` random numbers per stream available at every random vehicle's cursor."""
+        if not self._any_random:
+            return
         if steps > self.POOL:
             raise ValueError(f"LeadSensor: {steps} steps at once is more than POOL = {self.POOL}")
         for i in np.flatnonzero(~self.ideal & (self.cursor + steps > self.POOL)):

@@ -231,9 +231,9 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     with EgoBridge(road=sc.road, step_s=dt, seed=sc.seed, rng=rng, ego_lane=sc.ego_lane,
                    ego_front_m=sc.ego_start_m, ego_speed_mps=v0, lead=lead_spec, traffic=sc.traffic,
                    ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m) as bridge, bar:
-        t_warm = time.perf_counter()
         sur = bridge.start()
-        warmup_wall_s = time.perf_counter() - t_warm   # traffic warm-up and insertion [s of wall time]
+        # SUMO's start, the traffic warm-up (made or loaded) and the insertion [s of wall time]
+        warmup_wall_s = time.perf_counter() - t_wall
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
         ego.rearm_s = REARM_S
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
