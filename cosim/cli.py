@@ -3,6 +3,9 @@
     aeb-cosim paper [--controller smc|lqr|both] [--out DIR] [--ego-step S] [--sumo-step S] [--force]
     aeb-cosim run SCENARIO [--controller smc|lqr] [--set key=value ...] [--out DIR] [--force]
     aeb-cosim ncap [--controller smc|lqr|both] [--subset] [--out DIR] [--force]
+    aeb-cosim batch CONFIG.toml [--n N] [--seed S] [--workers W] [--scheduler local|ADDRESS] [--out DIR]
+                    [--traces none|collisions|all] [--chunk-size C] [--force]
+    aeb-cosim batch DIR --replay ID [--controller smc|lqr]
 
 With no arguments (``aeb-cosim`` or ``aeb-cosim paper``) both controllers run and the
 results go to ``results/paper``. Writes ``DIR/summary.json``,
@@ -14,12 +17,18 @@ refused unless ``--force`` (which removes only this tool's files); with the same
 ``paper`` and ``run`` rewrite them and ``ncap`` resumes, running only the tests that
 are not finished (a test that failed runs again). ``ncap`` saves each test as it ends
 in ``DIR/ncap.parts/``; Ctrl-C exits with 130 and keeps them.
+
+``batch`` runs the samples of a batch configuration on worker processes (or a Dask
+cluster) into ``DIR/results.parquet/`` (default ``results/<config name>``), resumable
+in the same way (see :mod:`cosim.batch`); ``--replay ID`` runs one sample again with
+its traces.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -79,7 +88,45 @@ def _parser() -> argparse.ArgumentParser:
     ncap.add_argument("--subset", action="store_true", help="only a small representative subset of the grid")
     ncap.add_argument("--force", action="store_true",
                       help=FORCE_HELP + "; without it, the same command continues an interrupted grid")
+
+    batch = sub.add_parser("batch", help="run a sampled batch of scenarios on worker processes or a Dask cluster",
+                           description="Run the samples of a batch configuration (or, with --replay, one sample "
+                                       "of a finished batch folder again, with its traces).")
+    batch.add_argument("config", metavar="CONFIG.toml|DIR",
+                       help="the batch configuration; with --replay, the batch's output folder")
+    batch.add_argument("--n", type=_whole(1), default=None, help="number of samples (overrides the config's n)")
+    batch.add_argument("--seed", type=_whole(0), default=None, help="sampling seed (overrides the config's seed)")
+    batch.add_argument("--workers", type=_whole(1), default=None,
+                       help="worker processes (default: one per core, here %d)" % (os.cpu_count() or 1))
+    batch.add_argument("--scheduler", default=None, metavar="local|ADDRESS",
+                       help="run on Dask: 'local' starts a LocalCluster of --workers processes, tcp://HOST:PORT "
+                            "connects to a running scheduler (default: local worker processes, no Dask)")
+    batch.add_argument("--out", type=Path, default=None, help="output folder (default: results/<config name>)")
+    batch.add_argument("--traces", choices=("none", "collisions", "all"), default="none",
+                       help="keep the traces of no run, of runs with a collision, or of all, in DIR/traces "
+                            "(default: none)")
+    batch.add_argument("--chunk-size", type=_whole(1), default=None,
+                       help="samples per chunk handed to a worker (default: about 4 chunks per worker, at most 50)")
+    batch.add_argument("--force", action="store_true",
+                       help=FORCE_HELP + "; without it, the same command continues an interrupted batch")
+    batch.add_argument("--replay", type=_whole(0), default=None, metavar="ID",
+                       help="run sample ID of the batch in folder DIR again, writing DIR/replay/ID/")
+    batch.add_argument("--controller", choices=("smc", "lqr"), default=None,
+                       help="with --replay: only this controller (default: the batch's controllers)")
     return p
+
+
+def _whole(lowest: int):
+    """An argparse type: a whole number >= ``lowest``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {lowest}, got {text!r}") from None
+        if value < lowest:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {lowest}, got {text}")
+        return value
+    return parse
 
 
 #: Help text of ``--force`` (all three commands).
@@ -245,6 +292,82 @@ def ncap_command(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def batch_command(args: argparse.Namespace) -> int:
+    from cosim import batch
+    from cosim.scenario import ScenarioError
+
+    if args.replay is not None:
+        return _batch_replay(args)
+    if args.controller is not None:
+        print("aeb-cosim batch: --controller goes with --replay (a batch runs the config's controllers)",
+              file=sys.stderr)
+        return 2
+    if args.scheduler is not None and not (args.scheduler == "local" or "://" in args.scheduler
+                                           or ":" in args.scheduler):
+        print(f"aeb-cosim batch: --scheduler {args.scheduler!r}: expected 'local' or a scheduler address "
+              "such as tcp://HOST:8786", file=sys.stderr)
+        return 2
+    path = Path(args.config)
+    if path.is_dir():
+        print(f"aeb-cosim batch: {path} is a folder; give a batch configuration (.toml), or --replay ID "
+              "to replay a sample of the batch in it", file=sys.stderr)
+        return 2
+    try:
+        api = batch.config_api()
+        config = api.load_batch_config(path, n=args.n, seed=args.seed)
+    except ScenarioError as exc:   # BatchConfigError too: one line naming the field, nothing written
+        print(f"aeb-cosim batch: {exc}", file=sys.stderr)
+        return 2
+    out: Path = args.out or Path("results") / config.name
+    try:
+        summary = batch.run_batch(config, out, workers=args.workers, scheduler=args.scheduler,
+                                  chunk_size=args.chunk_size, traces=args.traces, force=args.force,
+                                  argv=_argv(args), factory=api.batch_config_from_dict)
+    except batch.BatchInterrupted as exc:
+        print(f"aeb-cosim batch: {exc}", file=sys.stderr)
+        return 130
+    except batch.BatchError as exc:
+        print(f"aeb-cosim batch: {exc}", file=sys.stderr)
+        return exc.exit_code
+    for line in batch.summary_lines(summary):
+        print(line)
+    print(f"\nresults in {out / batch.RESULTS_DIR}/ (pandas.read_parquet reads the folder); log in "
+          f"{out / batch.LOG_NAME}")
+    failed = int((summary.table["status"] != "ok").sum())
+    if failed:
+        print(f"{failed} row(s) failed to run; see the 'error' column (the same command runs them again)",
+              file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _batch_replay(args: argparse.Namespace) -> int:
+    from cosim import batch
+
+    folder = Path(args.config)
+    if not folder.is_dir():
+        print(f"aeb-cosim batch: --replay needs the batch's output folder, and {folder} is not a folder",
+              file=sys.stderr)
+        return 2
+    try:
+        done = batch.replay(folder, args.replay, args.controller)
+    except KeyboardInterrupt:
+        return _interrupted("batch", f"the replay did not finish; files written so far are in "
+                                     f"{folder / batch.REPLAY_DIR / str(args.replay)}/")
+    values = ", ".join(f"{k} = {v}" for k, v in done["values"].items())
+    print(f"sample {args.replay}: {values}")
+    keys = ["collision", "impact_speed_kmh", "min_gap_m", "final_gap_m", "min_ttc_s", "end_reason", "sim_time_s"]
+    for rec in done["outcomes"]:
+        shown = ", ".join(f"{k} {rec[k]:.3f}" if isinstance(rec[k], float) else f"{k} {rec[k]}"
+                          for k in keys if k in rec)
+        print(f"  {rec['controller']}: {shown}")
+    for c, p in done["traces"].items():
+        print(f"trace {c}: {p}")
+    print(f"summary: {done['summary']}")
+    print(f"scenario: {done['scenario']}  (reproduce: aeb-cosim run {done['scenario']}"
+          + (" --controller C)" if len(done["controllers"]) > 1 else ")"))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     typed = ["aeb-cosim", *argv]
@@ -252,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["paper", *argv]
     args = _parser().parse_args(argv)
     args.argv = typed
-    commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command}
+    commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command, "batch": batch_command}
     if args.command not in commands:
         _parser().print_help()
         return 2

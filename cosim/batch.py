@@ -1,0 +1,1004 @@
+"""The executor of ``aeb-cosim batch``: many sampled scenarios on worker processes or a Dask cluster.
+
+A batch configuration (:mod:`cosim.batch_config`) names a base scenario, the controllers
+and the sampled fields; :func:`run_batch` runs every (sample, controller) pair with
+:func:`cosim.batch_runner.run_chunk` and keeps the rows in an output folder ``DIR``:
+
+``DIR/batch.toml``
+    The resolved configuration (``config.to_dict()``, with ``n`` and ``seed`` as used),
+    the command line, the package, SUMO and Python versions, the run settings
+    (workers, scheduler, chunk size, traces: not compared) and the start / finish
+    times. The same resolved configuration and versions resume the folder; any other
+    is refused, naming the first differences, unless ``--force`` (which removes only
+    the files listed below, then starts afresh).
+``DIR/results.parquet/``
+    A Parquet dataset folder; ``pandas.read_parquet(DIR / "results.parquet")`` reads
+    it in one call. Each file ``part-<first sample>-<last sample>-<8 hex>.parquet``
+    holds the rows finished since the previous part (flushed every
+    :data:`FLUSH_S` seconds, at most :data:`PART_ROWS` rows, and at the end, on
+    Ctrl-C and on a worker's death), written atomically (temporary file beside it,
+    fsync, rename; temporary names start with ``.`` so a reader never sees them).
+    Every part has the same explicit Arrow schema (:func:`results_schema`): the key
+    columns, the sampled columns typed from the configuration's values, the outcome
+    columns of :data:`cosim.batch_runner.OUTCOME_COLUMNS`, ``status`` and ``error``.
+``DIR/batch.log``
+    Appended log lines: start, configuration, resume counts, each part written, each
+    failure with its error, worker deaths, the end summary.
+``DIR/traces/<sample>_<controller>.parquet``
+    Kept traces (``--traces collisions`` or ``all``).
+``DIR/replay/<sample>/``
+    What ``aeb-cosim batch DIR --replay ID`` writes: ``trace_<controller>.parquet``,
+    ``summary.json`` and ``scenario.toml`` (``aeb-cosim run`` reproduces it).
+
+Rows, resume and de-duplication
+-------------------------------
+The dataset holds at most one row per (sample_id, controller), and a row once written
+is never rewritten unless it is a failed row:
+
+- rows are written only for pairs not yet on disk (the parent keeps the set of pairs
+  on disk and drops any second row of a pair, e.g. from a retried sample);
+- on resume the parts are read first; a part holding ``status == "failed"`` rows is
+  atomically rewritten without them (removed if nothing is left), *before* any work
+  starts, so those pairs are simply not done and run again; rows with status "ok" are
+  kept and their pairs skipped. A kill during that clean-up loses only failed rows,
+  which run again anyway; it never loses an ok row or leaves a duplicate.
+- a kill (even SIGKILL) loses at most the rows not yet flushed (a few seconds of work).
+
+When a batch ends, the dataset has exactly one row per (sample, controller): "ok" or
+"failed" with its ``error``.
+
+Workers
+-------
+Locally (no ``--scheduler``) one worker process per ``--workers`` (default: one per
+core), started with the "spawn" method (libsumo runs one simulation per process, so
+never threads, and never a fork of a process that loaded libsumo). Each worker
+rebuilds the configuration from its plain dict (``batch_config_from_dict``) and runs
+the chunks (lists of sample ids) the parent hands it one at a time, sending each row
+back as it finishes. A worker process that dies (``os._exit``, a segfault inside
+libsumo, the OOM killer) is replaced; the samples of its chunk that had not reported
+all their rows are retried once, each in a chunk of its own, and if that worker dies
+too the sample's rows are recorded as failed, with an error naming the exit code or
+signal. A sample that raises is a failed row (:func:`cosim.batch_runner.run_chunk`).
+
+Test hook: ``AEB_COSIM_TEST_CRASH_SAMPLE=<id>[,<id>...]`` makes a worker (local or
+Dask) call ``os._exit(3)`` when it is about to run one of these samples; with
+``AEB_COSIM_TEST_CRASH_ONCE=<file>`` as well, only while ``<file>`` does not exist (the
+worker creates it just before dying), so the retry succeeds.
+
+Dask
+----
+``--scheduler local`` starts a ``distributed.LocalCluster(n_workers=W,
+threads_per_worker=1, processes=True)``; ``--scheduler tcp://HOST:8786`` connects to a
+running cluster. Each chunk is a task (:func:`run_chunk_task`, ``pure=False``,
+``retries=1``) that rebuilds the configuration from its dict on the worker and returns
+the chunk's rows; the results are gathered as they complete into the same resumable
+``DIR``. A task that fails (an exception, or ``KilledWorker`` once the scheduler gave
+up after workers died running it) is split into one task per sample; a sample that
+fails alone becomes failed rows carrying the error.
+
+A cluster on several machines::
+
+    # on the scheduler machine
+    dask scheduler                      # listens on tcp://HOST:8786
+    # on every worker machine (each worker process: one thread, libsumo is per process)
+    dask worker tcp://HOST:8786 --nworkers N --nthreads 1
+    # where the results go
+    aeb-cosim batch my-batch.toml --scheduler tcp://HOST:8786 --out /shared/my-batch
+
+Every machine needs the same aeb-cosim, SUMO and Python versions installed (the rows
+are only comparable then; ``batch.toml`` records the client's). Rows travel back to
+the client, which alone writes ``DIR/results.parquet``; but kept traces
+(``--traces collisions|all``) are written by the workers into ``DIR/traces``, so
+``DIR`` must then be on a file system shared by all machines, at the same path (and
+so must any lead CSV trace that a scenario names).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import multiprocessing as mp
+import os
+import secrets
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import tomli_w
+
+from cosim import outputs
+from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome, run_chunk
+from cosim.outputs import OutputError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+#: The manifest of a batch folder.
+BATCH_MANIFEST = "batch.toml"
+#: The Parquet dataset folder of the rows.
+RESULTS_DIR = "results.parquet"
+#: Kept traces, and replays.
+TRACE_DIR = "traces"
+REPLAY_DIR = "replay"
+#: The appended log.
+LOG_NAME = "batch.log"
+#: A part is flushed at least this often (seconds) while rows come in ...
+FLUSH_S = 3.0
+#: ... and when it holds this many rows.
+PART_ROWS = 5000
+#: Test hooks (see the module docstring).
+CRASH_ENV = "AEB_COSIM_TEST_CRASH_SAMPLE"
+CRASH_ONCE_ENV = "AEB_COSIM_TEST_CRASH_ONCE"
+#: How many failed / collision samples the end summary offers a replay command for.
+REPLAY_HINTS = 5
+
+_ARROW_TYPES = {"bool": pa.bool_(), "float64": pa.float64(), "int64": pa.int64(), "string": pa.string()}
+
+
+class BatchError(Exception):
+    """The batch cannot go on (e.g. the worker processes cannot start); one line, exit code 1."""
+
+    exit_code = 1
+
+
+class BatchInterrupted(Exception):
+    """Ctrl-C: ``kept`` of ``total`` rows are on disk in ``folder``."""
+
+    def __init__(self, kept: int, total: int, folder: Path) -> None:
+        super().__init__(f"interrupted: {kept} of {total} rows kept in {folder}/; run the same command to resume")
+        self.kept, self.total, self.folder = kept, total, folder
+
+
+def config_api():
+    """The module that makes batch configurations (:mod:`cosim.batch_config`), imported when needed.
+
+    It provides ``load_batch_config``, ``batch_config_from_dict`` and ``BatchConfigError``.
+    """
+    from cosim import batch_config
+    return batch_config
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+# -- schema and rows -------------------------------------------------------------------------
+def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
+    """The Arrow type of a sampled column from some of its values (bool, int64, float64 or string)."""
+    kinds = set()
+    for v in values:
+        if isinstance(v, bool) or type(v).__name__ == "bool_":
+            kinds.add("bool")
+        elif isinstance(v, int) or (hasattr(v, "dtype") and getattr(v.dtype, "kind", "") in "iu"):
+            kinds.add("int")
+        elif isinstance(v, float) or (hasattr(v, "dtype") and getattr(v.dtype, "kind", "") == "f"):
+            kinds.add("float")
+        elif isinstance(v, str):
+            kinds.add("str")
+        else:
+            raise BatchError(f"sampled field {name}: a value of type {type(v).__name__} ({v!r}) cannot be a column")
+    if kinds == {"bool"}:
+        return pa.bool_()
+    if kinds == {"int"}:
+        return pa.int64()
+    if kinds <= {"int", "float"} and kinds:
+        return pa.float64()
+    if kinds == {"str"}:
+        return pa.string()
+    raise BatchError(f"sampled field {name}: values of mixed types ({', '.join(sorted(kinds))})")
+
+
+def results_schema(config, probe: int = 16) -> pa.Schema:
+    """The Arrow schema of every part: sample_id, controller, the sampled columns, the outcome, status, error.
+
+    A sampled column's type comes from the values of the first ``probe`` samples
+    (a field whose values are all whole numbers is int64; mixed with fractions, float64).
+    """
+    names = list(config.sampled_columns())
+    samples = config.samples(list(range(min(int(config.n), probe))))
+    fields = [pa.field("sample_id", pa.int64()), pa.field("controller", pa.string())]
+    fields += [pa.field(n, _arrow_type([s.values[n] for s in samples], n)) for n in names]
+    fields += [pa.field(k, _ARROW_TYPES[t]) for k, t in OUTCOME_COLUMNS.items()]
+    fields += [pa.field(k, _ARROW_TYPES[KEY_COLUMNS[k]]) for k in ("status", "error")]
+    return pa.schema(fields)
+
+
+def rows_table(rows: list[dict], schema: pa.Schema) -> pa.Table:
+    """``rows`` as a table of ``schema``, sorted by (sample_id, controller)."""
+    rows = sorted(rows, key=lambda r: (int(r["sample_id"]), str(r["controller"])))
+    cols = {}
+    for f in schema:
+        vals = [r.get(f.name) for r in rows]
+        if pa.types.is_floating(f.type):
+            vals = [None if v is None else float(v) for v in vals]
+        elif pa.types.is_integer(f.type):
+            vals = [None if v is None else int(v) for v in vals]
+        elif pa.types.is_boolean(f.type):
+            vals = [None if v is None else bool(v) for v in vals]
+        elif pa.types.is_string(f.type):
+            vals = [None if v is None else str(v) for v in vals]
+        cols[f.name] = pa.array(vals, type=f.type)
+    return pa.Table.from_pydict(cols, schema=schema)
+
+
+def failed_rows(sample, controllers: Iterable[str], error: str) -> list[dict]:
+    """Failed rows of ``sample`` for ``controllers`` (the sampled values, an empty outcome, ``error``)."""
+    return [{"sample_id": int(sample.sample_id), "controller": c, **dict(sample.values), **failed_outcome(),
+             "status": "failed", "error": error} for c in controllers]
+
+
+# -- the parts of results.parquet -----------------------------------------------------------
+class PartStore:
+    """The part files of ``DIR/results.parquet`` (see the module docstring for the rules)."""
+
+    def __init__(self, folder: Path, schema: pa.Schema) -> None:
+        self.folder = Path(folder)
+        self.schema = schema
+
+    def parts(self) -> list[Path]:
+        """The part files, by name."""
+        return sorted(self.folder.glob("part-*.parquet")) if self.folder.is_dir() else []
+
+    def _read(self, path: Path, columns: list[str] | None = None) -> pa.Table:
+        try:
+            return pq.read_table(path, columns=columns)
+        except Exception as exc:  # noqa: BLE001 - an atomic writer leaves no half file: not ours
+            raise OutputError(f"{path}: cannot read this part ({type(exc).__name__}: {exc}); add --force to "
+                              "replace the folder's results, or choose another --out", 2) from None
+
+    def scan(self) -> dict[tuple[int, str], str]:
+        """(sample_id, controller) -> status of every row on disk."""
+        found: dict[tuple[int, str], str] = {}
+        for p in self.parts():
+            t = self._read(p, ["sample_id", "controller", "status"]).to_pydict()
+            for s, c, st in zip(t["sample_id"], t["controller"], t["status"]):
+                found[(int(s), str(c))] = str(st)
+        return found
+
+    def purge_failed(self) -> int:
+        """Rewrite every part that holds failed rows without them (remove it if none is left); return how many went."""
+        gone = 0
+        for p in self.parts():
+            t = self._read(p)
+            failed = pc.equal(t["status"], "failed")
+            n = pc.sum(failed).as_py() or 0
+            if not n:
+                continue
+            keep = t.filter(pc.invert(failed))
+            if keep.num_rows:
+                outputs.atomic_write(p, lambda tmp, keep=keep: pq.write_table(keep, tmp))
+            else:
+                try:
+                    p.unlink()
+                except OSError as exc:
+                    raise OutputError(f"cannot remove {p}: {outputs._reason(exc)}", 1) from None
+            gone += n
+        return gone
+
+    def write(self, rows: list[dict]) -> Path:
+        """``rows`` as a new part, atomically; return its path."""
+        table = rows_table(rows, self.schema)
+        ids = table["sample_id"].to_pylist()
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"cannot create the folder {self.folder}: {outputs._reason(exc)}", 1) from None
+        path = self.folder / f"part-{min(ids):06d}-{max(ids):06d}-{secrets.token_hex(4)}.parquet"
+        return outputs.atomic_write(path, lambda tmp: pq.write_table(table, tmp))
+
+    def read(self) -> pd.DataFrame:
+        """All rows (as ``pandas.read_parquet`` of the folder reads them), sorted by sample and controller."""
+        if not self.parts():
+            return pd.DataFrame({f.name: pd.Series(dtype=object) for f in self.schema})
+        df = pd.read_parquet(self.folder)
+        return df.sort_values(["sample_id", "controller"], kind="stable").reset_index(drop=True)
+
+
+# -- the folder: manifest, claim, force ----------------------------------------------------------
+def batch_outputs(folder: Path) -> list[Path]:
+    """The result files of a batch folder (parts, traces, replays); batch.toml and batch.log not included."""
+    folder = Path(folder)
+    found = list((folder / RESULTS_DIR).glob("part-*.parquet"))
+    found += list((folder / TRACE_DIR).glob("*_*.parquet"))
+    for d in (folder / REPLAY_DIR).glob("*"):
+        if d.is_dir() and d.name.isdigit():
+            found += [p for pat in ("trace_*.parquet", "summary.json", "scenario.toml") for p in d.glob(pat)]
+    return sorted(p for p in found if p.is_file())
+
+
+def _remove_temp_files(folder: Path) -> None:
+    for d in (folder, folder / RESULTS_DIR, folder / TRACE_DIR, *(folder / REPLAY_DIR).glob("*")):
+        if d.is_dir():
+            for p in d.glob(f"{outputs.TMP_PREFIX}*"):
+                if p.is_file():
+                    p.unlink(missing_ok=True)
+
+
+def _remove_outputs(folder: Path) -> None:
+    try:
+        for p in batch_outputs(folder):
+            p.unlink()
+        for name in (BATCH_MANIFEST, LOG_NAME):
+            (folder / name).unlink(missing_ok=True)
+        dirs = [*(folder / REPLAY_DIR).glob("*"), folder / REPLAY_DIR, folder / RESULTS_DIR, folder / TRACE_DIR]
+        for d in dirs:
+            if d.is_dir() and not any(d.iterdir()):
+                d.rmdir()
+    except OSError as exc:
+        raise OutputError(f"cannot remove the previous results in {folder}: {outputs._reason(exc)}", 1) from None
+
+
+def read_batch_manifest(folder: Path) -> dict | None:
+    """``folder/batch.toml`` as a dict; None if there is none (OutputError, exit 2, if unreadable)."""
+    path = Path(folder) / BATCH_MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise OutputError(f"{path}: cannot read it ({exc}); add --force to replace this folder's results, "
+                          "or choose another --out", 2) from None
+
+
+def write_batch_manifest(folder: Path, manifest: dict) -> Path:
+    """``manifest`` as ``folder/batch.toml``, atomically."""
+    return outputs.write_text(Path(folder) / BATCH_MANIFEST, tomli_w.dumps(outputs.toml_data(manifest)))
+
+
+def batch_manifest(config, argv: list[str], settings: dict) -> dict:
+    """What batch.toml records; only command, versions and inputs (the resolved config) are compared."""
+    manifest = outputs.make_manifest("batch", argv, {"config": config.to_dict()})
+    manifest["settings"] = outputs.toml_data(settings)
+    return manifest
+
+
+def claim_batch_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
+    """Make ``folder`` this batch's output folder and write ``batch.toml``; True if it resumes.
+
+    Like :func:`cosim.outputs.claim_out_dir`, for ``batch.toml``: the folder is checked
+    (and created); temporary files of a killed run are removed; ``force`` removes the
+    previous batch files; a folder without results is fresh; results with the same
+    resolved configuration and versions resume; other results are refused
+    (:class:`OutputError`, exit 2) naming the first differences.
+    """
+    folder = outputs.check_out_dir(folder)
+    _remove_temp_files(folder)
+    if force:
+        _remove_outputs(folder)
+        write_batch_manifest(folder, manifest)
+        return False
+    ours = batch_outputs(folder)
+    if not ours:
+        write_batch_manifest(folder, manifest)
+        return False
+    old = read_batch_manifest(folder)
+    hint = "add --force to replace them, or choose another --out"
+    if old is None:
+        names = ", ".join(str(p.relative_to(folder)) for p in ours[:3]) + (", ..." if len(ours) > 3 else "")
+        raise OutputError(f"--out {folder} already holds results ({names}) without a {BATCH_MANIFEST} recording "
+                          f"their inputs; {hint}", 2)
+    diff = outputs.manifest_differences(old, manifest)
+    if diff:
+        new = tomllib.loads(tomli_w.dumps(outputs.toml_data(manifest)))
+        shown = "; ".join(f"{k}: {outputs._short(outputs._lookup(old, k))} -> {outputs._short(outputs._lookup(new, k))}"
+                          for k in diff[:3])
+        more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
+        raise OutputError(f"--out {folder} holds the results of a different batch ({shown}{more}); {hint}", 2)
+    manifest["first_started"] = old.get("first_started", old.get("started"))
+    write_batch_manifest(folder, manifest)
+    return True
+
+
+class BatchLog:
+    """Lines appended to ``DIR/batch.log`` (UTC time stamp first), flushed at once."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def __call__(self, message: str) -> None:
+        try:
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(f"{_now()} {message}\n")
+        except OSError as exc:
+            raise OutputError(f"cannot write {self.path}: {outputs._reason(exc)}", 1) from None
+
+
+# -- the work ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Chunk:
+    """Samples to run in one go with the same controllers; ``retry``: a sample retried after a worker died."""
+
+    ids: tuple[int, ...]
+    controllers: tuple[str, ...]
+    retry: bool = False
+
+
+def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int) -> list[Chunk]:
+    """Chunks of at most ``chunk_size`` samples, in sample order, each with the controllers its samples miss."""
+    chunks: list[Chunk] = []
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for sid in sorted(todo):
+        if todo[sid]:
+            groups.setdefault(tuple(todo[sid]), []).append(sid)
+    for ctrls, ids in groups.items():
+        for i in range(0, len(ids), chunk_size):
+            chunks.append(Chunk(tuple(ids[i:i + chunk_size]), ctrls))
+    chunks.sort(key=lambda c: c.ids[0])
+    return chunks
+
+
+def auto_chunk_size(n_samples: int, workers: int) -> int:
+    """About 4 chunks per worker (dynamic balancing), between 1 and 50 samples."""
+    return max(1, min(50, math.ceil(n_samples / max(1, 4 * workers))))
+
+
+def _crash_ids() -> set[int]:
+    text = os.environ.get(CRASH_ENV, "")
+    return {int(x) for x in text.replace(" ", "").split(",") if x}
+
+
+def _test_crash_hook(samples: Iterable) -> Iterator:
+    """The samples, dying with ``os._exit(3)`` before one named by ``AEB_COSIM_TEST_CRASH_SAMPLE``."""
+    crash = _crash_ids()
+    once = os.environ.get(CRASH_ONCE_ENV, "")
+    for s in samples:
+        if int(s.sample_id) in crash and not (once and Path(once).exists()):
+            if once:
+                Path(once).write_text(str(s.sample_id))
+            os._exit(3)
+        yield s
+
+
+_CONFIG_CACHE: dict[str, Any] = {}
+
+
+def _rebuild(config_dict: dict, factory: Callable | None):
+    """The configuration of ``config_dict`` (cached per process)."""
+    factory = factory or config_api().batch_config_from_dict
+    key = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}:" + \
+        json.dumps(config_dict, sort_keys=True, default=str)
+    if key not in _CONFIG_CACHE:
+        _CONFIG_CACHE.clear()
+        _CONFIG_CACHE[key] = factory(config_dict)
+    return _CONFIG_CACHE[key]
+
+
+def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], traces: str = "none",
+                   trace_dir: str | None = None, factory: Callable | None = None) -> list[dict]:
+    """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim)."""
+    config = _rebuild(config_dict, factory)
+    samples = _test_crash_hook(config.samples(list(ids)))
+    return list(run_chunk(samples, controllers, traces, Path(trace_dir) if trace_dir else None))
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> None:
+    """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
+    import threading
+
+    from tqdm import tqdm
+    tqdm.set_lock(threading.RLock())   # no multiprocessing semaphore (the run's disabled bar would make one)
+    try:
+        config = _rebuild(config_dict, factory)
+    except BaseException as exc:  # noqa: BLE001 - tell the parent why, then stop
+        conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready",))
+    tdir = Path(trace_dir) if trace_dir else None
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return   # the parent is gone
+        if task is None:
+            return
+        cid, ids, controllers = task
+        try:
+            for row in run_chunk(_test_crash_hook(config.samples(list(ids))), controllers, traces, tdir):
+                conn.send(("row", cid, row))
+            conn.send(("done", cid))
+        except (BrokenPipeError, EOFError):
+            return
+        except BaseException as exc:  # noqa: BLE001 - e.g. samples() raised: the chunk fails, the worker goes on
+            conn.send(("chunk_error", cid, f"{type(exc).__name__}: {exc}"))
+
+
+def _death(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"killed by signal {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit code {exitcode}"
+
+
+@dataclass(eq=False)
+class _Worker:
+    proc: Any
+    conn: Any
+    ready: bool = False
+    chunk: tuple[int, Chunk] | None = None
+    got: set = field(default_factory=set)
+
+
+@dataclass
+class _Run:
+    """What the executors need of the batch."""
+
+    config: Any
+    config_dict: dict
+    factory: Callable | None
+    traces: str
+    trace_dir: str | None
+    log: Callable[[str], None]
+
+    def failed(self, ids: Iterable[int], controllers: Iterable[str], error: str) -> list[dict]:
+        rows = []
+        for s in self.config.samples(list(ids)):
+            rows += failed_rows(s, controllers, error)
+        return rows
+
+
+def _retry_or_fail(run: _Run, chunk: Chunk, missing: dict[int, list[str]], why: str, queue: deque) -> list[dict]:
+    """After a chunk was lost: each missing sample is retried once alone; a retried one fails."""
+    rows: list[dict] = []
+    for sid in sorted(missing, reverse=True):
+        ctrls = tuple(missing[sid])
+        if chunk.retry:
+            run.log(f"failed: sample {sid} ({', '.join(ctrls)}): {why}")
+            rows += run.failed([sid], ctrls, why)
+        else:
+            queue.appendleft(Chunk((sid,), ctrls, retry=True))
+    return rows
+
+
+def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5) -> Iterator[list[dict]]:
+    """Rows from local worker processes, as they finish (an empty list now and then: a tick).
+
+    Chunks go to idle workers one at a time; a dead worker is replaced and its lost
+    samples retried once each (:func:`_retry_or_fail`).
+    """
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    queue: deque[Chunk] = deque(chunks)
+    pool: list[_Worker] = []
+    next_id = 0
+    stillborn = 0   # workers in a row that died before they were ready
+    gone: list[_Worker] = []
+
+    def start() -> _Worker:
+        parent, child = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker_main, args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
+                           daemon=True, name="aeb-cosim-batch-worker")
+        proc.start()
+        child.close()
+        return _Worker(proc, parent)
+
+    try:
+        for _ in range(max(1, min(workers, len(queue)))):
+            pool.append(start())
+        while queue or any(w.chunk is not None for w in pool):
+            for w in pool:
+                if w.ready and w.chunk is None and queue:
+                    c = queue.popleft()
+                    w.chunk, w.got = (next_id, c), set()
+                    next_id += 1
+                    w.conn.send((w.chunk[0], list(c.ids), list(c.controllers)))
+            wait([w.conn for w in pool] + [w.proc.sentinel for w in pool], timeout=poll_s)
+            out: list[dict] = []
+            for w in pool:
+                dead = False
+                try:
+                    while w.conn.poll():
+                        msg = w.conn.recv()
+                        if msg[0] == "ready":
+                            w.ready, stillborn = True, 0
+                        elif msg[0] == "fatal":
+                            raise BatchError(f"the worker processes cannot start: {msg[1]}")
+                        elif msg[0] == "row":
+                            out.append(msg[2])
+                            w.got.add((int(msg[2]["sample_id"]), msg[2]["controller"]))
+                        elif msg[0] == "done":
+                            w.chunk = None
+                        elif msg[0] == "chunk_error":
+                            c = w.chunk[1]
+                            run.log(f"failed: chunk {c.ids[0]}-{c.ids[-1]}: {msg[2]}")
+                            out += run.failed(c.ids, c.controllers, msg[2])
+                            w.chunk = None
+                except (EOFError, OSError):
+                    dead = True
+                if not dead and w.proc.is_alive():
+                    continue
+                w.proc.join(timeout=5)
+                if w.proc.is_alive():
+                    continue   # its pipe broke but it still runs: look again next time
+                why = f"WorkerDied: the worker process died ({_death(w.proc.exitcode)}) while running this sample"
+                if not w.ready:
+                    stillborn += 1
+                    if stillborn >= 3:
+                        raise BatchError(f"the worker processes cannot start: 3 died before they were ready "
+                                         f"({_death(w.proc.exitcode)})")
+                if w.chunk is not None:
+                    c = w.chunk[1]
+                    missing: dict[int, list[str]] = {}
+                    for sid in c.ids:
+                        left = [k for k in c.controllers if (sid, k) not in w.got]
+                        if left:
+                            missing[sid] = left
+                    run.log(f"worker {w.proc.pid} died ({_death(w.proc.exitcode)}) running samples "
+                            f"{c.ids[0]}-{c.ids[-1]}; {'failing' if c.retry else 'retrying'} "
+                            f"{len(missing)} sample(s)")
+                    out += _retry_or_fail(run, c, missing, why, queue)
+                w.conn.close()
+                gone.append(w)
+            pool = [w for w in pool if w not in gone]
+            gone.clear()
+            while queue and len(pool) < workers:
+                pool.append(start())   # a dead worker's replacement
+            yield out
+    finally:
+        for w in pool:
+            try:
+                if w.chunk is None and w.proc.is_alive():
+                    w.conn.send(None)
+            except OSError:
+                pass
+        for w in pool:
+            if w.chunk is not None:
+                w.proc.terminate()
+        for w in pool:
+            w.proc.join(timeout=5)
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(timeout=5)
+            w.conn.close()
+
+
+def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
+              poll_s: float = 0.2) -> Iterator[list[dict]]:
+    """Rows from a Dask cluster, chunk by chunk as the tasks complete (an empty list: a tick).
+
+    ``scheduler``: "local" (a LocalCluster of ``workers`` processes, one thread each) or
+    the address of a scheduler. A failed task is split into one task per sample; a
+    failed single-sample task becomes failed rows.
+    """
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler == "local":
+        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise BatchError(f"--scheduler {scheduler}: cannot connect ({type(exc).__name__}: {exc})") from None
+    futures: dict = {}
+
+    def submit(c: Chunk):
+        f = client.submit(run_chunk_task, run.config_dict, list(c.ids), list(c.controllers), run.traces,
+                          run.trace_dir, run.factory, pure=False, retries=1)
+        futures[f] = c
+        return f
+
+    try:
+        ac = as_completed([submit(c) for c in chunks])
+        while not ac.is_empty():
+            out: list[dict] = []
+            for f in ac.next_batch(block=False) if ac.count() else []:
+                c = futures.pop(f)
+                if f.status == "finished":
+                    out += f.result()
+                    continue
+                try:
+                    exc = f.exception()
+                    why = f"{type(exc).__name__}: {exc}"
+                except Exception as e:  # noqa: BLE001 - a cancelled future
+                    why = f"{type(e).__name__}: {e}"
+                if c.retry or len(c.ids) == 1:
+                    run.log(f"failed: sample {c.ids[0]} ({', '.join(c.controllers)}): {why}")
+                    out += run.failed(c.ids, c.controllers, why)
+                else:
+                    run.log(f"task of samples {c.ids[0]}-{c.ids[-1]} failed ({why}); retrying each sample alone")
+                    for sid in c.ids:
+                        ac.add(submit(Chunk((sid,), c.controllers, retry=True)))
+            if not out:
+                time.sleep(poll_s)
+            yield out
+    finally:
+        for f in list(futures):
+            f.cancel()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# -- the batch -------------------------------------------------------------------------------
+@dataclass
+class BatchSummary:
+    """What a finished batch did: the folder, the whole table, counts."""
+
+    folder: Path
+    table: pd.DataFrame
+    total_rows: int
+    ran_rows: int
+    resumed_rows: int
+
+
+class _Progress:
+    """A tqdm bar on a terminal (samples done / total, failed and collisions in the postfix), else log lines."""
+
+    def __init__(self, total: int, done: int, failed: int, collisions: int, enabled: bool | None) -> None:
+        from tqdm import tqdm
+        self.total, self.done, self.failed, self.collisions = total, done, failed, collisions
+        tty = sys.stderr.isatty() if enabled is None else enabled
+        self.bar = tqdm(total=total, initial=done, unit="sample", desc="batch", dynamic_ncols=True) if tty else None
+        self.t0 = self.t_last = time.monotonic()
+        self.start_done = done
+        self.next_frac = (math.floor(10 * done / total) + 1) / 10 if total else 1.0
+        self._postfix()
+
+    def _postfix(self) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix(failed=self.failed, collisions=self.collisions, refresh=False)
+
+    def update(self, samples: int, failed: int, collisions: int) -> None:
+        self.done += samples
+        self.failed += failed
+        self.collisions += collisions
+        if self.bar is not None:
+            self._postfix()
+            self.bar.update(samples)
+            return
+        now = time.monotonic()
+        if self.total and (self.done / self.total >= self.next_frac - 1e-12 or now - self.t_last >= 30.0):
+            while self.next_frac <= self.done / self.total + 1e-12:
+                self.next_frac += 0.1
+            self.t_last = now
+            rate = (self.done - self.start_done) / max(now - self.t0, 1e-9)
+            left = (self.total - self.done) / rate if rate > 0 else math.inf
+            eta = f"{left:.0f} s left" if math.isfinite(left) else "time left unknown"
+            print(f"batch: {self.done}/{self.total} samples ({100 * self.done / self.total:.0f} %), "
+                  f"{self.failed} failed, {self.collisions} collisions, {rate:.2f} samples/s, {eta}",
+                  file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str | None = None,
+              chunk_size: int | None = None, traces: str = "none", force: bool = False,
+              argv: list[str] | None = None, factory: Callable | None = None, progress: bool | None = None,
+              flush_s: float = FLUSH_S, part_rows: int = PART_ROWS) -> BatchSummary:
+    """Run (or resume) the batch ``config`` into the folder ``out``; return its summary.
+
+    Parameters
+    ----------
+    config
+        A :class:`cosim.batch_config.BatchConfig` (``n`` and ``seed`` as used).
+    out
+        The output folder (see the module docstring for what it holds).
+    workers
+        Local worker processes, or the LocalCluster's with ``scheduler="local"``
+        (default: ``os.cpu_count()``).
+    scheduler
+        None (local processes), "local" (a Dask LocalCluster) or a Dask scheduler address.
+    chunk_size
+        Samples per chunk (default: :func:`auto_chunk_size`).
+    traces
+        "none", "collisions" or "all": which traces to keep in ``out/traces``.
+    force
+        Replace the results of a different batch in ``out``.
+    argv
+        The command line, recorded in batch.toml.
+    factory
+        What rebuilds the configuration from ``config.to_dict()`` in a worker (default:
+        :func:`cosim.batch_config.batch_config_from_dict`); must be picklable by reference.
+    progress
+        Show a tqdm bar (True), print log lines (False), or decide by whether stderr is a
+        terminal (None).
+    flush_s, part_rows
+        A part is written when rows have waited this long, or when this many are waiting.
+
+    Raises
+    ------
+    BatchInterrupted
+        On Ctrl-C, after writing the rows that had finished (the workers are stopped).
+    OutputError
+        The folder cannot be used, or a part cannot be written (earlier parts stay).
+    BatchError
+        The workers cannot start, or the Dask scheduler cannot be reached.
+    """
+    workers = int(workers or os.cpu_count() or 1)
+    if workers < 1:
+        raise ValueError(f"workers = {workers}: expected >= 1")
+    if traces not in TRACE_CHOICES:
+        raise ValueError(f"traces = {traces!r}: expected one of {', '.join(TRACE_CHOICES)}")
+    out = Path(out)
+    controllers = tuple(config.controllers)
+    n = int(config.n)
+    total = n * len(controllers)
+    schema = results_schema(config)   # before anything is written: a bad sampled value fails here
+    settings = {"workers": workers, "scheduler": scheduler or "processes", "chunk_size": chunk_size or "auto",
+                "traces": traces}
+    manifest = batch_manifest(config, list(argv or ["aeb-cosim", "batch"]), settings)
+    same = claim_batch_dir(out, manifest, force)
+    log = BatchLog(out / LOG_NAME)
+    store = PartStore(out / RESULTS_DIR, schema)
+    log(f"start: {' '.join(manifest['argv'])}")
+    log(f"config: name={config.name} n={n} seed={config.seed} method={getattr(config, 'method', '?')} "
+        f"controllers={','.join(controllers)} fields={','.join(config.sampled_columns())}; "
+        f"workers={workers} scheduler={settings['scheduler']} traces={traces}")
+    done: set[tuple[int, str]] = set()
+    if same:
+        purged = store.purge_failed()
+        done = {k for k, st in store.scan().items() if st == "ok" and k[1] in controllers and 0 <= k[0] < n}
+        msg = f"resuming: {len(done)} of {total} rows done in {store.folder}/"
+        if purged:
+            msg += f"; {purged} failed row(s) run again"
+        log(msg)
+        print(msg, file=sys.stderr, flush=True)
+    todo = {sid: tuple(c for c in controllers if (sid, c) not in done) for sid in range(n)}
+    todo = {s: c for s, c in todo.items() if c}
+    size = chunk_size or auto_chunk_size(len(todo), workers)
+    chunks = plan_chunks(todo, size)
+    run = _Run(config, config.to_dict(), factory, traces, str(out / TRACE_DIR) if traces != "none" else None, log)
+    if traces != "none":
+        try:
+            (out / TRACE_DIR).mkdir(exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"cannot create the folder {out / TRACE_DIR}: {outputs._reason(exc)}", 1) from None
+    left = {s: len(c) for s, c in todo.items()}   # rows still missing per sample
+    bar = _Progress(n, n - len(todo), 0, 0, progress)
+    buffer: list[dict] = []
+    keys: set[tuple[int, str]] = set()
+    ran = 0
+    t_flush = time.monotonic()
+
+    def flush() -> None:
+        nonlocal buffer, t_flush
+        if buffer:
+            p = store.write(buffer)
+            done.update((int(r["sample_id"]), r["controller"]) for r in buffer)
+            nf = sum(r["status"] != "ok" for r in buffer)
+            log(f"part {p.name}: {len(buffer)} rows ({nf} failed); {len(done)} of {total} rows on disk")
+            buffer = []
+            keys.clear()
+        t_flush = time.monotonic()
+
+    log(f"running {len(todo)} samples ({sum(len(c) for c in todo.values())} rows) in {len(chunks)} chunks "
+        f"of up to {size}")
+    rows_iter = (local_rows(run, chunks, workers) if scheduler is None
+                 else dask_rows(run, chunks, scheduler, workers)) if chunks else iter(())
+    try:
+        try:
+            for rows in rows_iter:
+                finished = failed = collisions = 0
+                for r in rows:
+                    k = (int(r["sample_id"]), str(r["controller"]))
+                    if k in done or k in keys or k[0] not in left:
+                        continue   # a second row of a pair (a retried sample): the first one stays
+                    keys.add(k)
+                    buffer.append(r)
+                    ran += 1
+                    if r["status"] != "ok":
+                        failed += 1
+                        if not str(r.get("error", "")).startswith("WorkerDied"):
+                            log(f"failed: sample {k[0]} {k[1]}: {r['error']}")
+                    elif r.get("collision"):
+                        collisions += 1
+                    left[k[0]] -= 1
+                    finished += left[k[0]] == 0
+                bar.update(finished, failed, collisions)
+                if buffer and (time.monotonic() - t_flush >= flush_s or len(buffer) >= part_rows):
+                    flush()
+            flush()
+        finally:
+            close = getattr(rows_iter, "close", None)
+            if close is not None:
+                close()
+            bar.close()
+    except KeyboardInterrupt:
+        try:
+            flush()
+        except (OutputError, KeyboardInterrupt):
+            pass
+        kept = len(store.scan())
+        log(f"interrupted: {kept} of {total} rows kept")
+        raise BatchInterrupted(kept, total, out) from None
+    table = store.read()
+    manifest["finished"] = _now()
+    write_batch_manifest(out, manifest)
+    summary = BatchSummary(out, table, total, ran, len(done) - ran)
+    for line in summary_lines(summary):
+        log(f"summary: {line}")
+    log("end")
+    return summary
+
+
+# -- the summary -------------------------------------------------------------------------------
+def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]:
+    """Rows, ok, failed, collision rate per controller, and replay commands for a few samples."""
+    df = summary.table
+    lines = [f"{len(df)} rows ({summary.ran_rows} run now, {len(df) - summary.ran_rows} from before): "
+             f"{int((df['status'] == 'ok').sum())} ok, {int((df['status'] != 'ok').sum())} failed"]
+    for c, g in df.groupby("controller", sort=False):
+        ok = g[g["status"] == "ok"]
+        rate = ok["collision"].astype(bool).mean() if len(ok) else math.nan
+        lines.append(f"  {c}: {len(g)} rows, {len(ok)} ok, {len(g) - len(ok)} failed, "
+                     f"collision rate {rate:.1%} ({int(ok['collision'].astype(bool).sum())} of {len(ok)})")
+    bad = df[(df["status"] != "ok") | df["collision"].astype(bool)]
+    ids = list(dict.fromkeys(int(s) for s in bad["sample_id"]))
+    if ids:
+        lines.append(f"replay a failed or colliding sample (first {min(hints, len(ids))} of {len(ids)}):")
+        for sid in ids[:hints]:
+            what = ", ".join(f"{r.controller} {'failed' if r.status != 'ok' else 'collision'}"
+                             for r in bad[bad["sample_id"] == sid].itertuples())
+            lines.append(f"  aeb-cosim batch {summary.folder} --replay {sid}    # {what}")
+    return lines
+
+
+# -- replay ------------------------------------------------------------------------------------
+def replay(folder: Path, sample_id: int, controller: str | None = None,
+           factory: Callable | None = None) -> dict:
+    """Run one sample of the batch in ``folder`` again, with its traces; return what was written.
+
+    Reads ``folder/batch.toml``, rebuilds the configuration, runs
+    :func:`cosim.run.run_scenario` for each controller (or ``controller``) and writes
+    ``folder/replay/<ID>/trace_<controller>.parquet``, ``summary.json`` (the outcomes)
+    and ``scenario.toml`` (the resolved scenario: ``aeb-cosim run`` reproduces it).
+
+    Raises
+    ------
+    OutputError
+        (exit code 2) no batch.toml, or a sample id outside the batch; (1) a write failed.
+    """
+    from dataclasses import replace
+
+    from cosim.run import run_scenario
+    from cosim.scenario import ScenarioError, scenario_to_dict
+
+    folder = Path(folder)
+    manifest = read_batch_manifest(folder)
+    if manifest is None or "config" not in manifest.get("inputs", {}):
+        raise OutputError(f"{folder}: not a batch folder (no {BATCH_MANIFEST} with the batch's configuration)", 2)
+    try:
+        config = (factory or config_api().batch_config_from_dict)(manifest["inputs"]["config"])
+    except ScenarioError as exc:
+        raise OutputError(f"{folder / BATCH_MANIFEST}: {exc}", 2) from None
+    if not 0 <= sample_id < int(config.n):
+        raise OutputError(f"--replay {sample_id}: the batch in {folder} has samples 0 to {int(config.n) - 1}", 2)
+    controllers = [controller] if controller else list(config.controllers)
+    sample = config.sample(sample_id)
+    rdir = outputs.check_out_dir(folder / REPLAY_DIR / str(sample_id))
+    scenario = replace(sample.scenario, controller=controllers[0])
+    outputs.write_text(rdir / "scenario.toml", tomli_w.dumps(outputs.toml_data(scenario_to_dict(scenario))))
+    records, traces = [], {}
+    for c in controllers:
+        res = run_scenario(replace(sample.scenario, controller=c))
+        traces[c] = outputs.write_parquet(rdir / f"trace_{c}.parquet", res.trace)
+        records.append({"sample_id": int(sample_id), **dict(sample.values), **res.outcome})
+        outputs.write_json(rdir / "summary.json", records)
+    return {"folder": rdir, "scenario": rdir / "scenario.toml", "summary": rdir / "summary.json",
+            "traces": traces, "outcomes": records, "values": dict(sample.values), "controllers": controllers}

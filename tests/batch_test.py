@@ -1,0 +1,433 @@
+"""The executor of ``aeb-cosim batch`` (cosim.batch): workers, atomic parts, resume, failures, Dask, CLI.
+
+Real runs (libsumo, the ego kernel), real worker processes, real Parquet, real signals
+(SIGKILL and SIGINT to an ``aeb-cosim batch`` subprocess) and a real dying worker (the
+``AEB_COSIM_TEST_CRASH_SAMPLE`` hook makes it ``os._exit(3)``).
+
+The batch configuration here is a test double of :mod:`cosim.batch_config` (written in
+parallel): :class:`DoubleConfig` has the attributes the executor uses, built on
+``cosim.scenario.load_scenario``. Its TOML: ``name``, ``base`` (a preset), ``controllers``,
+``n``, ``seed``, ``set`` (overrides of the base) and ``[fields.<dotted name>]`` with
+``low``/``high`` (uniform, rounded to 0.001). Subprocesses install it in place of
+:func:`cosim.batch.config_api` (see :func:`_cli_command`).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import tomli_w
+
+import cosim
+from cosim import batch
+from cosim.batch_runner import OUTCOME_COLUMNS
+from cosim.outputs import OutputError
+from cosim.scenario import Scenario, ScenarioError, load_scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+TIMEOUT_S = 180.0
+ROOT = Path(cosim.__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+
+
+# -- the test double of cosim.batch_config ------------------------------------------------------
+class DoubleConfigError(ScenarioError):
+    """A bad double config (a ScenarioError, as BatchConfigError is)."""
+
+
+@dataclass(frozen=True)
+class DoubleSample:
+    sample_id: int
+    values: dict
+    scenario: Scenario
+
+
+class DoubleConfig:
+    """A batch configuration with the interface of cosim.batch_config.BatchConfig."""
+
+    def __init__(self, data: dict, source: str = "<dict>") -> None:
+        for key in ("name", "base", "controllers", "n", "seed", "fields"):
+            if key not in data:
+                raise DoubleConfigError(f"{source}: {key} is required")
+        if not isinstance(data["n"], int) or data["n"] < 1:
+            raise DoubleConfigError(f"{source}: n = {data['n']!r}: expected a whole number >= 1")
+        self.name = data["name"]
+        self.base = data["base"]
+        self.controllers = tuple(data["controllers"])
+        self.n = int(data["n"])
+        self.seed = int(data["seed"])
+        self.method = data.get("method", "random")
+        self.overrides = list(data.get("set", []))
+        self.fields = {k: (float(v["low"]), float(v["high"])) for k, v in data["fields"].items()}
+        try:
+            load_scenario(self.base, self.overrides)
+        except ScenarioError as exc:
+            raise DoubleConfigError(f"{source}: base: {exc}") from None
+
+    def sampled_columns(self) -> list[str]:
+        return list(self.fields)
+
+    def sample(self, sample_id: int) -> DoubleSample:
+        rng = np.random.default_rng([self.seed, int(sample_id)])
+        values = {k: round(lo + (hi - lo) * float(rng.random()), 3) for k, (lo, hi) in self.fields.items()}
+        sets = [*self.overrides, *(f"{k}={v}" for k, v in values.items()), f"seed={(self.seed + sample_id) % 2**31}"]
+        return DoubleSample(int(sample_id), values, load_scenario(self.base, sets))
+
+    def samples(self, ids=None) -> list[DoubleSample]:
+        return [self.sample(i) for i in (range(self.n) if ids is None else ids)]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "base": self.base, "controllers": list(self.controllers), "n": self.n,
+                "seed": self.seed, "method": self.method, "set": list(self.overrides),
+                "fields": {k: {"low": lo, "high": hi} for k, (lo, hi) in self.fields.items()}}
+
+
+def batch_config_from_dict(data: dict, source: str = "<dict>") -> DoubleConfig:
+    return DoubleConfig(data, source)
+
+
+def load_batch_config(path, n=None, seed=None) -> DoubleConfig:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise DoubleConfigError(f"{path.name}: cannot read it: {exc}") from None
+    if n is not None:
+        data["n"] = n
+    if seed is not None:
+        data["seed"] = seed
+    return DoubleConfig(data, path.name)
+
+
+DOUBLE = types.SimpleNamespace(load_batch_config=load_batch_config, batch_config_from_dict=batch_config_from_dict,
+                               BatchConfigError=DoubleConfigError)
+
+
+def install_double() -> None:
+    """Make cosim.batch (and so the CLI) use the double (in a subprocess)."""
+    batch.config_api = lambda: DOUBLE
+
+
+@pytest.fixture(autouse=True)
+def double(monkeypatch):
+    monkeypatch.setattr(batch, "config_api", lambda: DOUBLE)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), str(TESTS), os.environ.get("PYTHONPATH", "")]))
+
+
+# Short CCRs runs: a 12 m sensor and 4.5 s, so the faster samples collide (about 30-60 ms a run).
+BASE_SET = ["duration_s=4.5", "ego_step_s=0.002", "sensor.range_m=12"]
+
+
+def config_dict(n: int = 8, controllers=("smc", "lqr"), seed: int = 3, name: str = "tiny",
+                low: float = 30.0, high: float = 60.0) -> dict:
+    return {"name": name, "base": "ccrs", "controllers": list(controllers), "n": n, "seed": seed,
+            "set": BASE_SET, "fields": {"ego_speed_kmh": {"low": low, "high": high}}}
+
+
+def write_config(tmp_path: Path, **kw) -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(tomli_w.dumps(config_dict(**kw)))
+    return p
+
+
+def _cli_command(*args: str) -> list[str]:
+    code = ("import sys; import batch_test; batch_test.install_double(); from cosim.cli import main; "
+            "sys.exit(main(sys.argv[1:]))")
+    return [sys.executable, "-c", code, *args]
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _parts(out: Path) -> list[Path]:
+    return sorted((out / batch.RESULTS_DIR).glob("part-*.parquet"))
+
+
+def _table(out: Path) -> pd.DataFrame:
+    df = pd.read_parquet(out / batch.RESULTS_DIR)
+    return df.sort_values(["sample_id", "controller"]).reset_index(drop=True)
+
+
+def _temp_files(out: Path) -> list[Path]:
+    return [p for p in out.rglob("*") if p.name.startswith(".aeb-tmp-")]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run of 24 samples x 2 controllers, one worker: the table the others must equal."""
+    out = tmp_path_factory.mktemp("ref") / "ref"
+    s = batch.run_batch(DoubleConfig(config_dict(n=24)), out, workers=1, chunk_size=24, factory=batch_config_from_dict,
+                        progress=False)
+    return s.table
+
+
+# -- the table ------------------------------------------------------------------------------
+def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
+    df = reference
+    assert len(df) == 48 and not df.duplicated(["sample_id", "controller"]).any()
+    assert (df["status"] == "ok").all(), df["error"].unique()
+    assert 0 < df["collision"].sum() < 48                                  # both outcomes occur
+    assert list(df.columns) == ["sample_id", "controller", "ego_speed_kmh", *OUTCOME_COLUMNS, "status", "error"]
+    s = batch.run_batch(DoubleConfig(config_dict(n=24)), tmp_path / "w2", workers=2, chunk_size=5,
+                        factory=batch_config_from_dict, progress=False)
+    pd.testing.assert_frame_equal(s.table, reference)
+    pd.testing.assert_frame_equal(_table(tmp_path / "w2"), reference)
+    assert len(_parts(tmp_path / "w2")) >= 1
+    man = tomllib.loads((tmp_path / "w2" / "batch.toml").read_text())
+    assert man["command"] == "batch" and man["inputs"]["config"] == DoubleConfig(config_dict(n=24)).to_dict()
+    assert {"aeb_cosim", "sumo", "python"} <= set(man["versions"]) and "started" in man and "finished" in man
+    log = (tmp_path / "w2" / "batch.log").read_text()
+    assert "start:" in log and "part part-" in log and "summary:" in log
+
+
+def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
+    cfg = DoubleConfig(config_dict(n=3, controllers=("smc",)))
+    schema = batch.results_schema(cfg)
+    store = batch.PartStore(tmp_path / "r.parquet", schema)
+    s = cfg.sample(0)
+    store.write(batch.failed_rows(s, ["smc"], "RuntimeError: boom"))
+    ok = {"sample_id": 1, "controller": "smc", **cfg.sample(1).values, **{k: 1 for k in OUTCOME_COLUMNS},
+          "end_reason": "duration", "status": "ok", "error": ""}
+    store.write([ok])
+    for p in store.parts():
+        assert pq.read_schema(p).equals(schema, check_metadata=False)
+    df = pd.read_parquet(tmp_path / "r.parquet")
+    assert sorted(df["status"]) == ["failed", "ok"] and df["impact_speed_kmh"].isna().sum() == 1
+
+
+# -- resume after a real SIGKILL, Ctrl-C ----------------------------------------------------------
+def _start(tmp_path: Path, args: list[str], env: dict | None = None) -> tuple[subprocess.Popen, Path]:
+    err = tmp_path / "stderr.txt"
+    with open(tmp_path / "stdout.txt", "w") as fo, open(err, "w") as fe:
+        proc = subprocess.Popen(_cli_command(*args), stdout=fo, stderr=fe, cwd=tmp_path, preexec_fn=_default_sigint,
+                                env=env)
+    return proc, err
+
+
+def _wait_for_parts(proc, out: Path, err: Path, rows: int) -> None:
+    t0 = time.monotonic()
+    while sum(pq.read_metadata(p).num_rows for p in _parts(out)) < rows:
+        if proc.poll() is not None:
+            pytest.fail(f"batch exited ({proc.returncode}) early: {err.read_text()[-2000:]}")
+        if time.monotonic() - t0 > TIMEOUT_S:
+            proc.kill()
+            pytest.fail("no part appeared")
+        time.sleep(0.01)
+
+
+def test_sigkill_then_the_same_command_resumes_to_the_same_table(tmp_path, reference):
+    cfg = write_config(tmp_path, n=24)
+    out = tmp_path / "out"
+    args = [str(cfg), "--out", str(out), "--workers", "2", "--chunk-size", "2"]
+    proc, err = _start(tmp_path, ["batch", *args])
+    _wait_for_parts(proc, out, err, 4)
+    proc.kill()
+    assert proc.wait(timeout=TIMEOUT_S) == -signal.SIGKILL
+    kept = {p.name: p.stat().st_mtime_ns for p in _parts(out)}
+    n_kept = len(_table(out))
+    assert 4 <= n_kept < 48
+    r = subprocess.run(_cli_command("batch", *args), capture_output=True, text=True, cwd=tmp_path, timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"resuming: {n_kept} of 48 rows done" in r.stderr
+    for name, stamp in kept.items():                       # finished parts were not rewritten
+        assert (out / batch.RESULTS_DIR / name).stat().st_mtime_ns == stamp
+    pd.testing.assert_frame_equal(_table(out), reference)
+    assert not _temp_files(out)
+    assert "aeb-cosim batch" in r.stdout and "--replay" in r.stdout and "collision rate" in r.stdout
+
+
+def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference):
+    cfg = write_config(tmp_path, n=24)
+    out = tmp_path / "out"
+    args = [str(cfg), "--out", str(out), "--workers", "2", "--chunk-size", "3"]
+    proc, err = _start(tmp_path, ["batch", *args])
+    _wait_for_parts(proc, out, err, 2)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    text = err.read_text()
+    assert "Traceback" not in text
+    last = text.strip().splitlines()[-1]
+    n_kept = len(_table(out))
+    assert last == f"aeb-cosim batch: interrupted: {n_kept} of 48 rows kept in {out}/; run the same command to resume"
+    assert not _temp_files(out)
+    assert batch.run_batch(DoubleConfig(config_dict(n=24)), out, workers=2, factory=batch_config_from_dict,
+                           progress=False).resumed_rows == n_kept
+    pd.testing.assert_frame_equal(_table(out), reference)
+
+
+# -- failures ---------------------------------------------------------------------------------
+def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(batch.CRASH_ENV, "2")
+    cfg = DoubleConfig(config_dict(n=6, controllers=("smc",)))
+    out = tmp_path / "out"
+    s = batch.run_batch(cfg, out, workers=2, chunk_size=3, factory=batch_config_from_dict, progress=False)
+    df = s.table
+    assert list(df["sample_id"]) == list(range(6))
+    bad = df[df["status"] != "ok"]
+    assert list(bad["sample_id"]) == [2]
+    assert bad["error"].iloc[0].startswith("WorkerDied: the worker process died (exit code 3)")
+    log = (out / "batch.log").read_text()
+    assert "died (exit code 3)" in log and "retrying" in log and "failing" in log
+    # the same command again, the worker healthy: only the failed row runs again, no duplicate
+    monkeypatch.delenv(batch.CRASH_ENV)
+    capsys.readouterr()
+    s = batch.run_batch(cfg, out, workers=2, factory=batch_config_from_dict, progress=True)   # a tqdm bar
+    assert s.ran_rows == 1 and (s.table["status"] == "ok").all() and len(_table(out)) == 6
+    err = capsys.readouterr().err
+    assert "resuming: 5 of 6 rows done" in err and "1 failed row(s) run again" in err
+    assert "6/6" in err and "failed=0" in err and "collisions=" in err
+
+
+def test_a_worker_that_dies_once_is_retried_and_the_sample_succeeds(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(batch.CRASH_ENV, "1")
+    monkeypatch.setenv(batch.CRASH_ONCE_ENV, str(tmp_path / "crashed"))
+    cfg = DoubleConfig(config_dict(n=4, controllers=("smc",)))
+    s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=4, factory=batch_config_from_dict,
+                        progress=False)
+    assert (tmp_path / "crashed").exists()
+    assert (s.table["status"] == "ok").all() and list(s.table["sample_id"]) == [0, 1, 2, 3]
+    err = capsys.readouterr().err            # not a terminal: plain progress lines
+    assert "batch: 4/4 samples (100 %), 0 failed," in err and "collisions" in err and "samples/s" in err
+
+
+def test_full_disk_is_one_line_exit_1_and_earlier_parts_stay(tmp_path, monkeypatch, capsys):
+    cfg = write_config(tmp_path, n=6, controllers=("smc",))
+    out = tmp_path / "out"
+    calls = {"n": 0}
+    real = pq.write_table
+
+    def full(table, where, *a, **kw):
+        calls["n"] += 1
+        if calls["n"] >= 2:
+            raise OSError(28, "No space left on device")
+        return real(table, where, *a, **kw)
+
+    monkeypatch.setattr(pq, "write_table", full)
+    from cosim.cli import main
+    monkeypatch.setattr(batch, "run_batch", _with(batch.run_batch, flush_s=0.0))
+    rc = main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--chunk-size", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1
+    assert err[-1].startswith(f"aeb-cosim batch: cannot write {out / batch.RESULTS_DIR}/part-")
+    assert err[-1].endswith("No space left on device")
+    parts = _parts(out)
+    assert len(parts) == 1 and not _temp_files(out)
+    monkeypatch.setattr(pq, "write_table", real)
+    assert main(["batch", str(cfg), "--out", str(out), "--workers", "1"]) == 0
+    assert len(_table(out)) == 6
+
+
+def _with(func, **fixed):
+    def call(*a, **kw):
+        return func(*a, **{**kw, **fixed})
+    return call
+
+
+# -- the folder ---------------------------------------------------------------------------------
+def test_a_different_config_is_refused_naming_it_and_force_replaces(tmp_path, capsys):
+    from cosim.cli import main
+    cfg = write_config(tmp_path, n=2, controllers=("smc",))
+    out = tmp_path / "out"
+    assert main(["batch", str(cfg), "--out", str(out), "--workers", "1"]) == 0
+    (out / "mine.txt").write_text("user file")
+    capsys.readouterr()
+    assert main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--seed", "9"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "inputs.config.seed: 3 -> 9" in err and "--force" in err
+    assert main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--seed", "9", "--force"]) == 0
+    assert (out / "mine.txt").read_text() == "user file"
+    assert tomllib.loads((out / "batch.toml").read_text())["inputs"]["config"]["seed"] == 9
+    assert len(_table(out)) == 2
+
+
+def test_a_bad_config_or_argument_fails_before_anything_is_written(tmp_path, capsys):
+    from cosim.cli import main
+    bad = tmp_path / "bad.toml"
+    d = config_dict()
+    d["n"] = 0
+    bad.write_text(tomli_w.dumps(d))
+    out = tmp_path / "out"
+    assert main(["batch", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "n = 0" in err[0]
+    assert not out.exists()
+    good = write_config(tmp_path)
+    for argv, what in ((["--workers", "0"], "--workers"), (["--n", "0"], "--n"), (["--chunk-size", "x"], "--chunk-size"),
+                       (["--controller", "smc"], "--controller")):
+        with pytest.raises(SystemExit) if what != "--controller" else _nothing():
+            rc = main(["batch", str(good), "--out", str(out), *argv])
+            assert rc == 2
+        assert what in capsys.readouterr().err
+    assert not out.exists()
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_default_out_is_results_config_name(tmp_path, monkeypatch):
+    from cosim.cli import main
+    cfg = write_config(tmp_path, n=1, controllers=("smc",), name="named")
+    monkeypatch.chdir(tmp_path)
+    assert main(["batch", str(cfg), "--workers", "1"]) == 0
+    assert len(pd.read_parquet(tmp_path / "results" / "named" / batch.RESULTS_DIR)) == 1
+
+
+# -- traces and replay -------------------------------------------------------------------------
+def test_traces_and_replay_reproduce_a_sample(tmp_path, capsys):
+    from cosim.cli import main
+    cfg = write_config(tmp_path, n=3, controllers=("smc",), low=45.0, high=65.0)
+    out = tmp_path / "out"
+    assert main(["batch", str(cfg), "--out", str(out), "--workers", "2", "--traces", "collisions"]) == 0
+    df = _table(out)
+    hits = df[df["collision"]]
+    assert len(hits) and sorted(p.name for p in (out / "traces").glob("*.parquet")) == \
+        sorted(f"{s}_{c}.parquet" for s, c in zip(hits["sample_id"], hits["controller"]))
+    sid = int(hits["sample_id"].iloc[0])
+    capsys.readouterr()
+    assert main(["batch", str(out), "--replay", str(sid)]) == 0
+    text = capsys.readouterr().out
+    rdir = out / "replay" / str(sid)
+    assert str(rdir / "scenario.toml") in text and "collision True" in text
+    import json
+    summary = json.loads((rdir / "summary.json").read_text())
+    for rec in summary:
+        row = df[(df["sample_id"] == sid) & (df["controller"] == rec["controller"])].iloc[0]
+        assert rec["collision"] == row["collision"] and rec["min_gap_m"] == pytest.approx(row["min_gap_m"], abs=1e-12)
+        assert (rdir / f"trace_{rec['controller']}.parquet").is_file()
+    # aeb-cosim run reproduces it from scenario.toml
+    assert main(["run", str(rdir / "scenario.toml"), "--out", str(tmp_path / "run")]) == 0
+    run = json.loads((tmp_path / "run" / "summary.json").read_text())
+    first = df[(df["sample_id"] == sid) & (df["controller"] == summary[0]["controller"])].iloc[0]
+    assert run["min_gap_m"] == pytest.approx(first["min_gap_m"], abs=1e-12)
+    assert main(["batch", str(out), "--replay", "99"]) == 2
+    assert "samples 0 to 2" in capsys.readouterr().err
+
+
+# -- Dask -----------------------------------------------------------------------------------------
+def test_dask_local_cluster_gives_the_same_table(tmp_path, reference):
+    s = batch.run_batch(DoubleConfig(config_dict(n=24)), tmp_path / "dask", workers=2, scheduler="local",
+                        chunk_size=4, factory=batch_config_from_dict, progress=False)
+    pd.testing.assert_frame_equal(s.table, reference)
+    pd.testing.assert_frame_equal(_table(tmp_path / "dask"), reference)
