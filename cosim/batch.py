@@ -64,6 +64,8 @@ Test hook: ``AEB_COSIM_TEST_CRASH_SAMPLE=<id>[,<id>...]`` makes a worker (local 
 Dask) call ``os._exit(3)`` when it is about to run one of these samples; with
 ``AEB_COSIM_TEST_CRASH_ONCE=<file>`` as well, only while ``<file>`` does not exist (the
 worker creates it just before dying), so the retry succeeds.
+``AEB_COSIM_TEST_SAMPLE_DELAY_S=<s>`` makes a worker sleep that long before each sample
+(so that a test's signal surely lands mid-batch; the rows do not change).
 
 Dask
 ----
@@ -140,6 +142,7 @@ PART_ROWS = 5000
 #: Test hooks (see the module docstring).
 CRASH_ENV = "AEB_COSIM_TEST_CRASH_SAMPLE"
 CRASH_ONCE_ENV = "AEB_COSIM_TEST_CRASH_ONCE"
+DELAY_ENV = "AEB_COSIM_TEST_SAMPLE_DELAY_S"
 #: How many failed / collision samples the end summary offers a replay command for.
 REPLAY_HINTS = 5
 
@@ -449,10 +452,14 @@ def _crash_ids() -> set[int]:
 
 
 def _test_crash_hook(samples: Iterable) -> Iterator:
-    """The samples, dying with ``os._exit(3)`` before one named by ``AEB_COSIM_TEST_CRASH_SAMPLE``."""
+    """The samples, dying with ``os._exit(3)`` before one named by ``AEB_COSIM_TEST_CRASH_SAMPLE``
+    (and sleeping ``AEB_COSIM_TEST_SAMPLE_DELAY_S`` before each)."""
     crash = _crash_ids()
     once = os.environ.get(CRASH_ONCE_ENV, "")
+    delay = float(os.environ.get(DELAY_ENV, "") or 0.0)
     for s in samples:
+        if delay > 0.0:
+            time.sleep(delay)
         if int(s.sample_id) in crash and not (once and Path(once).exists()):
             if once:
                 Path(once).write_text(str(s.sample_id))
@@ -463,8 +470,20 @@ def _test_crash_hook(samples: Iterable) -> Iterator:
 _CONFIG_CACHE: dict[str, Any] = {}
 
 
+def _thread_lock_for_tqdm() -> None:
+    """Give tqdm a thread lock in a worker: else a run's (disabled) bar creates a multiprocessing
+    semaphore, which a killed worker leaks (the resource tracker warns at exit)."""
+    import threading
+
+    from tqdm import tqdm
+    if not getattr(tqdm, "_aeb_thread_lock", False):
+        tqdm.set_lock(threading.RLock())
+        tqdm._aeb_thread_lock = True
+
+
 def _rebuild(config_dict: dict, factory: Callable | None):
     """The configuration of ``config_dict`` (cached per process)."""
+    _thread_lock_for_tqdm()
     factory = factory or config_api().batch_config_from_dict
     key = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}:" + \
         json.dumps(config_dict, sort_keys=True, default=str)
@@ -490,10 +509,6 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
     """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
-    import threading
-
-    from tqdm import tqdm
-    tqdm.set_lock(threading.RLock())   # no multiprocessing semaphore (the run's disabled bar would make one)
     try:
         config = _rebuild(config_dict, factory)
     except BaseException as exc:  # noqa: BLE001 - tell the parent why, then stop
@@ -561,7 +576,6 @@ def _retry_or_fail(run: _Run, chunk: Chunk, missing: dict[int, list[str]], why: 
     for sid in sorted(missing, reverse=True):
         ctrls = tuple(missing[sid])
         if chunk.retry:
-            run.log(f"failed: sample {sid} ({', '.join(ctrls)}): {why}")
             rows += run.failed([sid], ctrls, why)
         else:
             queue.appendleft(Chunk((sid,), ctrls, retry=True))
@@ -619,7 +633,6 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                             w.chunk = None
                         elif msg[0] == "chunk_error":
                             c = w.chunk[1]
-                            run.log(f"failed: chunk {c.ids[0]}-{c.ids[-1]}: {msg[2]}")
                             out += run.failed(c.ids, c.controllers, msg[2])
                             w.chunk = None
                 except (EOFError, OSError):
@@ -686,7 +699,7 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
     if scheduler == "local":
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
         try:
@@ -712,11 +725,12 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
                     continue
                 try:
                     exc = f.exception()
-                    why = f"{type(exc).__name__}: {exc}"
                 except Exception as e:  # noqa: BLE001 - a cancelled future
-                    why = f"{type(e).__name__}: {e}"
+                    exc = e
+                why = f"{type(exc).__name__}: {exc}"
+                if type(exc).__name__ == "KilledWorker":   # its first sentence says it all
+                    why = "WorkerDied: " + why.split(". ")[0]
                 if c.retry or len(c.ids) == 1:
-                    run.log(f"failed: sample {c.ids[0]} ({', '.join(c.controllers)}): {why}")
                     out += run.failed(c.ids, c.controllers, why)
                 else:
                     run.log(f"task of samples {c.ids[0]}-{c.ids[-1]} failed ({why}); retrying each sample alone")
@@ -790,7 +804,7 @@ class _Progress:
 def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               chunk_size: int | None = None, traces: str = "none", force: bool = False,
               argv: list[str] | None = None, factory: Callable | None = None, progress: bool | None = None,
-              flush_s: float = FLUSH_S, part_rows: int = PART_ROWS) -> BatchSummary:
+              flush_s: float | None = None, part_rows: int | None = None) -> BatchSummary:
     """Run (or resume) the batch ``config`` into the folder ``out``; return its summary.
 
     Parameters
@@ -819,7 +833,8 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
         Show a tqdm bar (True), print log lines (False), or decide by whether stderr is a
         terminal (None).
     flush_s, part_rows
-        A part is written when rows have waited this long, or when this many are waiting.
+        A part is written when rows have waited this long, or when this many are waiting
+        (default: :data:`FLUSH_S`, :data:`PART_ROWS`).
 
     Raises
     ------
@@ -830,6 +845,8 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
     BatchError
         The workers cannot start, or the Dask scheduler cannot be reached.
     """
+    flush_s = FLUSH_S if flush_s is None else flush_s
+    part_rows = PART_ROWS if part_rows is None else part_rows
     workers = int(workers or os.cpu_count() or 1)
     if workers < 1:
         raise ValueError(f"workers = {workers}: expected >= 1")
@@ -904,8 +921,7 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
                     ran += 1
                     if r["status"] != "ok":
                         failed += 1
-                        if not str(r.get("error", "")).startswith("WorkerDied"):
-                            log(f"failed: sample {k[0]} {k[1]}: {r['error']}")
+                        log(f"failed: sample {k[0]} {k[1]}: {r['error']}")
                     elif r.get("collision"):
                         collisions += 1
                     left[k[0]] -= 1

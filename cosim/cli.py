@@ -314,6 +314,11 @@ def batch_command(args: argparse.Namespace) -> int:
         return 2
     try:
         api = batch.config_api()
+    except ImportError as exc:
+        print(f"aeb-cosim batch: batch configurations are not available in this installation ({exc})",
+              file=sys.stderr)
+        return 2
+    try:
         config = api.load_batch_config(path, n=args.n, seed=args.seed)
     except ScenarioError as exc:   # BatchConfigError too: one line naming the field, nothing written
         print(f"aeb-cosim batch: {exc}", file=sys.stderr)

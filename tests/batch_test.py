@@ -120,8 +120,9 @@ DOUBLE = types.SimpleNamespace(load_batch_config=load_batch_config, batch_config
 
 
 def install_double() -> None:
-    """Make cosim.batch (and so the CLI) use the double (in a subprocess)."""
+    """Make cosim.batch (and so the CLI) use the double, and flush parts often (in a subprocess)."""
     batch.config_api = lambda: DOUBLE
+    batch.FLUSH_S = 0.2
 
 
 @pytest.fixture(autouse=True)
@@ -178,6 +179,12 @@ def reference(tmp_path_factory):
     return s.table
 
 
+@pytest.fixture(scope="module")
+def reference_smc(reference):
+    """The SMC rows of the reference: what a batch of the same samples with SMC alone must give."""
+    return reference[reference["controller"] == "smc"].reset_index(drop=True)
+
+
 # -- the table ------------------------------------------------------------------------------
 def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
     df = reference
@@ -232,32 +239,36 @@ def _wait_for_parts(proc, out: Path, err: Path, rows: int) -> None:
         time.sleep(0.01)
 
 
-def test_sigkill_then_the_same_command_resumes_to_the_same_table(tmp_path, reference):
-    cfg = write_config(tmp_path, n=24)
+def _slow_env() -> dict:
+    return dict(os.environ, **{batch.DELAY_ENV: "0.15"})
+
+
+def test_sigkill_then_the_same_command_resumes_to_the_same_table(tmp_path, reference_smc):
+    cfg = write_config(tmp_path, n=24, controllers=("smc",))
     out = tmp_path / "out"
     args = [str(cfg), "--out", str(out), "--workers", "2", "--chunk-size", "2"]
-    proc, err = _start(tmp_path, ["batch", *args])
+    proc, err = _start(tmp_path, ["batch", *args], env=_slow_env())
     _wait_for_parts(proc, out, err, 4)
     proc.kill()
     assert proc.wait(timeout=TIMEOUT_S) == -signal.SIGKILL
     kept = {p.name: p.stat().st_mtime_ns for p in _parts(out)}
     n_kept = len(_table(out))
-    assert 4 <= n_kept < 48
+    assert 4 <= n_kept < 24
     r = subprocess.run(_cli_command("batch", *args), capture_output=True, text=True, cwd=tmp_path, timeout=TIMEOUT_S)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert f"resuming: {n_kept} of 48 rows done" in r.stderr
+    assert f"resuming: {n_kept} of 24 rows done" in r.stderr
     for name, stamp in kept.items():                       # finished parts were not rewritten
         assert (out / batch.RESULTS_DIR / name).stat().st_mtime_ns == stamp
-    pd.testing.assert_frame_equal(_table(out), reference)
+    pd.testing.assert_frame_equal(_table(out), reference_smc)
     assert not _temp_files(out)
     assert "aeb-cosim batch" in r.stdout and "--replay" in r.stdout and "collision rate" in r.stdout
 
 
-def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference):
-    cfg = write_config(tmp_path, n=24)
+def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference_smc):
+    cfg = write_config(tmp_path, n=24, controllers=("smc",))
     out = tmp_path / "out"
     args = [str(cfg), "--out", str(out), "--workers", "2", "--chunk-size", "3"]
-    proc, err = _start(tmp_path, ["batch", *args])
+    proc, err = _start(tmp_path, ["batch", *args], env=_slow_env())
     _wait_for_parts(proc, out, err, 2)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 130
@@ -265,11 +276,11 @@ def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference):
     assert "Traceback" not in text
     last = text.strip().splitlines()[-1]
     n_kept = len(_table(out))
-    assert last == f"aeb-cosim batch: interrupted: {n_kept} of 48 rows kept in {out}/; run the same command to resume"
-    assert not _temp_files(out)
-    assert batch.run_batch(DoubleConfig(config_dict(n=24)), out, workers=2, factory=batch_config_from_dict,
-                           progress=False).resumed_rows == n_kept
-    pd.testing.assert_frame_equal(_table(out), reference)
+    assert last == f"aeb-cosim batch: interrupted: {n_kept} of 24 rows kept in {out}/; run the same command to resume"
+    assert 2 <= n_kept < 24 and not _temp_files(out)
+    assert batch.run_batch(DoubleConfig(config_dict(n=24, controllers=("smc",))), out, workers=2,
+                           factory=batch_config_from_dict, progress=False).resumed_rows == n_kept
+    pd.testing.assert_frame_equal(_table(out), reference_smc)
 
 
 # -- failures ---------------------------------------------------------------------------------
@@ -431,3 +442,14 @@ def test_dask_local_cluster_gives_the_same_table(tmp_path, reference):
                         chunk_size=4, factory=batch_config_from_dict, progress=False)
     pd.testing.assert_frame_equal(s.table, reference)
     pd.testing.assert_frame_equal(_table(tmp_path / "dask"), reference)
+
+
+@pytest.mark.slow
+def test_dask_worker_death_becomes_a_failed_row(tmp_path, monkeypatch):
+    monkeypatch.setenv(batch.CRASH_ENV, "2")
+    s = batch.run_batch(DoubleConfig(config_dict(n=6, controllers=("smc",))), tmp_path / "dask", workers=2,
+                        scheduler="local", chunk_size=3, factory=batch_config_from_dict, progress=False)
+    df = s.table
+    assert list(df["sample_id"]) == list(range(6)) and list(df.loc[df["status"] != "ok", "sample_id"]) == [2]
+    assert df.loc[2, "error"].startswith("WorkerDied: KilledWorker")
+    assert "retrying each sample alone" in (tmp_path / "dask" / "batch.log").read_text()
