@@ -511,7 +511,7 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
     signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
     try:
         config = _rebuild(config_dict, factory)
-    except BaseException as exc:  # noqa: BLE001 - tell the parent why, then stop
+    except Exception as exc:  # noqa: BLE001 - tell the parent why, then stop
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready",))
@@ -530,7 +530,7 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
             conn.send(("done", cid))
         except (BrokenPipeError, EOFError):
             return
-        except BaseException as exc:  # noqa: BLE001 - e.g. samples() raised: the chunk fails, the worker goes on
+        except Exception as exc:  # noqa: BLE001 - e.g. samples() raised: the chunk fails, the worker goes on
             conn.send(("chunk_error", cid, f"{type(exc).__name__}: {exc}"))
 
 

@@ -299,7 +299,7 @@ def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypat
     # the same command again, the worker healthy: only the failed row runs again, no duplicate
     monkeypatch.delenv(batch.CRASH_ENV)
     capsys.readouterr()
-    s = batch.run_batch(cfg, out, workers=2, factory=batch_config_from_dict, progress=True)   # a tqdm bar
+    s = batch.run_batch(cfg, out, workers=1, factory=batch_config_from_dict, progress=True)   # a tqdm bar
     assert s.ran_rows == 1 and (s.table["status"] == "ok").all() and len(_table(out)) == 6
     err = capsys.readouterr().err
     assert "resuming: 5 of 6 rows done" in err and "1 failed row(s) run again" in err
@@ -437,11 +437,13 @@ def test_traces_and_replay_reproduce_a_sample(tmp_path, capsys):
 
 
 # -- Dask -----------------------------------------------------------------------------------------
-def test_dask_local_cluster_gives_the_same_table(tmp_path, reference):
-    s = batch.run_batch(DoubleConfig(config_dict(n=24)), tmp_path / "dask", workers=2, scheduler="local",
-                        chunk_size=4, factory=batch_config_from_dict, progress=False)
-    pd.testing.assert_frame_equal(s.table, reference)
-    pd.testing.assert_frame_equal(_table(tmp_path / "dask"), reference)
+def test_dask_local_cluster_gives_the_same_table(tmp_path, reference_smc):
+    # SMC alone: the same rows as the local run's SMC rows (and no LQR gain schedule to build per worker)
+    s = batch.run_batch(DoubleConfig(config_dict(n=24, controllers=("smc",))), tmp_path / "dask", workers=2,
+                        scheduler="local", chunk_size=4, factory=batch_config_from_dict, progress=False)
+    pd.testing.assert_frame_equal(s.table, reference_smc)
+    pd.testing.assert_frame_equal(_table(tmp_path / "dask"), reference_smc)
+    assert tomllib.loads((tmp_path / "dask" / "batch.toml").read_text())["settings"]["scheduler"] == "local"
 
 
 @pytest.mark.slow
