@@ -181,6 +181,8 @@ def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
     """The Arrow type of a sampled column from some of its values (bool, int64, float64 or string)."""
     kinds = set()
     for v in values:
+        if v is None:
+            continue   # a null
         if isinstance(v, bool) or type(v).__name__ == "bool_":
             kinds.add("bool")
         elif isinstance(v, int) or (hasattr(v, "dtype") and getattr(v.dtype, "kind", "") in "iu"):
@@ -199,6 +201,8 @@ def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
         return pa.float64()
     if kinds == {"str"}:
         return pa.string()
+    if not kinds:
+        return pa.float64()   # no value yet: nulls
     raise BatchError(f"sampled field {name}: values of mixed types ({', '.join(sorted(kinds))})")
 
 
@@ -209,6 +213,9 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
     (a field whose values are all whole numbers is int64; mixed with fractions, float64).
     """
     names = list(config.sampled_columns())
+    taken = [n for n in names if n in OUTCOME_COLUMNS or n in KEY_COLUMNS]
+    if taken:
+        raise BatchError(f"sampled field(s) {', '.join(taken)}: the name of a result column; rename the field")
     samples = config.samples(list(range(min(int(config.n), probe))))
     fields = [pa.field("sample_id", pa.int64()), pa.field("controller", pa.string())]
     fields += [pa.field(n, _arrow_type([s.values[n] for s in samples], n)) for n in names]
@@ -880,7 +887,9 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
     todo = {s: c for s, c in todo.items() if c}
     size = chunk_size or auto_chunk_size(len(todo), workers)
     chunks = plan_chunks(todo, size)
-    run = _Run(config, config.to_dict(), factory, traces, str(out / TRACE_DIR) if traces != "none" else None, log)
+    # an absolute path: a Dask worker on another machine (or in another folder) writes there too
+    trace_dir = str((out / TRACE_DIR).resolve()) if traces != "none" else None
+    run = _Run(config, config.to_dict(), factory, traces, trace_dir, log)
     if traces != "none":
         try:
             (out / TRACE_DIR).mkdir(exist_ok=True)

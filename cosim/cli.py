@@ -94,18 +94,19 @@ def _parser() -> argparse.ArgumentParser:
                                        "of a finished batch folder again, with its traces).")
     batch.add_argument("config", metavar="CONFIG.toml|DIR",
                        help="the batch configuration; with --replay, the batch's output folder")
-    batch.add_argument("--n", type=_whole(1), default=None, help="number of samples (overrides the config's n)")
-    batch.add_argument("--seed", type=_whole(0), default=None, help="sampling seed (overrides the config's seed)")
-    batch.add_argument("--workers", type=_whole(1), default=None,
+    batch.add_argument("--n", type=_whole(1), default=None, metavar="N", help="number of samples (overrides the config's n)")
+    batch.add_argument("--seed", type=_whole(0), default=None, metavar="S", help="sampling seed (overrides the config's seed)")
+    batch.add_argument("--workers", type=_whole(1), default=None, metavar="W",
                        help="worker processes (default: one per core, here %d)" % (os.cpu_count() or 1))
     batch.add_argument("--scheduler", default=None, metavar="local|ADDRESS",
                        help="run on Dask: 'local' starts a LocalCluster of --workers processes, tcp://HOST:PORT "
                             "connects to a running scheduler (default: local worker processes, no Dask)")
-    batch.add_argument("--out", type=Path, default=None, help="output folder (default: results/<config name>)")
+    batch.add_argument("--out", type=Path, default=None, metavar="DIR",
+                       help="output folder (default: results/<config name>)")
     batch.add_argument("--traces", choices=("none", "collisions", "all"), default="none",
                        help="keep the traces of no run, of runs with a collision, or of all, in DIR/traces "
                             "(default: none)")
-    batch.add_argument("--chunk-size", type=_whole(1), default=None,
+    batch.add_argument("--chunk-size", type=_whole(1), default=None, metavar="C",
                        help="samples per chunk handed to a worker (default: about 4 chunks per worker, at most 50)")
     batch.add_argument("--force", action="store_true",
                        help=FORCE_HELP + "; without it, the same command continues an interrupted batch")
