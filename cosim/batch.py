@@ -946,6 +946,8 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
             bar.close()
     except KeyboardInterrupt:
         try:
+            disk = store.scan()   # a part the interrupt caught just after its rename is not written twice
+            buffer = [r for r in buffer if (int(r["sample_id"]), str(r["controller"])) not in disk]
             flush()
         except (OutputError, KeyboardInterrupt):
             pass

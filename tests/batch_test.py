@@ -18,7 +18,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 import types
 from dataclasses import dataclass
@@ -33,7 +32,6 @@ import tomli_w
 import cosim
 from cosim import batch
 from cosim.batch_runner import OUTCOME_COLUMNS
-from cosim.outputs import OutputError
 from cosim.scenario import Scenario, ScenarioError, load_scenario
 
 if sys.version_info >= (3, 11):
