@@ -45,7 +45,15 @@ is never rewritten unless it is a failed row:
 - a kill (even SIGKILL) loses at most the rows not yet flushed (a few seconds of work).
 
 When a batch ends, the dataset has exactly one row per (sample, controller): "ok" or
-"failed" with its ``error``.
+"failed" with its ``error``. ``aeb-cosim batch`` then prints the rows, ok and failed
+counts and the collision rate per controller, with ``aeb-cosim batch DIR --replay ID``
+for the first few failed or colliding samples, and exits with 0, or 1 if a row failed
+(the same command runs the failed rows again). Ctrl-C stops the workers, writes the
+finished rows and exits with 130; a part that cannot be written (a full disk) is an
+:class:`~cosim.outputs.OutputError`, one line, exit 1, the earlier parts intact.
+
+Progress: on a terminal a tqdm bar of samples done / total (rate, time left; failed
+and collisions in its postfix); otherwise a line on stderr every 10 % or 30 s.
 
 Workers
 -------
@@ -143,6 +151,10 @@ PART_ROWS = 5000
 CRASH_ENV = "AEB_COSIM_TEST_CRASH_SAMPLE"
 CRASH_ONCE_ENV = "AEB_COSIM_TEST_CRASH_ONCE"
 DELAY_ENV = "AEB_COSIM_TEST_SAMPLE_DELAY_S"
+#: A worker process uses one core: its BLAS / OpenMP pools get one thread each (unless the
+#: user set these); W workers with a pool of W threads each would oversubscribe the cores
+#: (Dask's nanny sets the same for its workers).
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: How many failed / collision samples the end summary offers a replay command for.
 REPLAY_HINTS = 5
 
@@ -608,7 +620,17 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
         parent, child = ctx.Pipe(duplex=True)
         proc = ctx.Process(target=_worker_main, args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
                            daemon=True, name="aeb-cosim-batch-worker")
-        proc.start()
+        saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+        try:   # the child reads these when it imports numpy; the parent's own threads do not change
+            for k, v in SINGLE_THREAD_ENV.items():
+                os.environ.setdefault(k, v)
+            proc.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         child.close()
         return _Worker(proc, parent)
 
