@@ -356,6 +356,10 @@ def _batch_replay(args: argparse.Namespace) -> int:
         return 2
     try:
         done = batch.replay(folder, args.replay, args.controller)
+    except ImportError as exc:
+        print(f"aeb-cosim batch: batch configurations are not available in this installation ({exc})",
+              file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return _interrupted("batch", f"the replay did not finish; files written so far are in "
                                      f"{folder / batch.REPLAY_DIR / str(args.replay)}/")
