@@ -211,8 +211,8 @@ def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
         return pa.int64()
     if kinds <= {"int", "float"} and kinds:
         return pa.float64()
-    if kinds == {"str"}:
-        return pa.string()
+    if "str" in kinds and not kinds & {"bool"}:
+        return pa.string()   # text, or text and numbers (road_friction "dry" or 0.5): as text
     if not kinds:
         return pa.float64()   # no value yet: nulls
     raise BatchError(f"sampled field {name}: values of mixed types ({', '.join(sorted(kinds))})")
@@ -221,8 +221,10 @@ def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
 def results_schema(config, probe: int = 16) -> pa.Schema:
     """The Arrow schema of every part: sample_id, controller, the sampled columns, the outcome, status, error.
 
-    A sampled column's type comes from the values of the first ``probe`` samples
-    (a field whose values are all whole numbers is int64; mixed with fractions, float64).
+    A sampled column's type comes from the values of the first ``probe`` samples and,
+    for a field of :attr:`BatchConfig.fields` with a ``kind``, from its distribution (a
+    continuous one is float64; a choice adds its ``support()``): whole numbers only are
+    int64, numbers float64, text (or text and numbers) string, booleans bool.
     """
     names = list(config.sampled_columns())
     taken = [n for n in names if n in OUTCOME_COLUMNS or n in KEY_COLUMNS]
@@ -230,7 +232,18 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
         raise BatchError(f"sampled field(s) {', '.join(taken)}: the name of a result column; rename the field")
     samples = config.samples(list(range(min(int(config.n), probe))))
     fields = [pa.field("sample_id", pa.int64()), pa.field("controller", pa.string())]
-    fields += [pa.field(n, _arrow_type([s.values[n] for s in samples], n)) for n in names]
+    dists = getattr(config, "fields", None) or {}
+    for name in names:
+        values = [s.values[name] for s in samples]
+        dist = dists.get(name) if isinstance(dists, dict) else None
+        if getattr(dist, "kind", None) in ("uniform", "normal", "lognormal"):
+            values.append(0.5)                     # a continuous field: float64 even if a draw was whole
+        elif callable(getattr(dist, "support", None)):
+            try:
+                values += list(dist.support())     # every value a choice (or fixed) field can take
+            except Exception:  # noqa: BLE001 - the probe alone decides then
+                pass
+        fields.append(pa.field(name, _arrow_type(values, name)))
     fields += [pa.field(k, _ARROW_TYPES[t]) for k, t in OUTCOME_COLUMNS.items()]
     fields += [pa.field(k, _ARROW_TYPES[KEY_COLUMNS[k]]) for k in ("status", "error")]
     return pa.schema(fields)
