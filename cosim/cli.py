@@ -97,7 +97,8 @@ def _parser() -> argparse.ArgumentParser:
     batch.add_argument("--n", type=_whole(1), default=None, metavar="N", help="number of samples (overrides the config's n)")
     batch.add_argument("--seed", type=_whole(0), default=None, metavar="S", help="sampling seed (overrides the config's seed)")
     batch.add_argument("--workers", type=_whole(1), default=None, metavar="W",
-                       help="worker processes (default: one per core, here %d)" % (os.cpu_count() or 1))
+                       help="worker processes, or the LocalCluster's with --scheduler local (default: one per core, "
+                            "here %d); with --scheduler ADDRESS it only sizes the chunks" % (os.cpu_count() or 1))
     batch.add_argument("--scheduler", default=None, metavar="local|ADDRESS",
                        help="run on Dask: 'local' starts a LocalCluster of --workers processes, tcp://HOST:PORT "
                             "connects to a running scheduler (default: local worker processes, no Dask)")

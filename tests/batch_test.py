@@ -248,7 +248,7 @@ def _wait_for_parts(proc, out: Path, err: Path, rows: int) -> None:
 
 
 def _slow_env() -> dict:
-    return dict(os.environ, **{batch.DELAY_ENV: "0.15"})
+    return dict(os.environ, **{batch.DELAY_ENV: "0.1"})
 
 
 def test_sigkill_then_the_same_command_resumes_to_the_same_table(tmp_path, reference_smc):
