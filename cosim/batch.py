@@ -84,7 +84,11 @@ running cluster. Each chunk is a task (:func:`run_chunk_task`, ``pure=False``,
 the chunk's rows; the results are gathered as they complete into the same resumable
 ``DIR``. A task that fails (an exception, or ``KilledWorker`` once the scheduler gave
 up after workers died running it) is split into one task per sample; a sample that
-fails alone becomes failed rows carrying the error.
+fails alone becomes failed rows carrying the error. No more tasks are out than the
+cluster has threads (the rest wait in the client), so a worker holds only the task it
+runs and a dying worker counts against no other task. (The LocalCluster gives up on a
+task after 2 deaths; a cluster of your own has its scheduler's setting,
+``distributed.scheduler.allowed-failures``, default 3.)
 
 A cluster on several machines::
 
@@ -727,7 +731,7 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
 
 
 def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
-              poll_s: float = 0.2) -> Iterator[list[dict]]:
+              poll_s: float = 0.05) -> Iterator[list[dict]]:
     """Rows from a Dask cluster, chunk by chunk as the tasks complete (an empty list: a tick).
 
     ``scheduler``: "local" (a LocalCluster of ``workers`` processes, one thread each) or
@@ -739,6 +743,7 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
 
     cluster = None
     if scheduler == "local":
+        # a task fails (KilledWorker) once 2 workers died while running it
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=":0", silence_logs=40)
@@ -748,7 +753,9 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise BatchError(f"--scheduler {scheduler}: cannot connect ({type(exc).__name__}: {exc})") from None
+    queue: deque[Chunk] = deque(chunks)
     futures: dict = {}
+    t_threads, threads = -math.inf, 1
 
     def submit(c: Chunk):
         f = client.submit(run_chunk_task, run.config_dict, list(c.ids), list(c.controllers), run.traces,
@@ -757,8 +764,14 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
         return f
 
     try:
-        ac = as_completed([submit(c) for c in chunks])
-        while not ac.is_empty():
+        ac = as_completed()
+        while queue or futures:
+            # no more tasks out than the cluster has threads: a worker holds only the task it
+            # runs, so a dying worker makes no other task suspicious (KilledWorker)
+            if time.monotonic() - t_threads > 2.0:
+                threads, t_threads = max(1, sum(client.nthreads().values())), time.monotonic()
+            while queue and len(futures) < threads:
+                ac.add(submit(queue.popleft()))
             out: list[dict] = []
             for f in ac.next_batch(block=False) if ac.count() else []:
                 c = futures.pop(f)
@@ -776,8 +789,7 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
                     out += run.failed(c.ids, c.controllers, why)
                 else:
                     run.log(f"task of samples {c.ids[0]}-{c.ids[-1]} failed ({why}); retrying each sample alone")
-                    for sid in c.ids:
-                        ac.add(submit(Chunk((sid,), c.controllers, retry=True)))
+                    queue.extendleft(Chunk((sid,), c.controllers, retry=True) for sid in reversed(c.ids))
             if not out:
                 time.sleep(poll_s)
             yield out
