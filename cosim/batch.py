@@ -478,7 +478,7 @@ def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int) -> list[Chunk
 
 
 def auto_chunk_size(n_samples: int, workers: int) -> int:
-    """About 4 chunks per worker (dynamic balancing), between 1 and 2000 samples.
+    """About 4 chunks per worker (dynamic balancing), between 1 and 500 samples.
 
     Rows stream back one by one whatever the chunk, so a chunk's size only sets the
     balancing at the end and the SUMO process's fill: lead-vehicle samples run
@@ -486,7 +486,7 @@ def auto_chunk_size(n_samples: int, workers: int) -> int:
     chunk's next, so a chunk should hold several times that many (50 samples, as this
     used to allow, ran as a single wave, waiting for the slowest).
     """
-    return max(1, min(2000, math.ceil(n_samples / max(1, 4 * workers))))
+    return max(1, min(500, math.ceil(n_samples / max(1, 4 * workers))))
 
 
 def _crash_ids() -> set[int]:
