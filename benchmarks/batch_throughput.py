@@ -5,7 +5,8 @@ In one run, on the same sampled scenarios of the shipped examples:
 (a) batched: :func:`cosim.batch.run_batch` with ``--workers W`` (lead scenarios many per
     SUMO process on shared roads, traffic one per process from a reused warm state);
 (b) naive: today's :func:`cosim.run.run_scenario` in a loop in one process (with its
-    per-step log, its own warm-up per traffic sample), on the first ``--naive-*`` runs;
+    per-step log, and each traffic sample with a warm-up of its own, ``warmup_pool = 0``, as
+    before batches), on the first ``--naive-*`` runs;
 (c) bare SUMO: SUMO alone moving the same vehicles, no ego model and no TraCI call
     beyond ``simulationStep``: for the lead scenarios, each road of the shared-road
     network holds each scenario's two vehicles for the scenario's simulated time
@@ -17,7 +18,7 @@ workers. ``traffic_step_overhead``: the batched traffic run's cost per SUMO step
 30 simulated seconds (ego, bridge and injection included, warm-up excluded) over bare
 SUMO's per step on the same samples (its run phase only). The last line is one JSON object.
 
-    python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 24] [--workers 2]
+    python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 48] [--workers 2]
                                           [--naive-lead 200] [--naive-traffic 6]
 
 With the example's two controllers, ``--lead-n 5000`` is 10,000 lead-scenario runs.
@@ -50,15 +51,21 @@ def batched(config_path: Path, n: int, workers: int, out: Path, overrides: dict 
     return time.perf_counter() - t, summary, cfg
 
 
+def _today(sc):
+    """The scenario as the single-run path ran it before batches: its own traffic warm-up."""
+    return replace(sc, traffic=replace(sc.traffic, warmup_pool=0)) if sc.traffic is not None else sc
+
+
 def naive(cfg, runs: int) -> tuple[float, int]:
-    """Wall time [s] of run_scenario (with its log) over the first ``runs`` (sample, controller) pairs."""
+    """Wall time [s] of run_scenario (with its log, and each traffic sample with its own
+    warm-up, as before batches) over the first ``runs`` (sample, controller) pairs."""
     from cosim.run import run_scenario
 
     pairs = [(s, c) for s in cfg.samples(range(min(cfg.n, runs))) for c in cfg.controllers][:runs]
-    run_scenario(replace(pairs[0][0].scenario, controller=pairs[0][1]))   # imports and kernel load, not timed
+    run_scenario(replace(_today(pairs[0][0].scenario), controller=pairs[0][1]))   # imports, kernel load: not timed
     t = time.perf_counter()
     for s, c in pairs:
-        run_scenario(replace(s.scenario, controller=c))
+        run_scenario(replace(_today(s.scenario), controller=c))
     return time.perf_counter() - t, len(pairs)
 
 
@@ -179,7 +186,7 @@ def main() -> int:
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lead-n", type=int, default=5000, help="lead samples (x the example's 2 controllers)")
-    ap.add_argument("--traffic-n", type=int, default=24, help="traffic samples (x 2 controllers)")
+    ap.add_argument("--traffic-n", type=int, default=48, help="traffic samples (x 2 controllers)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--naive-lead", type=int, default=200, help="lead runs of the naive path")
     ap.add_argument("--naive-traffic", type=int, default=6, help="traffic runs of the naive path")
