@@ -362,13 +362,18 @@ class SharedRoads:
             # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads
             cmd_pos = (x_end - dt * 0.5 * (v_start + v_end)).tolist()
             v_new = v_end.tolist()
-            lead_next = self._cmd[self._rows, np.minimum(self.steps_done, self._cmd.shape[1] - 1)].tolist()
+            kk = np.minimum(self.steps_done, self._cmd.shape[1] - 1)
+            lead_next = self._cmd[self._rows, kk]
+            # a lead's setSpeed holds until changed (speed mode 0): tell SUMO only a new command
+            changed = (lead_next != self._cmd[self._rows, np.maximum(kk - 1, 0)]).tolist()
+            lead_next = lead_next.tolist()
             slots, lanes = self.slots, self._lanes
             for j in np.flatnonzero(running & ~contact).tolist():
                 s = slots[j]
                 move_to(s.ego_id, lanes[j], cmd_pos[j], 0)
                 set_speed(s.ego_id, v_new[j])
-                set_speed(s.lead_id, lead_next[j])
+                if changed[j]:
+                    set_speed(s.lead_id, lead_next[j])
             for j in np.flatnonzero(contact):
                 yield self._finish(int(j))
             # 3. SUMO steps every road at once
