@@ -39,7 +39,8 @@ import numpy as np
 from numba import njit
 
 from ._num import fmin
-from .actuator import BrakeActuator, actuator_one, advance_prediction, feedback_command, feedback_ratio_of
+from .actuator import (BrakeActuator, actuator_one, advance_prediction, dead_steps_of, feedback_command,
+                       feedback_ratio_of)
 from .controller import CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params
 from .integrator import newton_solve, trapezoid_position
 from .params import EgoConfig
@@ -295,16 +296,18 @@ def ego_params(config: EgoConfig, schedule_index: int = 0, schedule: GainSchedul
     """The values of :data:`EGO_DTYPE` for one vehicle with ``config`` (SI units)."""
     p, t, mp, act = config.vehicle, config.tyre, config.model, config.actuator
     row = controller_params(config, schedule_index, schedule)
-    chain = BrakeActuator(act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s, 1, config.step_s)
-    delayed = chain.dead_steps > 0 or chain.rate_step_Nm > 0
+    dead_steps = dead_steps_of(act.dead_time_s, config.step_s)          # as BrakeActuator has them
+    rate_step = float(act.torque_rate_limit_Nmps) * float(config.step_s)
+    lag_gain = -math.expm1(-config.step_s / act.brake_lag_s) if act.brake_lag_s != 0.0 else 1.0   # BrakeLag.gain
+    delayed = dead_steps > 0 or rate_step > 0
     peak_f, peak_r = peak_torques_of(config) if delayed else (np.inf, np.inf)
     row.update({
         "plant_mass_kg": p.mass_kg, "plant_g_mps2": p.g_mps2, "plant_lr_m": p.lr_m, "plant_wheelbase_m": p.wheelbase_m,
         "plant_h_cg_m": p.h_m, "plant_wheel_radius_m": p.wheel_radius_m, "plant_wheel_inertia_kgm2": p.wheel_inertia_kgm2,
         "road_B": t.B, "road_C": t.C, "road_D": t.D, "plant_slip_floor_mps": mp.slip_speed_floor_mps,
         "plant_rest_speed_mps": mp.rest_speed_mps, "plant_weight_N": p.mass_kg * p.g_mps2,
-        "brake_lag_gain": chain.lag.gain if chain.lag.tau_s != 0.0 else 1.0,
-        "brake_dead_steps": float(chain.dead_steps), "brake_rate_step_Nm": chain.rate_step_Nm,
+        "brake_lag_gain": lag_gain,
+        "brake_dead_steps": float(dead_steps), "brake_rate_step_Nm": rate_step,
         "brake_feedback_ratio": feedback_ratio_of(act.brake_lag_s, act.feedback_time_s, config.step_s,
                                                   act.dead_time_s, act.torque_rate_limit_Nmps),
         "brake_max_Nm": act.max_brake_torque_Nm, "brake_rate_tau_Nm": act.torque_rate_limit_Nmps * act.brake_lag_s,

@@ -384,28 +384,32 @@ class SharedRoads:
             kk = np.minimum(self.steps_done, self._cmd.shape[1] - 1)
             cmd_now = self._cmd[self._rows, kk]
             acc_now = np.where(kk > 0, (cmd_now - self._cmd[self._rows, np.maximum(kk - 1, 0)]) / dt, 0.0)
+            cmd_now_l, acc_now_l = cmd_now.tolist(), acc_now.tolist()
+            starting = self.starting.tolist()
+            ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
             for j, s in enumerate(self.slots):
                 if s is None:
                     continue
-                r = get_leader(s.ego_id, s.sensor_range_m)
-                lid = r[0]
-                if lid and r[1] + ego_min_gap <= s.sensor_range_m:
-                    lid_ok[j] = True
-                    gap[j] = r[1] + ego_min_gap
+                lid, g = get_leader(s.ego_id, s.sensor_range_m)
+                rng = s.sensor_range_m
+                if lid and g + ego_min_gap <= rng:
+                    ok_l[j] = True
+                    gap_l[j] = g + ego_min_gap
                     if lid == s.lead_id:
-                        ls[j] = cmd_now[j]
-                        la[j] = acc_now[j]
+                        ls_l[j] = cmd_now_l[j]
+                        la_l[j] = acc_now_l[j]
                     else:   # not this road's lead (cannot happen on a road of its own): ask SUMO
-                        ls[j] = get_speed(lid)
-                        la[j] = get_accel(lid)
+                        ls_l[j] = get_speed(lid)
+                        la_l[j] = get_accel(lid)
                 else:
-                    lid, lid_ok[j], gap[j], ls[j], la[j] = "", False, math.inf, math.nan, math.nan
-                if self.starting[j]:
+                    lid, ok_l[j], gap_l[j], ls_l[j], la_l[j] = "", False, math.inf, math.nan, math.nan
+                if starting[j]:
                     self.starting[j] = False
                     ego.active[j] = True
                 elif lid != s.lead_id_now:
                     s.leader_changes += 1
                 s.lead_id_now = lid
+            lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
             # 5. the end conditions of run_scenario, in its order
             ev, ex = ego.state.speed_mps, ego.state.position_m
             k = self.steps_done
