@@ -26,6 +26,9 @@ and the sampled fields; :func:`run_batch` runs every (sample, controller) pair w
     failure with its error, worker deaths, the end summary.
 ``DIR/traces/<sample>_<controller>.parquet``
     Kept traces (``--traces collisions`` or ``all``).
+``DIR/warm_states/``
+    Traffic warm states (``traffic.warmup_pool >= 1``) shared by the local workers: each is
+    made once by whichever worker needs it first (:data:`cosim.bridge.WARM_DIR_ENV`).
 ``DIR/replay/<sample>/``
     What ``aeb-cosim batch DIR --replay ID`` writes: ``trace_<controller>.parquet``,
     ``summary.json`` and ``scenario.toml`` (``aeb-cosim run`` reproduces it).
@@ -145,6 +148,7 @@ RESULTS_DIR = "results.parquet"
 #: Kept traces, and replays.
 TRACE_DIR = "traces"
 REPLAY_DIR = "replay"
+WARM_DIR = "warm_states"    # traffic warm states shared by the local workers (cosim.bridge.WARM_DIR_ENV)
 #: The appended log.
 LOG_NAME = "batch.log"
 #: A part is flushed at least this often (seconds) while rows come in ...
@@ -350,6 +354,7 @@ def batch_outputs(folder: Path) -> list[Path]:
     folder = Path(folder)
     found = list((folder / RESULTS_DIR).glob("part-*.parquet"))
     found += list((folder / TRACE_DIR).glob("*_*.parquet"))
+    found += list((folder / WARM_DIR).glob("*.xml")) + list((folder / WARM_DIR).glob("*.json"))
     for d in (folder / REPLAY_DIR).glob("*"):
         if d.is_dir() and d.name.isdigit():
             found += [p for pat in ("trace_*.parquet", "summary.json", "scenario.toml") for p in d.glob(pat)]
@@ -969,6 +974,9 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
 
     log(f"running {len(todo)} samples ({sum(len(c) for c in todo.values())} rows) in {len(chunks)} chunks "
         f"of up to {size}")
+    # the local workers share the traffic warm states through a folder of the batch (cosim.bridge)
+    from cosim.bridge import WARM_DIR_ENV
+    os.environ.setdefault(WARM_DIR_ENV, str((out / WARM_DIR).resolve()))
     rows_iter = (local_rows(run, chunks, workers) if scheduler is None
                  else dask_rows(run, chunks, scheduler, workers)) if chunks else iter(())
     try:

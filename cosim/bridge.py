@@ -50,6 +50,7 @@ import hashlib
 import heapq
 import json
 import math
+import os
 import shutil
 import tempfile
 from dataclasses import dataclass, fields
@@ -258,7 +259,8 @@ def _cache_dir() -> Path:
 def clear_warm_cache() -> None:
     """Forget (and delete) this process's cached warm states."""
     for ws in _WARM_CACHE.values():
-        ws.path.unlink(missing_ok=True)
+        if _CACHE_DIR is not None and ws.path.parent == _CACHE_DIR:   # never a shared folder's (WARM_DIR_ENV)
+            ws.path.unlink(missing_ok=True)
     _WARM_CACHE.clear()
 
 
@@ -358,11 +360,47 @@ def warm_state(road: str, traffic: TrafficSpec, step_s: float, seed: int, workdi
     if index is None:
         return make_warm_state(road, traffic, step_s, ss, Path(workdir) / "warm.xml", max_waiting_per_lane, None, key)
     ws = _WARM_CACHE.get(key)
-    if ws is None or not ws.path.exists():
+    if ws is not None and ws.path.exists():
+        return ws
+    shared = os.environ.get(WARM_DIR_ENV)
+    if shared:
+        ws = _shared_warm_state(Path(shared), road, traffic, step_s, ss, max_waiting_per_lane, index, key)
+    else:
         ws = make_warm_state(road, traffic, step_s, ss, _cache_dir() / f"{key[:32]}.xml", max_waiting_per_lane,
                              index, key)
-        _WARM_CACHE[key] = ws
+    _WARM_CACHE[key] = ws
     return ws
+
+
+#: A folder named by this environment variable holds warm states shared by processes (the
+#: workers of one batch: ``aeb-cosim batch`` sets it to ``DIR/warm_states``). A state there is
+#: made by whichever process needs it first and then loaded by all; it depends only on its key,
+#: so any process makes the same one. Files are named by the key and a digest of this module's
+#: source (a state made by other code is never loaded), written atomically.
+WARM_DIR_ENV = "AEB_COSIM_WARM_DIR"
+_SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
+
+
+def _shared_warm_state(folder: Path, road: str, traffic: TrafficSpec, step_s: float, ss, max_waiting_per_lane: int,
+                       index: int, key: str) -> WarmState:
+    folder.mkdir(parents=True, exist_ok=True)
+    name = f"{key[:32]}-{_SOURCE_DIGEST}"
+    state, meta = folder / f"{name}.xml", folder / f"{name}.json"
+    if state.is_file() and meta.is_file():
+        try:
+            m = json.loads(meta.read_text())
+            return WarmState(state, float(m["time_s"]), int(m["next_id"]),
+                             tuple((str(a), int(b)) for a, b in m["waiting"]), int(m["rejected"]), index, key)
+        except (OSError, ValueError, KeyError, TypeError):
+            pass   # unreadable: make it again
+    tmp = folder / f".{name}.{os.getpid()}.xml"
+    ws = make_warm_state(road, traffic, step_s, ss, tmp, max_waiting_per_lane, index, key)
+    os.replace(tmp, state)
+    tmp_meta = folder / f".{name}.{os.getpid()}.json"
+    tmp_meta.write_text(json.dumps({"time_s": ws.time_s, "next_id": ws.next_id, "waiting": list(ws.waiting),
+                                    "rejected": ws.rejected}))
+    os.replace(tmp_meta, meta)
+    return WarmState(state, ws.time_s, ws.next_id, ws.waiting, ws.rejected, index, key)
 
 
 class EgoBridge:

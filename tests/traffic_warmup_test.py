@@ -176,3 +176,24 @@ def test_no_vehicle_overlaps_the_ego_at_insertion(step, seed):
     r = run_scenario(load_scenario("traffic", ["duration_s=1", f"seed={seed}", f"sumo_step_s={step}"]))
     assert not r.outcome["collision"]
     assert r.trace["gap_m"].dropna().iloc[0] > 30.0
+
+
+def test_shared_warm_state_folder_gives_the_same_run(tmp_path, monkeypatch):
+    """With AEB_COSIM_WARM_DIR (a batch's workers share warm states there) a run is the run that
+    made its state in this process: made into the folder, then loaded from it by a fresh process."""
+    bridge.clear_warm_cache()
+    own = run_scenario(pooled(21))
+    bridge.clear_warm_cache()
+    monkeypatch.setenv(bridge.WARM_DIR_ENV, str(tmp_path / "warm"))
+    made = run_scenario(pooled(21))
+    files = sorted(p.suffix for p in (tmp_path / "warm").iterdir())
+    assert files == [".json", ".xml"]
+    code = ("import tests.traffic_warmup_test as t; from cosim.run import run_scenario; "
+            "print(t.digest(run_scenario(t.pooled(21))))")
+    loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True, text=True,
+                            env={**__import__("os").environ, bridge.WARM_DIR_ENV: str(tmp_path / "warm")}
+                            ).stdout.strip().splitlines()[-1]
+    bridge.clear_warm_cache()
+    assert_same_run(own, made)
+    assert loaded == digest(own)
+    assert own.outcome["sim_time_s"] == pytest.approx(4.0)
