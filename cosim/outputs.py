@@ -29,9 +29,11 @@ What the commands (``aeb-cosim paper``, ``run``, ``ncap``) write goes through th
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import math
 import os
 import platform
+import re
 import secrets
 import sys
 from collections.abc import Callable, Iterable
@@ -370,6 +372,10 @@ def read_manifest(folder: Path) -> dict | None:
                           "or choose another --out", 2) from None
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_DOTTED_PART = re.compile(r'"(?:[^"\\]|\\.)*"|[^."]+')
+
+
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
@@ -380,11 +386,18 @@ def _same(a: Any, b: Any) -> bool:
     return type(a) is type(b) and a == b
 
 
+def _key_part(k: str) -> str:
+    """A table key as a part of a dotted key: bare, or quoted (as TOML does) if it has a dot or
+    another character a bare key cannot hold (a batch's ``[set]`` key ``"sensor.range_m"``)."""
+    return k if _BARE_KEY.fullmatch(k) else json.dumps(k)
+
+
 def _differences(a: Any, b: Any, path: str) -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out: list[str] = []
         for k in sorted(set(a) | set(b)):
-            out += _differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+            part = _key_part(str(k))
+            out += _differences(a.get(k), b.get(k), f"{path}.{part}" if path else part)
         return out
     return [] if _same(a, b) else [path]
 
@@ -405,10 +418,11 @@ def same_inputs(old: dict, new: dict) -> bool:
 
 
 def _lookup(d: dict | None, dotted: str) -> Any:
-    for part in dotted.split("."):
+    """The value at a dotted key of :func:`_differences` (quoted parts may hold dots)."""
+    for part in _DOTTED_PART.findall(dotted):
         if not isinstance(d, dict):
             return None
-        d = d.get(part)
+        d = d.get(json.loads(part) if part.startswith('"') else part)
     return d
 
 

@@ -4,12 +4,12 @@ Real runs (libsumo, the ego kernel), real worker processes, real Parquet, real s
 (SIGKILL and SIGINT to an ``aeb-cosim batch`` subprocess) and a real dying worker (the
 ``AEB_COSIM_TEST_CRASH_SAMPLE`` hook makes it ``os._exit(3)``).
 
-The batch configuration here is a test double of :mod:`cosim.batch_config` (written in
-parallel): :class:`DoubleConfig` has the attributes the executor uses, built on
-``cosim.scenario.load_scenario``. Its TOML: ``name``, ``base`` (a preset), ``controllers``,
-``n``, ``seed``, ``set`` (overrides of the base) and ``[fields.<dotted name>]`` with
-``low``/``high`` (uniform, rounded to 0.001). Subprocesses install it in place of
-:func:`cosim.batch.config_api` (see :func:`_cli_command`).
+The batch configurations are real :mod:`cosim.batch_config` ones: batch TOML files in the
+real format (a ``ccrs`` base, ``[set]`` overrides, a uniform ``ego_speed_kmh``), read by
+:func:`cosim.batch_config.load_batch_config` in the CLI and built with
+:func:`cosim.batch_config.batch_config_from_dict` here; the workers rebuild them from
+``config.to_dict()`` with the default factory. A CLI subprocess only flushes parts more
+often (``FLUSH_S = 0.2``, see :func:`_cli_command`).
 """
 
 from __future__ import annotations
@@ -19,11 +19,8 @@ import signal
 import subprocess
 import sys
 import time
-import types
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
@@ -31,8 +28,8 @@ import tomli_w
 
 import cosim
 from cosim import batch
+from cosim.batch_config import BatchConfig, batch_config_from_dict, load_batch_config
 from cosim.batch_runner import OUTCOME_COLUMNS
-from cosim.scenario import Scenario, ScenarioError, load_scenario
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -44,99 +41,26 @@ ROOT = Path(cosim.__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
 
 
-# -- the test double of cosim.batch_config ------------------------------------------------------
-class DoubleConfigError(ScenarioError):
-    """A bad double config (a ScenarioError, as BatchConfigError is)."""
-
-
-@dataclass(frozen=True)
-class DoubleSample:
-    sample_id: int
-    values: dict
-    scenario: Scenario
-
-
-class DoubleConfig:
-    """A batch configuration with the interface of cosim.batch_config.BatchConfig."""
-
-    def __init__(self, data: dict, source: str = "<dict>") -> None:
-        for key in ("name", "base", "controllers", "n", "seed", "fields"):
-            if key not in data:
-                raise DoubleConfigError(f"{source}: {key} is required")
-        if not isinstance(data["n"], int) or data["n"] < 1:
-            raise DoubleConfigError(f"{source}: n = {data['n']!r}: expected a whole number >= 1")
-        self.name = data["name"]
-        self.base = data["base"]
-        self.controllers = tuple(data["controllers"])
-        self.n = int(data["n"])
-        self.seed = int(data["seed"])
-        self.method = data.get("method", "random")
-        self.overrides = list(data.get("set", []))
-        self.fields = {k: (float(v["low"]), float(v["high"])) for k, v in data["fields"].items()}
-        try:
-            load_scenario(self.base, self.overrides)
-        except ScenarioError as exc:
-            raise DoubleConfigError(f"{source}: base: {exc}") from None
-
-    def sampled_columns(self) -> list[str]:
-        return list(self.fields)
-
-    def sample(self, sample_id: int) -> DoubleSample:
-        rng = np.random.default_rng([self.seed, int(sample_id)])
-        values = {k: round(lo + (hi - lo) * float(rng.random()), 3) for k, (lo, hi) in self.fields.items()}
-        sets = [*self.overrides, *(f"{k}={v}" for k, v in values.items()), f"seed={(self.seed + sample_id) % 2**31}"]
-        return DoubleSample(int(sample_id), values, load_scenario(self.base, sets))
-
-    def samples(self, ids=None) -> list[DoubleSample]:
-        return [self.sample(i) for i in (range(self.n) if ids is None else ids)]
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "base": self.base, "controllers": list(self.controllers), "n": self.n,
-                "seed": self.seed, "method": self.method, "set": list(self.overrides),
-                "fields": {k: {"low": lo, "high": hi} for k, (lo, hi) in self.fields.items()}}
-
-
-def batch_config_from_dict(data: dict, source: str = "<dict>") -> DoubleConfig:
-    return DoubleConfig(data, source)
-
-
-def load_batch_config(path, n=None, seed=None) -> DoubleConfig:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise DoubleConfigError(f"{path.name}: cannot read it: {exc}") from None
-    if n is not None:
-        data["n"] = n
-    if seed is not None:
-        data["seed"] = seed
-    return DoubleConfig(data, path.name)
-
-
-DOUBLE = types.SimpleNamespace(load_batch_config=load_batch_config, batch_config_from_dict=batch_config_from_dict,
-                               BatchConfigError=DoubleConfigError)
-
-
-def install_double() -> None:
-    """Make cosim.batch (and so the CLI) use the double, and flush parts often (in a subprocess)."""
-    batch.config_api = lambda: DOUBLE
-    batch.FLUSH_S = 0.2
-
-
 @pytest.fixture(autouse=True)
-def double(monkeypatch):
-    monkeypatch.setattr(batch, "config_api", lambda: DOUBLE)
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), str(TESTS), os.environ.get("PYTHONPATH", "")]))
+def _worktree_on_path(monkeypatch):
+    """Subprocesses (the CLI, spawned workers, Dask workers) import this checkout's packages."""
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
 
 
-# Short CCRs runs: a 12 m sensor and 4.5 s, so the faster samples collide (about 30-60 ms a run).
-BASE_SET = ["duration_s=4.5", "ego_step_s=0.002", "sensor.range_m=12"]
+# Short CCRs runs: a 12 m sensor and 4.5 s, so the faster samples collide (about 30-60 ms a run;
+# the ego meets the stationary target at about 4 s, so a shorter duration would end before it).
+BASE_SET = {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12}
 
 
 def config_dict(n: int = 8, controllers=("smc", "lqr"), seed: int = 3, name: str = "tiny",
                 low: float = 30.0, high: float = 60.0) -> dict:
+    """A batch file's content in the real format of cosim.batch_config."""
     return {"name": name, "base": "ccrs", "controllers": list(controllers), "n": n, "seed": seed,
-            "set": BASE_SET, "fields": {"ego_speed_kmh": {"low": low, "high": high}}}
+            "set": dict(BASE_SET), "fields": {"ego_speed_kmh": {"dist": "uniform", "low": low, "high": high}}}
+
+
+def config(**kw) -> BatchConfig:
+    return batch_config_from_dict(config_dict(**kw))
 
 
 def write_config(tmp_path: Path, **kw) -> Path:
@@ -146,7 +70,8 @@ def write_config(tmp_path: Path, **kw) -> Path:
 
 
 def _cli_command(*args: str) -> list[str]:
-    code = ("import sys; import batch_test; batch_test.install_double(); from cosim.cli import main; "
+    """``aeb-cosim ARGS`` in a subprocess, flushing parts every 0.2 s (so a kill finds some)."""
+    code = ("import sys; from cosim import batch; batch.FLUSH_S = 0.2; from cosim.cli import main; "
             "sys.exit(main(sys.argv[1:]))")
     return [sys.executable, "-c", code, *args]
 
@@ -172,8 +97,7 @@ def _temp_files(out: Path) -> list[Path]:
 def reference(tmp_path_factory):
     """An uninterrupted run of 24 samples x 2 controllers, one worker: the table the others must equal."""
     out = tmp_path_factory.mktemp("ref") / "ref"
-    s = batch.run_batch(DoubleConfig(config_dict(n=24)), out, workers=1, chunk_size=24, factory=batch_config_from_dict,
-                        progress=False)
+    s = batch.run_batch(config(n=24), out, workers=1, chunk_size=24, progress=False)
     return s.table
 
 
@@ -190,20 +114,24 @@ def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
     assert (df["status"] == "ok").all(), df["error"].unique()
     assert 0 < df["collision"].sum() < 48                                  # both outcomes occur
     assert list(df.columns) == ["sample_id", "controller", "ego_speed_kmh", *OUTCOME_COLUMNS, "status", "error"]
-    s = batch.run_batch(DoubleConfig(config_dict(n=24)), tmp_path / "w2", workers=2, chunk_size=5,
-                        factory=batch_config_from_dict, progress=False)
+    cfg = config(n=24)
+    drawn = {s.sample_id: s.values["ego_speed_kmh"] for s in cfg.samples()}   # the real config's draws
+    assert list(df["ego_speed_kmh"]) == [drawn[i] for i in df["sample_id"]] and len(set(drawn.values())) == 24
+    assert (df["sim_time_s"] > 4.0).all()                                # the runs played out
+    s = batch.run_batch(cfg, tmp_path / "w2", workers=2, chunk_size=5, progress=False)
     pd.testing.assert_frame_equal(s.table, reference)
     pd.testing.assert_frame_equal(_table(tmp_path / "w2"), reference)
     assert len(_parts(tmp_path / "w2")) >= 1
     man = tomllib.loads((tmp_path / "w2" / "batch.toml").read_text())
-    assert man["command"] == "batch" and man["inputs"]["config"] == DoubleConfig(config_dict(n=24)).to_dict()
+    assert man["command"] == "batch" and man["inputs"]["config"] == cfg.to_dict()
+    assert batch_config_from_dict(man["inputs"]["config"]).samples() == cfg.samples()   # what a worker rebuilds
     assert {"aeb_cosim", "sumo", "python"} <= set(man["versions"]) and "started" in man and "finished" in man
     log = (tmp_path / "w2" / "batch.log").read_text()
     assert "start:" in log and "part part-" in log and "summary:" in log
 
 
 def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
-    cfg = DoubleConfig(config_dict(n=3, controllers=("smc",)))
+    cfg = config(n=3, controllers=("smc",))
     schema = batch.results_schema(cfg)
     store = batch.PartStore(tmp_path / "r.parquet", schema)
     s = cfg.sample(0)
@@ -286,17 +214,19 @@ def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference_smc):
     n_kept = len(_table(out))
     assert last == f"aeb-cosim batch: interrupted: {n_kept} of 24 rows kept in {out}/; run the same command to resume"
     assert 2 <= n_kept < 24 and not _temp_files(out)
-    assert batch.run_batch(DoubleConfig(config_dict(n=24, controllers=("smc",))), out, workers=2,
-                           factory=batch_config_from_dict, progress=False).resumed_rows == n_kept
+    # the CLI's config (load_batch_config of the file) and a dict-built one are the same batch: it resumes
+    assert batch.run_batch(config(n=24, controllers=("smc",)), out, workers=2,
+                           progress=False).resumed_rows == n_kept
+    assert load_batch_config(cfg).to_dict() == config(n=24, controllers=("smc",)).to_dict()
     pd.testing.assert_frame_equal(_table(out), reference_smc)
 
 
 # -- failures ---------------------------------------------------------------------------------
 def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(batch.CRASH_ENV, "2")
-    cfg = DoubleConfig(config_dict(n=6, controllers=("smc",)))
+    cfg = config(n=6, controllers=("smc",))
     out = tmp_path / "out"
-    s = batch.run_batch(cfg, out, workers=2, chunk_size=3, factory=batch_config_from_dict, progress=False)
+    s = batch.run_batch(cfg, out, workers=2, chunk_size=3, progress=False)
     df = s.table
     assert list(df["sample_id"]) == list(range(6))
     bad = df[df["status"] != "ok"]
@@ -307,7 +237,7 @@ def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypat
     # the same command again, the worker healthy: only the failed row runs again, no duplicate
     monkeypatch.delenv(batch.CRASH_ENV)
     capsys.readouterr()
-    s = batch.run_batch(cfg, out, workers=1, factory=batch_config_from_dict, progress=True)   # a tqdm bar
+    s = batch.run_batch(cfg, out, workers=1, progress=True)   # a tqdm bar
     assert s.ran_rows == 1 and (s.table["status"] == "ok").all() and len(_table(out)) == 6
     err = capsys.readouterr().err
     assert "resuming: 5 of 6 rows done" in err and "1 failed row(s) run again" in err
@@ -317,8 +247,8 @@ def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypat
 def test_a_worker_that_dies_once_is_retried_and_the_sample_succeeds(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(batch.CRASH_ENV, "1")
     monkeypatch.setenv(batch.CRASH_ONCE_ENV, str(tmp_path / "crashed"))
-    cfg = DoubleConfig(config_dict(n=4, controllers=("smc",)))
-    s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=4, factory=batch_config_from_dict,
+    cfg = config(n=4, controllers=("smc",))
+    s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=4,
                         progress=False)
     assert (tmp_path / "crashed").exists()
     assert (s.table["status"] == "ok").all() and list(s.table["sample_id"]) == [0, 1, 2, 3]
@@ -370,6 +300,17 @@ def test_a_different_config_is_refused_naming_it_and_force_replaces(tmp_path, ca
     assert main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--seed", "9"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "inputs.config.seed: 3 -> 9" in err and "--force" in err
+    # a changed [set] key with dots in its name, and a changed distribution, are named with their values
+    d = config_dict(n=2, controllers=("smc",))
+    d["set"]["sensor.range_m"] = 13
+    d["fields"]["ego_speed_kmh"]["high"] = 61.0
+    other = tmp_path / "other.toml"
+    other.write_text(tomli_w.dumps(d))
+    assert main(["batch", str(other), "--out", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--force" in err
+    assert 'inputs.config.fields.ego_speed_kmh.high: 60.0 -> 61.0' in err
+    assert 'inputs.config.set."sensor.range_m": 12 -> 13' in err
     assert main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--seed", "9", "--force"]) == 0
     assert (out / "mine.txt").read_text() == "user file"
     assert tomllib.loads((out / "batch.toml").read_text())["inputs"]["config"]["seed"] == 9
@@ -447,8 +388,8 @@ def test_traces_and_replay_reproduce_a_sample(tmp_path, capsys):
 # -- Dask -----------------------------------------------------------------------------------------
 def test_dask_local_cluster_gives_the_same_table(tmp_path, reference_smc):
     # SMC alone: the same rows as the local run's SMC rows (and no LQR gain schedule to build per worker)
-    s = batch.run_batch(DoubleConfig(config_dict(n=24, controllers=("smc",))), tmp_path / "dask", workers=2,
-                        scheduler="local", chunk_size=4, factory=batch_config_from_dict, progress=False)
+    s = batch.run_batch(config(n=24, controllers=("smc",)), tmp_path / "dask", workers=2,
+                        scheduler="local", chunk_size=4, progress=False)
     pd.testing.assert_frame_equal(s.table, reference_smc)
     pd.testing.assert_frame_equal(_table(tmp_path / "dask"), reference_smc)
     assert tomllib.loads((tmp_path / "dask" / "batch.toml").read_text())["settings"]["scheduler"] == "local"
@@ -457,8 +398,8 @@ def test_dask_local_cluster_gives_the_same_table(tmp_path, reference_smc):
 @pytest.mark.slow
 def test_dask_worker_death_becomes_a_failed_row(tmp_path, monkeypatch):
     monkeypatch.setenv(batch.CRASH_ENV, "2")
-    s = batch.run_batch(DoubleConfig(config_dict(n=6, controllers=("smc",))), tmp_path / "dask", workers=2,
-                        scheduler="local", chunk_size=3, factory=batch_config_from_dict, progress=False)
+    s = batch.run_batch(config(n=6, controllers=("smc",)), tmp_path / "dask", workers=2,
+                        scheduler="local", chunk_size=3, progress=False)
     df = s.table
     assert list(df["sample_id"]) == list(range(6)) and list(df.loc[df["status"] != "ok", "sample_id"]) == [2]
     assert df.loc[2, "error"].startswith("WorkerDied: KilledWorker")
