@@ -38,7 +38,6 @@ else:  # pragma: no cover
 
 TIMEOUT_S = 180.0
 ROOT = Path(cosim.__file__).resolve().parents[1]
-TESTS = Path(__file__).resolve().parent
 
 
 @pytest.fixture(autouse=True)
