@@ -16,7 +16,10 @@ In one run, on the same sampled scenarios of the shipped examples:
 Rates are (sample, controller) runs per wall second; "per core" divides by the
 workers. ``traffic_step_overhead``: the batched traffic run's cost per SUMO step of the
 30 simulated seconds (ego, bridge and injection included, warm-up excluded) over bare
-SUMO's per step on the same samples (its run phase only). The last line is one JSON object.
+SUMO's per step on the same samples (its run phase only; bare SUMO's traffic comes from
+``<flow>``s, so it is not the same traffic, and this ratio moves by +-0.3 between runs);
+``traffic_step_overhead_same_traffic``: the same run phase over the time spent inside
+SUMO's own ``simulationStep`` in those very runs. The last line is one JSON object.
 
     python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 48] [--workers 2]
                                           [--naive-lead 200] [--naive-traffic 6]
@@ -166,18 +169,50 @@ def bare_traffic(scenarios) -> tuple[float, float, int]:
     return total, run, steps
 
 
-def traffic_run_phase(cfg, samples: int) -> tuple[float, int]:
-    """Run-phase wall [s] and SUMO steps of the batched traffic path (run_scenario without a log,
-    warm-up excluded) on the first ``samples`` samples, with the config's first controller."""
+def traffic_run_phase(cfg, samples: int) -> tuple[float, int, float]:
+    """Run-phase wall [s], SUMO steps and the time inside SUMO's own ``simulationStep`` [s] of the
+    batched traffic path (run_scenario without a log, warm-up excluded) on the first ``samples``
+    samples, with the config's first controller."""
+    import libsumo
+
+    import cosim.bridge as bridge
     from cosim.run import run_scenario
+
+    inside = [0.0]
+    on = [False]   # only the run phase's steps: after EgoBridge.start (the warm-up steps too otherwise)
+    step = libsumo.simulationStep
+    start = bridge.EgoBridge.start
+
+    def timed(*a):
+        if not on[0]:
+            return step(*a)
+        t = time.perf_counter()
+        r = step(*a)
+        inside[0] += time.perf_counter() - t
+        return r
+
+    def started(self, *a, **k):
+        r = start(self, *a, **k)
+        on[0] = True
+        return r
 
     wall = 0.0
     steps = 0
-    for s in cfg.samples(range(samples)):
-        o = run_scenario(replace(s.scenario, controller=cfg.controllers[0]), trace=False).outcome
-        wall += o["wall_time_s"] - o.get("warmup_wall_s", 0.0)
-        steps += int(round(o["sim_time_s"] / s.scenario.sumo_step_s))
-    return wall, steps
+    sumo = 0.0
+    bridge.libsumo.simulationStep = timed
+    bridge.EgoBridge.start = started
+    try:
+        for s in cfg.samples(range(samples)):
+            inside[0] = 0.0
+            on[0] = False
+            o = run_scenario(replace(s.scenario, controller=cfg.controllers[0]), trace=False).outcome
+            wall += o["wall_time_s"] - o.get("warmup_wall_s", 0.0)
+            steps += int(round(o["sim_time_s"] / s.scenario.sumo_step_s))
+            sumo += inside[0]
+    finally:
+        bridge.libsumo.simulationStep = step
+        bridge.EgoBridge.start = start
+    return wall, steps, sumo
 
 
 def main() -> int:
@@ -225,16 +260,20 @@ def main() -> int:
     print(f"traffic bare SUMO: {len(scen)} samples in {t_ts:.1f} s = {bare_per_s:.2f} samples/s (one core); "
           f"run phase {t_run_bare / steps_bare * 1e3:.3f} ms per step", flush=True)
     m = min(args.traffic_n, 8)
-    t_run_b, steps_b = traffic_run_phase(tcfg, m)
+    t_run_b, steps_b, t_sumo_b = traffic_run_phase(tcfg, m)
     t_run_bare_m, steps_bare_m = bare_traffic(scen[:m])[1:]
     overhead = (t_run_b / steps_b) / (t_run_bare_m / steps_bare_m)
+    same = t_run_b / t_sumo_b
     print(f"traffic run phase, first {m} samples: batched {t_run_b / steps_b * 1e3:.3f} ms per step, "
-          f"bare SUMO {t_run_bare_m / steps_bare_m * 1e3:.3f} ms per step: x {overhead:.3f}", flush=True)
+          f"bare SUMO {t_run_bare_m / steps_bare_m * 1e3:.3f} ms per step: x {overhead:.3f}; "
+          f"SUMO's own step inside the batched runs {t_sumo_b / steps_b * 1e3:.3f} ms: x {same:.3f} on the same "
+          "traffic", flush=True)
     print(json.dumps({"lead_scenarios": runs, "lead_batched_per_s": round(lead_b, 2),
                       "lead_naive_per_s": round(lead_n, 2), "lead_bare_sumo_per_s": round(lead_s, 2),
                       "traffic_scenarios": truns, "traffic_batched_per_s": round(truns / t_tb, 3),
                       "traffic_naive_per_s": round(n_tn / t_tn, 3), "traffic_bare_sumo_per_s": round(bare_per_s, 3),
-                      "traffic_step_overhead": round(overhead, 3), "workers": args.workers}))
+                      "traffic_step_overhead": round(overhead, 3),
+                      "traffic_step_overhead_same_traffic": round(same, 3), "workers": args.workers}))
     return 0
 
 
