@@ -976,7 +976,8 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
         f"of up to {size}")
     # the local workers share the traffic warm states through a folder of the batch (cosim.bridge)
     from cosim.bridge import WARM_DIR_ENV
-    os.environ.setdefault(WARM_DIR_ENV, str((out / WARM_DIR).resolve()))
+    warm_before = os.environ.get(WARM_DIR_ENV)   # set for this batch's workers only (they inherit it)
+    os.environ[WARM_DIR_ENV] = warm_before or str((out / WARM_DIR).resolve())
     rows_iter = (local_rows(run, chunks, workers) if scheduler is None
                  else dask_rows(run, chunks, scheduler, workers)) if chunks else iter(())
     try:
@@ -1006,6 +1007,8 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
             if close is not None:
                 close()
             bar.close()
+            if warm_before is None:
+                os.environ.pop(WARM_DIR_ENV, None)
     except KeyboardInterrupt:
         try:
             disk = store.scan()   # a part the interrupt caught just after its rename is not written twice
