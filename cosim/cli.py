@@ -108,7 +108,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="keep the traces of no run, of runs with a collision, or of all, in DIR/traces "
                             "(default: none)")
     batch.add_argument("--chunk-size", type=_whole(1), default=None, metavar="C",
-                       help="samples per chunk handed to a worker (default: about 4 chunks per worker, at most 50)")
+                       help="samples per chunk handed to a worker (default: about 4 chunks per worker, at most 500)")
     batch.add_argument("--force", action="store_true",
                        help=FORCE_HELP + "; without it, the same command continues an interrupted batch")
     batch.add_argument("--replay", type=_whole(0), default=None, metavar="ID",
