@@ -154,6 +154,99 @@ def profile_speeds(profile, times_s: np.ndarray) -> np.ndarray:
     return np.array([profile.speed(float(x)) for x in t])
 
 
+# -- the per-step bookkeeping over the K slots, compiled ----------------------------------------
+# One small loop over the slots instead of some forty numpy operations on K-sized arrays per
+# SUMO step (their call overhead, not the arithmetic, was the cost). Each helper computes the
+# same expressions, operand for operand, as run_scenario's scalar code, so the floats are the same.
+
+@njit(cache=True)
+def _ego_inputs(lid_ok, gap, ls, la, ev, ex, threat_rule, lead_x, lead_v, lead_a, target):
+    """The ego's leader inputs from what SUMO reported (``lid_ok``, ``gap`` [m], ``ls`` [m/s], ``la``
+    [m/s^2]): the leader's rear bumper, speed and acceleration (x + 1e9, 0, 0 without one) and whether it
+    is an AEB target (:func:`cosim.run.is_threat` where the slot's sensor uses the threat rule)."""
+    for j in range(lid_ok.shape[0]):
+        ok = lid_ok[j]
+        if ok and threat_rule[j]:
+            target[j] = ((ls[j] < ev[j] - CLOSING_TOLERANCE_MPS) or (ls[j] <= 0.0 and ev[j] > 0.0)
+                         or la[j] < -BRAKING_LEADER_MPS2)
+        else:
+            target[j] = ok
+        lead_x[j] = ex[j] + gap[j] if ok else ex[j] + 1e9
+        lead_v[j] = ls[j] if ok else 0.0
+        lead_a[j] = la[j] if ok else 0.0
+
+
+@njit(cache=True)
+def _after_advance(running, lid_ok, min_gap, steps_done, end, contact_code, x_end, v_start, v_end, dt, cmd,
+                   contact, mirror, cmd_pos, lead_next, changed):
+    """After the egos' advance: count the step of the running slots, mark contacts (on our gap; end code
+    ``contact_code``), and per slot the ego's moveTo position (SUMO then moves it by dt (v_prev + v_new) / 2),
+    the lead's next command ``cmd[j, step]`` and whether it differs from the last one. ``mirror``: the
+    running slots without contact, whose vehicles SUMO moves."""
+    last = cmd.shape[1] - 1
+    for j in range(running.shape[0]):
+        if running[j]:
+            steps_done[j] += 1
+        c = running[j] and lid_ok[j] and min_gap[j] <= 0.0
+        contact[j] = c
+        if c:
+            end[j] = contact_code
+        mirror[j] = running[j] and not c
+        cmd_pos[j] = x_end[j] - dt * 0.5 * (v_start[j] + v_end[j])
+        kk = min(steps_done[j], last)
+        lead_next[j] = cmd[j, kk]
+        changed[j] = cmd[j, kk] != cmd[j, max(kk - 1, 0)]
+
+
+@njit(cache=True)
+def _lead_now(steps_done, cmd, dt, cmd_now, acc_now):
+    """The lead's speed [m/s] and acceleration [m/s^2] per slot as SUMO reports them after the step: the
+    command and (command - previous command) / dt (0 at the first step)."""
+    last = cmd.shape[1] - 1
+    for j in range(steps_done.shape[0]):
+        kk = min(steps_done[j], last)
+        cmd_now[j] = cmd[j, kk]
+        acc_now[j] = (cmd[j, kk] - cmd[j, max(kk - 1, 0)]) / dt if kk > 0 else 0.0
+
+
+@njit(cache=True)
+def _end_conditions(running, contact, ncap, lid_ok, ls, over, steps_done, n_steps, ev, ex, has_braked, length_m, dt,
+                    rest_since, end, ending):
+    """run_scenario's end conditions, in its order, for the running slots without contact: the ego slower
+    than a Euro NCAP target after its manoeuvre, the end of the road, at rest (behind a standing leader or
+    none) for SETTLE_S, the duration. Sets ``end`` (END_CODE) and ``ending``; updates ``rest_since``
+    (NaN where not at rest)."""
+    last = over.shape[1] - 1
+    for j in range(running.shape[0]):
+        ending[j] = False
+        live = running[j] and not contact[j]
+        k = steps_done[j]
+        t_next = k * dt
+        slower = (live and ncap[j] and lid_ok[j] and ls[j] > 0.0 and over[j, min(k, last)]
+                  and ev[j] < ls[j] + CLOSING_TOLERANCE_MPS and has_braked[j])
+        road_end = live and not slower and ex[j] >= length_m - END_OF_ROAD_M
+        rest_ok = live and not slower and not road_end and ev[j] == 0.0 and (not lid_ok[j] or ls[j] == 0.0)
+        if rest_ok:
+            if math.isnan(rest_since[j]):
+                rest_since[j] = t_next
+        else:
+            rest_since[j] = math.nan
+        at_rest = rest_ok and t_next - rest_since[j] >= SETTLE_S - 1e-9
+        duration = live and not slower and not road_end and not at_rest and k >= n_steps[j]
+        code = 0
+        if slower:
+            code = _END_SLOWER
+        elif road_end:
+            code = _END_ROAD
+        elif at_rest:
+            code = _END_REST
+        elif duration:
+            code = _END_DURATION
+        if code:
+            end[j] = code
+        ending[j] = live and end[j] > 0
+
+
 @dataclass
 class _Slot:
     """One scenario in progress on road ``j``: what run_scenario's loop keeps in Python."""
@@ -340,6 +433,12 @@ class SharedRoads:
         move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
         lid_ok = np.zeros(K, dtype=bool)
         gap, ls, la = np.full(K, math.inf), np.full(K, math.nan), np.full(K, math.nan)
+        # per-step work arrays, rewritten by the numba helpers below every step
+        lead_x, lead_v, lead_a, target = np.empty(K), np.empty(K), np.empty(K), np.empty(K, dtype=bool)
+        contact, mirror, changed = np.empty(K, dtype=bool), np.empty(K, dtype=bool), np.empty(K, dtype=bool)
+        cmd_pos, lead_next = np.empty(K), np.empty(K)
+        cmd_now, acc_now = np.empty(K), np.empty(K)
+        ending = np.empty(K, dtype=bool)
         ego_min_gap = br.EGO_MIN_GAP_M
         self.slots[:] = [None] * K
         refill()
@@ -347,43 +446,32 @@ class SharedRoads:
             ego = self.ego
             running = ego.active.copy()   # started and not finished
             # 1. the egos advance on what SUMO reported after the last step (run_scenario's loop body)
-            ev, ex = ego.state.speed_mps, ego.state.position_m
-            closing_ok = (ls < ev - CLOSING_TOLERANCE_MPS) | ((ls <= 0.0) & (ev > 0.0)) | (la < -BRAKING_LEADER_MPS2)
-            target = lid_ok & np.where(self.threat_rule, closing_ok, True)
-            lead_x = np.where(lid_ok, ex + gap, ex + 1e9)
-            lead_v = np.where(lid_ok, ls, 0.0)
-            lead_a = np.where(lid_ok, la, 0.0)
-            v_start = ev.copy()
-            min_gap = ego.advance(dt, lead_x, lead_v, lid_ok.copy(), None, lead_accel_mps2=lead_a, target=target)
-            x_end, v_end = ego.state.position_m, ego.state.speed_mps
-            self.steps_done[running] += 1
-            contact = running & lid_ok & (min_gap <= 0.0)   # judged on our gap
-            self.end[contact] = END_CODE["contact"]
-            # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads
-            cmd_pos = (x_end - dt * 0.5 * (v_start + v_end)).tolist()
-            v_new = v_end.tolist()
-            kk = np.minimum(self.steps_done, self._cmd.shape[1] - 1)
-            lead_next = self._cmd[self._rows, kk]
-            # a lead's setSpeed holds until changed (speed mode 0): tell SUMO only a new command
-            changed = (lead_next != self._cmd[self._rows, np.maximum(kk - 1, 0)]).tolist()
-            lead_next = lead_next.tolist()
+            v_start = ego.state.speed_mps   # advance hands out a new state: this array stays as it is
+            _ego_inputs(lid_ok, gap, ls, la, v_start, ego.state.position_m, self.threat_rule,
+                        lead_x, lead_v, lead_a, target)
+            min_gap = ego.advance(dt, lead_x, lead_v, lid_ok, None, lead_accel_mps2=lead_a, target=target)
+            _after_advance(running, lid_ok, min_gap, self.steps_done, self.end, END_CODE["contact"],
+                           ego.state.position_m, v_start, ego.state.speed_mps, dt, self._cmd,
+                           contact, mirror, cmd_pos, lead_next, changed)
+            # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads;
+            #    a lead's setSpeed holds until changed (speed mode 0): tell SUMO only a new command
+            cmd_pos_l, v_new, changed_l, lead_next_l = (cmd_pos.tolist(), ego.state.speed_mps.tolist(),
+                                                        changed.tolist(), lead_next.tolist())
             slots, lanes = self.slots, self._lanes
-            for j in np.flatnonzero(running & ~contact).tolist():
+            for j in np.flatnonzero(mirror).tolist():
                 s = slots[j]
-                move_to(s.ego_id, lanes[j], cmd_pos[j], 0)
+                move_to(s.ego_id, lanes[j], cmd_pos_l[j], 0)
                 set_speed(s.ego_id, v_new[j])
-                if changed[j]:
-                    set_speed(s.lead_id, lead_next[j])
-            for j in np.flatnonzero(contact):
-                yield self._finish(int(j))
+                if changed_l[j]:
+                    set_speed(s.lead_id, lead_next_l[j])
+            for j in np.flatnonzero(contact).tolist():
+                yield self._finish(j)
             # 3. SUMO steps every road at once
             libsumo.simulationStep()
             # 4. what each ego sees now; a slot added before the step starts running. The lead's speed
             #    and acceleration are what SUMO reports for a vehicle under setSpeed with speed mode 0:
             #    the command and (command - previous command) / dt, bit for bit (tested)
-            kk = np.minimum(self.steps_done, self._cmd.shape[1] - 1)
-            cmd_now = self._cmd[self._rows, kk]
-            acc_now = np.where(kk > 0, (cmd_now - self._cmd[self._rows, np.maximum(kk - 1, 0)]) / dt, 0.0)
+            _lead_now(self.steps_done, self._cmd, dt, cmd_now, acc_now)
             cmd_now_l, acc_now_l = cmd_now.tolist(), acc_now.tolist()
             starting = self.starting.tolist()
             ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
@@ -411,23 +499,11 @@ class SharedRoads:
                 s.lead_id_now = lid
             lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
             # 5. the end conditions of run_scenario, in its order
-            ev, ex = ego.state.speed_mps, ego.state.position_m
-            k = self.steps_done
-            over = self._over[self._rows, np.minimum(k, self._over.shape[1] - 1)]
-            t_next = k * dt
-            live = running & ~contact
-            slower = (live & self.ncap & lid_ok & (ls > 0.0) & over & (ev < ls + CLOSING_TOLERANCE_MPS)
-                      & ego.has_braked)
-            road_end = live & ~slower & (ex >= self.length_m - END_OF_ROAD_M)
-            rest_ok = live & ~slower & ~road_end & (ev == 0.0) & (~lid_ok | (ls == 0.0))
-            self.rest_since = np.where(rest_ok, np.where(np.isnan(self.rest_since), t_next, self.rest_since), np.nan)
-            at_rest = rest_ok & (t_next - self.rest_since >= SETTLE_S - 1e-9)
-            duration = live & ~slower & ~road_end & ~at_rest & (k >= self.n_steps)
-            for name, mask in (("slower_than_target", slower), ("end_of_road", road_end), ("at_rest", at_rest),
-                               ("duration", duration)):
-                self.end[mask] = END_CODE[name]
-            for j in np.flatnonzero(live & (self.end > 0)):
-                yield self._finish(int(j))
+            _end_conditions(running, contact, self.ncap, lid_ok, ls, self._over, self.steps_done, self.n_steps,
+                            ego.state.speed_mps, ego.state.position_m, ego.has_braked, self.length_m, dt,
+                            self.rest_since, self.end, ending)
+            for j in np.flatnonzero(ending).tolist():
+                yield self._finish(j)
             refill()
 
     def close(self) -> None:
@@ -446,3 +522,5 @@ class SharedRoads:
 #: How a scenario ended (``end_reason``), as the runner codes it.
 END_REASONS = ("", "contact", "slower_than_target", "end_of_road", "at_rest", "duration")
 END_CODE = {name: i for i, name in enumerate(END_REASONS)}
+_END_SLOWER, _END_ROAD, _END_REST, _END_DURATION = (END_CODE[name] for name in
+    ("slower_than_target", "end_of_road", "at_rest", "duration"))
