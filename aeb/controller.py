@@ -135,8 +135,12 @@ def controller_params(config: EgoConfig, schedule_index: int = 0,
 
 
 # columns of AEBController.stopping_state: last sampled speed [m/s], stopping limiter engaged front,
-# rear (1/0), friction estimate engaged (1/0), largest measured deceleration of the intervention [m/s^2]
-(ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX) = range(5)
+# rear (1/0), friction estimate engaged (1/0), largest measured deceleration of the intervention [m/s^2],
+# and the last slip target with the friction it was computed for (a cache: the supervisor's deceleration
+# is held between its samples, so the inverse magic formula of an unchanged demand is not recomputed;
+# all zero is a valid entry, slip 0 at friction +0)
+(ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX, ST_MU_TARGET, ST_SLIP_REF) = range(7)
+STOPPING_STATE_COLUMNS = 7
 
 
 @dataclass
@@ -219,7 +223,13 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         v, wf, wr, R, par.slip_floor_mps, par.tyre_B, par.tyre_C, par.tyre_D, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
     # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
     mu_target = fmin(decel / g, mu_peak)
-    slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
+    if mu_target == stop_state[i, ST_MU_TARGET] and math.copysign(1.0, mu_target) == math.copysign(
+            1.0, stop_state[i, ST_MU_TARGET]):   # the same demand as last time (bit for bit, sign of zero too)
+        slip_ref = stop_state[i, ST_SLIP_REF]
+    else:
+        slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
+        stop_state[i, ST_MU_TARGET] = mu_target
+        stop_state[i, ST_SLIP_REF] = slip_ref
     emergency = mode == EMERGENCY
     bf = 0.0
     br = 0.0
@@ -372,7 +382,7 @@ class AEBController:
         for name, value in row.items():
             par[name] = value
         self.supervisor_state = supervisor_state(self.n)   # sampled decision, dwell, intervention (in place)
-        self.stopping_state = np.zeros((self.n, 5))        # V_prev, slip limits engaged f, r (in place)
+        self.stopping_state = np.zeros((self.n, STOPPING_STATE_COLUMNS))   # ST_* columns (in place)
         self.stopping_state[:, ST_V_PREV] = v0             # a_x = 0 at the first sample
         self.params = par
         if self.lqr is None:   # placeholders of the right types for the compiled kernel
