@@ -121,9 +121,10 @@ def _merit(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J
 
 
 @njit(cache=True)
-def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor):
-    """Backward-Euler residuals and Jacobian I - h df/dy of one vehicle at (V, omega_f, omega_r)."""
-    den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
+def _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
+              lock_f, lock_r):
+    """The Jacobian I - h df/dy of the backward-Euler residuals at (V, omega_f, omega_r), from that point's
+    :func:`_forces` (``den`` ... ``frz``) and :func:`_residual_rows` (``lock_f``, ``lock_r``)."""
     dmuf = D * C * B * np.cos(C * af) / (1.0 + (B * lam_f) ** 2)
     dmur = D * C * B * np.cos(C * ar) / (1.0 + (B * lam_r) ** 2)
     # dF_i / dlambda_j (load transfer couples the axles)
@@ -140,7 +141,6 @@ def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R
     dl_dw = -R / den
     dFf_dv = a_ff * dlf_dv + a_fr * dlr_dv
     dFr_dv = a_rf * dlf_dv + a_rr * dlr_dv
-    r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
     j00 = 1.0 + h / m * (dFf_dv + dFr_dv)
     j01 = h / m * (a_ff + a_rf) * dl_dw
     j02 = h / m * (a_fr + a_rr) * dl_dw
@@ -154,6 +154,16 @@ def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R
         j10, j11, j12 = 0.0, 1.0, 0.0
     if lock_r:
         j20, j21, j22 = 0.0, 0.0, 1.0
+    return j00, j01, j02, j10, j11, j12, j20, j21, j22
+
+
+@njit(cache=True)
+def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor):
+    """Backward-Euler residuals and Jacobian I - h df/dy of one vehicle at (V, omega_f, omega_r)."""
+    den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
+    r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f,
+                                                            lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
     return r0, r1, r2, j00, j01, j02, j10, j11, j12, j20, j21, j22, lock_f, lock_r
 
 
@@ -168,6 +178,10 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
     Newton step from there can jump across the slip curve and cycle; the line search
     makes every accepted step reduce the error.
 
+    The Jacobian at an accepted point is computed only when another iteration follows
+    (the converged point's, which the iteration never uses, is not), from the forces
+    its residual was computed with: the same numbers as :func:`_residual` at that point.
+
     Returns (V, omega_f, omega_r, iterations, converged, locked_f, locked_r, V_dynamics):
     ``V_dynamics`` is the speed the equations give, before the snap to exact rest (below
     ``rest_speed``, see the module docstring); the vehicle's acceleration is judged on it, since
@@ -177,8 +191,10 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
     v = max(vg, 0.0)
     wf = max(wgf, 0.0)
     wr = max(wgr, 0.0)
-    r0, r1, r2, j00, j01, j02, j10, j11, j12, j20, j21, j22, lock_f, lock_r = _residual(
-        v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor)
+    den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
+    r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f,
+                                                            lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
     merit = r0 * r0 + (R * r1) ** 2 + (R * r2) ** 2
     iters = 0
     conv = False
@@ -191,17 +207,17 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
         d0 = (r0 * c00 + r1 * (j02 * j21 - j01 * j22) + r2 * (j01 * j12 - j02 * j11)) / det
         d1 = (r0 * c01 + r1 * (j00 * j22 - j02 * j20) + r2 * (j02 * j10 - j00 * j12)) / det
         d2 = (r0 * c02 + r1 * (j01 * j20 - j00 * j21) + r2 * (j00 * j11 - j01 * j10)) / det
-        # backtracking line search; the full step's residual comes with its Jacobian (usually
+        # backtracking line search; the full step's residual is computed first (usually
         # accepted), shorter trial steps are judged on the merit alone
         alpha = 1.0
         v_new = max(v - d0, 0.0)
         wf_new = max(wf - d1, 0.0)
         wr_new = max(wr - d2, 0.0)
-        res = _residual(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h,
-                        m, g, lr, L, hc, R, J, B, C, D, floor)
-        merit_new = res[0] * res[0] + (R * res[1]) ** 2 + (R * res[2]) ** 2
+        fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
+        rows = _residual_rows(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, fo[10], fo[11])
+        merit_new = rows[0] * rows[0] + (R * rows[1]) ** 2 + (R * rows[2]) ** 2
+        stalled = False
         if not (merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0):
-            stalled = False
             for _ in range(29):
                 alpha *= 0.5
                 v_new = max(v - alpha * d0, 0.0)
@@ -216,20 +232,26 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
                                    m, g, lr, L, hc, R, J, B, C, D, floor)
                 if merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0:
                     break
-            if stalled:
-                res = (r0, r1, r2, j00, j01, j02, j10, j11, j12, j20, j21, j22, lock_f, lock_r)
+            if stalled:   # stay: the current point's residual and Jacobian go on
                 merit_new = merit
             else:
-                res = _residual(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h,
-                                m, g, lr, L, hc, R, J, B, C, D, floor)
+                fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
+                rows = _residual_rows(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J,
+                                      fo[10], fo[11])
         change = max(abs(v_new - v), abs(wf_new - wf) * R, abs(wr_new - wr) * R)
         v, wf, wr = v_new, wf_new, wr_new
-        r0, r1, r2, j00, j01, j02, j10, j11, j12, j20, j21, j22, lock_f, lock_r = res
+        if not stalled:
+            den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = fo
+            r0, r1, r2, lock_f, lock_r = rows
         merit = merit_new
         iters = it + 1
         if change <= tol or merit <= 1e-24:
             conv = True
             break
+        if not stalled and it + 1 < max_iter:   # the next iteration's Jacobian, at the accepted point
+            j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(
+                v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
+                lock_f, lock_r)
     # exact rest: slow, wheels not spinning faster than the road, nothing driving
     v_dynamics = v
     if v < rest_speed and wf * R <= rest_speed and wr * R <= rest_speed and tdf <= 0.0 and tdr <= 0.0:
