@@ -9,6 +9,8 @@ turn Python inputs into the contiguous float arrays the kernels are compiled for
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -44,3 +46,9 @@ def vec(x, n: int, dtype=float) -> np.ndarray:
     out = np.empty(n, dtype=dtype)
     out[...] = x
     return out
+
+
+@njit(cache=True)
+def same_bits(a, b):
+    """Whether two floats are the same number, the sign of a zero included (NaN is never the same)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)

@@ -58,7 +58,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ._num import fmax, fmin, vec
+from ._num import fmax, fmin, same_bits, vec
 from .params import EgoConfig
 from .slip_lqr import GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_torque_one
 from .slip_smc import smc_torque_of
@@ -191,10 +191,17 @@ def peak_torque_at_of(mu, mg, lr, h, L, R, J, g, B, C):
     return mu * fz_f * R + wheel, mu * (mg - fz_f) * R + wheel
 
 
+@njit(cache=True, inline="always")
+def controller_tyre_of(v, wf, wr, par):
+    """The controller's tyre model at (v, wf, wr): :func:`aeb.vehicle.tyre_forces_of` with ``par``'s values."""
+    return tyre_forces_of(v, wf, wr, par.wheel_radius_m, par.slip_floor_mps, par.tyre_B, par.tyre_C, par.tyre_D,
+                          par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
+
+
 @njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
 def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, integral, derivative, prev_error,
                 pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
-                stop_state):
+                stop_state, tyre):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
@@ -207,6 +214,10 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     [m/s^2]) and whether the stopping brake's slip limit is engaged per axle. Returns
     (brake_f, brake_r, drive_f, drive_r [N m], mode, threshold [m], |a_desired| [m/s^2],
     desired speed [m/s], slip target (NaN outside EMERGENCY), measured slip f, r).
+
+    ``tyre``: the measured slip, modelled friction, loads and forces at (v, wf, wr) with the
+    controller's own tyre model, :func:`aeb.vehicle.tyre_forces_of` of ``par``'s values (the caller
+    computes them, or reuses the identical numbers it already has: see :func:`aeb.ego._advance_kernel`).
     """
     R = par.wheel_radius_m
     g = par.g_mps2
@@ -219,12 +230,10 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     vd = driver_desired_speed(vd, driver_speed, brake, par.resume_accel_mps2, dt)
     desired[i] = vd
     # measured slip, modelled friction, loads and forces (the controller's own tyre model)
-    lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre_forces_of(
-        v, wf, wr, R, par.slip_floor_mps, par.tyre_B, par.tyre_C, par.tyre_D, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
+    lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre
     # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
     mu_target = fmin(decel / g, mu_peak)
-    if mu_target == stop_state[i, ST_MU_TARGET] and math.copysign(1.0, mu_target) == math.copysign(
-            1.0, stop_state[i, ST_MU_TARGET]):   # the same demand as last time (bit for bit, sign of zero too)
+    if same_bits(mu_target, stop_state[i, ST_MU_TARGET]):   # the same demand as last time, bit for bit
         slip_ref = stop_state[i, ST_SLIP_REF]
     else:
         slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
@@ -347,7 +356,7 @@ def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, deri
          slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par[i],
                                                desired, integral, derivative, prev_error, pid_active, use_lqr,
                                                speed_ref, engaged, gains, slips, speeds, max_design_slip,
-                                               sup_state, stop_state)
+                                               sup_state, stop_state, controller_tyre_of(v[i], w[i, 0], w[i, 1], par[i]))
         slip_ref[i, 0] = sr
         slip_ref[i, 1] = sr
     return brake, drive, mode, thr, decel, vd, slip_ref, slip

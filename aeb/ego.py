@@ -38,11 +38,12 @@ import math
 import numpy as np
 from numba import njit
 
-from ._num import fmin
+from ._num import fmin, same_bits
 from .actuator import (BrakeActuator, actuator_one, advance_prediction, dead_steps_of, feedback_command,
                        feedback_ratio_of)
-from .controller import CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params
-from .integrator import newton_solve, trapezoid_position
+from .controller import (CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params,
+                         controller_tyre_of)
+from .integrator import newton_solve_forces, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
@@ -165,6 +166,15 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         # time until the leader would stop at this acceleration (inf if not braking)
         t_stop = lv / max(-la, 1e-12) if la < 0.0 else np.inf
         gap_min = np.inf
+        # the controller's tyre model is the plant's (the friction is known): then its measured slip,
+        # friction, loads and forces at a substep's start are the Newton solve's at the point it ended
+        # on, the same expressions on the same numbers, and are taken from there (fv, fwf, fwr: that
+        # point; NaN: none yet). A snap to rest or a differing zero sign moves the point: computed again
+        same_tyre = (p.wheel_radius_m == R and p.slip_floor_mps == floor and floor > 0.0 and p.tyre_B == B
+                     and p.tyre_C == C and p.tyre_D == D and p.weight_N == m * g and p.lr_m == lr
+                     and p.h_cg_m == hc and p.wheelbase_m == L)
+        fv, fwf, fwr = np.nan, np.nan, np.nan
+        forces = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for k in range(K):
             tau = fmin(k * h, t_stop)
             lead_now = lx + lv * tau + 0.5 * la * tau * tau
@@ -180,10 +190,14 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                                            buf_speed, buf_det, held_gap, held_speed, held_det)
             mdet = mdet and target
             x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
+            if same_tyre and same_bits(v0, fv) and same_bits(w0f, fwf) and same_bits(w0r, fwr):
+                tyre = forces
+            else:
+                tyre = controller_tyre_of(v0, w0f, w0r, p)
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
                 i, v0, w0f, w0r, mgap, mdet, driver, h, p, desired, integral, derivative, prev_error,
                 pid_active, use_lqr, speed_ref, engaged, gains_i, slips_i, speeds_i, p.lqr_max_design_slip, sup_state,
-                stop_state)
+                stop_state, tyre)
             if mode != CRUISE:
                 has_braked[i] = True
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
@@ -219,8 +233,10 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
                 vg, wgf, wgr = v0, w0f, w0r
-            vn, wfn, wrn, _, conv, _, _, v_dyn = newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h, m, g, lr,
-                                                       L, hc, R, J, B, C, D, floor, rest, _MAX_ITER, _TOL_SPEED_MPS)
+            vn, wfn, wrn, _, conv, _, _, v_dyn, forces_at, forces = newton_solve_forces(
+                v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest,
+                _MAX_ITER, _TOL_SPEED_MPS)
+            fv, fwf, fwr = forces_at
             if not conv:
                 unconverged[i] += 1
             inc_v[i] = vn - v0

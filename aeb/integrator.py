@@ -170,6 +170,16 @@ def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R
 @njit(cache=True)
 def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D,
                  floor, rest_speed, max_iter, tol):
+    """:func:`newton_solve_forces` without the forces: (V, omega_f, omega_r, iterations, converged, locked_f,
+    locked_r, V_dynamics)."""
+    out = newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D,
+                              floor, rest_speed, max_iter, tol)
+    return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7]
+
+
+@njit(cache=True)
+def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D,
+                        floor, rest_speed, max_iter, tol):
     """Backward Euler + damped Newton for one vehicle (compiled, scalar maths).
 
     Unknowns: V, omega_f, omega_r, from the start state (v0, w0f, w0r) and the first
@@ -187,11 +197,17 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
     ``rest_speed``, see the module docstring); the vehicle's acceleration is judged on it, since
     removing the last millimetre per second is numerics, not a deceleration (at a 0.1 ms step it
     would read as 10 m/s^2 more than the friction allows).
+
+    Also returned: ``forces_at`` = (V, omega_f, omega_r) of the last point whose forces were
+    computed (the final iterate, before the snap to rest) and ``forces`` there, in the order of
+    :func:`aeb.vehicle.tyre_forces_of` (slip f, r, mu f, r, F_fz, F_rz, F_f, F_r) and by the
+    same expressions: a caller whose next step starts at exactly that point can reuse them.
     """
     v = max(vg, 0.0)
     wf = max(wgf, 0.0)
     wr = max(wgr, 0.0)
     den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
+    fv, fwf, fwr = v, wf, wr   # where the forces above were computed
     r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
     j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f,
                                                             lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
@@ -243,6 +259,7 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
         if not stalled:
             den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = fo
             r0, r1, r2, lock_f, lock_r = rows
+            fv, fwf, fwr = v, wf, wr
         merit = merit_new
         iters = it + 1
         if change <= tol or merit <= 1e-24:
@@ -256,7 +273,8 @@ def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L,
     v_dynamics = v
     if v < rest_speed and wf * R <= rest_speed and wr * R <= rest_speed and tdf <= 0.0 and tdr <= 0.0:
         v, wf, wr = 0.0, 0.0, 0.0
-    return v, wf, wr, iters, conv, lock_f, lock_r, v_dynamics
+    return (v, wf, wr, iters, conv, lock_f, lock_r, v_dynamics, (fv, fwf, fwr),
+            (lam_f, lam_r, muf, mur, ffz, frz, Ff, Fr))
 
 
 @njit(cache=True)
