@@ -178,11 +178,12 @@ def _ego_inputs(lid_ok, gap, ls, la, ev, ex, threat_rule, lead_x, lead_v, lead_a
 
 @njit(cache=True)
 def _after_advance(running, lid_ok, min_gap, steps_done, end, contact_code, x_end, v_start, v_end, dt, cmd,
-                   contact, mirror, cmd_pos, lead_next, changed):
+                   contact, mirror, cmd_pos, lead_next, changed, acc_next):
     """After the egos' advance: count the step of the running slots, mark contacts (on our gap; end code
     ``contact_code``), and per slot the ego's moveTo position (SUMO then moves it by dt (v_prev + v_new) / 2),
-    the lead's next command ``cmd[j, step]`` and whether it differs from the last one. ``mirror``: the
-    running slots without contact, whose vehicles SUMO moves."""
+    the lead's next command ``cmd[j, step]`` [m/s], whether it differs from the last one, and the
+    acceleration SUMO will report for it, (command - previous command) / dt [m/s^2] (0 at the first
+    step). ``mirror``: the running slots without contact, whose vehicles SUMO moves."""
     last = cmd.shape[1] - 1
     for j in range(running.shape[0]):
         if running[j]:
@@ -196,17 +197,7 @@ def _after_advance(running, lid_ok, min_gap, steps_done, end, contact_code, x_en
         kk = min(steps_done[j], last)
         lead_next[j] = cmd[j, kk]
         changed[j] = cmd[j, kk] != cmd[j, max(kk - 1, 0)]
-
-
-@njit(cache=True)
-def _lead_now(steps_done, cmd, dt, cmd_now, acc_now):
-    """The lead's speed [m/s] and acceleration [m/s^2] per slot as SUMO reports them after the step: the
-    command and (command - previous command) / dt (0 at the first step)."""
-    last = cmd.shape[1] - 1
-    for j in range(steps_done.shape[0]):
-        kk = min(steps_done[j], last)
-        cmd_now[j] = cmd[j, kk]
-        acc_now[j] = (cmd[j, kk] - cmd[j, max(kk - 1, 0)]) / dt if kk > 0 else 0.0
+        acc_next[j] = (cmd[j, kk] - cmd[j, max(kk - 1, 0)]) / dt if kk > 0 else 0.0
 
 
 @njit(cache=True)
@@ -436,13 +427,12 @@ class SharedRoads:
         # per-step work arrays, rewritten by the numba helpers below every step
         lead_x, lead_v, lead_a, target = np.empty(K), np.empty(K), np.empty(K), np.empty(K, dtype=bool)
         contact, mirror, changed = np.empty(K, dtype=bool), np.empty(K, dtype=bool), np.empty(K, dtype=bool)
-        cmd_pos, lead_next = np.empty(K), np.empty(K)
-        cmd_now, acc_now = np.empty(K), np.empty(K)
+        cmd_pos, lead_next, acc_next = np.empty(K), np.empty(K), np.empty(K)
         ending = np.empty(K, dtype=bool)
         ego_min_gap = br.EGO_MIN_GAP_M
         self.slots[:] = [None] * K
         refill()
-        while any(s is not None for s in self.slots):
+        while self.slots.count(None) < K:   # any slot busy
             ego = self.ego
             running = ego.active.copy()   # started and not finished
             # 1. the egos advance on what SUMO reported after the last step (run_scenario's loop body)
@@ -452,11 +442,11 @@ class SharedRoads:
             min_gap = ego.advance(dt, lead_x, lead_v, lid_ok, None, lead_accel_mps2=lead_a, target=target)
             _after_advance(running, lid_ok, min_gap, self.steps_done, self.end, END_CODE["contact"],
                            ego.state.position_m, v_start, ego.state.speed_mps, dt, self._cmd,
-                           contact, mirror, cmd_pos, lead_next, changed)
+                           contact, mirror, cmd_pos, lead_next, changed, acc_next)
             # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads;
             #    a lead's setSpeed holds until changed (speed mode 0): tell SUMO only a new command
-            cmd_pos_l, v_new, changed_l, lead_next_l = (cmd_pos.tolist(), ego.state.speed_mps.tolist(),
-                                                        changed.tolist(), lead_next.tolist())
+            cmd_pos_l, v_new, changed_l, lead_next_l, acc_next_l = (
+                cmd_pos.tolist(), ego.state.speed_mps.tolist(), changed.tolist(), lead_next.tolist(), acc_next.tolist())
             slots, lanes = self.slots, self._lanes
             for j in np.flatnonzero(mirror).tolist():
                 s = slots[j]
@@ -470,9 +460,8 @@ class SharedRoads:
             libsumo.simulationStep()
             # 4. what each ego sees now; a slot added before the step starts running. The lead's speed
             #    and acceleration are what SUMO reports for a vehicle under setSpeed with speed mode 0:
-            #    the command and (command - previous command) / dt, bit for bit (tested)
-            _lead_now(self.steps_done, self._cmd, dt, cmd_now, acc_now)
-            cmd_now_l, acc_now_l = cmd_now.tolist(), acc_now.tolist()
+            #    the command and (command - previous command) / dt, bit for bit (tested): lead_next and
+            #    acc_next of _after_advance (nothing between changes a slot's step count or commands)
             starting = self.starting.tolist()
             ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
             for j, s in enumerate(self.slots):
@@ -484,8 +473,8 @@ class SharedRoads:
                     ok_l[j] = True
                     gap_l[j] = g + ego_min_gap
                     if lid == s.lead_id:
-                        ls_l[j] = cmd_now_l[j]
-                        la_l[j] = acc_now_l[j]
+                        ls_l[j] = lead_next_l[j]
+                        la_l[j] = acc_next_l[j]
                     else:   # not this road's lead (cannot happen on a road of its own): ask SUMO
                         ls_l[j] = get_speed(lid)
                         la_l[j] = get_accel(lid)
