@@ -44,6 +44,7 @@ from libsumo import _libsumo as _ls
 import numpy as np
 from numba import njit
 
+from aeb._num import fmax, fmin
 from aeb.ego import Ego
 from aeb.slip_lqr import gain_schedule
 from analysis.outcomes import REARM_S
@@ -134,24 +135,34 @@ def _lead_commands(wanted, v0, limit_step, t_end, dt):
 def profile_speeds(profile, times_s: np.ndarray) -> np.ndarray:
     """``profile.speed(t)`` at every time of ``times_s``, the same floats as the scalar calls.
 
-    Vectorised for :class:`cosim.manoeuvre.PiecewiseProfile` (same expression, same
-    order of operations); any other profile is called per time.
+    Compiled for :class:`cosim.manoeuvre.PiecewiseProfile` (:func:`_piecewise_speeds`: same
+    expression, same order of operations); any other profile is called per time.
     """
     from cosim.manoeuvre import PiecewiseProfile
     t = np.asarray(times_s, dtype=float)
     if isinstance(profile, PiecewiseProfile):
-        pieces = profile._pieces
-        starts = np.array([p.t0_s for p in pieces])
-        i = np.searchsorted(starts, t, side="right") - 1
-        ok = i >= 0
-        ii = np.where(ok, i, 0)
-        col = {name: np.array([getattr(p, name) for p in pieces])[ii]
-               for name in ("t0_s", "v0_mps", "a0_mps2", "jerk_mps3", "v_lo_mps", "v_hi_mps")}
-        tau = t - col["t0_s"]
-        v = col["v0_mps"] + tau * (col["a0_mps2"] + 0.5 * col["jerk_mps3"] * tau)
-        v = np.minimum(np.maximum(v, col["v_lo_mps"]), col["v_hi_mps"])
-        return np.where(ok, v, float(profile.initial_speed_mps))
+        table = np.array([(p.t0_s, p.v0_mps, p.a0_mps2, p.jerk_mps3, p.v_lo_mps, p.v_hi_mps) for p in profile._pieces],
+                         dtype=float).reshape(-1, 6)
+        return _piecewise_speeds(t, table, float(profile.initial_speed_mps))
     return np.array([profile.speed(float(x)) for x in t])
+
+
+@njit(cache=True)
+def _piecewise_speeds(t, table, initial_mps):
+    """Speeds [m/s] at the times ``t`` [s] of a piecewise profile whose pieces are the rows of ``table``
+    (start [s], v0 [m/s], a0 [m/s^2], jerk [m/s^3], lowest and highest speed [m/s]) in time order;
+    ``initial_mps`` before the first piece. What ``_Piece.speed`` computes, operation for operation."""
+    out = np.empty(t.shape[0])
+    piece = np.searchsorted(table[:, 0].copy(), t, side="right") - 1
+    for k in range(t.shape[0]):
+        i = piece[k]
+        if i < 0:
+            out[k] = initial_mps
+            continue
+        tau = t[k] - table[i, 0]
+        v = table[i, 1] + tau * (table[i, 2] + 0.5 * table[i, 3] * tau)
+        out[k] = fmin(fmax(v, table[i, 4]), table[i, 5])
+    return out
 
 
 # -- the per-step bookkeeping over the K slots, compiled ----------------------------------------
