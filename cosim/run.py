@@ -18,6 +18,7 @@ after braking, is slower than a moving target. The outcome's ``end_reason`` says
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -30,7 +31,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from aeb.ego import LOG_COLUMNS, Ego, kernel_cached
-from aeb.params import ActuatorParams, EgoConfig, SupervisorParams, TyreParams
+from aeb.params import (ActuatorParams, EgoConfig, LQRParams, ModelParams, PIDParams, SMCParams,
+                        SupervisorParams, TyreParams, VehicleParams)
 from aeb.recorder import Recorder
 from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import REARM_S, outcome_record
@@ -131,13 +133,21 @@ def friction_tyre(value) -> TyreParams:
     return TyreParams(D=float(value))
 
 
+@functools.lru_cache(maxsize=1)
+def _table1_parts() -> dict:
+    """EgoConfig's default vehicle, PID, SMC, LQR and model parameters (Table 1), built and validated
+    once: they are frozen, so every scenario's config can share them (a batch builds one per scenario)."""
+    return {"vehicle": VehicleParams(), "pid": PIDParams(), "smc": SMCParams(), "lqr": LQRParams(),
+            "model": ModelParams()}
+
+
 def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
     """The ego of Table 1 with the scenario's friction, estimate, margin, steps and options."""
     tyre = friction_tyre(sc.road_friction)
     assumed = None if sc.assumed_friction == "same" else friction_tyre(sc.assumed_friction)
     sv = sc.supervisor
     a = sc.actuator
-    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed,
+    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed, **_table1_parts(),
                     supervisor=SupervisorParams(margin_m=sc.margin_m, sample_time_s=sv.sample_time_s,
                                                 release_hysteresis_m=sv.release_hysteresis_m,
                                                 min_dwell_s=sv.min_dwell_s,
