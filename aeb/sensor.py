@@ -90,6 +90,16 @@ def _latency_steps(params: SensorParams, step_s: float) -> int:
     return int(round(params.latency_s / step_s))
 
 
+def _spawn_used(rng: np.random.Generator, params: SensorParams) -> tuple:
+    """``rng.spawn(3)`` (gap noise, speed noise, dropout streams) with only the generators ``params``
+    draws from built, None for the others: the same streams (Generator.spawn builds each child
+    generator from the next child seed sequence) at less than half the cost, per scenario start."""
+    bits = type(rng.bit_generator)
+    seqs = rng.bit_generator.seed_seq.spawn(3)
+    used = (params.gap_noise_std_m > 0.0, params.speed_noise_std_mps > 0.0, params.dropout_probability > 0.0)
+    return tuple(type(rng)(bits(seed=ss)) if u else None for ss, u in zip(seqs, used))
+
+
 class LeadSensor:
     """Leader measurements for a batch of ``n`` egos, one call per ego step.
 
@@ -162,7 +172,7 @@ class LeadSensor:
         self._buf_det[:, i] = False
         self._count[i] = 0
         self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
-        self._streams[i] = tuple(rng.spawn(3)) if params.is_random else None
+        self._streams[i] = _spawn_used(rng, params) if params.is_random else None
         self.cursor[i] = self.POOL
         self._update_ideal()
 
