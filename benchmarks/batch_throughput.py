@@ -91,7 +91,6 @@ def bare_lead(results, slots: int = 100, step_s: float = 0.01) -> float:
         t0 = round(t_free[j] / step_s) * step_s
         gap, v_lead, _, length = lead_setup(sc)
         v0 = sc.ego_speed_kmh / 3.6
-        x_end = min(sc.ego_start_m + gap + length + v_lead * sim_time + 5.0, 2990.0)
         for vid, pos, v in ((f"l{i}", sc.ego_start_m + gap + length, v_lead), (f"e{i}", sc.ego_start_m, v0)):
             vehicles.append((t0, f'    <vehicle id="{vid}" type="car" route="r{j}" depart="{t0:.2f}" departPos="{pos:.3f}" '
                                  f'departSpeed="{v:.3f}" arrivalPos="{min(pos + v * sim_time + 1.0, 2990.0):.3f}" '

@@ -136,11 +136,6 @@ from cosim import outputs
 from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome, run_chunk
 from cosim.outputs import OutputError
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 #: The manifest of a batch folder.
 BATCH_MANIFEST = "batch.toml"
 #: The Parquet dataset folder of the rows.
@@ -385,19 +380,12 @@ def _remove_outputs(folder: Path) -> None:
 
 def read_batch_manifest(folder: Path) -> dict | None:
     """``folder/batch.toml`` as a dict; None if there is none (OutputError, exit 2, if unreadable)."""
-    path = Path(folder) / BATCH_MANIFEST
-    if not path.is_file():
-        return None
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise OutputError(f"{path}: cannot read it ({exc}); add --force to replace this folder's results, "
-                          "or choose another --out", 2) from None
+    return outputs.read_manifest(folder, BATCH_MANIFEST)
 
 
 def write_batch_manifest(folder: Path, manifest: dict) -> Path:
     """``manifest`` as ``folder/batch.toml``, atomically."""
-    return outputs.write_text(Path(folder) / BATCH_MANIFEST, tomli_w.dumps(outputs.toml_data(manifest)))
+    return outputs.write_manifest(folder, manifest, BATCH_MANIFEST)
 
 
 def batch_manifest(config, argv: list[str], settings: dict) -> dict:
@@ -416,32 +404,12 @@ def claim_batch_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
     resolved configuration and versions resume; other results are refused
     (:class:`OutputError`, exit 2) naming the first differences.
     """
-    folder = outputs.check_out_dir(folder)
-    _remove_temp_files(folder)
-    if force:
-        _remove_outputs(folder)
-        write_batch_manifest(folder, manifest)
-        return False
-    ours = batch_outputs(folder)
-    if not ours:
-        write_batch_manifest(folder, manifest)
-        return False
-    old = read_batch_manifest(folder)
-    hint = "add --force to replace them, or choose another --out"
-    if old is None:
-        names = ", ".join(str(p.relative_to(folder)) for p in ours[:3]) + (", ..." if len(ours) > 3 else "")
-        raise OutputError(f"--out {folder} already holds results ({names}) without a {BATCH_MANIFEST} recording "
-                          f"their inputs; {hint}", 2)
-    diff = outputs.manifest_differences(old, manifest)
-    if diff:
-        new = tomllib.loads(tomli_w.dumps(outputs.toml_data(manifest)))
-        shown = "; ".join(f"{k}: {outputs._short(outputs._lookup(old, k))} -> {outputs._short(outputs._lookup(new, k))}"
-                          for k in diff[:3])
-        more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
-        raise OutputError(f"--out {folder} holds the results of a different batch ({shown}{more}); {hint}", 2)
-    manifest["first_started"] = old.get("first_started", old.get("started"))
-    write_batch_manifest(folder, manifest)
-    return True
+    def keep_first_start(old: dict, new: dict) -> None:
+        new["first_started"] = old.get("first_started", old.get("started"))
+
+    return outputs.claim_folder(folder, manifest, force, name=BATCH_MANIFEST, results=batch_outputs,
+                                remove_results=_remove_outputs, remove_temp=_remove_temp_files,
+                                on_resume=keep_first_start)
 
 
 class BatchLog:

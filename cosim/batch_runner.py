@@ -149,7 +149,7 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
         try:
             with SharedRoads(min(slots or DEFAULT_SLOTS, len(jobs)), sumo_step, ego_step) as roads:
                 for (sid, controller), c, outcome in roads.run((((s.sample_id, c), s.scenario, c) for s, c in jobs),
-                                                                on_error=lambda k, c, e: on_error(k, c, e)):
+                                                                on_error=on_error):
                     sample = by_key[(sid, controller)]
                     row = _row(sample, controller)
                     row.update(outcome_columns(outcome))

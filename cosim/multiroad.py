@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -50,8 +50,8 @@ from aeb.slip_lqr import gain_schedule
 from analysis.outcomes import REARM_S
 from cosim import bridge as br
 from cosim.network import NETWORKS, build_network
-from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M, KMH, LEAD_G_MPS2, SETTLE_S, ego_config, friction_tyre,
-                       is_threat, lead_setup)
+from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M, KMH, LEAD_G_MPS2, SETTLE_S,
+                       ego_config, friction_tyre, lead_setup)
 from cosim.scenario import Scenario
 
 #: Lateral spacing of the road copies [m].
@@ -254,18 +254,15 @@ class _Slot:
     """One scenario in progress on road ``j``: what run_scenario's loop keeps in Python."""
 
     key: object
-    sc: Scenario
     controller: str
     j: int
     ego_id: str
     lead_id: str
-    cmd: np.ndarray          # the lead's command per step [m/s], capped at D g
-    capped: np.ndarray       # any command capped up to this step
+    capped: np.ndarray       # any lead command capped at D g up to this step
     peak: np.ndarray         # largest commanded lead deceleration up to this step [m/s^2]
     over: np.ndarray         # the lead's manoeuvre is over at this step
     sensor_range_m: float
     leader_changes: int = 0
-    prev_leader: str | None = None
     lead_id_now: str = ""
 
 
@@ -360,8 +357,8 @@ class SharedRoads:
             vmod.setSpeedMode(vid, 0)
             vmod.setLaneChangeMode(vid, 0)
             vmod.setSpeed(vid, float(speed))
-        self.slots[j] = _Slot(key=key, sc=sc, controller=cfg.controller, j=j, ego_id=ego_id, lead_id=lead_id,
-                              cmd=cmd, capped=capped, peak=peak, over=over, sensor_range_m=sc.sensor.range_m)
+        self.slots[j] = _Slot(key=key, controller=cfg.controller, j=j, ego_id=ego_id, lead_id=lead_id,
+                              capped=capped, peak=peak, over=over, sensor_range_m=sc.sensor.range_m)
         if n_steps + 1 > self._cmd.shape[1]:   # a longer scenario than any so far: room for its steps
             width = max(n_steps + 1, 2 * self._cmd.shape[1])
             self._cmd = np.pad(self._cmd, ((0, 0), (0, width - self._cmd.shape[1])))

@@ -346,9 +346,9 @@ def make_manifest(command: str, argv: list[str], inputs: dict) -> dict:
                       "versions": versions(), "inputs": inputs})
 
 
-def write_manifest(folder: Path, manifest: dict) -> Path:
-    """``manifest`` as ``folder/run.toml``, written atomically."""
-    return write_text(Path(folder) / MANIFEST_NAME, tomli_w.dumps(toml_data(manifest)))
+def write_manifest(folder: Path, manifest: dict, name: str = MANIFEST_NAME) -> Path:
+    """``manifest`` as ``folder/<name>`` (default ``run.toml``), written atomically."""
+    return write_text(Path(folder) / name, tomli_w.dumps(toml_data(manifest)))
 
 
 def finish_manifest(folder: Path, manifest: dict) -> Path:
@@ -357,12 +357,12 @@ def finish_manifest(folder: Path, manifest: dict) -> Path:
     return write_manifest(folder, manifest)
 
 
-def read_manifest(folder: Path) -> dict | None:
-    """``folder/run.toml`` as a dict; None if there is none.
+def read_manifest(folder: Path, name: str = MANIFEST_NAME) -> dict | None:
+    """``folder/<name>`` (default ``run.toml``) as a dict; None if there is none.
 
     Raises :class:`OutputError` (exit code 2) if it exists but is not valid TOML.
     """
-    path = Path(folder) / MANIFEST_NAME
+    path = Path(folder) / name
     if not path.is_file():
         return None
     try:
@@ -449,21 +449,37 @@ def claim_out_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
     - otherwise raises :class:`OutputError` (exit code 2) naming the first differing
       inputs and ``--force``.
     """
+    return claim_folder(folder, manifest, force, name=MANIFEST_NAME,
+                        results=lambda f: [p for p in tool_outputs(f) if p.name != MANIFEST_NAME],
+                        remove_results=remove_outputs, remove_temp=remove_temp_files)
+
+
+def claim_folder(folder: Path, manifest: dict, force: bool, *, name: str,
+                 results: Callable[[Path], list[Path]], remove_results: Callable[[Path], object],
+                 remove_temp: Callable[[Path], object],
+                 on_resume: Callable[[dict, dict], object] | None = None) -> bool:
+    """:func:`claim_out_dir` for any manifest file ``name`` and any set of result files.
+
+    ``results(folder)``: the result files of ours there (the manifest not included);
+    ``remove_results`` / ``remove_temp``: remove them / a killed run's temporary files;
+    ``on_resume(old, new)``: called before the new manifest is written over a resumed one
+    (``aeb-cosim batch`` keeps the first start time).
+    """
     folder = check_out_dir(folder)
-    remove_temp_files(folder)
+    remove_temp(folder)
     if force:
-        remove_outputs(folder)
-        write_manifest(folder, manifest)
+        remove_results(folder)
+        write_manifest(folder, manifest, name)
         return False
-    ours = [p for p in tool_outputs(folder) if p.name != MANIFEST_NAME]
-    if not ours:   # no results (at most the run.toml of a run that wrote none): a fresh folder
-        write_manifest(folder, manifest)
+    ours = results(folder)
+    if not ours:   # no results (at most the manifest of a run that wrote none): a fresh folder
+        write_manifest(folder, manifest, name)
         return False
-    old = read_manifest(folder)
+    old = read_manifest(folder, name)
     hint = "add --force to replace them, or choose another --out"
     if old is None:
         names = ", ".join(str(p.relative_to(folder)) for p in ours[:3]) + (", ..." if len(ours) > 3 else "")
-        raise OutputError(f"--out {folder} already holds results ({names}) without a {MANIFEST_NAME} recording "
+        raise OutputError(f"--out {folder} already holds results ({names}) without a {name} recording "
                           f"their inputs; {hint}", 2)
     diff = manifest_differences(old, manifest)
     if diff:
@@ -472,7 +488,9 @@ def claim_out_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
         more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
         raise OutputError(f"--out {folder} holds the results of a different {old.get('command', '?')} run "
                           f"({shown}{more}); {hint}", 2)
-    write_manifest(folder, manifest)
+    if on_resume is not None:
+        on_resume(old, manifest)
+    write_manifest(folder, manifest, name)
     return True
 
 
