@@ -412,6 +412,40 @@ def claim_batch_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
                                 on_resume=keep_first_start)
 
 
+#: The lock file of a batch folder: one ``aeb-cosim batch`` at a time writes into a folder.
+LOCK_NAME = ".aeb-batch.lock"
+
+
+def lock_batch_dir(folder: Path):
+    """Take ``folder``'s batch lock (an exclusive ``flock`` on ``folder/.aeb-batch.lock``), or raise
+    :class:`BatchError` naming the process that holds it: two batches writing into one folder
+    would both run the missing rows and write each of them twice. The lock goes with the
+    returned file (closed, or the process ending, even by SIGKILL, releases it)."""
+    folder = outputs.check_out_dir(folder)
+    path = folder / LOCK_NAME
+    try:
+        f = open(path, "a+")
+    except OSError as exc:
+        raise OutputError(f"cannot create {path}: {outputs._reason(exc)}", 1) from None
+    try:
+        import fcntl
+    except ImportError:   # pragma: no cover - no flock (Windows): no lock
+        return f
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        raise BatchError(f"{folder} is in use by another aeb-cosim batch ({holder}); wait for it to end, "
+                         "or choose another --out") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"pid {os.getpid()}\n")
+    f.flush()
+    return f
+
+
 class BatchLog:
     """Lines appended to ``DIR/batch.log`` (UTC time stamp first), flushed at once."""
 
@@ -894,6 +928,19 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
     settings = {"workers": workers, "scheduler": scheduler or "processes", "chunk_size": chunk_size or "auto",
                 "traces": traces}
     manifest = batch_manifest(config, list(argv or ["aeb-cosim", "batch"]), settings)
+    lock = lock_batch_dir(out)   # held to the end of this call (and released by the kernel if killed)
+    try:
+        return _run_locked(config, out, manifest, force=force, workers=workers, scheduler=scheduler,
+                           chunk_size=chunk_size, traces=traces, factory=factory, progress=progress, flush_s=flush_s,
+                           part_rows=part_rows, controllers=controllers, n=n, total=total, schema=schema,
+                           settings=settings)
+    finally:
+        lock.close()
+
+
+def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size, traces, factory, progress, flush_s,
+                part_rows, controllers, n, total, schema, settings) -> BatchSummary:
+    """The body of :func:`run_batch`, with the folder's lock held."""
     same = claim_batch_dir(out, manifest, force)
     log = BatchLog(out / LOG_NAME)
     store = PartStore(out / RESULTS_DIR, schema)

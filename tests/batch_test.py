@@ -403,3 +403,16 @@ def test_dask_worker_death_becomes_a_failed_row(tmp_path, monkeypatch):
     assert list(df["sample_id"]) == list(range(6)) and list(df.loc[df["status"] != "ok", "sample_id"]) == [2]
     assert df.loc[2, "error"].startswith("WorkerDied: KilledWorker")
     assert "retrying each sample alone" in (tmp_path / "dask" / "batch.log").read_text()
+
+
+def test_a_folder_in_use_by_another_batch_is_refused(tmp_path):
+    """Two batches into one folder would both run its missing rows: the second is refused while the
+    first holds the folder's lock, and the folder is free again once the first has ended."""
+    out = tmp_path / "busy"
+    held = batch.lock_batch_dir(out)
+    try:
+        with pytest.raises(batch.BatchError, match=r"in use by another aeb-cosim batch \(pid \d+\)"):
+            batch.lock_batch_dir(out)
+    finally:
+        held.close()
+    batch.lock_batch_dir(out).close()
