@@ -6,6 +6,7 @@
     aeb-cosim batch CONFIG.toml [--n N] [--seed S] [--workers W] [--scheduler local|ADDRESS] [--out DIR]
                     [--traces none|collisions|all] [--chunk-size C] [--force]
     aeb-cosim batch DIR --replay ID [--controller smc|lqr]
+    aeb-cosim report DIR
 
 With no arguments (``aeb-cosim`` or ``aeb-cosim paper``) both controllers run and the
 results go to ``results/paper``. Writes ``DIR/summary.json``,
@@ -115,6 +116,11 @@ def _parser() -> argparse.ArgumentParser:
                        help="run sample ID of the batch in folder DIR again, writing DIR/replay/ID/")
     batch.add_argument("--controller", choices=("smc", "lqr"), default=None,
                        help="with --replay: only this controller (default: the batch's controllers)")
+
+    report = sub.add_parser("report", help="turn a batch, ncap, paper or run folder into DIR/report.html",
+                            description="Write DIR/report.html: the folder's tables and figures in one "
+                                        "self-contained page (readable offline), and print its path.")
+    report.add_argument("folder", type=Path, metavar="DIR", help="an output folder of aeb-cosim batch, ncap, paper or run")
     return p
 
 
@@ -379,6 +385,18 @@ def _batch_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def report_command(args: argparse.Namespace) -> int:
+    from cosim.report import ReportError, build_report
+
+    try:
+        path = build_report(args.folder)
+    except ReportError as exc:
+        print(f"aeb-cosim report: {exc}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     typed = ["aeb-cosim", *argv]
@@ -386,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["paper", *argv]
     args = _parser().parse_args(argv)
     args.argv = typed
-    commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command, "batch": batch_command}
+    commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command, "batch": batch_command,
+                "report": report_command}
     if args.command not in commands:
         _parser().print_help()
         return 2
