@@ -137,7 +137,7 @@ FORCE_HELP = ("replace the results of a different run in the output folder (remo
 
 
 def run_paper_command(args: argparse.Namespace) -> int:
-    from analysis.figures import paper_figures
+    from analysis.figures import RunLabel, paper_figures
     from cosim.paper import PaperScenario, run_paper
     from cosim.scenario import scenario_to_dict
 
@@ -157,8 +157,10 @@ def run_paper_command(args: argparse.Namespace) -> int:
             run = run_paper(c, scenario)
             outputs.write_parquet(out / f"trace_{c}.parquet", run.trace)
             if not args.no_figures:
-                outputs.write_figures(out / "figures", lambda tmp, run=run, c=c: paper_figures(
-                    run.trace, c, tmp, run.summary["t_release_s"], run.summary["t_reengage_s"]))
+                label = RunLabel("paper", scenario.ego_step_s, scenario.sumo_step_s,
+                                 f"mu = {scenario.mu:g}, margin {scenario.margin_m:g} m")
+                outputs.write_figures(out / "figures", lambda tmp, run=run, c=c, label=label: paper_figures(
+                    run.trace, c, tmp, run.summary["t_release_s"], run.summary["t_reengage_s"], label))
             summaries.append(run.summary)
             outputs.write_json(out / "summary.json", summaries)   # after each controller: a finished one is kept
     except KeyboardInterrupt:
