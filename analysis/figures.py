@@ -221,14 +221,15 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
         ax.set_ylabel("Speed [m/s]")
     elif name == "gap_vs_threshold":
         thr, gap = trace["threshold_m"].astype(float), trace["gap_m"].astype(float)
-        ax.plot(t, thr, color=REFERENCE, lw=1.2, label="threshold $\\Delta x_{thres}$", zorder=4)
+        # the threshold wide under the gap: where the gap tracks it both stay visible
+        ax.plot(t, thr, color=REFERENCE, lw=3.0, alpha=0.6, label="threshold $\\Delta x_{thres}$", zorder=4)
         ax.plot(t, gap, color=ACTUAL, lw=1.2, label="gap $\\Delta x$", zorder=4)
         top = float(np.nanmax([thr.max(), gap.max()]))
         ax.set_ylim(0, top * 1.05)   # the whole threshold course: it starts near 45 m in the paper's scenario
         ax.set_ylabel("Distance [m]")
         ins = ax.inset_axes([0.52, 0.42, 0.45, 0.42])
         _shade_phases(ins, phases)
-        ins.plot(t, thr, color=REFERENCE, lw=1.0)
+        ins.plot(t, thr, color=REFERENCE, lw=2.5, alpha=0.6)
         ins.plot(t, gap, color=ACTUAL, lw=1.0)
         ins.set_ylim(0, float(gap.max()) * 1.15)
         ins.set_xlim(t[0], t[-1])

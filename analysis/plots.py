@@ -29,6 +29,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.colors import to_rgb  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 #: Impact-speed columns, in the order they are looked for (relative first: what NCAP scores).
 IMPACT_COLUMNS = ("impact_relative_speed_kmh", "impact_speed_kmh")
@@ -145,6 +146,17 @@ def collision_map_figure(map_df: pd.DataFrame, x: str, y: str, surface: pd.DataF
 
 
 # -- rates -----------------------------------------------------------------------------------
+def _ordered(values: pd.Series) -> list:
+    """The distinct values in their natural order: a categorical's categories, else sorted, else as they come."""
+    if isinstance(values.dtype, pd.CategoricalDtype):
+        return [c for c in values.cat.categories if c in set(values)]
+    seen = list(dict.fromkeys(values))
+    try:
+        return sorted(seen)
+    except TypeError:
+        return seen
+
+
 def rate_bars_figure(rates_df: pd.DataFrame, group: str, condition: str | None = None,
                      title: str | None = None, ylabel: str = "collision rate") -> Figure:
     """Rates with their confidence-interval error bars, one bar per ``group`` (e.g. controller)
@@ -158,7 +170,7 @@ def rate_bars_figure(rates_df: pd.DataFrame, group: str, condition: str | None =
     keys = [group] + ([condition] if condition else [])
     _need(df, [*keys, "rate", "ci_low", "ci_high"], "rates_df")
     groups = list(dict.fromkeys(df[group]))
-    conds = list(dict.fromkeys(df[condition])) if condition else [None]
+    conds = _ordered(df[condition]) if condition else [None]
     width = 0.8 / len(groups)
     fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(conds) * max(1, len(groups)) + 2), 4.5))
     colours = plt.get_cmap("tab10")
@@ -183,7 +195,8 @@ def rate_bars_figure(rates_df: pd.DataFrame, group: str, condition: str | None =
         ax.set_xlabel(condition)
     ax.set_ylabel(ylabel)
     top = float(np.nanmax(df["ci_high"].to_numpy(float))) if len(df) else 1.0
-    ax.set_ylim(0, min(1.0, top * 1.18) if top > 0 else 0.05)
+    ax.set_ylim(0, min(1.0, top) * 1.15 if top > 0 else 0.05)   # room for the events/runs text above 1.0
+    ax.set_yticks([t for t in ax.get_yticks() if t <= 1.0 + 1e-9])
     ax.grid(axis="y", alpha=0.3, zorder=0)
     ax.legend(title=group, fontsize=8)
     ax.set_title(title or f"{ylabel} per {group}" + (f" and {condition}" if condition else "")
@@ -246,6 +259,7 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
             ah.plot([], [], color=c, label=label + " (none drawn)")
     ah.set_xlabel(f"{col} [km/h]")
     ah.set_ylabel("contacts per bin")
+    ah.yaxis.set_major_locator(MaxNLocator(integer=True))
     ae.set_xlabel(f"{col} [km/h]")
     ae.set_ylabel("fraction of contacts at or below")
     ae.set_ylim(0, 1.02)
@@ -289,8 +303,8 @@ def injury_risk_figure(age: float | Sequence[float] = (30.0, 50.0, 70.0), risk_f
     if impact_speeds_kmh is not None:
         s = pd.Series(impact_speeds_kmh, dtype=float).dropna().to_numpy()
         if len(s):
-            ax.plot(s, np.full(len(s), -0.02), "|", color="0.2", ms=12, mew=1.0, transform=ax.get_xaxis_transform(),
-                    clip_on=False, label=f"impact speeds of the runs ({len(s)} contacts)")
+            ax.plot(s, np.full(len(s), 0.025), "|", color="0.2", ms=12, mew=1.0, alpha=0.7,
+                    transform=ax.get_xaxis_transform(), label=f"impact speeds of the runs ({len(s)} contacts)")
     ax.set_xlim(0, speed_max_kmh)
     ax.set_ylim(0, None)
     ax.set_xlabel("closing (impact) speed [km/h]")
