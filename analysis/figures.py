@@ -151,7 +151,7 @@ def _envelope(t: np.ndarray, y: pd.Series, window_s: float):
     return r.min().to_numpy(), r.max().to_numpy(), r.mean().to_numpy()
 
 
-def _slip_axes(fig, ax, zoom, t, trace, col, ref_col, phases):
+def _slip_axes(ax, zoom, t, trace, col, ref_col, phases):
     actual = trace[col].astype(float)
     lo, hi, _ = _envelope(t, actual, PHASE_WINDOW_S)
     mean = _envelope(t, actual, MEAN_WINDOW_S / 2)[2]
@@ -238,7 +238,7 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
         ins.grid(alpha=0.3)
     else:
         axle = "front" if name == "front_slip" else "rear"
-        _slip_axes(fig, ax, zoom, t, trace, f"slip_{axle}", f"slip_ref_{axle}", phases)
+        _slip_axes(ax, zoom, t, trace, f"slip_{axle}", f"slip_ref_{axle}", phases)
         sym = "f" if axle == "front" else "r"
         ax.set_ylabel(f"{axle.capitalize()} slip $\\lambda_{sym}$ [-]")
     if name != "ego_vs_lead_speed":   # the paper marks t1/t2 on the speed and slip figures; the gap too helps
