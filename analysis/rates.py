@@ -35,25 +35,149 @@ def rate_interval(k: int, n: int, confidence: float = 0.95, method: str = "wilso
 
 def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, event: str = "collision",
                     confidence: float = 0.95, method: str = "wilson") -> pd.DataFrame:
-    """Rate of ``event`` (a boolean column) per group, with its confidence interval.
+    """Rate of ``event`` (a boolean column, or a derived event such as ``any_collision``) per group,
+    with its confidence interval.
 
-    Columns of the result: ``runs`` (with an outcome), ``failed`` (rows with an ``error``),
-    ``events``, ``rate``, ``ci_low``, ``ci_high``.
+    Columns of the result: ``runs`` (with an outcome), ``failed`` (rows with an ``error``, or a
+    ``status`` other than "ok"), ``events``, ``rate``, ``ci_low``, ``ci_high``.
+
+    Importance sampling: if the table has a ``weight`` column (f(x)/f*(x) per run, Zhao et al.
+    2017), the rate and interval of each group come from
+    :func:`analysis.importance.is_rate_interval` (events, weights, confidence) -> (rate, low, high)
+    instead of the binomial interval, and ``method`` is not used.
     """
-    if event not in outcomes:
-        raise ValueError(f"event = {event!r}: no such column; columns are {', '.join(map(str, outcomes.columns))}")
-    df = outcomes.copy()
-    failed = df["error"].astype(str).ne("") & df["error"].notna() if "error" in df else pd.Series(False, index=df.index)
-    df["_failed"] = failed
-    keys = [by] if isinstance(by, str) else (list(by) if by else [])
+    if not isinstance(outcomes, pd.DataFrame):
+        raise ValueError(f"outcomes must be a pandas DataFrame, got {type(outcomes).__name__}")
+    flags = event_column(outcomes, event)
+    _check_confidence(confidence)
+    keys = _group_keys(outcomes, by)
+    weighted = "weight" in outcomes.columns
+    is_rate_interval = None
+    if weighted:
+        try:
+            from analysis.importance import is_rate_interval
+        except ImportError as exc:
+            raise ImportError("outcomes has a 'weight' column (importance sampling), but "
+                              "analysis.importance.is_rate_interval is not available; drop the column for "
+                              f"plain binomial rates ({exc})") from exc
+    df = pd.DataFrame({"_event": flags.to_numpy(), "_failed": failed_mask(outcomes).to_numpy()},
+                      index=outcomes.index)
+    if weighted:
+        df["_weight"] = pd.to_numeric(outcomes["weight"], errors="coerce")
+    if keys:
+        df = pd.concat([outcomes[keys], df], axis=1)
     groups = df.groupby(keys, sort=False, observed=True) if keys else [((), df)]
     rows = []
     for key, g in groups:
         ok = g[~g["_failed"]]
-        n, k = len(ok), int(ok[event].astype(bool).sum())
-        rate, lo, hi = rate_interval(k, n, confidence, method) if n else (float("nan"),) * 3
+        n, k = len(ok), int(ok["_event"].sum())
+        if not n:
+            rate, lo, hi = (float("nan"),) * 3
+        elif weighted:
+            rate, lo, hi = (float(x) for x in is_rate_interval(ok["_event"].to_numpy(), ok["_weight"].to_numpy(),
+                                                              confidence))
+        else:
+            rate, lo, hi = rate_interval(k, n, confidence, method)
         key = key if isinstance(key, tuple) else (key,)
         rows.append({**dict(zip(keys, key)), "runs": n, "failed": int(g["_failed"].sum()), "events": k,
                      "rate": rate, "ci_low": lo, "ci_high": hi})
     out = pd.DataFrame(rows)
     return out.set_index(keys) if keys else out
+
+#: Derived events: name -> the boolean columns whose OR it is. ``any_collision``: the ego hit
+#: its leader (front contact) or the vehicle behind ran into the ego (either contact).
+DERIVED_EVENTS: dict[str, tuple[str, ...]] = {"any_collision": ("collision", "follower_collision")}
+
+
+def _check_table(df: pd.DataFrame, name: str = "outcomes") -> None:
+    if not isinstance(df, pd.DataFrame):
+        raise ValueError(f"{name} must be a pandas DataFrame, got {type(df).__name__}")
+    if df.empty:
+        raise ValueError(f"{name} is empty: no rows to analyse")
+
+
+def _check_confidence(confidence: float) -> None:
+    if not (isinstance(confidence, (int, float)) and 0.0 < confidence < 1.0):
+        raise ValueError(f"confidence = {confidence!r}: allowed 0 < confidence < 1")
+
+
+def _group_keys(df: pd.DataFrame, by) -> list[str]:
+    keys = [by] if isinstance(by, str) else (list(by) if by else [])
+    missing = [k for k in keys if k not in df.columns]
+    if missing:
+        raise ValueError(f"by = {by!r}: no column(s) {missing}; columns are {', '.join(map(str, df.columns))}")
+    return keys
+
+
+def failed_mask(df: pd.DataFrame) -> pd.Series:
+    """True for rows that did not produce an outcome: ``status`` other than "ok" (batch tables) or
+    a non-empty ``error`` (NCAP tables, outcome rows)."""
+    bad = pd.Series(False, index=df.index)
+    if "status" in df:
+        bad |= df["status"].astype(str).ne("ok")
+    if "error" in df:
+        bad |= df["error"].notna() & df["error"].astype(str).ne("")
+    return bad
+
+
+def event_column(df: pd.DataFrame, event: str) -> pd.Series:
+    """The boolean series of ``event``: a boolean column of ``df`` or a :data:`DERIVED_EVENTS` name.
+
+    A missing value (a row without the outcome) counts as False only in a failed row, which the
+    callers drop; in an ok row NaN is an error, since it would silently read as "no event".
+    """
+    if event in DERIVED_EVENTS and event not in df.columns:
+        parts = DERIVED_EVENTS[event]
+        missing = [p for p in parts if p not in df.columns]
+        if missing:
+            raise ValueError(f"event = {event!r} needs the columns {list(parts)}; missing {missing}")
+        out = pd.Series(False, index=df.index)
+        for p in parts:
+            out |= df[p].fillna(False).astype(bool)
+        return out
+    if event not in df.columns:
+        raise ValueError(f"event = {event!r}: no such column (nor a derived event: {', '.join(DERIVED_EVENTS)}); "
+                         f"columns are {', '.join(map(str, df.columns))}")
+    return df[event].fillna(False).astype(bool)
+
+
+def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision", "any_collision"),
+                by: str | list[str] | None = None, confidence: float = 0.95,
+                method: str = "wilson") -> pd.DataFrame:
+    """Rates of several boolean events per group, as one tidy (long) table.
+
+    What: for each group of ``by`` (e.g. ``"controller"``, or ``["controller", "road_friction"]``)
+    and each event, the fraction of runs with an outcome in which the event happened, with a
+    binomial interval (:func:`rate_interval`; Wilson by default). Failed rows (``status`` not
+    "ok" or an ``error``) are counted in ``failed`` and never as "no event".
+
+    ``events`` are boolean columns or derived events (:data:`DERIVED_EVENTS`: ``any_collision``
+    = front contact or follower into the ego).
+
+    Returns a DataFrame with the columns ``*by``, ``event``, ``runs``, ``failed``, ``events``,
+    ``rate``, ``ci_low``, ``ci_high`` (rates are fractions of runs, dimensionless), one row per
+    (group, event), groups in order of appearance.
+    """
+    _check_table(outcomes)
+    _check_confidence(confidence)
+    if isinstance(events, str):
+        events = (events,)
+    events = tuple(events)
+    if not events:
+        raise ValueError("events is empty: give at least one event column")
+    keys = _group_keys(outcomes, by)
+    bad = failed_mask(outcomes)
+    flags = pd.DataFrame({e: event_column(outcomes, e) for e in events}, index=outcomes.index)
+    frame = pd.concat([outcomes[keys], flags], axis=1) if keys else flags
+    frame["_failed"] = bad.to_numpy()
+    groups = frame.groupby(keys, sort=False, observed=True, dropna=False) if keys else [((), frame)]
+    rows = []
+    for key, g in groups:
+        key = key if isinstance(key, tuple) else (key,)
+        ok = g[~g["_failed"]]
+        for e in events:
+            n, k = len(ok), int(ok[e].sum())
+            rate, lo, hi = rate_interval(k, n, confidence, method) if n else (float("nan"),) * 3
+            rows.append({**dict(zip(keys, key)), "event": e, "runs": n, "failed": int(g["_failed"].sum()),
+                         "events": k, "rate": rate, "ci_low": lo, "ci_high": hi})
+    return pd.DataFrame(rows, columns=[*keys, "event", "runs", "failed", "events", "rate", "ci_low", "ci_high"])
