@@ -91,8 +91,8 @@ def paired_table(df: pd.DataFrame, a: str, b: str, event: str = "collision",
         if part["sample"].duplicated().any():
             dup = part.loc[part["sample"].duplicated(), "sample"].iloc[0]
             raise ValueError(f"sample = {sample!r}: controller {c!r} has more than one row for sample {dup!r}")
-        side[name] = part.set_index("sample")[["e", "ok"]]
-    j = side["a"].join(side["b"], lsuffix="_a", rsuffix="_b", how="inner")
+        side[name] = part.set_index("sample")[["e", "ok"]].add_suffix(f"_{name}")
+    j = side["a"].join(side["b"], how="inner")
     j = j[j["ok_a"] & j["ok_b"]]
     ea, eb = j["e_a"].to_numpy(bool), j["e_b"].to_numpy(bool)
     return {"n": int(len(j)), "both": int(np.sum(ea & eb)), "only_a": int(np.sum(ea & ~eb)),

@@ -57,3 +57,69 @@ def test_bad_arguments(args, message):
 def test_unknown_event_column():
     with pytest.raises(ValueError, match="event = 'crash'"):
         collision_rates(pd.DataFrame({"collision": [True]}), event="crash")
+
+
+# -- event_rates, derived events, weights ---------------------------------------------------------
+from analysis.rates import event_rates  # noqa: E402
+
+
+def _batch_table():
+    # 3 samples x 2 controllers; sample 2 of lqr failed
+    return pd.DataFrame({
+        "sample_id": [0, 1, 2, 0, 1, 2],
+        "controller": ["smc"] * 3 + ["lqr"] * 3,
+        "collision": [True, False, False, False, False, False],
+        "follower_collision": [False, True, False, False, True, True],
+        "status": ["ok", "ok", "ok", "ok", "ok", "failed"],
+        "error": ["", "", "", "", "", "boom"],
+    })
+
+
+def test_event_rates_tidy_table_with_either_contact():
+    t = event_rates(_batch_table(), by="controller").set_index(["controller", "event"])
+    assert list(t.columns) == ["runs", "failed", "events", "rate", "ci_low", "ci_high"]
+    # smc: front 1/3, follower 1/3, either 2/3 (different samples)
+    assert t.loc[("smc", "collision"), "events"] == 1
+    assert t.loc[("smc", "any_collision"), "events"] == 2
+    assert t.loc[("smc", "any_collision"), "rate"] == pytest.approx(2 / 3)
+    # lqr: the failed row is not a "no event": 2 runs, 1 failed, follower 1/2
+    assert t.loc[("lqr", "follower_collision"), "runs"] == 2
+    assert t.loc[("lqr", "follower_collision"), "failed"] == 1
+    assert t.loc[("lqr", "follower_collision"), "rate"] == pytest.approx(0.5)
+    lo, hi = t.loc[("smc", "any_collision"), ["ci_low", "ci_high"]]
+    assert (lo, hi) == pytest.approx(rate_interval(2, 3)[1:])
+
+
+def test_event_rates_without_groups_and_bad_input():
+    t = event_rates(_batch_table(), events="any_collision")
+    assert len(t) == 1 and t.loc[0, "runs"] == 5 and t.loc[0, "events"] == 3
+    with pytest.raises(ValueError, match="event = 'crash'"):
+        event_rates(_batch_table(), events=("crash",))
+    with pytest.raises(ValueError, match="by = 'road'"):
+        event_rates(_batch_table(), by="road")
+    with pytest.raises(ValueError, match="confidence"):
+        event_rates(_batch_table(), confidence=95)
+    with pytest.raises(ValueError, match="empty"):
+        event_rates(_batch_table().iloc[:0])
+    with pytest.raises(ValueError, match="follower_collision"):
+        event_rates(_batch_table().drop(columns="follower_collision"), events="any_collision")
+
+
+def test_collision_rates_status_failed_and_derived_event():
+    t = collision_rates(_batch_table(), by="controller", event="any_collision")
+    assert t.loc["lqr", "runs"] == 2 and t.loc["lqr", "failed"] == 1 and t.loc["lqr", "events"] == 1
+
+
+def test_collision_rates_with_weights_uses_the_importance_estimator():
+    df = _batch_table().assign(weight=[0.5, 1.0, 2.0, 1.0, 1.0, 1.0])
+    try:
+        from analysis.importance import is_rate_interval
+    except ImportError:
+        with pytest.raises(ImportError, match="analysis.importance.is_rate_interval is not available"):
+            collision_rates(df, by="controller")
+        return
+    t = collision_rates(df, by="controller")
+    ok = df[df["status"] == "ok"]
+    smc = ok[ok["controller"] == "smc"]
+    expected = is_rate_interval(smc["collision"].to_numpy(), smc["weight"].to_numpy(), 0.95)
+    assert tuple(t.loc["smc", ["rate", "ci_low", "ci_high"]]) == pytest.approx(tuple(map(float, expected)))
