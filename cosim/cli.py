@@ -251,7 +251,8 @@ def _ncap_inputs(controllers: list[str], tests) -> dict:
 def ncap_command(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from cosim.ncap import ncap_grid, ncap_subset, ncap_table
+    from analysis.ncap_score import ncap_score, score_cells
+    from cosim.ncap import ncap_grid, ncap_subset
     from cosim.run import run_ncap_test
 
     controllers = ["smc", "lqr"] if args.controller == "both" else [args.controller]
@@ -279,14 +280,23 @@ def ncap_command(args: argparse.Namespace) -> int:
         return _interrupted("ncap", f"{saved} of {len(keys)} tests finished, kept in {store.folder}/; "
                                     "run the same command again to continue")
     df = pd.DataFrame([rows[k] for k in keys])
+    # Euro NCAP 2026 colour and points per test (analysis.ncap_score); "score" stays the simplified bands
+    cells = score_cells(df)
+    df["colour"], df["points"] = cells["colour"], cells["points"]
     outputs.write_parquet(out / "ncap.parquet", df)
     outputs.finish_manifest(out, manifest)
-    show = ["controller", "test_id", "ego_speed_kmh", "target_speed_kmh", "collision", "impact_speed_kmh", "score"]
+    show = ["controller", "test_id", "ego_speed_kmh", "target_speed_kmh", "collision", "impact_speed_kmh",
+            "impact_relative_speed_kmh", "colour", "points"]
     print(df[[c for c in show if c in df]].to_string(index=False))
-    ok = df[df["error"] == ""]
     for c in controllers:
-        print(f"\ntotals per family, {c}:")
-        print(ncap_table(ok[ok["controller"] == c]).to_string())
+        scored = ncap_score(df[df["controller"] == c])
+        gate = {True: "passed", False: "FAILED (a CCRs test <= 20 km/h not green: frontal score 0)",
+                None: "not tested (no CCRs test <= 20 km/h)"}[scored.attrs["gate_passed"]]
+        print(f"\nEuro NCAP 2026 car-to-car rear score, {c} (points; low-speed gate {gate}):")
+        print(scored[["cells", "failed", "green", "yellow", "orange", "brown", "red", "points_available",
+                      "score"]].to_string(float_format=lambda v: f"{v:.3f}"))
+        print(f"total: {scored.loc['total', 'score']:.3f} of {scored.loc['total', 'points_available']:g} points"
+              + ("" if scored.attrs["complete"] else " (incomplete: a test failed to run)"))
     failed = df["error"].astype(bool).sum() if "error" in df else 0
     if failed:
         print(f"\n{failed} test(s) failed to run; see the 'error' column of ncap.parquet", file=sys.stderr)

@@ -16,7 +16,11 @@ its deceleration within 1 s; here it does so along a linear ramp of exactly
 1 s (:data:`CCRB_DECEL_ONSET_S`), the slowest onset the protocol allows.
 
 :func:`impact_score` is the simplified band scoring of the project's field
-notes, not the Euro NCAP points table; see its notes.  SI units inside; km/h
+notes, not the Euro NCAP points table; see its notes. The real Euro NCAP 2026
+car-to-car score (colour per cell by ego-speed row, points per colour, points
+per family, the low-speed gate) is :mod:`analysis.ncap_score`, which
+``aeb-cosim ncap`` prints and whose ``colour`` and ``points`` it adds to its
+table (the ``score`` column stays this simplified one).  SI units inside; km/h
 only in names ending ``_kmh``.  No SUMO here: :meth:`NcapTest.target_profile`
 gives a :class:`cosim.manoeuvre.SpeedProfile` for the lead.
 """
@@ -273,7 +277,9 @@ def impact_score(family: str, impact_speed_kmh: float | None) -> float:
     relative to the test speed, requires full avoidance at the low speeds
     (up to 20 km/h), scores forward-collision-warning and offset (overlap)
     tests, and applies test tolerances and robustness checks.  None of that
-    is modelled; use this score to compare controllers, not as a rating.
+    is modelled here; use this score to compare controllers, not as a rating.
+    :mod:`analysis.ncap_score` computes the Euro NCAP 2026 score (colours,
+    points, the <= 20 km/h gate) as Euro NCAP's rating calculator does.
     """
     _check_family(family)
     v = impact_speed_kmh

@@ -233,3 +233,21 @@ def test_ncap_table_of_nothing_is_empty() -> None:
     tab = ncap_table([])
     assert tab.empty
     assert list(tab.columns) == ["n_tests", "score", "max_score", "fraction"]
+
+
+def test_simplified_score_and_euro_ncap_2026_score_differ_where_the_protocol_does() -> None:
+    """The simplified bands give a 3 km/h touch at 20 km/h full marks; Euro NCAP 2026 colours it
+    red and, since it is a CCRs test <= 20 km/h, zeroes the whole frontal score (the gate)."""
+    from analysis.ncap_score import ncap_score
+
+    rows = [{"family": t.family, "test_id": t.test_id, "ego_speed_kmh": t.ego_speed_kmh,
+             "collision": t.test_id == "CCRs-20",
+             "impact_relative_speed_kmh": 3.0 if t.test_id == "CCRs-20" else math.nan, "error": ""}
+            for t in GRID]
+    df = pd.DataFrame(rows)
+    df["score"] = [impact_score(f, v) for f, v in zip(df["family"], df["impact_relative_speed_kmh"])]
+    assert ncap_table(df)["fraction"].tolist() == [1.0, 1.0, 1.0]
+    real = ncap_score(df)
+    assert real.attrs["gate_passed"] is False
+    assert real.loc["total", "score_ungated"] == pytest.approx(7 / 8 * 1.2 + 2.4 + 1.6)
+    assert real.loc["total", "score"] == 0.0

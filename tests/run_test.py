@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from analysis.ncap_score import cell_colour, cell_points, ncap_score
 from cosim.cli import main
 from cosim.ncap import ncap_grid, ncap_subset
 from cosim.run import run_ncap_test, run_scenario
@@ -72,9 +73,17 @@ def test_ncap_command_subset(tmp_path, capsys):
     df = pd.read_parquet(out / "ncap.parquet")
     assert len(df) == len(ncap_subset())
     assert {"family", "ego_speed_kmh", "target_speed_kmh", "target_decel_mps2", "headway_m", "collision",
-            "impact_speed_kmh", "score"} <= set(df.columns)
+            "impact_speed_kmh", "score", "colour", "points"} <= set(df.columns)
+    # the Euro NCAP 2026 colour of each test follows from its relative impact speed (analysis.ncap_score)
+    for _, row in df.iterrows():
+        v = row["impact_relative_speed_kmh"] if row["collision"] else None
+        assert row["colour"] == cell_colour(row["ego_speed_kmh"], v)
+        assert row["points"] == cell_points(row["colour"])
     printed = capsys.readouterr().out
-    assert "CCRs" in printed and "fraction" in printed
+    scored = ncap_score(df)
+    assert "Euro NCAP 2026 car-to-car rear score, smc" in printed
+    assert f"total: {scored.loc['total', 'score']:.3f} of 5.2 points" in printed
+    assert "low-speed gate passed" in printed   # CCRs-20 is avoided
 
 
 @pytest.mark.slow
