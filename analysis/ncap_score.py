@@ -16,9 +16,11 @@ How a cell (one test) is scored:
   tolerance it applies only when checking a manufacturer's predicted colour, which we do not have.
 * its **points**: standard range green 1, yellow 0.75, orange 0.5, brown 0.25, red 0; extended
   range 1 for any colour but red.
-* a **scenario** (family) scores (sum of cell points / number of cells) x points available:
-  standard CCRs 1.2, CCRm 2.4, CCRb 1.6; extended CCRs 0.15, CCRm 0.3, CCRb 0.2 (the robustness
-  layer, 0.15 / 0.3 / 0.2, needs repeated robustness tests and is not computed).
+* a **scenario** (family) scores (sum of cell points / number of cells) x points available,
+  per range: standard CCRs 1.2, CCRm 2.4, CCRb 1.6; extended CCRs 0.15, CCRm 0.3, CCRb 0.2, the
+  extended-range score then snapped to its band (``test_info.apply_extended_range_bands``: below
+  50 % of the available points 0, [50 %, 75 %) 50 %, [75 %, 100 %) 75 %, else 100 %). The
+  robustness layer (0.15 / 0.3 / 0.2) needs robustness tests and is not computed.
 * the **gate**: any standard-range CCRs cell at an ego speed <= 20 km/h that is not green sets the
   whole frontal-collision score to 0 (every family here).
 
@@ -106,6 +108,21 @@ def cell_points(colour: str, test_range: str = "Standard") -> float:
     return 0.0 if colour == "red" else 1.0
 
 
+def extended_range_band(score: float, available: float) -> float:
+    """Snap an extended-range score [points] to its band: < 50 % of ``available`` -> 0,
+    [50 %, 75 %) -> 50 %, [75 %, 100 %) -> 75 %, else all of it (compared at 6 decimals, half up)."""
+    def q(v: float) -> float:
+        return math.floor(v * 1e6 + 0.5) / 1e6
+    sc, half, three_q = q(score), q(0.5 * available), q(0.75 * available)
+    if sc < half:
+        return 0.0
+    if sc < three_q:
+        return 0.5 * available
+    if sc < available:
+        return 0.75 * available
+    return available
+
+
 def _check_rows(rows: str) -> None:
     if rows not in ("calculator", "all"):
         raise ValueError(f"rows = {rows!r}: allowed 'calculator' (only the 2026 matrix rows, every 10 km/h) "
@@ -173,7 +190,8 @@ def ncap_score(ncap: pd.DataFrame, rows: str = "calculator") -> pd.DataFrame:
     Returns a DataFrame indexed by ``family`` (the families present, in protocol order) plus a
     ``total`` row, columns: ``cells`` (counted cells), ``failed`` (tests without an outcome),
     ``green`` .. ``red`` (counted cells per colour), ``mean_points`` (mean standard-range cell
-    points), ``points_available`` (standard range, plus extended if any extended cell),
+    points), ``points_available`` (standard range, plus extended if any extended cell; the
+    extended part banded by :func:`extended_range_band`),
     ``score_ungated`` (points before the gate) and ``score`` (points after the low-speed gate).
     Attributes ``gate_passed`` (bool, or None if no standard CCRs cell <= 20 km/h was run) and
     ``complete`` (no failed test) are in ``.attrs``. A family with a failed test scores NaN: a
@@ -195,7 +213,10 @@ def ncap_score(ncap: pd.DataFrame, rows: str = "calculator") -> pd.DataFrame:
             part = counted[counted["test_range"] == rng]
             if len(part):
                 mean = float(part["points"].mean())
-                score += mean * POINTS_AVAILABLE[fam][rng]
+                part_score = mean * POINTS_AVAILABLE[fam][rng]
+                if rng == "Extended":
+                    part_score = extended_range_band(part_score, POINTS_AVAILABLE[fam][rng])
+                score += part_score
                 avail += POINTS_AVAILABLE[fam][rng]
                 if rng == "Standard":
                     mean_std = mean

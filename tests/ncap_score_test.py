@@ -97,3 +97,25 @@ def test_per_controller_and_bad_input():
         cell_colour(5, 0.0)
     with pytest.raises(ValueError, match="empty"):
         score_cells(df.iloc[:0])
+
+
+@pytest.mark.parametrize("score, banded", [(0.0, 0.0), (0.149, 0.0), (0.15, 0.15), (0.2249, 0.15), (0.225, 0.225),
+                                           (0.2999, 0.225), (0.3, 0.3)])
+def test_extended_range_bands(score, banded):
+    from analysis.ncap_score import extended_range_band
+    assert extended_range_band(score, 0.3) == pytest.approx(banded)
+
+
+def test_extended_cells_score_in_their_own_range():
+    # CCRm with two extended cells (say, outer overlaps): one red, one brown -> extended mean 0.5
+    # -> 0.5 * 0.3 = 0.15 = exactly 50 % -> band 0.15; standard 6 green cells -> 2.4
+    df = _grid({}).query("family == 'CCRm'").copy()
+    df["test_range"] = "Standard"
+    ext = df.iloc[[0, 2]].copy()   # CCRm-30 and CCRm-40 (calculator rows)
+    ext["test_range"] = "Extended"
+    ext["collision"] = True
+    ext["impact_relative_speed_kmh"] = [5.0, 25.0]   # 30 row: brown (<= 10); 40 row: red (> 20)
+    s = ncap_score(pd.concat([df, ext], ignore_index=True))
+    assert s.loc["CCRm", "points_available"] == pytest.approx(2.7)
+    assert s.loc["CCRm", "score"] == pytest.approx(2.4 + 0.15)
+    assert s.loc["CCRm", "red"] == 1 and s.loc["CCRm", "brown"] == 1
