@@ -46,8 +46,7 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
     :func:`analysis.importance.is_rate_interval` (events, weights, confidence) -> (rate, low, high)
     instead of the binomial interval, and ``method`` is not used.
     """
-    if not isinstance(outcomes, pd.DataFrame):
-        raise ValueError(f"outcomes must be a pandas DataFrame, got {type(outcomes).__name__}")
+    _check_table(outcomes)
     flags = event_column(outcomes, event)
     _check_confidence(confidence)
     keys = _group_keys(outcomes, by)
