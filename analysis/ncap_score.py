@@ -22,7 +22,9 @@ How a cell (one test) is scored:
   50 % of the available points 0, [50 %, 75 %) 50 %, [75 %, 100 %) 75 %, else 100 %). The
   robustness layer (0.15 / 0.3 / 0.2) needs robustness tests and is not computed.
 * the **gate**: any standard-range CCRs cell at an ego speed <= 20 km/h that is not green sets the
-  whole frontal-collision score to 0 (every family here).
+  whole frontal-collision score to 0 (every family here). The calculator's matrix has the 10 and
+  20 km/h rows only; our 15 km/h test counts for the gate too (whatever ``rows``), since the
+  protocol requires full avoidance up to 20 km/h.
 
 What our grid covers (:func:`cosim.ncap.ncap_grid`, test protocol v4.3.1, 100 % overlap only):
 CCRs 10..80 km/h and CCRm 30..80 km/h in 5 km/h steps, CCRb 50/50 km/h with 2 and 6 m/s^2 at 12

@@ -281,7 +281,9 @@ def ncap_command(args: argparse.Namespace) -> int:
                                     "run the same command again to continue")
     df = pd.DataFrame([rows[k] for k in keys])
     # Euro NCAP 2026 colour and points per test (analysis.ncap_score); "score" stays the simplified bands
-    cells = score_cells(df)
+    # (a table in which every test failed has no outcome columns; those rows score as failed)
+    scoring = df.assign(**{c: math.nan for c in ("impact_relative_speed_kmh",) if c not in df})
+    cells = score_cells(scoring)
     df["colour"], df["points"] = cells["colour"], cells["points"]
     outputs.write_parquet(out / "ncap.parquet", df)
     outputs.finish_manifest(out, manifest)
@@ -289,7 +291,7 @@ def ncap_command(args: argparse.Namespace) -> int:
             "impact_relative_speed_kmh", "colour", "points"]
     print(df[[c for c in show if c in df]].to_string(index=False))
     for c in controllers:
-        scored = ncap_score(df[df["controller"] == c])
+        scored = ncap_score(scoring[scoring["controller"] == c])
         gate = {True: "passed", False: "FAILED (a CCRs test <= 20 km/h not green: frontal score 0)",
                 None: "not tested (no CCRs test <= 20 km/h)"}[scored.attrs["gate_passed"]]
         print(f"\nEuro NCAP 2026 car-to-car rear score, {c} (points; low-speed gate {gate}):")

@@ -119,3 +119,11 @@ def test_extended_cells_score_in_their_own_range():
     assert s.loc["CCRm", "points_available"] == pytest.approx(2.7)
     assert s.loc["CCRm", "score"] == pytest.approx(2.4 + 0.15)
     assert s.loc["CCRm", "red"] == 1 and s.loc["CCRm", "brown"] == 1
+
+
+def test_all_failed_table_scores_nothing():
+    df = _grid({}, failed=tuple(t.test_id for t in ncap_grid()))
+    s = ncap_score(df)
+    assert s["score"].isna().all() and s.loc["total", "failed"] == 30
+    assert s.attrs["gate_passed"] is None and not s.attrs["complete"]
+    assert (score_cells(df)["colour"] == "").all()
