@@ -116,12 +116,185 @@ def build_report(folder: Path) -> Path:
 
 
 # -- the three kinds of folder (filled in below) --------------------------------------------
+#: A sampled field with at most this many distinct values is a condition (rates are split by it).
+MAX_CONDITION_VALUES = 6
+#: Events a batch report gives rates for (where the columns exist).
+BATCH_EVENTS = ("collision", "follower_collision", "any_collision")
+
+
+def _sampled_fields(manifest: dict, df: pd.DataFrame) -> list[str]:
+    """The batch's sampled fields, in the configuration's order, that are columns of its table."""
+    fields = ((manifest.get("inputs") or {}).get("config") or {}).get("fields") or {}
+    return [f for f, spec in fields.items() if f in df.columns and (spec or {}).get("dist") != "fixed"]
+
+
+def split_fields(df: pd.DataFrame, fields: list[str]) -> tuple[list[str], list[str]]:
+    """(conditions, numeric fields): a field with few distinct values splits the rates, a numeric one
+    with many can be an axis of a collision map."""
+    conditions, numeric = [], []
+    for f in fields:
+        values = df[f].dropna().unique()
+        if 1 < len(values) <= MAX_CONDITION_VALUES:
+            conditions.append(f)
+        elif len(values) > MAX_CONDITION_VALUES and pd.api.types.is_numeric_dtype(df[f]):
+            numeric.append(f)
+    return conditions, numeric
+
+
+def map_axes(df: pd.DataFrame, numeric: list[str], event: str = "collision") -> list[str]:
+    """The two numeric fields most associated with ``event`` (largest |correlation| with it), the
+    axes of the report's collision map; fewer than two if there are not two, or no events."""
+    ok = df[df["status"] == "ok"] if "status" in df else df
+    if len(numeric) < 2 or event not in ok or not ok[event].astype(bool).any():
+        return []
+    y = ok[event].astype(float)
+    strength = {f: abs(ok[f].astype(float).corr(y)) for f in numeric}
+    strength = {f: v for f, v in strength.items() if v == v}   # NaN: a constant column
+    return sorted(strength, key=strength.get, reverse=True)[:2]
+
+
+def _describe(spec: dict) -> str:
+    """A sampled field's distribution in one line, e.g. "uniform(low=30, high=80)"."""
+    args = ", ".join(f"{k}={v}" for k, v in spec.items() if k != "dist")
+    return f"{spec.get('dist', '?')}({args})"
+
+
+def compact_rates(tab: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """One row per group, one column per event: "rate [low, high] (events/runs)"."""
+    cell = tab.apply(lambda r: f"{r['rate']:.4f} [{r['ci_low']:.4f}, {r['ci_high']:.4f}] "
+                               f"({int(r['events'])}/{int(r['runs'])})" if r["runs"] else "no runs", axis=1)
+    wide = tab.assign(cell=cell).pivot_table(index=by, columns="event", values="cell", aggfunc="first", sort=False)
+    return wide.reset_index().rename_axis(columns=None)
+
+
 def batch_sections(folder: Path) -> tuple[str, list[Section]]:
-    raise NotImplementedError
+    """A batch: what was sampled, rates with intervals per controller and condition, paired
+    differences, impact speeds, injury risk, and a collision map over the two parameters most
+    associated with a collision."""
+    from analysis import collision_maps, injury, paired, plots, rates
+    from cosim import batch
+
+    manifest = batch.read_batch_manifest(folder) or {}
+    config = (manifest.get("inputs") or {}).get("config") or {}
+    df = pd.read_parquet(folder / batch.RESULTS_DIR)
+    if df.empty:
+        raise ReportError(f"{folder / batch.RESULTS_DIR} holds no rows yet")
+    fields = _sampled_fields(manifest, df)
+    conditions, numeric = split_fields(df, fields)
+    by = ["controller", *conditions]
+    secs = []
+
+    sec = Section("The batch")
+    n_samples = df["sample_id"].nunique()
+    sec.text(f"{config.get('name', folder.name)}: {n_samples} samples (of n = {config.get('n', '?')}, seed "
+             f"{config.get('seed', '?')}, method {config.get('method', '?')}) of the base scenario "
+             f"{config.get('base', '?')!r}, each run by every controller ({', '.join(map(str, df['controller'].unique()))}) "
+             "on the same resolved scenario with the same random streams, so the comparisons are paired.")
+    specs = (config.get("fields") or {})
+    if fields:
+        sec.table(pd.DataFrame({"field": fields, "distribution": [_describe(specs.get(f) or {}) for f in fields]}),
+                  "sampled fields", index=False)
+    failed = df[df["status"] != "ok"] if "status" in df else df.iloc[:0]
+    if len(failed):
+        sec.text(f"{len(failed)} row(s) failed to run (not counted in any rate); the first errors:")
+        sec.table(failed[["sample_id", "controller", "error"]].head(10), index=False)
+    secs.append(sec)
+
+    weighted = "weight" in df and not (df["weight"] == 1.0).all()
+    sec = Section("Rates with 95 % intervals")
+    if weighted:
+        sec.text("The samples were drawn from a proposal tilted toward collisions; every rate is the "
+                 "importance-sampling estimate with the likelihood-ratio weights (column weight).")
+    events = [e for e in BATCH_EVENTS if e in df or e in rates.DERIVED_EVENTS]
+    if weighted:
+        tab = pd.concat({e: rates.collision_rates(df, by=by, event=e) for e in events if e in df},
+                        names=["event"]).reset_index()
+    else:
+        tab = rates.event_rates(df, events=tuple(events), by=by)
+    sec.table(compact_rates(tab, by), "rate [95 % interval] (events / runs)" + (
+        "" if weighted else ", Wilson score interval"), index=False)
+    bars = df.copy()
+    if conditions:   # one label per combination of the conditions, for the bars' groups
+        bars["condition"] = bars[conditions].astype(str).agg(", ".join, axis=1)
+    for e in ("collision", "follower_collision"):
+        if e in bars and bars[e].astype(bool).any():
+            r = rates.collision_rates(bars, by=["controller", "condition"] if conditions else "controller", event=e)
+            sec.figure(plots.rate_bars_figure(r, "controller", "condition" if conditions else None,
+                                              ylabel=f"{e.replace('_', ' ')} rate"),
+                       f"{e.replace('_', ' ')} rate per controller" + (f" and {', '.join(conditions)}" if conditions else ""))
+    secs.append(sec)
+
+    if df["controller"].nunique() > 1:
+        sec = Section("Paired differences")
+        sec.text("Each pair of controllers on the same samples: both collide, only one, neither; the exact "
+                 "McNemar test and the risk difference with Newcombe's paired interval (method 10).")
+        for e in ("collision", "follower_collision"):
+            if e in df and df[e].astype(bool).any():
+                sec.table(paired.pairwise_table(df, event=e, by=conditions or None), f"paired: {e}", index=False)
+        secs.append(sec)
+
+    sec = Section("Impact speed and injury risk")
+    sec.text("MAIS3+ risk per run from the car-occupant curve of Lubbe, Wu and Jeppsson (2022) at the closing "
+             f"speed of the first contact (occupant age {injury.DEFAULT_AGE_YEARS} years; 0 without contact), "
+             "so a controller that only lowers the impact speed gets credit.")
+    sec.table(injury.risk_by_group(df, by=by), "MAIS3+ risk per run (mean, its standard error, and the mean over collisions)", index=False)
+    if df["collision"].astype(bool).any():
+        sec.table(injury.impact_speed_summary(df, by=by), "impact (closing) speed of the collisions [km/h]", index=False)
+        sec.figure(plots.impact_speed_figure(df, by="controller"), "impact speeds: histogram and ECDF")
+        sec.figure(plots.injury_risk_figure(impact_speeds_kmh=df.loc[df["collision"].astype(bool),
+                                                                     "impact_relative_speed_kmh"].dropna()),
+                   "MAIS3+ risk against closing speed, with the runs' impact speeds")
+    else:
+        sec.text("No run collided.")
+    secs.append(sec)
+
+    axes = map_axes(df, numeric)
+    if axes:
+        x, y = axes
+        sec = Section(f"Collision probability over {x} and {y}")
+        sec.text(f"The two sampled parameters most associated with a collision. Cells: collisions / runs in "
+                 "quantile bins of each controller's runs; contours: a logistic regression on the two parameters (linear terms) fitted to the same runs.")
+        for c, g in df.groupby("controller", sort=False):
+            if not g["collision"].astype(bool).any():
+                continue
+            cells = collision_maps.binned_map(g, x, y, bins=5)
+            try:   # linear terms: a few events cannot carry a quadratic surface
+                surface = collision_maps.logistic_surface(g, x, y, terms="linear").grid
+            except Exception as exc:   # a separable or degenerate fit: the map without its contours
+                surface = None
+                sec.text(f"{c}: no logistic surface ({exc})")
+            sec.figure(plots.collision_map_figure(cells, x, y, surface=surface, title=f"{c}"), f"{c}: collision map")
+        secs.append(sec)
+
+    collided = df[df["collision"].astype(bool)]
+    if len(collided):
+        sec = Section("Replaying a run")
+        sec.text("Any sample runs again alone, with its trace: aeb-cosim batch DIR --replay ID. Colliding samples:")
+        sec.table(collided[["sample_id", "controller", *fields, "impact_relative_speed_kmh"]].head(20), index=False)
+        secs.append(sec)
+    return f"AEB batch: {config.get('name', folder.name)}", secs
 
 
 def ncap_sections(folder: Path) -> tuple[str, list[Section]]:
-    raise NotImplementedError
+    """An NCAP grid: the Euro NCAP 2026 score per family and controller, the coloured matrix, the tests."""
+    from analysis import ncap_score, plots
+
+    df = pd.read_parquet(folder / "ncap.parquet")
+    scored = ncap_score.score_cells(df)
+    sec = Section("Euro NCAP 2026 car-to-car rear score")
+    sec.text("As Euro NCAP's 2026 rating calculator scores it: a colour per test from the relative impact "
+             "speed at its ego-speed row, points per colour, the family's points available, and the low-speed "
+             "gate (a CCRs test at <= 20 km/h that is not avoided zeroes the score). Only the 100 % overlap "
+             "is simulated.")
+    sec.table(ncap_score.ncap_scores(df), index=False)
+    sec.figure(plots.ncap_matrix_figure(scored), "the grid as Euro NCAP shows it (impact speed in the cell)")
+    secs = [sec]
+    sec = Section("Tests")
+    show = [c for c in ("controller", "test_id", "ego_speed_kmh", "target_speed_kmh", "collision",
+                        "impact_relative_speed_kmh", "min_gap_m", "colour", "points", "error") if c in scored]
+    sec.table(scored[show], index=False)
+    secs.append(sec)
+    return "AEB Euro NCAP car-to-car rear", secs
 
 
 def paper_sections(folder: Path) -> tuple[str, list[Section]]:

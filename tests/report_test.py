@@ -1,0 +1,96 @@
+"""``aeb-cosim report DIR``: built from real folders (a small real batch, a real NCAP subset run,
+the real paper run), self-contained, and saying what the folder's tables say."""
+
+from __future__ import annotations
+
+import base64
+import re
+
+import pandas as pd
+import pytest
+
+from analysis.rates import event_rates
+from cosim import batch
+from cosim.batch_config import batch_config_from_dict
+from cosim.cli import main
+from cosim.report import REPORT_NAME, build_report, compact_rates, folder_kind
+
+
+def _check_self_contained(text: str) -> list[bytes]:
+    """Nothing the page loads from elsewhere: every image a data URI, no external link, script or
+    stylesheet. Returns the embedded PNGs."""
+    assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
+    srcs = re.findall(r'src="([^"]*)"', text)
+    assert all(s.startswith("data:image/png;base64,") for s in srcs), [s[:40] for s in srcs if not s.startswith("data:")]
+    assert not re.search(r'<(link|script)\b', text)
+    assert not re.search(r'href="(?!#)', text)   # only the table of contents' anchors
+    pngs = [base64.b64decode(s.split(",", 1)[1]) for s in srcs]
+    assert all(p.startswith(b"\x89PNG") and len(p) > 2000 for p in pngs)
+    return pngs
+
+
+@pytest.fixture(scope="module")
+def batch_folder(tmp_path_factory):
+    """A real 24-sample batch with two controllers and a sampled condition; some runs collide."""
+    cfg = batch_config_from_dict({
+        "name": "report", "base": "ccrs", "controllers": ["smc", "lqr"], "n": 24, "seed": 3,
+        "set": {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12},
+        "fields": {"ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0},
+                   "margin_m": {"dist": "uniform", "low": 0.5, "high": 1.5},
+                   "road_friction": {"dist": "choice", "values": ["dry", "wet"]}}})
+    out = tmp_path_factory.mktemp("report") / "b"
+    df = batch.run_batch(cfg, out, workers=1, chunk_size=32, progress=False).table
+    assert (df["status"] == "ok").all() and 0 < df["collision"].sum() < len(df)   # it played out both ways
+    return out, df
+
+
+def test_report_of_a_batch(batch_folder, capsys):
+    out, df = batch_folder
+    assert folder_kind(out) == "batch"
+    assert main(["report", str(out)]) == 0
+    path = out / REPORT_NAME
+    assert capsys.readouterr().out.strip() == str(path)
+    text = path.read_text()
+    pngs = _check_self_contained(text)
+    assert len(pngs) >= 4   # rate bars, impact speeds, injury curve, a collision map per colliding controller
+    for title in ("The batch", "Rates with 95 % intervals", "Paired differences", "Impact speed and injury risk",
+                  "Collision probability over"):
+        assert title in text
+    # the rates on the page are the analysis functions' own, group by group
+    by = ["controller", "road_friction"]
+    expect = compact_rates(event_rates(df, by=by), by)
+    for _, row in expect.iterrows():
+        assert row["collision"] in text
+    # the replay hint names a real colliding sample
+    first = df[df["collision"]].iloc[0]
+    assert "--replay ID" in text and f"<td>{first['sample_id']}</td>" in text
+
+
+def test_report_of_an_ncap_folder(tmp_path, capsys):
+    out = tmp_path / "n"
+    assert main(["ncap", "--subset", "--out", str(out)]) == 0
+    capsys.readouterr()
+    path = build_report(out)
+    text = path.read_text()
+    assert len(_check_self_contained(text)) == 1   # the coloured matrix
+    table = pd.read_parquet(out / "ncap.parquet")
+    assert "Euro NCAP 2026" in text and "gate" in text
+    for tid in table["test_id"]:
+        assert f"<td>{tid}</td>" in text
+
+
+def test_report_of_the_paper_folder(tmp_path, capsys):
+    out = tmp_path / "p"
+    assert main(["paper", "--out", str(out)]) == 0
+    capsys.readouterr()
+    text = build_report(out).read_text()
+    assert len(_check_self_contained(text)) == 10   # Figures 3-12
+    assert "smc ours" in text and "lqr paper" in text
+
+
+def test_report_refuses_a_folder_without_results(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "holds no results" in err and "batch.toml" in err
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
