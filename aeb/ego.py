@@ -101,6 +101,8 @@ OUTCOME_FIELDS: tuple[tuple[str, str], ...] = (
     ("first_brake_s", "first AEB braking (EMERGENCY or STOPPING) [s]"), ("n_activations", "AEB interventions"),
     ("braking", "1 while the AEB brakes"), ("last_release_s", "time of the last release [s]"),
     ("peak_decel_mps2", "largest deceleration [m/s^2]"),
+    ("max_drac_mps2", "largest DRAC = closing^2 / (2 gap) while closing, gap > 0 [m/s^2] (-inf: never)"),
+    ("min_thw_s", "smallest time headway max(gap, 0) / ego speed while moving [s] (inf: never)"),
 )
 OUTCOME_DTYPE = np.dtype([(name, np.float64) for name, _ in OUTCOME_FIELDS])
 
@@ -119,6 +121,8 @@ def fresh_outcome(acc: np.ndarray) -> None:
     acc["braking"] = 0.0
     acc["last_release_s"] = -np.inf
     acc["peak_decel_mps2"] = 0.0
+    acc["max_drac_mps2"] = -np.inf
+    acc["min_thw_s"] = np.inf
 
 
 @njit(cache=True)
@@ -252,6 +256,10 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 closing = v0 - lead_v_now
                 if closing > 0.0:
                     a.min_ttc_s = fmin(a.min_ttc_s, max(gap, 0.0) / closing)
+                    if gap > 0.0:   # DRAC (Cooper & Ferguson 1976): the deceleration that just avoids contact
+                        a.max_drac_mps2 = max(a.max_drac_mps2, closing * closing / (2.0 * gap))
+                if v0 > 0.0:
+                    a.min_thw_s = fmin(a.min_thw_s, max(gap, 0.0) / v0)
                 if gap <= 0.0 and a.contact == 0.0:
                     a.contact = 1.0
                     a.impact_speed_mps = v0
@@ -501,7 +509,8 @@ class Ego:
         The same numbers :func:`analysis.outcomes.outcome_record` computes from a full
         (ego-step) trace of the same run: ``collision``, ``impact_speed_kmh``,
         ``impact_relative_speed_kmh``, ``min_gap_m``, ``final_gap_m``, ``min_ttc_s``,
-        ``t_first_activation_s``, ``n_activations``, ``peak_decel_mps2``, and ``ego_steps``.
+        ``t_first_activation_s``, ``n_activations``, ``peak_decel_mps2``, the surrogate safety
+        measures toward the leader ``max_drac_mps2`` and ``min_thw_s``, and ``ego_steps``.
         """
         a = self.outcome[i]
         def finite(x):
@@ -513,6 +522,7 @@ class Ego:
                 "min_gap_m": finite(a["min_gap_m"]), "final_gap_m": finite(a["final_gap_m"]),
                 "min_ttc_s": finite(a["min_ttc_s"]), "t_first_activation_s": float(a["first_brake_s"]),
                 "n_activations": int(a["n_activations"]), "peak_decel_mps2": float(a["peak_decel_mps2"]),
+                "max_drac_mps2": finite(a["max_drac_mps2"]), "min_thw_s": finite(a["min_thw_s"]),
                 "ego_steps": int(a["rows"])}
 
     def substeps_for(self, duration_s: float) -> int:

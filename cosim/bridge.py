@@ -442,13 +442,19 @@ class EgoBridge:
     even where its own drivers would find the gap too short (a CCRb test starts 12 m
     behind a 50 km/h target). Traffic vehicles overlapping the ego's place are removed
     just before.
+
+    ``extra_sumo_args``: further SUMO command-line tokens for the run's session (not the
+    warm-up's), appended after the bridge's own, e.g. SUMO's SSM device
+    (``["--device.ssm.probability", "1", "--device.ssm.file", "ssm.xml"]``) for a
+    cross-check; options that change the dynamics are the caller's responsibility.
     """
 
     def __init__(self, *, road: str, step_s: float, seed: int, rng: np.random.Generator,
                  ego_lane: int, ego_front_m: float, ego_speed_mps: float,
                  lead: tuple[float, float, float] | None = None,
                  traffic: TrafficSpec | None = None, ego_length_m: float = 4.5,
-                 sensor_range_m: float = 200.0, max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> None:
+                 sensor_range_m: float = 200.0, max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
+                 extra_sumo_args: tuple[str, ...] | list[str] = ()) -> None:
         global _ACTIVE
         if _ACTIVE is not None and _ACTIVE._open:
             raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
@@ -487,6 +493,13 @@ class EgoBridge:
         routes.write_text("<routes>\n" + "\n".join(vehicles) + "\n</routes>\n")
         self._ego_spec = (ego_lane, ego_front_m, ego_speed_mps)
         args = _sumo_args(self.net_file, add, routes, step_s, seed)
+        # extra SUMO options for this run's session only (never the warm-up's), appended after ours:
+        # e.g. SUMO's SSM device, ("--device.ssm.probability", "1", "--device.ssm.file", path)
+        if isinstance(extra_sumo_args, str) or not all(isinstance(a, str) for a in extra_sumo_args):
+            self._tmp.cleanup()
+            raise ValueError("EgoBridge: extra_sumo_args must be a sequence of strings (SUMO command-line "
+                             f"tokens), got {extra_sumo_args!r}")
+        args += list(extra_sumo_args)
         if self.warm_state is not None:
             args += ["--load-state", str(self.warm_state.path)]
         try:

@@ -380,7 +380,8 @@ class SharedRoads:
         o = self.ego.outcome_record(j)
         o.pop("ego_steps")
         reason = END_REASONS[int(self.end[j])]
-        o.update({"follower_collision": False, "min_follower_gap_m": math.nan, "leader_changes": s.leader_changes,
+        o.update({"follower_collision": False, "min_follower_gap_m": math.nan, "follower_min_ttc_s": math.nan,
+                  "follower_max_drac_mps2": math.nan, "follower_min_thw_s": math.nan, "leader_changes": s.leader_changes,
                   "sim_time_s": k * self.dt, "end_reason": reason,
                   "lead_peak_decel_mps2": float(s.peak[k]), "lead_decel_capped": bool(s.capped[k]),
                   "hard_braking_events": 0, "rejected_arrivals": 0,

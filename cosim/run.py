@@ -52,8 +52,41 @@ END_OF_ROAD_M = 20.0        # end the run this far before the end of the road [m
 #: at D * g, D the road's peak friction (the ego's plant uses VehicleParams.g_mps2, also 9.81).
 LEAD_G_MPS2 = 9.81
 #: Columns the runner adds per SUMO step (repeated over the ego substeps of the step).
+#: ``follower_closing_mps``: the follower's speed minus the ego's speed in SUMO (the ego's at the
+#: start of the step, as the bridge mirrored it) [m/s], NaN without a follower.
 SUMO_COLUMNS = ("leader_id", "lead_accel_mps2", "follower_id", "follower_gap_m", "follower_speed_mps",
-                "sumo_collision")
+                "follower_closing_mps", "sumo_collision")
+
+
+class FollowerMeasures:
+    """The follower's surrogate safety measures toward the ego, accumulated online per SUMO step.
+
+    The same expressions, on the same numbers, as :func:`analysis.outcomes.follower_measures`
+    over a trace's ``follower_gap_m``, ``follower_closing_mps`` and ``follower_speed_mps``
+    (so the online outcome equals the trace's bit for bit): min TTC = max(gap, 0) / closing
+    while closing, max DRAC = closing^2 / (2 gap) while closing with gap > 0 [m/s^2], min THW =
+    max(gap, 0) / follower speed while it moves [s]. Gap [m]: bumper to bumper (inf: no follower).
+    """
+
+    def __init__(self) -> None:
+        self.min_ttc_s, self.max_drac_mps2, self.min_thw_s = math.inf, -math.inf, math.inf
+
+    def add(self, gap_m: float, closing_mps: float, speed_mps: float) -> None:
+        if not math.isfinite(gap_m):
+            return
+        if closing_mps > 0.0:
+            self.min_ttc_s = min(self.min_ttc_s, max(gap_m, 0.0) / closing_mps)
+            if gap_m > 0.0:
+                self.max_drac_mps2 = max(self.max_drac_mps2, closing_mps * closing_mps / (2.0 * gap_m))
+        if speed_mps > 0.0:
+            self.min_thw_s = min(self.min_thw_s, max(gap_m, 0.0) / speed_mps)
+
+    def record(self) -> dict:
+        """``follower_min_ttc_s``, ``follower_max_drac_mps2``, ``follower_min_thw_s`` (NaN: none qualified)."""
+        def finite(x):
+            return x if math.isfinite(x) else math.nan
+        return {"follower_min_ttc_s": finite(self.min_ttc_s), "follower_max_drac_mps2": finite(self.max_drac_mps2),
+                "follower_min_thw_s": finite(self.min_thw_s)}
 
 
 @dataclass
@@ -196,7 +229,7 @@ def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_spee
 
 
 def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None,
-                 progress: bool = False, trace: bool = True) -> RunResult:
+                 progress: bool = False, trace: bool = True, extra_sumo_args: tuple[str, ...] = ()) -> RunResult:
     """Run ``sc`` (optionally with another controller) and return trace and outcome.
 
     ``trace=False``: keep no per-step log (the result's ``trace`` is None) and compute
@@ -209,6 +242,10 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     is not a terminal), and say so when the ego kernel is about to be compiled.
     Raises :class:`cosim.scenario.ScenarioError` before starting SUMO if the log would
     not fit in memory (:func:`check_log_fits`).
+
+    ``extra_sumo_args``: further SUMO command-line tokens for this run
+    (:class:`cosim.bridge.EgoBridge`), e.g. SUMO's SSM device for a cross-check of the
+    surrogate safety measures (tests/surrogate_test.py).
     """
     if trace:
         check_log_fits(sc)
@@ -223,6 +260,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     rows_per_step: list[int] = []
     rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1) if trace else None
     fol_contact, fol_min_gap, leader_changes, prev_leader = False, math.inf, 0, None
+    fol_ssm = FollowerMeasures()
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
     n_steps = int(round(sc.duration_s / dt))
     # the scripted lead's commanded speed [m/s], its friction limit [m/s^2], what it really did
@@ -240,7 +278,8 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]")
     with EgoBridge(road=sc.road, step_s=dt, seed=sc.seed, rng=rng, ego_lane=sc.ego_lane,
                    ego_front_m=sc.ego_start_m, ego_speed_mps=v0, lead=lead_spec, traffic=sc.traffic,
-                   ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m) as bridge, bar:
+                   ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m,
+                   extra_sumo_args=extra_sumo_args) as bridge, bar:
         sur = bridge.start()
         # SUMO's start, the traffic warm-up (made or loaded) and the insertion [s of wall time]
         warmup_wall_s = time.perf_counter() - t_wall
@@ -266,10 +305,13 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                                   driver_speed_mps=driver_cmd, target=threat)
             steps_done = k + 1
             contact = bool(sur.leader_id) and min_gap[0] <= 0.0   # judged on our gap
+            # the follower closes in on the ego at the speed SUMO has for the ego (this step's start)
+            fol_closing = sur.follower_speed_mps - ego_v if sur.follower_id else math.nan
             if rec is not None:
                 for key, val in (("leader_id", sur.leader_id), ("lead_accel_mps2", sur.leader_accel_mps2),
                                  ("follower_id", sur.follower_id), ("follower_gap_m", sur.follower_gap_m),
                                  ("follower_speed_mps", sur.follower_speed_mps),
+                                 ("follower_closing_mps", fol_closing),
                                  ("sumo_collision", bool(sur.sumo_collisions))):
                     sumo_cols[key].append(val)
                 if contact:
@@ -278,6 +320,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             else:   # the outcome's follower and leader-id parts, online
                 fol_contact |= sur.follower_gap_m <= 0.0
                 fol_min_gap = min(fol_min_gap, sur.follower_gap_m)
+                fol_ssm.add(sur.follower_gap_m, fol_closing, sur.follower_speed_mps)
                 leader_changes += prev_leader is not None and sur.leader_id != prev_leader
                 prev_leader = sur.leader_id
             if contact:
@@ -330,7 +373,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         outcome.pop("ego_steps")
         outcome.update({"follower_collision": bool(fol_contact),
                         "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
-                        "leader_changes": int(leader_changes)})
+                        "leader_changes": int(leader_changes), **fol_ssm.record()})
     outcome.update({"scenario": sc.name, "controller": cfg.controller, "end_reason": end_reason,
                     "sim_time_s": steps_done * dt,
                     "trace_resolution": sc.effective_trace_resolution(),
