@@ -24,7 +24,7 @@ One record (a flat dict, one row of a results table) per run:
   ego, and its closest bumper gap [m] (NaN without a follower)
 * ``follower_min_ttc_s``, ``follower_max_drac_mps2``, ``follower_min_thw_s``: the same
   measures of the follower toward the ego, from the follower's bumper gap and its closing
-  speed (trace column ``follower_closing_mps`` = follower speed - the ego's speed in SUMO),
+  speed (``follower_speed_mps - sumo_ego_speed_mps``, the ego's speed as SUMO has it),
   THW = follower gap / follower speed; NaN without a follower, or (TTC, DRAC) if it
   never closes in on the ego. Sampled per SUMO step (that is when SUMO reports the follower)
 * ``leader_changes``: how often the leader id changed (cut-ins, cut-outs)
@@ -109,10 +109,11 @@ def outcome_record(trace: pd.DataFrame) -> dict:
     braking = np.isin(trace["mode"].astype(str).to_numpy(), BRAKING_MODES)
     accel = trace["ego_accel_mps2"].to_numpy(dtype=float)
     fgap = trace["follower_gap_m"].to_numpy(dtype=float) if "follower_gap_m" in trace else np.full(len(t), np.nan)
-    fclosing = (trace["follower_closing_mps"].to_numpy(dtype=float) if "follower_closing_mps" in trace
-                else np.full(len(t), np.nan))
     fspeed = (trace["follower_speed_mps"].to_numpy(dtype=float) if "follower_speed_mps" in trace
               else np.full(len(t), np.nan))
+    # the follower closes in on the ego as SUMO has it (the trace's ego speed changes within a SUMO step)
+    fclosing = (fspeed - trace["sumo_ego_speed_mps"].to_numpy(dtype=float) if "sumo_ego_speed_mps" in trace
+                else np.full(len(t), np.nan))
     fol = follower_measures(fgap, fclosing, fspeed)
     leaders = trace["leader_id"].astype(str).to_numpy() if "leader_id" in trace else np.array([""])
     record = {

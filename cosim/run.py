@@ -52,17 +52,18 @@ END_OF_ROAD_M = 20.0        # end the run this far before the end of the road [m
 #: at D * g, D the road's peak friction (the ego's plant uses VehicleParams.g_mps2, also 9.81).
 LEAD_G_MPS2 = 9.81
 #: Columns the runner adds per SUMO step (repeated over the ego substeps of the step).
-#: ``follower_closing_mps``: the follower's speed minus the ego's speed in SUMO (the ego's at the
-#: start of the step, as the bridge mirrored it) [m/s], NaN without a follower.
+#: ``sumo_ego_speed_mps``: the ego's speed in SUMO when SUMO reported this step's surroundings
+#: (the ego's at the step's start, as the bridge mirrored it) [m/s]; the follower closes in on
+#: the ego at ``follower_speed_mps - sumo_ego_speed_mps``.
 SUMO_COLUMNS = ("leader_id", "lead_accel_mps2", "follower_id", "follower_gap_m", "follower_speed_mps",
-                "follower_closing_mps", "sumo_collision")
+                "sumo_ego_speed_mps", "sumo_collision")
 
 
 class FollowerMeasures:
     """The follower's surrogate safety measures toward the ego, accumulated online per SUMO step.
 
     The same expressions, on the same numbers, as :func:`analysis.outcomes.follower_measures`
-    over a trace's ``follower_gap_m``, ``follower_closing_mps`` and ``follower_speed_mps``
+    over a trace's ``follower_gap_m``, ``follower_speed_mps - sumo_ego_speed_mps`` and ``follower_speed_mps``
     (so the online outcome equals the trace's bit for bit): min TTC = max(gap, 0) / closing
     while closing, max DRAC = closing^2 / (2 gap) while closing with gap > 0 [m/s^2], min THW =
     max(gap, 0) / follower speed while it moves [s]. Gap [m]: bumper to bumper (inf: no follower).
@@ -306,12 +307,12 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             steps_done = k + 1
             contact = bool(sur.leader_id) and min_gap[0] <= 0.0   # judged on our gap
             # the follower closes in on the ego at the speed SUMO has for the ego (this step's start)
-            fol_closing = sur.follower_speed_mps - ego_v if sur.follower_id else math.nan
+            fol_closing = sur.follower_speed_mps - ego_v
             if rec is not None:
                 for key, val in (("leader_id", sur.leader_id), ("lead_accel_mps2", sur.leader_accel_mps2),
                                  ("follower_id", sur.follower_id), ("follower_gap_m", sur.follower_gap_m),
                                  ("follower_speed_mps", sur.follower_speed_mps),
-                                 ("follower_closing_mps", fol_closing),
+                                 ("sumo_ego_speed_mps", ego_v),
                                  ("sumo_collision", bool(sur.sumo_collisions))):
                     sumo_cols[key].append(val)
                 if contact:
