@@ -257,3 +257,12 @@ def test_measures_at_two_ego_steps():
         (ga, ca), (gb, cb) = sa["ttc"], sb["ttc"]
         explained = abs((gb - ga) / ga - (cb - ca) / ca)
         assert abs(b["min_ttc_s"] / a["min_ttc_s"] - 1) <= explained * 1.1 + 1e-4
+
+
+def test_extra_sumo_args_must_be_tokens():
+    """The bridge's SUMO-options hook refuses a single string or non-strings, naming the parameter."""
+    from cosim.bridge import EgoBridge
+    for bad in ("--device.ssm.probability 1", ("--precision", 6)):
+        with pytest.raises(ValueError, match="extra_sumo_args"):
+            EgoBridge(road="straight", step_s=0.01, seed=0, rng=np.random.default_rng(0), ego_lane=0,
+                      ego_front_m=100.0, ego_speed_mps=10.0, extra_sumo_args=bad)
