@@ -167,6 +167,26 @@ def compact_rates(tab: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     return wide.reset_index().rename_axis(columns=None)
 
 
+#: (column, how it is summarised over a group's runs, its label).
+SURROGATES = (("min_ttc_s", 0.05, "min TTC, 5 % quantile [s]"), ("min_ttc_s", 0.5, "min TTC, median [s]"),
+              ("max_drac_mps2", 0.95, "max DRAC, 95 % quantile [m/s^2]"), ("min_thw_s", 0.5, "min THW, median [s]"),
+              ("follower_min_ttc_s", 0.05, "follower min TTC, 5 % [s]"),
+              ("follower_max_drac_mps2", 0.95, "follower max DRAC, 95 % [m/s^2]"),
+              ("follower_min_thw_s", 0.5, "follower min THW, median [s]"))
+
+
+def surrogate_summary(df: pd.DataFrame, by: list[str]) -> pd.DataFrame | None:
+    """Quantiles of the surrogate safety measures per group (columns that are all NaN left out);
+    None if the table has none of them."""
+    ok = df[df["status"] == "ok"] if "status" in df else df
+    cols = [(c, q, label) for c, q, label in SURROGATES if c in ok and ok[c].notna().any()]
+    if not cols:
+        return None
+    g = ok.groupby(by, sort=False)
+    out = pd.DataFrame({label: g[c].quantile(q) for c, q, label in cols})
+    return out.reset_index()
+
+
 def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     """A batch: what was sampled, rates with intervals per controller and condition, paired
     differences, impact speeds, injury risk, and a collision map over the two parameters most
@@ -247,6 +267,16 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     else:
         sec.text("No run collided.")
     secs.append(sec)
+
+    sur = surrogate_summary(df, by)
+    if sur is not None:
+        sec = Section("Surrogate safety")
+        sec.text("Per run: min TTC (gap / closing speed while closing), max DRAC (closing^2 / (2 gap), the "
+                 "deceleration that would just avoid the crash) and min time headway (gap / ego speed) toward "
+                 "the leader; the same from the follower toward the ego where there is one. Quantiles over "
+                 "the runs of each group (a run that never closes in has no TTC or DRAC and is left out).")
+        sec.table(sur, index=False)
+        secs.append(sec)
 
     axes = map_axes(df, numeric)
     if axes:

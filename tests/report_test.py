@@ -54,6 +54,7 @@ def test_report_of_a_batch(batch_folder, capsys):
     pngs = _check_self_contained(text)
     assert len(pngs) >= 4   # rate bars, impact speeds, injury curve, a collision map per colliding controller
     for title in ("The batch", "Rates with 95 % intervals", "Paired differences", "Impact speed and injury risk",
+                  "Surrogate safety", "max DRAC",
                   "Collision probability over"):
         assert title in text
     # the rates on the page are the analysis functions' own, group by group
