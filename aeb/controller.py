@@ -59,12 +59,14 @@ import numpy as np
 from numba import njit
 
 from ._num import fmax, fmin, same_bits, vec
-from .params import EgoConfig
+from .driver import driver_decide_one
+from .params import DECISION_KIND, EgoConfig
 from .slip_lqr import GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_torque_one
 from .slip_smc import smc_torque_of
 from .speed_regulator import (SpeedRegulator, desired_speed_step, driver_desired_speed, load_shares,
                               pid_torque_one)
 from .supervisor import supervise_held_one, supervisor_state
+from .ttc_aeb import ttc_decide_one
 from .switching import CRUISE, EMERGENCY, STOPPING, mode_of
 from .tyre import slip_for_friction_of
 from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
@@ -95,6 +97,20 @@ CONTROLLER_FIELDS: tuple[tuple[str, str], ...] = (
     ("use_lqr", "1: gain-scheduled LQR slip control, 0: SMC"),
     ("lqr_schedule", "index of the vehicle's LQR gain schedule in the stacked schedules"),
     ("lqr_max_design_slip", "the schedule's largest design slip [-]"),
+    ("decision_kind", "decision layer: 0 the paper's RBSC, 1 the TTC-staged AEB, 2 the driver model (no AEB)"),
+    ("ttc_headway_offset_m", "TTC AEB: headway = gap - this [m]"),
+    ("ttc_fcw_time_s", "TTC AEB: FCW stopping time's constant [s]"),
+    ("ttc_fcw_decel_mps2", "TTC AEB: FCW stopping time's deceleration [m/s^2]"),
+    ("ttc_pb1_decel_mps2", "TTC AEB: PB1 deceleration [m/s^2]"),
+    ("ttc_pb2_decel_mps2", "TTC AEB: PB2 deceleration [m/s^2]"),
+    ("ttc_fb_decel_mps2", "TTC AEB: FB deceleration [m/s^2]"),
+    ("ttc_brake_lag_s", "TTC AEB: braking stages' stopping-time constant [s]"),
+    ("ttc_reset_speed_mps", "TTC AEB: stages reset at or below this ego speed [m/s]"),
+    ("driver_notice_decel_mps2", "driver: notices a lead braking harder than this [m/s^2]"),
+    ("driver_notice_ttc_s", "driver: notices a bumper-to-bumper TTC below this [s]"),
+    ("driver_reaction_time_s", "driver: from noticing to braking [s]"),
+    ("driver_decel_mps2", "driver: braking deceleration [m/s^2]"),
+    ("driver_brakes", "driver: 1 brakes after the reaction time, 0 never"),
 )
 CONTROLLER_DTYPE = np.dtype([(name, np.float64) for name, _ in CONTROLLER_FIELDS])
 
@@ -108,6 +124,7 @@ def controller_params(config: EgoConfig, schedule_index: int = 0,
     """
     tyre, veh, act = config.assumed_tyre, config.vehicle, config.actuator
     sup, pid, smc = config.supervisor, config.pid, config.smc
+    ttc, drv = config.ttc_aeb, config.driver
     mg = veh.mass_kg * veh.g_mps2
     mu_peak = tyre.D
     return {
@@ -131,6 +148,14 @@ def controller_params(config: EgoConfig, schedule_index: int = 0,
         "use_lqr": 1.0 if config.controller == "lqr" else 0.0,
         "lqr_schedule": float(schedule_index),
         "lqr_max_design_slip": float(schedule.max_design_slip) if schedule is not None else 0.0,
+        "decision_kind": float(DECISION_KIND[config.controller]),
+        "ttc_headway_offset_m": ttc.headway_offset_m, "ttc_fcw_time_s": ttc.fcw_time_s,
+        "ttc_fcw_decel_mps2": ttc.fcw_decel_mps2, "ttc_pb1_decel_mps2": ttc.pb1_decel_mps2,
+        "ttc_pb2_decel_mps2": ttc.pb2_decel_mps2, "ttc_fb_decel_mps2": ttc.fb_decel_mps2,
+        "ttc_brake_lag_s": ttc.brake_lag_s, "ttc_reset_speed_mps": ttc.reset_speed_mps,
+        "driver_notice_decel_mps2": drv.notice_decel_mps2, "driver_notice_ttc_s": drv.notice_ttc_s,
+        "driver_reaction_time_s": drv.reaction_time_s, "driver_decel_mps2": drv.decel_mps2,
+        "driver_brakes": 1.0 if drv.brakes else 0.0,
     }
 
 
@@ -201,7 +226,7 @@ def controller_tyre_of(v, wf, wr, par):
 @njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
 def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, integral, derivative, prev_error,
                 pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
-                stop_state, tyre):
+                stop_state, tyre, lead_speed=0.0, lead_accel=0.0):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
@@ -215,6 +240,11 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     (brake_f, brake_r, drive_f, drive_r [N m], mode, threshold [m], |a_desired| [m/s^2],
     desired speed [m/s], slip target (NaN outside EMERGENCY), measured slip f, r).
 
+    ``lead_speed`` [m/s], ``lead_accel`` [m/s^2]: the measured lead speed and the lead's
+    acceleration, read only by the baselines' decision layers (``par.decision_kind`` 1: the
+    TTC AEB of :mod:`aeb.ttc_aeb`, 2: the driver of :mod:`aeb.driver`, in place of step 1;
+    their stage is ``sup_state[i, S_STAGE]``).
+
     ``tyre``: the measured slip, modelled friction, loads and forces at (v, wf, wr) with the
     controller's own tyre model, :func:`aeb.vehicle.tyre_forces_of` of ``par``'s values (the caller
     computes them, or reuses the identical numbers it already has: see :func:`aeb.ego._advance_kernel`).
@@ -222,9 +252,20 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     R = par.wheel_radius_m
     g = par.g_mps2
     mu_peak = par.tyre_D
-    thr, brake, decel, ok, intervention = supervise_held_one(                                         # 1.
-        i, v, gap, detected, mu_peak, par.margin_m, par.min_speed_mps, g, dt, par.sample_steps, par.release_hysteresis_m,
-        par.min_dwell_s, par.intervention_end_s, sup_state, par.reaction_time_s)
+    kind = par.decision_kind
+    if kind == 0.0:   # the paper's RBSC                                                              # 1.
+        thr, brake, decel, ok, intervention = supervise_held_one(
+            i, v, gap, detected, mu_peak, par.margin_m, par.min_speed_mps, g, dt, par.sample_steps,
+            par.release_hysteresis_m, par.min_dwell_s, par.intervention_end_s, sup_state, par.reaction_time_s)
+    else:             # a baseline's decision layer (aeb.ttc_aeb, aeb.driver)
+        if kind == 1.0:
+            thr, brake, decel, ok, intervention, halt = ttc_decide_one(i, v, gap, detected, lead_speed, par,
+                                                                       sup_state)
+        else:
+            thr, brake, decel, ok, intervention, halt = driver_decide_one(i, v, gap, detected, lead_speed,
+                                                                          lead_accel, dt, par, sup_state)
+        if halt:   # the baseline let go at rest: the speed regulator holds the car there
+            desired[i] = 0.0
     mode = mode_of(brake, ok)                                                                          # 2.
     vd = desired_speed_step(desired[i], decel, dt)                                   # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par.resume_accel_mps2, dt)
@@ -340,8 +381,9 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
 
 
 @njit(cache=True)
-def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, derivative, prev_error, pid_active,
-                   use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state, stop_state):
+def _control_batch(v, w, gap, detected, driver, lead_speed, lead_accel, dt, par, desired, integral, derivative,
+                   prev_error, pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip,
+                   sup_state, stop_state):
     n = v.shape[0]
     brake = np.empty((n, 2))
     drive = np.empty((n, 2))
@@ -356,7 +398,8 @@ def _control_batch(v, w, gap, detected, driver, dt, par, desired, integral, deri
          slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par[i],
                                                desired, integral, derivative, prev_error, pid_active, use_lqr,
                                                speed_ref, engaged, gains, slips, speeds, max_design_slip,
-                                               sup_state, stop_state, controller_tyre_of(v[i], w[i, 0], w[i, 1], par[i]))
+                                               sup_state, stop_state, controller_tyre_of(v[i], w[i, 0], w[i, 1], par[i]),
+                                               lead_speed[i], lead_accel[i])
         slip_ref[i, 0] = sr
         slip_ref[i, 1] = sr
     return brake, drive, mode, thr, decel, vd, slip_ref, slip
@@ -411,7 +454,8 @@ class AEBController:
                 + (self.supervisor_state, self.stopping_state))
 
     def step(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, gap_m: np.ndarray,
-             leader_detected: np.ndarray, dt: float, driver_speed_mps: np.ndarray | None = None) -> ControlOutput:
+             leader_detected: np.ndarray, dt: float, driver_speed_mps: np.ndarray | None = None,
+             lead_speed_mps: np.ndarray | None = None, lead_accel_mps2: np.ndarray | None = None) -> ControlOutput:
         """One control sample for the batch.
 
         Parameters
@@ -423,12 +467,15 @@ class AEBController:
         dt : sample time [s]
         driver_speed_mps : optional (n,) speed a driver model asks for [m/s] (NaN: none);
             see :meth:`aeb.speed_regulator.SpeedRegulator.track_driver`
+        lead_speed_mps, lead_accel_mps2 : optional (n,) measured lead speed [m/s] and the lead's
+            acceleration [m/s^2] (default 0): read only by the baselines "ttc" and "none"
         """
         n = self.n
         w = np.empty((n, 2))
         w[...] = wheel_speed_radps
         driver = vec(np.nan if driver_speed_mps is None else driver_speed_mps, n)
         brake, drive, mode, thr, decel, vd, slip_ref, slip = _control_batch(
-            vec(speed_mps, n), w, vec(gap_m, n), vec(leader_detected, n, bool), driver, float(dt),
-            *self.kernel_args())
+            vec(speed_mps, n), w, vec(gap_m, n), vec(leader_detected, n, bool), driver,
+            vec(0.0 if lead_speed_mps is None else lead_speed_mps, n),
+            vec(0.0 if lead_accel_mps2 is None else lead_accel_mps2, n), float(dt), *self.kernel_args())
         return ControlOutput(brake, drive, mode, thr, decel, vd, slip_ref, slip)

@@ -47,7 +47,7 @@ from .integrator import newton_solve_forces, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
-from .supervisor import supervisor_state
+from .supervisor import S_STAGE, supervisor_state
 from .slip_lqr import GainSchedule, gain_schedule, restart_reference
 from .switching import CRUISE, EMERGENCY, STOPPING
 from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
@@ -56,16 +56,19 @@ from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 #: ``aeb_target``: the sensor reports a leader and it is an AEB target (Algorithm 1's
 #: "braking/slow moving leading vehicle detected"); ``leader_detected``: a leader is
 #: there at all (true gap). Accelerations are signed (negative = braking):
-#: ``ego_accel_mps2``, ``desired_accel_mps2`` (= -|a_desired| of the supervisor).
+#: ``ego_accel_mps2``, ``desired_accel_mps2`` (= -|a_desired| of the supervisor). ``decision_stage``:
+#: the baselines' stage after the step's decision (controller "ttc": 0 none, 1 FCW, 2 PB1, 3 PB2,
+#: 4 FB, :mod:`aeb.ttc_aeb`; "none": 0 unaware, 1 reacting, 2 braking, :mod:`aeb.driver`);
+#: always 0 for the paper's RBSC ("smc", "lqr").
 LOG_COLUMNS = (
     "time_s", "gap_m", "threshold_m", "ego_position_m", "ego_speed_mps", "lead_speed_mps", "leader_detected",
     "measured_gap_m", "measured_lead_speed_mps", "aeb_target", "desired_speed_mps",
     "desired_accel_mps2", "mode", "ego_accel_mps2", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
     "wheel_speed_front_radps", "wheel_speed_rear_radps", "brake_torque_front_Nm", "brake_torque_rear_Nm",
     "brake_torque_cmd_front_Nm", "brake_torque_cmd_rear_Nm", "drive_torque_front_Nm", "drive_torque_rear_Nm",
-    "normal_load_front_N", "normal_load_rear_N",
+    "normal_load_front_N", "normal_load_rear_N", "decision_stage",
 )
-_LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8}
+_LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8, "decision_stage": np.int8}
 _N_LOG = len(LOG_COLUMNS)
 _PY_SCALARS = {float, int, bool}
 _MAX_ITER = 25          # Newton iterations per step (aeb.integrator.backward_euler_step's default)
@@ -197,7 +200,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
                 i, v0, w0f, w0r, mgap, mdet, driver, h, p, desired, integral, derivative, prev_error,
                 pid_active, use_lqr, speed_ref, engaged, gains_i, slips_i, speeds_i, p.lqr_max_design_slip, sup_state,
-                stop_state, tyre)
+                stop_state, tyre, mv, la)
             if mode != CRUISE:
                 has_braked[i] = True
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
@@ -271,7 +274,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
                 row = (t_row, gap, thr, x0, v0, lead_v_now, 1.0 if det else 0.0, mgap, mv, 1.0 if mdet else 0.0, vd,
                        -decel, float(mode), accel, lam_f, lam_r, slip_ref, slip_ref, w0f, w0r, tbf, tbr, cbf, cbr,
-                       cdf, cdr, fz_f, fz_r)
+                       cdf, cdr, fz_f, fz_r, sup_state[i, S_STAGE])
                 for c in range(len(row)):
                     log[c, k, i] = row[c]
             if building:

@@ -422,6 +422,85 @@ class ModelParams:
         _positive(self, "slip_speed_floor_mps", "rest_speed_mps")
 
 
+@dataclass(frozen=True)
+class TTCAEBParams:
+    """The common TTC-staged AEB, a baseline decision layer (controller "ttc", :mod:`aeb.ttc_aeb`).
+
+    headway = measured gap - ``headway_offset_m``; TTC = headway / closing speed (ego speed
+    minus the measured lead speed, > 0 only). With v the ego speed [m/s], a stage's
+    stopping time is ``fcw_time_s + v / fcw_decel_mps2`` (FCW), ``v / d + brake_lag_s``
+    for PB1, PB2, FB with d = ``pb1_decel_mps2``, ``pb2_decel_mps2``, ``fb_decel_mps2``.
+    A stage is entered while closing and TTC < its stopping time; stages only go up
+    (FCW: a warning, no braking; PB1, PB2, FB demand their deceleration d) and reset to
+    none at an ego speed <= ``reset_speed_mps``. Defaults: the widely used vendor example
+    (/work/shared/reference/field-notes.md): 3.7 m, 1.2 s, 4.0, 3.8, 5.3, 9.8 m/s^2,
+    0.08 s, 1 km/h.
+    """
+
+    headway_offset_m: float = 3.7
+    fcw_time_s: float = 1.2
+    fcw_decel_mps2: float = 4.0
+    pb1_decel_mps2: float = 3.8
+    pb2_decel_mps2: float = 5.3
+    fb_decel_mps2: float = 9.8
+    brake_lag_s: float = 0.08
+    reset_speed_mps: float = 1.0 / 3.6
+
+    def __post_init__(self) -> None:
+        _check("TTCAEBParams.headway_offset_m", self.headway_offset_m, lo=0.0, hi=50.0)
+        _check("TTCAEBParams.fcw_time_s", self.fcw_time_s, lo=0.0, hi=10.0)
+        _check("TTCAEBParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=2.0)
+        _check("TTCAEBParams.reset_speed_mps", self.reset_speed_mps, lo=0.0, hi=10.0)
+        for n in ("fcw_decel_mps2", "pb1_decel_mps2", "pb2_decel_mps2", "fb_decel_mps2"):
+            _check(f"TTCAEBParams.{n}", getattr(self, n), lo=0.0, hi=20.0, lo_open=True)
+        if not self.pb1_decel_mps2 <= self.pb2_decel_mps2 <= self.fb_decel_mps2:
+            raise ValueError(f"TTCAEBParams: the braking stages must not weaken: allowed pb1_decel_mps2 <= "
+                             f"pb2_decel_mps2 <= fb_decel_mps2, got {self.pb1_decel_mps2!r}, {self.pb2_decel_mps2!r}, "
+                             f"{self.fb_decel_mps2!r}")
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """A human driver and no AEB, a baseline decision layer (controller "none", :mod:`aeb.driver`).
+
+    The driver notices a threat when the leader (an AEB target, as the sensor reports it)
+    brakes harder than ``notice_decel_mps2`` (its brake lights; the lead's acceleration as
+    SUMO reports it) or when the bumper-to-bumper TTC, gap / closing speed (no offset), falls
+    below ``notice_ttc_s``. ``reaction_time_s`` after noticing, the driver brakes at
+    ``decel_mps2`` (the slip target caps it at the believed friction) and holds the brake
+    until the ego is at rest; ``brakes = False``: the driver notices but never brakes.
+
+    Defaults: 1.0 m/s^2 (brake lights come on with any real braking), 3.0 s, 1.25 s (the
+    middle of the 1.0-1.5 s of issue 9), 8.0 m/s^2: a committed emergency stop of an ABS car on a
+    dry road, just below its friction limit (0.9 g = 8.83 m/s^2), so that on dry asphalt the
+    driver's stop is about as hard as the AEB's and the baseline differs in the decision only.
+    """
+
+    notice_decel_mps2: float = 1.0
+    notice_ttc_s: float = 3.0
+    reaction_time_s: float = 1.25
+    decel_mps2: float = 8.0
+    brakes: bool = True
+
+    def __post_init__(self) -> None:
+        _check("DriverParams.notice_decel_mps2", self.notice_decel_mps2, lo=0.0, hi=20.0, lo_open=True)
+        _check("DriverParams.notice_ttc_s", self.notice_ttc_s, lo=0.0, hi=30.0)
+        _check("DriverParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=10.0)
+        _check("DriverParams.decel_mps2", self.decel_mps2, lo=0.0, hi=20.0, lo_open=True)
+        if not isinstance(self.brakes, bool):
+            raise ValueError(f"DriverParams.brakes = {self.brakes!r}: expected True or False")
+
+
+#: The controllers an ego may have: the paper's slip controllers under the paper's RBSC
+#: ("smc", "lqr"), and two baselines with the SMC under another decision layer: the
+#: TTC-staged AEB ("ttc", :class:`TTCAEBParams`) and a human driver without AEB ("none",
+#: :class:`DriverParams`).
+CONTROLLERS = ("smc", "lqr", "ttc", "none")
+#: The decision layer of each controller (``decision_kind`` of aeb.controller.CONTROLLER_FIELDS):
+#: 0 the paper's RBSC, 1 the TTC-staged AEB, 2 the driver model.
+DECISION_KIND = {"smc": 0, "lqr": 0, "ttc": 1, "none": 2}
+
+
 #: The range of ego steps in which the integrator and controllers are shown accurate [s]:
 #: a full-braking stop from 100 km/h within 1 % of the 0.1 ms answer, with SMC and with LQR
 #: (measured by ``benchmarks/step_accuracy.py``, checked by ``tests/step_range_test.py``).
@@ -437,7 +516,9 @@ class EgoConfig:
 
     ``controller_tyre`` is the tyre the controller believes in (its friction estimate);
     by default the true tyre, as in the paper. ``controller`` picks the low-level slip
-    controller: "smc" or "lqr". ``step_s`` is the ego's control and integration step [s].
+    controller under the paper's RBSC, "smc" or "lqr", or a baseline (:data:`CONTROLLERS`):
+    "ttc" (the TTC-staged AEB of ``ttc_aeb``) or "none" (no AEB, the driver of ``driver``),
+    both with the SMC. ``step_s`` is the ego's control and integration step [s].
     ``sensor`` is the leader sensor between the true gap and the controller; by default
     ideal, as in the paper (see :class:`SensorParams`).
     """
@@ -454,10 +535,13 @@ class EgoConfig:
     controller: str = "smc"
     step_s: float = 1e-3
     sensor: SensorParams = field(default_factory=SensorParams)
+    ttc_aeb: TTCAEBParams = field(default_factory=TTCAEBParams)
+    driver: DriverParams = field(default_factory=DriverParams)
 
     def __post_init__(self) -> None:
-        if self.controller not in ("smc", "lqr"):
-            raise ValueError(f"EgoConfig.controller = {self.controller!r}: allowed 'smc' or 'lqr'")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"EgoConfig.controller = {self.controller!r}: allowed "
+                             f"{', '.join(map(repr, CONTROLLERS))}")
         _check("EgoConfig.step_s", self.step_s, lo=0.0, hi=0.1, lo_open=True)
         check_no_wheel_lift(self.vehicle, self.tyre)
         if self.controller_tyre is not None and isinstance(self.controller_tyre, TyreParams):
@@ -468,6 +552,10 @@ class EgoConfig:
                 raise ValueError(f"EgoConfig.controller_tyre must be TyreParams or None, got {type(v).__name__}")
         if not isinstance(self.sensor, SensorParams):
             raise ValueError(f"EgoConfig.sensor must be SensorParams, got {type(self.sensor).__name__}")
+        if not isinstance(self.ttc_aeb, TTCAEBParams):
+            raise ValueError(f"EgoConfig.ttc_aeb must be TTCAEBParams, got {type(self.ttc_aeb).__name__}")
+        if not isinstance(self.driver, DriverParams):
+            raise ValueError(f"EgoConfig.driver must be DriverParams, got {type(self.driver).__name__}")
 
     @property
     def assumed_tyre(self) -> TyreParams:

@@ -66,9 +66,13 @@ def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, re
 
 
 #: Columns of the supervisor's timing state (one row per vehicle, float64), see
-#: :func:`supervise_held_one` and :class:`aeb.params.SupervisorParams`.
-(S_COUNTDOWN, S_THRESHOLD, S_BRAKE, S_DECEL, S_OK, S_BRAKE_TIME, S_RELEASE_TIME, S_INTERVENTION) = range(8)
-N_SUPERVISOR_STATE = 8
+#: :func:`supervise_held_one` and :class:`aeb.params.SupervisorParams`. The last two are the
+#: baseline decision layers' (unused by the paper's rule): ``S_STAGE`` the stage (the TTC
+#: AEB's, :mod:`aeb.ttc_aeb`, or the driver's, :mod:`aeb.driver`; 0 = none) and ``S_TIMER``
+#: the driver's time since noticing the threat [s].
+(S_COUNTDOWN, S_THRESHOLD, S_BRAKE, S_DECEL, S_OK, S_BRAKE_TIME, S_RELEASE_TIME, S_INTERVENTION,
+ S_STAGE, S_TIMER) = range(10)
+N_SUPERVISOR_STATE = 10
 
 
 def supervisor_state(n: int) -> np.ndarray:

@@ -10,7 +10,7 @@ Layout of a file (TOML; units in the key names, as in a scenario file)::
 
     name = "lead_braking_mc"      # required: letters, digits, ".", "_", "-" (it names the output)
     base = "paper"                # required: a preset name or a scenario file, relative to this file
-    controllers = ["smc", "lqr"]  # required: each of CONTROLLERS, no repeats
+    controllers = ["smc", "lqr"]  # required: each of CONTROLLERS ("smc", "lqr", "ttc", "none"), no repeats
     n = 1000                      # required: samples, 1 .. 10_000_000 (--n overrides)
     seed = 1                      # default 0: 0 .. 2**63 - 1 (--seed overrides)
     method = "sobol"              # default "random": "random", "sobol" or "lhs"
@@ -129,8 +129,9 @@ from cosim.scenario import (KMH, NAME_PATTERN, SECTIONS, HardBrakingSpec, LeadSe
 __all__ = ["BatchConfig", "BatchConfigError", "CONTROLLERS", "DERIVED_FIELDS", "DISTRIBUTIONS", "Distribution",
            "METHODS", "Sample", "batch_config_from_dict", "load_batch_config"]
 
-#: The controllers a batch may run (every sample runs each of them).
-CONTROLLERS = ("smc", "lqr")
+#: The controllers a batch may run (every sample runs each of them): the paper's AEB ("smc",
+#: "lqr") and the baselines ("ttc": the TTC-staged AEB, "none": a driver, no AEB); aeb.params.CONTROLLERS.
+CONTROLLERS = ("smc", "lqr", "ttc", "none")
 #: The ways of placing the samples in the unit cube.
 METHODS = ("random", "sobol", "lhs")
 #: The distribution kinds and their parameters: (required, optional).

@@ -1,11 +1,15 @@
 """Command line of the toolkit.
 
     aeb-cosim paper [--controller smc|lqr|both] [--out DIR] [--ego-step S] [--sumo-step S] [--force]
-    aeb-cosim run SCENARIO [--controller smc|lqr] [--set key=value ...] [--out DIR] [--force]
-    aeb-cosim ncap [--controller smc|lqr|both] [--subset] [--out DIR] [--force]
+    aeb-cosim run SCENARIO [--controller smc|lqr|ttc|none] [--set key=value ...] [--out DIR] [--force]
+    aeb-cosim ncap [--controller smc|lqr|ttc|none|both] [--subset] [--out DIR] [--force]
     aeb-cosim batch CONFIG.toml [--n N] [--seed S] [--workers W] [--scheduler local|ADDRESS] [--out DIR]
                     [--traces none|collisions|all] [--chunk-size C] [--force]
-    aeb-cosim batch DIR --replay ID [--controller smc|lqr]
+    aeb-cosim batch DIR --replay ID [--controller smc|lqr|ttc|none]
+
+Controllers: "smc" and "lqr" are the paper's AEB with that slip controller; "ttc" (the common
+TTC-staged AEB) and "none" (no AEB, a driver model) are the baselines (README, "Baselines");
+``both`` is smc and lqr.
 
 With no arguments (``aeb-cosim`` or ``aeb-cosim paper``) both controllers run and the
 results go to ``results/paper``. Writes ``DIR/summary.json``,
@@ -34,7 +38,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S
+from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S
 from cosim import outputs
 from cosim.outputs import OutputError
 
@@ -75,15 +79,16 @@ def _parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run one scenario (a TOML file, or a preset name: see cosim/scenarios/)")
     run.add_argument("scenario", help="path to a .toml file, or a preset: paper, ccrs, ccrm, ccrb, traffic")
-    run.add_argument("--controller", choices=("smc", "lqr"), default=None,
-                     help="override the scenario's controller")
+    run.add_argument("--controller", choices=CONTROLLERS, default=None,
+                     help="override the scenario's controller (ttc, none: the baselines)")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario field, e.g. --set ego_speed_kmh=60 or --set traffic.warmup_s=30")
     run.add_argument("--out", type=Path, default=None, help="output folder (default: results/runs/<scenario name>)")
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     ncap = sub.add_parser("ncap", help="run the Euro NCAP CCRs/CCRm/CCRb grid")
-    ncap.add_argument("--controller", choices=("smc", "lqr", "both"), default="both")
+    ncap.add_argument("--controller", choices=CONTROLLERS + ("both",), default="both",
+                      help="the controller (ttc, none: the baselines); both: smc and lqr (default)")
     ncap.add_argument("--out", type=Path, default=Path("results/ncap"), help="output folder (default: results/ncap)")
     ncap.add_argument("--subset", action="store_true", help="only a small representative subset of the grid")
     ncap.add_argument("--force", action="store_true",
@@ -113,7 +118,7 @@ def _parser() -> argparse.ArgumentParser:
                        help=FORCE_HELP + "; without it, the same command continues an interrupted batch")
     batch.add_argument("--replay", type=_whole(0), default=None, metavar="ID",
                        help="run sample ID of the batch in folder DIR again, writing DIR/replay/ID/")
-    batch.add_argument("--controller", choices=("smc", "lqr"), default=None,
+    batch.add_argument("--controller", choices=CONTROLLERS, default=None,
                        help="with --replay: only this controller (default: the batch's controllers)")
     return p
 

@@ -31,8 +31,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from aeb.ego import LOG_COLUMNS, Ego, kernel_cached
-from aeb.params import (ActuatorParams, EgoConfig, LQRParams, ModelParams, PIDParams, SMCParams,
-                        SupervisorParams, TyreParams, VehicleParams)
+from aeb.params import (ActuatorParams, DriverParams, EgoConfig, LQRParams, ModelParams, PIDParams, SMCParams,
+                        SupervisorParams, TTCAEBParams, TyreParams, VehicleParams)
 from aeb.recorder import Recorder
 from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import REARM_S, outcome_record
@@ -142,7 +142,9 @@ def _table1_parts() -> dict:
 
 
 def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
-    """The ego of Table 1 with the scenario's friction, estimate, margin, steps and options."""
+    """The ego of Table 1 with the scenario's friction, estimate, margin, steps and options
+    (the baselines' ``[ttc_aeb]`` and ``[driver]`` too: they are in every config, read only by
+    the controller that uses them)."""
     tyre = friction_tyre(sc.road_friction)
     assumed = None if sc.assumed_friction == "same" else friction_tyre(sc.assumed_friction)
     sv = sc.supervisor
@@ -162,7 +164,24 @@ def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
     from aeb.sensor import SensorParams
     s = sc.sensor
     return replace(cfg, sensor=SensorParams(gap_noise_std_m=s.gap_noise_std_m, speed_noise_std_mps=s.speed_noise_std_mps,
-                                            latency_s=s.latency_s, dropout_probability=s.dropout_probability))
+                                            latency_s=s.latency_s, dropout_probability=s.dropout_probability),
+                   ttc_aeb=_ttc_params(sc.ttc_aeb), driver=_driver_params(sc.driver))
+
+
+@functools.lru_cache(maxsize=64)
+def _ttc_params(t) -> TTCAEBParams:
+    """aeb.params.TTCAEBParams of a scenario's [ttc_aeb] (frozen, so shared between equal sections)."""
+    return TTCAEBParams(headway_offset_m=t.headway_offset_m, fcw_time_s=t.fcw_time_s,
+                        fcw_decel_mps2=t.fcw_decel_mps2, pb1_decel_mps2=t.pb1_decel_mps2,
+                        pb2_decel_mps2=t.pb2_decel_mps2, fb_decel_mps2=t.fb_decel_mps2, brake_lag_s=t.brake_lag_s,
+                        reset_speed_mps=t.reset_speed_kmh * KMH)
+
+
+@functools.lru_cache(maxsize=64)
+def _driver_params(d) -> DriverParams:
+    """aeb.params.DriverParams of a scenario's [driver] (frozen, so shared between equal sections)."""
+    return DriverParams(notice_decel_mps2=d.notice_decel_mps2, notice_ttc_s=d.notice_ttc_s,
+                        reaction_time_s=d.reaction_time_s, decel_mps2=d.decel_mps2, brakes=d.brakes)
 
 
 def lead_setup(sc: Scenario):

@@ -13,7 +13,9 @@ Layout of a file (all keys optional except ``name``; units in the key names)::
     road = "straight"            # "straight" (1 lane, 3 km, 250 km/h) or "multilane" (3 lanes, 5 km, 130 km/h)
     duration_s = 10.0
     seed = 1
-    controller = "smc"           # "smc" or "lqr"
+    controller = "smc"           # "smc" or "lqr" (the paper's RBSC with that slip controller), or a
+                                 # baseline with the SMC: "ttc" (the TTC-staged AEB, [ttc_aeb]) or
+                                 # "none" (no AEB: a driver brakes, [driver])
     ego_speed_kmh = 50.0
     ego_lane = 0
     ego_start_m = 100.0
@@ -61,6 +63,24 @@ and checked (rows, numbers, times, speeds, an acceleration of at most
     release_hysteresis_m = 0.5   # release only 0.5 m beyond the threshold
     min_dwell_s = 0.1            # hold a braking decision at least 0.1 s
     intervention_end_s = 1.0     # no drive until released for 1 s with no AEB target in sight
+    [ttc_aeb]                    # controller = "ttc": the common TTC-staged AEB (aeb.ttc_aeb; defaults shown)
+    headway_offset_m = 3.7       # headway = measured gap - this; TTC = headway / (v - v_lead)
+    fcw_time_s = 1.2             # FCW (warning only) while TTC < fcw_time_s + v / fcw_decel_mps2
+    fcw_decel_mps2 = 4.0
+    pb1_decel_mps2 = 3.8         # PB1 brakes at 3.8 m/s^2 while TTC < v / 3.8 + brake_lag_s, and so on
+    pb2_decel_mps2 = 5.3
+    fb_decel_mps2 = 9.8          # (the slip target caps every demand at the believed friction)
+    brake_lag_s = 0.08
+    reset_speed_kmh = 1.0        # the stages latch (only go up) and reset at an ego speed <= this
+    [driver]                     # controller = "none": no AEB, a driver model (aeb.driver; defaults shown)
+    notice_decel_mps2 = 1.0      # notices a target braking harder than this (brake lights) ...
+    notice_ttc_s = 3.0           # ... or a bumper-to-bumper TTC gap / (v - v_lead) below this (no offset)
+    reaction_time_s = 1.25       # then brakes this much later ...
+    decel_mps2 = 8.0             # ... at this deceleration (capped by the believed friction) until at rest
+    brakes = true                # false: notices, never brakes
+
+The RBSC's ``[supervisor]`` timing and ``margin_m`` do not act on the baselines (they decide
+at every ego step); ``[actuator]``'s brake chain and ``[sensor]`` act on every controller.
 
 The dataclasses below mirror that layout; :func:`load_scenario` reads a file,
 :func:`scenario_from_dict` a dict, :func:`apply_overrides` applies ``--set`` pairs.
@@ -457,6 +477,59 @@ class SupervisorSpec:
 
 
 @dataclass(frozen=True)
+class TTCAEBSpec:
+    """The common TTC-staged AEB of controller "ttc" (:class:`aeb.params.TTCAEBParams`, :mod:`aeb.ttc_aeb`).
+
+    headway = measured gap - ``headway_offset_m``, TTC = headway / closing speed; FCW (a warning,
+    no braking) while TTC < ``fcw_time_s`` + v / ``fcw_decel_mps2``, PB1, PB2, FB (braking at
+    their deceleration) while TTC < v / decel + ``brake_lag_s``; the stages latch and reset at
+    an ego speed <= ``reset_speed_kmh``. Defaults: the widely used vendor example.
+    """
+
+    headway_offset_m: float = num(3.7, 0.0, 50.0)
+    fcw_time_s: float = num(1.2, 0.0, 10.0)
+    fcw_decel_mps2: float = num(4.0, 0.0, 20.0, lo_open=True)
+    pb1_decel_mps2: float = num(3.8, 0.0, 20.0, lo_open=True)
+    pb2_decel_mps2: float = num(5.3, 0.0, 20.0, lo_open=True)
+    fb_decel_mps2: float = num(9.8, 0.0, 20.0, lo_open=True)
+    brake_lag_s: float = num(0.08, 0.0, 2.0)
+    reset_speed_kmh: float = num(1.0, 0.0, 36.0)
+
+    def __post_init__(self) -> None:
+        _validate(self, "ttc_aeb.")
+        if not self.pb1_decel_mps2 <= self.pb2_decel_mps2 <= self.fb_decel_mps2:
+            raise ScenarioError(f"ttc_aeb: the braking stages must not weaken: allowed pb1_decel_mps2 <= "
+                                f"pb2_decel_mps2 <= fb_decel_mps2, got {self.pb1_decel_mps2:g}, "
+                                f"{self.pb2_decel_mps2:g}, {self.fb_decel_mps2:g}")
+
+
+@dataclass(frozen=True)
+class DriverSpec:
+    """The driver of controller "none" (no AEB; :class:`aeb.params.DriverParams`, :mod:`aeb.driver`).
+
+    The driver notices a target braking harder than ``notice_decel_mps2`` or a bumper-to-bumper
+    TTC below ``notice_ttc_s``, brakes ``reaction_time_s`` later at ``decel_mps2`` (capped by the
+    believed friction) and holds the brake to standstill; ``brakes = false``: never brakes.
+    """
+
+    notice_decel_mps2: float = num(1.0, 0.0, 20.0, lo_open=True)
+    notice_ttc_s: float = num(3.0, 0.0, 30.0)
+    reaction_time_s: float = num(1.25, 0.0, 10.0)
+    decel_mps2: float = num(8.0, 0.0, 20.0, lo_open=True)
+    brakes: bool = True
+
+    def __post_init__(self) -> None:
+        _validate(self, "driver.")
+        if not isinstance(self.brakes, bool):
+            raise ScenarioError(f"driver.brakes = {self.brakes!r}: expected true or false")
+
+
+#: The controllers a scenario may name (aeb.params.CONTROLLERS): the paper's RBSC with SMC or
+#: LQR slip control, and the baselines "ttc" (TTC-staged AEB) and "none" (a driver, no AEB).
+CONTROLLERS = ("smc", "lqr", "ttc", "none")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One co-simulation scenario (see the module docstring for the file layout)."""
 
@@ -465,7 +538,7 @@ class Scenario:
     road: str = choice("straight", ROADS)
     duration_s: float = num(10.0, 0.0, 3600.0, lo_open=True)
     seed: int = num(0, 0, 2**31 - 1, integer=True)
-    controller: str = choice("smc", ("smc", "lqr"))
+    controller: str = choice("smc", CONTROLLERS)
     ego_speed_kmh: float = num(100.0, 0.0, 250.0)
     ego_lane: int = num(0, 0, 2, integer=True)
     ego_start_m: float = num(100.0, 0.0, 4000.0)
@@ -482,6 +555,8 @@ class Scenario:
     sensor: SensorSpec = field(default_factory=SensorSpec)
     actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
     supervisor: SupervisorSpec = field(default_factory=SupervisorSpec)
+    ttc_aeb: TTCAEBSpec = field(default_factory=TTCAEBSpec)
+    driver: DriverSpec = field(default_factory=DriverSpec)
 
     def __post_init__(self) -> None:
         _validate(self, "")
@@ -491,7 +566,8 @@ class Scenario:
         if self.lead is not None and self.ncap is not None:
             raise ScenarioError("give either [lead] or [ncap], not both")
         for key, section in (("lead", LeadSpec), ("ncap", NcapSpec), ("traffic", TrafficSpec),
-                             ("sensor", SensorSpec), ("actuator", ActuatorSpec), ("supervisor", SupervisorSpec)):
+                             ("sensor", SensorSpec), ("actuator", ActuatorSpec), ("supervisor", SupervisorSpec),
+                             ("ttc_aeb", TTCAEBSpec), ("driver", DriverSpec)):
             value = getattr(self, key)
             if value is not None and not isinstance(value, section):
                 raise ScenarioError(f"{key}: expected a {section.__name__}, got {type(value).__name__}")
@@ -552,7 +628,8 @@ class Scenario:
 
 
 SECTIONS: dict[str, type] = {"lead": LeadSpec, "ncap": NcapSpec, "traffic": TrafficSpec,
-                             "sensor": SensorSpec, "actuator": ActuatorSpec, "supervisor": SupervisorSpec}
+                             "sensor": SensorSpec, "actuator": ActuatorSpec, "supervisor": SupervisorSpec,
+                             "ttc_aeb": TTCAEBSpec, "driver": DriverSpec}
 
 
 def _build(cls, data: Any, path: str):

@@ -1,0 +1,86 @@
+"""A human driver and no AEB: a baseline decision layer in place of the paper's RBSC (controller "none").
+
+The driver notices a threat, reacts, then brakes hard until the car is at rest:
+
+1. notice (stage 1): an AEB target is reported (the sensor's leader, a threat by the run's
+   target rule) and either it brakes harder than ``notice_decel_mps2`` (its brake lights;
+   the lead's acceleration as SUMO reports it, input row 2 of the ego kernel) or the
+   bumper-to-bumper time to collision gap / (v - v_l) (no offset) is below ``notice_ttc_s``
+   while closing;
+2. ``reaction_time_s`` later (counted in ego steps: the brake comes at the first step at least
+   reaction_time_s - dt/2 after the notice), the driver brakes (stage 2) at ``decel_mps2``:
+   the controller turns it into the slip target (capped at its believed peak friction), served
+   by the SMC above 4 m/s and the stopping brake below, as the paper's RBSC's demand;
+3. the brake is held until the ego is at rest (speed 0); then the driver model is reset
+   (stage 0) and the desired speed set to 0, so the speed regulator holds the car (in
+   traffic, with a set speed, it resumes as after an AEB intervention).
+
+With ``brakes = False`` the driver notices (stage 1 is logged) but never brakes. While
+noticing and reacting the speed regulator keeps the speed as before (no AEB, no coasting).
+Parameters: :class:`aeb.params.DriverParams` (fields ``driver_*`` of
+:data:`aeb.controller.CONTROLLER_FIELDS`). SI units throughout.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .supervisor import S_STAGE, S_TIMER
+
+#: The stages (``decision_stage`` in the per-step log while the controller is "none").
+UNAWARE, REACTING, BRAKING = 0, 1, 2
+STAGE_NAMES = {UNAWARE: "unaware", REACTING: "reacting", BRAKING: "braking"}
+
+
+@njit(cache=True)
+def notices(v, gap, detected, lead_speed, lead_accel, notice_decel_mps2, notice_ttc_s):
+    """Whether the driver notices a threat now (module docstring, 1.)."""
+    if not detected:
+        return False
+    if lead_accel < -notice_decel_mps2:
+        return True
+    closing = v - lead_speed
+    return closing > 0.0 and gap < notice_ttc_s * closing
+
+
+@njit(cache=True)
+def driver_stage_of(stage, timer, v, gap, detected, lead_speed, lead_accel, dt, brakes, notice_decel_mps2,
+                    notice_ttc_s, reaction_time_s):
+    """(stage, timer [s]) after one sample of ``dt`` [s] from (stage, timer) before (module docstring)."""
+    if stage == BRAKING:
+        if v <= 0.0:
+            return UNAWARE, 0.0
+        return BRAKING, timer + dt
+    if stage == UNAWARE:
+        if not notices(v, gap, detected, lead_speed, lead_accel, notice_decel_mps2, notice_ttc_s):
+            return UNAWARE, 0.0
+        stage, timer = REACTING, 0.0
+    else:
+        timer += dt
+    # times are sums of dt: compared half a step early so rounding cannot add a step
+    if brakes and timer >= reaction_time_s - 0.5 * dt:
+        return BRAKING, timer
+    return REACTING, timer
+
+
+@njit(cache=True, inline="always")   # array argument: inlined, no call and refcount cost
+def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, state):
+    """The driver's decision for vehicle ``i`` (the place of :func:`aeb.supervisor.supervise_held_one`).
+
+    ``par``: the vehicle's record of :data:`aeb.controller.CONTROLLER_FIELDS`; ``state``: the
+    supervisor state (columns ``S_STAGE``, ``S_TIMER``, updated in place). Returns (threshold
+    [m], brake, |a_desired| [m/s^2], slip_control_ok, intervention, halt): the threshold is the
+    gap at which the driver notices by TTC (notice_ttc_s max(closing, 0)); ``halt`` is True at
+    the sample the brake is released at rest (the controller then sets its desired speed to 0).
+    """
+    before = int(state[i, S_STAGE])
+    stage, timer = driver_stage_of(before, state[i, S_TIMER], v, gap, detected, lead_speed, lead_accel, dt,
+                                   par.driver_brakes != 0.0, par.driver_notice_decel_mps2, par.driver_notice_ttc_s,
+                                   par.driver_reaction_time_s)
+    state[i, S_STAGE] = stage
+    state[i, S_TIMER] = timer
+    brake = stage == BRAKING
+    decel = par.driver_decel_mps2 if brake else 0.0
+    closing = max(v - lead_speed, 0.0) if detected else 0.0
+    return (par.driver_notice_ttc_s * closing, brake, decel, v > par.min_speed_mps, brake,
+            before == BRAKING and stage == UNAWARE)
