@@ -8,7 +8,11 @@ actuators, plus what it decided (for the log).
 
 Per sample, for each vehicle (Figure 2 of the paper):
 
-1. supervisor (Algorithms 1-2): threshold and braking demand;
+1. supervisor (Algorithms 1-2): threshold and braking demand; or, for the baselines
+   (``decision_kind`` 1, 2 of :data:`CONTROLLER_FIELDS`), the TTC-staged AEB of
+   :mod:`aeb.ttc_aeb` (controller "ttc") or the driver model of :mod:`aeb.driver` (controller
+   "none", no AEB) in its place: steps 2-5 are the same for every controller (the baselines
+   use the SMC);
 2. switching (Algorithm 3, plus the STOPPING mode below 4 m/s);
 3. desired speed integrator of eq. (2.2.1.2.1);
 4. slip target lambda_ref = inverse magic formula of |a_desired| / g per axle;
