@@ -347,7 +347,7 @@ def test_more_than_ten_fields_check_all_low_and_all_high(tmp_path):
     ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nbogus = 1\n', "unknown key(s) bogus; allowed"),
     ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\n', "n is required"),
     ('name = "t t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n', "name = 't t'"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc", "ttc"]\nn = 4\n', "'ttc' is not a controller; allowed 'smc', 'lqr'"),
+    ('name = "t"\nbase = "paper"\ncontrollers = ["smc", "mpc"]\nn = 4\n', "'mpc' is not a controller; allowed 'smc', 'lqr', 'ttc', 'none'"),
     ('name = "t"\nbase = "paper"\ncontrollers = ["smc", "smc"]\nn = 4\n', "each controller once"),
     ('name = "t"\nbase = "paper"\ncontrollers = []\nn = 4\n', "controllers = []"),
     ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 0\n', "n = 0: expected an integer in [1, 10000000]"),
@@ -388,7 +388,7 @@ def test_distribution_errors_from_python():
 
 
 def test_controllers_constant():
-    assert CONTROLLERS == ("smc", "lqr")
+    assert CONTROLLERS == ("smc", "lqr", "ttc", "none")   # the paper's two and the baselines (issue 9)
 
 
 # -- overrides of n and seed, round trips ----------------------------------------------------------

@@ -103,7 +103,7 @@ def test_non_number_is_rejected_by_name(cls, name, value) -> None:
 
 @pytest.mark.parametrize("name", ["pid", "SMC", "", "lqr ", "mpc"])
 def test_unknown_controller_is_rejected(name: str) -> None:
-    with pytest.raises(ValueError, match=r"EgoConfig\.controller = .*allowed 'smc' or 'lqr'"):
+    with pytest.raises(ValueError, match=r"EgoConfig\.controller = .*allowed 'smc', 'lqr', 'ttc', 'none'"):
         EgoConfig(controller=name)
 
 
