@@ -298,3 +298,21 @@ def test_multiroad_gives_the_single_run_outcome_for_the_baselines():
             else:
                 assert a == b, (i, k, a, b)
     assert ref[3]["collision"] and not ref[0]["collision"] and not math.isnan(ref[1]["t_first_activation_s"])
+
+
+def test_aeb_controller_step_takes_the_lead_speed():
+    """AEBController.step (the batch wrapper) with the optional lead speed: the TTC AEB brakes in PB1 at
+    a gap just inside 3.7 + V (V/3.8 + 0.08) and not just outside it; without the lead speed (default 0)
+    the lead counts as standing."""
+    from aeb.controller import AEBController
+    from aeb.switching import CRUISE, EMERGENCY
+    cfg = EgoConfig(controller="ttc")
+    g = 3.7 + V * (V / 3.8 + 0.08)
+    for gap, lead, mode, decel in ((g - 1e-6, 0.0, EMERGENCY, 3.8), (g + 1e-6, 0.0, CRUISE, 0.0),
+                                   (g - 1e-6, 1.0, CRUISE, 0.0)):
+        ctl = AEBController(cfg, [V])
+        r = cfg.vehicle.wheel_radius_m
+        out = ctl.step([V], [[V / r, V / r]], [gap], [True], 1e-3, lead_speed_mps=[lead])
+        assert out.mode[0] == mode and out.target_decel_mps2[0] == decel, (gap, lead)
+    ctl = AEBController(cfg, [V])
+    assert ctl.step([V], [[V / r, V / r]], [g - 1e-6], [True], 1e-3).mode[0] == EMERGENCY
