@@ -19,7 +19,8 @@ and the sampled fields; :func:`run_batch` runs every (sample, controller) pair w
     Ctrl-C and on a worker's death), written atomically (temporary file beside it,
     fsync, rename; temporary names start with ``.`` so a reader never sees them).
     Every part has the same explicit Arrow schema (:func:`results_schema`): the key
-    columns, the sampled columns typed from the configuration's values, the outcome
+    columns, the sampled columns typed from the configuration's values, ``weight`` (the
+    sample's importance weight f/q, 1.0 without proposals), the outcome
     columns of :data:`cosim.batch_runner.OUTCOME_COLUMNS`, ``status`` and ``error``.
 ``DIR/batch.log``
     Appended log lines: start, configuration, resume counts, each part written, each
@@ -222,7 +223,7 @@ def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
 
 
 def results_schema(config, probe: int = 16) -> pa.Schema:
-    """The Arrow schema of every part: sample_id, controller, the sampled columns, the outcome, status, error.
+    """The Arrow schema of every part: sample_id, controller, the sampled columns, weight, the outcome, status, error.
 
     A sampled column's type comes from the values of the first ``probe`` samples and,
     for a field of :attr:`BatchConfig.fields` with a ``kind``, from its distribution (a
@@ -247,6 +248,7 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
             except Exception:  # noqa: BLE001 - the probe alone decides then
                 pass
         fields.append(pa.field(name, _arrow_type(values, name)))
+    fields.append(pa.field("weight", pa.float64()))   # the importance weight f/q (1.0 without proposals)
     fields += [pa.field(k, _ARROW_TYPES[t]) for k, t in OUTCOME_COLUMNS.items()]
     fields += [pa.field(k, _ARROW_TYPES[KEY_COLUMNS[k]]) for k in ("status", "error")]
     return pa.schema(fields)
@@ -272,7 +274,8 @@ def rows_table(rows: list[dict], schema: pa.Schema) -> pa.Table:
 
 def failed_rows(sample, controllers: Iterable[str], error: str) -> list[dict]:
     """Failed rows of ``sample`` for ``controllers`` (the sampled values, an empty outcome, ``error``)."""
-    return [{"sample_id": int(sample.sample_id), "controller": c, **dict(sample.values), **failed_outcome(),
+    return [{"sample_id": int(sample.sample_id), "controller": c, **dict(sample.values),
+             "weight": float(getattr(sample, "weight", 1.0)), **failed_outcome(),
              "status": "failed", "error": error} for c in controllers]
 
 
@@ -1105,7 +1108,9 @@ def replay(folder: Path, sample_id: int, controller: str | None = None,
     for c in controllers:
         res = run_scenario(replace(sample.scenario, controller=c))
         traces[c] = outputs.write_parquet(rdir / f"trace_{c}.parquet", res.trace)
-        records.append({"sample_id": int(sample_id), **dict(sample.values), **res.outcome})
+        records.append({"sample_id": int(sample_id), **dict(sample.values), "weight": float(sample.weight),
+                        **res.outcome})
         outputs.write_json(rdir / "summary.json", records)
     return {"folder": rdir, "scenario": rdir / "scenario.toml", "summary": rdir / "summary.json",
-            "traces": traces, "outcomes": records, "values": dict(sample.values), "controllers": controllers}
+            "traces": traces, "outcomes": records, "values": dict(sample.values), "weight": float(sample.weight),
+            "controllers": controllers}

@@ -162,6 +162,13 @@ SOBOL_KEY, LHS_KEY = 2**32, 2**32 + 1
 #: The unbounded inverse CDFs are evaluated at u clipped to [U_EPS, 1 - U_EPS] (about 8.2 sigma).
 U_EPS = 2.0**-53
 
+#: The continuous kinds (a continuous field's proposal is one of them).
+CONTINUOUS = ("uniform", "normal", "lognormal")
+#: log sqrt(2 pi), of the normal density.
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+#: A sample's weight is exp(sum of the fields' log weights); above this it would overflow.
+LOG_WEIGHT_MAX = 700.0
+
 TOP_KEYS = ("name", "base", "controllers", "n", "seed", "method", "set", "fields")
 
 
@@ -222,6 +229,7 @@ class Distribution:
     values: tuple | None = None
     p: tuple | None = None
     value: Any = None
+    proposal: "Distribution | None" = None
     _cum: tuple = field(default=(), init=False, repr=False, compare=False)
     _cdf: tuple = field(default=(), init=False, repr=False, compare=False)
 
@@ -245,6 +253,38 @@ class Distribution:
                     raise BatchConfigError(f"{name} = {v!r}: expected a finite number")
                 object.__setattr__(self, name, float(v))
         getattr(self, f"_check_{self.kind}")()
+        if self.proposal is not None:
+            self._check_proposal()
+
+    def _check_proposal(self) -> None:
+        """The proposal draws every value the nominal can produce (else mean(I w) is biased)."""
+        q = self.proposal
+        if not isinstance(q, Distribution):
+            raise BatchConfigError(f"proposal = {q!r}: expected a table with dist = ... and its parameters")
+        shown = f"proposal = {{ {', '.join(f'{k} = {_toml_value(v)}' for k, v in q.to_dict().items())} }}"
+        if self.kind == "fixed":
+            raise BatchConfigError(f"{shown}: a fixed field is not sampled; it takes no proposal")
+        if q.proposal is not None:
+            raise BatchConfigError(f"{shown}: a proposal takes no proposal of its own")
+        if self.kind == "choice":
+            if q.kind != "choice":
+                raise BatchConfigError(f"{shown}: the nominal is a choice; the proposal must be a choice "
+                                       "of (at least) the same values")
+            missing = [v for v in self.support() if q._choice_logp(v) == -math.inf]
+            if missing:
+                raise BatchConfigError(f"{shown}: it never draws {', '.join(map(repr, missing))}, which the nominal "
+                                       "choice draws with probability > 0 (those samples would be missing: a "
+                                       "biased estimate); give every such value a probability > 0")
+            return
+        if q.kind not in CONTINUOUS:
+            raise BatchConfigError(f"{shown}: the nominal {self.kind} is continuous; the proposal must be one of "
+                                   f"{', '.join(map(repr, CONTINUOUS))}")
+        a, b = self.support()
+        c, d = q.support()
+        if c > a or d < b:
+            raise BatchConfigError(f"{shown}: its support [{c:g}, {d:g}] does not cover the nominal {self.kind}'s "
+                                   f"support [{a:g}, {b:g}] (values where the nominal density is > 0 would never "
+                                   f"be drawn: a biased estimate); expected low <= {a:g} and high >= {b:g}")
 
     def _check_bounds(self) -> None:
         if self.low is not None and self.high is not None and not self.low < self.high:
@@ -372,6 +412,50 @@ class Distribution:
         """The value at u = 0.5 (the others' value when one field is checked at its extremes)."""
         return self.ppf(0.5)
 
+    # -- densities, for importance sampling ---------------------------------------------
+    @property
+    def sampler(self) -> "Distribution":
+        """The distribution the values are drawn from: the proposal if there is one, else itself."""
+        return self.proposal if self.proposal is not None else self
+
+    def _choice_logp(self, v) -> float:
+        probs = self.p or (1.0 / len(self.values),) * len(self.values)
+        key = (isinstance(v, bool), v)
+        total = math.fsum(q for x, q in zip(self.values, probs) if (isinstance(x, bool), x) == key)
+        return math.log(total) if total > 0 else -math.inf
+
+    def logpdf(self, x) -> float:
+        """The log density at ``x`` (continuous kinds; truncated ones normalised over [low, high]),
+        the log probability of ``x`` (choice), 0 or -inf (fixed); -inf outside the support."""
+        k = self.kind
+        if k == "fixed":
+            return 0.0 if x == self.value else -math.inf
+        if k == "choice":
+            return self._choice_logp(x)
+        x = float(x)
+        if (self.low is not None and x < self.low) or (self.high is not None and x > self.high):
+            return -math.inf
+        if k == "uniform":
+            return -math.log(self.high - self.low)
+        ca, cb, _ = self._cdf
+        log_mass = math.log(cb - ca)
+        if k == "normal":
+            z = (x - self.mean) / self.std
+            return -0.5 * z * z - math.log(self.std) - _LOG_SQRT_2PI - log_mass
+        if x <= 0.0:
+            return -math.inf
+        lx = math.log(x)
+        z = (lx - self.mu) / self.sigma
+        return -0.5 * z * z - math.log(self.sigma) - lx - _LOG_SQRT_2PI - log_mass
+
+    def log_weight(self, x) -> float:
+        """log f(x) - log q(x): the log importance weight of a value ``x`` drawn from the proposal
+        (0 without a proposal; -inf where the nominal density is 0)."""
+        if self.proposal is None:
+            return 0.0
+        lf = self.logpdf(x)
+        return lf if lf == -math.inf else lf - self.proposal.logpdf(x)
+
     def to_dict(self) -> dict:
         """Its table in a batch file: ``dist`` and the given parameters."""
         out: dict[str, Any] = {"dist": self.kind}
@@ -380,6 +464,8 @@ class Distribution:
             v = getattr(self, name)
             if v is not None:
                 out[name] = list(v) if isinstance(v, tuple) else v
+        if self.proposal is not None:
+            out["proposal"] = self.proposal.to_dict()
         return out
 
     @classmethod
@@ -393,11 +479,16 @@ class Distribution:
         if kind not in DISTRIBUTIONS:
             raise BatchConfigError(f".dist = {kind!r}: allowed {', '.join(map(repr, DISTRIBUTIONS))}")
         required, optional = DISTRIBUTIONS[kind]
-        unknown = sorted(set(table) - {"dist", *required, *optional})
+        unknown = sorted(set(table) - {"dist", "proposal", *required, *optional})
         if unknown:
             raise BatchConfigError(f": unknown key(s) {', '.join(unknown)} for dist = {kind!r}; "
-                                   f"allowed: dist, {', '.join(required + optional)}")
-        kwargs = {k: v for k, v in table.items() if k != "dist"}
+                                   f"allowed: dist, {', '.join(required + optional)}, proposal")
+        kwargs = {k: v for k, v in table.items() if k not in ("dist", "proposal")}
+        if "proposal" in table:
+            try:
+                kwargs["proposal"] = cls.from_dict(table["proposal"])
+            except BatchConfigError as exc:
+                raise BatchConfigError(f".proposal{exc}") from None
         for k in ("values", "p"):
             if isinstance(kwargs.get(k), list):
                 kwargs[k] = tuple(kwargs[k])
@@ -422,11 +513,15 @@ class Sample:
     scenario : Scenario
         The base scenario with the values applied, named ``<base name>-<sample_id>``,
         with the derived seed. Every controller runs this same scenario.
+    weight : float
+        The importance weight prod_f f_nominal(x_f) / q_proposal(x_f) over the fields
+        with a proposal (1.0 without any): the row's ``weight`` column.
     """
 
     sample_id: int
     values: dict
     scenario: Scenario
+    weight: float = 1.0
 
 
 def _copy(v):
@@ -645,9 +740,34 @@ class BatchConfig:
             if dist.kind == "fixed":
                 out[name] = dist.value
             else:
-                out[name] = _plain(dist.ppf(u[j]))
+                out[name] = _plain(dist.sampler.ppf(u[j]))   # drawn from the proposal where given
                 j += 1
         return out
+
+    def without_proposals(self) -> "BatchConfig":
+        """The same batch drawn from the nominal distributions (plain Monte Carlo; every weight 1)."""
+        from dataclasses import replace
+        return replace(self, fields={k: replace(d, proposal=None) for k, d in self.fields.items()})
+
+    @property
+    def has_proposals(self) -> bool:
+        """Whether any field is drawn from a proposal (importance sampling)."""
+        return any(d.proposal is not None for d in self.fields.values())
+
+    def log_weight(self, values: dict) -> float:
+        """The sum over the fields of log f_nominal(x) - log q_proposal(x) at ``values`` (0 without proposals)."""
+        return math.fsum(d.log_weight(values[k]) for k, d in self.fields.items() if d.proposal is not None)
+
+    def weight_of(self, values: dict) -> float:
+        """The importance weight of ``values``: exp(:meth:`log_weight`), finite (BatchConfigError if not)."""
+        lw = self.log_weight(values)
+        if not lw <= LOG_WEIGHT_MAX:   # (nan too)
+            worst = max((k for k, d in self.fields.items() if d.proposal is not None),
+                        key=lambda k: self.fields[k].log_weight(values[k]))
+            raise BatchConfigError(f'fields."{worst}": the importance weight f/q at {worst} = {values[worst]!r} '
+                                   f"is exp({lw:.4g}), not finite: the proposal's tail is far lighter than the "
+                                   "nominal's there; widen the proposal")
+        return math.exp(lw)
 
     def _data(self, values: dict) -> dict:
         """The base scenario dict with ``values`` applied (plain fields, then derived)."""
@@ -676,10 +796,11 @@ class BatchConfig:
         values = self.values_at(u)
         try:
             sc = self.scenario_for(values, sample_id)
+            weight = self.weight_of(values)
         except ScenarioError as exc:
             shown = ", ".join(f"{k} = {v!r}" for k, v in values.items())
             raise BatchConfigError(f"{self.name}: sample {sample_id} ({shown}): {exc}") from None
-        return Sample(sample_id, values, sc)
+        return Sample(sample_id, values, sc, weight)
 
     def sample(self, sample_id: int) -> Sample:
         """Sample ``sample_id`` (0 .. n - 1); the same whether made alone or in :meth:`samples`."""
@@ -774,7 +895,8 @@ def _parse_set(table) -> tuple[str, ...]:
 def _check_fields(cfg: BatchConfig) -> None:
     """Each field against the base, then the extremes of the supports (module docstring)."""
     base_sc, base_data = cfg._base()
-    medians = {k: _plain(d.median()) for k, d in cfg.fields.items()}
+    # what is drawn: each field's proposal where it has one (its support covers the nominal's)
+    medians = {k: _plain(d.sampler.median()) for k, d in cfg.fields.items()}
     # 1. each field: its section exists, its name is known, a value applies
     for name, dist in cfg.fields.items():
         where = f'fields."{name}"'
@@ -804,21 +926,34 @@ def _check_fields(cfg: BatchConfig) -> None:
     # 2. each field at each extreme, the others at their medians
     for name, dist in cfg.fields.items():
         meta = None if name in DERIVED_FIELDS else _field_meta(name)
-        for v in dist.support():
+        if dist.proposal is not None:   # the weight is finite at the extremes of both (where f > 0)
+            if dist.kind == "choice":
+                ends = dist.support()
+            else:
+                ends = [d.ppf(u) for d in (dist, dist.sampler) for u in (0.0, 1.0)]
+            for v in ends:
+                lw = dist.log_weight(_plain(v))
+                if not lw <= LOG_WEIGHT_MAX:
+                    raise BatchConfigError(f'fields."{name}": the importance weight f/q at {name} = {v!r} (an '
+                                           f"extreme of the nominal or the proposal) is exp({lw:.4g}), not finite: "
+                                           "the proposal has practically no probability where the nominal has "
+                                           "(its tail is far lighter); widen the proposal")
+        for v in dist.sampler.support():
             try:
                 cfg.scenario_for({**medians, name: v}, 0)
             except ScenarioError as exc:
+                kind = f"the proposal {dist.sampler.kind}" if dist.proposal is not None else dist.kind
                 if isinstance(v, float) and math.isinf(v):
                     side, bound = ("below", "lo") if v < 0 else ("above", "hi")
                     limit = f" {meta[bound]:g}" if meta and meta.get(bound) is not None else " any bound"
-                    raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce values {side}{limit}; '
+                    raise BatchConfigError(f'fields."{name}": {kind} on {name} can produce values {side}{limit}; '
                                            f"give low/high to truncate ({exc})") from None
-                which = "one of its values" if dist.kind == "choice" else "an extreme of its support"
-                raise BatchConfigError(f'fields."{name}": {dist.kind} on {name} can produce {v!r} ({which}, '
+                which = "one of its values" if dist.sampler.kind == "choice" else "an extreme of its support"
+                raise BatchConfigError(f'fields."{name}": {kind} on {name} can produce {v!r} ({which}, '
                                        f"the other fields at their medians): {exc}") from None
     # 3. the corners of all supports together
     names = list(cfg.fields)
-    supports = [cfg.fields[k].support() for k in names]
+    supports = [cfg.fields[k].sampler.support() for k in names]
     if math.prod(len(s) for s in supports) <= MAX_CORNERS:
         corners = itertools.product(*supports)
         what = "a corner of the fields' supports"

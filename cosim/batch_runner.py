@@ -6,7 +6,8 @@ controller runs the same sample, i.e. the same resolved scenario with the same s
 common random numbers, so controller comparisons are paired.
 
 A row holds ``sample_id``, ``controller``, the sampled values (by their dotted field
-names), the outcome columns of :data:`OUTCOME_COLUMNS`, ``status`` ("ok" or "failed")
+names), ``weight`` (the sample's importance weight f/q, 1.0 without proposals: see
+:mod:`cosim.batch_config`), the outcome columns of :data:`OUTCOME_COLUMNS`, ``status`` ("ok" or "failed")
 and ``error`` ("" when ok). A sample that raises becomes a failed row; the others go on.
 
 How: lead-vehicle samples (no traffic, the straight road) run many at a time in one
@@ -45,7 +46,8 @@ OUTCOME_COLUMNS: dict[str, str] = {
     "rejected_arrivals": "int64",
 }
 #: Columns every row has besides the sampled values and the outcome.
-KEY_COLUMNS: dict[str, str] = {"sample_id": "int64", "controller": "string", "status": "string", "error": "string"}
+KEY_COLUMNS: dict[str, str] = {"sample_id": "int64", "controller": "string", "weight": "float64", "status": "string",
+                               "error": "string"}
 TRACE_CHOICES = ("none", "collisions", "all")
 
 
@@ -70,7 +72,8 @@ def trace_path(trace_dir: Path, sample_id: int, controller: str) -> Path:
 
 
 def _row(sample, controller: str) -> dict:
-    return {"sample_id": int(sample.sample_id), "controller": controller, **dict(sample.values)}
+    return {"sample_id": int(sample.sample_id), "controller": controller, **dict(sample.values),
+            "weight": float(getattr(sample, "weight", 1.0))}
 
 
 def _failed(row: dict, exc: BaseException) -> dict:

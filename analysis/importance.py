@@ -1,0 +1,195 @@
+"""Event rates from importance-sampled runs: the weighted estimate, its interval, and the runs it needs.
+
+A batch whose fields carry proposals (:mod:`cosim.batch_config`) draws sample ``i`` from
+the proposal q and records its weight ``w_i = f(x_i) / q(x_i)`` (f the nominal density,
+product over the fields). The rate of an event (a collision) under f is then estimated
+without bias by the plain importance-sampling mean
+
+    p_hat = (1/n) sum_i I_i w_i,          E_q[I w] = E_f[I] = p,
+
+(not the self-normalised sum(I w) / sum(w), which is biased for finite n), with variance
+Var(I w) / n, estimated by the sample variance s^2 of ``y_i = I_i w_i`` over n
+(Owen, *Monte Carlo theory, methods and examples*, 2013, ch. 9.1-9.2; the estimator of
+accelerated evaluation, Zhao et al. 2017, and of NADE / D2RL, Feng et al. 2021, 2023).
+Without proposals all w_i = 1 and everything below reduces to plain Monte Carlo.
+
+The interval (:func:`is_rate_interval`)
+---------------------------------------
+``method="wilson"`` (default): Wilson's score interval at the estimate with the
+*effective number of runs* ``n_eff = p_hat (1 - p_hat) / (v / n)`` (v: the variance of ``I w``
+with divisor n, so that all weights 1 give n_eff = n and the binomial Wilson interval): the number of plain
+Monte Carlo runs whose binomial variance equals the weighted estimate's. This is Korn and
+Graubard's device for proportions from weighted survey data (Korn, E. L. & Graubard,
+B. I., "Confidence intervals for proportions with small expected number of positive counts
+estimated from survey data", Survey Methodology 24(2):193-201, 1998), and Dean and Pagano
+("Evaluating confidence interval methods for binomial proportions in clustered surveys",
+J. Survey Statistics and Methodology 3(4):484-503, 2015) found the Wilson interval with
+such an effective size to keep its coverage best among the simple choices when events
+are few. Why not the plain normal (CLT) interval ``p_hat +- z s / sqrt(n)``: with a
+handful of events the distribution of ``p_hat`` is skewed to the right (a few large
+``I w``), the symmetric interval then covers too seldom and can reach below 0, and with
+no event at all it is the point {0}; Wilson's interval is asymmetric, stays in [0, 1]
+and equals the CLT interval when ``n_eff p_hat`` is large. With no event (s = 0)
+n_eff = n (Korn and Graubard's choice: the design effect is set to 1): the plain
+Monte Carlo upper bound, conservative for a proposal that makes the event more
+frequent. ``method="normal"`` gives the CLT interval (clipped at 0) for comparison.
+
+Kish's effective sample size ``(sum w)^2 / sum w^2`` (:func:`effective_sample_size`)
+measures how uneven the weights are (n when all are equal); it is the usual diagnostic of a
+proposal (Owen 2013, 9.3), not the size the interval uses: for a rate the variance that
+matters is that of ``I w``, over the events.
+
+Runs needed
+-----------
+For a relative half-width l at confidence c (z = the two-sided normal quantile, 1.645 at
+90 %): plain Monte Carlo needs ``z^2 (1 - p) / (p l^2)`` runs (:func:`plain_mc_runs_needed`),
+the importance sampler ``z^2 s^2 / (p^2 l^2)`` with s^2 the variance of ``I w`` per run
+from a pilot (:func:`runs_needed` gives both). NADE and D2RL stop at l = 0.3, c = 90 %.
+
+Pure functions over arrays (or pandas Series); nothing here runs a simulation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import norm
+
+__all__ = ["INTERVAL_METHODS", "effective_runs", "effective_sample_size", "is_rate_interval",
+           "plain_mc_runs_needed", "relative_half_width", "runs_needed"]
+
+INTERVAL_METHODS = ("wilson", "normal")
+
+
+def _z(confidence: float) -> float:
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence = {confidence!r}: allowed 0 < confidence < 1")
+    return float(norm.ppf(0.5 + confidence / 2.0))
+
+
+def _arrays(events, weights) -> tuple[np.ndarray, np.ndarray]:
+    """``events`` as 0/1 floats and ``weights`` as floats, checked (ValueError naming the argument)."""
+    e = np.asarray(events)
+    w = np.asarray(weights, dtype=float)
+    if e.ndim != 1 or w.ndim != 1:
+        raise ValueError(f"events, weights: expected 1-d arrays, got shapes {e.shape} and {w.shape}")
+    if len(e) != len(w):
+        raise ValueError(f"events ({len(e)}) and weights ({len(w)}): expected the same length")
+    if len(e) < 1:
+        raise ValueError("events: expected at least one run")
+    if e.dtype != bool:
+        ef = e.astype(float)
+        if not np.all((ef == 0.0) | (ef == 1.0)):
+            raise ValueError("events: expected booleans (or 0 / 1)")
+        e = ef.astype(bool)
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        bad = w[~(np.isfinite(w) & (w >= 0))][0]
+        raise ValueError(f"weights: {bad!r} is not a weight; expected finite numbers >= 0")
+    return e.astype(float), w
+
+
+def _moments(events, weights) -> tuple[int, float, float]:
+    """(n, mean of I w, sample variance of I w per run; 0 for n = 1)."""
+    e, w = _arrays(events, weights)
+    y = e * w
+    n = len(y)
+    return n, float(y.mean()), float(y.var(ddof=1)) if n > 1 else 0.0
+
+
+def effective_sample_size(weights) -> float:
+    """Kish's effective sample size ``(sum w)^2 / sum w^2`` (n for equal weights; 0 if all are 0)."""
+    _, w = _arrays(np.zeros(len(np.atleast_1d(weights))), weights)
+    s2 = float(np.sum(w * w))
+    return float(np.sum(w)) ** 2 / s2 if s2 > 0 else 0.0
+
+
+def effective_runs(events, weights) -> float:
+    """Plain Monte Carlo runs with the same variance as the weighted estimate:
+    ``p_hat (1 - p_hat) / (v / n)`` with v the variance of I w with divisor n (Korn & Graubard
+    1998; exactly n for all weights 1); n when v = 0 (no event)."""
+    n, p, s2 = _moments(events, weights)
+    v = s2 * (n - 1) / n   # the variance with divisor n: for all weights 1 it is p (1 - p), and n_eff = n
+    if v <= 0.0 or not 0.0 < p < 1.0:
+        return float(n)
+    return p * (1.0 - p) / (v / n)
+
+
+def is_rate_interval(events, weights, confidence: float = 0.95, method: str = "wilson") -> tuple[float, float, float]:
+    """(estimate, low, high) of an event's rate under the nominal distribution from weighted runs.
+
+    Parameters
+    ----------
+    events : array of bool
+        Whether each run had the event (a collision).
+    weights : array of float
+        Each run's importance weight f(x) / q(x) (>= 0; all 1.0 for plain Monte Carlo).
+    confidence : float
+        Two-sided confidence level, in (0, 1).
+    method : str
+        "wilson" (default: Wilson's interval with the variance-matched effective number of runs,
+        module docstring) or "normal" (``p_hat +- z s / sqrt(n)``, clipped at 0).
+
+    Returns
+    -------
+    (estimate, low, high)
+        ``estimate = mean(I w)``, unbiased (not self-normalised). For all weights 1 the
+        Wilson form is the binomial Wilson interval of k events in n runs.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: lengths differ, no run, a weight negative or not finite, an
+        event not boolean, a confidence outside (0, 1), an unknown method.
+    """
+    if method not in INTERVAL_METHODS:
+        raise ValueError(f"method = {method!r}: allowed {', '.join(map(repr, INTERVAL_METHODS))}")
+    z = _z(confidence)
+    n, p, s2 = _moments(events, weights)
+    if method == "normal" or p >= 1.0:
+        half = z * math.sqrt(s2 / n)
+        return p, max(0.0, p - half), p + half
+    m = effective_runs(events, weights)
+    z2 = z * z
+    centre = (p + z2 / (2.0 * m)) / (1.0 + z2 / m)
+    half = z / (1.0 + z2 / m) * math.sqrt(p * (1.0 - p) / m + z2 / (4.0 * m * m))
+    return p, max(0.0, centre - half), min(1.0, centre + half)
+
+
+def relative_half_width(events, weights, confidence: float = 0.95, method: str = "wilson") -> float:
+    """Half the interval's width over the estimate, ``(high - low) / (2 p_hat)`` (inf with no event)."""
+    p, lo, hi = is_rate_interval(events, weights, confidence, method)
+    return (hi - lo) / (2.0 * p) if p > 0 else math.inf
+
+
+def plain_mc_runs_needed(p: float, rel_half_width: float = 0.3, confidence: float = 0.90) -> float:
+    """Plain Monte Carlo runs for a relative half-width ``rel_half_width`` at rate ``p``:
+    ``z^2 (1 - p) / (p l^2)`` (the normal approximation of the binomial)."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"p = {p!r}: allowed 0 < p < 1")
+    if not rel_half_width > 0:
+        raise ValueError(f"rel_half_width = {rel_half_width!r}: allowed > 0")
+    z = _z(confidence)
+    return z * z * (1.0 - p) / (p * rel_half_width ** 2)
+
+
+def runs_needed(events, weights, rel_half_width: float = 0.3, confidence: float = 0.90) -> dict:
+    """From a pilot: the runs the importance sampler needs for a relative half-width, beside plain MC's.
+
+    Returns a dict: ``estimate`` (p_hat of the pilot), ``variance_per_run`` (s^2 of I w),
+    ``runs_is`` = z^2 s^2 / (p_hat^2 l^2), ``runs_plain_mc`` = z^2 (1 - p_hat) / (p_hat l^2),
+    ``speedup`` = their ratio (the variance reduction per run), ``pilot_runs``, ``pilot_events``.
+    ValueError if the pilot has no event (nothing to extrapolate from).
+    """
+    if not rel_half_width > 0:
+        raise ValueError(f"rel_half_width = {rel_half_width!r}: allowed > 0")
+    z = _z(confidence)
+    e, _ = _arrays(events, weights)
+    n, p, s2 = _moments(events, weights)
+    if p <= 0.0:
+        raise ValueError(f"events: no event in the {n} pilot runs; a pilot needs events to estimate the variance")
+    runs_is = z * z * s2 / (p * p * rel_half_width ** 2)
+    runs_mc = plain_mc_runs_needed(min(p, 1.0 - 1e-12), rel_half_width, confidence)
+    return {"estimate": p, "variance_per_run": s2, "runs_is": runs_is, "runs_plain_mc": runs_mc,
+            "speedup": runs_mc / runs_is if runs_is > 0 else math.inf, "pilot_runs": n,
+            "pilot_events": int(e.sum())}
