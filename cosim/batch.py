@@ -1049,7 +1049,8 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
 
 # -- the summary -------------------------------------------------------------------------------
 def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]:
-    """Rows, ok, failed, collision rate per controller, and replay commands for a few samples."""
+    """Rows, ok, failed, collision rate per controller (and, with proposals, the importance-weighted
+    rate, :func:`analysis.importance.is_rate_interval`), and replay commands for a few samples."""
     df = summary.table
     lines = [f"{len(df)} rows ({summary.ran_rows} run now, {len(df) - summary.ran_rows} from before): "
              f"{int((df['status'] == 'ok').sum())} ok, {int((df['status'] != 'ok').sum())} failed"]
@@ -1058,6 +1059,11 @@ def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]
         rate = ok["collision"].astype(bool).mean() if len(ok) else math.nan
         lines.append(f"  {c}: {len(g)} rows, {len(ok)} ok, {len(g) - len(ok)} failed, "
                      f"collision rate {rate:.1%} ({int(ok['collision'].astype(bool).sum())} of {len(ok)})")
+        if len(ok) and "weight" in ok and not (ok["weight"] == 1.0).all():
+            from analysis.importance import is_rate_interval
+            p, lo, hi = is_rate_interval(ok["collision"].astype(bool), ok["weight"], 0.95)
+            lines.append(f"  {c}: importance-weighted collision rate (under the nominal distributions) {p:.3g}, "
+                         f"95 % interval [{lo:.3g}, {hi:.3g}]; the rate above is the proposal's")
     bad = df[(df["status"] != "ok") | df["collision"].astype(bool)]
     ids = list(dict.fromkeys(int(s) for s in bad["sample_id"]))
     if ids:

@@ -44,6 +44,43 @@ Unknown keys anywhere are errors naming them. ``name``, ``seed`` and ``controlle
 the scenario can be neither set nor sampled: a sample's name is ``<base name>-<id>``,
 its seed is derived (below) and the controllers are the batch's.
 
+Importance sampling (rare events)
+---------------------------------
+A non-fixed field may carry a ``proposal``: a second distribution table of the same form,
+from which its values are drawn instead of the nominal one (for a rare event, e.g. a
+collision, tilted toward where it happens)::
+
+    [fields."lead.segments.0.accel_mps2"]           # the lead's deceleration [m/s^2]
+    dist = "uniform"
+    low = 2.0
+    high = 9.0
+    proposal = { dist = "normal", mean = 7.5, std = 2.0, low = 2.0, high = 9.0 }
+
+    [fields."road_friction"]                        # (an inline table is one line in TOML)
+    dist = "choice"
+    values = ["dry", "wet"]
+    p = [0.7, 0.3]
+    proposal = { dist = "choice", values = ["dry", "wet"], p = [0.3, 0.7] }
+
+Every sample then carries the weight ``prod_f f(x_f) / q(x_f)`` over the fields with a
+proposal (:attr:`Sample.weight`, the ``weight`` column of every batch row; 1.0 without
+proposals), with f the nominal and q the proposal density (:meth:`Distribution.logpdf`:
+truncated normal and lognormal densities normalised over [low, high]; a choice's p / q of
+the value drawn). ``mean(collision x weight)`` estimates the nominal rate without bias
+(:func:`analysis.importance.is_rate_interval`). The unit-cube point ``u`` is mapped through
+the proposal's inverse CDF, for every method, so a sample's values and weight still depend
+only on (seed, sample_id) (and n for lhs) and resume, replay and growing n work unchanged.
+The weight is recorded with the row; the proposals are part of the configuration that
+``batch.toml`` records (a changed proposal is a different batch). Checked, naming the
+field: the proposal's own parameters (``fields."x".proposal.std = ...``); its kind (a
+continuous field's proposal is uniform, normal or lognormal, a choice's is a choice; a
+fixed field takes none); that its support covers the nominal's (``low <= `` the nominal's
+low, ``high >=`` its high; every value of a choice with p > 0 has q > 0): else values of
+nominal density > 0 are never drawn and the estimate is biased; that the weight is finite
+(below e^700) at the extremes of both distributions; and the values it draws, as a
+nominal's (the extremes below are the proposal's). :meth:`BatchConfig.without_proposals`
+is the same batch as plain Monte Carlo.
+
 Sampled fields
 --------------
 Any scenario field by its dotted name as ``--set`` knows it (``ego_speed_kmh``,
@@ -69,7 +106,8 @@ drawn, fixed ones included; what a derived field sets is in the sample's scenari
 Sampling and reproducibility
 ----------------------------
 Each sample maps a point ``u`` of the unit cube (one dimension per non-fixed field, in
-file order) through each distribution's inverse CDF (:meth:`Distribution.ppf`). With
+file order) through each distribution's inverse CDF (:meth:`Distribution.ppf`; the
+proposal's where the field has one). With
 ``ss = numpy.random.SeedSequence(seed, spawn_key=(sample_id,))``:
 
 * ``random``: ``u = default_rng(ss.spawn(1)[0]).random(d)`` (the child is built directly
