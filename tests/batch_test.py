@@ -112,7 +112,8 @@ def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
     assert len(df) == 48 and not df.duplicated(["sample_id", "controller"]).any()
     assert (df["status"] == "ok").all(), df["error"].unique()
     assert 0 < df["collision"].sum() < 48                                  # both outcomes occur
-    assert list(df.columns) == ["sample_id", "controller", "ego_speed_kmh", *OUTCOME_COLUMNS, "status", "error"]
+    assert list(df.columns) == ["sample_id", "controller", "ego_speed_kmh", "weight", *OUTCOME_COLUMNS, "status",
+                                "error"]
     cfg = config(n=24)
     drawn = {s.sample_id: s.values["ego_speed_kmh"] for s in cfg.samples()}   # the real config's draws
     assert list(df["ego_speed_kmh"]) == [drawn[i] for i in df["sample_id"]] and len(set(drawn.values())) == 24
