@@ -307,6 +307,21 @@ class PartStore:
                 found[(int(s), str(c))] = str(st)
         return found
 
+    def add_unit_weights(self) -> int:
+        """Give every part written before rows had a ``weight`` column (an older aeb-cosim) that
+        column, 1.0 on every row (a batch without proposals: what those rows were), atomically;
+        return how many parts were rewritten. Else the dataset's parts would differ in schema."""
+        done = 0
+        for p in self.parts():
+            t = self._read(p)
+            if "weight" in t.column_names or "weight" not in self.schema.names:
+                continue
+            t = t.append_column("weight", pa.array([1.0] * t.num_rows, pa.float64()))
+            t = t.select([n for n in self.schema.names if n in t.column_names])
+            outputs.atomic_write(p, lambda tmp, t=t: pq.write_table(t, tmp))
+            done += 1
+        return done
+
     def purge_failed(self) -> int:
         """Rewrite every part that holds failed rows without them (remove it if none is left); return how many went."""
         gone = 0
@@ -953,6 +968,9 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
         f"workers={workers} scheduler={settings['scheduler']} traces={traces}")
     done: set[tuple[int, str]] = set()
     if same:
+        upgraded = store.add_unit_weights()
+        if upgraded:
+            log(f"resuming: {upgraded} part(s) from before the weight column given weight = 1.0")
         purged = store.purge_failed()
         done = {k for k, st in store.scan().items() if st == "ok" and k[1] in controllers and 0 <= k[0] < n}
         msg = f"resuming: {len(done)} of {total} rows done in {store.folder}/"

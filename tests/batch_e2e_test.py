@@ -122,7 +122,8 @@ def _check_played_out(df: pd.DataFrame, config, n: int) -> None:
     assert len(df) == n * len(ctl) and not df.duplicated(KEYS).any()
     assert sorted(set(df["sample_id"])) == list(range(n)) and sorted(set(df["controller"])) == sorted(ctl)
     assert (df["status"] == "ok").all() and (df["error"] == "").all(), df["error"].unique()
-    assert list(df.columns) == [*KEYS, *config.sampled_columns(), *OUTCOME_COLUMNS, "status", "error"]
+    assert list(df.columns) == [*KEYS, *config.sampled_columns(), "weight", *OUTCOME_COLUMNS, "status", "error"]
+    assert (df["weight"] == 1.0).all()                          # no proposals: plain Monte Carlo
     assert not [c for c in df.columns if "wall" in c]          # nothing that differs from run to run
     assert (df["sim_time_s"] > 1.0).mean() >= 0.9 and (df["sim_time_s"] > 0.0).all()
     for s in config.samples():

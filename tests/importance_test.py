@@ -332,3 +332,24 @@ def test_without_proposals_the_weight_column_is_one(tmp_path):
     cfg = batch_config_from_dict(rare_dict(), n=6, seed=1).without_proposals()
     df = batch.run_batch(cfg, tmp_path / "plain", workers=1, progress=False).table
     assert (df["weight"] == 1.0).all() and len(df) == 6
+
+
+def test_a_folder_from_before_the_weight_column_resumes_with_weight_one(tmp_path):
+    """Parts without ``weight`` (an older aeb-cosim wrote them) get weight 1.0 on resume; the
+    missing rows run; the table equals an uninterrupted run."""
+    import pyarrow.parquet as pq
+
+    cfg = batch_config_from_dict(rare_dict(), n=8, seed=4).without_proposals()
+    full = batch.run_batch(cfg, tmp_path / "ref", workers=1, progress=False).table
+    out = tmp_path / "old"
+    batch.run_batch(cfg, out, workers=1, chunk_size=2, part_rows=2, progress=False)
+    parts = sorted((out / batch.RESULTS_DIR).glob("part-*.parquet"))
+    assert len(parts) >= 2
+    for p in parts:
+        pq.write_table(pq.read_table(p).drop(["weight"]), p)
+    parts[-1].unlink()
+    again = batch.run_batch(cfg, out, workers=1, progress=False)
+    assert 0 < again.ran_rows < 8
+    pd.testing.assert_frame_equal(again.table, full)
+    assert all("weight" in pq.read_schema(p).names for p in (out / batch.RESULTS_DIR).glob("part-*.parquet"))
+    assert "from before the weight column" in (out / batch.LOG_NAME).read_text()
