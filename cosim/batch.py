@@ -240,6 +240,7 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
     for name in names:
         values = [s.values[name] for s in samples]
         dist = dists.get(name) if isinstance(dists, dict) else None
+        dist = getattr(dist, "sampler", dist)      # what is drawn: the proposal where there is one
         if getattr(dist, "kind", None) in ("uniform", "normal", "lognormal"):
             values.append(0.5)                     # a continuous field: float64 even if a draw was whole
         elif callable(getattr(dist, "support", None)):

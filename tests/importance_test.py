@@ -353,3 +353,24 @@ def test_a_folder_from_before_the_weight_column_resumes_with_weight_one(tmp_path
     pd.testing.assert_frame_equal(again.table, full)
     assert all("weight" in pq.read_schema(p).names for p in (out / batch.RESULTS_DIR).glob("part-*.parquet"))
     assert "from before the weight column" in (out / batch.LOG_NAME).read_text()
+
+
+def test_the_cli_runs_the_rare_example_and_prints_the_weighted_rate(tmp_path, capsys):
+    """``aeb-cosim batch examples/lead_braking_rare.toml --n 40``: weighted rows, the weighted rate printed."""
+    from cosim.cli import main
+
+    assert main(["batch", str(RARE), "--n", "40", "--seed", "2", "--out", str(tmp_path / "rare"),
+                 "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    df = pd.read_parquet(tmp_path / "rare" / batch.RESULTS_DIR)
+    assert len(df) == 40 and (df["status"] == "ok").all() and df["weight"].nunique() == 40
+    p, lo, hi = is_rate_interval(df["collision"], df["weight"], 0.95)
+    assert df["collision"].sum() >= 1                          # the proposal finds collisions in 40 runs
+    assert "importance-weighted collision rate" in out and f"{p:.3g}" in out and f"[{lo:.3g}, {hi:.3g}]" in out
+    # a field whose proposal adds a value the nominal never draws: rows of weight 0, the right column type
+    data = rare_dict(road_friction={"dist": "choice", "values": ["dry", "wet"], "p": [0.7, 0.3],
+                                    "proposal": {"dist": "choice", "values": ["dry", "wet", "snow"]}})
+    cfg = batch_config_from_dict(data, n=30, seed=1)
+    snow = [s for s in cfg.samples() if s.values["road_friction"] == "snow"]
+    assert snow and all(s.weight == 0.0 for s in snow)
+    assert str(batch.results_schema(cfg).field("road_friction").type) == "string"
