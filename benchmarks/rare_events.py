@@ -1,4 +1,4 @@
-"""Rare events: runs to a relative half-width of 0.3 at 90 % confidence, importance sampling vs plain MC (issue 9, item 3).
+"""Rare events: runs to a relative half-width of 0.3 at 90 % confidence, importance sampling vs plain MC.
 
 The case is ``examples/lead_braking_rare.toml`` (lead braking, LQR, a wet road believed dry on
 5 % of the trips): a collision rate of about 1e-3. The script
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import tempfile
 import time

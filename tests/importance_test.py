@@ -2,7 +2,7 @@
 
 (a) The estimator ``mean(I w)`` of :mod:`analysis.importance` is unbiased on cases with a
     known answer (a normal tail P(X > 3) with a shifted-normal proposal; a truncated normal's
-    tail with a uniform nominal... through the batch file's own distributions), and its
+    tail from a uniform proposal; both through the batch file's own distributions), and its
     interval covers the exact value at about the nominal rate; the batch sampler's weights
     have E_q[w] = 1 and E_q[w 1{x > t}] = P_f(x > t).
 (b) A real lead-braking batch (LQR, about 2 % collisions): the weighted estimate from a
@@ -236,7 +236,8 @@ def test_lead_braking_weighted_estimate_agrees_with_plain_monte_carlo(tmp_path):
     (LATENCY, {"dist": "lognormal", "mu": -3.5, "sigma": 0.5, "high": 0.2,
                "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "high": 0.15}}, ["high >= 0.2"]),
     ("road_friction", {"dist": "choice", "values": ["dry", "wet"], "p": [0.7, 0.3],
-                       "proposal": {"dist": "choice", "values": ["dry", "wet"], "p": [1.0, 0.0]}}, ["never draws 'wet'"]),
+                       "proposal": {"dist": "choice", "values": ["dry", "wet"], "p": [1.0, 0.0]}},
+     ["never draws 'wet'"]),
     ("road_friction", {"dist": "choice", "values": ["dry", "wet"], "p": [0.7, 0.3],
                        "proposal": {"dist": "choice", "values": ["dry", "ice"]}}, ["never draws 'wet'"]),
     (ACCEL, {"dist": "uniform", "low": 2.0, "high": 9.0,
