@@ -123,20 +123,25 @@ def test_few_events_wilson_with_effective_runs_covers_better_than_the_normal_int
 
 
 def test_batch_sampler_weights_have_mean_one_and_give_the_nominal_probability():
-    """The rare example's own sampler: E_q[w] = 1, E_q[w 1{accel > 8}] = P_f = 1/7, E_q[w 1{wet}] = 0.3."""
+    """The rare example's own sampler: E_q[w] = 1 for the whole weight; for one field's factor
+    r = f/q, E_q[r 1{accel > 8}] = P_f = 1/7 and E_q[r 1{wet}] = 0.3 (the product's tail is
+    heavy, so these are checked field by field; the product is checked against scipy below)."""
     cfg = batch_config_from_dict(rare_dict(), n=4000, seed=5)
     samples = cfg.samples()
     w = np.array([s.weight for s in samples])
-    accel = np.array([s.values[ACCEL] for s in samples])
-    wet = np.array([s.values["road_friction"] == "wet" for s in samples])
     se = w.std(ddof=1) / math.sqrt(len(w))
     assert abs(w.mean() - 1.0) < 4 * se and se < 0.2
+    accel = np.array([s.values[ACCEL] for s in samples])
+    r_a = np.exp([cfg.fields[ACCEL].log_weight(a) for a in accel])
     q8 = stats.truncnorm.sf(8.0, -2.75, 0.75, loc=7.5, scale=2.0)   # the proposal's P(accel > 8): 0.227
     assert abs(np.mean(accel > 8.0) - q8) < 4 * math.sqrt(q8 * (1 - q8) / len(w))   # drawn from it (nominal 1/7)
-    p, lo, hi = is_rate_interval(accel > 8.0, w, 0.999)
-    assert lo <= 1.0 / 7.0 <= hi
-    p, lo, hi = is_rate_interval(wet, w, 0.999)
-    assert np.mean(wet) > 0.6 and lo <= 0.3 <= hi
+    assert abs(r_a.mean() - 1.0) < 4 * r_a.std(ddof=1) / math.sqrt(len(w))
+    p, lo, hi = is_rate_interval(accel > 8.0, r_a, 0.999)
+    assert lo <= 1.0 / 7.0 <= hi and hi - lo < 0.03
+    wet = np.array([s.values["road_friction"] == "wet" for s in samples])
+    r_w = np.exp([cfg.fields["road_friction"].log_weight(s.values["road_friction"]) for s in samples])
+    p, lo, hi = is_rate_interval(wet, r_w, 0.999)
+    assert abs(np.mean(wet) - 0.5) < 0.03 and lo <= 0.3 <= hi
 
 
 def test_weight_is_the_product_of_the_nominal_over_the_proposal_densities():
@@ -148,15 +153,18 @@ def test_weight_is_the_product_of_the_nominal_over_the_proposal_densities():
         a = v[ACCEL]
         f_a = 1.0 / 7.0
         q_a = tn.pdf(a, (2.0 - 7.5) / 2.0, (9.0 - 7.5) / 2.0, loc=7.5, scale=2.0)
+        sp = v["ego_speed_kmh"]
+        f_s = 1.0 / 50.0
+        q_s = tn.pdf(sp, -10.0 / 15.0, 40.0 / 15.0, loc=40.0, scale=15.0)
         h = v[HEADWAY]
         f_h = tn.pdf(h, -2.0, 13.0 / 3.0, loc=1.2, scale=0.3)
         q_h = tn.pdf(h, -0.9 / 0.35, 1.0 / 0.35, loc=1.5, scale=0.35)
         lat = v[LATENCY]
         f_l = stats.lognorm.pdf(lat, 0.5, scale=math.exp(-3.5)) / stats.lognorm.cdf(0.2, 0.5, scale=math.exp(-3.5))
         q_l = stats.lognorm.pdf(lat, 0.6, scale=math.exp(-3.3)) / stats.lognorm.cdf(0.2, 0.6, scale=math.exp(-3.3))
-        r = {"dry": 0.7 / 0.3, "wet": 0.3 / 0.7}[v["road_friction"]]
-        b = {"same": 0.95 / 0.4, "dry": 0.05 / 0.6}[v["assumed_friction"]]
-        assert s.weight == pytest.approx(f_a / q_a * f_h / q_h * f_l / q_l * r * b, rel=1e-9)
+        r = {"dry": 0.7 / 0.5, "wet": 0.3 / 0.5}[v["road_friction"]]
+        b = {"same": 0.95 / 0.5, "dry": 0.05 / 0.5}[v["assumed_friction"]]
+        assert s.weight == pytest.approx(f_s / q_s * f_a / q_a * f_h / q_h * f_l / q_l * r * b, rel=1e-9)
 
 
 def test_interval_helpers_reduce_to_plain_monte_carlo_and_hand_worked_numbers():
@@ -319,7 +327,7 @@ def test_weight_column_with_one_and_two_workers_and_in_a_replay(tmp_path):
     disk = pd.read_parquet(tmp_path / "w2" / batch.RESULTS_DIR)
     assert disk["weight"].dtype == np.float64 and "weight" in batch.results_schema(cfg).names
     manifest = batch.read_batch_manifest(tmp_path / "w2")
-    assert manifest["inputs"]["config"]["fields"]["road_friction"]["proposal"]["p"] == [0.3, 0.7]
+    assert manifest["inputs"]["config"]["fields"]["assumed_friction"]["proposal"]["p"] == [0.5, 0.5]
     # the same command resumes (nothing to run) with the same table
     again = batch.run_batch(cfg, tmp_path / "w2", workers=2, progress=False)
     assert again.ran_rows == 0
