@@ -21,18 +21,21 @@ with divisor n, so that all weights 1 give n_eff = n and the binomial Wilson int
 Monte Carlo runs whose binomial variance equals the weighted estimate's. This is Korn and
 Graubard's device for proportions from weighted survey data (Korn, E. L. & Graubard,
 B. I., "Confidence intervals for proportions with small expected number of positive counts
-estimated from survey data", Survey Methodology 24(2):193-201, 1998), and Dean and Pagano
-("Evaluating confidence interval methods for binomial proportions in clustered surveys",
-J. Survey Statistics and Methodology 3(4):484-503, 2015) found the Wilson interval with
-such an effective size to keep its coverage best among the simple choices when events
-are few. Why not the plain normal (CLT) interval ``p_hat +- z s / sqrt(n)``: with a
+estimated from survey data", Survey Methodology 24(2):193-201, 1998; Dean and Pagano,
+"Evaluating confidence interval methods for binomial proportions in clustered surveys",
+J. Survey Statistics and Methodology 3(4):484-503, 2015, compare such effective-size
+intervals), chosen here on its measured coverage (tests/importance_test.py: 0.95 at 95 %
+with 200 runs of a good proposal, 0.90 with 20 runs, where the normal interval gives 0.945
+and 0.887). Why not the plain normal (CLT) interval ``p_hat +- z s / sqrt(n)``: with a
 handful of events the distribution of ``p_hat`` is skewed to the right (a few large
 ``I w``), the symmetric interval then covers too seldom and can reach below 0, and with
 no event at all it is the point {0}; Wilson's interval is asymmetric, stays in [0, 1]
 and equals the CLT interval when ``n_eff p_hat`` is large. With no event (s = 0)
 n_eff = n (Korn and Graubard's choice: the design effect is set to 1): the plain
 Monte Carlo upper bound, conservative for a proposal that makes the event more
-frequent. ``method="normal"`` gives the CLT interval (clipped at 0) for comparison.
+frequent. ``method="normal"`` gives the CLT interval (clipped at 0) for comparison. Both
+rest on the sample variance, so both cover too seldom while the rare large weights of a
+heavy-tailed weight distribution have not been drawn yet.
 
 Kish's effective sample size ``(sum w)^2 / sum w^2`` (:func:`effective_sample_size`)
 measures how uneven the weights are (n when all are equal); it is the usual diagnostic of a
