@@ -19,7 +19,8 @@ and the sampled fields; :func:`run_batch` runs every (sample, controller) pair w
     Ctrl-C and on a worker's death), written atomically (temporary file beside it,
     fsync, rename; temporary names start with ``.`` so a reader never sees them).
     Every part has the same explicit Arrow schema (:func:`results_schema`): the key
-    columns, the sampled columns typed from the configuration's values, the outcome
+    columns, the sampled columns typed from the configuration's values, ``weight`` (the
+    sample's importance weight f/q, 1.0 without proposals), the outcome
     columns of :data:`cosim.batch_runner.OUTCOME_COLUMNS`, ``status`` and ``error``.
 ``DIR/batch.log``
     Appended log lines: start, configuration, resume counts, each part written, each
@@ -222,7 +223,7 @@ def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
 
 
 def results_schema(config, probe: int = 16) -> pa.Schema:
-    """The Arrow schema of every part: sample_id, controller, the sampled columns, the outcome, status, error.
+    """The Arrow schema of every part: sample_id, controller, the sampled columns, weight, the outcome, status, error.
 
     A sampled column's type comes from the values of the first ``probe`` samples and,
     for a field of :attr:`BatchConfig.fields` with a ``kind``, from its distribution (a
@@ -239,6 +240,7 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
     for name in names:
         values = [s.values[name] for s in samples]
         dist = dists.get(name) if isinstance(dists, dict) else None
+        dist = getattr(dist, "sampler", dist)      # what is drawn: the proposal where there is one
         if getattr(dist, "kind", None) in ("uniform", "normal", "lognormal"):
             values.append(0.5)                     # a continuous field: float64 even if a draw was whole
         elif callable(getattr(dist, "support", None)):
@@ -247,6 +249,7 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
             except Exception:  # noqa: BLE001 - the probe alone decides then
                 pass
         fields.append(pa.field(name, _arrow_type(values, name)))
+    fields.append(pa.field("weight", pa.float64()))   # the importance weight f/q (1.0 without proposals)
     fields += [pa.field(k, _ARROW_TYPES[t]) for k, t in OUTCOME_COLUMNS.items()]
     fields += [pa.field(k, _ARROW_TYPES[KEY_COLUMNS[k]]) for k in ("status", "error")]
     return pa.schema(fields)
@@ -272,7 +275,8 @@ def rows_table(rows: list[dict], schema: pa.Schema) -> pa.Table:
 
 def failed_rows(sample, controllers: Iterable[str], error: str) -> list[dict]:
     """Failed rows of ``sample`` for ``controllers`` (the sampled values, an empty outcome, ``error``)."""
-    return [{"sample_id": int(sample.sample_id), "controller": c, **dict(sample.values), **failed_outcome(),
+    return [{"sample_id": int(sample.sample_id), "controller": c, **dict(sample.values),
+             "weight": float(getattr(sample, "weight", 1.0)), **failed_outcome(),
              "status": "failed", "error": error} for c in controllers]
 
 
@@ -303,6 +307,21 @@ class PartStore:
             for s, c, st in zip(t["sample_id"], t["controller"], t["status"]):
                 found[(int(s), str(c))] = str(st)
         return found
+
+    def add_unit_weights(self) -> int:
+        """Give every part written before rows had a ``weight`` column (an older aeb-cosim) that
+        column, 1.0 on every row (a batch without proposals: what those rows were), atomically;
+        return how many parts were rewritten. Else the dataset's parts would differ in schema."""
+        done = 0
+        for p in self.parts():
+            t = self._read(p)
+            if "weight" in t.column_names or "weight" not in self.schema.names:
+                continue
+            t = t.append_column("weight", pa.array([1.0] * t.num_rows, pa.float64()))
+            t = t.select([n for n in self.schema.names if n in t.column_names])
+            outputs.atomic_write(p, lambda tmp, t=t: pq.write_table(t, tmp))
+            done += 1
+        return done
 
     def purge_failed(self) -> int:
         """Rewrite every part that holds failed rows without them (remove it if none is left); return how many went."""
@@ -950,6 +969,9 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
         f"workers={workers} scheduler={settings['scheduler']} traces={traces}")
     done: set[tuple[int, str]] = set()
     if same:
+        upgraded = store.add_unit_weights()
+        if upgraded:
+            log(f"resuming: {upgraded} part(s) from before the weight column given weight = 1.0")
         purged = store.purge_failed()
         done = {k for k, st in store.scan().items() if st == "ok" and k[1] in controllers and 0 <= k[0] < n}
         msg = f"resuming: {len(done)} of {total} rows done in {store.folder}/"
@@ -1046,7 +1068,8 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
 
 # -- the summary -------------------------------------------------------------------------------
 def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]:
-    """Rows, ok, failed, collision rate per controller, and replay commands for a few samples."""
+    """Rows, ok, failed, collision rate per controller (and, with proposals, the importance-weighted
+    rate, :func:`analysis.importance.is_rate_interval`), and replay commands for a few samples."""
     df = summary.table
     lines = [f"{len(df)} rows ({summary.ran_rows} run now, {len(df) - summary.ran_rows} from before): "
              f"{int((df['status'] == 'ok').sum())} ok, {int((df['status'] != 'ok').sum())} failed"]
@@ -1055,6 +1078,11 @@ def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]
         rate = ok["collision"].astype(bool).mean() if len(ok) else math.nan
         lines.append(f"  {c}: {len(g)} rows, {len(ok)} ok, {len(g) - len(ok)} failed, "
                      f"collision rate {rate:.1%} ({int(ok['collision'].astype(bool).sum())} of {len(ok)})")
+        if len(ok) and "weight" in ok and not (ok["weight"] == 1.0).all():
+            from analysis.importance import is_rate_interval
+            p, lo, hi = is_rate_interval(ok["collision"].astype(bool), ok["weight"], 0.95)
+            lines.append(f"  {c}: importance-weighted collision rate (under the nominal distributions) {p:.3g}, "
+                         f"95 % interval [{lo:.3g}, {hi:.3g}]; the rate above is the proposal's")
     bad = df[(df["status"] != "ok") | df["collision"].astype(bool)]
     ids = list(dict.fromkeys(int(s) for s in bad["sample_id"]))
     if ids:
@@ -1105,7 +1133,9 @@ def replay(folder: Path, sample_id: int, controller: str | None = None,
     for c in controllers:
         res = run_scenario(replace(sample.scenario, controller=c))
         traces[c] = outputs.write_parquet(rdir / f"trace_{c}.parquet", res.trace)
-        records.append({"sample_id": int(sample_id), **dict(sample.values), **res.outcome})
+        records.append({"sample_id": int(sample_id), **dict(sample.values), "weight": float(sample.weight),
+                        **res.outcome})
         outputs.write_json(rdir / "summary.json", records)
     return {"folder": rdir, "scenario": rdir / "scenario.toml", "summary": rdir / "summary.json",
-            "traces": traces, "outcomes": records, "values": dict(sample.values), "controllers": controllers}
+            "traces": traces, "outcomes": records, "values": dict(sample.values), "weight": float(sample.weight),
+            "controllers": controllers}
