@@ -237,9 +237,11 @@ def _field_notes_colour(row) -> str:
 
 def test_ncap_matrix_from_a_real_subset_run(ncap_subset_table, tmp_path):
     df = ncap_subset_table
-    with pytest.raises(ValueError, match="colour"):
-        plots.ncap_matrix_figure(df)
-    fig = plots.ncap_matrix_figure(df, colour_fn=_field_notes_colour)
+    with pytest.raises(ValueError, match="colour"):   # without the colour column nor a rule
+        plots.ncap_matrix_figure(df.drop(columns="colour"))
+    # the table's own colours (analysis.ncap_score, in ncap.parquet) are the field notes' rule
+    assert list(df["colour"]) == [_field_notes_colour(r) for _, r in df.iterrows()]
+    fig = plots.ncap_matrix_figure(df.drop(columns="colour"), colour_fn=_field_notes_colour)
     panels = [a for a in fig.axes if a.get_title().startswith("controller")]
     assert [a.get_title() for a in panels] == ["controller smc", "controller lqr"]
     ax = panels[0]
