@@ -34,6 +34,8 @@ import tomli_w
 
 EXAMPLES = Path(__file__).resolve().parent
 CONTROLLERS = ["smc", "lqr", "ttc", "none"]
+#: The command line tool, run by this Python (no activated venv needed).
+AEB_COSIM = [sys.executable, "-m", "cosim.cli"]
 CONDITIONS = {   # name: (road_friction, assumed_friction)
     "dry, known": ("dry", "same"),
     "dry, over-estimated": ("dry", 1.0),
@@ -70,14 +72,14 @@ def run_all(out: Path, lead_n: int, traffic_n: int, workers: int | None) -> pd.D
             folder.mkdir(parents=True, exist_ok=True)
             path = folder.with_suffix(".toml")
             path.write_text(tomli_w.dumps(cfg))
-            cmd = ["aeb-cosim", "batch", str(path), "--out", str(folder)]
+            cmd = [*AEB_COSIM, "batch", str(path), "--out", str(folder)]
             if workers:
                 cmd += ["--workers", str(workers)]
             print(" ".join(cmd), flush=True)
             rc = subprocess.call(cmd)
             if rc not in (0, 1):   # 1: some rows failed (they are in the table as failed rows)
                 raise SystemExit(f"{' '.join(cmd)} exited with {rc}")
-            subprocess.call(["aeb-cosim", "report", str(folder)])
+            subprocess.call([*AEB_COSIM, "report", str(folder)])
             df = pd.read_parquet(folder / "results.parquet")
             parts.append(df.assign(config=label, condition=condition))
     return pd.concat(parts, ignore_index=True)
@@ -113,7 +115,7 @@ def paired_table(df: pd.DataFrame, reference: str = "smc") -> pd.DataFrame:
         for other in CONTROLLERS:
             if other == reference:
                 continue
-            for event in ("collision", "follower_collision"):
+            for event in ("collision", "follower_collision") if config == "traffic" else ("collision",):
                 c = paired_comparison(g, other, reference, event=event)
                 rows.append({"config": config, "condition": condition, "event": event,
                              "comparison": f"{other} - {reference}", "only other": c["only_a"],
