@@ -41,7 +41,10 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 FIRST_FIGURE = {"smc": 3, "lqr": 8}
-TITLES = {"smc": "RBSC + sliding-mode slip control", "lqr": "RBSC + gain-scheduled LQR"}
+TITLES = {"smc": "RBSC + sliding-mode slip control", "lqr": "RBSC + gain-scheduled LQR",
+          # the baselines (not in the paper): the same five figures, unnumbered
+          "ttc": "TTC-staged AEB + sliding-mode slip control (baseline, not in the paper)",
+          "none": "no AEB: a driver brakes (baseline, not in the paper)"}
 #: Figure names in the paper's order (offset from FIRST_FIGURE).
 FIGURE_NAMES = ("speed_desired_vs_actual", "gap_vs_threshold", "ego_vs_lead_speed", "front_slip", "rear_slip")
 #: Half-width of the window that classifies a phase and of the slip envelope [s].
@@ -195,13 +198,13 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
     [m], slips [-]); ``t_release``/``t_reengage`` are t1/t2 [s] (NaN: not marked). The caller
     closes the figure (``plt.close(fig)``).
     """
-    if controller not in FIRST_FIGURE:
-        raise ValueError(f"controller = {controller!r}: allowed {', '.join(map(repr, FIRST_FIGURE))}")
+    if controller not in TITLES:
+        raise ValueError(f"controller = {controller!r}: allowed {', '.join(map(repr, TITLES))}")
     if not 0 <= index < len(FIGURE_NAMES):
         raise ValueError(f"index = {index!r}: allowed 0..{len(FIGURE_NAMES) - 1}")
     label = label or RunLabel()
     name = FIGURE_NAMES[index]
-    number = FIRST_FIGURE[controller] + index
+    number = FIRST_FIGURE[controller] + index if controller in FIRST_FIGURE else None
     t = trace["time_s"].to_numpy(dtype=float)
     phases = mode_phases(trace) if "mode" in trace else []
     slip = name.endswith("_slip")
@@ -222,7 +225,9 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
     elif name == "gap_vs_threshold":
         thr, gap = trace["threshold_m"].astype(float), trace["gap_m"].astype(float)
         # the threshold wide under the gap: where the gap tracks it both stay visible
-        ax.plot(t, thr, color=REFERENCE, lw=3.0, alpha=0.6, label="threshold $\\Delta x_{thres}$", zorder=4)
+        thr_label = {"ttc": "gap at which PB1 starts, $d_0 + (v - v_l)\\,t_{PB1}$",
+                     "none": "gap at which the driver notices by TTC"}.get(controller, "threshold $\\Delta x_{thres}$")
+        ax.plot(t, thr, color=REFERENCE, lw=3.0, alpha=0.6, label=thr_label, zorder=4)
         ax.plot(t, gap, color=ACTUAL, lw=1.2, label="gap $\\Delta x$", zorder=4)
         top = float(np.nanmax([thr.max(), gap.max()]))
         ax.set_ylim(0, top * 1.05)   # the whole threshold course: it starts near 45 m in the paper's scenario
@@ -249,7 +254,8 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
     lines, texts = ax.get_legend_handles_labels()   # below the axes: nothing of the data hides under it
     ax.legend(lines + handles, texts + [h.get_label() for h in handles], fontsize=7, loc="upper center",
               bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
-    fig.suptitle(f"Figure {number}: {TITLES[controller]}", fontsize=11, y=0.99)
+    head = f"Figure {number}" if number is not None else name.replace("_", " ").capitalize()
+    fig.suptitle(f"{head}: {TITLES[controller]}", fontsize=11, y=0.99)
     ax.set_title(subtitle(label, trace), fontsize=8, color="0.25")
     fig.tight_layout()
     return fig
@@ -267,7 +273,8 @@ def paper_figures(trace: pd.DataFrame, controller: str, out_dir: Path, t_release
     paths = []
     for i, name in enumerate(FIGURE_NAMES):
         fig = paper_figure(trace, controller, i, t_release, t_reengage, label)
-        path = out_dir / f"fig{FIRST_FIGURE[controller] + i:02d}_{controller}_{name}.png"
+        path = out_dir / (f"fig{FIRST_FIGURE[controller] + i:02d}_{controller}_{name}.png" if controller in FIRST_FIGURE
+                          else f"{controller}_{name}.png")   # a baseline: not a figure of the paper
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)

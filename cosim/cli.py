@@ -66,8 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aeb-cosim", description="Hierarchical AEB co-simulated with SUMO")
     sub = p.add_subparsers(dest="command")
     paper = sub.add_parser("paper", help="run the paper's scenario (section 3) headless")
-    paper.add_argument("--controller", choices=("smc", "lqr", "both"), default="both",
-                       help="low-level slip controller (default: both)")
+    paper.add_argument("--controller", choices=CONTROLLERS + ("both",), default="both",
+                       help="the paper's AEB with SMC or LQR slip control, or a baseline (ttc, none); "
+                            "both = smc and lqr (default)")
     paper.add_argument("--out", type=Path, default=Path("results/paper"),
                        help="output folder (default: results/paper)")
     paper.add_argument("--ego-step", type=_positive_seconds, default=1e-3,
@@ -191,7 +192,7 @@ def results_table(summaries: list[dict]) -> pd.DataFrame:
     for s in summaries:
         c = s["controller"]
         cols[(c, "ours")] = [s[k] for k in keys]
-        cols[(c, "paper")] = [PAPER_REPORTS[c].get(k, "") for k in keys]
+        cols[(c, "paper")] = [PAPER_REPORTS.get(c, {}).get(k, "") for k in keys]   # the baselines: not in the paper
     df = pd.DataFrame(cols, index=keys)
     return df.map(lambda v: f"{v:.3f}" if isinstance(v, float) and not isinstance(v, bool) else v)
 

@@ -316,3 +316,21 @@ def test_aeb_controller_step_takes_the_lead_speed():
         assert out.mode[0] == mode and out.target_decel_mps2[0] == decel, (gap, lead)
     ctl = AEBController(cfg, [V])
     assert ctl.step([V], [[V / r, V / r]], [g - 1e-6], [True], 1e-3).mode[0] == EMERGENCY
+
+
+def test_paper_command_runs_a_baseline(tmp_path, capsys):
+    """``aeb-cosim paper --controller ttc``: the paper's scenario with the baseline, its five figures
+    (named for the controller, not numbered as the paper's) and a summary that played out."""
+    import json
+
+    from cosim.cli import main
+
+    out = tmp_path / "p"
+    assert main(["paper", "--controller", "ttc", "--out", str(out)]) == 0
+    capsys.readouterr()
+    (summary,) = json.loads((out / "summary.json").read_text())
+    assert summary["controller"] == "ttc" and summary["collision"] is False
+    assert summary["t_stop_s"] > 3.0 and summary["stopping_distance_m"] > 40.0   # it braked from 100 km/h to rest
+    names = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert names == sorted(f"ttc_{n}.png" for n in ("speed_desired_vs_actual", "gap_vs_threshold",
+                                                    "ego_vs_lead_speed", "front_slip", "rear_slip"))
