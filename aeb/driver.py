@@ -11,9 +11,13 @@ The driver notices a threat, reacts, then brakes hard until the car is at rest:
    reaction_time_s - dt/2 after the notice), the driver brakes (stage 2) at ``decel_mps2``:
    the controller turns it into the slip target (capped at its believed peak friction), served
    by the SMC above 4 m/s and the stopping brake below, as the paper's RBSC's demand;
-3. the brake is held until the ego is at rest (speed 0); then the driver model is reset
-   (stage 0) and the desired speed set to 0, so the speed regulator holds the car (in
-   traffic, with a set speed, it resumes as after an AEB intervention).
+3. the brake is held until the ego is at rest (speed 0), or until the threat is over: the
+   leader is no longer reported, or the ego no longer closes in on it (v <= v_l) while its
+   brake lights are off (in traffic a leader's braking ends and the driver lets go, instead of
+   stopping the car on a motorway behind a leader that drives on). Then the driver model is
+   reset (stage 0, a new threat is noticed afresh); released at rest, the desired speed is set
+   to 0, so the speed regulator holds the car (in traffic, with a set speed, it resumes as
+   after an AEB intervention).
 
 With ``brakes = False`` the driver notices (stage 1 is logged) but never brakes. While
 noticing and reacting the speed regulator keeps the speed as before (no AEB, no coasting).
@@ -44,11 +48,20 @@ def notices(v, gap, detected, lead_speed, lead_accel, notice_decel_mps2, notice_
 
 
 @njit(cache=True)
+def over(v, detected, lead_speed, lead_accel, notice_decel_mps2):
+    """Whether a braking driver sees the threat over (module docstring, 3.): no leader reported any
+    more, or the ego no longer closes in (v <= v_l) while the leader's brake lights are off."""
+    if not detected:
+        return True
+    return v <= lead_speed and not lead_accel < -notice_decel_mps2
+
+
+@njit(cache=True)
 def driver_stage_of(stage, timer, v, gap, detected, lead_speed, lead_accel, dt, brakes, notice_decel_mps2,
                     notice_ttc_s, reaction_time_s):
     """(stage, timer [s]) after one sample of ``dt`` [s] from (stage, timer) before (module docstring)."""
     if stage == BRAKING:
-        if v <= 0.0:
+        if v <= 0.0 or over(v, detected, lead_speed, lead_accel, notice_decel_mps2):
             return UNAWARE, 0.0
         return BRAKING, timer + dt
     if stage == UNAWARE:
@@ -83,4 +96,4 @@ def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, stat
     decel = par.driver_decel_mps2 if brake else 0.0
     closing = max(v - lead_speed, 0.0) if detected else 0.0
     return (par.driver_notice_ttc_s * closing, brake, decel, v > par.min_speed_mps, brake,
-            before == BRAKING and stage == UNAWARE)
+            before == BRAKING and stage == UNAWARE and v <= 0.0)

@@ -43,6 +43,8 @@ CONDITIONS = {   # name: (road_friction, assumed_friction)
     "wet, over-estimated": ("wet", "dry"),
 }
 CONFIGS = {"lead braking": "lead_braking_mc.toml", "traffic": "traffic_mc.toml"}
+#: A near miss: the smallest TTC of the run below this [s] (toward the leader, or the follower's toward the ego).
+NEAR_MISS_TTC_S = 1.5
 #: The driver of the "none" baseline reacts after this long (the issue's 1.0-1.5 s), sampled.
 DRIVER_REACTION = {"dist": "uniform", "low": 1.0, "high": 1.5}
 
@@ -87,12 +89,15 @@ def run_all(out: Path, lead_n: int, traffic_n: int, workers: int | None) -> pd.D
 
 def summary_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per config, condition and controller: collision and follower-collision rates with 95 %
-    Wilson intervals, mean impact (closing) speed of the collisions, mean MAIS3+ risk per run."""
+    Wilson intervals, mean impact (closing) speed of the collisions, mean MAIS3+ risk per run, and
+    the near-miss rates (min TTC below NEAR_MISS_TTC_S toward the leader, and the follower's)."""
     from analysis.injury import risk_by_group
     from analysis.rates import event_rates
 
     by = ["config", "condition", "controller"]
-    r = event_rates(df, events=("collision", "follower_collision"), by=by)
+    df = df.assign(near_miss=df["min_ttc_s"] < NEAR_MISS_TTC_S,
+                   follower_near_miss=df["follower_min_ttc_s"] < NEAR_MISS_TTC_S)
+    r = event_rates(df, events=("collision", "follower_collision", "near_miss", "follower_near_miss"), by=by)
     cell = r.apply(lambda x: f"{100 * x['rate']:.2f} % [{100 * x['ci_low']:.2f}, {100 * x['ci_high']:.2f}]", axis=1)
     wide = r.assign(cell=cell).pivot_table(index=by, columns="event", values="cell", aggfunc="first", sort=False)
     runs = r[r["event"] == "collision"].set_index(by)["runs"]
@@ -101,7 +106,9 @@ def summary_table(df: pd.DataFrame) -> pd.DataFrame:
     out = pd.DataFrame({"runs": runs, "collision (95 % CI)": wide["collision"],
                         "follower collision (95 % CI)": wide["follower_collision"],
                         "mean impact speed (km/h)": imp.reindex(runs.index).round(1),
-                        "mean MAIS3+ risk": risk["mean_risk"].reindex(runs.index)})
+                        "mean MAIS3+ risk": risk["mean_risk"].reindex(runs.index),
+                        f"min TTC < {NEAR_MISS_TTC_S:g} s (95 % CI)": wide["near_miss"],
+                        f"follower min TTC < {NEAR_MISS_TTC_S:g} s (95 % CI)": wide["follower_near_miss"]})
     return out.reset_index()
 
 

@@ -96,8 +96,11 @@ def test_driver_rule_directly():
         stage, timer = driver_stage_of(stage, timer, V, 500.0, True, V, 0.0, h, *args)
         k += 1
     assert stage == BRAKING and k == 1250                              # 1.25 s of 1 ms steps
-    assert driver_stage_of(BRAKING, 1.3, 0.1, 500.0, False, 0.0, 0.0, h, *args)[0] == BRAKING   # held ...
-    assert driver_stage_of(BRAKING, 1.3, 0.0, 500.0, False, 0.0, 0.0, h, *args)[0] == UNAWARE   # ... to rest
+    assert driver_stage_of(BRAKING, 1.3, 0.1, 500.0, True, 0.0, 0.0, h, *args)[0] == BRAKING    # held while closing ...
+    assert driver_stage_of(BRAKING, 1.3, 0.0, 500.0, True, 0.0, 0.0, h, *args)[0] == UNAWARE    # ... to rest,
+    assert driver_stage_of(BRAKING, 1.3, V, 50.0, True, V + 0.1, 0.0, h, *args)[0] == UNAWARE   # or not closing
+    assert driver_stage_of(BRAKING, 1.3, V, 50.0, True, V + 0.1, -1.01, h, *args)[0] == BRAKING  # (brake lights on: held)
+    assert driver_stage_of(BRAKING, 1.3, V, 50.0, False, 0.0, 0.0, h, *args)[0] == UNAWARE     # or no leader reported
     never = (False, 1.0, 3.0, 1.25)
     s = driver_stage_of(REACTING, 100.0, V, 1.0, True, 0.0, 0.0, h, *never)
     assert s[0] == REACTING
@@ -202,6 +205,29 @@ def test_driver_that_never_brakes_hits_at_full_speed(h):
     assert o["impact_relative_speed_kmh"] == pytest.approx(50.0, abs=1e-6)
     assert tr["time_s"].iloc[-1] == pytest.approx(GAP0 / V, abs=0.011)
     assert tr["decision_stage"].max() == REACTING and o["n_activations"] == 0
+
+
+@pytest.mark.parametrize("h", [1e-3, 5e-4])
+def test_driver_lets_go_when_the_leader_drives_on(h):
+    """A leader slowing from 80 to 60 km/h at 3 m/s^2, 30 m ahead: the driver notices its brake lights,
+    brakes 1.25 s later at 8 m/s^2, and lets go once slower than the leader with its brake lights off,
+    at a speed that follows from the kinematics, instead of stopping the car behind a leader that drives on."""
+    sc = load_scenario("paper", ["ego_speed_kmh=80", "lead.speed_kmh=80", "lead.gap_m=30",
+                                 "lead.segments=[{change_to_kmh = 60.0, accel_mps2 = 3.0}, {hold_s = 6.0}]",
+                                 "duration_s=8", f"ego_step_s={h}"])
+    res = run_scenario(sc, controller="none")
+    tr = res.trace
+    st, t, v = tr["decision_stage"].to_numpy(), tr["time_s"].to_numpy(), tr["ego_speed_mps"].to_numpy()
+    k_n, k_b = first(st >= REACTING), first(st == BRAKING)
+    k_off = k_b + first(st[k_b:] != BRAKING)
+    assert t[k_n] <= 0.02 and t[k_b] - t[k_n] == pytest.approx(1.25, abs=h)
+    # the leader's brake lights go off when it reaches 60 km/h, (80 - 60) / 3.6 / 3 = 1.85 s; the ego,
+    # braking at 8 m/s^2 from 1.25 s, is down to 60 km/h at 1.25 + (80 - 60) / 3.6 / 8 = 1.944 s, later
+    # by the slip build-up of the brake (10-20 ms at these speeds, see the stopping-distance test)
+    t_off = 1.25 + (80 - 60) / 3.6 / 8.0
+    assert t_off <= t[k_off] <= t_off + 0.03 and v[k_off] == pytest.approx(60 / 3.6, abs=0.05)
+    assert v.min() > 10.0 and not res.outcome["collision"]     # never stopped, never touched
+    assert (st[k_off:] != BRAKING).all()                        # and nothing to brake for again
 
 
 def test_driver_brake_lights_and_reaction_time_override():
