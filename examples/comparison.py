@@ -133,6 +133,12 @@ def paired_table(df: pd.DataFrame, reference: str = "smc") -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def in_order(rates: pd.DataFrame) -> pd.DataFrame:
+    """Rows in CONTROLLERS order (the bars' colours then mean the same controller in every figure)."""
+    r = rates.reset_index()
+    return r.assign(_k=r["controller"].map(CONTROLLERS.index)).sort_values("_k", kind="stable").drop(columns="_k")
+
+
 def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
@@ -140,12 +146,20 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     from analysis.rates import collision_rates
 
     paths = []
+    df = df.assign(follower_near_miss=df["follower_min_ttc_s"] < NEAR_MISS_TTC_S)
     for label in df["config"].unique():
         g = df[df["config"] == label]
-        r = collision_rates(g, by=["controller", "condition"])
+        r = in_order(collision_rates(g, by=["controller", "condition"]))
         fig = plots.rate_bars_figure(r, "controller", "condition",
                                      title=f"{label}: collision rate per controller and road (95 % Wilson intervals)")
         paths.append(plots.save_png(fig, out / f"rates_{label.replace(' ', '_')}.png"))
+    g = df[df["config"] == "traffic"]
+    if len(g):   # the traffic collides too seldom to tell the controllers apart; its near misses do
+        r = in_order(collision_rates(g, by=["controller", "condition"], event="follower_near_miss"))
+        fig = plots.rate_bars_figure(r, "controller", "condition", ylabel=f"follower min TTC < {NEAR_MISS_TTC_S:g} s",
+                                     title="traffic: runs whose follower came within "
+                                           f"{NEAR_MISS_TTC_S:g} s TTC of the ego (95 % Wilson intervals)")
+        paths.append(plots.save_png(fig, out / "follower_near_misses_traffic.png"))
     lead = df[df["config"] == "lead braking"]
     fig = plots.impact_speed_figure(lead, by="controller", title="lead braking: impact speeds of the collisions")
     paths.append(plots.save_png(fig, out / "impact_speeds_lead.png"))
