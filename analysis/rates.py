@@ -42,7 +42,7 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
     ``status`` other than "ok"), ``events``, ``rate``, ``ci_low``, ``ci_high``.
 
     Importance sampling: if the table has a ``weight`` column (f(x)/f*(x) per run, Zhao et al.
-    2017), the rate and interval of each group come from
+    2017) that is not 1.0 throughout, the rate and interval of each group come from
     :func:`analysis.importance.is_rate_interval` (events, weights, confidence) -> (rate, low, high)
     instead of the binomial interval, and ``method`` is not used.
     """
@@ -50,7 +50,9 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
     flags = event_column(outcomes, event)
     _check_confidence(confidence)
     keys = _group_keys(outcomes, by)
-    weighted = "weight" in outcomes.columns
+    # a batch without proposals has weight 1.0 on every row: then the plain binomial interval (and
+    # ``method``) applies; with all weights 1 the importance interval would be Wilson's anyway
+    weighted = "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all()
     is_rate_interval = None
     if weighted:
         try:
@@ -151,7 +153,8 @@ def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision
     "ok" or an ``error``) are counted in ``failed`` and never as "no event".
 
     ``events`` are boolean columns or derived events (:data:`DERIVED_EVENTS`: ``any_collision``
-    = front contact or follower into the ego).
+    = front contact or follower into the ego). Rows with importance-sampling weights (a
+    ``weight`` column not 1.0 throughout) get the weighted estimate of :func:`collision_rates`.
 
     Returns a DataFrame with the columns ``*by``, ``event``, ``runs``, ``failed``, ``events``,
     ``rate``, ``ci_low``, ``ci_high`` (rates are fractions of runs, dimensionless), one row per
@@ -165,6 +168,12 @@ def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision
     if not events:
         raise ValueError("events is empty: give at least one event column")
     keys = _group_keys(outcomes, by)
+    if "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all():
+        # importance-sampled rows: each event's weighted estimate (collision_rates' weighted path)
+        parts = [collision_rates(outcomes, by=keys or None, event=e, confidence=confidence).reset_index()
+                 .assign(event=e) for e in events]
+        return pd.concat(parts, ignore_index=True)[[*keys, "event", "runs", "failed", "events", "rate",
+                                                    "ci_low", "ci_high"]]
     bad = failed_mask(outcomes)
     flags = pd.DataFrame({e: event_column(outcomes, e) for e in events}, index=outcomes.index)
     frame = pd.concat([outcomes[keys], flags], axis=1) if keys else flags

@@ -123,3 +123,25 @@ def test_collision_rates_with_weights_uses_the_importance_estimator():
     smc = ok[ok["controller"] == "smc"]
     expected = is_rate_interval(smc["collision"].to_numpy(), smc["weight"].to_numpy(), 0.95)
     assert tuple(t.loc["smc", ["rate", "ci_low", "ci_high"]]) == pytest.approx(tuple(map(float, expected)))
+
+
+def test_event_rates_honour_importance_weights():
+    """With weights (not all 1) event_rates gives the weighted estimate of each event, the same as
+    collision_rates; with all weights 1 the plain binomial rate, and ``method`` still applies."""
+    from analysis.rates import collision_rates, event_rates
+
+    df = pd.DataFrame({"controller": ["a"] * 6 + ["b"] * 6,
+                       "collision": [True, False, False, True, False, False] * 2,
+                       "follower_collision": [False, True, False, False, False, False] * 2,
+                       "weight": [0.5, 2.0, 1.0, 0.25, 1.0, 1.0] * 2, "status": "ok"})
+    ev = event_rates(df, events=("collision", "any_collision"), by="controller")
+    col = collision_rates(df, by="controller").reset_index()
+    got = ev[ev["event"] == "collision"].reset_index(drop=True)
+    assert got["rate"].tolist() == pytest.approx(col["rate"].tolist())
+    assert got["rate"].iloc[0] == pytest.approx((0.5 + 0.25) / 6)        # mean(I w), not k / n
+    anyc = ev[ev["event"] == "any_collision"]["rate"].iloc[0]
+    assert anyc == pytest.approx((0.5 + 2.0 + 0.25) / 6)
+    plain = event_rates(df.assign(weight=1.0), events=("collision",), by="controller", method="exact")
+    assert plain["rate"].iloc[0] == pytest.approx(2 / 6)
+    from scipy.stats import binomtest
+    assert plain["ci_low"].iloc[0] == pytest.approx(binomtest(2, 6).proportion_ci(method="exact").low)
