@@ -442,6 +442,7 @@ class Ego:
         self._inputs = np.empty((6, n))
         self._no_log = np.empty((_N_LOG, 0, 0))
         self._last_duration, self._last_K = None, 0
+        self._one_args = None   # advance_one's kernel arguments that are the same arrays every call
 
     @property
     def n(self) -> int:
@@ -505,6 +506,7 @@ class Ego:
         fresh_outcome(self.outcome[i:i + 1])
         self.configs[i] = config
         self.active[i] = True
+        self._one_args = None   # the brake and sensor buffers may have grown: new arrays
 
     def outcome_record(self, i: int = 0) -> dict:
         """Vehicle ``i``'s outcome so far, computed online (the kernel's accumulators).
@@ -534,6 +536,69 @@ class Ego:
         if k < 1 or abs(k * self.config.step_s - duration_s) > 1e-9 * max(1.0, duration_s):
             raise ValueError(f"outer step {duration_s} s is not a whole multiple of EgoConfig.step_s = {self.config.step_s} s")
         return k
+
+    def _kernel_args(self) -> tuple[tuple, tuple, tuple]:
+        """The kernel's arguments that stay the same arrays from call to call, in three runs around
+        the per-call ones: (active .. has_inc), (inc_v .. outcome), (the controller's state .. stopping)."""
+        sensor = self.sensor
+        ctl = self.controller
+        reg = ctl.regulator
+        sch = self._schedules
+        ba = self.brake_actuator
+        return ((self.active, self._inputs, self.params, self.steps, self._has_inc),
+                (self._inc_v, self._inc_w, ba.torque_Nm, ba.held_Nm, ba.buffer_Nm, ba.pred_torque_Nm, ba.pred_held_Nm,
+                 sensor._count, sensor.pool, sensor.cursor, *sensor.kernel_params(), *sensor.kernel_state(),
+                 self.has_braked, self.unconverged_steps),
+                (reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
+                 self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state,
+                 ctl.stopping_state))
+
+    def advance_one(self, duration_s: float, lead_rear_pos_m: float, lead_speed_mps: float, leader_detected: bool,
+                    lead_accel_mps2: float = 0.0, driver_speed_mps: float = math.nan, target: bool = True) -> float:
+        """:meth:`advance` for a batch of one vehicle, with plain numbers and no log (a co-simulation
+        without a trace calls this once per SUMO step): the same kernel on the same numbers, so the
+        same state, outcome and result bit for bit, at less Python per call.
+
+        ``driver_speed_mps``: NaN for none (where :meth:`advance` takes None). Returns the
+        smallest gap seen at the substeps [m] as a float (<= 0 means contact).
+
+        The kernel's arguments that are the same arrays every call (parameters, the brake
+        chain's, sensor's and controller's state, accumulators) are gathered once and reused
+        (:meth:`reset_vehicle` gathers them again); numba's dispatch of the kernel still unboxes
+        all of them every call.
+        """
+        if self.n != 1:
+            raise ValueError(f"Ego.advance_one: a batch of one vehicle only (this one has {self.n}); use advance")
+        if duration_s == self._last_duration:
+            K = self._last_K
+        else:
+            K = self.substeps_for(duration_s)
+            self._last_duration, self._last_K = duration_s, K
+        args = self._one_args
+        if args is None:
+            args = self._one_args = self._kernel_args()
+        pre, mid, post = args
+        self._inputs[:, 0] = (lead_rear_pos_m, lead_speed_mps, lead_accel_mps2, leader_detected, target,
+                              driver_speed_mps)
+        s = self.state        # copied: a state handed out stays as it was
+        x = np.array(s.position_m, dtype=float, order="C")
+        v = np.array(s.speed_mps, dtype=float, order="C")
+        w = np.array(s.wheel_speed_radps, dtype=float, order="C")
+        sensor = self.sensor
+        ideal = sensor.all_ideal
+        if not ideal:
+            sensor.ensure(K)
+        out = np.empty((2, 1))
+        out[1, 0] = np.inf
+        _advance_kernel(K, self.config.step_s, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), False,
+                        self._no_log, *post)
+        if not ideal:
+            sensor.advance(K, self.active)
+        self.state = EgoState(x, v, w)
+        self.last_accel_mps2 = out[0]
+        self._steps += K
+        self.time_s = self._steps * self.config.step_s
+        return float(out[1, 0])
 
     def advance(self, duration_s: float, lead_rear_pos_m, lead_speed_mps, leader_detected,
                 recorder: Recorder | None = None, lead_accel_mps2=0.0, driver_speed_mps=None,

@@ -58,6 +58,7 @@ from pathlib import Path
 
 import libsumo
 import numpy as np
+from libsumo import _libsumo as _lib   # libsumo's C functions (the wrappers in libsumo.vehicle call these)
 
 from cosim.network import NETWORKS
 from cosim.scenario import TrafficSpec
@@ -174,6 +175,9 @@ class _Arrivals:
         self.next_arrival: np.ndarray | None = None
         self.waiting: dict[str, int] = dict(waiting or {})   # added to SUMO, maybe not yet entered -> lane
         self.rejected = rejected
+        #: the earliest next arrival of any lane [s] (-inf: not drawn yet; inf: no flow), so that a step
+        #: with no arrival due costs one comparison (``spawn`` does nothing before it)
+        self.next_due_s = -math.inf if traffic.flow_veh_per_h_per_lane > 0 else math.inf
 
     def spawn(self, rng: np.random.Generator, now: float, on_add=None) -> None:
         tr = self.traffic
@@ -208,6 +212,7 @@ class _Arrivals:
                     if on_add is not None:
                         on_add(vid, rng)
                 self.next_arrival[lane] += rng.exponential(1.0 / rate)
+        self.next_due_s = float(self.next_arrival.min())
 
     def waiting_per_lane(self) -> list[int]:
         """How many of our arrivals wait to enter, per lane (SUMO's pending insertions)."""
@@ -523,6 +528,8 @@ class EgoBridge:
         self.ego_lane = ego_lane
         self.lead_present = lead is not None
         self.hard_braking_events = 0
+        self._ego_y = self._lane_y[ego_lane]
+        self._sumo_step = libsumo.simulationStep   # start() takes the C++ step itself when no step listeners
 
     # bookkeeping of the arrivals (names the tests and benchmarks use)
     @property
@@ -573,6 +580,12 @@ class EgoBridge:
             libsumo.vehicle.setLaneChangeMode(vid, 0)
             libsumo.vehicle.setSpeed(vid, libsumo.vehicle.getSpeed(vid))
         self._t0 = self.time_s
+        # the step of every run-phase step: SUMO's own C++ step, without libsumo.simulationStep's Python
+        # wrapper, when no TraCI step listener is registered (the wrapper then does nothing more)
+        listeners = getattr(getattr(libsumo, "_stepManager", None), "_stepListeners", None)
+        step = getattr(getattr(libsumo, "_libsumo", None), "simulation_step", None)
+        self._sumo_step = step if (isinstance(listeners, dict) and not listeners and step is not None
+                                   and libsumo.simulationStep.__module__ == "libsumo") else libsumo.simulationStep
         return self.surroundings(())
 
     def _clear_place(self, lane: int, front_m: float, behind_m: float = 30.0) -> None:
@@ -588,16 +601,50 @@ class EgoBridge:
     # -- per step ----------------------------------------------------------------------
     def step(self, ego_front_m: float, ego_speed_mps: float, lead_speed_next_mps: float | None = None) -> Surroundings:
         """Mirror the ego (state at the END of this step), drive the lead, advance SUMO, read back."""
-        v = libsumo.vehicle
-        v.moveToXY(EGO_ID, "road", self.ego_lane, float(ego_front_m), self._lane_y[self.ego_lane], 90.0, keepRoute=2)
-        v.setSpeed(EGO_ID, float(ego_speed_mps))
-        if self.lead_present and lead_speed_next_mps is not None and LEAD_ID in v.getIDList():
-            v.setSpeed(LEAD_ID, float(lead_speed_next_mps))
-        self._spawn_traffic()
-        self._hard_braking(ego_front_m)
-        libsumo.simulationStep()
-        collisions = tuple((c.collider, c.victim) for c in libsumo.simulation.getCollisions())
-        return self.surroundings(collisions)
+        lid, gap, ls, la, fid, fgap, fs, collisions = self.advance(ego_front_m, ego_speed_mps, lead_speed_next_mps,
+                                                                   collisions=True)
+        return Surroundings(self.time_s - getattr(self, "_t0", 0.0), lid, gap, ls, la, fid, fgap, fs, collisions)
+
+    def advance(self, ego_front_m: float, ego_speed_mps: float, lead_speed_next_mps: float | None = None,
+                collisions: bool = False) -> tuple:
+        """:meth:`step` as a plain tuple, what a run's loop reads every SUMO step:
+        (leader id, gap [m], leader speed [m/s], leader acceleration [m/s^2], follower id,
+        follower gap [m], follower speed [m/s], SUMO's collisions), the fields of
+        :class:`Surroundings` but its time; the collisions (SUMO's list, a pure read) only
+        with ``collisions=True``, else None.
+
+        The same TraCI calls on the same values as :meth:`step` (through libsumo's C
+        functions, ``libsumo._libsumo``, without the Python wrappers around them), so SUMO
+        and the run go exactly the same way.
+        """
+        lib = _lib
+        lib.vehicle_moveToXY(EGO_ID, "road", self.ego_lane, float(ego_front_m), self._ego_y, 90.0, 2)
+        lib.vehicle_setSpeed(EGO_ID, float(ego_speed_mps))
+        if self.lead_present and lead_speed_next_mps is not None and LEAD_ID in lib.vehicle_getIDList():
+            lib.vehicle_setSpeed(LEAD_ID, float(lead_speed_next_mps))
+        arrivals = self._arrivals
+        if arrivals is not None or self._hb_rate_per_s > 0:
+            now = lib.simulation_getTime()
+            if arrivals is not None and now + 1e-9 >= arrivals.next_due_s:
+                arrivals.spawn(self.rng, now, self._schedule_new if self._hb_rate_per_s > 0 else None)
+            if self._hb_rate_per_s > 0 and (self._braking or (self._events and self._events[0][0] <= now)):
+                self._hard_braking(ego_front_m, now)
+        self._sumo_step()
+        col = (tuple((c.collider, c.victim) for c in lib.simulation_getCollisions()) if collisions else None)
+        rng_m = self.sensor_range_m
+        lid, d = lib.vehicle_getLeader(EGO_ID, rng_m)   # ('', -1): none
+        if lid and d + EGO_MIN_GAP_M <= rng_m:
+            gap = d + EGO_MIN_GAP_M
+            ls, la = lib.vehicle_getSpeed(lid), lib.vehicle_getAcceleration(lid)
+        else:
+            lid, gap, ls, la = "", math.inf, math.nan, math.nan
+        fid, d = lib.vehicle_getFollower(EGO_ID, rng_m)
+        if fid:
+            fgap = d + lib.vehicle_getMinGap(fid)   # SUMO's follower gap excludes the follower's minGap
+            fs = lib.vehicle_getSpeed(fid)
+        else:
+            fid, fgap, fs = "", math.inf, math.nan
+        return lid, gap, ls, la, fid, fgap, fs, col
 
     def surroundings(self, collisions) -> Surroundings:
         v = libsumo.vehicle
@@ -624,8 +671,8 @@ class EgoBridge:
         """
         if not math.isfinite(gap_m):
             return set_speed_mps
-        follow = libsumo.vehicle.getFollowSpeed(EGO_ID, float(ego_speed_mps), float(gap_m - EGO_MIN_GAP_M),
-                                                float(leader_speed_mps), 4.5)
+        follow = _lib.vehicle_getFollowSpeed(EGO_ID, float(ego_speed_mps), float(gap_m - EGO_MIN_GAP_M),
+                                             float(leader_speed_mps), 4.5)
         return min(set_speed_mps, max(follow, 0.0))
 
     # -- traffic -----------------------------------------------------------------------
@@ -644,7 +691,7 @@ class EgoBridge:
         heapq.heappush(self._events, (t, self._event_seq, vid))
         self._event_seq += 1
 
-    def _hard_braking(self, ego_front_m: float) -> None:
+    def _hard_braking(self, ego_front_m: float, now: float | None = None) -> None:
         """Continue and end ongoing hard-braking events, start those whose time has come.
 
         Event driven: each traffic vehicle carries the time of its next event, drawn
@@ -661,7 +708,7 @@ class EgoBridge:
         if self._hb_rate_per_s <= 0:
             return
         hb = self.traffic.hard_braking
-        now = self.time_s
+        now = self.time_s if now is None else now   # SUMO's time at this step's start [s]
         v = libsumo.vehicle
         for vid, (decel, end) in list(self._braking.items()):
             try:

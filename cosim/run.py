@@ -301,6 +301,10 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                    ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m,
                    extra_sumo_args=extra_sumo_args) as bridge, bar:
         sur = bridge.start()
+        # what SUMO reports around the ego, per step (the fields of cosim.bridge.Surroundings; EgoBridge.advance)
+        lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = (sur.leader_id, sur.gap_m, sur.leader_speed_mps,
+                                                            sur.leader_accel_mps2, sur.follower_id, sur.follower_gap_m,
+                                                            sur.follower_speed_mps, sur.sumo_collisions)
         # SUMO's start, the traffic warm-up (made or loaded) and the insertion [s of wall time]
         warmup_wall_s = time.perf_counter() - t_wall
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
@@ -309,45 +313,61 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         rest_since = None
         end_reason = "duration"
         steps_done = 0
+        threat_rule = sc.sensor.target_rule == "threat"
+        is_ncap = sc.ncap is not None
+        end_of_road_m = bridge.length_m - END_OF_ROAD_M
+        # per step, bound once: the bridge's step and the ego's (with a log: Ego.advance; without: advance_one)
+        bridge_advance = bridge.advance
+        driver_speed = bridge.driver_speed
+        bar_update = bar.update if not bar.disable else None
+        ego_advance = ego.advance
+        ego_advance_one = ego.advance_one
+        st = ego.state
+        ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
         for k in range(n_steps):
-            ego_v = float(ego.state.speed_mps[0])
-            ego_x = float(ego.state.position_m[0])
-            threat = (is_threat(sur.leader_id, sur.leader_speed_mps, sur.leader_accel_mps2, ego_v)
-                      if sc.sensor.target_rule == "threat" else bool(sur.leader_id))
-            gap = sur.gap_m if sur.leader_id else math.inf
-            lead_x = ego_x + gap if sur.leader_id else ego_x + 1e9
-            lead_v = sur.leader_speed_mps if sur.leader_id else 0.0
-            lead_a = sur.leader_accel_mps2 if sur.leader_id else 0.0
-            driver_cmd = None
-            if driver is not None:
-                driver_cmd = bridge.driver_speed(driver, ego_v, gap, lead_v)
-            min_gap = ego.advance(dt, lead_x, lead_v, bool(sur.leader_id), rec, lead_accel_mps2=lead_a,
-                                  driver_speed_mps=driver_cmd, target=threat)
-            steps_done = k + 1
-            contact = bool(sur.leader_id) and min_gap[0] <= 0.0   # judged on our gap
-            # the follower closes in on the ego at the speed SUMO has for the ego (this step's start)
-            fol_closing = sur.follower_speed_mps - ego_v
+            # ego_x, ego_v: the ego's state at this step's start (its state after the last step)
+            if threat_rule:   # is_threat, inline
+                threat = bool(lid) and (s_ls < ego_v - CLOSING_TOLERANCE_MPS or (s_ls <= 0.0 < ego_v)
+                                        or s_la < -BRAKING_LEADER_MPS2)
+            else:
+                threat = bool(lid)
+            if lid:
+                gap, lead_x, lead_v, lead_a = s_gap, ego_x + s_gap, s_ls, s_la
+            else:
+                gap, lead_x, lead_v, lead_a = math.inf, ego_x + 1e9, 0.0, 0.0
             if rec is not None:
-                for key, val in (("leader_id", sur.leader_id), ("lead_accel_mps2", sur.leader_accel_mps2),
-                                 ("follower_id", sur.follower_id), ("follower_gap_m", sur.follower_gap_m),
-                                 ("follower_speed_mps", sur.follower_speed_mps),
-                                 ("sumo_ego_speed_mps", ego_v),
-                                 ("sumo_collision", bool(sur.sumo_collisions))):
-                    sumo_cols[key].append(val)
+                driver_cmd = driver_speed(driver, ego_v, gap, lead_v) if driver is not None else None
+                min_gap = ego_advance(dt, lead_x, lead_v, bool(lid), rec, lead_accel_mps2=lead_a,
+                                      driver_speed_mps=driver_cmd, target=threat)[0]
+            else:
+                driver_cmd = driver_speed(driver, ego_v, gap, lead_v) if driver is not None else math.nan
+                min_gap = ego_advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat)
+            steps_done = k + 1
+            contact = bool(lid) and min_gap <= 0.0   # judged on our gap
+            if rec is not None:
+                sumo_cols["leader_id"].append(lid)
+                sumo_cols["lead_accel_mps2"].append(s_la)
+                sumo_cols["follower_id"].append(fid)
+                sumo_cols["follower_gap_m"].append(s_fgap)
+                sumo_cols["follower_speed_mps"].append(s_fs)
+                sumo_cols["sumo_ego_speed_mps"].append(ego_v)
+                sumo_cols["sumo_collision"].append(bool(s_col))
                 if contact:
                     rec.expand_last()   # the contact step's log is kept at full resolution
                 rows_per_step.append(rec.last_block_rows)
             else:   # the outcome's follower and leader-id parts, online
-                fol_contact |= sur.follower_gap_m <= 0.0
-                fol_min_gap = min(fol_min_gap, sur.follower_gap_m)
-                fol_ssm.add(sur.follower_gap_m, fol_closing, sur.follower_speed_mps)
-                leader_changes += prev_leader is not None and sur.leader_id != prev_leader
-                prev_leader = sur.leader_id
+                fol_contact |= s_fgap <= 0.0
+                fol_min_gap = min(fol_min_gap, s_fgap)
+                # the follower closes in on the ego at the speed SUMO has for the ego (this step's start)
+                fol_ssm.add(s_fgap, s_fs - ego_v, s_fs)
+                leader_changes += prev_leader is not None and lid != prev_leader
+                prev_leader = lid
             if contact:
                 end_reason = "contact"
                 break
             t_next = (k + 1) * dt
-            bar.update(dt)
+            if bar_update is not None:
+                bar_update(dt)
             lead_next = None
             if lead is not None:
                 # the scripted lead is on the same road: it cannot brake (or accelerate) harder than mu g
@@ -357,18 +377,20 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                 lead_peak_decel = max(lead_peak_decel, (lead_cmd - lead_next) / dt)
                 lead_cmd = lead_next
                 manoeuvre_over = t_next >= manoeuvre_end_s and abs(lead_next - wanted) <= 1e-9
-            sur = bridge.step(ego.state.position_m[0], ego.state.speed_mps[0], lead_next)
-            lead_still = (not sur.leader_id) or sur.leader_speed_mps == 0.0
-            if (sc.ncap is not None and sur.leader_id and sur.leader_speed_mps > 0.0 and manoeuvre_over
-                    and ego.state.speed_mps[0] < sur.leader_speed_mps + CLOSING_TOLERANCE_MPS and ego.has_braked[0]):
+            st = ego.state
+            ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
+            lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = bridge_advance(ego_x, ego_v, lead_next, rec is not None)
+            lead_still = (not lid) or s_ls == 0.0
+            if (is_ncap and lid and s_ls > 0.0 and manoeuvre_over
+                    and ego_v < s_ls + CLOSING_TOLERANCE_MPS and ego.has_braked[0]):
                 # Euro NCAP: the test ends when the ego, having braked, no longer closes in (within the
                 # threat rule's tolerance), once the target's manoeuvre is over
                 end_reason = "slower_than_target"
                 break
-            if ego.state.position_m[0] >= bridge.length_m - END_OF_ROAD_M:
+            if ego_x >= end_of_road_m:
                 end_reason = "end_of_road"
                 break
-            if ego.state.speed_mps[0] == 0.0 and lead_still and driver is None:
+            if ego_v == 0.0 and lead_still and driver is None:
                 rest_since = t_next if rest_since is None else rest_since
                 if t_next - rest_since >= SETTLE_S - 1e-9:
                     end_reason = "at_rest"
