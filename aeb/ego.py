@@ -443,6 +443,7 @@ class Ego:
         self._no_log = np.empty((_N_LOG, 0, 0))
         self._last_duration, self._last_K = None, 0
         self._one_args = None   # advance_one's kernel arguments that are the same arrays every call
+        self._one_state = None  # the state advance_one made last
 
     @property
     def n(self) -> int:
@@ -581,9 +582,12 @@ class Ego:
         self._inputs[:, 0] = (lead_rear_pos_m, lead_speed_mps, lead_accel_mps2, leader_detected, target,
                               driver_speed_mps)
         s = self.state        # copied: a state handed out stays as it was
-        x = np.array(s.position_m, dtype=float, order="C")
-        v = np.array(s.speed_mps, dtype=float, order="C")
-        w = np.array(s.wheel_speed_radps, dtype=float, order="C")
+        if s is self._one_state:   # the state the last call made: float64, C order already
+            x, v, w = s.position_m.copy(), s.speed_mps.copy(), s.wheel_speed_radps.copy()
+        else:
+            x = np.array(s.position_m, dtype=float, order="C")
+            v = np.array(s.speed_mps, dtype=float, order="C")
+            w = np.array(s.wheel_speed_radps, dtype=float, order="C")
         sensor = self.sensor
         ideal = sensor.all_ideal
         if not ideal:
@@ -594,7 +598,7 @@ class Ego:
                         self._no_log, *post)
         if not ideal:
             sensor.advance(K, self.active)
-        self.state = EgoState(x, v, w)
+        self.state = self._one_state = EgoState(x, v, w)
         self.last_accel_mps2 = out[0]
         self._steps += K
         self.time_s = self._steps * self.config.step_s

@@ -710,18 +710,19 @@ class EgoBridge:
         hb = self.traffic.hard_braking
         now = self.time_s if now is None else now   # SUMO's time at this step's start [s]
         v = libsumo.vehicle
+        get_speed, set_speed, step_s = _lib.vehicle_getSpeed, _lib.vehicle_setSpeed, self.step_s
         for vid, (decel, end) in list(self._braking.items()):
             try:
-                speed = v.getSpeed(vid)
+                speed = get_speed(vid)
             except libsumo.TraCIException:      # it left the road
                 del self._braking[vid]
                 continue
             if now >= end or speed <= 0.0:
-                v.setSpeed(vid, -1)                    # back to its car-following model
+                set_speed(vid, -1)                    # back to its car-following model
                 v.setSpeedMode(vid, SPEED_MODE_DEFAULT)
                 del self._braking[vid]
             else:
-                v.setSpeed(vid, max(speed - decel * self.step_s, 0.0))
+                set_speed(vid, max(speed - decel * step_s, 0.0))
         events = self._events
         while events and events[0][0] <= now:
             t, _, vid = heapq.heappop(events)

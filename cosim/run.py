@@ -324,6 +324,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         ego_advance_one = ego.advance_one
         st = ego.state
         ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
+        fm_ttc, fm_drac, fm_thw = fol_ssm.min_ttc_s, fol_ssm.max_drac_mps2, fol_ssm.min_thw_s
         for k in range(n_steps):
             # ego_x, ego_v: the ego's state at this step's start (its state after the last step)
             if threat_rule:   # is_threat, inline
@@ -358,8 +359,16 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             else:   # the outcome's follower and leader-id parts, online
                 fol_contact |= s_fgap <= 0.0
                 fol_min_gap = min(fol_min_gap, s_fgap)
-                # the follower closes in on the ego at the speed SUMO has for the ego (this step's start)
-                fol_ssm.add(s_fgap, s_fs - ego_v, s_fs)
+                # FollowerMeasures.add(s_fgap, closing, s_fs), inline: the follower closes in on the
+                # ego at the speed SUMO has for the ego (this step's start)
+                if math.isfinite(s_fgap):
+                    closing = s_fs - ego_v
+                    if closing > 0.0:
+                        fm_ttc = min(fm_ttc, max(s_fgap, 0.0) / closing)
+                        if s_fgap > 0.0:
+                            fm_drac = max(fm_drac, closing * closing / (2.0 * s_fgap))
+                    if s_fs > 0.0:
+                        fm_thw = min(fm_thw, max(s_fgap, 0.0) / s_fs)
                 leader_changes += prev_leader is not None and lid != prev_leader
                 prev_leader = lid
             if contact:
@@ -397,6 +406,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                     break
             else:
                 rest_since = None
+        fol_ssm.min_ttc_s, fol_ssm.max_drac_mps2, fol_ssm.min_thw_s = fm_ttc, fm_drac, fm_thw
         hard_braking_events = bridge.hard_braking_events
         rejected_arrivals = bridge.rejected_arrivals
     if rec is not None:
