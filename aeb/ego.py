@@ -344,6 +344,23 @@ def ego_params(config: EgoConfig, schedule_index: int = 0, schedule: GainSchedul
     return row
 
 
+def _compiled_entry(dispatcher, args: tuple):
+    """The compiled function numba's ``dispatcher`` runs for ``args`` (its ``entry_point``), or None.
+
+    Calling it skips the dispatcher's typing of every argument and its search for the
+    overload (about 1 us of the 4 us that a call of :func:`_advance_kernel` with its 49
+    arguments costs before any work); it unboxes the arguments as the dispatcher would, so
+    it may only be called with arguments of exactly these types (:meth:`Ego.advance_one`
+    does so only with the arrays it gathered and the state it made itself).
+    """
+    try:
+        from numba import typeof
+        cres = dispatcher.overloads.get(tuple(typeof(a) for a in args))
+        return getattr(cres, "entry_point", None)
+    except Exception:  # noqa: BLE001 - another numba's internals: use the dispatcher
+        return None
+
+
 class _Schedules:
     """The LQR gain schedules of a batch, stacked for the kernel; vehicles refer to them by index."""
 
@@ -444,6 +461,8 @@ class Ego:
         self._last_duration, self._last_K = None, 0
         self._one_args = None   # advance_one's kernel arguments that are the same arrays every call
         self._one_state = None  # the state advance_one made last
+        self._one_inputs = None
+        self._one_entry = None  # the kernel's compiled entry point for advance_one's argument types
 
     @property
     def n(self) -> int:
@@ -507,7 +526,7 @@ class Ego:
         fresh_outcome(self.outcome[i:i + 1])
         self.configs[i] = config
         self.active[i] = True
-        self._one_args = None   # the brake and sensor buffers may have grown: new arrays
+        self._one_args = self._one_entry = None   # the brake and sensor buffers may have grown: new arrays
 
     def outcome_record(self, i: int = 0) -> dict:
         """Vehicle ``i``'s outcome so far, computed online (the kernel's accumulators).
@@ -578,24 +597,36 @@ class Ego:
         args = self._one_args
         if args is None:
             args = self._one_args = self._kernel_args()
+            self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # the (6, 1) inputs, flat
+            self._one_entry = None
         pre, mid, post = args
-        self._inputs[:, 0] = (lead_rear_pos_m, lead_speed_mps, lead_accel_mps2, leader_detected, target,
-                              driver_speed_mps)
+        inp = self._one_inputs   # float64 stores, as numpy's (a bool is 1.0 or 0.0)
+        inp[0] = lead_rear_pos_m
+        inp[1] = lead_speed_mps
+        inp[2] = lead_accel_mps2
+        inp[3] = 1.0 if leader_detected else 0.0
+        inp[4] = 1.0 if target else 0.0
+        inp[5] = driver_speed_mps
         s = self.state        # copied: a state handed out stays as it was
         if s is self._one_state:   # the state the last call made: float64, C order already
             x, v, w = s.position_m.copy(), s.speed_mps.copy(), s.wheel_speed_radps.copy()
+            kernel = self._one_entry or _advance_kernel
         else:
             x = np.array(s.position_m, dtype=float, order="C")
             v = np.array(s.speed_mps, dtype=float, order="C")
             w = np.array(s.wheel_speed_radps, dtype=float, order="C")
+            kernel = _advance_kernel
         sensor = self.sensor
         ideal = sensor.all_ideal
         if not ideal:
             sensor.ensure(K)
         out = np.empty((2, 1))
         out[1, 0] = np.inf
-        _advance_kernel(K, self.config.step_s, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), False,
-                        self._no_log, *post)
+        call = (K, self.config.step_s, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), False,
+                self._no_log, *post)
+        kernel(*call)
+        if self._one_entry is None:
+            self._one_entry = _compiled_entry(_advance_kernel, call)
         if not ideal:
             sensor.advance(K, self.active)
         self.state = self._one_state = EgoState(x, v, w)
