@@ -529,6 +529,7 @@ class EgoBridge:
         self.lead_present = lead is not None
         self.hard_braking_events = 0
         self._ego_y = self._lane_y[ego_lane]
+        self._follower_id, self._follower_min_gap_m = "", math.nan   # the last follower seen and its minGap [m]
         self._sumo_step = libsumo.simulationStep   # start() takes the C++ step itself when no step listeners
 
     # bookkeeping of the arrivals (names the tests and benchmarks use)
@@ -640,7 +641,9 @@ class EgoBridge:
             lid, gap, ls, la = "", math.inf, math.nan, math.nan
         fid, d = lib.vehicle_getFollower(EGO_ID, rng_m)
         if fid:
-            fgap = d + lib.vehicle_getMinGap(fid)   # SUMO's follower gap excludes the follower's minGap
+            if fid != self._follower_id:   # a vehicle's minGap is its type's: asked once per follower
+                self._follower_id, self._follower_min_gap_m = fid, lib.vehicle_getMinGap(fid)
+            fgap = d + self._follower_min_gap_m   # SUMO's follower gap excludes the follower's minGap
             fs = lib.vehicle_getSpeed(fid)
         else:
             fid, fgap, fs = "", math.inf, math.nan
