@@ -36,6 +36,7 @@ from aeb.params import (ActuatorParams, DriverParams, EgoConfig, LQRParams, Mode
 from aeb.recorder import Recorder
 from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import REARM_S, outcome_record
+from cosim import bridge as bridge_module
 from cosim.bridge import EgoBridge
 from aeb.switching import MODE_NAMES
 from cosim.scenario import Scenario, ScenarioError
@@ -317,7 +318,13 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         is_ncap = sc.ncap is not None
         end_of_road_m = bridge.length_m - END_OF_ROAD_M
         # per step, bound once: the bridge's step and the ego's (with a log: Ego.advance; without: advance_one)
-        bridge_advance = bridge.advance
+        if type(bridge).step is bridge_module.EgoBridge.step:
+            bridge_advance = bridge.advance
+        else:   # a bridge with a step of its own (a subclass that watches it, an older bridge): through it
+            def bridge_advance(x, v, lead_next, collisions, _step=bridge.step):
+                s = _step(x, v, lead_next)
+                return (s.leader_id, s.gap_m, s.leader_speed_mps, s.leader_accel_mps2, s.follower_id, s.follower_gap_m,
+                        s.follower_speed_mps, s.sumo_collisions)
         driver_speed = bridge.driver_speed
         bar_update = bar.update if not bar.disable else None
         ego_advance = ego.advance
