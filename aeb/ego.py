@@ -459,10 +459,10 @@ class Ego:
         self._inputs = np.empty((6, n))
         self._no_log = np.empty((_N_LOG, 0, 0))
         self._last_duration, self._last_K = None, 0
-        self._one_args = None   # advance_one's kernel arguments that are the same arrays every call
-        self._one_state = None  # the state advance_one made last
-        self._one_inputs = None
-        self._one_entry = None  # the kernel's compiled entry point for advance_one's argument types
+        # advance_one: its kernel argument list (the same objects every call), the state it advances in
+        # place, its inputs' and outputs' arrays, and the kernel's compiled entry point for those types
+        self._one_call = self._one_state = self._one_inputs = self._one_out = self._one_accel = None
+        self._one_entry = self._one_rearm = None
 
     @property
     def n(self) -> int:
@@ -526,7 +526,7 @@ class Ego:
         fresh_outcome(self.outcome[i:i + 1])
         self.configs[i] = config
         self.active[i] = True
-        self._one_args = self._one_entry = None   # the brake and sensor buffers may have grown: new arrays
+        self._one_call = self._one_entry = None   # the brake and sensor buffers may have grown: new arrays
 
     def outcome_record(self, i: int = 0) -> dict:
         """Vehicle ``i``'s outcome so far, computed online (the kernel's accumulators).
@@ -582,10 +582,13 @@ class Ego:
         ``driver_speed_mps``: NaN for none (where :meth:`advance` takes None). Returns the
         smallest gap seen at the substeps [m] as a float (<= 0 means contact).
 
-        The kernel's arguments that are the same arrays every call (parameters, the brake
-        chain's, sensor's and controller's state, accumulators) are gathered once and reused
-        (:meth:`reset_vehicle` gathers them again); numba's dispatch of the kernel still unboxes
-        all of them every call.
+        Unlike :meth:`advance`, it updates :attr:`state` (and :attr:`last_accel_mps2`) IN PLACE:
+        the first call (or the first after :attr:`state` was replaced) takes a copy of the state
+        it finds, and from then on the kernel advances that copy's arrays; a state object read
+        before a call changes with it (copy it to keep it). The kernel's whole argument list
+        (parameters, the brake chain's, sensor's and controller's state, accumulators, the state)
+        is then the same objects every call and is gathered once (:meth:`reset_vehicle`, a new
+        state, step or ``rearm_s`` gather it again); numba's dispatch still unboxes all 49.
         """
         if self.n != 1:
             raise ValueError(f"Ego.advance_one: a batch of one vehicle only (this one has {self.n}); use advance")
@@ -594,12 +597,9 @@ class Ego:
         else:
             K = self.substeps_for(duration_s)
             self._last_duration, self._last_K = duration_s, K
-        args = self._one_args
-        if args is None:
-            args = self._one_args = self._kernel_args()
-            self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # the (6, 1) inputs, flat
-            self._one_entry = None
-        pre, mid, post = args
+        call = self._one_call
+        if call is None or self.state is not self._one_state or call[0] != K or self._one_rearm != self.rearm_s:
+            call = self._one_gather(K)
         inp = self._one_inputs   # float64 stores, as numpy's (a bool is 1.0 or 0.0)
         inp[0] = lead_rear_pos_m
         inp[1] = lead_speed_mps
@@ -607,33 +607,41 @@ class Ego:
         inp[3] = 1.0 if leader_detected else 0.0
         inp[4] = 1.0 if target else 0.0
         inp[5] = driver_speed_mps
-        s = self.state        # copied: a state handed out stays as it was
-        if s is self._one_state:   # the state the last call made: float64, C order already
-            x, v, w = s.position_m.copy(), s.speed_mps.copy(), s.wheel_speed_radps.copy()
-            kernel = self._one_entry or _advance_kernel
-        else:
-            x = np.array(s.position_m, dtype=float, order="C")
-            v = np.array(s.speed_mps, dtype=float, order="C")
-            w = np.array(s.wheel_speed_radps, dtype=float, order="C")
-            kernel = _advance_kernel
         sensor = self.sensor
         ideal = sensor.all_ideal
         if not ideal:
             sensor.ensure(K)
-        out = np.empty((2, 1))
+        out = self._one_out
         out[1, 0] = np.inf
-        call = (K, self.config.step_s, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), False,
-                self._no_log, *post)
-        kernel(*call)
-        if self._one_entry is None:
+        entry = self._one_entry
+        if entry is not None:
+            entry(*call)
+        else:
+            _advance_kernel(*call)
             self._one_entry = _compiled_entry(_advance_kernel, call)
         if not ideal:
             sensor.advance(K, self.active)
-        self.state = self._one_state = EgoState(x, v, w)
-        self.last_accel_mps2 = out[0]
+        self.last_accel_mps2 = self._one_accel
         self._steps += K
         self.time_s = self._steps * self.config.step_s
         return float(out[1, 0])
+
+    def _one_gather(self, K: int) -> tuple:
+        """advance_one's kernel arguments for ``K`` substeps, on a copy of the current state (float64, C order)."""
+        s = self.state
+        if s is not self._one_state:
+            s = EgoState(np.array(s.position_m, dtype=float, order="C"), np.array(s.speed_mps, dtype=float, order="C"),
+                         np.array(s.wheel_speed_radps, dtype=float, order="C"))
+            self.state = self._one_state = s
+        pre, mid, post = self._kernel_args()
+        out = np.empty((2, 1))
+        self._one_out, self._one_accel = out, out[0]
+        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # the (6, 1) inputs, flat
+        self._one_rearm = self.rearm_s
+        self._one_call = (K, self.config.step_s, *pre, s.position_m, s.speed_mps, s.wheel_speed_radps, *mid, out,
+                          self.outcome, float(self.rearm_s), False, self._no_log, *post)
+        self._one_entry = None
+        return self._one_call
 
     def advance(self, duration_s: float, lead_rear_pos_m, lead_speed_mps, leader_detected,
                 recorder: Recorder | None = None, lead_accel_mps2=0.0, driver_speed_mps=None,

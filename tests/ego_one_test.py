@@ -59,13 +59,21 @@ def test_advance_one_is_advance_bit_for_bit(step_s: float, controller: str) -> N
     assert float(a.state.speed_mps[0]) < 20.0, "the ego must have slowed behind the braking lead"
 
 
-def test_advance_one_hands_out_a_new_state_each_step() -> None:
+def test_advance_one_copies_the_state_it_finds_then_advances_it_in_place() -> None:
     e = Ego(EgoConfig(), 20.0, 0.0)
     s0 = e.state
     x0 = s0.position_m.copy()
     e.advance_one(0.01, 100.0, 20.0, True)
-    assert e.state is not s0 and np.array_equal(s0.position_m, x0)
-    assert e.state.position_m[0] == pytest.approx(0.2, abs=1e-3)   # 20 m/s for 10 ms
+    s1 = e.state
+    assert s1 is not s0 and np.array_equal(s0.position_m, x0)       # the state found is left as it was
+    assert s1.position_m[0] == pytest.approx(0.2, abs=1e-3)         # 20 m/s for 10 ms
+    e.advance_one(0.01, 100.0, 20.0, True)
+    assert e.state is s1 and s1.position_m[0] == pytest.approx(0.4, abs=1e-3)   # then in place
+    # a state put in by hand is taken as it is (copied) at the next call
+    from aeb.vehicle import EgoState
+    e.state = EgoState(np.array([5.0]), np.array([10.0]), np.array([[10.0 / 0.3, 10.0 / 0.3]]))
+    e.advance_one(0.01, 100.0, 20.0, True)
+    assert e.state.position_m[0] == pytest.approx(5.1, abs=1e-3)
 
 
 def test_advance_one_takes_one_vehicle_only() -> None:
