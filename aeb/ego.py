@@ -344,6 +344,23 @@ def ego_params(config: EgoConfig, schedule_index: int = 0, schedule: GainSchedul
     return row
 
 
+def _compiled_entry(dispatcher, args: tuple):
+    """The compiled function numba's ``dispatcher`` runs for ``args`` (its ``entry_point``), or None.
+
+    Calling it skips the dispatcher's typing of every argument and its search for the
+    overload (about 1 us of the 4 us that a call of :func:`_advance_kernel` with its 49
+    arguments costs before any work); it unboxes the arguments as the dispatcher would, so
+    it may only be called with arguments of exactly these types (:meth:`Ego.advance_one`
+    does so only with the arrays it gathered and the state it made itself).
+    """
+    try:
+        from numba import typeof
+        cres = dispatcher.overloads.get(tuple(typeof(a) for a in args))
+        return getattr(cres, "entry_point", None)
+    except Exception:  # noqa: BLE001 - another numba's internals: use the dispatcher
+        return None
+
+
 class _Schedules:
     """The LQR gain schedules of a batch, stacked for the kernel; vehicles refer to them by index."""
 
@@ -442,6 +459,10 @@ class Ego:
         self._inputs = np.empty((6, n))
         self._no_log = np.empty((_N_LOG, 0, 0))
         self._last_duration, self._last_K = None, 0
+        # advance_one: its kernel argument list (the same objects every call), the state it advances in
+        # place, its inputs' and outputs' arrays, and the kernel's compiled entry point for those types
+        self._one_call = self._one_state = self._one_inputs = self._one_out = self._one_accel = None
+        self._one_entry = self._one_rearm = None
 
     @property
     def n(self) -> int:
@@ -505,6 +526,7 @@ class Ego:
         fresh_outcome(self.outcome[i:i + 1])
         self.configs[i] = config
         self.active[i] = True
+        self._one_call = self._one_entry = None   # the brake and sensor buffers may have grown: new arrays
 
     def outcome_record(self, i: int = 0) -> dict:
         """Vehicle ``i``'s outcome so far, computed online (the kernel's accumulators).
@@ -534,6 +556,92 @@ class Ego:
         if k < 1 or abs(k * self.config.step_s - duration_s) > 1e-9 * max(1.0, duration_s):
             raise ValueError(f"outer step {duration_s} s is not a whole multiple of EgoConfig.step_s = {self.config.step_s} s")
         return k
+
+    def _kernel_args(self) -> tuple[tuple, tuple, tuple]:
+        """The kernel's arguments that stay the same arrays from call to call, in three runs around
+        the per-call ones: (active .. has_inc), (inc_v .. outcome), (the controller's state .. stopping)."""
+        sensor = self.sensor
+        ctl = self.controller
+        reg = ctl.regulator
+        sch = self._schedules
+        ba = self.brake_actuator
+        return ((self.active, self._inputs, self.params, self.steps, self._has_inc),
+                (self._inc_v, self._inc_w, ba.torque_Nm, ba.held_Nm, ba.buffer_Nm, ba.pred_torque_Nm, ba.pred_held_Nm,
+                 sensor._count, sensor.pool, sensor.cursor, *sensor.kernel_params(), *sensor.kernel_state(),
+                 self.has_braked, self.unconverged_steps),
+                (reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
+                 self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state,
+                 ctl.stopping_state))
+
+    def advance_one(self, duration_s: float, lead_rear_pos_m: float, lead_speed_mps: float, leader_detected: bool,
+                    lead_accel_mps2: float = 0.0, driver_speed_mps: float = math.nan, target: bool = True) -> float:
+        """:meth:`advance` for a batch of one vehicle, with plain numbers and no log (a co-simulation
+        without a trace calls this once per SUMO step): the same kernel on the same numbers, so the
+        same state, outcome and result bit for bit, at less Python per call.
+
+        ``driver_speed_mps``: NaN for none (where :meth:`advance` takes None). Returns the
+        smallest gap seen at the substeps [m] as a float (<= 0 means contact).
+
+        Unlike :meth:`advance`, it updates :attr:`state` (and :attr:`last_accel_mps2`) IN PLACE:
+        the first call (or the first after :attr:`state` was replaced) takes a copy of the state
+        it finds, and from then on the kernel advances that copy's arrays; a state object read
+        before a call changes with it (copy it to keep it). The kernel's whole argument list
+        (parameters, the brake chain's, sensor's and controller's state, accumulators, the state)
+        is then the same objects every call and is gathered once (:meth:`reset_vehicle`, a new
+        state, step or ``rearm_s`` gather it again); numba's dispatch still unboxes all 49.
+        """
+        if self.n != 1:
+            raise ValueError(f"Ego.advance_one: a batch of one vehicle only (this one has {self.n}); use advance")
+        if duration_s == self._last_duration:
+            K = self._last_K
+        else:
+            K = self.substeps_for(duration_s)
+            self._last_duration, self._last_K = duration_s, K
+        call = self._one_call
+        if call is None or self.state is not self._one_state or call[0] != K or self._one_rearm != self.rearm_s:
+            call = self._one_gather(K)
+        inp = self._one_inputs   # float64 stores, as numpy's (a bool is 1.0 or 0.0)
+        inp[0] = lead_rear_pos_m
+        inp[1] = lead_speed_mps
+        inp[2] = lead_accel_mps2
+        inp[3] = 1.0 if leader_detected else 0.0
+        inp[4] = 1.0 if target else 0.0
+        inp[5] = driver_speed_mps
+        sensor = self.sensor
+        ideal = sensor.all_ideal
+        if not ideal:
+            sensor.ensure(K)
+        out = self._one_out
+        out[1, 0] = np.inf
+        entry = self._one_entry
+        if entry is not None:
+            entry(*call)
+        else:
+            _advance_kernel(*call)
+            self._one_entry = _compiled_entry(_advance_kernel, call)
+        if not ideal:
+            sensor.advance(K, self.active)
+        self.last_accel_mps2 = self._one_accel
+        self._steps += K
+        self.time_s = self._steps * self.config.step_s
+        return float(out[1, 0])
+
+    def _one_gather(self, K: int) -> tuple:
+        """advance_one's kernel arguments for ``K`` substeps, on a copy of the current state (float64, C order)."""
+        s = self.state
+        if s is not self._one_state:
+            s = EgoState(np.array(s.position_m, dtype=float, order="C"), np.array(s.speed_mps, dtype=float, order="C"),
+                         np.array(s.wheel_speed_radps, dtype=float, order="C"))
+            self.state = self._one_state = s
+        pre, mid, post = self._kernel_args()
+        out = np.empty((2, 1))
+        self._one_out, self._one_accel = out, out[0]
+        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # the (6, 1) inputs, flat
+        self._one_rearm = self.rearm_s
+        self._one_call = (K, self.config.step_s, *pre, s.position_m, s.speed_mps, s.wheel_speed_radps, *mid, out,
+                          self.outcome, float(self.rearm_s), False, self._no_log, *post)
+        self._one_entry = None
+        return self._one_call
 
     def advance(self, duration_s: float, lead_rear_pos_m, lead_speed_mps, leader_detected,
                 recorder: Recorder | None = None, lead_accel_mps2=0.0, driver_speed_mps=None,
