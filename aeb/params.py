@@ -433,8 +433,8 @@ class TTCAEBParams:
     A stage is entered while closing and TTC < its stopping time; stages only go up
     (FCW: a warning, no braking; PB1, PB2, FB demand their deceleration d) and reset to
     none at an ego speed <= ``reset_speed_mps``. Defaults: the widely used vendor example
-    (/work/shared/reference/field-notes.md): 3.7 m, 1.2 s, 4.0, 3.8, 5.3, 9.8 m/s^2,
-    0.08 s, 1 km/h.
+    (MathWorks, "Autonomous Emergency Braking with Sensor Fusion", Automated Driving
+    Toolbox): 3.7 m, 1.2 s, 4.0, 3.8, 5.3, 9.8 m/s^2, 0.08 s, 1 km/h.
     """
 
     headway_offset_m: float = 3.7

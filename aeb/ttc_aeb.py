@@ -1,8 +1,8 @@
 """The common TTC-staged AEB: a baseline decision layer in place of the paper's RBSC (controller "ttc").
 
-As in a widely used vendor example (facts: /work/shared/reference/field-notes.md, "The common
-TTC-staged AEB"). With the measured gap Delta x [m], the ego speed v and the measured lead
-speed v_l [m/s]:
+As in a widely used vendor example (MathWorks, "Autonomous Emergency Braking with Sensor
+Fusion", Automated Driving Toolbox; the numbers as the project's field notes quote them). With
+the measured gap Delta x [m], the ego speed v and the measured lead speed v_l [m/s]:
 
     headway = Delta x - d_0                     (d_0 = 3.7 m: the sensor-to-bumper offset of the example)
     TTC     = headway / (v - v_l)               (only while closing, v > v_l)
