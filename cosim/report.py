@@ -233,15 +233,21 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
         tab = rates.event_rates(df, events=tuple(events), by=by)
     sec.table(compact_rates(tab, by), "rate [95 % interval] (events / runs)" + (
         "" if weighted else ", Wilson score interval"), index=False)
+    # the bars' clusters: every combination of the conditions while there are few, else one figure
+    # per condition (nine clusters of four bars is already hard to read)
     bars = df.copy()
-    if conditions:   # one label per combination of the conditions, for the bars' groups
+    if conditions and bars[conditions].drop_duplicates().shape[0] <= MAX_CONDITION_VALUES:
         bars["condition"] = bars[conditions].astype(str).agg(", ".join, axis=1)
+        splits = [("condition", ", ".join(conditions))]
+    else:
+        splits = [(c, c) for c in conditions]
     for e in ("collision", "follower_collision"):
-        if e in bars and bars[e].astype(bool).any():
-            r = rates.collision_rates(bars, by=["controller", "condition"] if conditions else "controller", event=e)
-            sec.figure(plots.rate_bars_figure(r, "controller", "condition" if conditions else None,
-                                              ylabel=f"{e.replace('_', ' ')} rate"),
-                       f"{e.replace('_', ' ')} rate per controller" + (f" and {', '.join(conditions)}" if conditions else ""))
+        if e not in bars or not (e == "collision" or bars[e].astype(bool).any()):   # none: the bars still show the bounds
+            continue
+        for column, label in splits or [(None, "")]:
+            r = rates.collision_rates(bars, by=["controller", column] if column else "controller", event=e)
+            sec.figure(plots.rate_bars_figure(r, "controller", column, ylabel=f"{e.replace('_', ' ')} rate"),
+                       f"{e.replace('_', ' ')} rate per controller" + (f" and {label}" if label else ""))
     secs.append(sec)
 
     if df["controller"].nunique() > 1:
