@@ -695,17 +695,8 @@ class Ego:
         log = np.empty((_N_LOG, K, n)) if record else self._no_log
         out = np.empty((2, n))
         out[1] = np.inf
-        ctl = self.controller
-        reg = ctl.regulator
-        sch = self._schedules
-        ba = self.brake_actuator
-        _advance_kernel(
-            K, h, self.active, inp, self.params, self.steps, self._has_inc, x, v, w, self._inc_v, self._inc_w,
-            ba.torque_Nm, ba.held_Nm, ba.buffer_Nm, ba.pred_torque_Nm, ba.pred_held_Nm,
-            sensor._count, sensor.pool, sensor.cursor, *sensor.kernel_params(), *sensor.kernel_state(),
-            self.has_braked, self.unconverged_steps, out, self.outcome, float(self.rearm_s), record, log,
-            reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
-            self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state, ctl.stopping_state)
+        pre, mid, post = self._kernel_args()
+        _advance_kernel(K, h, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), record, log, *post)
         if not ideal:
             sensor.advance(K, self.active)
         if record:

@@ -59,6 +59,8 @@ import math
 import numpy as np
 from scipy.stats import norm
 
+from analysis.run_planning import plain_mc_runs
+
 __all__ = ["INTERVAL_METHODS", "effective_runs", "effective_sample_size", "is_rate_interval",
            "plain_mc_runs_needed", "relative_half_width", "runs_needed"]
 
@@ -172,8 +174,8 @@ def plain_mc_runs_needed(p: float, rel_half_width: float = 0.3, confidence: floa
         raise ValueError(f"p = {p!r}: allowed 0 < p < 1")
     if not rel_half_width > 0:
         raise ValueError(f"rel_half_width = {rel_half_width!r}: allowed > 0")
-    z = _z(confidence)
-    return z * z * (1.0 - p) / (p * rel_half_width ** 2)
+    _z(confidence)   # checks it
+    return plain_mc_runs(p, rel_half_width, confidence)
 
 
 def runs_needed(events, weights, rel_half_width: float = 0.3, confidence: float = 0.90) -> dict:

@@ -37,8 +37,14 @@ def runs_for_precision(p: float, rel_half_width: float = 0.2, confidence: float 
         raise ValueError(f"p = {p!r}: allowed 0 <= p < 1")
     if p == 0.0:
         return math.inf
+    return float(math.ceil(plain_mc_runs(p, rel_half_width, confidence)))
+
+
+def plain_mc_runs(p: float, rel_half_width: float, confidence: float) -> float:
+    """The formula itself, not rounded and not checked: z^2 (1 - p) / (p l^2), z the two-sided
+    normal quantile of ``confidence`` (the normal approximation of the binomial)."""
     z = norm.ppf(0.5 + confidence / 2.0)
-    return float(math.ceil(z * z * (1.0 - p) / (p * rel_half_width ** 2)))
+    return float(z * z * (1.0 - p) / (p * rel_half_width ** 2))
 
 
 def runs_from_pilot(k: int, n: int, rel_half_width: float = 0.2, confidence: float = 0.95,
