@@ -60,35 +60,21 @@ SUMO_COLUMNS = ("leader_id", "lead_accel_mps2", "follower_id", "follower_gap_m",
                 "sumo_ego_speed_mps", "sumo_collision")
 
 
-class FollowerMeasures:
-    """The follower's surrogate safety measures toward the ego, accumulated online per SUMO step.
+def follower_record(min_ttc_s: float, max_drac_mps2: float, min_thw_s: float) -> dict:
+    """The follower's surrogate safety measures toward the ego, as the outcome keeps them (NaN:
+    none qualified), from the extremes :func:`run_scenario` accumulates online per SUMO step.
 
-    The same expressions, on the same numbers, as :func:`analysis.outcomes.follower_measures`
-    over a trace's ``follower_gap_m``, ``follower_speed_mps - sumo_ego_speed_mps`` and ``follower_speed_mps``
-    (so the online outcome equals the trace's bit for bit): min TTC = max(gap, 0) / closing
-    while closing, max DRAC = closing^2 / (2 gap) while closing with gap > 0 [m/s^2], min THW =
-    max(gap, 0) / follower speed while it moves [s]. Gap [m]: bumper to bumper (inf: no follower).
+    Those are the same expressions, on the same numbers, as
+    :func:`analysis.outcomes.follower_measures` over a trace's ``follower_gap_m``,
+    ``follower_speed_mps - sumo_ego_speed_mps`` and ``follower_speed_mps`` (so the online outcome
+    equals the trace's bit for bit): min TTC = max(gap, 0) / closing while closing, max DRAC =
+    closing^2 / (2 gap) while closing with gap > 0 [m/s^2], min THW = max(gap, 0) / follower
+    speed while it moves [s]. Gap [m]: bumper to bumper (inf: no follower).
     """
-
-    def __init__(self) -> None:
-        self.min_ttc_s, self.max_drac_mps2, self.min_thw_s = math.inf, -math.inf, math.inf
-
-    def add(self, gap_m: float, closing_mps: float, speed_mps: float) -> None:
-        if not math.isfinite(gap_m):
-            return
-        if closing_mps > 0.0:
-            self.min_ttc_s = min(self.min_ttc_s, max(gap_m, 0.0) / closing_mps)
-            if gap_m > 0.0:
-                self.max_drac_mps2 = max(self.max_drac_mps2, closing_mps * closing_mps / (2.0 * gap_m))
-        if speed_mps > 0.0:
-            self.min_thw_s = min(self.min_thw_s, max(gap_m, 0.0) / speed_mps)
-
-    def record(self) -> dict:
-        """``follower_min_ttc_s``, ``follower_max_drac_mps2``, ``follower_min_thw_s`` (NaN: none qualified)."""
-        def finite(x):
-            return x if math.isfinite(x) else math.nan
-        return {"follower_min_ttc_s": finite(self.min_ttc_s), "follower_max_drac_mps2": finite(self.max_drac_mps2),
-                "follower_min_thw_s": finite(self.min_thw_s)}
+    def finite(x):
+        return x if math.isfinite(x) else math.nan
+    return {"follower_min_ttc_s": finite(min_ttc_s), "follower_max_drac_mps2": finite(max_drac_mps2),
+            "follower_min_thw_s": finite(min_thw_s)}
 
 
 @dataclass
@@ -281,7 +267,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     rows_per_step: list[int] = []
     rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1) if trace else None
     fol_contact, fol_min_gap, leader_changes, prev_leader = False, math.inf, 0, None
-    fol_ssm = FollowerMeasures()
+    fm_ttc, fm_drac, fm_thw = math.inf, -math.inf, math.inf   # the follower's measures (follower_record)
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
     n_steps = int(round(sc.duration_s / dt))
     # the scripted lead's commanded speed [m/s], its friction limit [m/s^2], what it really did
@@ -331,7 +317,6 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         ego_advance_one = ego.advance_one
         st = ego.state
         ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
-        fm_ttc, fm_drac, fm_thw = fol_ssm.min_ttc_s, fol_ssm.max_drac_mps2, fol_ssm.min_thw_s
         for k in range(n_steps):
             # ego_x, ego_v: the ego's state at this step's start (its state after the last step)
             if threat_rule:   # is_threat, inline
@@ -366,8 +351,8 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             else:   # the outcome's follower and leader-id parts, online
                 fol_contact |= s_fgap <= 0.0
                 fol_min_gap = min(fol_min_gap, s_fgap)
-                # FollowerMeasures.add(s_fgap, closing, s_fs), inline: the follower closes in on the
-                # ego at the speed SUMO has for the ego (this step's start)
+                # the follower's measures (follower_record): it closes in on the ego at the speed
+                # SUMO has for the ego (this step's start)
                 if math.isfinite(s_fgap):
                     closing = s_fs - ego_v
                     if closing > 0.0:
@@ -413,7 +398,6 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                     break
             else:
                 rest_since = None
-        fol_ssm.min_ttc_s, fol_ssm.max_drac_mps2, fol_ssm.min_thw_s = fm_ttc, fm_drac, fm_thw
         hard_braking_events = bridge.hard_braking_events
         rejected_arrivals = bridge.rejected_arrivals
     if rec is not None:
@@ -432,7 +416,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         outcome.pop("ego_steps")
         outcome.update({"follower_collision": bool(fol_contact),
                         "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
-                        "leader_changes": int(leader_changes), **fol_ssm.record()})
+                        "leader_changes": int(leader_changes), **follower_record(fm_ttc, fm_drac, fm_thw)})
     outcome.update({"scenario": sc.name, "controller": cfg.controller, "end_reason": end_reason,
                     "sim_time_s": steps_done * dt,
                     "trace_resolution": sc.effective_trace_resolution(),

@@ -1,6 +1,6 @@
 """Surrogate safety measures (TTC, DRAC, THW) of a run: analytic cases and SUMO's own SSM device.
 
-Definitions (analysis.outcomes, aeb.ego.OUTCOME_FIELDS, cosim.run.FollowerMeasures):
+Definitions (analysis.outcomes, aeb.ego.OUTCOME_FIELDS, cosim.run.follower_record):
 TTC = gap / closing while closing; DRAC = closing^2 / (2 gap) while closing with gap > 0
 (Cooper & Ferguson 1976; SUMO's SSM device, following case); THW = gap / own speed.
 
