@@ -175,7 +175,8 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         gap_min = np.inf
         # the controller's tyre model is the plant's (the friction is known): then its measured slip,
         # friction, loads and forces at a substep's start are the Newton solve's at the point it ended
-        # on, the same expressions on the same numbers, and are taken from there (fv, fwf, fwr: that
+        # on (its magic formula extrapolated to first order when the last Newton step was within the
+        # tolerance: aeb.integrator.newton_solve_forces), and are taken from there (fv, fwf, fwr: that
         # point; NaN: none yet). A snap to rest or a differing zero sign moves the point: computed again
         same_tyre = (p.wheel_radius_m == R and p.slip_floor_mps == floor and floor > 0.0 and p.tyre_B == B
                      and p.tyre_C == C and p.tyre_D == D and p.weight_N == m * g and p.lr_m == lr

@@ -154,7 +154,7 @@ def _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, 
         j10, j11, j12 = 0.0, 1.0, 0.0
     if lock_r:
         j20, j21, j22 = 0.0, 0.0, 1.0
-    return j00, j01, j02, j10, j11, j12, j20, j21, j22
+    return j00, j01, j02, j10, j11, j12, j20, j21, j22, dmuf, dmur
 
 
 @njit(cache=True)
@@ -162,8 +162,9 @@ def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R
     """Backward-Euler residuals and Jacobian I - h df/dy of one vehicle at (V, omega_f, omega_r)."""
     den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
     r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
-    j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f,
-                                                            lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
+    j00, j01, j02, j10, j11, j12, j20, j21, j22, _, _ = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den,
+                                                                  lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
+                                                                  lock_f, lock_r)
     return r0, r1, r2, j00, j01, j02, j10, j11, j12, j20, j21, j22, lock_f, lock_r
 
 
@@ -186,7 +187,10 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
     iterate (vg, wgf, wgr). The Newton step is damped by a backtracking line search on
     the residual norm (omega scaled by R): near the friction peak mu' -> 0 and a full
     Newton step from there can jump across the slip curve and cycle; the line search
-    makes every accepted step reduce the error.
+    makes every accepted step reduce the error. A Newton step that moves V and omega R by
+    no more than ``tol`` ends the iteration: it is taken in full, and the forces at its end
+    are extrapolated to first order from the point it starts from (see the comment there),
+    which saves one magic-formula evaluation per solve.
 
     The Jacobian at an accepted point is computed only when another iteration follows
     (the converged point's, which the iteration never uses, is not), from the forces
@@ -201,7 +205,8 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
     Also returned: ``forces_at`` = (V, omega_f, omega_r) of the last point whose forces were
     computed (the final iterate, before the snap to rest) and ``forces`` there, in the order of
     :func:`aeb.vehicle.tyre_forces_of` (slip f, r, mu f, r, F_fz, F_rz, F_f, F_r) and by the
-    same expressions: a caller whose next step starts at exactly that point can reuse them.
+    same expressions (mu extrapolated after a step within ``tol``, to within 2e-10): a caller
+    whose next step starts at exactly that point can reuse them.
     """
     v = max(vg, 0.0)
     wf = max(wgf, 0.0)
@@ -209,8 +214,8 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
     den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
     fv, fwf, fwr = v, wf, wr   # where the forces above were computed
     r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
-    j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f,
-                                                            lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
+    j00, j01, j02, j10, j11, j12, j20, j21, j22, dmuf, dmur = _jacobian(
+        v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
     merit = r0 * r0 + (R * r1) ** 2 + (R * r2) ** 2
     iters = 0
     conv = False
@@ -223,6 +228,31 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
         d0 = (r0 * c00 + r1 * (j02 * j21 - j01 * j22) + r2 * (j01 * j12 - j02 * j11)) / det
         d1 = (r0 * c01 + r1 * (j00 * j22 - j02 * j20) + r2 * (j02 * j10 - j00 * j12)) / det
         d2 = (r0 * c02 + r1 * (j01 * j20 - j00 * j21) + r2 * (j00 * j11 - j01 * j10)) / det
+        if (max(abs(d0), abs(d1) * R, abs(d2) * R) <= tol and not lock_f and not lock_r
+                and v - d0 > 0.0 and wf - d1 > 0.0 and wr - d2 > 0.0):
+            # Converged: the full step moves V and omega R by no more than tol. It is taken without the
+            # line search (a step this short always passes it), and the forces at the new point follow
+            # from this point's to first order in the step, instead of a magic-formula evaluation there:
+            # the slips exactly, each mu by its slope dmu/dlambda (the error, |mu''| dlambda^2 / 2 with
+            # dlambda <= 3 tol / max(V, floor), is below 2e-10 at the 0.5 m/s slip floor and 2e-12 at
+            # 5 m/s for the friction presets, whose |mu''| <= 870), the loads and forces from those mu
+            # exactly as _forces computes them.
+            v, wf, wr = v - d0, wf - d1, wr - d2
+            den = max(v, floor)
+            lam_f_new = (v - wf * R) / den                 # eq. (2.1.2)
+            lam_r_new = (v - wr * R) / den
+            muf = muf + dmuf * (lam_f_new - lam_f)         # eq. (2.1.3), to first order
+            mur = mur + dmur * (lam_r_new - lam_r)
+            lam_f, lam_r = lam_f_new, lam_r_new
+            dn = L - hc * (muf - mur)
+            ffz = m * g * (lr + hc * mur) / dn             # eq. (2.1.4)
+            frz = m * g - ffz                              # eq. (2.1.5)
+            Ff = muf * ffz                                 # eq. (2.1.6)
+            Fr = mur * frz
+            fv, fwf, fwr = v, wf, wr
+            iters = it + 1
+            conv = True
+            break
         # backtracking line search; the full step's residual is computed first (usually
         # accepted), shorter trial steps are judged on the merit alone
         alpha = 1.0
@@ -266,7 +296,7 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
             conv = True
             break
         if not stalled and it + 1 < max_iter:   # the next iteration's Jacobian, at the accepted point
-            j00, j01, j02, j10, j11, j12, j20, j21, j22 = _jacobian(
+            j00, j01, j02, j10, j11, j12, j20, j21, j22, dmuf, dmur = _jacobian(
                 v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
                 lock_f, lock_r)
     # exact rest: slow, wheels not spinning faster than the road, nothing driving
