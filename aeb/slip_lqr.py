@@ -35,8 +35,6 @@ true target. This is one source of the LQR's slip error, as the paper says of it
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 from numba import njit
 
@@ -188,6 +186,7 @@ class GainSchedule:
     """
 
     def __init__(self, vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -> None:
+        self.vehicle, self.tyre, self.params = vehicle, tyre, params
         peak = tyre.peak_slip
         self.max_design_slip = params.max_design_slip_fraction * peak
         self.slips = np.array(params.schedule_slip_fractions) * peak
@@ -200,6 +199,26 @@ class GainSchedule:
             for axle in (0, 1):
                 for k, v in enumerate(self.speeds_mps):
                     self.gains[axle, j, k] = lqr_gain(v, lam, masses[axle], vehicle, tyre, params)[0]
+
+    @classmethod
+    def from_arrays(cls, vehicle: VehicleParams, tyre: TyreParams, params: LQRParams, arrays: dict) -> "GainSchedule":
+        """A schedule of these parameters from the arrays of :meth:`arrays` (made earlier, e.g. read
+        from a file), without solving anything: the caller vouches that they belong to the parameters."""
+        sch = cls.__new__(cls)
+        sch.vehicle, sch.tyre, sch.params = vehicle, tyre, params
+        sch.max_design_slip = float(arrays["max_design_slip"])
+        sch.slips = np.array(arrays["slips"], dtype=float)
+        sch.speeds_mps = np.array(arrays["speeds_mps"], dtype=float)
+        sch.gains = np.array(arrays["gains"], dtype=float)
+        if sch.gains.shape != (2, sch.slips.size, sch.speeds_mps.size, 2):
+            raise ValueError(f"gains of shape {sch.gains.shape} do not fit {sch.slips.size} slips "
+                             f"and {sch.speeds_mps.size} speeds")
+        return sch
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """What :meth:`from_arrays` needs: gains, slips, speeds_mps, max_design_slip."""
+        return {"gains": self.gains, "slips": self.slips, "speeds_mps": self.speeds_mps,
+                "max_design_slip": np.array(self.max_design_slip)}
 
     def gain(self, slip: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
         """Interpolated K, shape (n, 2 axles, 2), for design slips (n, 2) and speeds (n, 2)."""
@@ -246,12 +265,37 @@ class ScheduledLQRSlipControl:
                 p.mass_kg, p.lf_m, p.lr_m, p.h_m, p.wheelbase_m, p.wheel_radius_m, p.wheel_inertia_kgm2, p.g_mps2)
 
 
-@lru_cache(maxsize=32)
+#: The schedules of this process by (vehicle, tyre, weights); at most _MAX_SCHEDULES, oldest dropped.
+_SCHEDULES: dict[tuple, GainSchedule] = {}
+_MAX_SCHEDULES = 32
+
+
 def gain_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -> GainSchedule:
     """The :class:`GainSchedule` for these (frozen, hashable) parameters, built once per process.
 
-    Building one takes about 0.4 s (some 200 Riccati solves); runs that share the car,
-    the assumed tyre and the weights (a Euro NCAP grid, a Monte Carlo batch) share it.
-    The schedule is never modified after construction.
+    Building one takes about 0.4 s (some 200 Riccati solves, plus about 1 s to import
+    python-control the first time); runs that share the car, the assumed tyre and the
+    weights (a Euro NCAP grid, a Monte Carlo batch) share it. The schedule is never
+    modified after construction. One made elsewhere (read from a file by
+    :mod:`cosim.gain_cache`) can be handed in with :func:`add_schedule`.
     """
-    return GainSchedule(vehicle, tyre, params)
+    key = (vehicle, tyre, params)
+    sch = _SCHEDULES.get(key)
+    if sch is None:
+        sch = add_schedule(GainSchedule(vehicle, tyre, params))
+    return sch
+
+
+def has_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -> bool:
+    """Whether this process already holds the schedule of these parameters."""
+    return (vehicle, tyre, params) in _SCHEDULES
+
+
+def add_schedule(schedule: GainSchedule) -> GainSchedule:
+    """Keep ``schedule`` as this process's schedule of its parameters (returned)."""
+    key = (schedule.vehicle, schedule.tyre, schedule.params)
+    _SCHEDULES.pop(key, None)
+    while len(_SCHEDULES) >= _MAX_SCHEDULES:
+        _SCHEDULES.pop(next(iter(_SCHEDULES)))
+    _SCHEDULES[key] = schedule
+    return schedule

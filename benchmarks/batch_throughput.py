@@ -19,7 +19,10 @@ workers. ``traffic_step_overhead``: the batched traffic run's cost per SUMO step
 SUMO's per step on the same samples (its run phase only; bare SUMO's traffic comes from
 ``<flow>``s, so it is not the same traffic, and this ratio moves by +-0.3 between runs);
 ``traffic_step_overhead_same_traffic``: the same run phase over the time spent inside
-SUMO's own ``simulationStep`` in those very runs. The last line is one JSON object.
+SUMO's own ``simulationStep`` in those very runs. ``traffic_naive_bound``: the naive run's
+wall time over bare SUMO's run phase alone (its 30 s, no warm-up), i.e. the batched/naive
+ratio a batch would reach if its ego, bridge, injection and warm-ups cost nothing at all.
+The last line is one JSON object.
 
     python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 48] [--workers 2]
                                           [--naive-lead 200] [--naive-traffic 6]
@@ -258,6 +261,11 @@ def main() -> int:
     bare_per_s = len(scen) / t_ts
     print(f"traffic bare SUMO: {len(scen)} samples in {t_ts:.1f} s = {bare_per_s:.2f} samples/s (one core); "
           f"run phase {t_run_bare / steps_bare * 1e3:.3f} ms per step", flush=True)
+    # the most a batch could gain over the naive loop: a run that cost nothing but SUMO's own 30 s
+    # (no ego, no bridge, no warm-up at all) against the naive run
+    bound = (t_tn / n_tn) / (t_run_bare / len(scen))
+    print(f"traffic: a run of bare SUMO's run phase alone ({t_run_bare / len(scen):.3f} s) would be "
+          f"{bound:.2f}x the naive run ({t_tn / n_tn:.3f} s): the most batching can reach", flush=True)
     m = min(args.traffic_n, 8)
     t_run_b, steps_b, t_sumo_b = traffic_run_phase(tcfg, m)
     t_run_bare_m, steps_bare_m = bare_traffic(scen[:m])[1:]
@@ -272,7 +280,8 @@ def main() -> int:
                       "traffic_scenarios": truns, "traffic_batched_per_s": round(truns / t_tb, 3),
                       "traffic_naive_per_s": round(n_tn / t_tn, 3), "traffic_bare_sumo_per_s": round(bare_per_s, 3),
                       "traffic_step_overhead": round(overhead, 3),
-                      "traffic_step_overhead_same_traffic": round(same, 3), "workers": args.workers}))
+                      "traffic_step_overhead_same_traffic": round(same, 3),
+                      "traffic_naive_bound": round(bound, 3), "workers": args.workers}))
     return 0
 
 

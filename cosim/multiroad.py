@@ -46,9 +46,9 @@ from numba import njit
 
 from aeb._num import fmax, fmin
 from aeb.ego import Ego
-from aeb.slip_lqr import gain_schedule
 from analysis.outcomes import REARM_S
 from cosim import bridge as br
+from cosim.gain_cache import gain_schedule
 from cosim.network import NETWORKS, build_network
 from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M, KMH, LEAD_G_MPS2, SETTLE_S,
                        ego_config, friction_tyre, lead_setup)

@@ -38,6 +38,7 @@ from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import REARM_S, outcome_record
 from cosim import bridge as bridge_module
 from cosim.bridge import EgoBridge
+from cosim.gain_cache import gain_schedule
 from aeb.switching import MODE_NAMES
 from cosim.scenario import Scenario, ScenarioError
 
@@ -294,6 +295,8 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                                                             sur.follower_speed_mps, sur.sumo_collisions)
         # SUMO's start, the traffic warm-up (made or loaded) and the insertion [s of wall time]
         warmup_wall_s = time.perf_counter() - t_wall
+        if lqr_schedule is None and cfg.controller == "lqr":   # read from the disk cache if there (cosim.gain_cache)
+            lqr_schedule = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr)
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
         ego.rearm_s = REARM_S
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
