@@ -221,6 +221,28 @@ def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference_smc):
     pd.testing.assert_frame_equal(_table(out), reference_smc)
 
 
+def test_ctrl_c_on_a_dask_cluster_keeps_the_rows_and_resumes(tmp_path, reference_smc):
+    """The same Ctrl-C on ``--scheduler local`` (a real LocalCluster with worker processes): the
+    client exits 130 with the rows that came back on disk, the cluster is shut down, and the same
+    command resumes to the uninterrupted table."""
+    cfg = write_config(tmp_path, n=24, controllers=("smc",))
+    out = tmp_path / "out"
+    args = [str(cfg), "--out", str(out), "--workers", "2", "--chunk-size", "2", "--scheduler", "local"]
+    proc, err = _start(tmp_path, ["batch", *args], env=_slow_env())
+    _wait_for_parts(proc, out, err, 2)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=90) == 130, err.read_text()[-2000:]
+    text = err.read_text()
+    assert "Traceback" not in text, text[-2000:]
+    n_kept = len(_table(out))
+    assert f"aeb-cosim batch: interrupted: {n_kept} of 24 rows kept in {out}/" in text
+    assert 2 <= n_kept < 24 and not _temp_files(out)
+    r = subprocess.run(_cli_command("batch", *args), capture_output=True, text=True, cwd=tmp_path, timeout=TIMEOUT_S)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"resuming: {n_kept} of 24 rows done" in r.stderr
+    pd.testing.assert_frame_equal(_table(out), reference_smc)
+
+
 # -- failures ---------------------------------------------------------------------------------
 def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(batch.CRASH_ENV, "2")
