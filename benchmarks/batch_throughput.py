@@ -171,52 +171,6 @@ def bare_traffic(scenarios) -> tuple[float, float, int]:
     return total, run, steps
 
 
-def traffic_run_phase(cfg, samples: int) -> tuple[float, int, float]:
-    """Run-phase wall [s], SUMO steps and the time inside SUMO's own ``simulationStep`` [s] of the
-    batched traffic path (run_scenario without a log, warm-up excluded) on the first ``samples``
-    samples, with the config's first controller."""
-    import libsumo
-
-    import cosim.bridge as bridge
-    from cosim.run import run_scenario
-
-    inside = [0.0]
-    on = [False]   # only the run phase's steps: after EgoBridge.start (the warm-up steps too otherwise)
-    step = libsumo.simulationStep
-    start = bridge.EgoBridge.start
-
-    def timed(*a):
-        if not on[0]:
-            return step(*a)
-        t = time.perf_counter()
-        r = step(*a)
-        inside[0] += time.perf_counter() - t
-        return r
-
-    def started(self, *a, **k):
-        r = start(self, *a, **k)
-        on[0] = True
-        return r
-
-    wall = 0.0
-    steps = 0
-    sumo = 0.0
-    bridge.libsumo.simulationStep = timed
-    bridge.EgoBridge.start = started
-    try:
-        for s in cfg.samples(range(samples)):
-            inside[0] = 0.0
-            on[0] = False
-            o = run_scenario(replace(s.scenario, controller=cfg.controllers[0]), trace=False).outcome
-            wall += o["wall_time_s"] - o.get("warmup_wall_s", 0.0)
-            steps += int(round(o["sim_time_s"] / s.scenario.sumo_step_s))
-            sumo += inside[0]
-    finally:
-        bridge.libsumo.simulationStep = step
-        bridge.EgoBridge.start = start
-    return wall, steps, sumo
-
-
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--bare-traffic-child":
         _bare_traffic_child(sys.argv[2])
@@ -267,7 +221,9 @@ def main() -> int:
     print(f"traffic: a run of bare SUMO's run phase alone ({t_run_bare / len(scen):.3f} s) would be "
           f"{bound:.2f}x the naive run ({t_tn / n_tn:.3f} s): the most batching can reach", flush=True)
     m = min(args.traffic_n, 8)
-    t_run_b, steps_b, t_sumo_b = traffic_run_phase(tcfg, m)
+    from traffic_overhead import measure   # beside this file: the run phase and SUMO's own step in it
+    phase = measure(EXAMPLES / "traffic_mc.toml", m, tcfg.controllers[0])
+    t_run_b, steps_b, t_sumo_b = phase["wall_s"], phase["steps"], phase["sumo_s"]
     t_run_bare_m, steps_bare_m = bare_traffic(scen[:m])[1:]
     overhead = (t_run_b / steps_b) / (t_run_bare_m / steps_bare_m)
     same = t_run_b / t_sumo_b
