@@ -279,16 +279,15 @@ def gain_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -
     modified after construction. One made elsewhere (read from a file by
     :mod:`cosim.gain_cache`) can be handed in with :func:`add_schedule`.
     """
-    key = (vehicle, tyre, params)
-    sch = _SCHEDULES.get(key)
+    sch = held_schedule(vehicle, tyre, params)
     if sch is None:
         sch = add_schedule(GainSchedule(vehicle, tyre, params))
     return sch
 
 
-def has_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -> bool:
-    """Whether this process already holds the schedule of these parameters."""
-    return (vehicle, tyre, params) in _SCHEDULES
+def held_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -> GainSchedule | None:
+    """The schedule of these parameters if this process already holds it, else None (nothing is solved)."""
+    return _SCHEDULES.get((vehicle, tyre, params))
 
 
 def add_schedule(schedule: GainSchedule) -> GainSchedule:

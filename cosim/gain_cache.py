@@ -101,8 +101,9 @@ def gain_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -
     """:func:`aeb.slip_lqr.gain_schedule`, read from the cache folder when it is there (and kept
     there when it was not). The schedule is also this process's from then on, so an
     :class:`aeb.ego.Ego` built with these parameters uses it without solving anything."""
-    if slip_lqr.has_schedule(vehicle, tyre, params):
-        return slip_lqr.gain_schedule(vehicle, tyre, params)
+    sch = slip_lqr.held_schedule(vehicle, tyre, params)
+    if sch is not None:
+        return sch
     folder = cache_dir()
     if folder is None:
         return slip_lqr.gain_schedule(vehicle, tyre, params)
