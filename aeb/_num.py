@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 
 @njit(cache=True)
@@ -52,3 +54,28 @@ def vec(x, n: int, dtype=float) -> np.ndarray:
 def same_bits(a, b):
     """Whether two floats are the same number, the sign of a zero included (NaN is never the same)."""
     return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@intrinsic
+def borrowed(typingctx, arr):
+    """A view of the array ``arr`` that numba does not reference-count (its NRT meminfo is NULL).
+
+    Why: numba counts references to an array with an atomic increment and decrement each
+    time a compiled function binds it to a new name, and a function inlined with
+    ``inline="always"`` binds every array it takes on every call. A batch kernel that
+    calls the blocks' per-vehicle functions at every substep paid two locked instructions
+    per array per call: 15 % of a batch of lead-vehicle runs in ``perf`` (``NRT_incref``,
+    ``NRT_decref``), against 8 % for the whole SUMO step. On a borrowed view numba's
+    reference counting is a test of NULL, which LLVM removes.
+
+    Safe only where the view cannot outlive ``arr``: inside one compiled call that was
+    handed ``arr`` by its caller (who holds it), never returned, stored or captured.
+    The data, shape and strides are those of ``arr``: reads and writes are the same.
+    """
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        view = make_array(sig.return_type)(context, builder)
+        populate_array(view, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
+                       meminfo=None)
+        return view._getvalue()
+    return arr(arr), codegen

@@ -38,7 +38,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._num import fmin, same_bits
+from ._num import borrowed, fmin, same_bits
 from .actuator import (BrakeActuator, actuator_one, advance_prediction, dead_steps_of, feedback_command,
                        feedback_ratio_of)
 from .controller import (CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params,
@@ -148,8 +148,26 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
     outcome accumulators ``acc`` (:data:`OUTCOME_DTYPE`) and (if ``record``) the log
     block (columns of LOG_COLUMNS, K, n). ``gains``, ``slips``, ``speeds``: the stacked LQR
     gain schedules; vehicle i uses number ``par[i].lqr_schedule``. The sensor's random
-    numbers are read from ``s_pool`` (3, n, POOL) at the vehicle's cursor.
+    numbers are read from ``s_pool`` (3, n, POOL) at the vehicle's cursor; a vehicle whose
+    sensor is not ideal moves its sample count ``s_count`` and cursor ``s_cursor`` on by K
+    (:meth:`aeb.sensor.LeadSensor.reserve` must have made K numbers available beforehand).
     """
+    # borrowed views (aeb._num.borrowed): the blocks inlined below bind these arrays at every
+    # substep, and counting references to them was 40 % of this kernel; the caller holds them
+    (active, inp, par, steps, has_inc, x, v, w, inc_v, inc_w, lag_torque, act_held, act_buf, pred_torque, pred_held,
+     s_count, s_pool, s_cursor, s_gap_std, s_speed_std, s_dropout, s_latency) = (
+        borrowed(active), borrowed(inp), borrowed(par), borrowed(steps), borrowed(has_inc), borrowed(x), borrowed(v),
+        borrowed(w), borrowed(inc_v), borrowed(inc_w), borrowed(lag_torque), borrowed(act_held), borrowed(act_buf),
+        borrowed(pred_torque), borrowed(pred_held), borrowed(s_count), borrowed(s_pool), borrowed(s_cursor),
+        borrowed(s_gap_std), borrowed(s_speed_std), borrowed(s_dropout), borrowed(s_latency))
+    (buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det, has_braked, unconverged, out, acc, log) = (
+        borrowed(buf_gap), borrowed(buf_speed), borrowed(buf_det), borrowed(held_gap), borrowed(held_speed),
+        borrowed(held_det), borrowed(has_braked), borrowed(unconverged), borrowed(out), borrowed(acc), borrowed(log))
+    (desired, integral, derivative, prev_error, pid_active, speed_ref, engaged, gains, slips, speeds, sup_state,
+     stop_state) = (
+        borrowed(desired), borrowed(integral), borrowed(derivative), borrowed(prev_error), borrowed(pid_active),
+        borrowed(speed_ref), borrowed(engaged), borrowed(gains), borrowed(slips), borrowed(speeds),
+        borrowed(sup_state), borrowed(stop_state))
     n = v.shape[0]
     for i in range(n):
         if not active[i]:
@@ -192,10 +210,14 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             if ideal:
                 mgap, mv, mdet = gap, lead_v_now, det
             else:
+                # a stream's pool is read only where it is drawn (LeadSensor.reserve keeps those within POOL)
                 c = s_cursor[i] + k
-                mgap, mv, mdet = sense_one(i, s_count[i] + k, gap, lead_v_now, det, s_pool[0, i, c], s_pool[1, i, c],
-                                           s_pool[2, i, c], gap_std, speed_std, dropout_p, latency_steps, buf_gap,
-                                           buf_speed, buf_det, held_gap, held_speed, held_det)
+                z_gap = s_pool[0, i, c] if gap_std > 0.0 else 0.0
+                z_speed = s_pool[1, i, c] if speed_std > 0.0 else 0.0
+                u = s_pool[2, i, c] if dropout_p > 0.0 else 1.0
+                mgap, mv, mdet = sense_one(i, s_count[i] + k, gap, lead_v_now, det, z_gap, z_speed, u, gap_std,
+                                           speed_std, dropout_p, latency_steps, buf_gap, buf_speed, buf_det,
+                                           held_gap, held_speed, held_det)
             mdet = mdet and target
             x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
             if same_tyre and same_bits(v0, fv) and same_bits(w0f, fwf) and same_bits(w0r, fwr):
@@ -296,6 +318,9 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         out[1, i] = gap_min
         steps[i] = steps0 + K
         has_inc[i] = True
+        if not ideal:   # the sensor's sample count and its streams' cursor (LeadSensor.reserve drew these K)
+            s_count[i] += K
+            s_cursor[i] += K
 
 
 def peak_torques_of(config: EgoConfig) -> tuple[float, float]:
@@ -611,7 +636,7 @@ class Ego:
         sensor = self.sensor
         ideal = sensor.all_ideal
         if not ideal:
-            sensor.ensure(K)
+            sensor.reserve(K)   # the kernel moves the counts and cursors
         out = self._one_out
         out[1, 0] = np.inf
         entry = self._one_entry
@@ -620,8 +645,6 @@ class Ego:
         else:
             _advance_kernel(*call)
             self._one_entry = _compiled_entry(_advance_kernel, call)
-        if not ideal:
-            sensor.advance(K, self.active)
         self.last_accel_mps2 = self._one_accel
         self._steps += K
         self.time_s = self._steps * self.config.step_s
@@ -691,15 +714,13 @@ class Ego:
         sensor = self.sensor
         ideal = sensor.all_ideal   # then nothing to draw or count (the kernel never calls the sensor)
         if not ideal:
-            sensor.ensure(K)
+            sensor.reserve(K)   # the kernel moves the counts and cursors
         record = recorder is not None
         log = np.empty((_N_LOG, K, n)) if record else self._no_log
         out = np.empty((2, n))
         out[1] = np.inf
         pre, mid, post = self._kernel_args()
         _advance_kernel(K, h, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), record, log, *post)
-        if not ideal:
-            sensor.advance(K, self.active)
         if record:
             recorder.record_packed(LOG_COLUMNS, log, _LOG_DTYPES)
         self.state = EgoState(x, v, w)

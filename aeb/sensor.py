@@ -152,6 +152,7 @@ class LeadSensor:
             self._streams = [tuple(children[3 * i:3 * i + 3]) for i in range(n)]
         self.pool = np.zeros((3, n, self.POOL))
         self.cursor = np.full(n, self.POOL, dtype=np.int64)   # at the end: refilled before use
+        self._budget = 0   # numbers left at least at every cursor (reserve's cheap path): none known
         self._update_ideal()
 
     def reset_vehicle(self, i: int, params: SensorParams, rng: np.random.Generator | None = None) -> None:
@@ -174,6 +175,7 @@ class LeadSensor:
         self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
         self._streams[i] = _spawn_used(rng, params) if params.is_random else None
         self.cursor[i] = self.POOL
+        self._budget = 0
         self._update_ideal()
 
     def _refill(self, i: int) -> None:
@@ -204,9 +206,28 @@ class LeadSensor:
         for i in np.flatnonzero(~self.ideal & (self.cursor + steps > self.POOL)):
             self._refill(int(i))
 
+    def reserve(self, steps: int) -> None:
+        """Before a kernel call of ``steps`` substeps (:func:`aeb.ego._advance_kernel`, which
+        moves the counts and cursors itself): :meth:`ensure` ``steps``, and count them as taken.
+
+        Cheap while the pools last: ``_budget`` is a lower bound on the numbers left at every
+        non-ideal vehicle's cursor, and only when it runs short are the cursors looked at (and
+        the short pools refilled). A cursor moves by at most ``steps`` per reserve, a refill
+        only adds numbers, and :meth:`reset_vehicle` (a cursor at the end) sets it to zero.
+        """
+        if not self._any_random:
+            return
+        if self._budget < steps:
+            self.ensure(steps)
+            left = self.POOL - self.cursor[~self.ideal]
+            self._budget = int(left.min()) if left.size else self.POOL
+        self._budget -= steps
+
     def advance(self, steps: int, active: np.ndarray | None = None) -> None:
-        """After ``steps`` samples taken by the kernel: move the counters and the random vehicles'
-        cursors (of the ``active`` vehicles only, if given: the others took no samples)."""
+        """After ``steps`` samples taken outside the kernel (:meth:`measure`): move the counters and
+        the random vehicles' cursors (of the ``active`` vehicles only, if given: the others took no
+        samples)."""
+        self._budget -= steps
         if active is None:
             self._count += steps
             self.cursor[~self.ideal] += steps
