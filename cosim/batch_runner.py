@@ -128,6 +128,10 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
     ``scenario``). ``traces``: "none", "collisions" (keep the trace of runs with a
     collision) or "all"; kept traces go to ``trace_dir`` (required unless "none").
     ``slots``: scenarios at a time in one SUMO (default :data:`cosim.multiroad.DEFAULT_SLOTS`).
+    A run with a collision whose trace is kept is yielded once the shared roads' SUMO is
+    closed: the trace comes from running the sample alone, and libsumo holds one simulation
+    per process (started inside the roads' loop, it ended the roads' simulation, and the
+    rest of the chunk ran alone, one at a time).
     """
     from cosim.multiroad import DEFAULT_SLOTS, SharedRoads, can_share
 
@@ -150,6 +154,7 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
         by_key = {(s.sample_id, c): s for s, c in jobs}
         done: set = set()
         failed_rows: list[dict] = []
+        keep: list[tuple[dict, object, str]] = []   # (row, sample, controller) whose trace is kept after
 
         def on_error(key, controller, exc, _by=by_key, _out=failed_rows):
             _out.append(_failed(_row(_by[key], controller), exc))
@@ -162,13 +167,11 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
                     row = _row(sample, controller)
                     row.update(outcome_columns(outcome))
                     row.update(status="ok", error="")
-                    if traces == "collisions" and outcome["collision"]:
-                        try:
-                            _keep_trace(sample, controller, trace_dir)
-                        except Exception as exc:  # noqa: BLE001
-                            row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
                     done.add((sid, controller))
-                    yield row
+                    if traces == "collisions" and outcome["collision"]:
+                        keep.append((row, sample, controller))   # after the roads' SUMO is closed
+                    else:
+                        yield row
                     while failed_rows:
                         r = failed_rows.pop()
                         done.add((r["sample_id"], r["controller"]))
@@ -178,6 +181,12 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
         for r in failed_rows:
             done.add((r["sample_id"], r["controller"]))
             yield r
+        for row, sample, controller in keep:
+            try:
+                _keep_trace(sample, controller, trace_dir)
+            except Exception as exc:  # noqa: BLE001
+                row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
+            yield row
         for sample, controller in jobs:
             if (sample.sample_id, controller) not in done:
                 yield _alone(sample, controller, traces, trace_dir)

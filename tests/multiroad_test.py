@@ -134,3 +134,28 @@ def test_what_cannot_share_runs_alone():
     assert can_share(load_scenario("ccrs")) == ""
     with SharedRoads(2, 0.01, 0.001) as roads, pytest.raises(ValueError, match="cannot run on this SharedRoads"):
         list(roads.run([(0, load_scenario("traffic", ["duration_s=1"]), "smc")]))
+
+
+def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch):
+    """--traces collisions: a kept trace is a run alone (a simulation of its own), made after the
+    shared roads' SUMO closed. Made inside the roads' loop it ended their simulation, and the rest
+    of the chunk silently ran alone, one run at a time (188 of 800 runs in one chunk)."""
+    from pathlib import Path
+
+    import cosim.batch_runner as runner
+    from cosim.batch_config import load_batch_config
+
+    cfg = load_batch_config(Path(__file__).resolve().parent.parent / "examples" / "lead_braking_mc.toml", n=400)
+    samples = cfg.samples(range(300, 340))   # sample 308 collides with both controllers (seed 1)
+    plain = {(r["sample_id"], r["controller"]): r for r in run_chunk(samples, ["smc", "lqr"])}
+    alone = []
+    real_alone = runner._alone
+    monkeypatch.setattr(runner, "_alone", lambda *a, **k: alone.append(a[:2]) or real_alone(*a, **k))
+    rows = list(run_chunk(samples, ["smc", "lqr"], traces="collisions", trace_dir=tmp_path))
+    hits = sorted((r["sample_id"], r["controller"]) for r in rows if r["collision"])
+    assert len(rows) == 80 and all(r["status"] == "ok" and r["error"] == "" for r in rows)
+    assert (308, "lqr") in hits and (308, "smc") in hits
+    assert alone == []   # every run on the shared roads
+    assert sorted(p.name for p in tmp_path.glob("*.parquet")) == sorted(f"{s}_{c}.parquet" for s, c in hits)
+    for r in rows:
+        assert _same(plain[(r["sample_id"], r["controller"])], r, OUTCOME_COLUMNS) == []
