@@ -489,16 +489,34 @@ class Chunk:
     retry: bool = False
 
 
-def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int) -> list[Chunk]:
-    """Chunks of at most ``chunk_size`` samples, in sample order, each with the controllers its samples miss."""
+#: The smallest chunk the guided plan makes (samples): a SUMO of shared roads at about half fill.
+MIN_GUIDED_CHUNK = 32
+
+
+def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int, guided_workers: int | None = None) -> list[Chunk]:
+    """Chunks of at most ``chunk_size`` samples, in sample order, each with the controllers its samples miss.
+
+    ``guided_workers``: shrink the last chunks (guided scheduling, as OpenMP's): each is at
+    most 1 / (2 W) of the samples left after it starts, down to :data:`MIN_GUIDED_CHUNK`,
+    so that the W workers run out of work at about the same time instead of one finishing
+    a full chunk while the others wait (the last 5 % of a 10,000-run batch took 2 s).
+    """
     chunks: list[Chunk] = []
     groups: dict[tuple[str, ...], list[int]] = {}
     for sid in sorted(todo):
         if todo[sid]:
             groups.setdefault(tuple(todo[sid]), []).append(sid)
+    total = sum(len(ids) for ids in groups.values())
+    left = total
     for ctrls, ids in groups.items():
-        for i in range(0, len(ids), chunk_size):
-            chunks.append(Chunk(tuple(ids[i:i + chunk_size]), ctrls))
+        i = 0
+        while i < len(ids):
+            size = chunk_size
+            if guided_workers:
+                size = min(chunk_size, max(MIN_GUIDED_CHUNK, math.ceil(left / (2 * guided_workers))))
+            chunks.append(Chunk(tuple(ids[i:i + size]), ctrls))
+            i += size
+            left -= len(chunks[-1].ids)
     chunks.sort(key=lambda c: c.ids[0])
     return chunks
 
@@ -592,9 +610,10 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
             return   # the parent is gone
         if task is None:
             return
-        cid, ids, controllers = task
+        cid, ids, controllers, unit = task
         try:
-            for row in run_chunk(_test_crash_hook(config.samples(list(ids))), controllers, traces, tdir):
+            samples = config.samples(list(ids), unit=unit) if unit is not None else config.samples(list(ids))
+            for row in run_chunk(_test_crash_hook(samples), controllers, traces, tdir):
                 conn.send(("row", cid, row))
             conn.send(("done", cid))
         except (BrokenPipeError, EOFError):
@@ -631,6 +650,11 @@ class _Run:
     traces: str
     trace_dir: str | None
     log: Callable[[str], None]
+
+    def unit_points(self, ids: Iterable[int]):
+        """The unit-cube points of the samples ``ids``, sent with their chunk (None: the worker makes them)."""
+        points = getattr(self.config, "unit_points", None)
+        return points(list(ids)) if points is not None else None
 
     def failed(self, ids: Iterable[int], controllers: Iterable[str], error: str) -> list[dict]:
         rows = []
@@ -693,7 +717,7 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                     c = queue.popleft()
                     w.chunk, w.got = (next_id, c), set()
                     next_id += 1
-                    w.conn.send((w.chunk[0], list(c.ids), list(c.controllers)))
+                    w.conn.send((w.chunk[0], list(c.ids), list(c.controllers), run.unit_points(c.ids)))
             wait([w.conn for w in pool] + [w.proc.sentinel for w in pool], timeout=poll_s)
             out: list[dict] = []
             for w in pool:
@@ -982,7 +1006,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
     todo = {sid: tuple(c for c in controllers if (sid, c) not in done) for sid in range(n)}
     todo = {s: c for s, c in todo.items() if c}
     size = chunk_size or auto_chunk_size(len(todo), workers)
-    chunks = plan_chunks(todo, size)
+    chunks = plan_chunks(todo, size, None if chunk_size else workers)   # guided unless the size was given
     # an absolute path: a Dask worker on another machine (or in another folder) writes there too
     trace_dir = str((out / TRACE_DIR).resolve()) if traces != "none" else None
     run = _Run(config, config.to_dict(), factory, traces, trace_dir, log)

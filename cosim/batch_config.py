@@ -846,10 +846,19 @@ class BatchConfig:
         ids = self._check_ids([sample_id])
         return self._make(ids[0], self._unit(ids)[0])
 
-    def samples(self, ids: Iterable[int] | None = None) -> list[Sample]:
-        """The samples ``ids`` (default all, ``range(n)``), in that order."""
+    def unit_points(self, ids: Iterable[int]) -> np.ndarray:
+        """The unit-cube points (len(ids) x d) the samples ``ids`` are made from (see :meth:`samples`)."""
+        return self._unit(self._check_ids(ids))
+
+    def samples(self, ids: Iterable[int] | None = None, unit: np.ndarray | None = None) -> list[Sample]:
+        """The samples ``ids`` (default all, ``range(n)``), in that order.
+
+        ``unit``: their :meth:`unit_points` if already computed (a batch's parent process
+        sends them with each chunk, so that a worker skips the quasi-random generator and the
+        import of ``scipy.stats``, 0.5 s of its start); the samples are the same.
+        """
         ids = self._check_ids(range(self.n) if ids is None else ids)
-        u = self._unit(ids)
+        u = self._unit(ids) if unit is None else np.asarray(unit, dtype=float).reshape(len(ids), len(self.dims))
         return [self._make(i, u[k]) for k, i in enumerate(ids)]
 
     def to_dict(self) -> dict:

@@ -56,6 +56,18 @@ def test_same_config_and_seed_give_identical_samples_and_alone_equals_in_a_batch
     assert all(type(v) in (float, str) for s in sa for v in s.values.values())
 
 
+@pytest.mark.parametrize("method", ["random", "sobol", "lhs"])
+def test_samples_from_unit_points_made_elsewhere_are_the_same(tmp_path, method):
+    """A batch's parent sends each chunk's unit points; a worker's samples from them are its own."""
+    f = write(tmp_path, THREE, method=method)
+    parent, worker = load_batch_config(f), load_batch_config(f)
+    ids = [9, 2, 3, 31]
+    unit = parent.unit_points(ids)
+    assert unit.shape == (4, 3)
+    assert worker.samples(ids, unit=unit) == worker.samples(ids) == parent.samples(ids)
+    assert worker.samples(ids, unit=unit[::-1]) != worker.samples(ids)   # the points are used, not remade
+
+
 @pytest.mark.parametrize("method", ["random", "sobol"])
 def test_random_and_sobol_depend_only_on_seed_and_id_so_growing_n_keeps_the_samples(tmp_path, method):
     f = write(tmp_path, THREE, method=method)

@@ -130,6 +130,22 @@ def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
     assert "start:" in log and "part part-" in log and "summary:" in log
 
 
+def test_guided_chunks_cover_every_sample_once_and_shrink_towards_the_end():
+    todo = {i: ("smc", "lqr") for i in range(5000)}
+    todo.update({i: ("lqr",) for i in range(100, 140)})   # a resumed batch: some samples miss one controller
+    size = batch.auto_chunk_size(len(todo), 2)
+    chunks = batch.plan_chunks(todo, size, guided_workers=2)
+    ids = sorted(i for c in chunks for i in c.ids)
+    assert ids == list(range(5000))
+    assert all(todo[i] == c.controllers for c in chunks for i in c.ids)
+    sizes = [len(c.ids) for c in chunks]
+    assert max(sizes) == size == 500 and sizes[-1] <= batch.MIN_GUIDED_CHUNK
+    tail = [len(c.ids) for c in chunks if c.ids[0] >= 2500]
+    assert tail == sorted(tail, reverse=True) and sum(tail[-4:]) < size   # the last four: less than one full chunk
+    fixed = batch.plan_chunks(todo, 700)   # a size given: no guiding (4960 samples with both, 40 with one)
+    assert sorted(len(c.ids) for c in fixed) == [40, 60] + [700] * 7
+
+
 def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
     cfg = config(n=3, controllers=("smc",))
     schema = batch.results_schema(cfg)
