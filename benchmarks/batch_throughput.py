@@ -7,6 +7,8 @@ In one run, on the same sampled scenarios of the shipped examples:
 (b) naive: today's :func:`cosim.run.run_scenario` in a loop in one process (with its
     per-step log, and each traffic sample with a warm-up of its own, ``warmup_pool = 0``, as
     before batches), on the first ``--naive-*`` runs;
+(b') the naive loop on ``--workers`` processes at once (``lead_naive_loaded_per_core``): its
+    per-core rate with every core busy, as the batched path's is;
 (c) bare SUMO: SUMO alone moving the same vehicles, no ego model and no TraCI call
     beyond ``simulationStep``: for the lead scenarios, each road of the shared-road
     network holds each scenario's two vehicles for the scenario's simulated time
@@ -73,6 +75,34 @@ def naive(cfg, runs: int) -> tuple[float, int]:
     for s, c in pairs:
         run_scenario(replace(_today(s.scenario), controller=c))
     return time.perf_counter() - t, len(pairs)
+
+
+def _naive_share(args) -> tuple[float, int]:
+    """One process's share of :func:`naive_loaded`: (wall time [s], runs) of its runs."""
+    path, n, start, stop = args
+    from cosim.batch_config import load_batch_config
+    from cosim.run import run_scenario
+
+    cfg = load_batch_config(path, n=n)
+    pairs = [(s, c) for s in cfg.samples(range(min(cfg.n, stop))) for c in cfg.controllers][start:stop]
+    run_scenario(replace(_today(pairs[0][0].scenario), controller=pairs[0][1]))   # imports, kernel load: not timed
+    t = time.perf_counter()
+    for s, c in pairs:
+        run_scenario(replace(_today(s.scenario), controller=c))
+    return time.perf_counter() - t, len(pairs)
+
+
+def naive_loaded(config_path: Path, n: int, runs: int, workers: int) -> tuple[float, int]:
+    """The naive loop on ``workers`` processes at once, each on its own share of the first ``runs``
+    (sample, controller) pairs: (the slowest share's wall time [s], runs). The batched path runs
+    with every core busy, so its per-core rate shares the machine (caches, memory, the host's
+    other tenants); this is the naive loop's per-core rate under the same load."""
+    import multiprocessing as mp
+
+    bounds = [(runs * k // workers, runs * (k + 1) // workers) for k in range(workers)]
+    with mp.get_context("spawn").Pool(workers) as pool:
+        res = pool.map(_naive_share, [(config_path, n, a, b) for a, b in bounds])
+    return max(t for t, _ in res), sum(k for _, k in res)
 
 
 def bare_lead(results, slots: int = 100, step_s: float = 0.01) -> float:
@@ -194,6 +224,11 @@ def main() -> int:
           f"collisions {int(table.collision.sum())}", flush=True)
     t_n, n_n = naive(cfg, args.naive_lead)
     print(f"lead naive:   {n_n} runs in {t_n:.1f} s = {n_n / t_n:.1f} runs/s (one core)", flush=True)
+    t_nl, n_nl = naive_loaded(EXAMPLES / "lead_braking_mc.toml", args.lead_n, args.naive_lead * args.workers,
+                              args.workers)
+    lead_nl = n_nl / t_nl / args.workers
+    print(f"lead naive on {args.workers} processes at once: {n_nl} runs in {t_nl:.1f} s = {lead_nl:.1f} runs/s per core "
+          f"(batched per core / this: {runs / t_b / args.workers / lead_nl:.2f}x)", flush=True)
     by_id = {s.sample_id: s.scenario for s in cfg.samples()}
     rows = [(by_id[int(r.sample_id)], float(r.sim_time_s)) for r in table.itertuples() if r.status == "ok"]
     t_s = bare_lead(rows)
@@ -233,6 +268,7 @@ def main() -> int:
           "traffic", flush=True)
     print(json.dumps({"lead_scenarios": runs, "lead_batched_per_s": round(lead_b, 2),
                       "lead_naive_per_s": round(lead_n, 2), "lead_bare_sumo_per_s": round(lead_s, 2),
+                      "lead_naive_loaded_per_core": round(lead_nl, 2),
                       "traffic_scenarios": truns, "traffic_batched_per_s": round(truns / t_tb, 3),
                       "traffic_naive_per_s": round(n_tn / t_tn, 3), "traffic_bare_sumo_per_s": round(bare_per_s, 3),
                       "traffic_step_overhead": round(overhead, 3),
