@@ -581,10 +581,12 @@ def _rebuild(config_dict: dict, factory: Callable | None):
 
 
 def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], traces: str = "none",
-                   trace_dir: str | None = None, factory: Callable | None = None) -> list[dict]:
-    """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim)."""
+                   trace_dir: str | None = None, factory: Callable | None = None, unit=None) -> list[dict]:
+    """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim).
+
+    ``unit``: the samples' unit-cube points, made by the client (None: made here)."""
     config = _rebuild(config_dict, factory)
-    samples = _test_crash_hook(config.samples(list(ids)))
+    samples = _test_crash_hook(config.samples(list(ids), unit=unit) if unit is not None else config.samples(list(ids)))
     return list(run_chunk(samples, controllers, traces, Path(trace_dir) if trace_dir else None))
 
 
@@ -816,7 +818,7 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
 
     def submit(c: Chunk):
         f = client.submit(run_chunk_task, run.config_dict, list(c.ids), list(c.controllers), run.traces,
-                          run.trace_dir, run.factory, pure=False, retries=1)
+                          run.trace_dir, run.factory, run.unit_points(c.ids), pure=False, retries=1)
         futures[f] = c
         return f
 
