@@ -64,8 +64,8 @@ def borrowed(typingctx, arr):
     time a compiled function binds it to a new name, and a function inlined with
     ``inline="always"`` binds every array it takes on every call. A batch kernel that
     calls the blocks' per-vehicle functions at every substep paid two locked instructions
-    per array per call: 15 % of a batch of lead-vehicle runs in ``perf`` (``NRT_incref``,
-    ``NRT_decref``), against 8 % for the whole SUMO step. On a borrowed view numba's
+    per array per call: 14 % of a batch of lead-vehicle runs in ``perf`` (``NRT_incref``,
+    ``NRT_decref``; SUMO's whole library took 20 %). On a borrowed view numba's
     reference counting is a test of NULL, which LLVM removes.
 
     Safe only where the view cannot outlive ``arr``: inside one compiled call that was
