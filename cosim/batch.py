@@ -506,8 +506,7 @@ def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int, guided_worker
     for sid in sorted(todo):
         if todo[sid]:
             groups.setdefault(tuple(todo[sid]), []).append(sid)
-    total = sum(len(ids) for ids in groups.values())
-    left = total
+    left = sum(len(ids) for ids in groups.values())
     for ctrls, ids in groups.items():
         i = 0
         while i < len(ids):
@@ -586,8 +585,12 @@ def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], tr
 
     ``unit``: the samples' unit-cube points, made by the client (None: made here)."""
     config = _rebuild(config_dict, factory)
-    samples = _test_crash_hook(config.samples(list(ids), unit=unit) if unit is not None else config.samples(list(ids)))
-    return list(run_chunk(samples, controllers, traces, Path(trace_dir) if trace_dir else None))
+    return list(run_chunk(_chunk_samples(config, ids, unit), controllers, traces, Path(trace_dir) if trace_dir else None))
+
+
+def _chunk_samples(config, ids, unit) -> Iterator:
+    """A chunk's samples in a worker, from the unit points its parent sent if any (through the test crash hook)."""
+    return _test_crash_hook(config.samples(list(ids), unit=unit) if unit is not None else config.samples(list(ids)))
 
 
 def _exit_on_sigterm(signum, frame) -> None:
@@ -614,8 +617,7 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
             return
         cid, ids, controllers, unit = task
         try:
-            samples = config.samples(list(ids), unit=unit) if unit is not None else config.samples(list(ids))
-            for row in run_chunk(_test_crash_hook(samples), controllers, traces, tdir):
+            for row in run_chunk(_chunk_samples(config, ids, unit), controllers, traces, tdir):
                 conn.send(("row", cid, row))
             conn.send(("done", cid))
         except (BrokenPipeError, EOFError):

@@ -132,12 +132,22 @@ def _traffic_vtype_lines(traffic: TrafficSpec) -> list[str]:
     ]
 
 
-def _vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float) -> str:
-    """Vehicle types: the ego (external), a scripted lead, and the traffic mix."""
+def _vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float,
+               mirrored: bool = False) -> str:
+    """Vehicle types: the ego (external), a scripted lead, and the traffic mix.
+
+    ``mirrored``: the ego and the lead are only moved and commanded, with no other vehicle
+    on their road (:class:`cosim.multiroad.SharedRoads`): both get Krauss without dawdling.
+    Their car-following speed is computed every step and never used, and EIDM's (and the
+    lead's default sigma of 0.5, a draw from SUMO's one random number generator per step)
+    cost SUMO's step about a tenth more; no outcome changes (tested).
+    """
+    ego_cf = 'carFollowModel="Krauss" sigma="0"' if mirrored else 'carFollowModel="EIDM"'
+    lead_cf = ' carFollowModel="Krauss" sigma="0"' if mirrored else ''
     lines = [
-        f'    <vType id="{EGO_TYPE}" carFollowModel="EIDM" length="{ego_length_m}" minGap="{EGO_MIN_GAP_M}" '
+        f'    <vType id="{EGO_TYPE}" {ego_cf} length="{ego_length_m}" minGap="{EGO_MIN_GAP_M}" '
         f'accel="2.6" decel="4.5" emergencyDecel="10" tau="1.2" maxSpeed="70" speedDev="0" color="1,0,0"/>',
-        f'    <vType id="{LEAD_TYPE}" length="{lead_length_m}" minGap="2.5" accel="10" decel="10" '
+        f'    <vType id="{LEAD_TYPE}"{lead_cf} length="{lead_length_m}" minGap="2.5" accel="10" decel="10" '
         f'emergencyDecel="10" maxSpeed="70" speedDev="0" color="0,0,1"/>',
     ]
     if traffic is not None:

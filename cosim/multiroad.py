@@ -104,23 +104,6 @@ def roads_network(k: int, folder: Path | None = None) -> Path:
     return net
 
 
-def _vtype_xml() -> str:
-    """The shared roads' two vehicle types: :func:`cosim.bridge._vtype_xml`'s ego and lead
-    (same ids, lengths, gaps and limits) with the cheapest car-following model and no
-    dawdling. Here SUMO only mirrors: the ego is moved (moveTo, setSpeed) and the lead is
-    commanded (setSpeed, speed mode 0) every step, and no other vehicle is on a road, so a
-    car-following model's speed is computed and never used. The single-run bridge's EIDM
-    ego and dawdling lead (sigma 0.5, a draw from SUMO's one random number generator per
-    step) cost SUMO's step about a tenth more and change no outcome (tested).
-    """
-    return ("<additional>\n"
-            f'    <vType id="{br.EGO_TYPE}" carFollowModel="Krauss" sigma="0" length="4.5" minGap="{br.EGO_MIN_GAP_M}" '
-            'accel="2.6" decel="4.5" emergencyDecel="10" tau="1.2" maxSpeed="70" speedDev="0" color="1,0,0"/>\n'
-            f'    <vType id="{br.LEAD_TYPE}" carFollowModel="Krauss" sigma="0" length="4.5" minGap="2.5" accel="10" '
-            'decel="10" emergencyDecel="10" maxSpeed="70" speedDev="0" color="0,0,1"/>\n'
-            "</additional>\n")
-
-
 @njit(cache=True)
 def _lead_commands(wanted, v0, limit_step, t_end, dt):
     """The scripted lead's commands with its friction cap, as run_scenario makes them step by step.
@@ -299,7 +282,7 @@ class SharedRoads:
         self.length_m = NETWORKS["straight"].length_m
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-roads-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
-        add.write_text(_vtype_xml())
+        add.write_text(br._vtype_xml(None, 4.5, 4.5, mirrored=True))
         args = ["sumo", "-n", str(roads_network(self.K)), "-a", str(add),
                 "--step-length", f"{self.dt:.3f}", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.mingap-factor", "0",
