@@ -155,6 +155,9 @@ def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch
     hits = sorted((r["sample_id"], r["controller"]) for r in rows if r["collision"])
     assert len(rows) == 80 and all(r["status"] == "ok" and r["error"] == "" for r in rows)
     assert (308, "lqr") in hits and (308, "smc") in hits
+    # the runs played out: every one ran for seconds and ended for a reason, the colliding ones in contact
+    assert all(r["sim_time_s"] > 3.0 and r["end_reason"] in ("at_rest", "contact", "duration") for r in rows)
+    assert all(r["end_reason"] == "contact" for r in rows if r["collision"])
     assert alone == []   # every run on the shared roads
     assert sorted(p.name for p in tmp_path.glob("*.parquet")) == sorted(f"{s}_{c}.parquet" for s, c in hits)
     for r in rows:
