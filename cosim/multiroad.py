@@ -54,6 +54,13 @@ from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M
                        ego_config, friction_tyre, lead_setup)
 from cosim.scenario import Scenario
 
+try:   # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python loops below otherwise
+    from cosim import _slot_calls
+    if not _slot_calls.load(_ls.__file__):
+        _slot_calls = None
+except ImportError:
+    _slot_calls = None
+
 #: Lateral spacing of the road copies [m].
 ROAD_SPACING_M = 50.0
 #: Scenarios per SUMO process by default (the per-scenario cost is lowest around 100).
@@ -262,8 +269,7 @@ class _Slot:
     peak: np.ndarray         # largest commanded lead deceleration up to this step [m/s^2]
     over: np.ndarray         # the lead's manoeuvre is over at this step
     sensor_range_m: float
-    leader_changes: int = 0
-    lead_id_now: str = ""
+    lead_id_now: str = ""    # the ego's leader after the last step (the Python loop's; _slot_calls keeps its own)
 
 
 class SharedRoads:
@@ -273,9 +279,16 @@ class SharedRoads:
     ----------
     slots : roads, i.e. scenarios at a time
     sumo_step_s, ego_step_s : the steps every scenario of this runner uses [s]
+    compiled_calls : make the per-slot libsumo calls of each step from C++ (:mod:`cosim._slot_calls`:
+        the same calls, in the same order, so the same outcomes, bit for bit; tested). ``None``
+        (default): where that module is built and finds its functions in the loaded libsumo;
+        ``False``: the Python loops.
     """
 
-    def __init__(self, slots: int, sumo_step_s: float, ego_step_s: float) -> None:
+    def __init__(self, slots: int, sumo_step_s: float, ego_step_s: float, compiled_calls: bool | None = None) -> None:
+        if compiled_calls and _slot_calls is None:
+            raise RuntimeError("cosim._slot_calls is not built, or the loaded libsumo lacks its functions")
+        self._calls = _slot_calls if compiled_calls is None or compiled_calls else None
         self.K = int(slots)
         self.dt = float(sumo_step_s)
         self.h = float(ego_step_s)
@@ -309,6 +322,11 @@ class SharedRoads:
         self.threat_rule = np.zeros(K, dtype=bool)
         self.ncap = np.zeros(K, dtype=bool)
         self.end = np.zeros(K, dtype=np.int64)       # END_REASONS code, 0 while running
+        self.busy = np.zeros(K, dtype=bool)          # the slot holds a scenario (started or starting)
+        self.sensor_range_m = np.zeros(K)
+        self.leader_changes = np.zeros(K, dtype=np.int64)
+        if self._calls is not None:
+            self._calls.resize(K)
         self._cmd = np.zeros((K, 1))                 # the lead's command per slot and step [m/s]
         self._over = np.zeros((K, 1), dtype=bool)    # the lead's manoeuvre is over, per slot and step
         self._rows = np.arange(K)
@@ -365,6 +383,11 @@ class SharedRoads:
             self._over = np.pad(self._over, ((0, 0), (0, width - self._over.shape[1])))
         self._cmd[j, :n_steps + 1] = cmd
         self._over[j, :n_steps + 1] = over
+        if self._calls is not None:
+            self._calls.bind(j, ego_id, lead_id, lane)
+        self.busy[j] = True
+        self.sensor_range_m[j] = sc.sensor.range_m
+        self.leader_changes[j] = 0
         self.starting[j] = True
         self.steps_done[j] = 0
         self.n_steps[j] = n_steps
@@ -381,7 +404,7 @@ class SharedRoads:
         o.pop("ego_steps")
         reason = END_REASONS[int(self.end[j])]
         o.update({"follower_collision": False, "min_follower_gap_m": math.nan, "follower_min_ttc_s": math.nan,
-                  "follower_max_drac_mps2": math.nan, "follower_min_thw_s": math.nan, "leader_changes": s.leader_changes,
+                  "follower_max_drac_mps2": math.nan, "follower_min_thw_s": math.nan, "leader_changes": int(self.leader_changes[j]),
                   "sim_time_s": k * self.dt, "end_reason": reason,
                   "lead_peak_decel_mps2": float(s.peak[k]), "lead_decel_capped": bool(s.capped[k]),
                   "hard_braking_events": 0, "rejected_arrivals": 0,
@@ -394,6 +417,7 @@ class SharedRoads:
                 pass
         self.ego.active[j] = False
         self.slots[j] = None
+        self.busy[j] = False
         return s.key, s.controller, o
 
     # -- the loop ---------------------------------------------------------------------------
@@ -428,6 +452,7 @@ class SharedRoads:
                             raise
                         on_error(key, controller, exc)
                         self.slots[j] = None
+                        self.busy[j] = False
 
         get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
         move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
@@ -440,6 +465,8 @@ class SharedRoads:
         ending = np.empty(K, dtype=bool)
         ego_min_gap = br.EGO_MIN_GAP_M
         self.slots[:] = [None] * K
+        self.busy[:] = False
+        calls = self._calls
         refill()
         while self.slots.count(None) < K:   # any slot busy
             ego = self.ego
@@ -454,15 +481,18 @@ class SharedRoads:
                            contact, mirror, cmd_pos, lead_next, changed, acc_next)
             # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads;
             #    a lead's setSpeed holds until changed (speed mode 0): tell SUMO only a new command
-            cmd_pos_l, v_new, changed_l, lead_next_l, acc_next_l = (
-                cmd_pos.tolist(), ego.state.speed_mps.tolist(), changed.tolist(), lead_next.tolist(), acc_next.tolist())
-            slots, lanes = self.slots, self._lanes
-            for j in np.flatnonzero(mirror).tolist():
-                s = slots[j]
-                move_to(s.ego_id, lanes[j], cmd_pos_l[j], 0)
-                set_speed(s.ego_id, v_new[j])
-                if changed_l[j]:
-                    set_speed(s.lead_id, lead_next_l[j])
+            if calls is not None:
+                calls.mirror(mirror, cmd_pos, ego.state.speed_mps, changed, lead_next)
+            else:
+                cmd_pos_l, v_new, changed_l, lead_next_l = (
+                    cmd_pos.tolist(), ego.state.speed_mps.tolist(), changed.tolist(), lead_next.tolist())
+                slots, lanes = self.slots, self._lanes
+                for j in np.flatnonzero(mirror).tolist():
+                    s = slots[j]
+                    move_to(s.ego_id, lanes[j], cmd_pos_l[j], 0)
+                    set_speed(s.ego_id, v_new[j])
+                    if changed_l[j]:
+                        set_speed(s.lead_id, lead_next_l[j])
             for j in np.flatnonzero(contact).tolist():
                 yield self._finish(j)
             # 3. SUMO steps every road at once
@@ -471,31 +501,36 @@ class SharedRoads:
             #    and acceleration are what SUMO reports for a vehicle under setSpeed with speed mode 0:
             #    the command and (command - previous command) / dt, bit for bit (tested): lead_next and
             #    acc_next of _after_advance (nothing between changes a slot's step count or commands)
-            starting = self.starting.tolist()
-            ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
-            for j, s in enumerate(self.slots):
-                if s is None:
-                    continue
-                lid, g = get_leader(s.ego_id, s.sensor_range_m)
-                rng = s.sensor_range_m
-                if lid and g + ego_min_gap <= rng:
-                    ok_l[j] = True
-                    gap_l[j] = g + ego_min_gap
-                    if lid == s.lead_id:
-                        ls_l[j] = lead_next_l[j]
-                        la_l[j] = acc_next_l[j]
-                    else:   # not this road's lead (cannot happen on a road of its own): ask SUMO
-                        ls_l[j] = get_speed(lid)
-                        la_l[j] = get_accel(lid)
-                else:
-                    lid, ok_l[j], gap_l[j], ls_l[j], la_l[j] = "", False, math.inf, math.nan, math.nan
-                if starting[j]:
-                    self.starting[j] = False
-                    ego.active[j] = True
-                elif lid != s.lead_id_now:
-                    s.leader_changes += 1
-                s.lead_id_now = lid
-            lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
+            if calls is not None:
+                calls.leaders(self.busy, self.sensor_range_m, ego_min_gap, lead_next, acc_next, lid_ok, gap, ls, la,
+                              self.starting, ego.active, self.leader_changes)
+            else:
+                starting = self.starting.tolist()
+                ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
+                lead_next_l, acc_next_l = lead_next.tolist(), acc_next.tolist()
+                for j, s in enumerate(self.slots):
+                    if s is None:
+                        continue
+                    lid, g = get_leader(s.ego_id, s.sensor_range_m)
+                    rng = s.sensor_range_m
+                    if lid and g + ego_min_gap <= rng:
+                        ok_l[j] = True
+                        gap_l[j] = g + ego_min_gap
+                        if lid == s.lead_id:
+                            ls_l[j] = lead_next_l[j]
+                            la_l[j] = acc_next_l[j]
+                        else:   # not this road's lead (cannot happen on a road of its own): ask SUMO
+                            ls_l[j] = get_speed(lid)
+                            la_l[j] = get_accel(lid)
+                    else:
+                        lid, ok_l[j], gap_l[j], ls_l[j], la_l[j] = "", False, math.inf, math.nan, math.nan
+                    if starting[j]:
+                        self.starting[j] = False
+                        ego.active[j] = True
+                    elif lid != s.lead_id_now:
+                        self.leader_changes[j] += 1
+                    s.lead_id_now = lid
+                lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
             # 5. the end conditions of run_scenario, in its order
             _end_conditions(running, contact, self.ncap, lid_ok, ls, self._over, self.steps_done, self.n_steps,
                             ego.state.speed_mps, ego.state.position_m, ego.has_braked, self.length_m, dt,

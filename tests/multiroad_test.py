@@ -77,6 +77,30 @@ def test_shared_equals_alone(alone, slots):
     assert sum(not math.isnan(ref[i]["t_first_activation_s"]) for i in ref) >= 9
 
 
+def test_compiled_calls_are_built():
+    """The install built cosim._slot_calls and it found its libsumo functions (else batches fall back,
+    silently slower, to the Python loops)."""
+    import cosim.multiroad as mr
+    assert mr._slot_calls is not None, "cosim._slot_calls is not built (no C++ compiler at install?)"
+
+
+def test_compiled_calls_equal_the_python_loops(alone):
+    """The per-slot libsumo calls made from C++ give the Python loops' outcomes, bit for bit."""
+    jobs, ref = alone
+    got = {}
+    for compiled in (True, False):
+        with SharedRoads(5, 0.01, 0.001, compiled_calls=compiled) as roads:
+            got[compiled] = {k: o for k, c, o in roads.run(jobs)}
+    assert set(got[True]) == set(got[False]) == set(ref)
+    for i in ref:
+        a, b = got[True][i], got[False][i]
+        assert a.keys() == b.keys()
+        assert [k for k in a if not (a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]))] == [], i
+    # played out: every run went on past its start and most braked
+    assert all(got[True][i]["sim_time_s"] >= 0.1 for i in ref)
+    assert sum(not math.isnan(got[True][i]["t_first_activation_s"]) for i in ref) >= 9
+
+
 def test_online_outcome_equals_the_trace_outcome():
     """The kernel's online accumulators give outcome_record's numbers on the same run."""
     for i, sc, c in _mixed_scenarios()[:6]:
