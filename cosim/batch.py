@@ -114,6 +114,7 @@ so must any lead CSV trace that a scenario names).
 from __future__ import annotations
 
 import datetime as _dt
+import gc
 import json
 import math
 import multiprocessing as mp
@@ -159,6 +160,8 @@ DELAY_ENV = "AEB_COSIM_TEST_SAMPLE_DELAY_S"
 #: user set these); W workers with a pool of W threads each would oversubscribe the cores
 #: (Dask's nanny sets the same for its workers).
 SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: A local worker sends its finished rows at least this often [s] (with the next row after it; see _worker_main).
+ROW_BATCH_S = 0.05
 #: How many failed / collision samples the end summary offers a replay command for.
 REPLAY_HINTS = 5
 
@@ -608,6 +611,7 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
         return
     conn.send(("ready",))
     tdir = Path(trace_dir) if trace_dir else None
+    first = True
     while True:
         try:
             task = conn.recv()
@@ -617,9 +621,22 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
             return
         cid, ids, controllers, unit = task
         try:
+            # rows go to the parent in small batches: one message per row cost the parent a wake-up and
+            # the pipe a write per row (12 % of a core at 650 rows/s). A row waits at most until the next
+            # row or the chunk's end, and none waits while a send is ROW_BATCH_S old
+            rows, sent = [], time.monotonic()
             for row in run_chunk(_chunk_samples(config, ids, unit), controllers, traces, tdir):
-                conn.send(("row", cid, row))
+                rows.append(row)
+                if time.monotonic() - sent >= ROW_BATCH_S:
+                    conn.send(("rows", cid, rows))
+                    rows, sent = [], time.monotonic()
+            if rows:
+                conn.send(("rows", cid, rows))
             conn.send(("done", cid))
+            if first:   # the kernel and the modules are loaded: out of the cyclic collector's way
+                gc.collect()
+                gc.freeze()
+                first = False
         except (BrokenPipeError, EOFError):
             return
         except Exception as exc:  # noqa: BLE001 - e.g. samples() raised: the chunk fails, the worker goes on
@@ -733,9 +750,9 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                             w.ready, stillborn = True, 0
                         elif msg[0] == "fatal":
                             raise BatchError(f"the worker processes cannot start: {msg[1]}")
-                        elif msg[0] == "row":
-                            out.append(msg[2])
-                            w.got.add((int(msg[2]["sample_id"]), msg[2]["controller"]))
+                        elif msg[0] == "rows":
+                            out += msg[2]
+                            w.got.update((int(r["sample_id"]), r["controller"]) for r in msg[2])
                         elif msg[0] == "done":
                             w.chunk = None
                         elif msg[0] == "chunk_error":

@@ -435,7 +435,9 @@ class SharedRoads:
 
         def refill() -> None:
             nonlocal pending
-            for j in range(K):
+            if not pending:
+                return
+            for j in np.flatnonzero(~self.busy).tolist():
                 while pending and self.slots[j] is None:
                     try:
                         key, sc, controller = next(jobs)
@@ -468,7 +470,7 @@ class SharedRoads:
         self.busy[:] = False
         calls = self._calls
         refill()
-        while self.slots.count(None) < K:   # any slot busy
+        while self.busy.any():
             ego = self.ego
             running = ego.active.copy()   # started and not finished
             # 1. the egos advance on what SUMO reported after the last step (run_scenario's loop body)

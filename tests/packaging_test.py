@@ -32,8 +32,9 @@ REPO = Path(__file__).resolve().parent.parent
 
 # Top-level entries of the checkout a wheel build has no business reading.
 _SKIP_TOP = {".git", ".venv", "venv", "build", "dist", "results", ".pytest_cache", "tests", "benchmarks", ".ci"}
-# Build and run artefacts at any depth (compiled bytecode, numba caches, old metadata).
-_SKIP_ANY = ("__pycache__", ".egg-info", ".pyc", ".nbi", ".nbc")
+# Build and run artefacts at any depth (compiled bytecode, numba caches, old metadata, the
+# extension an editable install built in place: the wheel build must compile its own).
+_SKIP_ANY = ("__pycache__", ".egg-info", ".pyc", ".nbi", ".nbc", ".so")
 
 PIP_TIMEOUT_S = 600
 RUN_TIMEOUT_S = 300
@@ -93,6 +94,8 @@ def test_wheel_ships_presets_and_networks(wheel: Path) -> None:
                 assert member in names, (name, member)
                 assert zf.read(member) == f.read_bytes(), f"{member} in the wheel differs from {f}"
     assert {"sumo_nets/straight.net.xml", "sumo_nets/multilane.net.xml"} <= names
+    # the compiled per-slot libsumo calls of lead batches (cosim/_slot_calls.cpp), built by the wheel build
+    assert [n for n in names if n.startswith("cosim/_slot_calls.") and n.endswith(".so")], "no cosim/_slot_calls*.so"
     # Only the packages: no tests, benchmarks or the old top-level preset folder.
     assert not {n for n in names if n.startswith(("tests/", "benchmarks/", "scenarios/"))}
 
@@ -107,8 +110,9 @@ def test_installed_wheel_runs_presets_from_an_empty_folder(wheel: Path, tmp_path
 
     # The interpreter started like the run below imports the installed copy, not the checkout.
     probe = _run([sys.executable, "-c",
-                  "import json, cosim, cosim.cli, sumo_nets, cosim.network as n, cosim.presets as p; "
-                  "print(json.dumps([cosim.__file__, cosim.cli.__file__, sumo_nets.__file__, "
+                  "import json, cosim, cosim.cli, sumo_nets, cosim.network as n, cosim.presets as p, "
+                  "cosim.multiroad as m; "
+                  "print(json.dumps([cosim.__file__, cosim.cli.__file__, sumo_nets.__file__, m._slot_calls.__file__, "
                   "str(n.NET_DIR), str(n.NETWORKS['straight'].net), str(p.PRESET_DIR), p.preset_names()]))"],
                  timeout=RUN_TIMEOUT_S, cwd=work, env=env)
     *files, presets = json.loads(probe.stdout)
