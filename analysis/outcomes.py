@@ -40,8 +40,12 @@ from __future__ import annotations
 
 import math
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:   # not imported at run time: a batch worker never needs pandas (0.25 s of its start)
+    import pandas as pd
 
 from analysis.paper_metrics import BRAKING_MODES, paper_summary
 

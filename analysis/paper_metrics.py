@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import math
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:   # annotations only (see analysis.outcomes)
+    import pandas as pd
 
 BRAKING_MODES = ("emergency", "stopping")
 #: The slip error is reported only over a first emergency phase at least this long [s]:

@@ -114,8 +114,6 @@ so must any lead CSV trace that a scenario names).
 from __future__ import annotations
 
 import datetime as _dt
-import gc
-import json
 import math
 import multiprocessing as mp
 import os
@@ -135,7 +133,9 @@ import pyarrow.parquet as pq
 import tomli_w
 
 from cosim import outputs
-from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome, run_chunk
+from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome
+# the worker side; the test hooks' variables are read there (and named here for the tests)
+from cosim.batch_worker import CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV, _worker_main, config_api, run_chunk_task  # noqa: F401
 from cosim.outputs import OutputError
 
 #: The manifest of a batch folder.
@@ -152,16 +152,10 @@ LOG_NAME = "batch.log"
 FLUSH_S = 3.0
 #: ... and when it holds this many rows.
 PART_ROWS = 5000
-#: Test hooks (see the module docstring).
-CRASH_ENV = "AEB_COSIM_TEST_CRASH_SAMPLE"
-CRASH_ONCE_ENV = "AEB_COSIM_TEST_CRASH_ONCE"
-DELAY_ENV = "AEB_COSIM_TEST_SAMPLE_DELAY_S"
 #: A worker process uses one core: its BLAS / OpenMP pools get one thread each (unless the
 #: user set these); W workers with a pool of W threads each would oversubscribe the cores
 #: (Dask's nanny sets the same for its workers).
 SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-#: A local worker sends its finished rows at least this often [s] (with the next row after it; see _worker_main).
-ROW_BATCH_S = 0.05
 #: How many failed / collision samples the end summary offers a replay command for.
 REPLAY_HINTS = 5
 
@@ -180,15 +174,6 @@ class BatchInterrupted(Exception):
     def __init__(self, kept: int, total: int, folder: Path) -> None:
         super().__init__(f"interrupted: {kept} of {total} rows kept in {folder}/; run the same command to resume")
         self.kept, self.total, self.folder = kept, total, folder
-
-
-def config_api():
-    """The module that makes batch configurations (:mod:`cosim.batch_config`), imported when needed.
-
-    It provides ``load_batch_config``, ``batch_config_from_dict`` and ``BatchConfigError``.
-    """
-    from cosim import batch_config
-    return batch_config
 
 
 def _now() -> str:
@@ -533,114 +518,6 @@ def auto_chunk_size(n_samples: int, workers: int) -> int:
     used to allow, ran as a single wave, waiting for the slowest).
     """
     return max(1, min(500, math.ceil(n_samples / max(1, 4 * workers))))
-
-
-def _crash_ids() -> set[int]:
-    text = os.environ.get(CRASH_ENV, "")
-    return {int(x) for x in text.replace(" ", "").split(",") if x}
-
-
-def _test_crash_hook(samples: Iterable) -> Iterator:
-    """The samples, dying with ``os._exit(3)`` before one named by ``AEB_COSIM_TEST_CRASH_SAMPLE``
-    (and sleeping ``AEB_COSIM_TEST_SAMPLE_DELAY_S`` before each)."""
-    crash = _crash_ids()
-    once = os.environ.get(CRASH_ONCE_ENV, "")
-    delay = float(os.environ.get(DELAY_ENV, "") or 0.0)
-    for s in samples:
-        if delay > 0.0:
-            time.sleep(delay)
-        if int(s.sample_id) in crash and not (once and Path(once).exists()):
-            if once:
-                Path(once).write_text(str(s.sample_id))
-            os._exit(3)
-        yield s
-
-
-_CONFIG_CACHE: dict[str, Any] = {}
-
-
-def _thread_lock_for_tqdm() -> None:
-    """Give tqdm a thread lock in a worker: else a run's (disabled) bar creates a multiprocessing
-    semaphore, which a killed worker leaks (the resource tracker warns at exit)."""
-    import threading
-
-    from tqdm import tqdm
-    if not getattr(tqdm, "_aeb_thread_lock", False):
-        tqdm.set_lock(threading.RLock())
-        tqdm._aeb_thread_lock = True
-
-
-def _rebuild(config_dict: dict, factory: Callable | None):
-    """The configuration of ``config_dict`` (cached per process)."""
-    _thread_lock_for_tqdm()
-    factory = factory or config_api().batch_config_from_dict
-    key = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}:" + \
-        json.dumps(config_dict, sort_keys=True, default=str)
-    if key not in _CONFIG_CACHE:
-        _CONFIG_CACHE.clear()
-        _CONFIG_CACHE[key] = factory(config_dict)
-    return _CONFIG_CACHE[key]
-
-
-def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], traces: str = "none",
-                   trace_dir: str | None = None, factory: Callable | None = None, unit=None) -> list[dict]:
-    """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim).
-
-    ``unit``: the samples' unit-cube points, made by the client (None: made here)."""
-    config = _rebuild(config_dict, factory)
-    return list(run_chunk(_chunk_samples(config, ids, unit), controllers, traces, Path(trace_dir) if trace_dir else None))
-
-
-def _chunk_samples(config, ids, unit) -> Iterator:
-    """A chunk's samples in a worker, from the unit points its parent sent if any (through the test crash hook)."""
-    return _test_crash_hook(config.samples(list(ids), unit=unit) if unit is not None else config.samples(list(ids)))
-
-
-def _exit_on_sigterm(signum, frame) -> None:
-    raise SystemExit(128 + signum)
-
-
-def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> None:
-    """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
-    try:
-        config = _rebuild(config_dict, factory)
-    except Exception as exc:  # noqa: BLE001 - tell the parent why, then stop
-        conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
-        return
-    conn.send(("ready",))
-    tdir = Path(trace_dir) if trace_dir else None
-    first = True
-    while True:
-        try:
-            task = conn.recv()
-        except (EOFError, OSError):
-            return   # the parent is gone
-        if task is None:
-            return
-        cid, ids, controllers, unit = task
-        try:
-            # rows go to the parent in small batches: one message per row cost the parent a wake-up and
-            # the pipe a write per row (12 % of a core at 650 rows/s). A row waits at most until the next
-            # row or the chunk's end, and none waits while a send is ROW_BATCH_S old
-            rows, sent = [], time.monotonic()
-            for row in run_chunk(_chunk_samples(config, ids, unit), controllers, traces, tdir):
-                rows.append(row)
-                if time.monotonic() - sent >= ROW_BATCH_S:
-                    conn.send(("rows", cid, rows))
-                    rows, sent = [], time.monotonic()
-            if rows:
-                conn.send(("rows", cid, rows))
-            conn.send(("done", cid))
-            if first:   # the kernel and the modules are loaded: out of the cyclic collector's way
-                gc.collect()
-                gc.freeze()
-                first = False
-        except (BrokenPipeError, EOFError):
-            return
-        except Exception as exc:  # noqa: BLE001 - e.g. samples() raised: the chunk fails, the worker goes on
-            conn.send(("chunk_error", cid, f"{type(exc).__name__}: {exc}"))
 
 
 def _death(exitcode: int | None) -> str:

@@ -36,8 +36,10 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import pandas as pd
+if TYPE_CHECKING:   # imported where a table is made: a batch worker (which imports this module) needs none
+    import pandas as pd
 
 from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S
 from cosim import outputs
@@ -193,6 +195,8 @@ def results_table(summaries: list[dict]) -> pd.DataFrame:
         c = s["controller"]
         cols[(c, "ours")] = [s[k] for k in keys]
         cols[(c, "paper")] = [PAPER_REPORTS.get(c, {}).get(k, "") for k in keys]   # the baselines: not in the paper
+    import pandas as pd
+
     df = pd.DataFrame(cols, index=keys)
     return df.map(lambda v: f"{v:.3f}" if isinstance(v, float) and not isinstance(v, bool) else v)
 
@@ -293,6 +297,8 @@ def ncap_command(args: argparse.Namespace) -> int:
         saved = sum(store.path(*k).is_file() for k in keys)   # counted on disk: what a resume will find
         return _interrupted("ncap", f"{saved} of {len(keys)} tests finished, kept in {store.folder}/; "
                                     "run the same command again to continue")
+    import pandas as pd
+
     df = pd.DataFrame([rows[k] for k in keys])
     # Euro NCAP 2026 colour and points per test (analysis.ncap_score); "score" stays the simplified bands
     # (a table in which every test failed has no outcome columns; those rows score as failed)

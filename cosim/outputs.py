@@ -38,10 +38,12 @@ import secrets
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import tomli_w
+
+if TYPE_CHECKING:   # imported where used: the CLI (and so every batch worker it spawns) starts without it
+    import pandas as pd
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -521,6 +523,8 @@ class ChunkStore:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"cannot create the folder {self.folder}: {_reason(exc)}", 1) from None
+        import pandas as pd
+
         return write_parquet(self.path(row["controller"], row["test_id"]), pd.DataFrame([row]))
 
     def load(self, controller: str, test_id: str) -> dict | None:
@@ -529,6 +533,8 @@ class ChunkStore:
         if not p.is_file():
             return None
         try:
+            import pandas as pd
+
             rows = pd.read_parquet(p).to_dict("records")
         except Exception:  # noqa: BLE001 - an unreadable chunk is simply not finished
             return None

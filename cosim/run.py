@@ -24,9 +24,9 @@ import os
 import sys
 import time
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from tqdm import tqdm
 
@@ -41,6 +41,9 @@ from cosim.bridge import EgoBridge
 from cosim.gain_cache import gain_schedule
 from aeb.switching import MODE_NAMES
 from cosim.scenario import Scenario, ScenarioError
+
+if TYPE_CHECKING:   # imported where a trace is made: a batch worker never needs pandas (0.25 s of its start)
+    import pandas as pd
 
 KMH = 1.0 / 3.6             # km/h -> m/s
 
@@ -94,6 +97,8 @@ def trace_frame(recorder: Recorder, vehicle: int = 0) -> pd.DataFrame:
     leader the sensor does not report) is NaN, never inf; an absent vehicle's id is "".
     Accelerations are signed, negative when braking.
     """
+    import pandas as pd
+
     cols = {k: v[:, vehicle] for k, v in recorder.columns().items()}
     df = pd.DataFrame(cols)
     df["mode"] = pd.Categorical(df["mode"].map(MODE_NAMES), categories=list(MODE_NAMES.values()))
