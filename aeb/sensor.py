@@ -173,10 +173,18 @@ class LeadSensor:
         self._buf_det[:, i] = False
         self._count[i] = 0
         self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
+        was_random = self._streams[i] is not None
         self._streams[i] = _spawn_used(rng, params) if params.is_random else None
-        self.cursor[i] = self.POOL
-        self._budget = 0
-        self._update_ideal()
+        self._n_random += (self._streams[i] is not None) - was_random
+        self._all_ideal = bool(self.ideal.all())
+        self._any_random = self._n_random > 0
+        if params.is_random:
+            # its pools filled now (the same numbers as at its first reserve: its own streams), so that
+            # reserve's budget, a lower bound over the other vehicles' pools, still holds: a batch that
+            # starts a scenario every few steps need not look at every cursor after each start
+            self._refill(i)
+        else:
+            self.cursor[i] = self.POOL
 
     def _refill(self, i: int) -> None:
         gens = self._streams[i]
@@ -195,7 +203,8 @@ class LeadSensor:
 
     def _update_ideal(self) -> None:
         self._all_ideal = bool(self.ideal.all())
-        self._any_random = any(g is not None for g in self._streams)
+        self._n_random = sum(g is not None for g in self._streams)
+        self._any_random = self._n_random > 0
 
     def ensure(self, steps: int) -> None:
         """Make at least ``steps`` random numbers per stream available at every random vehicle's cursor."""

@@ -330,6 +330,8 @@ class SharedRoads:
         self._cmd = np.zeros((K, 1))                 # the lead's command per slot and step [m/s]
         self._over = np.zeros((K, 1), dtype=bool)    # the lead's manoeuvre is over, per slot and step
         self._rows = np.arange(K)
+        self._slot_vehicles: list = [None] * K   # ((ego id, type), (lead id, type)) of each slot's scenario
+        self._kept: list = [None] * K            # those of a finished scenario, kept for the slot's next
 
     # -- vehicle types of a given length ------------------------------------------------
     def _vtype(self, base: str, length_m: float, cache: dict) -> str:
@@ -359,22 +361,13 @@ class SharedRoads:
         sched = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr) if cfg.controller == "lqr" else None
         self.ego.reset_vehicle(j, cfg, v0, sc.ego_start_m, sched, rng=rng)
         self.ego.active[j] = False   # from the next step
-        n = self._n_added
-        self._n_added += 1
-        ego_id, lead_id = f"e{n}", f"l{n}"
         lane = f"road{j}_0"
-        vmod = libsumo.vehicle
-        # put both one step's travel behind the start: after the next SUMO step they stand there
-        for vid, vtype, front, speed in ((lead_id, self._vtype(br.LEAD_TYPE, lead_len, self._lead_types),
-                                          sc.ego_start_m + gap0 + lead_len, lead_v0),
-                                         (ego_id, self._vtype(br.EGO_TYPE, cfg.vehicle.length_m, self._ego_types),
-                                          sc.ego_start_m, v0)):
-            vmod.add(vid, f"r{j}", typeID=vtype, depart="now", departLane="0", departPos=repr(float(front)),
-                     departSpeed=repr(float(speed)))
-            vmod.moveTo(vid, lane, float(front) - self.dt * float(speed))
-            vmod.setSpeedMode(vid, 0)
-            vmod.setLaneChangeMode(vid, 0)
-            vmod.setSpeed(vid, float(speed))
+        # put both one step's travel behind the start: after the next SUMO step they stand there at
+        # their speeds. The vehicles of the slot's last scenario, if kept, are moved there (the ego
+        # first: it goes back behind where the lead will stand), else new ones are added
+        places = ((self._vtype(br.EGO_TYPE, cfg.vehicle.length_m, self._ego_types), sc.ego_start_m, v0),
+                  (self._vtype(br.LEAD_TYPE, lead_len, self._lead_types), sc.ego_start_m + gap0 + lead_len, lead_v0))
+        ego_id, lead_id = self._place(j, lane, places)
         self.slots[j] = _Slot(key=key, controller=cfg.controller, j=j, ego_id=ego_id, lead_id=lead_id,
                               capped=capped, peak=peak, over=over, sensor_range_m=sc.sensor.range_m)
         if n_steps + 1 > self._cmd.shape[1]:   # a longer scenario than any so far: room for its steps
@@ -396,8 +389,59 @@ class SharedRoads:
         self.ncap[j] = sc.ncap is not None
         self.end[j] = 0
 
-    def _finish(self, j: int) -> tuple:
-        """(key, controller, outcome) of the finished slot ``j``; its vehicles leave SUMO."""
+    def _place(self, j: int, lane: str, places) -> tuple[str, str]:
+        """The ids of slot ``j``'s ego and lead, each of ``places`` ((type, front [m], speed [m/s]) of the
+        ego, then of the lead) standing one step's travel behind its front at its speed.
+
+        A vehicle the slot kept from its last scenario (:meth:`_finish`) is moved there with
+        ``moveTo``, given the speed with ``setSpeed`` and, as the speed its coming step starts from,
+        ``setPreviousSpeed``: SUMO's ballistic update then moves it by dt (v + v) / 2, as it moves a
+        vehicle just added at that speed, so the next step leaves it at the same position and speed
+        (the outcomes are the same, bit for bit: tested). Adding vehicles cost SUMO twenty times
+        more than moving them. A kept vehicle SUMO no longer has is replaced by a new one.
+        """
+        vmod = libsumo.vehicle
+        kept = self._kept[j] or ((None, None), (None, None))
+        self._kept[j] = None
+        ids = []
+        for (vtype, front, speed), (vid, old_type) in zip(places, kept):
+            start = float(front) - self.dt * float(speed)
+            if vid is not None:
+                try:
+                    if old_type != vtype:
+                        vmod.setType(vid, vtype)
+                    vmod.moveTo(vid, lane, start)
+                    vmod.setSpeed(vid, float(speed))
+                    vmod.setPreviousSpeed(vid, float(speed))
+                    ids.append((vid, vtype))
+                    continue
+                except libsumo.TraCIException:
+                    pass
+            n = self._n_added
+            self._n_added += 1
+            vid = f"v{n}"
+            vmod.add(vid, f"r{j}", typeID=vtype, depart="now", departLane="0", departPos=repr(float(front)),
+                     departSpeed=repr(float(speed)))
+            vmod.moveTo(vid, lane, start)
+            vmod.setSpeedMode(vid, 0)
+            vmod.setLaneChangeMode(vid, 0)
+            vmod.setSpeed(vid, float(speed))
+            ids.append((vid, vtype))
+        self._slot_vehicles[j] = tuple(ids)
+        return ids[0][0], ids[1][0]
+
+    def _drop_kept(self, j: int) -> None:
+        """Remove the vehicles slot ``j`` kept (no scenario is coming for it)."""
+        for vid, _ in self._kept[j] or ():
+            try:
+                libsumo.vehicle.remove(vid)
+            except libsumo.TraCIException:
+                pass
+        self._kept[j] = None
+
+    def _finish(self, j: int, keep: bool = True) -> tuple:
+        """(key, controller, outcome) of the finished slot ``j``. Its vehicles stay in SUMO for the slot's
+        next scenario if ``keep`` (they are placed anew before SUMO's next step), else leave."""
         s = self.slots[j]
         k = int(self.steps_done[j])
         o = self.ego.outcome_record(j)
@@ -410,11 +454,9 @@ class SharedRoads:
                   "hard_braking_events": 0, "rejected_arrivals": 0,
                   "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
                   "unconverged_steps": int(self.ego.unconverged_steps[j])})
-        for vid in (s.ego_id, s.lead_id):
-            try:
-                libsumo.vehicle.remove(vid)
-            except libsumo.TraCIException:
-                pass
+        self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
+        if not keep:
+            self._drop_kept(j)
         self.ego.active[j] = False
         self.slots[j] = None
         self.busy[j] = False
@@ -443,6 +485,9 @@ class SharedRoads:
                         key, sc, controller = next(jobs)
                     except StopIteration:
                         pending = False
+                        for i in range(K):   # no scenario is coming for a free slot: its kept vehicles leave
+                            if self.slots[i] is None:
+                                self._drop_kept(i)
                         break
                     if sc.sumo_step_s != self.dt or sc.ego_step_s != self.h or can_share(sc):
                         raise ValueError(f"{sc.name}: cannot run on this SharedRoads "
@@ -455,6 +500,8 @@ class SharedRoads:
                         on_error(key, controller, exc)
                         self.slots[j] = None
                         self.busy[j] = False
+                        if self._slot_vehicles[j] is not None:   # placed before it failed: for the next one
+                            self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
 
         get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
         move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
@@ -496,7 +543,7 @@ class SharedRoads:
                     if changed_l[j]:
                         set_speed(s.lead_id, lead_next_l[j])
             for j in np.flatnonzero(contact).tolist():
-                yield self._finish(j)
+                yield self._finish(j, keep=False)   # SUMO's step comes before a refill: they leave now
             # 3. SUMO steps every road at once
             libsumo.simulationStep()
             # 4. what each ego sees now; a slot added before the step starts running. The lead's speed
@@ -538,7 +585,7 @@ class SharedRoads:
                             ego.state.speed_mps, ego.state.position_m, ego.has_braked, self.length_m, dt,
                             self.rest_since, self.end, ending)
             for j in np.flatnonzero(ending).tolist():
-                yield self._finish(j)
+                yield self._finish(j, keep=pending)
             refill()
 
     def close(self) -> None:

@@ -67,6 +67,10 @@ def test_shared_equals_alone(alone, slots):
     jobs, ref = alone
     with SharedRoads(slots, 0.01, 0.001) as roads:
         got = {k: outcome_columns(o) for k, c, o in roads.run(jobs)}
+        # a slot's two vehicles serve all its scenarios (moved into place, not added anew; a contact's
+        # leave, 0 of these 12 collide), and none is left in SUMO at the end
+        import libsumo
+        assert roads._n_added == 2 * slots and libsumo.vehicle.getIDCount() == 0
     assert set(got) == set(ref)
     for i in ref:
         assert _same(ref[i], got[i], OUTCOME_COLUMNS) == [], i
