@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -323,6 +323,7 @@ class SharedRoads:
         self.ncap = np.zeros(K, dtype=bool)
         self.end = np.zeros(K, dtype=np.int64)       # END_REASONS code, 0 while running
         self.busy = np.zeros(K, dtype=bool)          # the slot holds a scenario (started or starting)
+        self._n_busy = 0
         self.sensor_range_m = np.zeros(K)
         self.leader_changes = np.zeros(K, dtype=np.int64)
         if self._calls is not None:
@@ -332,6 +333,7 @@ class SharedRoads:
         self._rows = np.arange(K)
         self._slot_vehicles: list = [None] * K   # ((ego id, type), (lead id, type)) of each slot's scenario
         self._kept: list = [None] * K            # those of a finished scenario, kept for the slot's next
+        self._last_setup: tuple | None = None   # (scenario, what _setup made of it)
 
     # -- vehicle types of a given length ------------------------------------------------
     def _vtype(self, base: str, length_m: float, cache: dict) -> str:
@@ -343,21 +345,37 @@ class SharedRoads:
         return cache[length_m]
 
     # -- a scenario into a slot ----------------------------------------------------------
-    def _start(self, j: int, key, sc: Scenario, controller: str) -> None:
+    def _setup(self, sc: Scenario, controller: str) -> tuple:
+        """What a start of ``sc`` with ``controller`` needs that depends on the scenario alone: its ego
+        config, the lead's setup and its commands (:func:`_lead_commands`) for ``n_steps`` steps.
+
+        A batch runs each sample with every controller one after another: the last scenario's are
+        reused for the next controller (its config with that ``controller``, otherwise the same; the
+        arrays are only read).
+        """
+        last = self._last_setup
+        if last is not None and last[0] is sc:
+            cfg = last[1] if last[1].controller == controller else replace(last[1], controller=controller)
+            return (cfg,) + last[2:]
         cfg = ego_config(sc, controller)
+        gap0, lead_v0, profile, lead_len = lead_setup(sc)
+        n_steps = int(round(sc.duration_s / self.dt))
+        wanted = profile_speeds(profile, np.arange(n_steps + 1) * self.dt)
+        limit = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
+        commands = _lead_commands(wanted, float(lead_v0), limit * self.dt, float(getattr(profile, "t_end_s", 0.0)),
+                                  self.dt)
+        self._last_setup = (sc, cfg, gap0, lead_v0, lead_len, n_steps, commands)
+        return self._last_setup[1:]
+
+    def _start(self, j: int, key, sc: Scenario, controller: str) -> None:
+        cfg, gap0, lead_v0, lead_len, n_steps, (cmd, capped, peak, over) = self._setup(sc, controller)
         rng = np.random.default_rng(sc.seed)
         v0 = sc.ego_speed_kmh * KMH
-        gap0, lead_v0, profile, lead_len = lead_setup(sc)
         if self.ego is None:
             # built with a throw-away generator: every slot gets its scenario's own in reset_vehicle
             self.ego = Ego(cfg, np.full(self.K, v0), np.zeros(self.K), rng=np.random.default_rng(0))
             self.ego.rearm_s = REARM_S
             self.ego.active[:] = False
-        n_steps = int(round(sc.duration_s / self.dt))
-        wanted = profile_speeds(profile, np.arange(n_steps + 1) * self.dt)
-        limit = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
-        cmd, capped, peak, over = _lead_commands(wanted, float(lead_v0), limit * self.dt,
-                                                 float(getattr(profile, "t_end_s", 0.0)), self.dt)
         sched = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr) if cfg.controller == "lqr" else None
         self.ego.reset_vehicle(j, cfg, v0, sc.ego_start_m, sched, rng=rng)
         self.ego.active[j] = False   # from the next step
@@ -379,6 +397,7 @@ class SharedRoads:
         if self._calls is not None:
             self._calls.bind(j, ego_id, lead_id, lane)
         self.busy[j] = True
+        self._n_busy += 1
         self.sensor_range_m[j] = sc.sensor.range_m
         self.leader_changes[j] = 0
         self.starting[j] = True
@@ -460,6 +479,7 @@ class SharedRoads:
         self.ego.active[j] = False
         self.slots[j] = None
         self.busy[j] = False
+        self._n_busy -= 1
         return s.key, s.controller, o
 
     # -- the loop ---------------------------------------------------------------------------
@@ -499,6 +519,7 @@ class SharedRoads:
                             raise
                         on_error(key, controller, exc)
                         self.slots[j] = None
+                        self._n_busy -= int(self.busy[j])
                         self.busy[j] = False
                         if self._slot_vehicles[j] is not None:   # placed before it failed: for the next one
                             self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
@@ -515,9 +536,10 @@ class SharedRoads:
         ego_min_gap = br.EGO_MIN_GAP_M
         self.slots[:] = [None] * K
         self.busy[:] = False
+        self._n_busy = 0
         calls = self._calls
         refill()
-        while self.busy.any():
+        while self._n_busy:   # any slot busy (self.busy.any(), counted)
             ego = self.ego
             running = ego.active.copy()   # started and not finished
             # 1. the egos advance on what SUMO reported after the last step (run_scenario's loop body)
