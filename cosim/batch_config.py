@@ -1018,7 +1018,7 @@ def _check_fields(cfg: BatchConfig) -> None:
 
 
 def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str | Path | None = None,
-                           n: int | None = None, seed: int | None = None) -> BatchConfig:
+                           n: int | None = None, seed: int | None = None, check_fields: bool = True) -> BatchConfig:
     """Build and validate a :class:`BatchConfig` from the structure of a batch file.
 
     Parameters
@@ -1031,6 +1031,11 @@ def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str 
         Where a relative ``base`` path is found (default the working folder).
     n, seed : int, optional
         Replace the file's ``n`` / ``seed`` (``--n``, ``--seed``).
+    check_fields : bool
+        Check each field against the base scenario and the scenarios at the supports' extremes
+        (about 1,000 scenarios built for the shipped example, 0.15 s). A batch worker rebuilding
+        the configuration its parent checked (:func:`cosim.batch_worker._rebuild`) skips this;
+        the table's own structure and the distributions are checked either way.
 
     Raises
     ------
@@ -1081,7 +1086,8 @@ def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str 
         except ScenarioError as exc:
             where = "base with [set]" if overrides else "base"
             raise BatchConfigError(f"{where} = {data['base']!r}: {exc}") from None
-        _check_fields(cfg)
+        if check_fields:
+            _check_fields(cfg)
         return cfg
     except BatchConfigError as exc:
         raise BatchConfigError(f"{label}: {exc}") from None

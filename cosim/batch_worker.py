@@ -75,12 +75,14 @@ def _thread_lock_for_tqdm() -> None:
 def _rebuild(config_dict: dict, factory: Callable | None):
     """The configuration of ``config_dict`` (cached per process)."""
     _thread_lock_for_tqdm()
-    factory = factory or config_api().batch_config_from_dict
-    key = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}:" + \
-        json.dumps(config_dict, sort_keys=True, default=str)
+    name = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}" if factory else "default"
+    key = f"{name}:" + json.dumps(config_dict, sort_keys=True, default=str)
     if key not in _CONFIG_CACHE:
         _CONFIG_CACHE.clear()
-        _CONFIG_CACHE[key] = factory(config_dict)
+        if factory is None:   # the parent (or the Dask client) checked this configuration's fields already
+            _CONFIG_CACHE[key] = config_api().batch_config_from_dict(config_dict, check_fields=False)
+        else:
+            _CONFIG_CACHE[key] = factory(config_dict)
     return _CONFIG_CACHE[key]
 
 
