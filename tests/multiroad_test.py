@@ -105,6 +105,21 @@ def test_compiled_calls_equal_the_python_loops(alone):
     assert sum(not math.isnan(got[True][i]["t_first_activation_s"]) for i in ref) >= 9
 
 
+def test_shared_equals_alone_at_other_steps():
+    """At a 20 ms SUMO step and a 2 ms ego step too, with the roads refilled (3 roads, 6 scenarios):
+    the compiled calls, the kept vehicles and the lead commands follow the step, and the outcomes
+    are the single runs'."""
+    jobs = [(i, replace(sc, sumo_step_s=0.02, ego_step_s=0.002), c) for i, sc, c in _mixed_scenarios()[:6]]
+    ref = {i: outcome_columns(run_scenario(replace(sc, controller=c), trace=False).outcome) for i, sc, c in jobs}
+    with SharedRoads(3, 0.02, 0.002) as roads:
+        got = {k: outcome_columns(o) for k, c, o in roads.run(jobs)}
+        assert roads._n_added == 6   # 3 roads' vehicles served all 6
+    for i in ref:
+        assert _same(ref[i], got[i], OUTCOME_COLUMNS) == [], i
+    assert all(ref[i]["sim_time_s"] >= 0.1 for i in ref)
+    assert sum(not math.isnan(ref[i]["t_first_activation_s"]) for i in ref) >= 4
+
+
 def test_online_outcome_equals_the_trace_outcome():
     """The kernel's online accumulators give outcome_record's numbers on the same run."""
     for i, sc, c in _mixed_scenarios()[:6]:
