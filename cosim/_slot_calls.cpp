@@ -30,8 +30,10 @@
 
 namespace {
 
-// The libsumo functions used, with their signatures in sumo/include/libsumo/Vehicle.h
-// (SUMO 1.20 to 1.28), and their mangled names (g++'s Itanium ABI, std::string of the C++11 ABI).
+// The libsumo functions used, with their signatures in sumo/include/libsumo/Vehicle.h, and their
+// mangled names (g++'s Itanium ABI, std::string of the C++11 ABI), as the libsumo 1.28 wheel exports
+// them (nm -D). A libsumo that lacks one of them (another signature, another ABI) makes load()
+// return False, and SharedRoads uses its Python loops.
 using MoveTo = void (*)(const std::string&, const std::string&, double, int);
 using SetSpeed = void (*)(const std::string&, double);
 using GetLeader = std::pair<std::string, double> (*)(const std::string&, double);
