@@ -114,6 +114,7 @@ so must any lead CSV trace that a scenario names).
 from __future__ import annotations
 
 import datetime as _dt
+import logging
 import math
 import multiprocessing as mp
 import os
@@ -700,8 +701,12 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
     if scheduler == "local":
         # a task fails (KilledWorker) once 2 workers died while running it
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+            # its processes log only what is critical: rows and failures reach us through the futures,
+            # and at the cluster's close (Ctrl-C too) a worker's heartbeat can still race the closing
+            # scheduler and log a CommClosedError traceback at ERROR, noise on the user's terminal
+            # (seen once in a CI run of test_ctrl_c_on_a_dask_cluster_keeps_the_rows_and_resumes)
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=40)
+                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
         client = Client(cluster)
     else:
         try:
