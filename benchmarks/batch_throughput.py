@@ -26,8 +26,12 @@ wall time over bare SUMO's run phase alone (its 30 s, no warm-up), i.e. the batc
 ratio a batch would reach if its ego, bridge, injection and warm-ups cost nothing at all.
 The last line is one JSON object.
 
-    python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 48] [--workers 2]
-                                          [--naive-lead 200] [--naive-traffic 6]
+    python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 256] [--workers 2]
+                                          [--naive-lead 200] [--naive-traffic 12]
+
+``--traffic-n`` defaults to the shipped traffic example's own ``n`` (256 samples): its pool of
+warm states (8 per traffic configuration, 9 configurations) is shared by that many samples,
+and a smaller part of it pays nearly as many warm-ups for fewer runs.
 
 With the example's two controllers, ``--lead-n 5000`` is 10,000 lead-scenario runs.
 """
@@ -207,10 +211,11 @@ def main() -> int:
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lead-n", type=int, default=5000, help="lead samples (x the example's 2 controllers)")
-    ap.add_argument("--traffic-n", type=int, default=48, help="traffic samples (x 2 controllers)")
+    ap.add_argument("--traffic-n", type=int, default=None,
+                    help="traffic samples (x 2 controllers; default: the example's n, 256)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--naive-lead", type=int, default=200, help="lead runs of the naive path")
-    ap.add_argument("--naive-traffic", type=int, default=6, help="traffic runs of the naive path")
+    ap.add_argument("--naive-traffic", type=int, default=12, help="traffic runs of the naive path")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="aeb-batch-bench-"))
     import pandas as pd
@@ -237,6 +242,9 @@ def main() -> int:
     lead_b, lead_n, lead_s = runs / t_b, n_n / t_n, len(rows) / t_s
 
     # -- traffic ---------------------------------------------------------------------------------
+    if args.traffic_n is None:
+        from cosim.batch_config import load_batch_config
+        args.traffic_n = load_batch_config(EXAMPLES / "traffic_mc.toml").n
     t_tb, _, tcfg = batched(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.workers, work / "traffic")
     ttable = pd.read_parquet(work / "traffic" / "results.parquet")
     truns = len(ttable)
