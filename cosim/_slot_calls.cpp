@@ -18,6 +18,8 @@
 //
 // Arrays are passed as writable buffers (numpy arrays, C-contiguous) of the slot count K:
 // float64 for positions and speeds, bool (uint8) for masks, int64 for counters.
+//
+// Built by setup.py at install; after editing this file, build it again (pip install -e .).
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
