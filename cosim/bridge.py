@@ -46,6 +46,7 @@ libsumo holds one simulation per process; open one bridge at a time.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import hashlib
 import heapq
 import json
@@ -396,25 +397,56 @@ WARM_DIR_ENV = "AEB_COSIM_WARM_DIR"
 _SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
 
 
+def _read_shared(state: Path, meta: Path, index: int, key: str) -> WarmState | None:
+    """The shared warm state at ``state`` / ``meta`` if both are there and readable, else None."""
+    if not (state.is_file() and meta.is_file()):
+        return None
+    try:
+        m = json.loads(meta.read_text())
+        return WarmState(state, float(m["time_s"]), int(m["next_id"]),
+                         tuple((str(a), int(b)) for a, b in m["waiting"]), int(m["rejected"]), index, key)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None   # unreadable: make it again
+
+
+@contextlib.contextmanager
+def _exclusive(lock_path: Path):
+    """An exclusive ``flock`` on ``lock_path`` while in the block (released when the process ends, even
+    killed); no lock where ``fcntl`` is missing (then two processes may both make a state: same file)."""
+    try:
+        import fcntl
+    except ImportError:   # not POSIX
+        yield
+        return
+    with open(lock_path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def _shared_warm_state(folder: Path, road: str, traffic: TrafficSpec, step_s: float, ss, max_waiting_per_lane: int,
                        index: int, key: str) -> WarmState:
     folder.mkdir(parents=True, exist_ok=True)
     name = f"{key[:32]}-{_SOURCE_DIGEST}"
     state, meta = folder / f"{name}.xml", folder / f"{name}.json"
-    if state.is_file() and meta.is_file():
-        try:
-            m = json.loads(meta.read_text())
-            return WarmState(state, float(m["time_s"]), int(m["next_id"]),
-                             tuple((str(a), int(b)) for a, b in m["waiting"]), int(m["rejected"]), index, key)
-        except (OSError, ValueError, KeyError, TypeError):
-            pass   # unreadable: make it again
-    tmp = folder / f".{name}.{os.getpid()}.xml"
-    ws = make_warm_state(road, traffic, step_s, ss, tmp, max_waiting_per_lane, index, key)
-    os.replace(tmp, state)
-    tmp_meta = folder / f".{name}.{os.getpid()}.json"
-    tmp_meta.write_text(json.dumps({"time_s": ws.time_s, "next_id": ws.next_id, "waiting": list(ws.waiting),
-                                    "rejected": ws.rejected}))
-    os.replace(tmp_meta, meta)
+    found = _read_shared(state, meta, index, key)
+    if found is not None:
+        return found
+    # one process makes it while the others that need it wait, then load it (two workers needing the
+    # same state at once both made it before: 2 of 39 warm-ups in a batch of 48 traffic samples)
+    with _exclusive(folder / f".{name}.lock"):
+        found = _read_shared(state, meta, index, key)   # made while we waited
+        if found is not None:
+            return found
+        tmp = folder / f".{name}.{os.getpid()}.xml"
+        ws = make_warm_state(road, traffic, step_s, ss, tmp, max_waiting_per_lane, index, key)
+        os.replace(tmp, state)
+        tmp_meta = folder / f".{name}.{os.getpid()}.json"
+        tmp_meta.write_text(json.dumps({"time_s": ws.time_s, "next_id": ws.next_id, "waiting": list(ws.waiting),
+                                        "rejected": ws.rejected}))
+        os.replace(tmp_meta, meta)
     return WarmState(state, ws.time_s, ws.next_id, ws.waiting, ws.rejected, index, key)
 
 

@@ -187,7 +187,7 @@ def test_shared_warm_state_folder_gives_the_same_run(tmp_path, monkeypatch):
     monkeypatch.setenv(bridge.WARM_DIR_ENV, str(tmp_path / "warm"))
     made = run_scenario(pooled(21))
     files = sorted(p.suffix for p in (tmp_path / "warm").iterdir())
-    assert files == [".json", ".xml"]
+    assert files == [".json", ".lock", ".xml"]   # the state, its metadata and the lock its maker held
     code = ("import tests.traffic_warmup_test as t; from cosim.run import run_scenario; "
             "print(t.digest(run_scenario(t.pooled(21))))")
     loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True, text=True,
@@ -197,3 +197,23 @@ def test_shared_warm_state_folder_gives_the_same_run(tmp_path, monkeypatch):
     assert_same_run(own, made)
     assert loaded == digest(own)
     assert own.outcome["sim_time_s"] == pytest.approx(4.0)
+
+
+def test_a_shared_warm_state_is_made_once(tmp_path):
+    """Two processes that need the same warm state at once: one makes it while the other waits for its
+    lock, then loads it (before the lock both made it); both runs are the run made in this process."""
+    bridge.clear_warm_cache()
+    own = digest(run_scenario(pooled(21)))
+    bridge.clear_warm_cache()
+    code = ("import cosim.bridge as b, tests.traffic_warmup_test as t; from cosim.run import run_scenario\n"
+            "made = b.make_warm_state\n"
+            "def counted(*a, **k):\n    print('MADE', flush=True)\n    return made(*a, **k)\n"
+            "b.make_warm_state = counted\n"
+            "print(t.digest(run_scenario(t.pooled(21))))")
+    env = {**__import__("os").environ, bridge.WARM_DIR_ENV: str(tmp_path / "warm")}
+    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=300)[0].split() for p in procs]
+    assert [p.returncode for p in procs] == [0, 0]
+    assert sum(o.count("MADE") for o in outs) == 1, outs
+    assert [o[-1] for o in outs] == [own, own]
