@@ -1,8 +1,8 @@
 """Many lead-vehicle scenarios in one SUMO process: one scenario per road of K disconnected roads.
 
 libsumo runs one simulation per process, and a lead-vehicle scenario (a scripted lead
-and the ego, no traffic) keeps SUMO almost idle: the per-scenario cost is Python and
-TraCI overhead. So a batch puts K scenarios side by side, each on its own copy of the
+and the ego, no traffic) keeps SUMO almost idle: the per-scenario cost is the ego model,
+Python and TraCI overhead. So a batch puts K scenarios side by side, each on its own copy of the
 straight test road (3000 m, one lane, 250 km/h; the copies are 50 m apart and not
 connected, so SUMO's leader search never crosses from one to another), and advances
 all K egos together in one :meth:`aeb.ego.Ego.advance` call per SUMO step, each with
@@ -21,7 +21,11 @@ the end conditions), so a scenario gives the same outcome here as alone (tested 
 - a slot's vehicles are added with ``vehicle.add`` and put in place with ``moveTo``
   (which inserts them at once, with no insertion check, like the route file's
   ``insertionChecks="none"``) one step's travel behind their start, so that after one
-  SUMO step they stand exactly where the scenario starts, at its speeds;
+  SUMO step they stand exactly where the scenario starts, at its speeds; the slot keeps
+  them for its next scenarios, moved back the same way (:meth:`SharedRoads._place`);
+- the per-slot calls of a step (mirror, command, leader read) are made from C++ by
+  :mod:`cosim._slot_calls` where it is built (the same calls in the same order; the
+  Python loops below otherwise);
 - the outcome is computed online, from the ego kernel's accumulators
   (:meth:`aeb.ego.Ego.outcome_record`) and per-step Python bookkeeping; no trace.
 
