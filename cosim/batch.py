@@ -483,7 +483,7 @@ MIN_GUIDED_CHUNK = 32
 
 
 def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int, guided_workers: int | None = None) -> list[Chunk]:
-    """Chunks of at most ``chunk_size`` samples, in sample order, each with the controllers its samples miss.
+    """Chunks of at most ``chunk_size`` samples, larger first, each with the controllers its samples miss.
 
     ``guided_workers``: shrink the last chunks (guided scheduling, as OpenMP's): each is at
     most 1 / (2 W) of the samples left after it starts, down to :data:`MIN_GUIDED_CHUNK`,
@@ -505,7 +505,10 @@ def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int, guided_worker
             chunks.append(Chunk(tuple(ids[i:i + size]), ctrls))
             i += size
             left -= len(chunks[-1].ids)
-    chunks.sort(key=lambda c: c.ids[0])
+    # the order they run in: larger first, then by sample. With one controller group that is sample
+    # order (guided sizes only shrink); with several (a resumed batch), a group's small chunks
+    # would otherwise run among the first, wherever its samples lie
+    chunks.sort(key=lambda c: (-len(c.ids), c.ids[0]))
     return chunks
 
 

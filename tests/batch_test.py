@@ -142,6 +142,9 @@ def test_guided_chunks_cover_every_sample_once_and_shrink_towards_the_end():
     assert max(sizes) == size == 500 and sizes[-1] <= batch.MIN_GUIDED_CHUNK
     tail = [len(c.ids) for c in chunks if c.ids[0] >= 2500]
     assert tail == sorted(tail, reverse=True) and sum(tail[-4:]) < size   # the last four: less than one full chunk
+    # in the order they run, whatever their controllers: the resumed samples' small chunks come at
+    # the end too (before, ordered by first sample id, their 8-sample chunk ran among the first)
+    assert sizes == sorted(sizes, reverse=True)
     fixed = batch.plan_chunks(todo, 700)   # a size given: no guiding (4960 samples with both, 40 with one)
     assert sorted(len(c.ids) for c in fixed) == [40, 60] + [700] * 7
 
