@@ -220,6 +220,12 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix="aeb-batch-bench-"))
     import pandas as pd
 
+    import cosim.multiroad as multiroad
+    compiled = multiroad._slot_calls is not None
+    print(f"lead batches make their per-road libsumo calls "
+          f"{'from C++ (cosim._slot_calls)' if compiled else 'from Python (cosim._slot_calls is not built)'}",
+          flush=True)
+
     # -- lead-vehicle scenarios ------------------------------------------------------------------
     t_b, summ, cfg = batched(EXAMPLES / "lead_braking_mc.toml", args.lead_n, args.workers, work / "lead")
     table = pd.read_parquet(work / "lead" / "results.parquet")
@@ -281,7 +287,8 @@ def main() -> int:
                       "traffic_naive_per_s": round(n_tn / t_tn, 3), "traffic_bare_sumo_per_s": round(bare_per_s, 3),
                       "traffic_step_overhead": round(overhead, 3),
                       "traffic_step_overhead_same_traffic": round(same, 3),
-                      "traffic_naive_bound": round(bound, 3), "workers": args.workers}))
+                      "traffic_naive_bound": round(bound, 3), "workers": args.workers,
+                      "lead_compiled_calls": compiled}))
     return 0
 
 
