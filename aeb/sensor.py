@@ -176,8 +176,7 @@ class LeadSensor:
         was_random = self._streams[i] is not None
         self._streams[i] = _spawn_used(rng, params) if params.is_random else None
         self._n_random += (self._streams[i] is not None) - was_random
-        self._all_ideal = bool(self.ideal.all())
-        self._any_random = self._n_random > 0
+        self._set_flags()
         if params.is_random:
             # its pools filled now (the same numbers as at its first reserve: its own streams), so that
             # reserve's budget, a lower bound over the other vehicles' pools, still holds: a batch that
@@ -202,8 +201,11 @@ class LeadSensor:
         return self._all_ideal
 
     def _update_ideal(self) -> None:
-        self._all_ideal = bool(self.ideal.all())
         self._n_random = sum(g is not None for g in self._streams)
+        self._set_flags()
+
+    def _set_flags(self) -> None:
+        self._all_ideal = bool(self.ideal.all())
         self._any_random = self._n_random > 0
 
     def ensure(self, steps: int) -> None:

@@ -70,18 +70,23 @@ bool get_buffer(PyObject* obj, Py_buffer* view, Py_ssize_t n, Py_ssize_t itemsiz
     return true;
 }
 
-// Releases the buffers it was given on scope exit.
+// The buffers of one call, released on scope exit. After a failed take every later take returns
+// nullptr too (the Python error of the first stays set), so a call takes all it needs, then checks failed.
 struct Buffers {
     std::vector<Py_buffer> views;
-    explicit Buffers(size_t n) : views(n) {}
-    size_t taken = 0;
-    ~Buffers() { for (size_t i = 0; i < taken; ++i) PyBuffer_Release(&views[i]); }
+    bool failed = false;
+    explicit Buffers(size_t n) { views.reserve(n); }   // no reallocation: the views stay where they are
+    ~Buffers() { for (Py_buffer& v : views) PyBuffer_Release(&v); }
     template <typename T>
     T* take(PyObject* obj, Py_ssize_t n, const char* name) {
-        Py_buffer* v = &views[taken];
-        if (!get_buffer(obj, v, n, sizeof(T), name)) return nullptr;
-        ++taken;
-        return static_cast<T*>(v->buf);
+        if (failed) return nullptr;
+        views.emplace_back();
+        if (!get_buffer(obj, &views.back(), n, sizeof(T), name)) {
+            views.pop_back();
+            failed = true;
+            return nullptr;
+        }
+        return static_cast<T*>(views.back().buf);
     }
 };
 
@@ -135,11 +140,11 @@ PyObject* mirror(PyObject*, PyObject* args) {
     const Py_ssize_t k = static_cast<Py_ssize_t>(slots.size());
     Buffers b(5);
     auto* mask = b.take<bool>(o_mirror, k, "mirror");
-    auto* pos = mask ? b.take<double>(o_pos, k, "cmd_pos") : nullptr;
-    auto* v = pos ? b.take<double>(o_v, k, "v_new") : nullptr;
-    auto* changed = v ? b.take<bool>(o_changed, k, "changed") : nullptr;
-    auto* next = changed ? b.take<double>(o_next, k, "lead_next") : nullptr;
-    if (next == nullptr) return nullptr;
+    auto* pos = b.take<double>(o_pos, k, "cmd_pos");
+    auto* v = b.take<double>(o_v, k, "v_new");
+    auto* changed = b.take<bool>(o_changed, k, "changed");
+    auto* next = b.take<double>(o_next, k, "lead_next");
+    if (b.failed) return nullptr;
     for (Py_ssize_t j = 0; j < k; ++j) {
         if (!mask[j]) continue;
         const Slot& s = slots[j];
@@ -171,17 +176,17 @@ PyObject* leaders(PyObject*, PyObject* args) {
     const Py_ssize_t k = static_cast<Py_ssize_t>(slots.size());
     Buffers b(11);
     auto* busy = b.take<bool>(o_busy, k, "busy");
-    auto* range = busy ? b.take<double>(o_range, k, "sensor_range") : nullptr;
-    auto* next = range ? b.take<double>(o_next, k, "lead_next") : nullptr;
-    auto* acc = next ? b.take<double>(o_acc, k, "acc_next") : nullptr;
-    auto* ok = acc ? b.take<bool>(o_ok, k, "ok") : nullptr;
-    auto* gap = ok ? b.take<double>(o_gap, k, "gap") : nullptr;
-    auto* ls = gap ? b.take<double>(o_ls, k, "ls") : nullptr;
-    auto* la = ls ? b.take<double>(o_la, k, "la") : nullptr;
-    auto* starting = la ? b.take<bool>(o_start, k, "starting") : nullptr;
-    auto* active = starting ? b.take<bool>(o_active, k, "active") : nullptr;
-    auto* changes = active ? b.take<long long>(o_changes, k, "changes") : nullptr;
-    if (changes == nullptr) return nullptr;
+    auto* range = b.take<double>(o_range, k, "sensor_range");
+    auto* next = b.take<double>(o_next, k, "lead_next");
+    auto* acc = b.take<double>(o_acc, k, "acc_next");
+    auto* ok = b.take<bool>(o_ok, k, "ok");
+    auto* gap = b.take<double>(o_gap, k, "gap");
+    auto* ls = b.take<double>(o_ls, k, "ls");
+    auto* la = b.take<double>(o_la, k, "la");
+    auto* starting = b.take<bool>(o_start, k, "starting");
+    auto* active = b.take<bool>(o_active, k, "active");
+    auto* changes = b.take<long long>(o_changes, k, "changes");
+    if (b.failed) return nullptr;
     const double inf = Py_HUGE_VAL, nan = Py_NAN;
     for (Py_ssize_t j = 0; j < k; ++j) {
         if (!busy[j]) continue;

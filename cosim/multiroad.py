@@ -292,7 +292,7 @@ class SharedRoads:
     def __init__(self, slots: int, sumo_step_s: float, ego_step_s: float, compiled_calls: bool | None = None) -> None:
         if compiled_calls and _slot_calls is None:
             raise RuntimeError("cosim._slot_calls is not built, or the loaded libsumo lacks its functions")
-        self._calls = _slot_calls if compiled_calls is None or compiled_calls else None
+        self._calls = None if compiled_calls is False else _slot_calls
         self.K = int(slots)
         self.dt = float(sumo_step_s)
         self.h = float(ego_step_s)
@@ -477,14 +477,19 @@ class SharedRoads:
                   "hard_braking_events": 0, "rejected_arrivals": 0,
                   "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
                   "unconverged_steps": int(self.ego.unconverged_steps[j])})
-        self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
+        self._release(j)
         if not keep:
             self._drop_kept(j)
         self.ego.active[j] = False
-        self.slots[j] = None
-        self.busy[j] = False
-        self._n_busy -= 1
         return s.key, s.controller, o
+
+    def _release(self, j: int) -> None:
+        """Slot ``j`` is free; the vehicles placed for it, if any, are kept for its next scenario."""
+        self.slots[j] = None
+        self._n_busy -= int(self.busy[j])
+        self.busy[j] = False
+        if self._slot_vehicles[j] is not None:
+            self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self, jobs: Iterable[tuple[object, Scenario, str]],
@@ -522,11 +527,7 @@ class SharedRoads:
                         if on_error is None:
                             raise
                         on_error(key, controller, exc)
-                        self.slots[j] = None
-                        self._n_busy -= int(self.busy[j])
-                        self.busy[j] = False
-                        if self._slot_vehicles[j] is not None:   # placed before it failed: for the next one
-                            self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
+                        self._release(j)   # vehicles placed before it failed serve the next one
 
         get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
         move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
