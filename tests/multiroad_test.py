@@ -100,8 +100,8 @@ def test_compiled_calls_equal_the_python_loops(alone):
         a, b = got[True][i], got[False][i]
         assert a.keys() == b.keys()
         assert [k for k in a if not (a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]))] == [], i
-    # played out: every run went on past its start and most braked
-    assert all(got[True][i]["sim_time_s"] >= 0.1 for i in ref)
+    # played out: every run went on past its start to an end of its own, and most braked
+    assert all(got[True][i]["sim_time_s"] >= 0.1 and got[True][i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact") for i in ref)
     assert sum(not math.isnan(got[True][i]["t_first_activation_s"]) for i in ref) >= 9
 
 
@@ -116,7 +116,7 @@ def test_shared_equals_alone_at_other_steps():
         assert roads._n_added == 6   # 3 roads' vehicles served all 6
     for i in ref:
         assert _same(ref[i], got[i], OUTCOME_COLUMNS) == [], i
-    assert all(ref[i]["sim_time_s"] >= 0.1 for i in ref)
+    assert all(ref[i]["sim_time_s"] >= 0.1 and ref[i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact") for i in ref)
     assert sum(not math.isnan(ref[i]["t_first_activation_s"]) for i in ref) >= 4
 
 

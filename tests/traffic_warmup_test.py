@@ -203,7 +203,9 @@ def test_a_shared_warm_state_is_made_once(tmp_path):
     """Two processes that need the same warm state at once: one makes it while the other waits for its
     lock, then loads it (before the lock both made it); both runs are the run made in this process."""
     bridge.clear_warm_cache()
-    own = digest(run_scenario(pooled(21)))
+    run = run_scenario(pooled(21))
+    assert run.outcome["sim_time_s"] == pytest.approx(4.0) and run.outcome["end_reason"] == "duration"
+    own = digest(run)
     bridge.clear_warm_cache()
     code = ("import cosim.bridge as b, tests.traffic_warmup_test as t; from cosim.run import run_scenario\n"
             "made = b.make_warm_state\n"
