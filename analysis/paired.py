@@ -124,7 +124,7 @@ def paired_comparison(df: pd.DataFrame, a: str, b: str, event: str = "collision"
 
 
 PAIRWISE_COLUMNS = ("a", "b", "event", *TABLE_COLUMNS, "rate_a", "rate_b", "risk_difference", "rd_low", "rd_high",
-                    "mcnemar_p")
+                    "mcnemar_p", "mcnemar_p_holm")
 
 
 def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[str] | None = None,
@@ -136,8 +136,13 @@ def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[st
 
     Returns a DataFrame with the columns ``*by``, ``a``, ``b``, ``event``, ``n``, ``both``,
     ``only_a``, ``only_b``, ``neither``, ``rate_a``, ``rate_b``, ``risk_difference``, ``rd_low``,
-    ``rd_high``, ``mcnemar_p``. No multiple-comparison correction is applied (apply one, e.g.
-    statsmodels.stats.multitest.multipletests, over ``mcnemar_p`` if you test many pairs).
+    ``rd_high``, ``mcnemar_p`` and ``mcnemar_p_holm``: the McNemar p-values adjusted for
+    multiple comparisons by Holm's step-down method
+    (:func:`statsmodels.stats.multitest.multipletests`, ``method="holm"``), the family being
+    every test in the table (all pairs in all groups; NaN p-values, pairs with no sample both
+    ran, are left out of it). Holm controls the family-wise error rate at any dependence
+    between the tests, which pairs sharing a controller have. A single test keeps its p-value;
+    the risk-difference intervals are per pair, not simultaneous.
     """
     _check_table(df, "df")
     _check_confidence(confidence)
@@ -157,4 +162,19 @@ def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[st
             if ca in present and cb in present:
                 rows.append({**dict(zip(keys, key)),
                              **paired_comparison(g, ca, cb, event, confidence, controller, sample)})
-    return pd.DataFrame(rows, columns=[*keys, *PAIRWISE_COLUMNS])
+    out = pd.DataFrame(rows, columns=[*keys, *PAIRWISE_COLUMNS[:-1]])
+    out["mcnemar_p_holm"] = holm_adjusted(out["mcnemar_p"].to_numpy(dtype=float))
+    return out
+
+
+def holm_adjusted(p: np.ndarray) -> np.ndarray:
+    """Holm's step-down adjusted p-values of ``p`` (NaN entries stay NaN and are not counted
+    in the family)."""
+    from statsmodels.stats.multitest import multipletests
+
+    p = np.asarray(p, dtype=float)
+    out = np.full(p.shape, np.nan)
+    ok = np.isfinite(p)
+    if ok.any():
+        out[ok] = multipletests(p[ok], method="holm")[1]
+    return out

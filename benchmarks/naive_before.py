@@ -28,12 +28,29 @@ ROOT = HERE.parent
 BEFORE_BATCHES = "8d0d46e"   # the last commit before issue 8
 
 CHILD = r"""
-import json, sys, time
+import json, re, sys, time
 from dataclasses import replace
 from cosim.run import run_scenario
-from cosim.scenario import scenario_from_dict
+from cosim.scenario import ScenarioError, scenario_from_dict
+
+def load(d):
+    # sections and fields this commit does not know yet (e.g. driver, ttc_aeb) are dropped, one
+    # error at a time: it runs the scenario as it understood it, with its defaults for the rest
+    while True:
+        try:
+            return scenario_from_dict(d)
+        except ScenarioError as exc:
+            m = re.match(r"([\w.]+): unknown key\(s\) ([^;]+);", str(exc))
+            if m is None:
+                raise
+            table = d
+            for part in m.group(1).split(".")[1:]:
+                table = table[part]
+            for key in m.group(2).split(", "):
+                table.pop(key)
+
 jobs = json.loads(sys.stdin.read())
-scs = [(scenario_from_dict(d), c) for d, c in jobs]
+scs = [(load(d), c) for d, c in jobs]
 run_scenario(replace(scs[0][0], controller=scs[0][1]))   # imports, kernel compile or load: not timed
 t = time.perf_counter()
 for sc, c in scs:

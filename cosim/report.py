@@ -253,7 +253,8 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     if df["controller"].nunique() > 1:
         sec = Section("Paired differences")
         sec.text("Each pair of controllers on the same samples: both collide, only one, neither; the exact "
-                 "McNemar test and the risk difference with Newcombe's paired interval (method 10).")
+                 "McNemar test (its p-value, and adjusted by Holm's method over every test of the table: "
+                 "mcnemar_p_holm) and the risk difference with Newcombe's paired interval (method 10).")
         for e in ("collision", "follower_collision"):
             if e in df and df[e].astype(bool).any():
                 sec.table(paired.pairwise_table(df, event=e, by=conditions or None), f"paired: {e}", index=False)

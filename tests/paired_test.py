@@ -68,6 +68,30 @@ def test_pairwise_table_over_all_pairs_and_groups():
     assert g.groupby(["a", "b"])["n"].sum().eq(20).all()
 
 
+def test_pairwise_table_adjusts_its_p_values_by_holm():
+    # three controllers, six groups: 3 pairs x 2 groups = 6 tests, one of them with a
+    # discordance strong enough to survive the adjustment
+    df = _table(1, 5, 0, 14)
+    third = df[df["controller"] == "smc"].assign(controller="ttc", collision=False)
+    third.loc[third["sample_id"] < 3, "collision"] = True
+    df = pd.concat([df, third], ignore_index=True)
+    df["friction"] = np.where(df["sample_id"] < 10, "low", "high")
+    t = pairwise_table(df, by="friction")
+    p = t["mcnemar_p"].to_numpy()
+    m = np.isfinite(p).sum()
+    assert m == 6 and len(set(np.round(p, 12))) > 2
+    # Holm by hand: sort, multiply the i-th smallest (from 0) by m - i, running maximum, cap at 1
+    order = np.argsort(p, kind="stable")
+    adj = np.minimum(np.maximum.accumulate((m - np.arange(m)) * p[order]), 1.0)
+    want = np.empty(m)
+    want[order] = adj
+    assert t["mcnemar_p_holm"].to_numpy() == pytest.approx(want, rel=1e-12)
+    assert (t["mcnemar_p_holm"] >= t["mcnemar_p"]).all()
+    # a table with one test keeps its p-value
+    one = pairwise_table(_table(4, 9, 2, 85))
+    assert one.loc[0, "mcnemar_p_holm"] == pytest.approx(one.loc[0, "mcnemar_p"], rel=1e-15)
+
+
 @pytest.mark.parametrize("kwargs, match", [({"a": "pid"}, "a = 'pid'"), ({"b": "smc"}, "a = b"),
                                            ({"event": "crash"}, "event = 'crash'"),
                                            ({"confidence": 0}, "confidence")])
