@@ -22,6 +22,10 @@ and the sampled fields; :func:`run_batch` runs every (sample, controller) pair w
     columns, the sampled columns typed from the configuration's values, ``weight`` (the
     sample's importance weight f/q, 1.0 without proposals), the outcome
     columns of :data:`cosim.batch_runner.OUTCOME_COLUMNS`, ``status`` and ``error``.
+    When a batch ends (not on Ctrl-C), more than :data:`COMPACT_MIN_PARTS` small parts are
+    merged into parts of up to :data:`COMPACT_ROWS` rows (:meth:`PartStore.compact`; a
+    merged part names the parts it replaced, and a kill before they are removed is
+    finished by the next command on the folder).
 ``DIR/batch.log``
     Appended log lines: start, configuration, resume counts, each part written, each
     failure with its error, worker deaths, the end summary.
@@ -114,6 +118,7 @@ so must any lead CSV trace that a scenario names).
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import logging
 import math
 import multiprocessing as mp
@@ -153,6 +158,13 @@ LOG_NAME = "batch.log"
 FLUSH_S = 3.0
 #: ... and when it holds this many rows.
 PART_ROWS = 5000
+#: At the end of a batch, parts of fewer than COMPACT_ROWS / 4 rows are merged (in name order)
+#: into parts of up to COMPACT_ROWS rows, when there are more than COMPACT_MIN_PARTS of them:
+#: a long batch flushes a part every few seconds, and a reader opens every file.
+COMPACT_ROWS = 200_000
+COMPACT_MIN_PARTS = 8
+#: Parquet schema metadata key of a merged part: the JSON list of the part names it replaces.
+REPLACES_KEY = b"aeb_cosim.replaces"
 #: A worker process uses one core: its BLAS / OpenMP pools get one thread each (unless the
 #: user set these); W workers with a pool of W threads each would oversubscribe the cores
 #: (Dask's nanny sets the same for its workers).
@@ -331,6 +343,66 @@ class PartStore:
                     raise OutputError(f"cannot remove {p}: {outputs._reason(exc)}", 1) from None
             gone += n
         return gone
+
+    def finish_compaction(self) -> int:
+        """Remove the parts a merged part replaces that are still there (a kill between the
+        merged part's rename and the removal of its sources left them: their rows are in it);
+        return how many went. Run before the parts are read."""
+        gone = 0
+        names = {p.name: p for p in self.parts()}
+        for p in list(names.values()):
+            if p.name not in names:   # itself replaced by a merged part seen before
+                continue
+            meta = pq.read_schema(p).metadata or {}
+            for name in json.loads(meta.get(REPLACES_KEY, b"[]")):
+                if name in names and name != p.name:
+                    try:
+                        names.pop(name).unlink()
+                    except OSError as exc:
+                        raise OutputError(f"cannot remove {self.folder / name}: {outputs._reason(exc)}", 1) from None
+                    gone += 1
+        return gone
+
+    def compact(self, max_rows: int | None = None, min_parts: int | None = None) -> tuple[int, int]:
+        """Merge the small parts (fewer than ``max_rows // 4`` rows), in name order, into parts of
+        at most ``max_rows`` rows (default :data:`COMPACT_ROWS`), if there are more than
+        ``min_parts`` of them (default :data:`COMPACT_MIN_PARTS`); return (parts before, parts after).
+
+        Each merged part is written atomically like any part, and records the names of the
+        parts it replaces (:data:`REPLACES_KEY`); only then are they removed. A kill in
+        between leaves rows twice on disk until :meth:`finish_compaction` (which every
+        ``aeb-cosim batch`` of the folder runs first) removes the replaced parts: no row is
+        ever only in a file that is not yet complete.
+        """
+        max_rows = COMPACT_ROWS if max_rows is None else int(max_rows)
+        min_parts = COMPACT_MIN_PARTS if min_parts is None else int(min_parts)
+        parts = self.parts()
+        small = [(p, pq.read_metadata(p).num_rows) for p in parts]
+        small = [(p, k) for p, k in small if k < max_rows // 4]
+        if len(small) <= min_parts:
+            return len(parts), len(parts)
+        groups: list[list[Path]] = [[]]
+        rows = 0
+        for p, k in small:
+            if groups[-1] and rows + k > max_rows:
+                groups.append([])
+                rows = 0
+            groups[-1].append(p)
+            rows += k
+        for group in groups:
+            if len(group) < 2:
+                continue
+            table = pa.concat_tables([self._read(p).select(self.schema.names).cast(self.schema) for p in group])
+            table = table.replace_schema_metadata({REPLACES_KEY: json.dumps([p.name for p in group]).encode()})
+            ids = table["sample_id"].to_pylist()
+            path = self.folder / f"part-{min(ids):06d}-{max(ids):06d}-{secrets.token_hex(4)}.parquet"
+            outputs.atomic_write(path, lambda tmp, table=table: pq.write_table(table, tmp))
+            for p in group:
+                try:
+                    p.unlink()
+                except OSError as exc:
+                    raise OutputError(f"cannot remove {p}: {outputs._reason(exc)}", 1) from None
+        return len(parts), len(self.parts())
 
     def write(self, rows: list[dict]) -> Path:
         """``rows`` as a new part, atomically; return its path."""
@@ -821,7 +893,7 @@ class _Progress:
 def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               chunk_size: int | None = None, traces: str = "none", force: bool = False,
               argv: list[str] | None = None, factory: Callable | None = None, progress: bool | None = None,
-              flush_s: float | None = None, part_rows: int | None = None) -> BatchSummary:
+              flush_s: float | None = None, part_rows: int | None = None, compact: bool = True) -> BatchSummary:
     """Run (or resume) the batch ``config`` into the folder ``out``; return its summary.
 
     Parameters
@@ -852,6 +924,8 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
     flush_s, part_rows
         A part is written when rows have waited this long, or when this many are waiting
         (default: :data:`FLUSH_S`, :data:`PART_ROWS`).
+    compact
+        At the end (not on Ctrl-C), merge the small parts (:meth:`PartStore.compact`).
 
     Raises
     ------
@@ -882,13 +956,13 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
         return _run_locked(config, out, manifest, force=force, workers=workers, scheduler=scheduler,
                            chunk_size=chunk_size, traces=traces, factory=factory, progress=progress, flush_s=flush_s,
                            part_rows=part_rows, controllers=controllers, n=n, total=total, schema=schema,
-                           settings=settings)
+                           settings=settings, compact=compact)
     finally:
         lock.close()
 
 
 def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size, traces, factory, progress, flush_s,
-                part_rows, controllers, n, total, schema, settings) -> BatchSummary:
+                part_rows, controllers, n, total, schema, settings, compact) -> BatchSummary:
     """The body of :func:`run_batch`, with the folder's lock held."""
     same = claim_batch_dir(out, manifest, force)
     log = BatchLog(out / LOG_NAME)
@@ -899,6 +973,9 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
         f"workers={workers} scheduler={settings['scheduler']} traces={traces}")
     done: set[tuple[int, str]] = set()
     if same:
+        replaced = store.finish_compaction()
+        if replaced:
+            log(f"resuming: {replaced} part(s) already merged into another removed (a compaction was cut short)")
         upgraded = store.add_unit_weights()
         if upgraded:
             log(f"resuming: {upgraded} part(s) from before the weight column given weight = 1.0")
@@ -986,6 +1063,9 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
         kept = len(store.scan())
         log(f"interrupted: {kept} of {total} rows kept")
         raise BatchInterrupted(kept, total, out) from None
+    before, after = store.compact() if compact else (0, 0)
+    if after < before:
+        log(f"compacted: {before} parts into {after}")
     table = store.read()
     manifest["finished"] = _now()
     write_batch_manifest(out, manifest)

@@ -458,3 +458,51 @@ def test_a_folder_in_use_by_another_batch_is_refused(tmp_path):
     finally:
         held.close()
     batch.lock_batch_dir(out).close()
+
+
+# -- compaction ------------------------------------------------------------------------------
+def test_small_parts_are_merged_at_the_end_and_the_table_is_unchanged(tmp_path, reference, monkeypatch):
+    # a part per batch of rows the worker sends (flush_s = 0), more than 2 of them: merged
+    monkeypatch.setattr(batch, "COMPACT_MIN_PARTS", 2)
+    cfg = config(n=24)
+    s = batch.run_batch(cfg, tmp_path / "c", workers=1, chunk_size=3, flush_s=0.0, progress=False)
+    pd.testing.assert_frame_equal(s.table, reference)
+    pd.testing.assert_frame_equal(_table(tmp_path / "c"), reference)
+    parts = _parts(tmp_path / "c")
+    assert len(parts) == 1 and pq.read_metadata(parts[0]).num_rows == 48
+    assert pq.read_schema(parts[0]).equals(batch.results_schema(cfg), check_metadata=False)
+    log = (tmp_path / "c" / "batch.log").read_text()
+    merged = int(log.split("compacted: ")[1].split()[0])
+    assert merged >= 3 and log.count("part part-") == merged   # every flushed part went into it
+    # without compaction, the same batch keeps its parts
+    batch.run_batch(cfg, tmp_path / "k", workers=1, chunk_size=3, flush_s=0.0, progress=False, compact=False)
+    assert len(_parts(tmp_path / "k")) >= 3
+    pd.testing.assert_frame_equal(_table(tmp_path / "k"), reference)
+
+
+def test_a_compaction_cut_short_is_finished_by_the_next_command(tmp_path, reference, monkeypatch):
+    monkeypatch.setattr(batch, "COMPACT_MIN_PARTS", 2)
+    cfg = config(n=24)
+    out = tmp_path / "c"
+    batch.run_batch(cfg, out, workers=1, chunk_size=3, flush_s=0.0, progress=False, compact=False)
+    before = _parts(out)
+    assert len(before) >= 3
+    # a kill right after the merged part's rename: its sources are still there
+    real_unlink = Path.unlink
+
+    def killed(self, *a, **k):
+        if self.name.startswith("part-"):
+            raise KeyboardInterrupt
+        return real_unlink(self, *a, **k)
+
+    monkeypatch.setattr(Path, "unlink", killed)
+    with pytest.raises(KeyboardInterrupt):
+        batch.PartStore(out / batch.RESULTS_DIR, batch.results_schema(cfg)).compact()
+    monkeypatch.setattr(Path, "unlink", real_unlink)
+    assert len(_parts(out)) == len(before) + 1
+    assert len(pd.read_parquet(out / batch.RESULTS_DIR)) == 96        # every row twice, for now
+    s = batch.run_batch(cfg, out, workers=1, progress=False)             # the same command again
+    assert s.ran_rows == 0 and s.resumed_rows == 48
+    pd.testing.assert_frame_equal(_table(out), reference)
+    assert len(_parts(out)) == 1
+    assert "already merged into another removed" in (out / "batch.log").read_text()
