@@ -67,7 +67,9 @@ Workers
 -------
 Locally (no ``--scheduler``) one worker process per ``--workers`` (default: one per
 core), started with the "spawn" method (libsumo runs one simulation per process, so
-never threads, and never a fork of a process that loaded libsumo). Each worker
+never threads, and never a worker forked from a process that loaded libsumo; a worker
+forks a running traffic sample on purpose where its controllers part:
+:func:`cosim.run.run_controllers`). Each worker
 rebuilds the configuration from its plain dict (``batch_config_from_dict``) and runs
 the chunks (lists of sample ids) the parent hands it one at a time, sending each row
 back as it finishes. A worker process that dies (``os._exit``, a segfault inside

@@ -12,8 +12,12 @@ and ``error`` ("" when ok). A sample that raises becomes a failed row; the other
 
 How: lead-vehicle samples (no traffic, the straight road) run many at a time in one
 SUMO, each on its own road (:class:`cosim.multiroad.SharedRoads`), with the outcome
-computed online; the others (traffic) run one at a time through
-:func:`cosim.run.run_scenario` without a trace. Both give the same outcome as
+computed online; the others (traffic) run one sample at a time through
+:func:`cosim.run.run_controllers` without a trace: its controllers share the run's start
+(SUMO's start, the warm state, every step until their egos first differ), and the
+process forks where they part (not with ``traces = "all"``, nor in a process with other
+threads, e.g. a Dask worker: there one :func:`cosim.run.run_scenario` per controller).
+All give the same outcome as
 ``aeb-cosim run`` of the sample's scenario (tested). A kept trace comes from re-running
 the sample alone with its log (same outcome, so the same run).
 """
@@ -109,6 +113,35 @@ def _alone(sample, controller: str, traces: str, trace_dir: Path | None) -> dict
     return row
 
 
+def _share_start() -> bool:
+    from cosim.run import can_share_start
+    return can_share_start()
+
+
+def _together(sample, controllers: list[str], traces: str, trace_dir: Path | None) -> Iterator[dict]:
+    """The rows of ``sample`` with each of ``controllers`` from :func:`cosim.run.run_controllers`
+    (the same outcomes as :func:`_alone`'s, bit for bit); if that raises, each alone (so a
+    failure is one controller's failed row, with its own error)."""
+    from cosim.run import run_controllers
+
+    try:
+        results = run_controllers(sample.scenario, controllers, share_start=True)
+    except Exception:  # noqa: BLE001 - run them alone: a controller's own error becomes its row
+        for controller in controllers:
+            yield _alone(sample, controller, traces, trace_dir)
+        return
+    for controller, res in zip(controllers, results):
+        row = _row(sample, controller)
+        row.update(outcome_columns(res.outcome))
+        row.update(status="ok", error="")
+        if traces == "collisions" and res.outcome["collision"]:
+            try:
+                _keep_trace(sample, controller, trace_dir)
+            except Exception as exc:  # noqa: BLE001
+                row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
+        yield row
+
+
 def _keep_trace(sample, controller: str, trace_dir: Path) -> None:
     """Re-run a sample alone with its log (the same run: the outcome does not depend on the path)."""
     from dataclasses import replace
@@ -190,5 +223,14 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
         for sample, controller in jobs:
             if (sample.sample_id, controller) not in done:
                 yield _alone(sample, controller, traces, trace_dir)
+    # the rest one sample at a time, its controllers sharing the run's start where they can
+    # (cosim.run.run_controllers: a fork where their egos part; not with every trace kept)
+    by_sample: dict[int, tuple] = {}
     for sample, controller in alone:
-        yield _alone(sample, controller, traces, trace_dir)
+        by_sample.setdefault(sample.sample_id, (sample, []))[1].append(controller)
+    for sample, ctls in by_sample.values():
+        if traces == "all" or len(ctls) < 2 or not _share_start():
+            for controller in ctls:
+                yield _alone(sample, controller, traces, trace_dir)
+            continue
+        yield from _together(sample, ctls, traces, trace_dir)

@@ -513,6 +513,7 @@ class EgoBridge:
         self.sensor_range_m = sensor_range_m
         self.ego_length_m = ego_length_m
         self._open = False
+        self._forked = False   # forked_copy()
         lead_length_m = lead[2] if lead is not None else 4.5
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
@@ -788,9 +789,21 @@ class EgoBridge:
     # -- clean-up ----------------------------------------------------------------------
     def close(self) -> None:
         if self._open:
-            libsumo.close()
             self._open = False
+            if self._forked:   # a forked copy: its SUMO goes with the process; the files are the original's
+                return
+            libsumo.close()
             self._tmp.cleanup()
+
+    def forked_copy(self) -> None:
+        """Say that this process is a forked copy of the one that opened the bridge
+        (:func:`cosim.run.run_controllers`): closing it then leaves the temporary folder
+        (SUMO's input files, which the original still cleans up) alone, here and at this
+        copy's garbage collection."""
+        self._forked = True
+        finalizer = getattr(self._tmp, "_finalizer", None)
+        if finalizer is not None:
+            finalizer.detach()
 
     def __enter__(self) -> "EgoBridge":
         return self

@@ -18,10 +18,12 @@ after braking, is slower than a moving target. The outcome's ``end_reason`` says
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -88,6 +90,9 @@ class RunResult:
     scenario: Scenario
     trace: pd.DataFrame
     outcome: dict
+    #: simulated time [s] up to which this run shared its SUMO with other controllers' runs
+    #: (:func:`run_controllers`; 0 for a run alone)
+    shared_until_s: float = 0.0
 
 
 def trace_frame(recorder: Recorder, vehicle: int = 0) -> pd.DataFrame:
@@ -260,11 +265,191 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     (:class:`cosim.bridge.EgoBridge`), e.g. SUMO's SSM device for a cross-check of the
     surrogate safety measures (tests/surrogate_test.py).
     """
+    return _run(sc, (controller,), lqr_schedule, progress, trace, extra_sumo_args)[0]
+
+
+#: run_scenario's progress bar when it shows none
+_NO_BAR = contextlib.nullcontext()
+
+
+def can_share_start() -> bool:
+    """Whether this process may fork to share a run's start between controllers
+    (:func:`run_controllers`): POSIX ``fork``, and no other Python thread (a Dask worker
+    runs tasks beside its event loop's threads; a forked copy would inherit their locks)
+    but tqdm's monitor (a daemon that wakes every 10 s to look at bars a copy never has)."""
+    return hasattr(os, "fork") and all(t is threading.main_thread() or type(t).__name__ == "TMonitor"
+                                       for t in threading.enumerate())
+
+
+def run_controllers(sc: Scenario, controllers, share_start: bool | None = None) -> list[RunResult]:
+    """:func:`run_scenario` of ``sc`` with each of ``controllers``, without traces, in order;
+    the same outcomes as one run per controller, bit for bit (tested), at less cost.
+
+    With common random numbers every controller's run is the same, to the bit, until its
+    ego does something another's does not: in traffic the driver's first braking, which
+    the controllers' slip control tracks differently, came 4.6-16.5 s into 11 of 12
+    sampled 30 s runs of ``examples/traffic_mc.toml`` (never in one). So the controllers'
+    egos run side by side on one SUMO while every one of them puts the same position and
+    speed (the same bits) into SUMO and ends the step alike; at the first step where they
+    differ the process forks (:func:`os.fork`, so SUMO, the traffic and its random streams
+    are copied as they are), each copy goes on with the egos that still agree, and the
+    copies' outcomes come back through a pipe. What is shared is SUMO's start, the warm
+    state's load and every SUMO step before that point.
+
+    ``share_start``: None decides by :func:`can_share_start`; False runs one after the
+    other. A copy that fails (or dies) has its controllers run again alone. The outcome's
+    ``wall_time_s`` of a run that shared its start counts that start in full.
+    """
+    controllers = tuple(controllers)
+    if share_start is None:
+        share_start = can_share_start()
+    if len(controllers) < 2 or not share_start:
+        return [run_scenario(sc, c, trace=False) for c in controllers]
+    copies = _Copies(len(controllers))
+    try:
+        got = _run(sc, controllers, None, False, False, (), copies)
+        got.update(copies.collect())
+    except BaseException as exc:
+        if copies.is_copy:
+            copies.exit(None, exc)   # never returns: a copy must not go on into its caller's code
+        copies.abandon()
+        raise
+    if copies.is_copy:
+        copies.exit(got)
+    return [got[i] if got.get(i) is not None else run_scenario(sc, c, trace=False)
+            for i, c in enumerate(controllers)]
+
+
+class _Copies:
+    """The forked copies of one :func:`run_controllers` run, from the side of one process.
+
+    ``index``: the controllers (their positions in the call) of this process's egos, in the
+    order of the run's ``[ego, *others]``; ``children``: (pid, read end of its pipe) of the
+    copies this process forked; ``pipe``: in a copy, the write end to the process it was
+    forked from (None in the original).
+    """
+
+    def __init__(self, n: int) -> None:
+        self.index = list(range(n))
+        self.children: list[tuple[int, int]] = []
+        self.pipe: int | None = None
+        self.bridge = None   # the run's EgoBridge, set when it is open
+        self.alone_since_s: float | None = None   # when this process's last group of egos became one
+
+    @property
+    def is_copy(self) -> bool:
+        return self.pipe is not None
+
+    def split(self, egos: list, gaps: list, detected: bool, is_ncap: bool, t_s: float):
+        """(ego, others, its smallest gap) this process goes on with after a step: all of ``egos``
+        while they put the same bits into SUMO and end the step alike; else, per group that
+        agrees, a forked copy (this process keeps the first group). ``t_s``: the simulated
+        time at the step's end [s]."""
+        def key(e, g):
+            st = e.state
+            return (float(st.position_m[0]).hex(), float(st.speed_mps[0]).hex(), detected and g <= 0.0,
+                    bool(e.has_braked[0]) if is_ncap else False)
+        keys = [key(e, g) for e, g in zip(egos, gaps)]
+        if all(k == keys[0] for k in keys[1:]):
+            return egos[0], egos[1:], gaps[0]
+        groups: dict[tuple, list[int]] = {}
+        for pos, k in enumerate(keys):
+            groups.setdefault(k, []).append(pos)
+        parts = list(groups.values())
+        keep = parts[0]
+        for part in parts[1:]:
+            r, w = os.pipe()
+            pid = os.fork()
+            if pid == 0:   # the copy: goes on with this group alone
+                os.close(r)
+                self._become_copy(w)
+                keep = part
+                break
+            os.close(w)
+            self.children.append((pid, r))
+        self.index = [self.index[p] for p in keep]
+        if len(keep) == 1:
+            self.alone_since_s = t_s
+        kept = [egos[p] for p in keep]
+        return kept[0], kept[1:], gaps[keep[0]]
+
+    def _become_copy(self, pipe: int) -> None:
+        for _, r in self.children:   # the original's other copies are not this one's
+            os.close(r)
+        self.children = []
+        self.pipe = pipe
+        try:   # die with the process this was forked from (Linux), e.g. a batch worker stopped on Ctrl-C
+            import ctypes
+            import signal
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))   # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+        if self.bridge is not None:
+            self.bridge.forked_copy()
+
+    def collect(self) -> dict:
+        """The copies' results {controller position: RunResult}, once each has ended; a copy
+        that failed or died gives none (its controllers run again alone)."""
+        import pickle
+
+        got: dict = {}
+        children, self.children = self.children, []
+        for pid, r in children:
+            chunks = []
+            with os.fdopen(r, "rb") as f:
+                while True:
+                    b = f.read(1 << 16)
+                    if not b:
+                        break
+                    chunks.append(b)
+            _, status = os.waitpid(pid, 0)
+            if status == 0 and chunks:
+                results, _error = pickle.loads(b"".join(chunks))
+                got.update(results or {})
+        return got
+
+    def abandon(self) -> None:
+        """Stop and reap the copies (the original failed: nobody reads their results)."""
+        import signal
+
+        for pid, r in self.children:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except OSError:
+                pass
+            os.close(r)
+        self.children = []
+
+    def exit(self, results: dict | None, error: BaseException | None = None) -> None:
+        """In a copy: send ``results`` (or the error) to the process it was forked from and end
+        this process at once (``os._exit``: no atexit handler, no buffered output of the
+        original's, no clean-up of what the original still uses)."""
+        import pickle
+
+        code = 0 if error is None else 1
+        try:
+            data = pickle.dumps((results, None if error is None else f"{type(error).__name__}: {error}"))
+            with os.fdopen(self.pipe, "wb") as f:
+                f.write(data)
+        except BaseException:  # noqa: BLE001 - nothing may escape a copy
+            code = 1
+        os._exit(code)
+
+
+def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, progress: bool, trace: bool,
+         extra_sumo_args: tuple[str, ...], copies: _Copies | None = None) -> dict:
+    """The run of :func:`run_scenario`, with the egos of one or more controllers (several only
+    without a trace and with ``copies``: see :func:`run_controllers`): {controller position:
+    RunResult} of the egos this process ran."""
     if trace:
         check_log_fits(sc)
     t_wall = time.perf_counter()
     rng = np.random.default_rng(sc.seed)
-    cfg = ego_config(sc, controller)
+    cfgs = [ego_config(sc, c) for c in controllers]
+    cfg = cfgs[0]
+    if len(cfgs) > 1 and (trace or copies is None):
+        raise ValueError("_run: several controllers only without a trace, with copies")
     lead = lead_setup(sc)
     dt = sc.sumo_step_s
     v0 = sc.ego_speed_kmh * KMH
@@ -286,9 +471,10 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
     if progress and not kernel_cached():
         print("aeb-cosim: compiling the ego kernel (first run after installing or editing aeb/, about 10 s; "
               "cached after) ...", file=sys.stderr, flush=True)
+    # no bar at all without progress: even a disabled tqdm bar starts tqdm's monitor thread
     bar = tqdm(total=round(n_steps * dt, 3), unit="s", unit_scale=False, desc=f"{sc.name} {cfg.controller} (sim s)",
-               disable=None if progress else True, leave=False,
-               bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]")
+               disable=None, leave=False,
+               bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]") if progress else _NO_BAR
     with EgoBridge(road=sc.road, step_s=dt, seed=sc.seed, rng=rng, ego_lane=sc.ego_lane,
                    ego_front_m=sc.ego_start_m, ego_speed_mps=v0, lead=lead_spec, traffic=sc.traffic,
                    ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m,
@@ -302,8 +488,20 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
         warmup_wall_s = time.perf_counter() - t_wall
         if lqr_schedule is None and cfg.controller == "lqr":   # read from the disk cache if there (cosim.gain_cache)
             lqr_schedule = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr)
+        # the other controllers' egos, each with the sensor streams this one gets (the children
+        # its generator's seed sequence spawns next)
+        ss = rng.bit_generator.seed_seq
+        others = [Ego(c, v0, sc.ego_start_m, lqr_schedule=gain_schedule(c.vehicle, c.assumed_tyre, c.lqr)
+                      if c.controller == "lqr" else None,
+                      rng=np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key,
+                                                                       n_children_spawned=ss.n_children_spawned)))
+                  for c in cfgs[1:]]
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
         ego.rearm_s = REARM_S
+        for e in others:
+            e.rearm_s = REARM_S
+        if copies is not None:
+            copies.bridge = bridge
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
         rest_since = None
         end_reason = "duration"
@@ -320,7 +518,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                 return (s.leader_id, s.gap_m, s.leader_speed_mps, s.leader_accel_mps2, s.follower_id, s.follower_gap_m,
                         s.follower_speed_mps, s.sumo_collisions)
         driver_speed = bridge.driver_speed
-        bar_update = bar.update if not bar.disable else None
+        bar_update = bar.update if bar is not _NO_BAR and not bar.disable else None
         ego_advance = ego.advance
         ego_advance_one = ego.advance_one
         st = ego.state
@@ -343,6 +541,11 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
             else:
                 driver_cmd = driver_speed(driver, ego_v, gap, lead_v) if driver is not None else math.nan
                 min_gap = ego_advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat)
+                if others:   # the other controllers' egos, on the same inputs; a fork where they part
+                    gaps = [min_gap] + [e.advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat)
+                                        for e in others]
+                    ego, others, min_gap = copies.split([ego, *others], gaps, bool(lid), is_ncap, (k + 1) * dt)
+                    ego_advance_one = ego.advance_one
             steps_done = k + 1
             contact = bool(lid) and min_gap <= 0.0   # judged on our gap
             if rec is not None:
@@ -408,40 +611,45 @@ def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: Gain
                 rest_since = None
         hard_braking_events = bridge.hard_braking_events
         rejected_arrivals = bridge.rejected_arrivals
-    if rec is not None:
-        log = trace_frame(rec)
-        repeats = np.asarray(rows_per_step, dtype=np.int64)
-        for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
-            dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
-            col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
-            if key == "follower_gap_m":
-                col[~np.isfinite(col)] = np.nan   # no follower: NaN, as every absent vehicle's quantity
-            log[key] = col
-        outcome = outcome_record(log)
-    else:
-        log = None
-        outcome = ego.outcome_record(0)
-        outcome.pop("ego_steps")
-        outcome.update({"follower_collision": bool(fol_contact),
-                        "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
-                        "leader_changes": int(leader_changes), **follower_record(fm_ttc, fm_drac, fm_thw)})
-    outcome.update({"scenario": sc.name, "controller": cfg.controller, "end_reason": end_reason,
-                    "sim_time_s": steps_done * dt,
-                    "trace_resolution": sc.effective_trace_resolution(),
-                    "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
-                    "lead_decel_capped": lead_capped,
-                    "hard_braking_events": hard_braking_events, "rejected_arrivals": rejected_arrivals,
-                    "unconverged_steps": int(ego.unconverged_steps[0]),
-                    "wall_time_s": time.perf_counter() - t_wall, "warmup_wall_s": warmup_wall_s})
-    if sc.ncap is not None:
-        from cosim.ncap import impact_score
-        test = sc.ncap_test()
-        # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
-        complete = end_reason == "contact" or manoeuvre_over
-        outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,
-                        "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete
-                        else math.nan})
-    return RunResult(sc, log, outcome)
+    results = {}
+    shared_s = 0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None
+                                           else steps_done * dt)
+    for index, e in zip(copies.index if copies is not None else (0,), [ego, *others]):
+        if rec is not None:
+            log = trace_frame(rec)
+            repeats = np.asarray(rows_per_step, dtype=np.int64)
+            for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
+                dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
+                col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
+                if key == "follower_gap_m":
+                    col[~np.isfinite(col)] = np.nan   # no follower: NaN, as every absent vehicle's quantity
+                log[key] = col
+            outcome = outcome_record(log)
+        else:
+            log = None
+            outcome = e.outcome_record(0)
+            outcome.pop("ego_steps")
+            outcome.update({"follower_collision": bool(fol_contact),
+                            "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
+                            "leader_changes": int(leader_changes), **follower_record(fm_ttc, fm_drac, fm_thw)})
+        outcome.update({"scenario": sc.name, "controller": cfgs[index].controller, "end_reason": end_reason,
+                        "sim_time_s": steps_done * dt,
+                        "trace_resolution": sc.effective_trace_resolution(),
+                        "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
+                        "lead_decel_capped": lead_capped,
+                        "hard_braking_events": hard_braking_events, "rejected_arrivals": rejected_arrivals,
+                        "unconverged_steps": int(e.unconverged_steps[0]),
+                        "wall_time_s": time.perf_counter() - t_wall, "warmup_wall_s": warmup_wall_s})
+        if sc.ncap is not None:
+            from cosim.ncap import impact_score
+            test = sc.ncap_test()
+            # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
+            complete = end_reason == "contact" or manoeuvre_over
+            outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,
+                            "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete
+                            else math.nan})
+        results[index] = RunResult(sc, log, outcome, shared_s)
+    return results
 
 
 def run_ncap_test(test, controller: str) -> dict:
