@@ -153,7 +153,9 @@ def logistic_surface(df: pd.DataFrame, x: str, y: str, event: str = "collision",
     if len(frame) <= X.shape[1]:
         raise ValueError(f"df: {len(frame)} usable runs for {X.shape[1]} coefficients; need more runs")
     import warnings
-    with warnings.catch_warnings():
+    # exp(-z) overflows to inf (mu = 0, its limit) where the linear predictor runs away, as it does
+    # on the way to a perfect separation, which is then raised below: numpy need not warn of it
+    with warnings.catch_warnings(), np.errstate(over="ignore"):
         warnings.simplefilter("error", PerfectSeparationWarning)
         try:
             result = sm.GLM(frame["e"].astype(float).to_numpy(), X, family=sm.families.Binomial()).fit()

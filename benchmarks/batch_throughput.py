@@ -3,7 +3,8 @@
 In one run, on the same sampled scenarios of the shipped examples:
 
 (a) batched: :func:`cosim.batch.run_batch` with ``--workers W`` (lead scenarios many per
-    SUMO process on shared roads, traffic one per process from a reused warm state);
+    SUMO process on shared roads, traffic one sample per process from a reused warm state,
+    its controllers sharing the run until their egos part);
 (b) naive: today's :func:`cosim.run.run_scenario` in a loop in one process (with its
     per-step log, and each traffic sample with a warm-up of its own, ``warmup_pool = 0``, as
     before batches), on the first ``--naive-*`` runs;
@@ -23,7 +24,9 @@ SUMO's per step on the same samples (its run phase only; bare SUMO's traffic com
 ``traffic_step_overhead_same_traffic``: the same run phase over the time spent inside
 SUMO's own ``simulationStep`` in those very runs. ``traffic_naive_bound``: the naive run's
 wall time over bare SUMO's run phase alone (its 30 s, no warm-up), i.e. the batched/naive
-ratio a batch would reach if its ego, bridge, injection and warm-ups cost nothing at all.
+ratio a batch would reach if its ego, bridge, injection and warm-ups cost nothing at all and
+its runs shared nothing (a sample's controllers share the SUMO steps before their egos part,
+:func:`cosim.run.run_controllers`, so a batch can go beyond it).
 The last line is one JSON object.
 
     python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 256] [--workers 2]
@@ -264,11 +267,13 @@ def main() -> int:
     bare_per_s = len(scen) / t_ts
     print(f"traffic bare SUMO: {len(scen)} samples in {t_ts:.1f} s = {bare_per_s:.2f} samples/s (one core); "
           f"run phase {t_run_bare / steps_bare * 1e3:.3f} ms per step", flush=True)
-    # the most a batch could gain over the naive loop: a run that cost nothing but SUMO's own 30 s
-    # (no ego, no bridge, no warm-up at all) against the naive run
+    # what a batch of runs that each cost nothing but SUMO's own 30 s (no ego, no bridge, no warm-up)
+    # would gain over the naive loop; a batch whose controllers share their runs' start
+    # (cosim.run.run_controllers) pays SUMO's steps before their egos part once for all of them
     bound = (t_tn / n_tn) / (t_run_bare / len(scen))
     print(f"traffic: a run of bare SUMO's run phase alone ({t_run_bare / len(scen):.3f} s) would be "
-          f"{bound:.2f}x the naive run ({t_tn / n_tn:.3f} s): the most batching can reach", flush=True)
+          f"{bound:.2f}x the naive run ({t_tn / n_tn:.3f} s): the most runs that share nothing can reach",
+          flush=True)
     m = min(args.traffic_n, 8)
     from traffic_overhead import measure   # beside this file: the run phase and SUMO's own step in it
     phase = measure(EXAMPLES / "traffic_mc.toml", m, tcfg.controllers[0])
