@@ -14,6 +14,10 @@ rest for ``SETTLE_S`` behind a stopped leader, ``END_OF_ROAD_M`` before the road
 or at ``duration_s``. A Euro NCAP test also ends as the protocol says when the ego,
 after braking, is slower than a moving target. The outcome's ``end_reason`` says which:
 "contact", "at_rest", "slower_than_target", "end_of_road" or "duration".
+
+:func:`run_controllers` runs one scenario with several controllers at the cost of their
+differences: their egos share one SUMO until they first part, and the process forks there
+(a batch's traffic samples run this way; the outcomes are those of :func:`run_scenario`).
 """
 
 from __future__ import annotations
