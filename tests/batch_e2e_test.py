@@ -6,7 +6,9 @@
   and for the traffic example (traffic samples run one at a time through
   :func:`cosim.run.run_scenario`), and with a Dask LocalCluster of two worker processes.
 * A sample gives the same outcome alone (``run_scenario``), through ``aeb-cosim run``
-  of the replayed ``scenario.toml`` and inside a batch (its results.parquet row).
+  of the replayed ``scenario.toml`` and inside a batch (its results.parquet row). In the
+  traffic batches, sample 1's controllers share its run's start and the worker forks where
+  they part (4.61 s in; :func:`cosim.run.run_controllers`): their rows are compared too.
 * The batch's ``batch.toml`` round-trips: its config table rebuilds the same samples.
 
 The lead example runs with ``--n 16 --seed 28`` (seed 28: sample 3 collides with both
@@ -255,3 +257,22 @@ def test_traffic_sample_same_outcome_alone_via_run_and_in_the_batch(tmp_path, tr
     sid = int(df.loc[df["n_activations"] > 0, "sample_id"].iloc[0])   # one where the AEB acted
     outcomes = _check_sample(traffic_runs["w2c1"], config, sid, tmp_path)
     assert all(o["sim_time_s"] == 5.0 and o["n_activations"] > 0 for o in outcomes)
+
+
+def test_traffic_batch_forked_where_a_samples_controllers_parted(traffic_runs, traffic_config):
+    """The traffic batches above ran sample 1 with its controllers sharing the run's start and
+    forking 4.61 s in (cosim.run.run_controllers, in the spawned workers): their rows are those of
+    one run_scenario per controller, to the bit."""
+    from cosim.run import run_controllers
+
+    config = load_batch_config(traffic_config, n=TRAFFIC_N)
+    s = config.sample(1)
+    shared = run_controllers(s.scenario, config.controllers, share_start=True)
+    assert all(0.0 < r.shared_until_s < 5.0 for r in shared)   # they parted mid-run
+    df = _table(traffic_runs["w2c1"])
+    for c in config.controllers:
+        row = df[(df["sample_id"] == 1) & (df["controller"] == c)].iloc[0]
+        alone = run_scenario(s.scenario, c, trace=False).outcome
+        for k in OUTCOME_COLUMNS:
+            a, b = alone[k], row[k]
+            assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), (c, k, a, b)
