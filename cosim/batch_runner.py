@@ -113,11 +113,6 @@ def _alone(sample, controller: str, traces: str, trace_dir: Path | None) -> dict
     return row
 
 
-def _share_start() -> bool:
-    from cosim.run import can_share_start
-    return can_share_start()
-
-
 def _together(sample, controllers: list[str], traces: str, trace_dir: Path | None) -> Iterator[dict]:
     """The rows of ``sample`` with each of ``controllers`` from :func:`cosim.run.run_controllers`
     (the same outcomes as :func:`_alone`'s, bit for bit); if that raises, each alone (so a
@@ -135,11 +130,16 @@ def _together(sample, controllers: list[str], traces: str, trace_dir: Path | Non
         row.update(outcome_columns(res.outcome))
         row.update(status="ok", error="")
         if traces == "collisions" and res.outcome["collision"]:
-            try:
-                _keep_trace(sample, controller, trace_dir)
-            except Exception as exc:  # noqa: BLE001
-                row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
+            _keep_trace_of_row(row, sample, controller, trace_dir)
         yield row
+
+
+def _keep_trace_of_row(row: dict, sample, controller: str, trace_dir: Path) -> None:
+    """:func:`_keep_trace` for an ok row; if that fails, the row says so in its error (its outcome stands)."""
+    try:
+        _keep_trace(sample, controller, trace_dir)
+    except Exception as exc:  # noqa: BLE001
+        row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
 
 
 def _keep_trace(sample, controller: str, trace_dir: Path) -> None:
@@ -167,6 +167,7 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
     rest of the chunk ran alone, one at a time).
     """
     from cosim.multiroad import DEFAULT_SLOTS, SharedRoads, can_share
+    from cosim.run import can_share_start
 
     if traces not in TRACE_CHOICES:
         raise ValueError(f"traces = {traces!r}: expected one of {', '.join(TRACE_CHOICES)}")
@@ -215,10 +216,7 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
             done.add((r["sample_id"], r["controller"]))
             yield r
         for row, sample, controller in keep:
-            try:
-                _keep_trace(sample, controller, trace_dir)
-            except Exception as exc:  # noqa: BLE001
-                row["error"] = f"trace not kept: {type(exc).__name__}: {exc}"
+            _keep_trace_of_row(row, sample, controller, trace_dir)
             yield row
         for sample, controller in jobs:
             if (sample.sample_id, controller) not in done:
@@ -229,7 +227,7 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
     for sample, controller in alone:
         by_sample.setdefault(sample.sample_id, (sample, []))[1].append(controller)
     for sample, ctls in by_sample.values():
-        if traces == "all" or len(ctls) < 2 or not _share_start():
+        if traces == "all" or len(ctls) < 2 or not can_share_start():
             for controller in ctls:
                 yield _alone(sample, controller, traces, trace_dir)
             continue

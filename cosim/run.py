@@ -290,8 +290,8 @@ def run_controllers(sc: Scenario, controllers, share_start: bool | None = None) 
     the same outcomes as one run per controller, bit for bit (tested), at less cost.
 
     With common random numbers every controller's run is the same, to the bit, until its
-    ego does something another's does not: in traffic the driver's first braking, which
-    the controllers' slip control tracks differently, came 4.6-16.5 s into 11 of 12
+    ego does something another's does not: in traffic the AEB's first emergency braking,
+    which the controllers' slip control tracks differently, came 4.5-16.4 s into 11 of 12
     sampled 30 s runs of ``examples/traffic_mc.toml`` (never in one). So the controllers'
     egos run side by side on one SUMO while every one of them puts the same position and
     speed (the same bits) into SUMO and ends the step alike; at the first step where they
@@ -399,16 +399,11 @@ class _Copies:
         got: dict = {}
         children, self.children = self.children, []
         for pid, r in children:
-            chunks = []
             with os.fdopen(r, "rb") as f:
-                while True:
-                    b = f.read(1 << 16)
-                    if not b:
-                        break
-                    chunks.append(b)
+                data = f.read()   # to the copy's end (its write end closed)
             _, status = os.waitpid(pid, 0)
-            if status == 0 and chunks:
-                results, _error = pickle.loads(b"".join(chunks))
+            if status == 0 and data:
+                results, _error = pickle.loads(data)
                 got.update(results or {})
         return got
 

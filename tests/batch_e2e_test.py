@@ -273,6 +273,7 @@ def test_traffic_batch_forked_where_a_samples_controllers_parted(traffic_runs, t
     for c in config.controllers:
         row = df[(df["sample_id"] == 1) & (df["controller"] == c)].iloc[0]
         alone = run_scenario(s.scenario, c, trace=False).outcome
+        assert row["end_reason"] == "duration" and row["sim_time_s"] == 5.0   # it played out
         for k in OUTCOME_COLUMNS:
             a, b = alone[k], row[k]
             assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), (c, k, a, b)

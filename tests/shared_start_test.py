@@ -3,7 +3,7 @@ one run per controller, bit for bit, and the sharing really happens.
 
 Real runs throughout: the shipped traffic example's samples (libsumo, the ego kernel, the
 warm states), 30 s each as the example has them, so that the controllers' egos part
-mid-run (the driver's first braking, which SMC and LQR track differently) and the run
+mid-run (the AEB's first emergency braking, which SMC and LQR track differently) and the run
 forks there.
 """
 
@@ -74,7 +74,7 @@ def test_three_controllers_at_two_ego_steps(ego_step_s):
     for c, b in zip(ctl, shared):
         a = run_scenario(sc, c, trace=False)
         assert _same(a.outcome, b.outcome) == [], c
-        assert b.outcome["sim_time_s"] == pytest.approx(12.0)
+        assert b.outcome["end_reason"] == "duration" and b.outcome["sim_time_s"] == pytest.approx(12.0)
     assert all(0.0 < r.shared_until_s < 12.0 for r in shared)
 
 
@@ -93,6 +93,7 @@ def test_a_copy_that_fails_has_its_controller_run_alone(monkeypatch):
     assert shared[0].shared_until_s > 0.0 and shared[1].shared_until_s == 0.0   # lqr's copy died: run alone
     for c, b in zip(("smc", "lqr"), shared):
         assert _same(run_scenario(sc, c, trace=False).outcome, b.outcome) == [], c
+        assert b.outcome["end_reason"] == "duration" and b.outcome["sim_time_s"] == pytest.approx(10.0)
 
 
 def test_no_sharing_beside_other_threads():
