@@ -140,7 +140,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import tomli_w
 
-from cosim import outputs
+from cosim import allocator, outputs
 from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome
 # the worker side; the test hooks' variables are read there (and named here for the tests)
 from cosim.batch_worker import CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV, _worker_main, config_api, run_chunk_task  # noqa: F401
@@ -626,6 +626,8 @@ class _Run:
     traces: str
     trace_dir: str | None
     log: Callable[[str], None]
+    #: the malloc library the local workers preload (:mod:`cosim.allocator`), or None
+    preload: Path | None = None
 
     def unit_points(self, ids: Iterable[int]):
         """The unit-cube points of the samples ``ids``, sent with their chunk (None: the worker makes them)."""
@@ -674,7 +676,8 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
         try:   # the child reads these when it imports numpy; the parent's own threads do not change
             for k, v in SINGLE_THREAD_ENV.items():
                 os.environ.setdefault(k, v)
-            proc.start()
+            with allocator.worker_environment(run.preload):
+                proc.start()
         finally:
             for k, v in saved.items():
                 if v is None:
@@ -703,6 +706,10 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                         msg = w.conn.recv()
                         if msg[0] == "ready":
                             w.ready, stillborn = True, 0
+                            if run.preload is not None and len(msg) > 1 and msg[1] != "mimalloc" \
+                                    and "mimalloc" in run.preload.name:   # ld.so ignored the preload: say so once
+                                run.log(f"a worker runs with the {msg[1]} allocator: {run.preload} was not preloaded")
+                                run.preload = None
                         elif msg[0] == "fatal":
                             raise BatchError(f"the worker processes cannot start: {msg[1]}")
                         elif msg[0] == "rows":
@@ -952,19 +959,25 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
     schema = results_schema(config)   # before anything is written: a bad sampled value fails here
     settings = {"workers": workers, "scheduler": scheduler or "processes", "chunk_size": chunk_size or "auto",
                 "traces": traces}
+    preload = None
+    if scheduler is None:   # the local workers' allocator (cosim.allocator); Dask's workers are the user's
+        try:
+            settings["worker_malloc"], preload = allocator.worker_preload()
+        except allocator.AllocatorError as exc:
+            raise BatchError(str(exc)) from None
     manifest = batch_manifest(config, list(argv or ["aeb-cosim", "batch"]), settings)
     lock = lock_batch_dir(out)   # held to the end of this call (and released by the kernel if killed)
     try:
         return _run_locked(config, out, manifest, force=force, workers=workers, scheduler=scheduler,
                            chunk_size=chunk_size, traces=traces, factory=factory, progress=progress, flush_s=flush_s,
                            part_rows=part_rows, controllers=controllers, n=n, total=total, schema=schema,
-                           settings=settings, compact=compact)
+                           settings=settings, compact=compact, preload=preload)
     finally:
         lock.close()
 
 
 def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size, traces, factory, progress, flush_s,
-                part_rows, controllers, n, total, schema, settings, compact) -> BatchSummary:
+                part_rows, controllers, n, total, schema, settings, compact, preload=None) -> BatchSummary:
     """The body of :func:`run_batch`, with the folder's lock held."""
     same = claim_batch_dir(out, manifest, force)
     log = BatchLog(out / LOG_NAME)
@@ -973,6 +986,8 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
     log(f"config: name={config.name} n={n} seed={config.seed} method={getattr(config, 'method', '?')} "
         f"controllers={','.join(controllers)} fields={','.join(config.sampled_columns())}; "
         f"workers={workers} scheduler={settings['scheduler']} traces={traces}")
+    if "worker_malloc" in settings:
+        log(f"workers' allocator: {settings['worker_malloc']}" + (f" ({preload}, LD_PRELOAD)" if preload else ""))
     done: set[tuple[int, str]] = set()
     if same:
         replaced = store.finish_compaction()
@@ -994,7 +1009,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
     chunks = plan_chunks(todo, size, None if chunk_size else workers)   # guided unless the size was given
     # an absolute path: a Dask worker on another machine (or in another folder) writes there too
     trace_dir = str((out / TRACE_DIR).resolve()) if traces != "none" else None
-    run = _Run(config, config.to_dict(), factory, traces, trace_dir, log)
+    run = _Run(config, config.to_dict(), factory, traces, trace_dir, log, preload)
     if traces != "none":
         try:
             (out / TRACE_DIR).mkdir(exist_ok=True)

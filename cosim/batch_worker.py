@@ -108,12 +108,15 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
     """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
+    from cosim.allocator import restore_preload
+    restore_preload()   # the preloaded allocator is in; LD_PRELOAD back as the user had it
     try:
         config = _rebuild(config_dict, factory)
     except Exception as exc:  # noqa: BLE001 - tell the parent why, then stop
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready",))
+    from cosim.allocator import loaded_allocator
+    conn.send(("ready", loaded_allocator()))
     tdir = Path(trace_dir) if trace_dir else None
     first = True
     while True:

@@ -36,7 +36,7 @@ import pytest
 import tomli_w
 
 import cosim
-from cosim import batch
+from cosim import allocator, batch
 from cosim.batch_config import batch_config_from_dict, load_batch_config
 from cosim.batch_runner import OUTCOME_COLUMNS
 from cosim.cli import main
@@ -164,6 +164,25 @@ def test_traffic_example_same_table_with_any_workers_and_chunk_size(traffic_runs
     assert len(set(chunking.values())) == 3
     for name in ("w2c1", "w2c2"):
         pd.testing.assert_frame_equal(_table(traffic_runs[name]), ref, check_exact=True)
+
+
+def test_tables_do_not_depend_on_the_workers_allocator(tmp_path, monkeypatch, lead_runs, traffic_runs,
+                                                       traffic_config):
+    """The fixtures' workers ran with mimalloc preloaded (cosim.allocator, the default); with the
+    system's malloc the same batches give the same tables, bit for bit (SUMO, the kernel, the
+    forks where a traffic sample's controllers part)."""
+    for runs in (lead_runs, traffic_runs):
+        for out in runs.values():
+            log = (out / batch.LOG_NAME).read_text()
+            assert "workers' allocator: mimalloc (" in log and "was not preloaded" not in log
+    monkeypatch.setenv(allocator.ENV, "system")
+    lead = _batch(LEAD, tmp_path / "lead", "--n", str(LEAD_N), "--seed", str(LEAD_SEED), "--workers", "1")
+    traffic = _batch(traffic_config, tmp_path / "traffic", "--n", str(TRAFFIC_N), "--workers", "1")
+    for out in (tmp_path / "lead", tmp_path / "traffic"):
+        assert "workers' allocator: system" in (out / batch.LOG_NAME).read_text()
+    pd.testing.assert_frame_equal(lead, _table(lead_runs["w1"]), check_exact=True)
+    pd.testing.assert_frame_equal(traffic, _table(traffic_runs["w1"]), check_exact=True)
+    assert lead["collision"].any() and (traffic["sim_time_s"] == 5.0).all()   # runs that played out
 
 
 def test_dask_local_cluster_gives_the_local_table(tmp_path, lead_runs):
