@@ -8,13 +8,19 @@ In one run, on the same sampled scenarios of the shipped examples:
 (b) naive: today's :func:`cosim.run.run_scenario` in a loop in one process (with its
     per-step log, and each traffic sample with a warm-up of its own, ``warmup_pool = 0``, as
     before batches), on the first ``--naive-*`` runs;
-(b') the naive loop on ``--workers`` processes at once (``lead_naive_loaded_per_core``): its
-    per-core rate with every core busy, as the batched path's is;
+(b') the naive loop on ``--workers`` processes at once (``lead_naive_loaded_per_core``,
+    ``traffic_naive_loaded_per_core``): its per-core rate with every core busy, as the
+    batched path's is (on this machine one busy core runs faster than each of two: the
+    lead loop made 29.3 runs/s alone and 18.8 per core on two at once, 2026-12-20);
+(b'') the naive traffic loop in a process with the batch workers' allocator preloaded
+    (``traffic_naive_same_malloc_per_s``; :mod:`cosim.allocator`): what of the batched
+    path's gain is mimalloc's, the rest being the batch's own;
 (c) bare SUMO: SUMO alone moving the same vehicles, no ego model and no TraCI call
     beyond ``simulationStep``: for the lead scenarios, each road of the shared-road
     network holds each scenario's two vehicles for the scenario's simulated time
     (SUMO's own car-following drives them); for traffic, each sample's own warm-up and
-    run on the motorway with its flow as SUMO ``<flow>``s of the same rate and types.
+    run on the motorway with its flow as SUMO ``<flow>``s of the same rate and types, in a
+    process with the batch workers' allocator (``worker_malloc``), as the batch's SUMO has.
 
 Rates are (sample, controller) runs per wall second; "per core" divides by the
 workers. ``traffic_step_overhead``: the batched traffic run's cost per SUMO step of the
@@ -82,6 +88,19 @@ def naive(cfg, runs: int) -> tuple[float, int]:
     for s, c in pairs:
         run_scenario(replace(_today(s.scenario), controller=c))
     return time.perf_counter() - t, len(pairs)
+
+
+def naive_in_child(config_path: Path, n: int, runs: int, preload: Path | None) -> tuple[float, int]:
+    """:func:`naive` in a child process that starts with ``preload`` in ``LD_PRELOAD`` (the batch
+    workers' allocator): (wall time [s], runs)."""
+    import subprocess
+
+    from cosim.allocator import worker_environment
+    with worker_environment(preload):
+        out = subprocess.run([sys.executable, __file__, "--naive-child", str(config_path), str(n), str(runs)],
+                             capture_output=True, text=True, check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return r["wall_s"], r["runs"]
 
 
 def _naive_share(args) -> tuple[float, int]:
@@ -196,11 +215,13 @@ def bare_traffic(scenarios) -> tuple[float, float, int]:
     import subprocess
 
     from cosim.scenario import scenario_to_dict
+    from cosim.allocator import worker_environment, worker_preload
     total = run = 0.0
     steps = 0
     for sc in scenarios:
-        out = subprocess.run([sys.executable, __file__, "--bare-traffic-child", json.dumps(scenario_to_dict(sc))],
-                             capture_output=True, text=True, check=True)
+        with worker_environment(worker_preload()[1]):   # SUMO with the batch workers' allocator
+            out = subprocess.run([sys.executable, __file__, "--bare-traffic-child", json.dumps(scenario_to_dict(sc))],
+                                 capture_output=True, text=True, check=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         total += r["warm_s"] + r["run_s"]
         run += r["run_s"]
@@ -211,6 +232,11 @@ def bare_traffic(scenarios) -> tuple[float, float, int]:
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--bare-traffic-child":
         _bare_traffic_child(sys.argv[2])
+        return 0
+    if len(sys.argv) > 4 and sys.argv[1] == "--naive-child":
+        from cosim.batch_config import load_batch_config
+        t, k = naive(load_batch_config(Path(sys.argv[2]), n=int(sys.argv[3])), int(sys.argv[4]))
+        print(json.dumps({"wall_s": t, "runs": k}))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lead-n", type=int, default=5000, help="lead samples (x the example's 2 controllers)")
@@ -224,10 +250,13 @@ def main() -> int:
     import pandas as pd
 
     import cosim.multiroad as multiroad
+    from cosim.allocator import worker_preload
     compiled = multiroad._slot_calls is not None
     print(f"lead batches make their per-road libsumo calls "
           f"{'from C++ (cosim._slot_calls)' if compiled else 'from Python (cosim._slot_calls is not built)'}",
           flush=True)
+    malloc, preload = worker_preload()
+    print(f"the batch workers' allocator: {malloc}" + (f" ({preload}, LD_PRELOAD)" if preload else ""), flush=True)
 
     # -- lead-vehicle scenarios ------------------------------------------------------------------
     t_b, summ, cfg = batched(EXAMPLES / "lead_braking_mc.toml", args.lead_n, args.workers, work / "lead")
@@ -260,7 +289,18 @@ def main() -> int:
     print(f"traffic batched: {truns} runs in {t_tb:.1f} s = {truns / t_tb:.2f} runs/s "
           f"({truns / t_tb / args.workers:.2f} per core)", flush=True)
     t_tn, n_tn = naive(tcfg, args.naive_traffic)
-    print(f"traffic naive:   {n_tn} runs in {t_tn:.1f} s = {n_tn / t_tn:.2f} runs/s (one core)", flush=True)
+    tb_core = truns / t_tb / args.workers
+    print(f"traffic naive:   {n_tn} runs in {t_tn:.1f} s = {n_tn / t_tn:.2f} runs/s (one core; batched per core / "
+          f"this: {tb_core / (n_tn / t_tn):.2f}x)", flush=True)
+    t_tnl, n_tnl = naive_loaded(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.naive_traffic * args.workers,
+                                args.workers)
+    traffic_nl = n_tnl / t_tnl / args.workers
+    print(f"traffic naive on {args.workers} processes at once: {n_tnl} runs in {t_tnl:.1f} s = {traffic_nl:.2f} runs/s "
+          f"per core (batched per core / this: {tb_core / traffic_nl:.2f}x)", flush=True)
+    t_tnm, n_tnm = naive_in_child(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.naive_traffic, preload)
+    print(f"traffic naive with the workers' allocator ({malloc}): {n_tnm} runs in {t_tnm:.1f} s = "
+          f"{n_tnm / t_tnm:.2f} runs/s (one core; batched per core / this: {tb_core / (n_tnm / t_tnm):.2f}x)",
+          flush=True)
     scen = [s.scenario for s in tcfg.samples(range(args.traffic_n))]
     t_ts, t_run_bare, steps_bare = bare_traffic(scen)
     # bare SUMO does each sample once; each sample runs once per controller in the batch
@@ -292,8 +332,10 @@ def main() -> int:
                       "traffic_naive_per_s": round(n_tn / t_tn, 3), "traffic_bare_sumo_per_s": round(bare_per_s, 3),
                       "traffic_step_overhead": round(overhead, 3),
                       "traffic_step_overhead_same_traffic": round(same, 3),
-                      "traffic_naive_bound": round(bound, 3), "workers": args.workers,
-                      "lead_compiled_calls": compiled}))
+                      "traffic_naive_bound": round(bound, 3),
+                      "traffic_naive_loaded_per_core": round(traffic_nl, 3),
+                      "traffic_naive_same_malloc_per_s": round(n_tnm / t_tnm, 3), "workers": args.workers,
+                      "worker_malloc": malloc, "lead_compiled_calls": compiled}))
     return 0
 
 
