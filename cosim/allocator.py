@@ -100,28 +100,28 @@ def worker_environment(lib: Path | None):
                 os.environ[key] = old
 
 
-def restore_preload() -> None:
-    """In a worker: put ``LD_PRELOAD`` back as the user had it (the preload has taken effect)."""
+def restore_preload() -> Path | None:
+    """In a worker: put ``LD_PRELOAD`` back as the user had it (the preload has taken effect);
+    the library :func:`worker_environment` preloaded, or None (none)."""
     if SAVED_PRELOAD_ENV not in os.environ:
-        return
+        return None
+    ours = os.environ.get("LD_PRELOAD", "").split(":")[0]
     before = os.environ.pop(SAVED_PRELOAD_ENV)
     if before:
         os.environ["LD_PRELOAD"] = before
     else:
         os.environ.pop("LD_PRELOAD", None)
+    return Path(ours) if ours else None
 
 
-def loaded_allocator() -> str:
-    """"mimalloc" if this process runs with mimalloc loaded (``/proc/self/maps``), else "system"."""
+def is_mapped(lib: Path) -> bool:
+    """Whether this process has the shared library ``lib`` (a resolved path) loaded, from
+    ``/proc/self/maps``: ld.so ignores a preload it cannot load, with only a line on stderr."""
     try:
         maps = Path("/proc/self/maps").read_text()
     except OSError:
-        return "system"
-    for line in maps.splitlines():
-        name = line.rsplit("/", 1)[-1] if "/" in line else ""
-        if name.startswith("libmimalloc"):
-            return "mimalloc"
-    return "system"
+        return False
+    return any(line.endswith(f" {lib}") for line in maps.splitlines())
 
 
 if __name__ == "__main__":   # the library to preload, for a shell: LD_PRELOAD=$(python -m cosim.allocator)

@@ -706,10 +706,9 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                         msg = w.conn.recv()
                         if msg[0] == "ready":
                             w.ready, stillborn = True, 0
-                            if run.preload is not None and len(msg) > 1 and msg[1] != "mimalloc" \
-                                    and "mimalloc" in run.preload.name:   # ld.so ignored the preload: say so once
-                                run.log(f"a worker runs with the {msg[1]} allocator: {run.preload} was not preloaded")
-                                run.preload = None
+                            if len(msg) > 1 and msg[1] is False and run.preload is not None:   # ld.so ignored it
+                                run.log(f"a worker runs with the system's allocator: {run.preload} was not preloaded")
+                                run.preload = None   # the next workers start without it
                         elif msg[0] == "fatal":
                             raise BatchError(f"the worker processes cannot start: {msg[1]}")
                         elif msg[0] == "rows":

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+from cosim.allocator import is_mapped, restore_preload
 from cosim.batch_runner import run_chunk
 
 #: Test hooks (see :mod:`cosim.batch`'s docstring).
@@ -108,15 +109,14 @@ def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str,
     """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
-    from cosim.allocator import restore_preload
-    restore_preload()   # the preloaded allocator is in; LD_PRELOAD back as the user had it
+    preloaded = restore_preload()   # the preloaded allocator is in; LD_PRELOAD back as the user had it
     try:
         config = _rebuild(config_dict, factory)
     except Exception as exc:  # noqa: BLE001 - tell the parent why, then stop
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
-    from cosim.allocator import loaded_allocator
-    conn.send(("ready", loaded_allocator()))
+    # whether the allocator the parent preloaded is really loaded (None: it preloaded none)
+    conn.send(("ready", None if preloaded is None else is_mapped(preloaded)))
     tdir = Path(trace_dir) if trace_dir else None
     first = True
     while True:

@@ -51,9 +51,9 @@ def test_a_bad_value_stops_the_batch_before_anything_is_written(monkeypatch, tmp
 
 def _child_report(queue) -> None:
     before = os.environ.get("LD_PRELOAD")
-    loaded = allocator.loaded_allocator()
-    allocator.restore_preload()
-    queue.put((before, loaded, os.environ.get("LD_PRELOAD"), os.environ.get(allocator.SAVED_PRELOAD_ENV)))
+    ours = allocator.restore_preload()
+    queue.put((before, ours, allocator.is_mapped(ours), os.environ.get("LD_PRELOAD"),
+               os.environ.get(allocator.SAVED_PRELOAD_ENV)))
 
 
 @pytest.mark.skipif(not LINUX, reason="LD_PRELOAD and /proc/self/maps: Linux")
@@ -72,8 +72,8 @@ def test_a_spawned_worker_runs_with_mimalloc_and_gets_the_users_preload_back(mon
         proc = ctx.Process(target=_child_report, args=(queue,))
         proc.start()
     assert os.environ.get("LD_PRELOAD") == user and allocator.SAVED_PRELOAD_ENV not in os.environ   # parent as before
-    before, loaded, after, saved = queue.get(timeout=60)
+    before, ours, loaded, after, saved = queue.get(timeout=60)
     proc.join(60)
     assert before == (f"{lib}:{user}" if user else str(lib))
-    assert loaded == "mimalloc" and allocator.loaded_allocator() == "system"   # the child's, not the parent's
+    assert ours == lib and loaded and not allocator.is_mapped(lib)   # mimalloc in the child, not in the parent
     assert after == user and saved is None
