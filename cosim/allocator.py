@@ -11,10 +11,9 @@ allocator: the tables of the same batch with the system allocator and with mimal
 the same, bit for bit (``tests/allocator_test.py``; SUMO orders its vehicles by position
 and id, never by address).
 
-Only the local workers get it (a process cannot change its allocator once it runs):
-``aeb-cosim run``, ``paper`` and ``ncap`` in the user's own process keep the system's, and
-Dask workers are started by the user (prefix the ``dask worker`` command with
-``LD_PRELOAD=$(python -m cosim.allocator)`` to give them the same).
+Only the local workers and the helper processes of Dask workers (:class:`cosim.batch_worker.Helper`)
+get it (a process cannot change its allocator once it runs): ``aeb-cosim run``, ``paper`` and
+``ncap`` in the user's own process keep the system's.
 
 ``AEB_COSIM_WORKER_MALLOC`` chooses: ``mimalloc`` (the default: used when the wheel is
 installed, else the system's), ``system`` (no preload), or the path of another malloc
@@ -78,6 +77,14 @@ def worker_preload() -> tuple[str, Path | None]:
     return path.name, path.resolve()
 
 
+def preload_variables(env, lib: Path) -> dict[str, str]:
+    """The variables that give a process started with environment ``env`` the library ``lib``
+    preloaded: ``LD_PRELOAD`` with ``lib`` first, and the user's own value saved for
+    :func:`restore_preload`."""
+    before = env.get("LD_PRELOAD")
+    return {"LD_PRELOAD": f"{lib}:{before}" if before else str(lib), SAVED_PRELOAD_ENV: before or ""}
+
+
 @contextmanager
 def worker_environment(lib: Path | None):
     """``os.environ`` with ``lib`` first in ``LD_PRELOAD`` while processes started inside read it
@@ -88,8 +95,7 @@ def worker_environment(lib: Path | None):
         return
     before = os.environ.get("LD_PRELOAD")
     saved = os.environ.get(SAVED_PRELOAD_ENV)
-    os.environ["LD_PRELOAD"] = f"{lib}:{before}" if before else str(lib)
-    os.environ[SAVED_PRELOAD_ENV] = before or ""
+    os.environ.update(preload_variables(os.environ, lib))
     try:
         yield
     finally:

@@ -90,10 +90,12 @@ Dask
 ``--scheduler local`` starts a ``distributed.LocalCluster(n_workers=W,
 threads_per_worker=1, processes=True)``; ``--scheduler tcp://HOST:8786`` connects to a
 running cluster. Each chunk is a task (:func:`run_chunk_task`, ``pure=False``,
-``retries=1``) that rebuilds the configuration from its dict on the worker and returns
-the chunk's rows; the results are gathered as they complete into the same resumable
-``DIR``. A task that fails (an exception, or ``KilledWorker`` once the scheduler gave
-up after workers died running it) is split into one task per sample; a sample that
+``retries=1``) that runs the chunk in a helper process of the Dask worker
+(:class:`cosim.batch_worker.Helper`: a local worker's loop; it rebuilds the configuration
+from its dict) and returns the chunk's rows; the results are gathered as they complete into
+the same resumable ``DIR``. A task that fails (an exception, ``WorkerDied`` when its helper
+died, or ``KilledWorker`` once the scheduler gave up after workers died running it) is split
+into one task per sample; a sample that
 fails alone becomes failed rows carrying the error. No more tasks are out than the
 cluster has threads (the rest wait in the client), so a worker holds only the task it
 runs and a dying worker counts against no other task. (The LocalCluster gives up on a
@@ -104,7 +106,7 @@ A cluster on several machines::
 
     # on the scheduler machine
     dask scheduler                      # listens on tcp://HOST:8786
-    # on every worker machine (each worker process: one thread, libsumo is per process)
+    # on every worker machine (each thread's tasks run in a helper process using one core)
     dask worker tcp://HOST:8786 --nworkers N --nthreads 1
     # where the results go
     aeb-cosim batch my-batch.toml --scheduler tcp://HOST:8786 --out /shared/my-batch
@@ -143,7 +145,8 @@ import tomli_w
 from cosim import allocator, outputs
 from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome
 # the worker side; the test hooks' variables are read there (and named here for the tests)
-from cosim.batch_worker import CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV, _worker_main, config_api, run_chunk_task  # noqa: F401
+from cosim.batch_worker import (CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV, SINGLE_THREAD_ENV,  # noqa: F401
+                                 _worker_main, config_api, run_chunk_task)
 from cosim.outputs import OutputError
 
 #: The manifest of a batch folder.
@@ -167,10 +170,6 @@ COMPACT_ROWS = 200_000
 COMPACT_MIN_PARTS = 8
 #: Parquet schema metadata key of a merged part: the JSON list of the part names it replaces.
 REPLACES_KEY = b"aeb_cosim.replaces"
-#: A worker process uses one core: its BLAS / OpenMP pools get one thread each (unless the
-#: user set these); W workers with a pool of W threads each would oversubscribe the cores
-#: (Dask's nanny sets the same for its workers).
-SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: How many failed / collision samples the end summary offers a replay command for.
 REPLAY_HINTS = 5
 

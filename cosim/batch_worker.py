@@ -5,18 +5,31 @@ workers on :func:`_worker_main` and submits :func:`run_chunk_task` to Dask. They
 apart from it, so that a worker imports only what running scenarios needs: not pandas and
 pyarrow, which the parent needs for the results and a worker does not (their import was
 0.3 s of the 1.3 s a worker took to its first row).
+
+A Dask task does not run its chunk in the Dask worker's own process but in a *helper*: a
+process of ours that the task starts (once per Dask worker thread, then reused), which runs
+:func:`_worker_main` as a local worker does and which the task talks to over a pipe
+(:class:`Helper`). The Dask worker is the user's process, with threads of its own, so a run
+could not fork there to share its controllers' start (:func:`cosim.run.can_share_start`), nor
+start with mimalloc (:mod:`cosim.allocator`), and two tasks on two threads would have shared
+its one libsumo; a helper has all three as a local worker has.
 """
 
 from __future__ import annotations
 
+import atexit
 import gc
 import json
 import os
 import signal
+import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+from cosim import allocator
 from cosim.allocator import is_mapped, restore_preload
 from cosim.batch_runner import run_chunk
 
@@ -27,6 +40,12 @@ DELAY_ENV = "AEB_COSIM_TEST_SAMPLE_DELAY_S"
 
 #: A local worker sends its finished rows at least this often [s] (with the next row after it; see _worker_main).
 ROW_BATCH_S = 0.05
+#: A worker process uses one core: its BLAS / OpenMP pools get one thread each (unless the
+#: user set these); W workers with a pool of W threads each would oversubscribe the cores
+#: (Dask's nanny sets the same for its workers).
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: A helper (see :class:`Helper`) that has not said it is ready after this long [s] is given up.
+HELPER_START_TIMEOUT_S = 300.0
 
 
 def config_api():
@@ -89,11 +108,209 @@ def _rebuild(config_dict: dict, factory: Callable | None):
 
 def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], traces: str = "none",
                    trace_dir: str | None = None, factory: Callable | None = None, unit=None) -> list[dict]:
-    """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim).
+    """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim), in a
+    helper process of this Dask worker (:class:`Helper`, made on the first task and reused).
 
-    ``unit``: the samples' unit-cube points, made by the client (None: made here)."""
-    config = _rebuild(config_dict, factory)
-    return list(run_chunk(_chunk_samples(config, ids, unit), controllers, traces, Path(trace_dir) if trace_dir else None))
+    ``unit``: the samples' unit-cube points, made by the client (None: made here). A helper
+    that dies running the chunk (libsumo can take its process down) raises :class:`WorkerDied`:
+    the task fails, and the client retries it as it retries a task whose worker died; the next
+    task starts a new helper."""
+    key = _helper_key(config_dict, factory, traces, trace_dir)
+    helper = _take_helper(key, config_dict, factory, traces, trace_dir)
+    try:
+        return helper.run(ids, controllers, unit)
+    except ChunkError:
+        raise   # the chunk failed in a healthy helper (e.g. its samples could not be made)
+    except BaseException:
+        helper.close()   # dead, or interrupted mid-chunk: not reused
+        helper = None
+        raise
+    finally:
+        if helper is not None:
+            _give_back(helper)
+
+
+class WorkerDied(RuntimeError):
+    """A Dask task's helper process died while it ran the task's chunk."""
+
+
+class ChunkError(RuntimeError):
+    """A chunk failed in its helper, which goes on (the message: the error's type and text)."""
+
+
+class Helper:
+    """A process of ours that runs a Dask worker's chunks: :func:`_worker_main` (what a local
+    worker runs) in ``python -c``, started with :func:`subprocess.Popen` (a Dask worker is a
+    daemonic process, and multiprocessing starts no children there) with the Dask worker's
+    environment, one thread for BLAS (:data:`SINGLE_THREAD_ENV`, unless set) and the batch
+    workers' allocator preloaded (:func:`cosim.allocator.worker_preload`; the system's if
+    that is not installed on this machine). It talks to the task over a socket pair (a
+    :class:`multiprocessing.connection.Connection` on each end, the child's passed as a file
+    descriptor). It stops when told, when its pipe closes (the Dask worker is gone), or at
+    its next row once nobody reads them. Its memory is its own: a Dask nanny's memory limit
+    watches the Dask worker's process only.
+    """
+
+    def __init__(self, key: str, config_dict: dict, factory: Callable | None, traces: str,
+                 trace_dir: str | None) -> None:
+        import socket
+        from multiprocessing.connection import Connection
+
+        self.key = key
+        ours, theirs = socket.socketpair()
+        env = dict(os.environ)
+        for k, v in SINGLE_THREAD_ENV.items():
+            env.setdefault(k, v)
+        try:
+            lib = allocator.worker_preload()[1]
+        except allocator.AllocatorError:
+            lib = None   # a bad AEB_COSIM_WORKER_MALLOC on this machine: the system's allocator
+        if lib is not None:
+            env.update(allocator.preload_variables(env, lib))
+        fd = theirs.fileno()
+        # the Dask worker's import path, as multiprocessing's spawn gives its children the parent's
+        code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch_worker import _helper_main; _helper_main({fd})"
+        try:
+            # its own session: a Ctrl-C on the terminal is the client's to handle, not the helper's
+            self.proc = subprocess.Popen([sys.executable, "-c", code], env=env, pass_fds=(fd,),
+                                         stdin=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            theirs.close()
+        self.conn = Connection(ours.detach())
+        try:
+            self.conn.send((config_dict, factory, traces, trace_dir))
+            msg = self._recv(HELPER_START_TIMEOUT_S, "starting")
+        except BaseException:
+            self.close()
+            raise
+        if msg[0] == "fatal":
+            self.close()
+            raise RuntimeError(f"the worker's helper process cannot start: {msg[1]}")
+
+    def _recv(self, timeout_s: float | None, doing: str):
+        """The helper's next message; :class:`WorkerDied` if it is gone (or silent for ``timeout_s`` [s])."""
+        waited = 0.0
+        while True:
+            try:
+                if self.conn.poll(1.0):
+                    return self.conn.recv()
+            except (EOFError, OSError):
+                break   # its end is closed: it is gone
+            if self.proc.poll() is not None:
+                break
+            waited += 1.0
+            if timeout_s is not None and waited >= timeout_s:
+                self.close()
+                raise WorkerDied(f"the worker's helper process (pid {self.proc.pid}) did not answer in "
+                                 f"{timeout_s:.0f} s while {doing}")
+        try:
+            code = self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:   # its pipe broke but it still runs
+            self.proc.kill()
+            code = self.proc.wait(timeout=5)
+        raise WorkerDied(f"the worker's helper process died ({_exit_text(code)}) while {doing}")
+
+    def run(self, ids, controllers, unit) -> list[dict]:
+        """The rows of the chunk ``ids`` x ``controllers``, run in the helper."""
+        cid = 0
+        self.conn.send((cid, list(ids), list(controllers), unit))
+        rows: list[dict] = []
+        while True:
+            msg = self._recv(None, "running this sample" if len(ids) == 1 else
+                             f"running samples {ids[0]}-{ids[-1]}")
+            if msg[0] == "rows":
+                rows += msg[2]
+            elif msg[0] == "done":
+                return rows
+            elif msg[0] == "chunk_error":
+                raise ChunkError(msg[2])
+
+    def close(self) -> None:
+        """Stop the helper (told to, else terminated, else killed) and reap it."""
+        try:
+            if self.proc.poll() is None:
+                try:
+                    self.conn.send(None)
+                except OSError:
+                    pass
+                try:
+                    self.proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    self.proc.terminate()
+                    try:
+                        self.proc.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        self.proc.kill()
+                        self.proc.wait(timeout=5)
+        finally:
+            self.conn.close()
+
+
+def _exit_text(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+#: This Dask worker's idle helpers (a task takes one, or starts one, and gives it back).
+_IDLE: list[Helper] = []
+_IDLE_LOCK = threading.Lock()
+
+
+def _helper_key(config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> str:
+    name = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}" if factory else "default"
+    return json.dumps([name, config_dict, traces, trace_dir], sort_keys=True, default=str)
+
+
+def _take_helper(key: str, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> Helper:
+    """An idle helper of this batch (``key``), else a new one; idle helpers of another batch are stopped."""
+    stale: list[Helper] = []
+    found = None
+    with _IDLE_LOCK:
+        for h in list(_IDLE):
+            if h.key != key:
+                _IDLE.remove(h)
+                stale.append(h)
+            elif found is None and h.proc.poll() is None:
+                _IDLE.remove(h)
+                found = h
+    for h in stale:
+        h.close()
+    return found if found is not None else Helper(key, config_dict, factory, traces, trace_dir)
+
+
+def _give_back(helper: Helper) -> None:
+    with _IDLE_LOCK:
+        _IDLE.append(helper)
+
+
+@atexit.register
+def _close_helpers() -> None:
+    with _IDLE_LOCK:
+        helpers = list(_IDLE)
+        _IDLE.clear()
+    for h in helpers:
+        try:
+            h.close()
+        except Exception:  # noqa: BLE001 - at exit, nothing more to do
+            pass
+
+
+def _helper_main(fd: int) -> None:
+    """A helper process (:class:`Helper`): what it runs is told over the connection on ``fd``."""
+    from multiprocessing.connection import Connection
+
+    conn = Connection(fd)
+    try:
+        config_dict, factory, traces, trace_dir = conn.recv()
+    except (EOFError, OSError):
+        return
+    _worker_main(conn, config_dict, factory, traces, trace_dir)
 
 
 def _chunk_samples(config, ids, unit) -> Iterator:
