@@ -7,7 +7,10 @@ In one run, on the same sampled scenarios of the shipped examples:
     its controllers sharing the run until their egos part);
 (b) naive: today's :func:`cosim.run.run_scenario` in a loop in one process (with its
     per-step log, and each traffic sample with a warm-up of its own, ``warmup_pool = 0``, as
-    before batches), on the first ``--naive-*`` runs;
+    before batches), on the first ``--naive-*`` runs, timed in two windows, one before the
+    batched runs and one after (traffic: those runs in each; lead: the first half of them in
+    each), and pooled: the machine's load drifts within a run of this benchmark, and the
+    naive rate of one window moved by 15-40 % between runs (``*_naive_windows_per_s``);
 (b') the naive loop on ``--workers`` processes at once (``lead_naive_loaded_per_core``,
     ``traffic_naive_loaded_per_core``): its per-core rate with every core busy, as the
     batched path's is (on this machine one busy core runs faster than each of two: the
@@ -259,14 +262,22 @@ def main() -> int:
     print(f"the batch workers' allocator: {malloc}" + (f" ({preload}, LD_PRELOAD)" if preload else ""), flush=True)
 
     # -- lead-vehicle scenarios ------------------------------------------------------------------
+    from cosim.batch_config import load_batch_config
+    cfg = load_batch_config(EXAMPLES / "lead_braking_mc.toml", n=args.lead_n)
+    # the naive loop before and after the batch, half its runs each: the machine's load drifts
+    # within a run of this benchmark, and one window of a few seconds would read only its moment
+    t_n1, n_n1 = naive(cfg, args.naive_lead // 2)
     t_b, summ, cfg = batched(EXAMPLES / "lead_braking_mc.toml", args.lead_n, args.workers, work / "lead")
     table = pd.read_parquet(work / "lead" / "results.parquet")
     runs = len(table)
     print(f"lead batched: {runs} runs ({(table.status == 'ok').sum()} ok) in {t_b:.1f} s with {args.workers} "
           f"workers = {runs / t_b:.1f} runs/s ({runs / t_b / args.workers:.1f} per core); "
           f"collisions {int(table.collision.sum())}", flush=True)
-    t_n, n_n = naive(cfg, args.naive_lead)
-    print(f"lead naive:   {n_n} runs in {t_n:.1f} s = {n_n / t_n:.1f} runs/s (one core)", flush=True)
+    t_n2, n_n2 = naive(cfg, args.naive_lead - args.naive_lead // 2)
+    t_n, n_n = t_n1 + t_n2, n_n1 + n_n2
+    print(f"lead naive:   {n_n} runs in {t_n:.1f} s = {n_n / t_n:.1f} runs/s (one core; {n_n1 / t_n1:.1f} before "
+          f"the batch, {n_n2 / t_n2:.1f} after; batched per core / this: {runs / t_b / args.workers / (n_n / t_n):.2f}x)",
+          flush=True)
     t_nl, n_nl = naive_loaded(EXAMPLES / "lead_braking_mc.toml", args.lead_n, args.naive_lead * args.workers,
                               args.workers)
     lead_nl = n_nl / t_nl / args.workers
@@ -281,17 +292,20 @@ def main() -> int:
 
     # -- traffic ---------------------------------------------------------------------------------
     if args.traffic_n is None:
-        from cosim.batch_config import load_batch_config
         args.traffic_n = load_batch_config(EXAMPLES / "traffic_mc.toml").n
+    tcfg = load_batch_config(EXAMPLES / "traffic_mc.toml", n=args.traffic_n)
+    t_tn1, n_tn1 = naive(tcfg, args.naive_traffic)   # before the batch, and again after it
     t_tb, _, tcfg = batched(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.workers, work / "traffic")
     ttable = pd.read_parquet(work / "traffic" / "results.parquet")
     truns = len(ttable)
     print(f"traffic batched: {truns} runs in {t_tb:.1f} s = {truns / t_tb:.2f} runs/s "
           f"({truns / t_tb / args.workers:.2f} per core)", flush=True)
-    t_tn, n_tn = naive(tcfg, args.naive_traffic)
+    t_tn2, n_tn2 = naive(tcfg, args.naive_traffic)
+    t_tn, n_tn = t_tn1 + t_tn2, n_tn1 + n_tn2
     tb_core = truns / t_tb / args.workers
-    print(f"traffic naive:   {n_tn} runs in {t_tn:.1f} s = {n_tn / t_tn:.2f} runs/s (one core; batched per core / "
-          f"this: {tb_core / (n_tn / t_tn):.2f}x)", flush=True)
+    print(f"traffic naive:   {n_tn} runs in {t_tn:.1f} s = {n_tn / t_tn:.2f} runs/s (one core; the same "
+          f"{n_tn1} runs before the batch and after it: {n_tn1 / t_tn1:.2f} and {n_tn2 / t_tn2:.2f} runs/s; "
+          f"batched per core / this: {tb_core / (n_tn / t_tn):.2f}x)", flush=True)
     t_tnl, n_tnl = naive_loaded(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.naive_traffic * args.workers,
                                 args.workers)
     traffic_nl = n_tnl / t_tnl / args.workers
@@ -334,7 +348,10 @@ def main() -> int:
                       "traffic_step_overhead_same_traffic": round(same, 3),
                       "traffic_naive_bound": round(bound, 3),
                       "traffic_naive_loaded_per_core": round(traffic_nl, 3),
-                      "traffic_naive_same_malloc_per_s": round(n_tnm / t_tnm, 3), "workers": args.workers,
+                      "traffic_naive_same_malloc_per_s": round(n_tnm / t_tnm, 3),
+                      "lead_naive_windows_per_s": [round(n_n1 / t_n1, 2), round(n_n2 / t_n2, 2)],
+                      "traffic_naive_windows_per_s": [round(n_tn1 / t_tn1, 3), round(n_tn2 / t_tn2, 3)],
+                      "workers": args.workers,
                       "worker_malloc": malloc, "lead_compiled_calls": compiled}))
     return 0
 
