@@ -174,6 +174,9 @@ class Helper:
             # its own session: a Ctrl-C on the terminal is the client's to handle, not the helper's
             self.proc = subprocess.Popen([sys.executable, "-c", code], env=env, pass_fds=(fd,),
                                          stdin=subprocess.DEVNULL, start_new_session=True)
+        except BaseException:
+            ours.close()
+            raise
         finally:
             theirs.close()
         self.conn = Connection(ours.detach())
