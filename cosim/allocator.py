@@ -86,24 +86,27 @@ def preload_variables(env, lib: Path) -> dict[str, str]:
 
 
 @contextmanager
-def worker_environment(lib: Path | None):
-    """``os.environ`` with ``lib`` first in ``LD_PRELOAD`` while processes started inside read it
+def temporary_environ(changes: dict[str, str]):
+    """``os.environ`` with ``changes`` set while processes started inside read it
     (multiprocessing's ``spawn`` execs a new interpreter with the parent's environment at
-    ``Process.start``); the parent's own environment is restored after."""
-    if lib is None:
-        yield
-        return
-    before = os.environ.get("LD_PRELOAD")
-    saved = os.environ.get(SAVED_PRELOAD_ENV)
-    os.environ.update(preload_variables(os.environ, lib))
+    ``Process.start``); the parent's own values are restored after."""
+    saved = {k: os.environ.get(k) for k in changes}
+    os.environ.update(changes)
     try:
         yield
     finally:
-        for key, old in (("LD_PRELOAD", before), (SAVED_PRELOAD_ENV, saved)):
+        for key, old in saved.items():
             if old is None:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = old
+
+
+@contextmanager
+def worker_environment(lib: Path | None):
+    """:func:`temporary_environ` with ``lib`` preloaded (:func:`preload_variables`); nothing for None."""
+    with temporary_environ(preload_variables(os.environ, lib) if lib is not None else {}):
+        yield
 
 
 def restore_preload() -> Path | None:

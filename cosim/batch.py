@@ -145,8 +145,8 @@ import tomli_w
 from cosim import allocator, outputs
 from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome
 # the worker side; the test hooks' variables are read there (and named here for the tests)
-from cosim.batch_worker import (CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV, SINGLE_THREAD_ENV,  # noqa: F401
-                                 _worker_main, config_api, run_chunk_task)
+from cosim.batch_worker import (CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV,  # noqa: F401
+                                 _worker_main, config_api, run_chunk_task, worker_variables)
 from cosim.outputs import OutputError
 
 #: The manifest of a batch folder.
@@ -671,18 +671,9 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
         parent, child = ctx.Pipe(duplex=True)
         proc = ctx.Process(target=_worker_main, args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
                            daemon=True, name="aeb-cosim-batch-worker")
-        saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-        try:   # the child reads these when it imports numpy; the parent's own threads do not change
-            for k, v in SINGLE_THREAD_ENV.items():
-                os.environ.setdefault(k, v)
-            with allocator.worker_environment(run.preload):
-                proc.start()
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        # the child reads these at its start; the parent's own threads and allocator do not change
+        with allocator.temporary_environ(worker_variables(os.environ, run.preload)):
+            proc.start()
         child.close()
         return _Worker(proc, parent)
 

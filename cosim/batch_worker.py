@@ -48,6 +48,17 @@ SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_N
 HELPER_START_TIMEOUT_S = 300.0
 
 
+def worker_variables(env, lib: Path | None) -> dict[str, str]:
+    """The variables a worker process (a local worker, a Dask task's helper) starts with on top of
+    the environment ``env``: one BLAS / OpenMP thread (:data:`SINGLE_THREAD_ENV`, where ``env``
+    does not set them; they are read when the child imports numpy) and ``lib`` preloaded
+    (:func:`cosim.allocator.preload_variables`; None: nothing)."""
+    out = {k: v for k, v in SINGLE_THREAD_ENV.items() if k not in env}
+    if lib is not None:
+        out.update(allocator.preload_variables(env, lib))
+    return out
+
+
 def config_api():
     """The module that makes batch configurations (:mod:`cosim.batch_config`), imported when needed.
 
@@ -92,11 +103,16 @@ def _thread_lock_for_tqdm() -> None:
         tqdm._aeb_thread_lock = True
 
 
+def _config_key(config_dict: dict, factory: Callable | None, *more) -> str:
+    """A configuration's identity (its factory's name and its dict as JSON), with ``more`` after."""
+    name = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}" if factory else "default"
+    return json.dumps([name, config_dict, *more], sort_keys=True, default=str)
+
+
 def _rebuild(config_dict: dict, factory: Callable | None):
     """The configuration of ``config_dict`` (cached per process)."""
     _thread_lock_for_tqdm()
-    name = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}" if factory else "default"
-    key = f"{name}:" + json.dumps(config_dict, sort_keys=True, default=str)
+    key = _config_key(config_dict, factory)
     if key not in _CONFIG_CACHE:
         _CONFIG_CACHE.clear()
         if factory is None:   # the parent (or the Dask client) checked this configuration's fields already
@@ -115,7 +131,7 @@ def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], tr
     that dies running the chunk (libsumo can take its process down) raises :class:`WorkerDied`:
     the task fails, and the client retries it as it retries a task whose worker died; the next
     task starts a new helper."""
-    key = _helper_key(config_dict, factory, traces, trace_dir)
+    key = _config_key(config_dict, factory, traces, trace_dir)
     helper = _take_helper(key, config_dict, factory, traces, trace_dir)
     try:
         return helper.run(ids, controllers, unit)
@@ -158,15 +174,12 @@ class Helper:
 
         self.key = key
         ours, theirs = socket.socketpair()
-        env = dict(os.environ)
-        for k, v in SINGLE_THREAD_ENV.items():
-            env.setdefault(k, v)
         try:
             lib = allocator.worker_preload()[1]
         except allocator.AllocatorError:
             lib = None   # a bad AEB_COSIM_WORKER_MALLOC on this machine: the system's allocator
-        if lib is not None:
-            env.update(allocator.preload_variables(env, lib))
+        env = dict(os.environ)
+        env.update(worker_variables(env, lib))
         fd = theirs.fileno()
         # the Dask worker's import path, as multiprocessing's spawn gives its children the parent's
         code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch_worker import _helper_main; _helper_main({fd})"
@@ -263,11 +276,6 @@ def _exit_text(code: int | None) -> str:
 #: This Dask worker's idle helpers (a task takes one, or starts one, and gives it back).
 _IDLE: list[Helper] = []
 _IDLE_LOCK = threading.Lock()
-
-
-def _helper_key(config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> str:
-    name = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}" if factory else "default"
-    return json.dumps([name, config_dict, traces, trace_dir], sort_keys=True, default=str)
 
 
 def _take_helper(key: str, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> Helper:

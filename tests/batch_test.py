@@ -480,7 +480,8 @@ def test_a_dask_task_runs_its_chunk_in_a_helper_process(monkeypatch, reference):
     got = pd.DataFrame(rows)
     want = reference[reference["sample_id"].isin(ids)]
     assert len(got) == 6 and (got["status"] == "ok").all()
-    for col in ("sample_id", "controller", "collision", "min_gap_m", "sim_time_s"):
+    assert (got["sim_time_s"] > 3.0).all()   # the runs played out (the ego meets the target at about 4 s)
+    for col in ("sample_id", "controller", "collision", "min_gap_m", "sim_time_s", "end_reason"):
         assert got.sort_values(["sample_id", "controller"])[col].tolist() == want[col].tolist(), col
     [helper] = batch_worker._IDLE
     pid = helper.proc.pid
