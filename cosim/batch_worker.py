@@ -132,18 +132,14 @@ def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], tr
     the task fails, and the client retries it as it retries a task whose worker died; the next
     task starts a new helper."""
     key = _config_key(config_dict, factory, traces, trace_dir)
-    helper = _take_helper(key, config_dict, factory, traces, trace_dir)
+    helper = _thread_helper(key, config_dict, factory, traces, trace_dir)
     try:
         return helper.run(ids, controllers, unit)
     except ChunkError:
         raise   # the chunk failed in a healthy helper (e.g. its samples could not be made)
     except BaseException:
-        helper.close()   # dead, or interrupted mid-chunk: not reused
-        helper = None
+        _drop_thread_helper()   # dead, or interrupted mid-chunk: not reused
         raise
-    finally:
-        if helper is not None:
-            _give_back(helper)
 
 
 class WorkerDied(RuntimeError):
@@ -162,8 +158,10 @@ class Helper:
     workers' allocator preloaded (:func:`cosim.allocator.worker_preload`; the system's if
     that is not installed on this machine). It talks to the task over a socket pair (a
     :class:`multiprocessing.connection.Connection` on each end, the child's passed as a file
-    descriptor). It stops when told, when its pipe closes (the Dask worker is gone), or at
-    its next row once nobody reads them. Its memory is its own: a Dask nanny's memory limit
+    descriptor). It belongs to the Dask worker thread that started it (one per thread, reused from
+    task to task): it stops when told, when a task of another batch comes to its thread, and
+    when that thread or its process ends (Linux's parent-death signal; elsewhere at its next
+    read or row). Its memory is its own: a Dask nanny's memory limit
     watches the Dask worker's process only.
     """
 
@@ -182,7 +180,7 @@ class Helper:
         env.update(worker_variables(env, lib))
         fd = theirs.fileno()
         # the Dask worker's import path, as multiprocessing's spawn gives its children the parent's
-        code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch_worker import _helper_main; _helper_main({fd})"
+        code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch_worker import _helper_main; _helper_main({fd}, {os.getpid()})"
         try:
             # its own session: a Ctrl-C on the terminal is the client's to handle, not the helper's
             self.proc = subprocess.Popen([sys.executable, "-c", code], env=env, pass_fds=(fd,),
@@ -273,49 +271,67 @@ def _exit_text(code: int | None) -> str:
     return f"exit code {code}"
 
 
-#: This Dask worker's idle helpers (a task takes one, or starts one, and gives it back).
-_IDLE: list[Helper] = []
-_IDLE_LOCK = threading.Lock()
+#: Each Dask worker thread's helper (it dies with the thread: see _helper_main), and all of them.
+_LOCAL = threading.local()
+_ALL: set = set()
+_ALL_LOCK = threading.Lock()
 
 
-def _take_helper(key: str, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> Helper:
-    """An idle helper of this batch (``key``), else a new one; idle helpers of another batch are stopped."""
-    stale: list[Helper] = []
-    found = None
-    with _IDLE_LOCK:
-        for h in list(_IDLE):
-            if h.key != key:
-                _IDLE.remove(h)
-                stale.append(h)
-            elif found is None and h.proc.poll() is None:
-                _IDLE.remove(h)
-                found = h
-    for h in stale:
+def _thread_helper(key: str, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> Helper:
+    """This thread's helper if it runs this batch (``key``), else a new one (the last one stopped)."""
+    h = getattr(_LOCAL, "helper", None)
+    if h is not None and h.key == key and h.proc.poll() is None:
+        return h
+    _drop_thread_helper()
+    h = Helper(key, config_dict, factory, traces, trace_dir)
+    _LOCAL.helper = h
+    with _ALL_LOCK:
+        _ALL.add(h)
+    return h
+
+
+def _drop_thread_helper() -> None:
+    """Stop this thread's helper, if any."""
+    h = getattr(_LOCAL, "helper", None)
+    _LOCAL.helper = None
+    if h is not None:
+        with _ALL_LOCK:
+            _ALL.discard(h)
         h.close()
-    return found if found is not None else Helper(key, config_dict, factory, traces, trace_dir)
-
-
-def _give_back(helper: Helper) -> None:
-    with _IDLE_LOCK:
-        _IDLE.append(helper)
 
 
 @atexit.register
 def _close_helpers() -> None:
-    with _IDLE_LOCK:
-        helpers = list(_IDLE)
-        _IDLE.clear()
+    """Stop every thread's helper (at the Dask worker's exit)."""
+    with _ALL_LOCK:
+        helpers = list(_ALL)
+        _ALL.clear()
     for h in helpers:
         try:
             h.close()
         except Exception:  # noqa: BLE001 - at exit, nothing more to do
             pass
+    _LOCAL.helper = None
 
 
-def _helper_main(fd: int) -> None:
+def _die_with_parent_thread(parent_pid: int) -> None:
+    """Have Linux send us SIGTERM when the thread that started us ends (``PR_SET_PDEATHSIG``: the
+    Dask worker thread whose helper we are, or its whole process, killed or not), and exit now if
+    our parent is already gone. Elsewhere nothing: we then stop at our next read or row."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))   # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+
+def _helper_main(fd: int, parent_pid: int) -> None:
     """A helper process (:class:`Helper`): what it runs is told over the connection on ``fd``."""
     from multiprocessing.connection import Connection
 
+    _die_with_parent_thread(parent_pid)
     conn = Connection(fd)
     try:
         config_dict, factory, traces, trace_dir = conn.recv()

@@ -448,59 +448,60 @@ def test_dask_worker_death_becomes_a_failed_row(tmp_path, monkeypatch):
     assert "retrying each sample alone" in (tmp_path / "dask" / "batch.log").read_text()
 
 
-def _helper_rows_in_a_thread(*args):
-    """run_chunk_task on a thread of this process, as a Dask worker runs a task: (rows or exception)."""
-    import threading
-
-    from cosim import batch_worker
-    out = {}
-
-    def task():
-        try:
-            out["rows"] = batch_worker.run_chunk_task(*args)
-        except Exception as exc:  # noqa: BLE001 - handed to the test
-            out["error"] = exc
-    t = threading.Thread(target=task)
-    t.start()
-    t.join(timeout=TIMEOUT_S)
-    return out.get("rows", out.get("error"))
-
-
 def test_a_dask_task_runs_its_chunk_in_a_helper_process(monkeypatch, reference):
-    """run_chunk_task (the Dask task) runs the chunk in a helper process that it reuses for the next
-    task of the same batch: the rows are the local batch's; the helper has the workers' allocator;
-    a helper that dies raises WorkerDied and the next task gets a new one; another batch's task
-    stops the idle helper of the last."""
+    """run_chunk_task (the Dask task), on a long-lived thread as a Dask worker runs tasks, runs the
+    chunk in a helper process that the thread reuses for the next task of the same batch: the rows
+    are the local batch's; the helper has the workers' allocator; a helper that dies raises
+    WorkerDied and the next task gets a new one; another batch's task stops the thread's helper
+    of the last; the helper ends with its thread."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from cosim import allocator, batch_worker
+
+    def on_thread(*args):
+        try:
+            return batch_worker.run_chunk_task(*args)
+        except Exception as exc:  # noqa: BLE001 - handed to the test
+            return exc
+
+    def helper_of_thread():
+        return batch_worker._LOCAL.helper
+
     cfg = config(n=24)
     d = cfg.to_dict()
     ids = [3, 4, 5]
-    rows = _helper_rows_in_a_thread(d, ids, ["smc", "lqr"], "none", None, None, cfg.unit_points(ids))
-    assert isinstance(rows, list), rows
-    got = pd.DataFrame(rows)
-    want = reference[reference["sample_id"].isin(ids)]
-    assert len(got) == 6 and (got["status"] == "ok").all()
-    assert (got["sim_time_s"] > 3.0).all()   # the runs played out (the ego meets the target at about 4 s)
-    for col in ("sample_id", "controller", "collision", "min_gap_m", "sim_time_s", "end_reason"):
-        assert got.sort_values(["sample_id", "controller"])[col].tolist() == want[col].tolist(), col
-    [helper] = batch_worker._IDLE
-    pid = helper.proc.pid
-    lib = allocator.worker_preload()[1]
-    if lib is not None:   # the helper started with it, as local workers do
-        assert str(lib) in Path(f"/proc/{pid}/maps").read_text()
-    assert _helper_rows_in_a_thread(d, [6], ["smc"], "none", None, None, None)[0]["sample_id"] == 6
-    assert [h.proc.pid for h in batch_worker._IDLE] == [pid]   # reused
-    monkeypatch.setenv(batch.CRASH_ENV, "7")   # the next helper dies at sample 7 (it reads this at its start)
-    other = config(n=24, seed=4).to_dict()
-    err = _helper_rows_in_a_thread(other, [7], ["smc"], "none", None, None, None)
-    assert isinstance(err, batch_worker.WorkerDied) and "died (exit code 3)" in str(err), err
-    assert helper.proc.poll() is not None   # the last batch's idle helper was stopped
-    assert batch_worker._IDLE == []          # the dead one is not kept
-    monkeypatch.delenv(batch.CRASH_ENV)
-    rows = _helper_rows_in_a_thread(other, [7], ["smc"], "none", None, None, None)
-    assert isinstance(rows, list) and rows[0]["status"] == "ok"
+    with ThreadPoolExecutor(max_workers=1) as pool:   # one Dask worker thread
+        task = lambda *a: pool.submit(on_thread, *a).result(timeout=TIMEOUT_S)   # noqa: E731
+        rows = task(d, ids, ["smc", "lqr"], "none", None, None, cfg.unit_points(ids))
+        assert isinstance(rows, list), rows
+        got = pd.DataFrame(rows)
+        want = reference[reference["sample_id"].isin(ids)]
+        assert len(got) == 6 and (got["status"] == "ok").all()
+        assert (got["sim_time_s"] > 3.0).all()   # the runs played out (the ego meets the target at about 4 s)
+        for col in ("sample_id", "controller", "collision", "min_gap_m", "sim_time_s", "end_reason"):
+            assert got.sort_values(["sample_id", "controller"])[col].tolist() == want[col].tolist(), col
+        helper = pool.submit(helper_of_thread).result()
+        pid = helper.proc.pid
+        lib = allocator.worker_preload()[1]
+        if lib is not None:   # the helper started with it, as local workers do
+            assert str(lib) in Path(f"/proc/{pid}/maps").read_text()
+        assert task(d, [6], ["smc"], "none", None, None, None)[0]["sample_id"] == 6
+        assert pool.submit(helper_of_thread).result() is helper and helper.proc.poll() is None   # reused
+        monkeypatch.setenv(batch.CRASH_ENV, "7")   # the next helper dies at sample 7 (it reads this at its start)
+        other = config(n=24, seed=4).to_dict()
+        err = task(other, [7], ["smc"], "none", None, None, None)
+        assert isinstance(err, batch_worker.WorkerDied) and "died (exit code 3)" in str(err), err
+        assert helper.proc.poll() is not None   # the last batch's helper was stopped
+        assert pool.submit(helper_of_thread).result() is None   # the dead one is not kept
+        monkeypatch.delenv(batch.CRASH_ENV)
+        rows = task(other, [7], ["smc"], "none", None, None, None)
+        assert isinstance(rows, list) and rows[0]["status"] == "ok" and rows[0]["sim_time_s"] > 3.0
+        last = pool.submit(helper_of_thread).result()
+        assert last.proc.poll() is None
+    # the thread has ended: its helper gets the parent-death signal and stops
+    assert last.proc.wait(timeout=30) is not None
     batch_worker._close_helpers()
-    assert batch_worker._IDLE == []
+    assert batch_worker._ALL == set()
 
 
 def test_a_folder_in_use_by_another_batch_is_refused(tmp_path):
