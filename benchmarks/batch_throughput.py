@@ -35,11 +35,20 @@ SUMO's own ``simulationStep`` in those very runs. ``traffic_naive_bound``: the n
 wall time over bare SUMO's run phase alone (its 30 s, no warm-up), i.e. the batched/naive
 ratio a batch would reach if its ego, bridge, injection and warm-ups cost nothing at all and
 its runs shared nothing (a sample's controllers share the SUMO steps before their egos part,
-:func:`cosim.run.run_controllers`, so a batch can go beyond it).
+:func:`cosim.run.run_controllers`, so a batch can go beyond it; and bare SUMO's ``<flow>``s are
+cheaper traffic than the batch's, with no hard braking). ``traffic_ceiling`` (and ``_sumo``,
+``_one_warm_state``): the naive run's wall time over what a batched run cannot avoid paying,
+measured on the first ``--ceiling-samples`` samples (16: how long a sample's controllers
+agree varies from sample to sample) by ``--workers`` processes at once between the batch and
+the second naive window (``benchmarks/traffic_ceiling.py``; its parts per run in
+``traffic_floor_s``): SUMO's own steps as the batch shares them between a sample's
+controllers, its share of the batch's warm-ups and SUMO's start, the ego model and the TraCI
+calls of the bridge and the injection (``_sumo``: SUMO's part alone; ``_one_warm_state``: as
+if every traffic configuration had a single warm state).
 The last line is one JSON object.
 
     python benchmarks/batch_throughput.py [--lead-n 5000] [--traffic-n 256] [--workers 2]
-                                          [--naive-lead 200] [--naive-traffic 12]
+                                          [--naive-lead 200] [--naive-traffic 12] [--ceiling-samples 16]
 
 ``--traffic-n`` defaults to the shipped traffic example's own ``n`` (256 samples): its pool of
 warm states (8 per traffic configuration, 9 configurations) is shared by that many samples,
@@ -248,6 +257,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--naive-lead", type=int, default=200, help="lead runs of the naive path")
     ap.add_argument("--naive-traffic", type=int, default=12, help="traffic runs of the naive path")
+    ap.add_argument("--ceiling-samples", type=int, default=16,
+                    help="traffic samples the batch's floor is measured on (traffic_ceiling.py)")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="aeb-batch-bench-"))
     import pandas as pd
@@ -300,12 +311,26 @@ def main() -> int:
     truns = len(ttable)
     print(f"traffic batched: {truns} runs in {t_tb:.1f} s = {truns / t_tb:.2f} runs/s "
           f"({truns / t_tb / args.workers:.2f} per core)", flush=True)
+    # what the batch cannot avoid paying, on the naive loop's samples, its workers' number at once
+    # (traffic_ceiling.py): SUMO's steps, warm-ups and starts as the batch shares them, the ego, the TraCI calls
+    from traffic_ceiling import ceilings, example_warmups, loaded_floor   # beside this file
+    n_warm, n_configs = example_warmups(tcfg)
+    floor = loaded_floor(str(EXAMPLES / "traffic_mc.toml"), min(args.ceiling_samples, args.traffic_n),
+                         args.workers, preload, n_warm, truns)
     t_tn2, n_tn2 = naive(tcfg, args.naive_traffic)
     t_tn, n_tn = t_tn1 + t_tn2, n_tn1 + n_tn2
     tb_core = truns / t_tb / args.workers
     print(f"traffic naive:   {n_tn} runs in {t_tn:.1f} s = {n_tn / t_tn:.2f} runs/s (one core; the same "
           f"{n_tn1} runs before the batch and after it: {n_tn1 / t_tn1:.2f} and {n_tn2 / t_tn2:.2f} runs/s; "
           f"batched per core / this: {tb_core / (n_tn / t_tn):.2f}x)", flush=True)
+    ceil = ceilings(t_tn / n_tn, floor, n_warm, n_configs)
+    print(f"traffic floor per batched run, {args.workers} processes at once: SUMO's steps {floor['sumo_s']:.3f} s "
+          f"(shared by the controllers for {floor['shared_fraction']:.0%} of the run), warm-ups "
+          f"{floor['warmup_share_s']:.3f} s ({n_warm} of {floor['warmup_s']:.3f} s), starts {floor['start_s']:.3f} s, "
+          f"TraCI calls {floor['traci_s']:.3f} s, ego {floor['ego_s']:.3f} s: the most a batch can be over this naive "
+          f"loop is {ceil['ceiling']:.2f}x ({ceil['ceiling_sumo']:.2f}x paying SUMO alone; "
+          f"{ceil['ceiling_one_warm_state']:.2f}x with one warm state per traffic configuration); batched: "
+          f"{tb_core / (n_tn / t_tn):.2f}x", flush=True)
     t_tnl, n_tnl = naive_loaded(EXAMPLES / "traffic_mc.toml", args.traffic_n, args.naive_traffic * args.workers,
                                 args.workers)
     traffic_nl = n_tnl / t_tnl / args.workers
@@ -347,6 +372,9 @@ def main() -> int:
                       "traffic_step_overhead": round(overhead, 3),
                       "traffic_step_overhead_same_traffic": round(same, 3),
                       "traffic_naive_bound": round(bound, 3),
+                      "traffic_ceiling": ceil["ceiling"], "traffic_ceiling_sumo": ceil["ceiling_sumo"],
+                      "traffic_ceiling_one_warm_state": ceil["ceiling_one_warm_state"],
+                      "traffic_floor_s": {k: round(v, 4) for k, v in floor.items()},
                       "traffic_naive_loaded_per_core": round(traffic_nl, 3),
                       "traffic_naive_same_malloc_per_s": round(n_tnm / t_tnm, 3),
                       "lead_naive_windows_per_s": [round(n_n1 / t_n1, 2), round(n_n2 / t_n2, 2)],
