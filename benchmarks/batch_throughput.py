@@ -311,7 +311,7 @@ def main() -> int:
     truns = len(ttable)
     print(f"traffic batched: {truns} runs in {t_tb:.1f} s = {truns / t_tb:.2f} runs/s "
           f"({truns / t_tb / args.workers:.2f} per core)", flush=True)
-    # what the batch cannot avoid paying, on the naive loop's samples, its workers' number at once
+    # what the batch cannot avoid paying, on the first --ceiling-samples samples, its workers' number at once
     # (traffic_ceiling.py): SUMO's steps, warm-ups and starts as the batch shares them, the ego, the TraCI calls
     from traffic_ceiling import ceilings, example_warmups, loaded_floor   # beside this file
     n_warm, n_configs = example_warmups(tcfg)

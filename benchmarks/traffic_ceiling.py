@@ -50,15 +50,14 @@ class _Clock:
     """Time inside the wrapped calls of a run's run phase, per SUMO step (cumulative)."""
 
     def __init__(self) -> None:
+        self.warmups: list[float] = []   # each warm-up's wall time [s]
+        self.reset()
+
+    def reset(self) -> None:
+        """Before a run: nothing timed yet, and not in its run phase."""
         self.on = False
         self.sumo = self.traci = self.ego = 0.0
         self.at_step: list[tuple[float, float]] = []   # (SUMO, TraCI) totals after each step
-        self.warmups: list[float] = []
-
-    def reset(self) -> None:
-        self.on = False
-        self.sumo = self.traci = self.ego = 0.0
-        self.at_step = []
 
 
 def _install(clock: _Clock):
