@@ -63,6 +63,7 @@ import numpy as np
 from numba import njit
 
 from ._num import fmax, fmin, same_bits, vec
+from .actuator import feedback_ratio_of
 from .driver import driver_decide_one
 from .params import DECISION_KIND, EgoConfig
 from .slip_lqr import GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_torque_one
@@ -99,6 +100,7 @@ CONTROLLER_FIELDS: tuple[tuple[str, str], ...] = (
     ("stop_slip_limit", "stopping brake's slip limit (ratio * believed lambda*; 0: off)"),
     ("emergency_slip_limit", "slip that engages the road-friction estimate in EMERGENCY (0: off)"),
     ("use_lqr", "1: gain-scheduled LQR slip control, 0: SMC"),
+    ("slip_feedforward", "1: in EMERGENCY at least the torque holding the slip target while below it"),
     ("lqr_schedule", "index of the vehicle's LQR gain schedule in the stacked schedules"),
     ("lqr_max_design_slip", "the schedule's largest design slip [-]"),
     ("decision_kind", "decision layer: 0 the paper's RBSC, 1 the TTC-staged AEB, 2 the driver model (no AEB)"),
@@ -117,6 +119,16 @@ CONTROLLER_FIELDS: tuple[tuple[str, str], ...] = (
     ("driver_brakes", "driver: 1 brakes after the reaction time, 0 never"),
 )
 CONTROLLER_DTYPE = np.dtype([(name, np.float64) for name, _ in CONTROLLER_FIELDS])
+
+
+def delay_compensated(config: EgoConfig) -> bool:
+    """Whether the slip controllers compensate the brake's delay beyond the actuator-state feedback:
+    the feedback is on (``ActuatorParams.feedback_time_s`` > 0 and some stage of the chain is on) and
+    ``ActuatorParams.slip_prediction`` is set. They then start from the feed-forward torque and, behind
+    a dead time, act on the predicted wheel state (:mod:`aeb.slip_predictor`)."""
+    act = config.actuator
+    return act.slip_prediction and feedback_ratio_of(act.brake_lag_s, act.feedback_time_s, config.step_s,
+                                                     act.dead_time_s, act.torque_rate_limit_Nmps) > 0.0
 
 
 def controller_params(config: EgoConfig, schedule_index: int = 0,
@@ -150,6 +162,7 @@ def controller_params(config: EgoConfig, schedule_index: int = 0,
         "stop_slip_limit": sup.stop_slip_limit_ratio * tyre.peak_slip,   # the stopping brake's slip limit
         "emergency_slip_limit": sup.emergency_slip_limit,   # the friction estimate's slip trigger (0: off)
         "use_lqr": 1.0 if config.controller == "lqr" else 0.0,
+        "slip_feedforward": 1.0 if delay_compensated(config) else 0.0,
         "lqr_schedule": float(schedule_index),
         "lqr_max_design_slip": float(schedule.max_design_slip) if schedule is not None else 0.0,
         "decision_kind": float(DECISION_KIND[config.controller]),
@@ -167,9 +180,10 @@ def controller_params(config: EgoConfig, schedule_index: int = 0,
 # rear (1/0), friction estimate engaged (1/0), largest measured deceleration of the intervention [m/s^2],
 # and the last slip target with the friction it was computed for (a cache: the supervisor's deceleration
 # is held between its samples, so the inverse magic formula of an unchanged demand is not recomputed;
-# all zero is a valid entry, slip 0 at friction +0)
-(ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX, ST_MU_TARGET, ST_SLIP_REF) = range(7)
-STOPPING_STATE_COLUMNS = 7
+# all zero is a valid entry, slip 0 at friction +0), and per axle whether the feed-forward of this
+# EMERGENCY engagement is over (1/0: the slip the slip controllers act on has reached the target)
+(ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX, ST_MU_TARGET, ST_SLIP_REF, ST_FF_DONE_F, ST_FF_DONE_R) = range(9)
+STOPPING_STATE_COLUMNS = 9
 
 
 @dataclass
@@ -208,16 +222,25 @@ def stopping_limit_torque_of(slip, slip_limit, speed_mps, load_N, accel_mps2, et
 
 
 @njit(cache=True)
+def holding_torque_of(mu, slip, mg, lr, h, L, R, J, g):
+    """Brake torque per axle [N m] that holds a wheel at ``slip`` where the tyre gives friction
+    ``mu`` on both axles, while the car decelerates at mu g: eq. (2.2.2.3) with d lambda/dt = 0,
+    F_i = mu F_iz (loads of eq. 2.1.4-2.1.5 at mu), T_i = mu F_iz R + J (1 - lambda) mu g / R.
+    The LQR's reference torque of eq. (2.2.3.5) is this with the paper's axle masses. Returns
+    (front, rear)."""
+    fz_f = front_load_of(mu, mu, mg, lr, h, L)
+    wheel = J * (1.0 - slip) * mu * g / R
+    return mu * fz_f * R + wheel, mu * (mg - fz_f) * R + wheel
+
+
+@njit(cache=True)
 def peak_torque_at_of(mu, mg, lr, h, L, R, J, g, B, C):
     """Brake torque per axle [N m] that holds the believed tyre shape (B, C: peak slip
     lambda* = tan(pi / (2 C)) / B) at its peak on a road whose peak friction is ``mu``
     while the car decelerates at mu g: eq. (2.2.2.3) with d lambda/dt = 0, F_i = mu F_iz
     (loads at mu on both axles), T_i = mu F_iz R + J (1 - lambda*) mu g / R
     (:func:`aeb.ego.peak_torques_of` at D = mu). Returns (front, rear)."""
-    lam = math.tan(math.pi / (2.0 * C)) / B
-    fz_f = front_load_of(mu, mu, mg, lr, h, L)
-    wheel = J * (1.0 - lam) * mu * g / R
-    return mu * fz_f * R + wheel, mu * (mg - fz_f) * R + wheel
+    return holding_torque_of(mu, math.tan(math.pi / (2.0 * C)) / B, mg, lr, h, L, R, J, g)
 
 
 @njit(cache=True, inline="always")
@@ -230,7 +253,7 @@ def controller_tyre_of(v, wf, wr, par):
 @njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
 def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, integral, derivative, prev_error,
                 pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
-                stop_state, tyre, lead_speed=0.0, lead_accel=0.0):
+                stop_state, tyre, slip_view, lead_speed=0.0, lead_accel=0.0):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
@@ -252,6 +275,13 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     ``tyre``: the measured slip, modelled friction, loads and forces at (v, wf, wr) with the
     controller's own tyre model, :func:`aeb.vehicle.tyre_forces_of` of ``par``'s values (the caller
     computes them, or reuses the identical numbers it already has: see :func:`aeb.ego._advance_kernel`).
+
+    ``slip_view`` = (V, omega_f, omega_r, tyre there): the wheel state the slip controllers act
+    on. Behind a dead time it is the state predicted one dead time ahead
+    (:mod:`aeb.slip_predictor`); otherwise the measured one, ``(v, wf, wr, tyre)``. With
+    ``par.slip_feedforward`` set, neither slip controller asks for less than the torque that holds
+    the believed tyre at the slip target (:func:`holding_torque_of`) from the start of EMERGENCY
+    until that axle's slip first reaches the target: the brake goes at once to the torque it needs.
     """
     R = par.wheel_radius_m
     g = par.g_mps2
@@ -289,17 +319,37 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     br = 0.0
     df = 0.0
     dr = 0.0
-    # 5. the active low-level block
+    # 5. the active low-level block, on the wheel state it acts on (measured, or predicted over the dead time)
+    vs, wsf, wsr, tyre_s = slip_view
+    lam_sf, lam_sr, _, _, _, _, F_sf, F_sr = tyre_s
     if use_lqr:
-        tf, tr = lqr_torque_one(i, v, wf, wr, slip_ref, slip_ref, emergency, dt, speed_ref, engaged,
+        tf, tr = lqr_torque_one(i, vs, wsf, wsr, slip_ref, slip_ref, emergency, dt, speed_ref, engaged,
                                 gains, slips, speeds, max_design_slip, par.tyre_B, par.tyre_C, par.tyre_D,
                                 par.mass_kg, par.lf_m, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g)
         if emergency:
             bf, br = tf, tr
     elif emergency:
-        accel = acceleration_of(F_f, F_r, par.mass_kg)
-        bf = smc_torque_of(lam_f, slip_ref, v, F_f, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
-        br = smc_torque_of(lam_r, slip_ref, v, F_r, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
+        accel = acceleration_of(F_sf, F_sr, par.mass_kg)
+        bf = smc_torque_of(lam_sf, slip_ref, vs, F_sf, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
+        br = smc_torque_of(lam_sr, slip_ref, vs, F_sr, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
+    if emergency and par.slip_feedforward != 0.0:
+        # feed-forward: from the start of EMERGENCY until an axle's slip first reaches the target, at
+        # least the torque that holds the believed tyre there at the deceleration it gives (eq. 2.2.3.5's
+        # T_ref, with load transfer); then the slip loop alone (a floor kept on would switch on and off
+        # at the target and, on a road wetter than believed, cycle)
+        if lam_sf >= slip_ref:
+            stop_state[i, ST_FF_DONE_F] = 1.0
+        if lam_sr >= slip_ref:
+            stop_state[i, ST_FF_DONE_R] = 1.0
+        ff_f, ff_r = holding_torque_of(mu_target, slip_ref, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R,
+                                       par.wheel_inertia_kgm2, g)
+        if stop_state[i, ST_FF_DONE_F] == 0.0:
+            bf = fmax(bf, ff_f)
+        if stop_state[i, ST_FF_DONE_R] == 0.0:
+            br = fmax(br, ff_r)
+    elif not emergency:
+        stop_state[i, ST_FF_DONE_F] = 0.0
+        stop_state[i, ST_FF_DONE_R] = 0.0
     # road-friction estimate for a road wetter than believed (EMERGENCY): mu_est is the largest
     # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds emergency_slip_limit
     # (0.5: past the peak of every preset) the friction peak has been passed, and from then on to
@@ -398,11 +448,12 @@ def _control_batch(v, w, gap, detected, driver, lead_speed, lead_accel, dt, par,
     slip_ref = np.empty((n, 2))
     slip = np.empty((n, 2))
     for i in range(n):
+        tyre = controller_tyre_of(v[i], w[i, 0], w[i, 1], par[i])
         (brake[i, 0], brake[i, 1], drive[i, 0], drive[i, 1], mode[i], thr[i], decel[i], vd[i], sr,
          slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par[i],
                                                desired, integral, derivative, prev_error, pid_active, use_lqr,
                                                speed_ref, engaged, gains, slips, speeds, max_design_slip,
-                                               sup_state, stop_state, controller_tyre_of(v[i], w[i, 0], w[i, 1], par[i]),
+                                               sup_state, stop_state, tyre, (v[i], w[i, 0], w[i, 1], tyre),
                                                lead_speed[i], lead_accel[i])
         slip_ref[i, 0] = sr
         slip_ref[i, 1] = sr

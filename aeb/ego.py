@@ -49,6 +49,8 @@ from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
 from .supervisor import S_STAGE, supervisor_state
 from .slip_lqr import GainSchedule, gain_schedule, restart_reference
+from .slip_predictor import (advance_beside, advance_predicted, chain_quiet, fresh_predictor, predicted_view,
+                             start_prediction)
 from .switching import CRUISE, EMERGENCY, STOPPING
 from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 
@@ -72,6 +74,7 @@ _LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8, "de
 _N_LOG = len(LOG_COLUMNS)
 _PY_SCALARS = {float, int, bool}
 _MAX_ITER = 25          # Newton iterations per step (aeb.integrator.backward_euler_step's default)
+_MAX_SPLIT = 8          # a step whose Newton solve does not converge is retried in 2, 4, 8 equal parts
 _TOL_SPEED_MPS = 1e-7   # Newton tolerance on V and omega*R [m/s] (same default)
 
 
@@ -135,7 +138,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                     buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
                     has_braked, unconverged, out, acc, rearm_s, record, log,
                     desired, integral, derivative, prev_error, pid_active, speed_ref, engaged,
-                    gains, slips, speeds, sup_state, stop_state):
+                    gains, slips, speeds, sup_state, stop_state, pred):
     """``K`` substeps of ``h`` seconds for every active vehicle; see :meth:`Ego.advance` for the physics.
 
     ``inp`` (6, n) holds this outer step's inputs: leader rear bumper [m], speed [m/s],
@@ -160,6 +163,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         borrowed(w), borrowed(inc_v), borrowed(inc_w), borrowed(lag_torque), borrowed(act_held), borrowed(act_buf),
         borrowed(pred_torque), borrowed(pred_held), borrowed(s_count), borrowed(s_pool), borrowed(s_cursor),
         borrowed(s_gap_std), borrowed(s_speed_std), borrowed(s_dropout), borrowed(s_latency))
+    pred = borrowed(pred)
     (buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det, has_braked, unconverged, out, acc, log) = (
         borrowed(buf_gap), borrowed(buf_speed), borrowed(buf_det), borrowed(held_gap), borrowed(held_speed),
         borrowed(held_det), borrowed(has_braked), borrowed(unconverged), borrowed(out), borrowed(acc), borrowed(log))
@@ -199,6 +203,13 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         same_tyre = (p.wheel_radius_m == R and p.slip_floor_mps == floor and floor > 0.0 and p.tyre_B == B
                      and p.tyre_C == C and p.tyre_D == D and p.weight_N == m * g and p.lr_m == lr
                      and p.h_cg_m == hc and p.wheelbase_m == L)
+        # behind a dead time the slip controllers act on the wheel state one dead time ahead (aeb.slip_predictor);
+        # when the controller's model is the plant the Smith correction is zero
+        predict = dead_steps > 0 and p.slip_feedforward != 0.0
+        model_is_plant = (p.wheel_radius_m == R and p.slip_floor_mps == floor and p.tyre_B == B and p.tyre_C == C
+                          and p.tyre_D == D and p.mass_kg == m and p.g_mps2 == g and p.lr_m == lr
+                          and p.h_cg_m == hc and p.wheelbase_m == L and p.wheel_inertia_kgm2 == J)
+        q = pred[i]
         fv, fwf, fwr = np.nan, np.nan, np.nan
         forces = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         for k in range(K):
@@ -224,10 +235,15 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 tyre = forces
             else:
                 tyre = controller_tyre_of(v0, w0f, w0r, p)
+            if predict and q.running != 0.0:
+                vs, wsf, wsr = predicted_view(q, v0, w0f, w0r, model_is_plant)
+                slip_view = (vs, wsf, wsr, controller_tyre_of(vs, wsf, wsr, p))
+            else:
+                slip_view = (v0, w0f, w0r, tyre)
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
                 i, v0, w0f, w0r, mgap, mdet, driver, h, p, desired, integral, derivative, prev_error,
                 pid_active, use_lqr, speed_ref, engaged, gains_i, slips_i, speeds_i, p.lqr_max_design_slip, sup_state,
-                stop_state, tyre, mv, la)
+                stop_state, tyre, slip_view, mv, la)
             if mode != CRUISE:
                 has_braked[i] = True
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
@@ -259,6 +275,8 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             if dead_steps > 0:
                 advance_prediction(i, 0, cbf, rate_step, lag_gain, pred_held, pred_torque)
                 advance_prediction(i, 1, cbr, rate_step, lag_gain, pred_held, pred_torque)
+            if predict:
+                q.zero_commands = q.zero_commands + 1.0 if (cbf == 0.0 and cbr == 0.0) else 0.0
             if has_inc[i] or k > 0:   # Newton predictor: last step's increment
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
@@ -266,6 +284,20 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             vn, wfn, wrn, _, conv, _, _, v_dyn, forces_at, forces = newton_solve_forces(
                 v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest,
                 _MAX_ITER, _TOL_SPEED_MPS)
+            nsub = 2
+            while not conv and nsub <= _MAX_SPLIT:
+                # near a fold of the implicit equation (a wheel past its friction peak below the slip
+                # floor's speed: dF/domega * h R / J ~ 1) Newton may not converge; the same step in
+                # nsub equal parts moves away from the fold (a converged step is never split)
+                sv, swf, swr, sok = v0, w0f, w0r, True
+                for _ in range(nsub):
+                    sv, swf, swr, _, sc, _, _, v_dyn, forces_at, forces = newton_solve_forces(
+                        sv, swf, swr, sv, swf, swr, tbf, tbr, cdf, cdr, h / nsub, m, g, lr, L, hc, R, J, B, C, D,
+                        floor, rest, _MAX_ITER, _TOL_SPEED_MPS)
+                    sok = sok and sc
+                if sok:
+                    vn, wfn, wrn, conv = sv, swf, swr, True
+                nsub *= 2
             fv, fwf, fwr = forces_at
             if not conv:
                 unconverged[i] += 1
@@ -308,8 +340,20 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                        cdf, cdr, fz_f, fz_r, sup_state[i, S_STAGE])
                 for c in range(len(row)):
                     log[c, k, i] = row[c]
+            if predict:   # the prediction one dead time ahead, for the next step's slip controllers
+                if q.running != 0.0:
+                    if not emergency and chain_quiet(i, q.zero_commands, dead_steps, act_held, lag_torque):
+                        q.running = 0.0   # the brake is at rest: the prediction is the measured state again
+                    else:
+                        if not model_is_plant:   # the Smith predictor's model beside the car
+                            advance_beside(i, p, tbf, tbr, cdf, cdr, h, pred)
+                        advance_predicted(i, p, pred_torque[i, 0], pred_torque[i, 1], cdf, cdr, h, pred)
+                elif emergency:   # the first EMERGENCY sample: from the car through the commands in the dead time
+                    start_prediction(i, p, vn, wfn, wrn, (slot + 1) % dead_steps, dead_steps, rate_step, lag_gain,
+                                     act_buf, act_held, lag_torque, h, pred)
             if building:
-                restart_reference(i, speed_ref, vn)
+                restart_reference(i, speed_ref, predicted_view(q, vn, wfn, wrn, model_is_plant)[0]
+                                  if predict and q.running != 0.0 else vn)
             x[i] = trapezoid_position(x0, v0, vn, h)
             v[i] = vn
             w[i, 0] = wfn
@@ -480,6 +524,7 @@ class Ego:
             self.params[name] = value
         self.outcome = np.empty(n, dtype=OUTCOME_DTYPE)
         fresh_outcome(self.outcome)
+        self.predictor = fresh_predictor(n)   # the slip controllers' view one dead time ahead (aeb.slip_predictor)
         self._inc_v = np.zeros(n)          # Newton predictor, updated in place by the kernel
         self._inc_w = np.zeros((n, 2))
         self._inputs = np.empty((6, n))
@@ -542,6 +587,7 @@ class Ego:
         ba.torque_Nm[i] = 0.0
         ba.pred_torque_Nm[i] = 0.0
         ba.pred_held_Nm[i] = 0.0
+        self.predictor[i] = fresh_predictor(1)[0]
         self.steps[i] = 0
         self._has_inc[i] = False
         self._inc_v[i] = 0.0
@@ -597,7 +643,7 @@ class Ego:
                  self.has_braked, self.unconverged_steps),
                 (reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
                  self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state,
-                 ctl.stopping_state))
+                 ctl.stopping_state, self.predictor))
 
     def advance_one(self, duration_s: float, lead_rear_pos_m: float, lead_speed_mps: float, leader_detected: bool,
                     lead_accel_mps2: float = 0.0, driver_speed_mps: float = math.nan, target: bool = True) -> float:

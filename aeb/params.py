@@ -157,6 +157,12 @@ class ActuatorParams:
         it builds without overshoot, and with a dead time or rate limit T_des is capped
         at the modelled peak-friction torque (:func:`aeb.actuator.feedback_command`,
         :func:`aeb.ego.peak_torques_of`). Allowed 0 <= tau_c <= 1 s.
+    slip_prediction : with the feedback on, the slip controllers also compensate the delay
+        itself (default True): in EMERGENCY they ask at once for the torque that holds the
+        believed tyre at the slip target (the feed-forward, while the slip is below it), and
+        behind a dead time they act on the wheel state predicted one dead time ahead, a Smith
+        predictor on their own model (:mod:`aeb.slip_predictor`). False: they act on the
+        measured wheel state (the design before the predictor, kept for comparison).
 
     Realistic values (:data:`aeb.actuator.HYDRAULIC_BRAKE`, not the default):
     Td = 20 ms, tau = 70 ms, 30 kN m/s, see :mod:`aeb.actuator` for their sources.
@@ -168,8 +174,11 @@ class ActuatorParams:
     dead_time_s: float = 0.0
     torque_rate_limit_Nmps: float = 0.0
     feedback_time_s: float = 0.0
+    slip_prediction: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.slip_prediction, bool):
+            raise ValueError(f"ActuatorParams.slip_prediction = {self.slip_prediction!r}: expected True or False")
         _positive(self, "max_brake_torque_Nm")
         _non_negative(self, "max_drive_torque_Nm", "torque_rate_limit_Nmps")
         _check("ActuatorParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=1.0)

@@ -18,6 +18,12 @@ Each runs both slip controllers at first-order brake lags tau = 0, 20, 50, 100, 
 ``--dead-time`` and ``--rate-limit`` add the other two stages of the brake to both columns
 (e.g. ``--dead-time 0.02 --rate-limit 3e4``, aeb.actuator.HYDRAULIC_BRAKE).
 
+``--dead-times`` prints the dead-time table instead: dead times 0, 20, 50, 100, 200, 300 ms
+behind the default lag and rate limit (70 ms, 30 kN m/s), all with the feedback and the
+reaction distance; before: the slip controllers on the measured wheel state
+(``ActuatorParams.slip_prediction = False``), after: with the feed-forward and the dead-time
+predictor (:mod:`aeb.slip_predictor`).
+
 The lead is moved here exactly (analytic kinematics every 10 ms outer step, as the
 co-simulation's SUMO lead with its ballistic update), so no SUMO is needed; with tau = 0
 the paper case gives the co-simulation's summary (final gap 0.939 m SMC, 0.940 m LQR).
@@ -25,7 +31,7 @@ Metrics: collision (a bumper gap <= 0), impact speed (relative speed at the firs
 in contact) [km/h], minimum gap [m], slip error = the larger of the front and rear mean
 relative slip errors over the first emergency phase (analysis.paper_metrics) [%].
 
-    python benchmarks/brake_delay.py [--ego-step 0.001] [--dead-time 0] [--rate-limit 0]
+    python benchmarks/brake_delay.py [--ego-step 0.001] [--dead-time 0] [--rate-limit 0] [--dead-times]
 """
 
 from __future__ import annotations
@@ -75,10 +81,11 @@ CASES = {
 
 
 def config(controller: str, lag_s: float, after: bool, step_s: float = 1e-3, dead_time_s: float = 0.0,
-           rate_limit_Nmps: float = 0.0) -> EgoConfig:
-    """The ego with this brake; ``after`` adds the feedback and the reaction distance."""
+           rate_limit_Nmps: float = 0.0, slip_prediction: bool = True) -> EgoConfig:
+    """The ego with this brake; ``after`` adds the feedback and the reaction distance
+    (``slip_prediction``: with the feed-forward and the dead-time predictor)."""
     act = ActuatorParams(brake_lag_s=lag_s, dead_time_s=dead_time_s, torque_rate_limit_Nmps=rate_limit_Nmps,
-                         feedback_time_s=FEEDBACK_TIME_S if after else 0.0)
+                         feedback_time_s=FEEDBACK_TIME_S if after else 0.0, slip_prediction=slip_prediction)
     cfg = EgoConfig(controller=controller, step_s=step_s, actuator=act)
     react = equivalent_delay_s(dead_time_s, lag_s, rate_limit_Nmps, peak_torques_of(cfg)[0]) if after else 0.0
     # before: the controllers as they were, without the slip limit of issue 7.4 (which engages on a
@@ -140,14 +147,34 @@ def table(step_s: float = 1e-3, dead_time_s: float = 0.0, rate_limit_Nmps: float
     return pd.DataFrame(rows)
 
 
-def markdown(df: pd.DataFrame) -> str:
+DEAD_TIMES_S = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3)
+DEFAULT_LAG_S, DEFAULT_RATE_NMPS = 0.07, 3.0e4
+
+
+def dead_time_table(step_s: float = 1e-3, cases=tuple(CASES), dead_times=DEAD_TIMES_S) -> pd.DataFrame:
+    """The dead-time table: behind the default lag and rate limit, with the feedback and the reaction
+    distance, the slip controllers on the measured (before) and the predicted (after) wheel state."""
+    rows = []
+    for name in cases:
+        for ctl in ("smc", "lqr"):
+            for td in dead_times:
+                for pred in (False, True):
+                    cfg = config(ctl, DEFAULT_LAG_S, True, step_s, td, DEFAULT_RATE_NMPS, slip_prediction=pred)
+                    r = run(CASES[name], cfg)
+                    rows.append({"case": name, "controller": ctl, "lag_ms": round(td * 1e3),
+                                 "variant": "after" if pred else "before",
+                                 **{k: v for k, v in r.items() if k != "trace"}})
+    return pd.DataFrame(rows)
+
+
+def markdown(df: pd.DataFrame, first: str = "lag ms") -> str:
     """The table as Markdown: one line per case, controller and lag, before | after."""
     def cell(r):
         hit = f"**hit {r.impact_kmh:.1f}**" if r.collision else "clear"
         gap = "-" if r.collision else f"{r.min_gap_m:.2f}"
         slip = "-" if math.isnan(r.slip_error_pct) else f"{r.slip_error_pct:.1f}"
         return f"{hit} | {gap} | {slip}"
-    lines = ["| case | ctrl | lag ms | before: result, km/h | min gap m | slip err % | after: result, km/h | min gap m | slip err % |",
+    lines = [f"| case | ctrl | {first} | before: result, km/h | min gap m | slip err % | after: result, km/h | min gap m | slip err % |",
              "|---|---|---|---|---|---|---|---|---|"]
     for (case, ctl, lag), g in df.groupby(["case", "controller", "lag_ms"], sort=False):
         b = g[g.variant == "before"].iloc[0]
@@ -161,7 +188,18 @@ def main(argv=None) -> None:
     ap.add_argument("--ego-step", type=float, default=1e-3)
     ap.add_argument("--dead-time", type=float, default=0.0)
     ap.add_argument("--rate-limit", type=float, default=0.0)
+    ap.add_argument("--dead-times", action="store_true",
+                    help="the dead-time table (0-300 ms behind the default lag), before and after the predictor")
     args = ap.parse_args(argv)
+    if args.dead_times:
+        df = dead_time_table(args.ego_step)
+        print(f"ego step {args.ego_step} s, lag {DEFAULT_LAG_S} s, rate limit {DEFAULT_RATE_NMPS} N m/s, feedback "
+              f"tau_c {FEEDBACK_TIME_S} s and reaction distance; before: measured wheel state, after: predicted")
+        print(markdown(df, "dead time ms"))
+        bad = df[df.unconverged > 0]
+        if len(bad):
+            print(f"\nNewton solves unconverged in {len(bad)} runs")
+        return
     df = table(args.ego_step, args.dead_time, args.rate_limit)
     print(f"ego step {args.ego_step} s, dead time {args.dead_time} s, rate limit {args.rate_limit} N m/s, "
           f"feedback tau_c {FEEDBACK_TIME_S} s (after)")

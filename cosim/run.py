@@ -196,7 +196,7 @@ def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
                     controller=controller or sc.controller, step_s=sc.ego_step_s,
                     actuator=ActuatorParams(brake_lag_s=a.brake_lag_s, dead_time_s=a.dead_time_s,
                                             torque_rate_limit_Nmps=a.torque_rate_limit_Nmps,
-                                            feedback_time_s=a.feedback_time_s))
+                                            feedback_time_s=a.feedback_time_s, slip_prediction=a.slip_prediction))
     from aeb.sensor import SensorParams
     s = sc.sensor
     return replace(cfg, sensor=SensorParams(gap_noise_std_m=s.gap_noise_std_m, speed_noise_std_mps=s.speed_noise_std_mps,

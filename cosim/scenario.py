@@ -437,6 +437,8 @@ class ActuatorSpec:
     torque_rate_limit_Nmps: float = num(3.0e4, 0.0, 1.0e7)
     feedback_time_s: float = num(0.002, 0.0, 1.0)
     reaction_time_s: float = num(0.14, 0.0, 2.0)
+    #: the slip controllers' feed-forward and dead-time predictor (:attr:`aeb.params.ActuatorParams.slip_prediction`)
+    slip_prediction: bool = True
 
     #: The paper's brake: instantaneous, no compensation.
     PAPER = {"brake_lag_s": 0.0, "dead_time_s": 0.0, "torque_rate_limit_Nmps": 0.0, "feedback_time_s": 0.0,
@@ -444,6 +446,8 @@ class ActuatorSpec:
 
     def __post_init__(self) -> None:
         _validate(self, "actuator.")
+        if not isinstance(self.slip_prediction, bool):
+            raise ScenarioError(f"actuator.slip_prediction = {self.slip_prediction!r}: expected true or false")
 
 
 @dataclass(frozen=True)

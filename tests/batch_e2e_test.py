@@ -8,13 +8,15 @@
 * A sample gives the same outcome alone (``run_scenario``), through ``aeb-cosim run``
   of the replayed ``scenario.toml`` and inside a batch (its results.parquet row). In the
   traffic batches, sample 1's controllers share its run's start and the worker forks where
-  they part (4.61 s in; :func:`cosim.run.run_controllers`): their rows are compared too.
+  they part (3.45 s in; :func:`cosim.run.run_controllers`): their rows are compared too.
 * The batch's ``batch.toml`` round-trips: its config table rebuilds the same samples.
 
 The lead example runs with ``--n 16 --seed 28`` (seed 28: sample 3 collides with both
 controllers, so colliding rows are compared too; the file's seed 1 has no collision in
 its first 256 samples). The traffic example runs ``--n 3`` from a copy with
-``duration_s = 5`` (its warm-up stays the preset's 60 s: a 10 s warm-up saved no time,
+``duration_s = 5`` and the controllers SMC and TTC (SMC and LQR brake alike in this traffic's
+short interventions, from the same feed-forward torque, and part only 11.6 s into sample 1;
+its warm-up stays the preset's 60 s: a 10 s warm-up saved no time,
 about 9 s for the 6 runs either way, and left the ego without any vehicle ahead in all of
 them, so nothing would have been compared but NaN).
 
@@ -86,9 +88,11 @@ def _chunking(out: Path) -> str:
 
 @pytest.fixture(scope="module")
 def traffic_config(tmp_path_factory) -> Path:
-    """A copy of the traffic example with 5 s runs (the same base, fields, pool and seed)."""
+    """A copy of the traffic example with 5 s runs and SMC beside TTC (the same base, fields, pool
+    and seed)."""
     data = tomllib.loads(TRAFFIC.read_text())
     data["set"]["duration_s"] = 5.0
+    data["controllers"] = ["smc", "ttc"]
     p = tmp_path_factory.mktemp("cfg") / "traffic_small.toml"
     p.write_text(tomli_w.dumps(data))
     return p
@@ -280,7 +284,7 @@ def test_traffic_sample_same_outcome_alone_via_run_and_in_the_batch(tmp_path, tr
 
 def test_traffic_batch_forked_where_a_samples_controllers_parted(traffic_runs, traffic_config):
     """The traffic batches above ran sample 1 with its controllers sharing the run's start and
-    forking 4.61 s in (cosim.run.run_controllers, in the spawned workers): their rows are those of
+    forking 3.45 s in (cosim.run.run_controllers, in the spawned workers): their rows are those of
     one run_scenario per controller, to the bit."""
     from cosim.run import run_controllers
 

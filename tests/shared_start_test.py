@@ -3,8 +3,10 @@ one run per controller, bit for bit, and the sharing really happens.
 
 Real runs throughout: the shipped traffic example's samples (libsumo, the ego kernel, the
 warm states), 30 s each as the example has them, so that the controllers' egos part
-mid-run (the AEB's first emergency braking, which SMC and LQR track differently) and the run
-forks there.
+mid-run and the run forks there. The pairs are SMC and the TTC-staged AEB, which brake at
+different times (3.5-15.4 s into the first four samples): SMC and LQR brake alike in this
+traffic's short interventions (both start from the same feed-forward torque and the slip rarely
+reaches its target before the supervisor lets go), and part in one of the four, 11.6 s in.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ ROOT = Path(cosim.__file__).resolve().parents[1]
 TRAFFIC = ROOT / "examples" / "traffic_mc.toml"
 #: the run's own timing, the only keys that may differ
 WALL = ("wall_time_s", "warmup_wall_s")
+#: two controllers whose egos part in each of the first four samples
+PAIR = ("smc", "ttc")
 
 
 def _same(a: dict, b: dict) -> list[str]:
@@ -40,11 +44,11 @@ def _samples(n: int):
 
 @pytest.fixture(scope="module")
 def four():
-    """The first 4 samples of the traffic example, with SMC and LQR: alone and sharing."""
+    """The first 4 samples of the traffic example, with SMC and the TTC AEB: alone and sharing."""
     out = []
     for s in _samples(4):
-        alone = [run_scenario(s.scenario, c, trace=False) for c in ("smc", "lqr")]
-        shared = run_controllers(s.scenario, ("smc", "lqr"), share_start=True)
+        alone = [run_scenario(s.scenario, c, trace=False) for c in PAIR]
+        shared = run_controllers(s.scenario, PAIR, share_start=True)
         out.append((s, alone, shared))
     return out
 
@@ -66,7 +70,7 @@ def test_sharing_gives_the_outcomes_of_runs_alone_bit_for_bit(four):
 
 @pytest.mark.parametrize("ego_step_s", [0.001, 0.002])
 def test_three_controllers_at_two_ego_steps(ego_step_s):
-    s = _samples(2)[1]   # the egos part about 4.6 s in (at 1 ms)
+    s = _samples(2)[1]   # the TTC ego parts from the others 3.45 s in (at 1 ms)
     sc = replace(s.scenario, ego_step_s=ego_step_s, duration_s=12.0,
                  sensor=replace(s.scenario.sensor, gap_noise_std_m=0.05, speed_noise_std_mps=0.05))
     ctl = ("smc", "lqr", "ttc")
@@ -88,10 +92,10 @@ def test_a_copy_that_fails_has_its_controller_run_alone(monkeypatch):
         os._exit(7)
 
     monkeypatch.setattr(run_module._Copies, "exit", broken)
-    shared = run_controllers(sc, ("smc", "lqr"), share_start=True)
+    shared = run_controllers(sc, PAIR, share_start=True)
     monkeypatch.setattr(run_module._Copies, "exit", real_exit)
-    assert shared[0].shared_until_s > 0.0 and shared[1].shared_until_s == 0.0   # lqr's copy died: run alone
-    for c, b in zip(("smc", "lqr"), shared):
+    assert shared[0].shared_until_s > 0.0 and shared[1].shared_until_s == 0.0   # ttc's copy died: run alone
+    for c, b in zip(PAIR, shared):
         assert _same(run_scenario(sc, c, trace=False).outcome, b.outcome) == [], c
         assert b.outcome["end_reason"] == "duration" and b.outcome["sim_time_s"] == pytest.approx(10.0)
 

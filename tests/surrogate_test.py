@@ -234,10 +234,14 @@ def test_measures_at_two_ego_steps():
     """CCRm and CCRb at 1 ms and 0.5 ms ego steps.
 
     CCRm: the measures agree to 2e-3 (measured: min TTC 5e-4 s, max DRAC 3e-4 relative, min THW
-    6e-4 s). CCRb ends with the ego creeping up to the stopped target, where the trajectory itself
-    depends on the step (min gap 0.435 vs 0.458 m): the measures then differ by what the two runs'
-    gap and closing speed at the extremum explain to first order (DRAC: dD/D = 2 dc/c - dg/g;
-    TTC: dT/T = dg/g - dc/c), and by nothing else.
+    6e-4 s). CCRb: the supervisor lets go and takes hold again before the stop behind the stopped
+    target, and a decision at its 10 ms samples can fall one sample apart at the two steps (the
+    runs differ by millimetres when the gap crosses the threshold): the stops then differ by at
+    most the speed at that engagement times one sample, bounded by the ego's starting speed
+    (measured: min gap 1.288 m at 1 ms, 1.360 m at 0.5 ms, 1.350 m at 0.2 ms; it re-engages at
+    11.1 m/s, the bound is 13.9 m/s x 10 ms = 0.139 m). The
+    measures differ by what the two runs' gap and closing speed at the extremum explain to first
+    order (DRAC: dD/D = 2 dc/c - dg/g; TTC: dT/T = dg/g - dc/c), and by nothing else.
     """
     for name, ov in (("ccrm", ["ego_speed_kmh=50"]), ("ccrb", [])):
         ra = run_scenario(load_scenario(name, ov + ["ego_step_s=0.001"]))
@@ -249,7 +253,8 @@ def test_measures_at_two_ego_steps():
             assert a["max_drac_mps2"] == pytest.approx(b["max_drac_mps2"], rel=2e-3)
             assert a["min_thw_s"] == pytest.approx(b["min_thw_s"], abs=2e-3)
             continue
-        assert abs(a["min_gap_m"] - b["min_gap_m"]) < 0.03
+        sample_s = ra.scenario.supervisor.sample_time_s
+        assert abs(a["min_gap_m"] - b["min_gap_m"]) <= ra.scenario.ego_speed_kmh / 3.6 * sample_s
         sa, sb = _extremum_states(ra.trace), _extremum_states(rb.trace)
         (ga, ca), (gb, cb) = sa["drac"], sb["drac"]
         explained = abs(2 * (cb - ca) / ca - (gb - ga) / ga)
