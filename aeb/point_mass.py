@@ -55,11 +55,49 @@ class PointMassOutcome:
     trace: object = None
 
 
+#: The point mass's parameters, one named record (SI units), filled by :func:`run_point_mass`.
+POINT_MASS_FIELDS: tuple[tuple[str, str], ...] = (
+    ("threat_rule", "1: the lead is a target only when it is a threat (cosim.run.is_threat), 0: always"),
+    ("closing_tolerance_mps", "a slower lead is a threat when slower by more than this [m/s]"),
+    ("braking_leader_mps2", "a lead braking harder than this is a threat [m/s^2]"),
+    ("mu", "the road's (and the believed) peak friction D [-]"), ("g_mps2", "gravity [m/s^2]"),
+    ("margin_m", "the supervisor's margin [m]"), ("min_speed_mps", "EMERGENCY's lowest speed [m/s]"),
+    ("sample_steps", "the supervisor decides every this many steps [-]"),
+    ("hysteresis_m", "release hysteresis [m]"), ("dwell_s", "minimum dwell [s]"),
+    ("intervention_end_s", "no drive until released this long [s]"), ("reaction_s", "reaction distance's time [s]"),
+    ("peak_front_Nm", "EMERGENCY's torque, front: the peak torque [N m]"), ("peak_rear_Nm", "the same, rear [N m]"),
+    ("stop_front_Nm", "STOPPING's torque, front [N m]"), ("stop_rear_Nm", "the same, rear [N m]"),
+    ("decel_per_Nm", "deceleration per N m of brake torque with both wheels at the peak [m/s^2 / N m]"),
+    ("max_decel_mps2", "D g [m/s^2]"), ("weight_N", "m g [N]"), ("lr_m", "CG to rear axle [m]"),
+    ("h_cg_m", "CG height [m]"), ("wheelbase_m", "wheelbase [m]"),
+    ("kp", "PID gain"), ("ki", "PID gain"), ("kd", "PID gain"), ("pid_filter_N", "PID derivative filter"),
+    ("pid_brake_limit_Nm", "PID's braking limit [N m]"), ("pid_drive_limit_Nm", "PID's drive limit [N m]"),
+    ("max_drive_Nm", "motor torque per axle [N m]"),
+    ("dead_steps", "the brake's dead time in steps [-]"), ("rate_step_Nm", "rate limit per step [N m]"),
+    ("lag_gain", "the lag's gain per step, 1 - exp(-h / tau) (1: no lag) [-]"),
+    ("feedback_ratio", "actuator-state feedback ratio (0: off) [-]"),
+    ("max_brake_Nm", "brake torque limit [N m]"), ("rate_tau_Nm", "rate limit x lag [N m]"),
+)
+POINT_MASS_DTYPE = np.dtype([(name, np.float64) for name, _ in POINT_MASS_FIELDS])
+
+
 @njit(cache=True)
-def _run(log, st, lead_x, lead_v, lead_a, K, h, x0, v0, threat_rule, closing_tol, braking_lead, mu, g, margin,
-         min_speed, sample_steps, hyst, dwell, end_s, reaction_s, tf_peak, tr_peak, tf_stop, tr_stop, decel_per_Nm,
-         max_decel, mg, lr, hc, L, R, kp, ki, kd, filter_N, pid_brake_limit, pid_drive_limit, max_drive,
-         dead_steps, rate_step, lag_gain, fb_ratio, tb_max, rate_tau):
+def _run(log, st, lead_x, lead_v, lead_a, K, h, x0, v0, P):
+    """The point mass behind the lead (per outer step: rear bumper, speed, acceleration), ``K``
+    steps of ``h`` [s] per outer step, from (x0, v0); ``P`` a :data:`POINT_MASS_DTYPE` record.
+    Returns (contact, impact speed, smallest gap, final speed, first braking time, steps)."""
+    threat_rule, closing_tol, braking_lead = P.threat_rule != 0.0, P.closing_tolerance_mps, P.braking_leader_mps2
+    mu, g, margin, min_speed = P.mu, P.g_mps2, P.margin_m, P.min_speed_mps
+    sample_steps, hyst, dwell, end_s, reaction_s = (P.sample_steps, P.hysteresis_m, P.dwell_s,
+                                                     P.intervention_end_s, P.reaction_s)
+    tf_peak, tr_peak, tf_stop, tr_stop = P.peak_front_Nm, P.peak_rear_Nm, P.stop_front_Nm, P.stop_rear_Nm
+    decel_per_Nm, max_decel, mg, lr, hc, L = (P.decel_per_Nm, P.max_decel_mps2, P.weight_N, P.lr_m, P.h_cg_m,
+                                              P.wheelbase_m)
+    kp, ki, kd, filter_N = P.kp, P.ki, P.kd, P.pid_filter_N
+    pid_brake_limit, pid_drive_limit, max_drive = P.pid_brake_limit_Nm, P.pid_drive_limit_Nm, P.max_drive_Nm
+    dead_steps = int(P.dead_steps)
+    rate_step, lag_gain, fb_ratio, tb_max, rate_tau = (P.rate_step_Nm, P.lag_gain, P.feedback_ratio,
+                                                       P.max_brake_Nm, P.rate_tau_Nm)
     n_outer = lead_x.shape[0]
     buf = np.zeros((1, max(dead_steps, 1), 2))
     held = np.zeros((1, 2))
@@ -171,17 +209,26 @@ def run_point_mass(config: EgoConfig, lead_x: np.ndarray, lead_v: np.ndarray, le
     log = np.full((lead_x.shape[0] * K if trace else 0, 5), np.nan)
     from .controller import controller_params
     c = controller_params(config)
+    P = np.zeros(1, dtype=POINT_MASS_DTYPE)[0]
+    for name, value in {
+            "threat_rule": 1.0 if threat_rule else 0.0, "closing_tolerance_mps": closing_tolerance_mps,
+            "braking_leader_mps2": braking_leader_mps2, "mu": tyre.D, "g_mps2": veh.g_mps2,
+            "margin_m": sup.margin_m, "min_speed_mps": sup.min_speed_mps, "sample_steps": sup.sample_steps(h),
+            "hysteresis_m": sup.release_hysteresis_m, "dwell_s": sup.min_dwell_s,
+            "intervention_end_s": sup.intervention_end_s, "reaction_s": sup.reaction_time_s,
+            "peak_front_Nm": tf_peak, "peak_rear_Nm": tr_peak, "stop_front_Nm": tf_stop, "stop_rear_Nm": tr_stop,
+            "decel_per_Nm": decel_per_Nm, "max_decel_mps2": tyre.D * veh.g_mps2, "weight_N": mg,
+            "lr_m": veh.lr_m, "h_cg_m": veh.h_m, "wheelbase_m": veh.wheelbase_m, "kp": c["kp"], "ki": c["ki"],
+            "kd": c["kd"], "pid_filter_N": c["pid_filter_N"], "pid_brake_limit_Nm": c["pid_brake_limit_Nm"],
+            "pid_drive_limit_Nm": c["pid_drive_limit_Nm"], "max_drive_Nm": act.max_drive_torque_Nm,
+            "dead_steps": dead_steps_of(act.dead_time_s, h), "rate_step_Nm": act.torque_rate_limit_Nmps * h,
+            "lag_gain": -math.expm1(-h / act.brake_lag_s) if act.brake_lag_s > 0 else 1.0, "feedback_ratio": fb,
+            "max_brake_Nm": act.max_brake_torque_Nm,
+            "rate_tau_Nm": act.torque_rate_limit_Nmps * act.brake_lag_s}.items():
+        P[name] = value
     out = _run(log, supervisor_state(1), np.ascontiguousarray(lead_x, dtype=float),
                np.ascontiguousarray(lead_v, dtype=float), np.ascontiguousarray(lead_a, dtype=float), K, h,
-               float(ego_x_m), float(ego_speed_mps), bool(threat_rule), float(closing_tolerance_mps),
-               float(braking_leader_mps2), tyre.D, veh.g_mps2, sup.margin_m, sup.min_speed_mps,
-               float(sup.sample_steps(h)), sup.release_hysteresis_m, sup.min_dwell_s, sup.intervention_end_s,
-               sup.reaction_time_s, tf_peak, tr_peak, tf_stop, tr_stop, decel_per_Nm, tyre.D * veh.g_mps2, mg,
-               veh.lr_m, veh.h_m, veh.wheelbase_m, R, c["kp"], c["ki"], c["kd"], c["pid_filter_N"],
-               c["pid_brake_limit_Nm"], c["pid_drive_limit_Nm"], act.max_drive_torque_Nm,
-               dead_steps_of(act.dead_time_s, h), act.torque_rate_limit_Nmps * h,
-               -math.expm1(-h / act.brake_lag_s) if act.brake_lag_s > 0 else 1.0, fb, act.max_brake_torque_Nm,
-               act.torque_rate_limit_Nmps * act.brake_lag_s)
+               float(ego_x_m), float(ego_speed_mps), P)
     contact, v_imp, min_gap, v_end, first, steps = out
     frame = None
     if trace:

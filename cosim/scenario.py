@@ -58,6 +58,8 @@ and checked (rows, numbers, times, speeds, an acceleration of at most
     feedback_time_s = 0.002      # the controllers' actuator-state feedback tau_c [s], 0 = off
     reaction_time_s = 0.14       # the supervisor's threshold adds V * this [s], 0 = the paper
                                  # (aeb.actuator.equivalent_delay_s: 0.02 + 0.07 + 3000 / (2 * 3e4))
+    slip_prediction = true       # with the feedback: feed-forward torque and the wheel state one
+                                 # dead time ahead for the slip controllers (aeb.slip_predictor)
     [supervisor]                 # when the AEB decides (see SupervisorSpec; realistic defaults)
     sample_time_s = 0.01         # decide every 10 ms, hold between (0 = every ego step, the paper)
     release_hysteresis_m = 0.5   # release only 0.5 m beyond the threshold

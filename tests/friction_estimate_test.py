@@ -10,7 +10,7 @@ Checked here, at ego steps of 1 ms and 0.1 ms:
 
 - the first lock stays (the torque is already in the dead time), but it is the only one: the
   time with a wheel above slip 0.5 in EMERGENCY is at most 0.15 s (before: locks to the impact);
-- the impact is slower than 16 km/h (measured 13.5 SMC / 12.8 LQR) and the two steps agree
+- the impact is slower than 16 km/h (measured 12.6 SMC / 12.8 LQR) and the two steps agree
   within 0.5 km/h;
 - the estimate off (emergency_slip_limit = 0) gives back the old impacts above 22 km/h, so the
   checks can fail;
@@ -116,10 +116,9 @@ def test_known_friction_unchanged(preset, overrides, controller, step):
 
 
 # full-braking stops from 50 km/h through the hydraulic brake, believed dry, estimate on / off
-# (measured: wet SMC 14.87 / 17.22 m, LQR 14.78 / 17.38; snow 35.23 / 38.74, 37.18 / 39.69;
-# ice SMC 102.92 / 104.77, LQR 108.63 / 108.93; 0.1 ms within 0.2 % of 1 ms). The LQR's gain on
-# ice is small (0.301 m at 1 ms; at 0.1 ms 0.308 m with the rate-limit feedback's old bisection,
-# 0.298 m with its exact root, aeb.actuator._y_minus_log_root): the bound for ice is 0.25 m.
+# (measured at 1 ms: wet SMC 14.56 / 17.29 m, LQR 14.58 / 17.39; snow 35.13 / 38.74, 37.03 / 39.69;
+# ice SMC 102.89 / 104.76, LQR 108.61 / 108.96; 0.1 ms within 0.2 % of 1 ms). The LQR's gain on
+# ice is small (0.34 m at 1 ms, 0.35 m at 0.1 ms): the bound for ice is 0.25 m.
 @pytest.mark.parametrize("controller", ["smc", "lqr"])
 @pytest.mark.parametrize("road, gain_m", [("wet", 2.0), ("snow", 2.0), ("ice", 0.25)])
 def test_hydraulic_full_stop_believed_dry_shorter_and_physical(road, gain_m, controller):
