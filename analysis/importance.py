@@ -158,7 +158,8 @@ def is_rate_interval(events, weights, confidence: float = 0.95, method: str = "w
     z2 = z * z
     centre = (p + z2 / (2.0 * m)) / (1.0 + z2 / m)
     half = z / (1.0 + z2 / m) * math.sqrt(p * (1.0 - p) / m + z2 / (4.0 * m * m))
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    # with no event the lower end is exactly 0 (centre = half: their difference is rounding)
+    return p, 0.0 if p == 0.0 else max(0.0, centre - half), min(1.0, centre + half)
 
 
 def relative_half_width(events, weights, confidence: float = 0.95, method: str = "wilson") -> float:

@@ -66,7 +66,7 @@ and collisions in its postfix); otherwise a line on stderr every 10 % or 30 s.
 Workers
 -------
 Locally (no ``--scheduler``) one worker process per ``--workers`` (default: one per
-core), started with the "spawn" method (libsumo runs one simulation per process, so
+core; at most one per chunk and as many as the memory holds, :func:`local_worker_count`), started with the "spawn" method (libsumo runs one simulation per process, so
 never threads, and never a worker forked from a process that loaded libsumo; a worker
 forks a running traffic sample on purpose where its controllers part:
 :func:`cosim.run.run_controllers`). Each worker
@@ -652,6 +652,27 @@ def _retry_or_fail(run: _Run, chunk: Chunk, missing: dict[int, list[str]], why: 
     return rows
 
 
+#: A local worker process's resident memory [bytes] (SUMO, the ego kernel, numba's compiled code,
+#: pandas): its largest RSS was 286 MB in a batch of the shipped lead example (400 samples) and
+#: 277 MB in one of the traffic example, 2026-12-22; rounded up (README, "Monte Carlo batches")
+WORKER_MEMORY_BYTES = 300e6
+
+
+def local_worker_count(asked: int, chunks: int, available_bytes: float | None = None) -> tuple[int, str]:
+    """How many local worker processes a batch starts, and why fewer than ``asked`` (or ""): at
+    most one per chunk of work, and no more than the available memory holds at
+    :data:`WORKER_MEMORY_BYTES` each (at least one)."""
+    from cosim.run import available_memory_bytes
+    n = max(1, min(asked, chunks))
+    why = f"{chunks} chunk(s) of work" if n < asked else ""
+    avail = available_memory_bytes() if available_bytes is None else available_bytes
+    fit = max(1, int(avail // WORKER_MEMORY_BYTES)) if math.isfinite(avail) else n
+    if fit < n:
+        n, why = fit, (f"{avail / 1e9:.1f} GB available holds {fit} at about "
+                       f"{WORKER_MEMORY_BYTES / 1e6:.0f} MB each")
+    return n, why
+
+
 def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5) -> Iterator[list[dict]]:
     """Rows from local worker processes, as they finish (an empty list now and then: a tick).
 
@@ -738,8 +759,9 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                 gone.append(w)
             pool = [w for w in pool if w not in gone]
             gone.clear()
-            while queue and len(pool) < workers:
-                pool.append(start())   # a dead worker's replacement
+            busy = sum(w.chunk is not None for w in pool)
+            while len(pool) < min(workers, busy + len(queue)):
+                pool.append(start())   # a dead worker's replacement, while there is work for it
             yield out
     finally:
         for w in pool:
@@ -757,6 +779,49 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                 w.proc.kill()
                 w.proc.join(timeout=5)
             w.conn.close()
+
+
+#: How long the scheduler probe waits for a connection and for the scheduler's handshake [s]
+PROBE_TIMEOUT_S = 3.0
+#: A Dask handshake message is a few hundred bytes; a first length field above this is another protocol
+_MAX_HANDSHAKE_BYTES = 1 << 20
+
+
+def probe_dask_scheduler(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """Check that a Dask scheduler answers at ``address`` ("tcp://HOST:PORT" or "HOST:PORT")
+    before the Dask client is made: the scheduler speaks first on a new connection (its
+    handshake, a length-prefixed message), so a refused port, a silent service (an HTTP server
+    waits for a request) or one that answers with other bytes is a one-line
+    :class:`BatchError` within ``timeout_s``. Other schemes (tls://, inproc://) are not probed."""
+    import socket
+    import struct
+
+    text = address[len("tcp://"):] if address.startswith("tcp://") else address
+    if "://" in text:
+        return
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not port_text.isdigit() or not host:
+        raise BatchError(f"--scheduler {address}: expected tcp://HOST:PORT (or local)")
+    host = host.strip("[]")
+    try:
+        with socket.create_connection((host, int(port_text)), timeout=timeout_s) as sock:
+            sock.settimeout(timeout_s)
+            head = b""
+            while len(head) < 8:
+                part = sock.recv(8 - len(head))
+                if not part:
+                    raise BatchError(f"--scheduler {address}: the service closed the connection without a Dask "
+                                     "handshake: not a Dask scheduler")
+                head += part
+    except socket.timeout:
+        raise BatchError(f"--scheduler {address}: no Dask handshake within {timeout_s:g} s (a service that waits "
+                         "for the client to speak first, such as an HTTP server, is not a Dask scheduler)") from None
+    except OSError as exc:
+        raise BatchError(f"--scheduler {address}: cannot connect ({exc.strerror or exc})") from None
+    (size,) = struct.unpack("<Q", head)
+    if not 0 < size <= _MAX_HANDSHAKE_BYTES:
+        raise BatchError(f"--scheduler {address}: the service answered with bytes that are not a Dask handshake "
+                         "(not a Dask scheduler)")
 
 
 def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
@@ -782,6 +847,7 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
                                    dashboard_address=":0", silence_logs=logging.CRITICAL)
         client = Client(cluster)
     else:
+        probe_dask_scheduler(scheduler)
         try:
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
@@ -837,13 +903,15 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
 # -- the batch -------------------------------------------------------------------------------
 @dataclass
 class BatchSummary:
-    """What a finished batch did: the folder, the whole table, counts."""
+    """What a finished batch did: the folder, the whole table, counts, and the controllers in the
+    configuration's order."""
 
     folder: Path
     table: pd.DataFrame
     total_rows: int
     ran_rows: int
     resumed_rows: int
+    controllers: tuple[str, ...] = ()
 
 
 class _Progress:
@@ -1028,6 +1096,12 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
     from cosim.bridge import WARM_DIR_ENV
     warm_before = os.environ.get(WARM_DIR_ENV)   # set for this batch's workers only (they inherit it)
     os.environ[WARM_DIR_ENV] = warm_before or str((out / WARM_DIR).resolve())
+    if scheduler in (None, "local") and chunks:   # processes on this machine: no more than the work and memory
+        workers, why = local_worker_count(workers, len(chunks))
+        if why:
+            msg = f"workers: {workers} of the {settings['workers']} asked ({why})"
+            log(msg)
+            print(f"batch: {msg}", file=sys.stderr, flush=True)
     rows_iter = (local_rows(run, chunks, workers) if scheduler is None
                  else dask_rows(run, chunks, scheduler, workers)) if chunks else iter(())
     try:
@@ -1075,7 +1149,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
     table = store.read()
     manifest["finished"] = _now()
     write_batch_manifest(out, manifest)
-    summary = BatchSummary(out, table, total, ran, len(done) - ran)
+    summary = BatchSummary(out, table, total, ran, len(done) - ran, tuple(controllers))
     for line in summary_lines(summary):
         log(f"summary: {line}")
     log("end")
@@ -1089,7 +1163,10 @@ def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]
     df = summary.table
     lines = [f"{len(df)} rows ({summary.ran_rows} run now, {len(df) - summary.ran_rows} from before): "
              f"{int((df['status'] == 'ok').sum())} ok, {int((df['status'] != 'ok').sum())} failed"]
-    for c, g in df.groupby("controller", sort=False):
+    groups = dict(tuple(df.groupby("controller", sort=False)))
+    order = [c for c in summary.controllers if c in groups] + [c for c in groups if c not in summary.controllers]
+    for c in order:   # the configuration's order
+        g = groups[c]
         ok = g[g["status"] == "ok"]
         rate = ok["collision"].astype(bool).mean() if len(ok) else math.nan
         lines.append(f"  {c}: {len(g)} rows, {len(ok)} ok, {len(g) - len(ok)} failed, "

@@ -12,9 +12,9 @@ Controllers: "smc" and "lqr" are the paper's AEB with that slip controller; "ttc
 TTC-staged AEB) and "none" (no AEB, a driver model) are the baselines (README, "Baselines");
 ``both`` is smc and lqr.
 
-With no arguments (``aeb-cosim`` or ``aeb-cosim paper``) both controllers run and the
-results go to ``results/paper``. Writes ``DIR/summary.json``,
-``DIR/trace_<controller>.parquet`` and ``DIR/figures/*.png``, and prints a table.
+``aeb-cosim paper`` runs both controllers and writes to ``results/paper``:
+``DIR/summary.json``, ``DIR/trace_<controller>.parquet`` and ``DIR/figures/*.png``, and
+prints a table. With no arguments, ``aeb-cosim`` prints its help.
 
 Every command records its inputs in ``DIR/run.toml`` and writes each result file
 atomically (:mod:`cosim.outputs`). A folder holding the results of other inputs is
@@ -64,14 +64,24 @@ def _positive_seconds(text: str) -> float:
     return value
 
 
+def _out_folder(text: str) -> Path:
+    """``--out``: a folder path; an empty one is refused (it would be the working folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path: name the output folder (use . for the working folder)")
+    return Path(text)
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="aeb-cosim", description="Hierarchical AEB co-simulated with SUMO")
+    p = argparse.ArgumentParser(prog="aeb-cosim", description="Hierarchical AEB co-simulated with SUMO",
+                                epilog="Start with `aeb-cosim paper`: the paper's scenario with both slip "
+                                       "controllers, results in results/paper. `aeb-cosim COMMAND --help` "
+                                       "for a command's options.")
     sub = p.add_subparsers(dest="command")
     paper = sub.add_parser("paper", help="run the paper's scenario (section 3) headless")
     paper.add_argument("--controller", choices=CONTROLLERS + ("both",), default="both",
                        help="the paper's AEB with SMC or LQR slip control, or a baseline (ttc, none); "
                             "both = smc and lqr (default)")
-    paper.add_argument("--out", type=Path, default=Path("results/paper"),
+    paper.add_argument("--out", type=_out_folder, default=Path("results/paper"),
                        help="output folder (default: results/paper)")
     paper.add_argument("--ego-step", type=_positive_seconds, default=1e-3,
                        help=f"ego control/integration step in s, {EGO_STEP_MIN_S:g} to {EGO_STEP_MAX_S:g} (the range in "
@@ -87,13 +97,13 @@ def _parser() -> argparse.ArgumentParser:
                      help="override the scenario's controller (ttc, none: the baselines)")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario field, e.g. --set ego_speed_kmh=60 or --set traffic.warmup_s=30")
-    run.add_argument("--out", type=Path, default=None, help="output folder (default: results/runs/<scenario name>)")
+    run.add_argument("--out", type=_out_folder, default=None, help="output folder (default: results/runs/<scenario name>)")
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     ncap = sub.add_parser("ncap", help="run the Euro NCAP CCRs/CCRm/CCRb grid")
     ncap.add_argument("--controller", choices=CONTROLLERS + ("both",), default="both",
                       help="the controller (ttc, none: the baselines); both: smc and lqr (default)")
-    ncap.add_argument("--out", type=Path, default=Path("results/ncap"), help="output folder (default: results/ncap)")
+    ncap.add_argument("--out", type=_out_folder, default=Path("results/ncap"), help="output folder (default: results/ncap)")
     ncap.add_argument("--subset", action="store_true", help="only a small representative subset of the grid")
     ncap.add_argument("--force", action="store_true",
                       help=FORCE_HELP + "; without it, the same command continues an interrupted grid")
@@ -111,13 +121,15 @@ def _parser() -> argparse.ArgumentParser:
     batch.add_argument("--scheduler", default=None, metavar="local|ADDRESS",
                        help="run on Dask: 'local' starts a LocalCluster of --workers processes, tcp://HOST:PORT "
                             "connects to a running scheduler (default: local worker processes, no Dask)")
-    batch.add_argument("--out", type=Path, default=None, metavar="DIR",
+    batch.add_argument("--out", type=_out_folder, default=None, metavar="DIR",
                        help="output folder (default: results/<config name>)")
     batch.add_argument("--traces", choices=("none", "collisions", "all"), default="none",
                        help="keep the traces of no run, of runs with a collision, or of all, in DIR/traces "
                             "(default: none)")
     batch.add_argument("--chunk-size", type=_whole(1), default=None, metavar="C",
-                       help="samples per chunk handed to a worker (default: about 4 chunks per worker, at most 500)")
+                       help="samples per chunk handed to a worker, all chunks that size (default: guided, chunks "
+                            "of up to min(500, samples / (4 workers)) that shrink towards the end, each at most "
+                            "1/(2 workers) of the samples left and at least 32, so the workers finish together)")
     batch.add_argument("--force", action="store_true",
                        help=FORCE_HELP + "; without it, the same command continues an interrupted batch")
     batch.add_argument("--replay", type=_whole(0), default=None, metavar="ID",
@@ -285,14 +297,20 @@ def ncap_command(args: argparse.Namespace) -> int:
         print(f"resuming: {len(rows)} of {len(keys)} tests done in {store.folder}/, "
               f"running the other {len(keys) - len(rows)}", flush=True)
     try:
+        terminal = sys.stderr.isatty()   # a bar on a terminal, plain lines in a log (as batch does)
         for c in controllers:
             todo = [t for t in tests if (c, t.test_id) not in rows]
-            with tqdm(total=len(tests), initial=len(tests) - len(todo), desc=f"NCAP {c}", unit="test") as bar:
+            with tqdm(total=len(tests), initial=len(tests) - len(todo), desc=f"NCAP {c}", unit="test",
+                      disable=not terminal) as bar:
                 for test in todo:
                     row = run_ncap_test(test, c)   # a failing test is a row with its error, not a crash
                     store.save(row)                # on disk as soon as it ends
                     rows[(c, test.test_id)] = row
                     bar.update()
+                    if not terminal:
+                        done_c = sum((c, t.test_id) in rows for t in tests)
+                        print(f"NCAP {c}: {done_c}/{len(tests)} tests ({test.test_id} done)", file=sys.stderr,
+                              flush=True)
     except KeyboardInterrupt:
         saved = sum(store.path(*k).is_file() for k in keys)   # counted on disk: what a resume will find
         return _interrupted("ncap", f"{saved} of {len(keys)} tests finished, kept in {store.folder}/; "
@@ -317,8 +335,10 @@ def ncap_command(args: argparse.Namespace) -> int:
         print(f"\nEuro NCAP 2026 car-to-car rear score, {c} (points; low-speed gate {gate}):")
         print(scored[["cells", "failed", "green", "yellow", "orange", "brown", "red", "points_available",
                       "score"]].to_string(float_format=lambda v: f"{v:.3f}"))
+        subset = (f" (--subset: {len(tests)} of the grid's {len(ncap_grid())} tests, not a rating)"
+                  if args.subset else "")
         print(f"total: {scored.loc['total', 'score']:.3f} of {scored.loc['total', 'points_available']:g} points"
-              + ("" if scored.attrs["complete"] else " (incomplete: a test failed to run)"))
+              + ("" if scored.attrs["complete"] else " (incomplete: a test failed to run)") + subset)
     failed = df["error"].astype(bool).sum() if "error" in df else 0
     if failed:
         print(f"\n{failed} test(s) failed to run; see the 'error' column of ncap.parquet", file=sys.stderr)
@@ -426,8 +446,14 @@ def report_command(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     typed = ["aeb-cosim", *argv]
-    if not argv or argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
-        argv = ["paper", *argv]
+    if not argv:   # nothing asked: the help, not a run that writes results
+        _parser().print_help()
+        return 0
+    if argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
+        _parser().print_usage(sys.stderr)
+        print(f"aeb-cosim: {argv[0]} needs a command first, e.g. `aeb-cosim paper {' '.join(argv)}`",
+              file=sys.stderr)
+        return 2
     args = _parser().parse_args(argv)
     args.argv = typed
     commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command, "batch": batch_command,
@@ -435,6 +461,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command not in commands:
         _parser().print_help()
         return 2
+    if args.command in ("paper", "run", "ncap", "batch"):
+        from cosim.run import announce_kernel_compile
+        announce_kernel_compile()
     try:
         return commands[args.command](args)
     except OutputError as exc:   # a bad or stale --out, a full disk: one line, no traceback

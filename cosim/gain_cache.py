@@ -8,8 +8,9 @@ folder and read back (a few ms) by every later process.
 
 A file is named by a SHA-256 digest of everything the gains depend on: the vehicle, tyre
 and LQR parameters (their reprs: floats round-trip exactly), the source of
-:mod:`aeb.slip_lqr`, :mod:`aeb.tyre` and :mod:`aeb.params`, and the versions of
-python-control, SciPy and NumPy. A file that does not match its key, or cannot be read,
+:mod:`aeb.slip_lqr`, :mod:`aeb.tyre` and :mod:`aeb.params`, and the versions of the
+toolkit itself (``aeb-cosim``), python-control, SciPy and NumPy, so that venvs and
+versions sharing the folder never read each other's files. A file that does not match its key, or cannot be read,
 is made again; one that cannot be written is simply not kept. Files are written atomically
 (a temporary file, then ``os.replace``), so processes that make the same one at once do not
 clash; both write the same numbers.
@@ -57,7 +58,7 @@ def _fingerprint() -> str:
         h = hashlib.sha256()
         for name in _SOURCES:
             h.update((folder / name).read_bytes())
-        for dist in ("control", "scipy", "numpy"):
+        for dist in ("aeb-cosim", "control", "scipy", "numpy"):
             try:
                 h.update(f"{dist}={metadata.version(dist)}".encode())
             except metadata.PackageNotFoundError:

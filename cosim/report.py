@@ -111,7 +111,7 @@ def build_report(folder: Path) -> Path:
     builders: dict[str, Callable[[Path], tuple[str, list[Section]]]] = {
         "batch": batch_sections, "ncap": ncap_sections, "paper": paper_sections}
     title, sections = builders[kind](folder)
-    meta = f"{kind} results in {folder.resolve()}; " + ", ".join(f"{k} {v}" for k, v in outputs.versions().items())
+    meta = f"{kind} results in {folder.resolve().name}/; " + ", ".join(f"{k} {v}" for k, v in outputs.versions().items())
     return outputs.write_text(folder / REPORT_NAME, page(title, meta, sections))
 
 
@@ -196,7 +196,7 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
 
     manifest = batch.read_batch_manifest(folder) or {}
     config = (manifest.get("inputs") or {}).get("config") or {}
-    df = pd.read_parquet(folder / batch.RESULTS_DIR)
+    df = read_results(folder / batch.RESULTS_DIR)
     if df.empty:
         raise ReportError(f"{folder / batch.RESULTS_DIR} holds no rows yet")
     fields = _sampled_fields(manifest, df)
@@ -316,7 +316,7 @@ def ncap_sections(folder: Path) -> tuple[str, list[Section]]:
     """An NCAP grid: the Euro NCAP 2026 score per family and controller, the coloured matrix, the tests."""
     from analysis import ncap_score, plots
 
-    df = pd.read_parquet(folder / "ncap.parquet")
+    df = read_results(folder / "ncap.parquet")
     scored = ncap_score.score_cells(df)
     sec = Section("Euro NCAP 2026 car-to-car rear score")
     sec.text("As Euro NCAP's 2026 rating calculator scores it: a colour per test from the relative impact "
@@ -367,4 +367,29 @@ def paper_sections(folder: Path) -> tuple[str, list[Section]]:
 
 
 def _read_json(path: Path):
-    return json.loads(Path(path).read_text())
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ReportError(f"{path}: cannot read it as this toolkit's JSON ({type(exc).__name__}: {exc})") from None
+
+
+def read_results(path: Path) -> pd.DataFrame:
+    """A results table: one Parquet file (``ncap.parquet``) or a batch's folder of parts
+    (``results.parquet/``, every file of it that pyarrow would read). A damaged or foreign file
+    is a :class:`ReportError` that names it, instead of a reader's traceback."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    files = [path]
+    if path.is_dir():
+        files = sorted(f for f in path.iterdir() if not f.name.startswith((".", "_")))
+        stray = [f for f in files if not (f.is_file() and f.name.startswith("part-") and f.suffix == ".parquet")]
+        if stray:
+            raise ReportError(f"{stray[0]}: not a part of this toolkit's results (a stray file in {path.name}/); "
+                              "move it out of the folder")
+    for f in files:
+        try:
+            pq.read_table(f)
+        except Exception as exc:  # noqa: BLE001 - whatever the reader says, the file is not a readable table
+            raise ReportError(f"{f}: damaged or not a Parquet file ({type(exc).__name__}: {exc})") from None
+    return pd.read_parquet(path)

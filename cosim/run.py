@@ -250,6 +250,21 @@ def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_spee
                                 or leader_accel < -BRAKING_LEADER_MPS2)
 
 
+_ANNOUNCED = False
+
+
+def announce_kernel_compile() -> bool:
+    """Say on stderr, once per process, that the ego kernel is about to be compiled when it is
+    not in numba's disk cache (after installing or editing ``aeb/``), so that a first command
+    does not sit silent. Returns whether it said so."""
+    global _ANNOUNCED
+    if _ANNOUNCED or kernel_cached():
+        return False
+    _ANNOUNCED = True
+    print("aeb-cosim: compiling the ego kernel (once after install, about 15 s) ...", file=sys.stderr, flush=True)
+    return True
+
+
 def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None,
                  progress: bool = False, trace: bool = True, extra_sumo_args: tuple[str, ...] = ()) -> RunResult:
     """Run ``sc`` (optionally with another controller) and return trace and outcome.
@@ -467,9 +482,8 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
     manoeuvre_over = False   # the lead's profile has ended and the lead (friction-capped) has caught up with it
     # when the lead's scripted manoeuvre is over (0 for a constant speed; inf for none)
     manoeuvre_end_s = getattr(lead[2], "t_end_s", 0.0) if lead is not None else math.inf
-    if progress and not kernel_cached():
-        print("aeb-cosim: compiling the ego kernel (first run after installing or editing aeb/, about 10 s; "
-              "cached after) ...", file=sys.stderr, flush=True)
+    if progress:
+        announce_kernel_compile()
     # no bar at all without progress: even a disabled tqdm bar starts tqdm's monitor thread
     bar = tqdm(total=round(n_steps * dt, 3), unit="s", unit_scale=False, desc=f"{sc.name} {cfg.controller} (sim s)",
                disable=None, leave=False,

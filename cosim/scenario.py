@@ -784,12 +784,22 @@ def apply_overrides(sc: Scenario, overrides) -> Scenario:
     """Apply ``key=value`` pairs (dotted keys for sections: ``traffic.warmup_s=30``).
 
     A numeric part indexes a list: ``lead.segments.0.accel_mps2=6`` sets the first lead
-    segment's rate (see :func:`set_dotted`).
+    segment's rate (see :func:`set_dotted`). A recorded trace replaces the scripted lead:
+    ``lead.csv=FILE`` drops the scenario's lead segments, speed and start delay (which cannot go
+    with a trace), unless the same overrides set them too.
     """
     data = scenario_to_dict(sc)
+    pairs = []
     for item in overrides:
         if "=" not in item:
             raise ScenarioError(f"--set {item!r}: expected key=value")
         key, raw = item.split("=", 1)
-        set_dotted(data, key.strip(), _parse_value(raw.strip()))
+        pairs.append((key.strip(), _parse_value(raw.strip())))
+    keys = {k for k, _ in pairs}
+    if any(k == "lead.csv" and v for k, v in pairs) and isinstance(data.get("lead"), dict):
+        for scripted in ("segments", "speed_kmh", "start_delay_s"):
+            if f"lead.{scripted}" not in keys and not any(k.startswith(f"lead.{scripted}.") for k in keys):
+                data["lead"].pop(scripted, None)
+    for key, value in pairs:
+        set_dotted(data, key, value)
     return scenario_from_dict(data)

@@ -563,3 +563,112 @@ def test_a_compaction_cut_short_is_finished_by_the_next_command(tmp_path, refere
     pd.testing.assert_frame_equal(_table(out), reference)
     assert len(_parts(out)) == 1
     assert "already merged into another removed" in (out / "batch.log").read_text()
+
+
+# --------------------------------------------------------------------------------------
+# the scheduler address is checked before the Dask client waits on it
+
+
+def _serve(handler) -> tuple[int, "object"]:
+    """A TCP service on a free local port running ``handler(conn)`` per connection, in a thread."""
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+
+    def loop():
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            with conn:
+                handler(conn)
+
+    threading.Thread(target=loop, daemon=True).start()
+    return srv.getsockname()[1], srv
+
+
+def test_scheduler_probe_names_what_is_not_a_dask_scheduler():
+    """A refused port, a service that waits for the client (an HTTP server) and one that answers
+    with other bytes each end in one line within the probe's timeout; a real scheduler passes."""
+    import socket
+    import time as _time
+
+    from distributed import LocalCluster
+
+    from cosim.batch import BatchError, probe_dask_scheduler
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    closed_port = s.getsockname()[1]
+    s.close()
+    t0 = _time.monotonic()
+    with pytest.raises(BatchError, match="cannot connect"):
+        probe_dask_scheduler(f"tcp://127.0.0.1:{closed_port}")
+    assert _time.monotonic() - t0 < 2.0
+
+    silent_port, srv1 = _serve(lambda conn: conn.recv(100))   # waits for a request, as HTTP does
+    t0 = _time.monotonic()
+    with pytest.raises(BatchError, match="no Dask handshake within 0.5 s"):
+        probe_dask_scheduler(f"tcp://127.0.0.1:{silent_port}", timeout_s=0.5)
+    assert _time.monotonic() - t0 < 3.0
+    chatty_port, srv2 = _serve(lambda conn: conn.sendall(b"SSH-2.0-OpenSSH_9.6\r\n"))
+    with pytest.raises(BatchError, match="not a Dask handshake"):
+        probe_dask_scheduler(f"127.0.0.1:{chatty_port}")
+    srv1.close()
+    srv2.close()
+    with pytest.raises(BatchError, match="expected tcp://HOST:PORT"):
+        probe_dask_scheduler("tcp://nohostport")
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster:
+        probe_dask_scheduler(cluster.scheduler_address)   # no error
+
+
+def test_local_workers_are_capped_by_the_work_and_the_memory():
+    """No more worker processes than chunks of work, nor than the memory holds."""
+    from cosim.batch import WORKER_MEMORY_BYTES, local_worker_count
+
+    assert local_worker_count(6, 2, 100e9) == (2, "2 chunk(s) of work")
+    assert local_worker_count(2, 16, 100e9) == (2, "")
+    n, why = local_worker_count(1000, 640, 24e9)
+    assert n == int(24e9 // WORKER_MEMORY_BYTES) and "24.0 GB available" in why
+    assert local_worker_count(4, 8, 1e6)[0] == 1   # always at least one
+
+
+def test_a_batch_with_more_workers_than_samples_starts_one_per_chunk(tmp_path, capsys):
+    """--workers 6 for 2 samples starts 2 worker processes and says so in one line."""
+    from cosim.cli import main
+
+    cfg = write_config(tmp_path, n=2)
+    assert main(["batch", str(cfg), "--n", "2", "--workers", "6", "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "workers: 2 of the 6 asked (2 chunk(s) of work)" in err
+    log = (tmp_path / "out" / "batch.log").read_text()
+    assert "workers: 2 of the 6 asked" in log
+    assert len(pd.read_parquet(tmp_path / "out" / "results.parquet")) == 2 * len(("smc", "lqr"))
+
+
+def test_out_must_not_be_empty(tmp_path, capsys, monkeypatch):
+    """`--out ''` would write into the working folder: refused, naming the option."""
+    from cosim.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    cfg = write_config(tmp_path, n=2)
+    with pytest.raises(SystemExit) as exc:
+        main(["batch", str(cfg), "--n", "2", "--out", ""])
+    assert exc.value.code == 2
+    assert "argument --out: empty path" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.toml"]
+
+
+def test_the_summary_lists_the_controllers_in_the_files_order(tmp_path, capsys):
+    """A file that says smc, lqr gets its summary lines in that order (the table is sorted by name)."""
+    from cosim.cli import main
+
+    cfg = write_config(tmp_path, n=2, controllers=("smc", "lqr"))
+    assert main(["batch", str(cfg), "--workers", "1", "--out", str(tmp_path / "out")]) == 0
+    lines = [line.split(":")[0].strip() for line in capsys.readouterr().out.splitlines()
+             if line.startswith("  ") and "rows" in line]
+    assert lines == ["smc", "lqr"]

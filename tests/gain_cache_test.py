@@ -93,3 +93,22 @@ def test_a_run_is_the_same_with_and_without_the_cache(fresh, monkeypatch):
     assert with_file["sim_time_s"] > 1.0 and with_file["n_activations"] >= 1 and with_file["end_reason"] == "at_rest"
     for key in ("min_gap_m", "final_gap_m", "peak_decel_mps2", "min_ttc_s", "sim_time_s", "collision"):
         assert from_file[key] == solved[key] == with_file[key], key
+
+
+def test_the_key_follows_the_toolkit_version(monkeypatch):
+    """Two versions of the toolkit (or two venvs with different ones) sharing the cache folder
+    never read each other's schedules: the version is part of every key."""
+    from importlib import metadata
+
+    from aeb.params import LQRParams, TyreParams, VehicleParams
+    from cosim import gain_cache
+
+    real = metadata.version
+    keys = []
+    for fake in (None, "999.0"):
+        monkeypatch.setattr(gain_cache, "_FINGERPRINT", None)
+        monkeypatch.setattr(gain_cache.metadata, "version",
+                            (lambda d, f=fake: f if d == "aeb-cosim" and f else real(d)))
+        keys.append(gain_cache.schedule_key(VehicleParams(), TyreParams(), LQRParams()))
+    monkeypatch.setattr(gain_cache, "_FINGERPRINT", None)
+    assert keys[0] != keys[1]

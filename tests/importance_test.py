@@ -187,7 +187,9 @@ def test_interval_helpers_reduce_to_plain_monte_carlo_and_hand_worked_numbers():
     assert relative_half_width(ev2, w2) > relative_half_width(ev, ones)
     assert math.isinf(relative_half_width(np.zeros(10, bool), np.ones(10)))
     _, lo, hi = is_rate_interval(np.zeros(100, bool), np.ones(100))
-    assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(rate_interval(0, 100)[2])
+    assert lo == 0.0 and hi == pytest.approx(rate_interval(0, 100)[2])   # exactly 0, not a rounding residue
+    for n in (7, 142, 1000):
+        assert is_rate_interval(np.zeros(n, bool), np.ones(n))[1] == 0.0
     for bad, word in (((ev, ones[:-1]), "same length"), ((ev, -ones), "weights"), ((ev, ones * np.inf), "weights"),
                       ((np.full(1000, 2), ones), "events")):
         with pytest.raises(ValueError, match=word):

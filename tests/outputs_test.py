@@ -174,9 +174,11 @@ def test_a_failed_test_runs_again_on_resume(tmp_path, capsys):
     assert (pd.read_parquet(out / "ncap.parquet")["error"] == "").all()
 
 
-def test_ncap_parquet_carries_end_reason_final_gap_and_the_test_inputs(tmp_path):
+def test_ncap_parquet_carries_end_reason_final_gap_and_the_test_inputs(tmp_path, capsys):
     out = tmp_path / "ncap"
     assert main(["ncap", "--subset", "--controller", "smc", "--out", str(out)]) == 0
+    total = [line for line in capsys.readouterr().out.splitlines() if line.startswith("total:")]
+    assert len(total) == 1 and "(--subset: 4 of the grid's 30 tests, not a rating)" in total[0]   # said plainly
     df = pd.read_parquet(out / "ncap.parquet")
     assert set(df["end_reason"]) <= {"contact", "at_rest", "slower_than_target", "end_of_road", "duration"}
     assert df.set_index("test_id").loc["CCRm-50", "end_reason"] == "slower_than_target"
@@ -376,3 +378,16 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_ncap_progress_in_a_log_is_plain_lines(tmp_path):
+    """With stderr redirected, `aeb-cosim ncap` writes one plain line per test, no carriage returns."""
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "cosim.cli", "ncap", "--subset", "--controller", "smc", "--out",
+                        str(tmp_path / "ncap")], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "\r" not in p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.startswith("NCAP smc: ")]
+    assert lines[-1].startswith("NCAP smc: 4/4 tests") and len(lines) == 4

@@ -147,9 +147,20 @@ def test_scenario_validation_names_the_field():
         PaperScenario(mu=math.nan)
 
 
-def test_no_arguments_run_both_controllers_into_the_default_folder(tmp_path, monkeypatch, capsys):
+def test_no_arguments_print_the_help_and_write_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "usage: aeb-cosim" in out and "aeb-cosim paper" in out
+    assert list(tmp_path.iterdir()) == []
+    assert main(["--controller", "lqr"]) == 2   # options without a command: the command is named
+    assert "aeb-cosim paper --controller lqr" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_paper_runs_both_controllers_into_the_default_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["paper"]) == 0
     summary = json.loads((tmp_path / "results" / "paper" / "summary.json").read_text())
     assert [s["controller"] for s in summary] == ["smc", "lqr"]
     assert len(list((tmp_path / "results" / "paper" / "figures").glob("*.png"))) == 10

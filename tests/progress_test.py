@@ -56,3 +56,14 @@ def test_no_progress_bar_when_not_on_a_terminal(tmp_path):
                        capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr
     assert "(sim s)" not in p.stderr and "(sim s)" not in p.stdout
+
+
+def test_every_command_announces_the_kernel_compile_in_a_log_too(tmp_path):
+    """Not on a terminal (stderr to a file), `aeb-cosim paper` after installing says that it
+    compiles the ego kernel before its silent first seconds, once."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
+    p = subprocess.run([sys.executable, "-m", "cosim.cli", "paper", "--controller", "smc", "--out",
+                        str(tmp_path / "out")], capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr.count("compiling the ego kernel (once after install, about 15 s)") == 1, p.stderr
+    assert (tmp_path / "out" / "summary.json").exists()   # the run played out

@@ -95,3 +95,35 @@ def test_report_refuses_a_folder_without_results(tmp_path, capsys):
     assert "holds no results" in err and "batch.toml" in err
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["zeroed", "truncated", "stray"])
+def test_a_damaged_or_foreign_file_is_one_line_naming_it(batch_folder, tmp_path, capsys, damage):
+    """`aeb-cosim report` on a batch folder whose results hold a damaged part or a stray file
+    says which file in one line (exit 2), as `aeb-cosim batch` does, instead of a traceback."""
+    import shutil
+
+    src, _ = batch_folder
+    out = tmp_path / "copy"
+    shutil.copytree(src, out)
+    (out / REPORT_NAME).unlink(missing_ok=True)   # an earlier test's page
+    parts = sorted((out / batch.RESULTS_DIR).glob("part-*.parquet"))
+    bad = parts[0]
+    if damage == "zeroed":
+        bad.write_bytes(b"\0" * bad.stat().st_size)
+    elif damage == "truncated":
+        bad.write_bytes(bad.read_bytes()[: bad.stat().st_size // 2])
+    else:
+        bad = out / batch.RESULTS_DIR / "notes.txt"
+        bad.write_text("not a table")
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("aeb-cosim report: ") and str(bad) in err, err
+    assert not (out / REPORT_NAME).exists()
+
+
+def test_the_page_names_no_absolute_path(batch_folder):
+    """A mailed report carries the folder's name, not where it lay on the author's disk."""
+    out, _ = batch_folder
+    text = build_report(out).read_text()
+    assert str(out.resolve().parent) not in text and f"results in {out.name}/" in text

@@ -100,3 +100,15 @@ def test_lead_csv_is_relative_to_the_scenario_file_and_must_exist(tmp_path):
     f.write_text('name = "s"\n[lead]\ncsv = "missing.csv"\n')
     with pytest.raises(ScenarioError, match="lead.csv = '.*missing.csv': no such file"):
         load_scenario(f)
+
+
+def test_set_lead_csv_replaces_a_presets_scripted_lead(tmp_path, monkeypatch):
+    """`--set lead.csv=FILE` on a preset whose lead is scripted (the paper's segments and speed):
+    the trace replaces the script; set with the trace, a scripted field is still an error."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "lead.csv").write_text("time_s,speed_mps\n0,27.78\n1,27.78\n3,10\n5,10\n")
+    sc = load_scenario("paper", ['lead.csv="lead.csv"'])
+    assert sc.lead.csv == "lead.csv" and sc.lead.segments == () and sc.lead.speed_kmh is None
+    assert load_scenario("paper").lead.segments   # the preset itself is untouched
+    with pytest.raises(ScenarioError, match="lead.speed_kmh = 90.0 cannot be used with lead.csv"):
+        load_scenario("paper", ['lead.csv="lead.csv"', "lead.speed_kmh=90"])
