@@ -45,12 +45,14 @@ from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S
 from cosim import outputs
 from cosim.outputs import OutputError
 
-#: What the paper reports (section 3, Figures 3-12), printed beside our results.
+#: What the paper reports (section 3, Figures 3-12), printed beside our results as it states them:
+#: the final gap is "the desired relative distance of 1 meter", the SMC's slip error "near 0%",
+#: the LQR's "approximately 4.4%"; the release and re-engagement times are read off Figures 4 and 9.
 PAPER_REPORTS = {
-    "smc": {"collision": False, "final_gap_m": 1.0, "t_release_s": 1.676, "t_reengage_s": 2.157,
-            "slip_error_pct_front": 0.0, "slip_error_pct_rear": 0.0},
-    "lqr": {"collision": False, "final_gap_m": 1.0, "t_release_s": 1.780, "t_reengage_s": 2.524,
-            "slip_error_pct_front": 4.4, "slip_error_pct_rear": 4.4},
+    "smc": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.676, "t_reengage_s": 2.157,
+            "slip_error_pct_front": "near 0", "slip_error_pct_rear": "near 0"},
+    "lqr": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.780, "t_reengage_s": 2.524,
+            "slip_error_pct_front": "about 4.4", "slip_error_pct_rear": "about 4.4"},
 }
 
 

@@ -15,6 +15,7 @@ import base64
 import html
 import io
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -47,9 +48,9 @@ class Section:
             if pd.api.types.is_float_dtype(shown[c]):
                 shown[c] = shown[c].map(lambda x: "" if pd.isna(x) else floatfmt.format(x))
         cap = f"<caption>{html.escape(caption)}</caption>" if caption else ""
-        body = shown.to_html(index=index, border=0, classes="tab", escape=True)
-        self.parts.append(body.replace('<table border="0" class="dataframe tab">', f'<table class="tab">{cap}', 1)
-                          if cap else body)
+        body = shown.to_html(index=index, border=0, classes="tab", escape=True, na_rep="")
+        body = re.sub(r"<table[^>]*>", lambda m: f'<table class="tab">{cap}', body, count=1)   # pandas' own tag varies
+        self.parts.append(f'<div class="wide">{body}</div>')   # a wide table scrolls, the page keeps its margin
 
     def figure(self, fig, caption: str = "") -> None:
         """Embed a matplotlib figure as a PNG data URI (then close it: a report may hold dozens)."""
@@ -74,6 +75,7 @@ table.tab th, table.tab td { padding: .25em .6em; border-bottom: 1px solid #e3e3
 table.tab th { background: #f4f4f4; } caption { text-align: left; font-weight: 600; padding: .3em 0; }
 figure { margin: 1em 0; } figure img { max-width: 100%; } figcaption { font-size: .85em; color: #555; }
 p.meta { color: #666; font-size: .85em; }
+div.wide { overflow-x: auto; max-width: 100%; }
 """
 
 
@@ -201,7 +203,16 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
         raise ReportError(f"{folder / batch.RESULTS_DIR} holds no rows yet")
     fields = _sampled_fields(manifest, df)
     conditions, numeric = split_fields(df, fields)
-    by = ["controller", *conditions]
+    # rows in a stated order: controllers as the configuration lists them, then each condition's values sorted
+    order = [c for c in (config.get("controllers") or []) if c in set(df["controller"])]
+    order += [c for c in df["controller"].unique() if c not in order]
+    df = df.assign(controller=pd.Categorical(df["controller"], categories=order, ordered=True))
+    df = df.sort_values(["controller", *conditions, "sample_id"], kind="stable").reset_index(drop=True)
+    df["controller"] = df["controller"].astype(str)
+    # every combination of the conditions while there are few; else the tables go by controller
+    # and each condition gets its own rate table (a cell per combination would hold a run or two)
+    combos = df[conditions].drop_duplicates().shape[0] if conditions else 1
+    by = ["controller", *conditions] if combos <= MAX_CONDITION_VALUES else ["controller"]
     secs = []
 
     sec = Section("The batch")
@@ -232,7 +243,17 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     else:
         tab = rates.event_rates(df, events=tuple(events), by=by)
     sec.table(compact_rates(tab, by), "rate [95 % interval] (events / runs)" + (
-        "" if weighted else ", Wilson score interval"), index=False)
+        "" if weighted else ", Wilson score interval") + "; rows by controller in the configuration's order"
+        + (", then " + ", ".join(by[1:]) if len(by) > 1 else ""), index=False)
+    if conditions and by == ["controller"]:
+        sec.text(f"The conditions ({', '.join(conditions)}) make {combos} combinations, too many for one "
+                 "table's cells to hold enough runs: each gets its own table below.")
+        for cond in conditions:
+            b = ["controller", cond]
+            t = (rates.collision_rates(df, by=b) if weighted else rates.event_rates(df, events=tuple(events), by=b))
+            if weighted:
+                t = t.assign(event="collision")
+            sec.table(compact_rates(t, b), f"by controller and {cond}", index=False)
     # the bars' clusters: every combination of the conditions while there are few, else one figure
     # per condition (nine clusters of four bars is already hard to read)
     bars = df.copy()
@@ -242,7 +263,11 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     else:
         splits = [(c, c) for c in conditions]
     for e in ("collision", "follower_collision"):
-        if e not in bars or not (e == "collision" or bars[e].astype(bool).any()):   # none: the bars still show the bounds
+        if e not in bars or not (e == "collision" or bars[e].astype(bool).any()):
+            continue
+        if not bars[e].astype(bool).any():   # bars of height 0 show nothing but their whiskers: say it instead
+            sec.text(f"No run had a {e.replace('_', ' ')}: every rate is 0, and the table gives each group's "
+                     "upper 95 % bound.")
             continue
         for column, label in splits or [(None, "")]:
             r = rates.collision_rates(bars, by=["controller", column] if column else "controller", event=e)
@@ -255,9 +280,14 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
         sec.text("Each pair of controllers on the same samples: both collide, only one, neither; the exact "
                  "McNemar test (its p-value, and adjusted by Holm's method over every test of the table: "
                  "mcnemar_p_holm) and the risk difference with Newcombe's paired interval (method 10).")
+        shown = 0
         for e in ("collision", "follower_collision"):
             if e in df and df[e].astype(bool).any():
-                sec.table(paired.pairwise_table(df, event=e, by=conditions or None), f"paired: {e}", index=False)
+                sec.table(paired.pairwise_table(df, event=e, by=by[1:] or None), f"paired: {e}", index=False)
+                shown += 1
+        if not shown:
+            sec.text("No run had a collision or a follower collision: there is no discordant pair, every "
+                     "paired difference is 0 and there is nothing to test.")
         secs.append(sec)
 
     sec = Section("Impact speed and injury risk")
@@ -272,7 +302,8 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
                                                                      "impact_relative_speed_kmh"].dropna()),
                    "MAIS3+ risk against closing speed, with the runs' impact speeds")
     else:
-        sec.text("No run collided.")
+        sec.text("No run collided, so there are no impact speeds to show (no histogram or ECDF), and no "
+                 "collision probability map below.")
     secs.append(sec)
 
     sur = surrogate_summary(df, by)
@@ -286,6 +317,11 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
         secs.append(sec)
 
     axes = map_axes(df, numeric)
+    if not axes and df["collision"].astype(bool).any():
+        secs[-1].text("No collision probability map: it needs two numeric sampled fields with more than "
+                      f"{MAX_CONDITION_VALUES} distinct values" + (f" (this batch has {len(numeric)}: "
+                                                                  f"{', '.join(numeric)})" if numeric else
+                                                                  " (this batch has none)") + ".")
     if axes:
         x, y = axes
         sec = Section(f"Collision probability over {x} and {y}")
@@ -352,7 +388,14 @@ def paper_sections(folder: Path) -> tuple[str, list[Section]]:
             c = r.get("controller", "?")
             table[f"{c} ours"] = {k: v for k, v in r.items() if k != "controller"}
             table[f"{c} paper"] = PAPER_REPORTS.get(c, {})
-        sec.table(pd.DataFrame(table))
+        frame = pd.DataFrame(table).astype(object)
+        for col in frame.columns:   # what the paper does not give is said so, not NaN
+            if col.endswith(" paper"):
+                frame[col] = frame[col].where(frame[col].notna(), "not given")
+        sec.text("The paper's values as it states them (the final gap: \"the desired relative distance of 1 "
+                 "meter\"; the slip errors: \"near 0%\" and \"approximately 4.4%\"); its times are read off "
+                 "Figures 4 and 9.")
+        sec.table(frame)
     else:
         sec.table(pd.DataFrame({"value": rows[0]}))
     sections = [sec]

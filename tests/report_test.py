@@ -127,3 +127,52 @@ def test_the_page_names_no_absolute_path(batch_folder):
     out, _ = batch_folder
     text = build_report(out).read_text()
     assert str(out.resolve().parent) not in text and f"results in {out.name}/" in text
+
+
+@pytest.fixture(scope="module")
+def quiet_batch(tmp_path_factory):
+    """A real 12-sample batch where nothing collides, over three discrete conditions (2 x 3 x 3
+    combinations, 11 of them drawn: a run or two per cell)."""
+    cfg = batch_config_from_dict({
+        "name": "quiet", "base": "ccrs", "controllers": ["smc", "lqr"], "n": 12, "seed": 1,
+        "set": {"duration_s": 4.5, "ego_step_s": 0.002},
+        "fields": {"road_friction": {"dist": "choice", "values": ["dry", "wet"]},
+                   "margin_m": {"dist": "choice", "values": [1.0, 1.5, 2.0]},
+                   "ego_speed_kmh": {"dist": "choice", "values": [20.0, 30.0, 40.0]}}})
+    out = tmp_path_factory.mktemp("quiet") / "b"
+    df = batch.run_batch(cfg, out, workers=1, chunk_size=16, progress=False).table
+    assert (df["status"] == "ok").all() and not df["collision"].any()   # it played out, all clear
+    return out
+
+
+def test_a_report_says_why_a_section_has_nothing_to_show(quiet_batch):
+    """No collision: no paired test, no impact histogram, no rate bars of height 0; each said in
+    words. Too many condition combinations for one table: a table per condition, rows in the
+    configuration's controller order."""
+    text = build_report(quiet_batch).read_text()
+    assert "there is no discordant pair" in text
+    assert "no impact speeds to show (no histogram or ECDF)" in text
+    assert "No run had a collision: every rate is 0" in text
+    assert "too many for one table" in text
+    for cond in ("road_friction", "margin_m", "ego_speed_kmh"):
+        assert f"by controller and {cond}" in text
+    first = text.index("rate [95 % interval]")
+    rows = re.findall(r"<tr>\s*<td>(smc|lqr)</td>", text[first:first + 4000])
+    assert rows[:2] == ["smc", "lqr"]   # the file's order, not the alphabet's
+    assert text.count('<div class="wide"><table') == text.count("<table")   # every table scrolls in its box
+
+
+def test_the_paper_page_gives_the_papers_words_and_no_nan(tmp_path):
+    out = tmp_path / "paper"
+    assert main(["paper", "--controller", "smc", "--no-figures", "--out", str(out)]) == 0
+    text = build_report(out).read_text()
+    assert "NaN" not in text and "nan" not in text
+    assert "near 0" in text and "1 (the margin)" in text and "not given" in text
+
+
+def test_table_captions_are_on_the_page(batch_folder):
+    """Each table's caption is in its <caption> (pandas' own table tag differs between versions)."""
+    out, _ = batch_folder
+    text = build_report(out).read_text()
+    assert '<table class="tab"><caption>sampled fields</caption>' in text
+    assert "<caption>rate [95 % interval] (events / runs), Wilson score interval" in text
