@@ -170,7 +170,7 @@ def _slip_axes(ax, zoom, t, trace, col, ref_col, phases):
     if alternating.any():   # the target while slip control is on, in the phases where it switches on and off
         ax.plot(t, np.where(alternating, held, np.nan), color=TARGET, ls=":", lw=1.2, zorder=5,
                 label="target while slip control is on (alternating)")
-    ax.plot(t, target, color=TARGET, ls=(0, (5, 2)), lw=1.4, zorder=5, label="target (none: slip control off)")
+    ax.plot(t, target, color=TARGET, ls=(0, (5, 2)), lw=1.4, zorder=5, label="slip target (none where slip control is off)")
     # the zoom: raw samples where the envelope is widest, inside the alternating phases if there are any
     width = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
     if alternating.any():
@@ -227,18 +227,27 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
         # the threshold wide under the gap: where the gap tracks it both stay visible
         thr_label = {"ttc": "gap at which PB1 starts, $d_0 + (v - v_l)\\,t_{PB1}$",
                      "none": "gap at which the driver notices by TTC"}.get(controller, "threshold $\\Delta x_{thres}$")
-        ax.plot(t, thr, color=REFERENCE, lw=3.0, alpha=0.6, label=thr_label, zorder=4)
-        ax.plot(t, gap, color=ACTUAL, lw=1.2, label="gap $\\Delta x$", zorder=4)
+        # the threshold dashed under the gap, the gap drawn last: where it tracks the threshold both stay visible
+        ax.plot(t, thr, color=REFERENCE, lw=1.6, ls=(0, (6, 3)), label=thr_label, zorder=4)
+        ax.plot(t, gap, color=ACTUAL, lw=1.3, label="gap $\\Delta x$", zorder=5)
         top = float(np.nanmax([thr.max(), gap.max()]))
         ax.set_ylim(0, top * 1.05)   # the whole threshold course: it starts near 45 m in the paper's scenario
         ax.set_ylabel("Distance [m]")
         ins = ax.inset_axes([0.52, 0.42, 0.45, 0.42])
         _shade_phases(ins, phases)
-        ins.plot(t, thr, color=REFERENCE, lw=2.5, alpha=0.6)
-        ins.plot(t, gap, color=ACTUAL, lw=1.0)
-        ins.set_ylim(0, float(gap.max()) * 1.15)
-        ins.set_xlim(t[0], t[-1])
-        ins.set_title("zoom on the gap", fontsize=7, pad=2)
+        # the zoom: the end of the run, from where the gap first falls below three times its last value
+        # (the closing phase and the stop), in time and in distance
+        g = gap.to_numpy()
+        final = float(g[np.isfinite(g)][-1]) if np.isfinite(g).any() else 0.0
+        near = np.flatnonzero(np.isfinite(g) & (g <= max(3.0 * final, 1.0)))
+        t0 = float(t[near[0]]) if near.size else float(t[0])
+        t0 = min(t0, float(t[-1]) - 0.5)
+        win = (t >= t0)
+        ins.plot(t, thr, color=REFERENCE, lw=1.4, ls=(0, (6, 3)))
+        ins.plot(t, gap, color=ACTUAL, lw=1.1, zorder=5)
+        ins.set_xlim(t0, t[-1])
+        ins.set_ylim(0, float(np.nanmax(g[win])) * 1.15 if win.any() else float(np.nanmax(g)) * 1.15)
+        ins.set_title(f"zoom: the last {float(t[-1]) - t0:.1f} s", fontsize=7, pad=2)
         ins.tick_params(labelsize=7)
         ins.grid(alpha=0.3)
     else:

@@ -69,6 +69,14 @@ def test_gap_figure_shows_the_whole_threshold_course(paper_run):
     assert hi < 1.2 * tr["threshold_m"].max()      # and not so far above that the lines shrink
     inset = [a for a in ax.child_axes]
     assert inset and inset[0].get_ylim()[1] < 0.5 * hi   # the zoom on the gap
+    # it zooms in time too: the closing phase and the stop, not the whole run
+    x0, x1 = inset[0].get_xlim()
+    assert x1 == pytest.approx(tr["time_s"].iloc[-1]) and x0 > tr["time_s"].iloc[0] + 0.5
+    # the gap is drawn over the (dashed) threshold, so it stays visible where it tracks it
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    gap_line = [ln for k, ln in lines.items() if k.startswith("gap")][0]
+    thr_line = [ln for k, ln in lines.items() if "threshold" in k][0]
+    assert gap_line.get_zorder() > thr_line.get_zorder() and thr_line.get_linestyle() != "-"
     plt.close(fig)
 
 
@@ -116,7 +124,7 @@ def test_slip_figure_draws_envelope_target_on_top_and_a_zoom(paper_run):
     tr = run.trace
     fig = paper_figure(tr, "smc", 4, run.summary["t_release_s"], run.summary["t_reengage_s"])
     ax, zoom = fig.axes[0], fig.axes[1]
-    target = [ln for ln in ax.lines if ln.get_label().startswith("target (")][0]
+    target = [ln for ln in ax.lines if ln.get_label().startswith("slip target (")][0]
     actual = [ln for ln in ax.lines if ln.get_label().startswith("actual")][0]
     assert target.get_zorder() > actual.get_zorder() and target.get_linestyle() != "-"
     y = np.asarray(target.get_ydata(), float)
