@@ -431,6 +431,15 @@ class ModelParams:
         _positive(self, "slip_speed_floor_mps", "rest_speed_mps")
 
 
+def ttc_stages_error(pb1_decel_mps2: float, pb2_decel_mps2: float, fb_decel_mps2: float) -> str | None:
+    """Why the TTC AEB's braking stages are wrong (a later stage weaker than an earlier one), or
+    None: the one check of :class:`TTCAEBParams` and of a scenario's ``[ttc_aeb]`` section."""
+    if pb1_decel_mps2 <= pb2_decel_mps2 <= fb_decel_mps2:
+        return None
+    return ("the braking stages must not weaken: allowed pb1_decel_mps2 <= pb2_decel_mps2 <= fb_decel_mps2, "
+            f"got {pb1_decel_mps2:g}, {pb2_decel_mps2:g}, {fb_decel_mps2:g}")
+
+
 @dataclass(frozen=True)
 class TTCAEBParams:
     """The common TTC-staged AEB, a baseline decision layer (controller "ttc", :mod:`aeb.ttc_aeb`).
@@ -462,10 +471,9 @@ class TTCAEBParams:
         _check("TTCAEBParams.reset_speed_mps", self.reset_speed_mps, lo=0.0, hi=10.0)
         for n in ("fcw_decel_mps2", "pb1_decel_mps2", "pb2_decel_mps2", "fb_decel_mps2"):
             _check(f"TTCAEBParams.{n}", getattr(self, n), lo=0.0, hi=20.0, lo_open=True)
-        if not self.pb1_decel_mps2 <= self.pb2_decel_mps2 <= self.fb_decel_mps2:
-            raise ValueError(f"TTCAEBParams: the braking stages must not weaken: allowed pb1_decel_mps2 <= "
-                             f"pb2_decel_mps2 <= fb_decel_mps2, got {self.pb1_decel_mps2!r}, {self.pb2_decel_mps2!r}, "
-                             f"{self.fb_decel_mps2!r}")
+        weaker = ttc_stages_error(self.pb1_decel_mps2, self.pb2_decel_mps2, self.fb_decel_mps2)
+        if weaker:
+            raise ValueError(f"TTCAEBParams: {weaker}")
 
 
 @dataclass(frozen=True)

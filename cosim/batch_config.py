@@ -160,6 +160,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from aeb.params import CONTROLLERS
 from cosim.scenario import (KMH, NAME_PATTERN, SECTIONS, HardBrakingSpec, LeadSegment, LeadSpec, Scenario,
                             ScenarioError, TrafficSpec, _parse_value, load_scenario, scenario_from_dict,
                             scenario_to_dict, set_dotted)
@@ -167,9 +168,6 @@ from cosim.scenario import (KMH, NAME_PATTERN, SECTIONS, HardBrakingSpec, LeadSe
 __all__ = ["BatchConfig", "BatchConfigError", "CONTROLLERS", "DERIVED_FIELDS", "DISTRIBUTIONS", "Distribution",
            "METHODS", "Sample", "batch_config_from_dict", "load_batch_config"]
 
-#: The controllers a batch may run (every sample runs each of them): the paper's AEB ("smc",
-#: "lqr") and the baselines ("ttc": the TTC-staged AEB, "none": a driver, no AEB); aeb.params.CONTROLLERS.
-CONTROLLERS = ("smc", "lqr", "ttc", "none")
 #: The ways of placing the samples in the unit cube.
 METHODS = ("random", "sobol", "lhs")
 #: The distribution kinds and their parameters: (required, optional).

@@ -45,15 +45,6 @@ from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S
 from cosim import outputs
 from cosim.outputs import OutputError
 
-#: What the paper reports (section 3, Figures 3-12), printed beside our results as it states them:
-#: the final gap is "the desired relative distance of 1 meter", the SMC's slip error "near 0%",
-#: the LQR's "approximately 4.4%"; the release and re-engagement times are read off Figures 4 and 9.
-PAPER_REPORTS = {
-    "smc": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.676, "t_reengage_s": 2.157,
-            "slip_error_pct_front": "near 0", "slip_error_pct_rear": "near 0"},
-    "lqr": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.780, "t_reengage_s": 2.524,
-            "slip_error_pct_front": "about 4.4", "slip_error_pct_rear": "about 4.4"},
-}
 
 
 def _positive_seconds(text: str) -> float:
@@ -202,6 +193,8 @@ def run_paper_command(args: argparse.Namespace) -> int:
 
 def results_table(summaries: list[dict]) -> pd.DataFrame:
     """Our figures beside the paper's, one column per (controller, source)."""
+    from cosim.paper import PAPER_REPORTS
+
     keys = ["collision", "min_gap_m", "final_gap_m", "t_release_s", "t_reengage_s", "t_stop_s",
             "stopping_distance_m", "slip_error_pct_front", "slip_error_pct_rear", "wall_time_s"]
     cols = {}

@@ -25,6 +25,17 @@ from analysis.paper_metrics import paper_summary
 from cosim.run import run_scenario
 from cosim.scenario import ActuatorSpec, LeadSegment, LeadSpec, Scenario, SensorSpec, SupervisorSpec
 
+#: What the paper reports (section 3, Figures 3-12), printed beside our results as it states them:
+#: the final gap is "the desired relative distance of 1 meter", the SMC's slip error "near 0%",
+#: the LQR's "approximately 4.4%"; the release and re-engagement times are read off Figures 4 and 9.
+PAPER_REPORTS = {
+    "smc": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.676, "t_reengage_s": 2.157,
+            "slip_error_pct_front": "near 0", "slip_error_pct_rear": "near 0"},
+    "lqr": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.780, "t_reengage_s": 2.524,
+            "slip_error_pct_front": "about 4.4", "slip_error_pct_rear": "about 4.4"},
+}
+
+
 
 @dataclass(frozen=True)
 class PaperScenario:

@@ -373,7 +373,7 @@ def ncap_sections(folder: Path) -> tuple[str, list[Section]]:
 def paper_sections(folder: Path) -> tuple[str, list[Section]]:
     """The paper scenario (``aeb-cosim paper``: a list of summaries, one per controller, and
     Figures 3-12) or one scenario (``aeb-cosim run``: one summary and its trace)."""
-    from cosim.cli import PAPER_REPORTS
+    from cosim.paper import PAPER_REPORTS
 
     summary = _read_json(folder / "summary.json")
     manifest = outputs.read_manifest(folder) or {}

@@ -103,7 +103,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S
+from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S, ttc_stages_error
 from cosim.network import NETWORKS
 
 ROADS = tuple(NETWORKS)
@@ -503,10 +503,9 @@ class TTCAEBSpec:
 
     def __post_init__(self) -> None:
         _validate(self, "ttc_aeb.")
-        if not self.pb1_decel_mps2 <= self.pb2_decel_mps2 <= self.fb_decel_mps2:
-            raise ScenarioError(f"ttc_aeb: the braking stages must not weaken: allowed pb1_decel_mps2 <= "
-                                f"pb2_decel_mps2 <= fb_decel_mps2, got {self.pb1_decel_mps2:g}, "
-                                f"{self.pb2_decel_mps2:g}, {self.fb_decel_mps2:g}")
+        weaker = ttc_stages_error(self.pb1_decel_mps2, self.pb2_decel_mps2, self.fb_decel_mps2)
+        if weaker:
+            raise ScenarioError(f"ttc_aeb: {weaker}")
 
 
 @dataclass(frozen=True)
@@ -530,9 +529,6 @@ class DriverSpec:
             raise ScenarioError(f"driver.brakes = {self.brakes!r}: expected true or false")
 
 
-#: The controllers a scenario may name (aeb.params.CONTROLLERS): the paper's RBSC with SMC or
-#: LQR slip control, and the baselines "ttc" (TTC-staged AEB) and "none" (a driver, no AEB).
-CONTROLLERS = ("smc", "lqr", "ttc", "none")
 
 
 @dataclass(frozen=True)

@@ -32,8 +32,10 @@ else:  # pragma: no cover
 import pandas as pd
 import tomli_w
 
+import aeb.params
+
 EXAMPLES = Path(__file__).resolve().parent
-CONTROLLERS = ["smc", "lqr", "ttc", "none"]
+CONTROLLERS = list(aeb.params.CONTROLLERS)
 #: The command line tool, run by this Python (no activated venv needed).
 AEB_COSIM = [sys.executable, "-m", "cosim.cli"]
 CONDITIONS = {   # name: (road_friction, assumed_friction)
