@@ -488,7 +488,7 @@ class DriverParams:
     until the ego is at rest; ``brakes = False``: the driver notices but never brakes.
 
     Defaults: 1.0 m/s^2 (brake lights come on with any real braking), 3.0 s, 1.25 s (the
-    middle of the 1.0-1.5 s of issue 9), 8.0 m/s^2: a committed emergency stop of an ABS car on a
+    middle of the 1.0-1.5 s usually cited), 8.0 m/s^2: a committed emergency stop of an ABS car on a
     dry road, just below its friction limit (0.9 g = 8.83 m/s^2), so that on dry asphalt the
     driver's stop is about as hard as the AEB's and the baseline differs in the decision only.
     """

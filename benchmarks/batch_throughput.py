@@ -1,4 +1,4 @@
-"""Throughput of ``aeb-cosim batch`` beside the naive path and beside SUMO alone (issue 8, item 8).
+"""Throughput of ``aeb-cosim batch`` beside the naive path and beside SUMO alone.
 
 In one run, on the same sampled scenarios of the shipped examples:
 

@@ -1,4 +1,4 @@
-"""Brakes with delay (issue 7, section 3): collisions, impact speed, gap and slip error against the brake lag.
+"""Brakes with delay: collisions, impact speed, gap and slip error against the brake lag.
 
 Cases (the ego of Table 1, dry road D = 0.9, margin 1 m):
 
@@ -9,7 +9,7 @@ Cases (the ego of Table 1, dry road D = 0.9, margin 1 m):
 Each runs both slip controllers at first-order brake lags tau = 0, 20, 50, 100, 150 ms:
 
 - before: ``ActuatorParams(brake_lag_s=tau)`` with today's controllers and supervisor, without
-  the slip limit of issue 7.4 (``SupervisorParams.stop_slip_limit_ratio = 0``);
+  the stopping brake's slip limit (``SupervisorParams.stop_slip_limit_ratio = 0``);
 - after: the same brake with the controllers' actuator-state feedback
   (``feedback_time_s`` = :data:`FEEDBACK_TIME_S`) and the supervisor's reaction distance
   (``SupervisorParams.reaction_time_s`` = aeb.actuator.equivalent_delay_s: dead time + tau
@@ -88,7 +88,7 @@ def config(controller: str, lag_s: float, after: bool, step_s: float = 1e-3, dea
                          feedback_time_s=FEEDBACK_TIME_S if after else 0.0, slip_prediction=slip_prediction)
     cfg = EgoConfig(controller=controller, step_s=step_s, actuator=act)
     react = equivalent_delay_s(dead_time_s, lag_s, rate_limit_Nmps, peak_torques_of(cfg)[0]) if after else 0.0
-    # before: the controllers as they were, without the slip limit of issue 7.4 (which engages on a
+    # before: the controllers as they were, without the stopping brake's slip limit (which engages on a
     # dry road when a lagged brake without feedback drives the slip past 2 lambda*)
     return replace(cfg, supervisor=SupervisorParams(reaction_time_s=react,
                                                     stop_slip_limit_ratio=2.0 if after else 0.0))

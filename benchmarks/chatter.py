@@ -1,4 +1,4 @@
-"""Mode chatter after re-engagement: what the supervisor's timing options change (issue 7.2).
+"""Mode chatter after re-engagement: what the supervisor's timing options change.
 
 Runs the paper scenario and Euro NCAP CCRm at 70 km/h (target 20 km/h) through SUMO,
 with SMC and LQR, at ego steps of 1 ms and 0.1 ms, for each supervisor option, and

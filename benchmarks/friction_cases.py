@@ -1,4 +1,4 @@
-"""Friction cases (issue 7, section 4): CCRs 50 km/h on each road, the controller believing the
+"""Friction cases: CCRs 50 km/h on each road, the controller believing the
 road's friction or a higher one, both slip controllers, both brake configurations.
 
 Each cell: collision, impact speed [km/h] (bold) or "no" / minimum gap [m] / largest slip in

@@ -3,7 +3,7 @@
 ``benchmarks/batch_throughput.py`` compares the batched path with today's single-run path,
 which shares the ego kernel and the bridge with it (and so every optimisation made for
 batches). This script measures the naive loop of an older commit, by default the one
-before Monte Carlo batches (issue 8), on the first samples of a shipped example, so that
+before Monte Carlo batches, on the first samples of a shipped example, so that
 both figures stand side by side. It checks the commit out into a temporary git worktree,
 runs ``run_scenario`` there in a child process (its own numba cache: the first run
 compiles) on the scenarios as plain dicts (fields the old code does not know, such as
@@ -25,7 +25,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-BEFORE_BATCHES = "8d0d46e"   # the last commit before issue 8
+BEFORE_BATCHES = "8d0d46e"   # the last commit before Monte Carlo batches
 
 CHILD = r"""
 import json, re, sys, time

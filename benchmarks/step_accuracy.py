@@ -1,6 +1,6 @@
 """In which range of ego steps is the integrator (and the closed loop) accurate?
 
-Issue 6, section 3: ``aeb-cosim paper --ego-step 0.1 --sumo-step 0.1`` reports a collision
+The report that started it: ``aeb-cosim paper --ego-step 0.1 --sumo-step 0.1`` reports a collision
 with slip errors of hundreds of percent, and ``--ego-step 1e-7`` asks for 10 GB of log. The
 ego step is to be restricted to the range in which it is shown accurate. The criterion:
 

@@ -1,4 +1,4 @@
-"""The most a traffic batch could gain over the naive loop, from what its runs must pay (issue 8, item 8).
+"""The most a traffic batch could gain over the naive loop, from what its runs must pay.
 
 A batched traffic run (``aeb-cosim batch examples/traffic_mc.toml``) cannot avoid:
 

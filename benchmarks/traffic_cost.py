@@ -1,6 +1,6 @@
 """What a long traffic run costs per simulated second, with the ego at rest in the middle lane.
 
-The command of issue 6:  ``aeb-cosim run traffic --set duration_s=D --set ego_set_speed_kmh=0``
+The long-run command:  ``aeb-cosim run traffic --set duration_s=D --set ego_set_speed_kmh=0``
 (the ``traffic`` preset: 3 lanes, 1800 veh/h per lane, ego stopped at 1000 m in lane 1).
 Traffic queues behind the ego back to the road's start; the arrivals that then cannot
 enter wait at the start (SUMO's pending insertions) unless the bridge drops them.

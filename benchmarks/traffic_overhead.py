@@ -8,7 +8,7 @@ hour), one controller: the ratio
 
     (run-phase wall) / (time inside SUMO's own step, ``_libsumo.simulation_step``)
 
-= (non-SUMO + SUMO) / SUMO per step, on the very same traffic (issue 8, item 8 asks <= 1.20).
+= (non-SUMO + SUMO) / SUMO per step, on the very same traffic (the goal: <= 1.20).
 The time inside the step is taken with ``time.perf_counter`` around the C++ entry point
 ``libsumo._libsumo.simulation_step``, which ``libsumo.simulationStep`` calls; so whatever
 Python the step's wrapper runs counts as overhead. The run-phase wall is the outcome's

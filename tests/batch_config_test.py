@@ -400,7 +400,7 @@ def test_distribution_errors_from_python():
 
 
 def test_controllers_constant():
-    assert CONTROLLERS == ("smc", "lqr", "ttc", "none")   # the paper's two and the baselines (issue 9)
+    assert CONTROLLERS == ("smc", "lqr", "ttc", "none")   # the paper's two and the baselines
 
 
 # -- overrides of n and seed, round trips ----------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Brakes with delay (issue 7, section 3): the brake chain (dead time, rate limit, first-order lag),
+"""Brakes with delay: the brake chain (dead time, rate limit, first-order lag),
 the controllers' actuator-state feedback, the supervisor's reaction distance, and the lag table.
 
 The table runs are those of ``benchmarks/brake_delay.py`` (the lead moved exactly, no SUMO).

@@ -1,4 +1,4 @@
-"""Brake chatter after re-engagement (issue 7.2): the supervisor's sample time, release
+"""Brake chatter after re-engagement: the supervisor's sample time, release
 hysteresis, minimum dwell and the no-drive rule during an intervention.
 
 The physical checks run the paper's section 3 manoeuvre on :class:`aeb.ego.Ego` with an

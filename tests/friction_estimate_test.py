@@ -1,4 +1,4 @@
-"""A road wetter than believed, through the presets' hydraulic brake (issue 7, section 4): the
+"""A road wetter than believed, through the presets' hydraulic brake: the
 road-friction estimate of EMERGENCY (aeb.controller, SupervisorParams.emergency_slip_limit).
 
 The controller believes dry (D = 0.9) on a wet road (D = 0.82). Through the 20 ms dead time and

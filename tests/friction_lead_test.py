@@ -1,4 +1,4 @@
-"""Friction applies to the scripted lead too (issue 7, section 4).
+"""Friction applies to the scripted lead too.
 
 A lead on the same road cannot brake harder than the road allows: the runner caps its
 commanded deceleration (and acceleration) at D g, D the road's peak friction, and records

@@ -1,4 +1,4 @@
-"""A wrong friction belief (issue 7, section 4): the slip limit of the AEB's braking.
+"""A wrong friction belief: the slip limit of the AEB's braking.
 
 The controller believes a dry road (D = 0.9, lambda* = 0.072) on a wet or snowy one.
 Before, the open-loop stopping brake below 4 m/s locked the wheels (slip 1.0). Its slip

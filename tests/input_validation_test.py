@@ -1,7 +1,6 @@
 """Whatever the scenario loader accepts must run; whatever cannot run is a named error at load time.
 
-One test per class of input that used to pass loading and then die mid-run (issue 6,
-section 2), plus the inputs that used to be ignored without a word. The runs are real
+One test per class of input that used to pass loading and then die mid-run, plus the inputs that used to be ignored without a word. The runs are real
 (libsumo, the committed networks).
 """
 

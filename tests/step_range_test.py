@@ -1,4 +1,4 @@
-"""The range of ego steps in which the ego is shown accurate (issue 6, section 3).
+"""The range of ego steps in which the ego is shown accurate.
 
 Criterion: a full-braking stop from 100 km/h lies within 1 % of the 0.1 ms answer, with SMC
 and with LQR. The stop is the one of ``tests/stops.py`` (target 0.5 m ahead, receding with the

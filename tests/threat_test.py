@@ -1,6 +1,6 @@
 """A leader at the ego's own speed is no threat, and an NCAP test passes only once it played out.
 
-The bug (issue 7, section 1): with ego and CCRb target both at 70 km/h and 15 m headway,
+The bug: with ego and CCRb target both at 70 km/h and 15 m headway,
 SUMO reported the target at 19.444444 m/s against the ego's 19.4444444444 m/s, the rule
 "slower than the ego" fired on the rounding difference, the ego braked at t = 0, and the
 test ended after 10 ms as "slower_than_target" with a perfect score. Here the threshold

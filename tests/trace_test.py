@@ -1,4 +1,4 @@
-"""The per-step log and the outcome record mean what they say (issue 6, sections 5 and 6).
+"""The per-step log and the outcome record mean what they say.
 
 - a long run can log one row per SUMO step, and its outcome matches the full log's;
 - metrics that do not apply to a run are NaN, not numbers that mean nothing;
