@@ -24,7 +24,6 @@ import math
 
 import numpy as np
 import pandas as pd
-from scipy.stats import norm
 from statsmodels.stats.contingency_tables import mcnemar
 
 from analysis.rates import _check_confidence, _check_table, _group_keys, event_column, failed_mask, rate_interval

@@ -325,7 +325,7 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     if axes:
         x, y = axes
         sec = Section(f"Collision probability over {x} and {y}")
-        sec.text(f"The two sampled parameters most associated with a collision. Cells: collisions / runs in "
+        sec.text("The two sampled parameters most associated with a collision. Cells: collisions / runs in "
                  "quantile bins of each controller's runs; contours: a logistic regression on the two parameters (linear terms) fitted to the same runs.")
         for c, g in df.groupby("controller", sort=False):
             if not g["collision"].astype(bool).any():

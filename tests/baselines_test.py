@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest

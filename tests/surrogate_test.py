@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import replace
 
 import numpy as np
 import pandas as pd
