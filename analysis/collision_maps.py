@@ -25,13 +25,15 @@ import pandas as pd
 import statsmodels.api as sm
 from statsmodels.tools.sm_exceptions import PerfectSeparationError, PerfectSeparationWarning
 
-from analysis.rates import _check_confidence, _check_table, event_column, failed_mask, rate_interval
+from analysis.binomial import check_confidence, rate_interval
+from analysis.rates import event_column, failed_mask
+from analysis.tables import check_table
 
 TERMS = ("linear", "interaction", "quadratic")
 
 
 def _prepare(df: pd.DataFrame, x: str, y: str, event: str) -> pd.DataFrame:
-    _check_table(df, "df")
+    check_table(df, "df")
     for name, col in (("x", x), ("y", y)):
         if col not in df.columns:
             raise ValueError(f"{name} = {col!r}: no such column; columns are {', '.join(map(str, df.columns))}")
@@ -56,7 +58,7 @@ def binned_map(df: pd.DataFrame, x: str, y: str, event: str = "collision", bins=
     non-empty cell: ``x_bin``, ``y_bin`` (pandas Intervals), ``x_mid``, ``y_mid`` (bin centres,
     in the parameters' units), ``runs``, ``events``, ``rate``, ``ci_low``, ``ci_high`` (Wilson).
     """
-    _check_confidence(confidence)
+    check_confidence(confidence)
     if binning not in ("quantile", "uniform"):
         raise ValueError(f"binning = {binning!r}: allowed 'quantile' or 'uniform'")
     frame = _prepare(df, x, y, event)
@@ -115,7 +117,7 @@ class LogisticSurface:
     def coefficients(self, confidence: float = 0.95) -> pd.DataFrame:
         """Coefficients on the log-odds scale: columns ``coef``, ``se``, ``ci_low``, ``ci_high``,
         ``p_value``, indexed by term (``const``, ``x``, ``y``, ``x:y``, ``x^2``, ``y^2``)."""
-        _check_confidence(confidence)
+        check_confidence(confidence)
         ci = np.asarray(self.result.conf_int(alpha=1 - confidence))
         return pd.DataFrame({"coef": np.asarray(self.result.params), "se": np.asarray(self.result.bse),
                              "ci_low": ci[:, 0], "ci_high": ci[:, 1], "p_value": np.asarray(self.result.pvalues)},
@@ -123,7 +125,7 @@ class LogisticSurface:
 
     def predict(self, x_values, y_values, confidence: float = 0.95) -> pd.DataFrame:
         """Predicted probability at points (``x``, ``y``, ``p``, ``p_low``, ``p_high``)."""
-        _check_confidence(confidence)
+        check_confidence(confidence)
         xv, yv = np.asarray(x_values, dtype=float).ravel(), np.asarray(y_values, dtype=float).ravel()
         X, _ = _design(xv, yv, self.terms)
         sf = self.result.get_prediction(X).summary_frame(alpha=1 - confidence)
@@ -140,7 +142,7 @@ def logistic_surface(df: pd.DataFrame, x: str, y: str, event: str = "collision",
     Raises ValueError if the event never or always happens, or the classes separate perfectly
     (the maximum-likelihood coefficients are then infinite; use :func:`binned_map`).
     """
-    _check_confidence(confidence)
+    check_confidence(confidence)
     if terms not in TERMS:
         raise ValueError(f"terms = {terms!r}: allowed one of {TERMS}")
     if not (isinstance(grid_size, (int, np.integer)) and grid_size >= 2):

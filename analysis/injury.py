@@ -20,7 +20,8 @@ import math
 import numpy as np
 import pandas as pd
 
-from analysis.rates import _check_table, _group_keys, event_column, failed_mask
+from analysis.rates import event_column, failed_mask
+from analysis.tables import check_table, group_keys
 
 #: Lubbe, Wu, Jeppsson 2022, car occupants, MAIS3+F: intercept, per km/h of closing speed, per year.
 LUBBE_B0, LUBBE_B1, LUBBE_B2 = -7.654, 0.041, 0.021
@@ -49,7 +50,7 @@ def run_risk(df: pd.DataFrame, age_years: float = DEFAULT_AGE_YEARS, speed: str 
              event: str = "collision") -> pd.Series:
     """MAIS3+ risk of each row: :func:`mais3_risk` of ``speed`` where ``event`` is True, 0 where
     not, NaN in failed rows (``status`` not ok / an ``error``). Index as ``df``."""
-    _check_table(df, "df")
+    check_table(df, "df")
     if speed not in df.columns:
         raise ValueError(f"speed = {speed!r}: no such column")
     hit = event_column(df, event).to_numpy()
@@ -69,7 +70,7 @@ def risk_by_group(df: pd.DataFrame, by=None, age_years: float = DEFAULT_AGE_YEAR
     injuries per run, occupant of age ``age_years``), ``risk_se`` (standard error of that mean,
     std/sqrt(runs)), ``mean_risk_given_collision``, ``age_years``.
     """
-    keys = _group_keys(df, by)
+    keys = group_keys(df, by)
     risk = run_risk(df, age_years, speed, event)
     frame = pd.DataFrame({"risk": risk, "hit": event_column(df, event)})
     if keys:
@@ -98,13 +99,13 @@ def impact_speed_summary(df: pd.DataFrame, by=None, speed: str = "impact_relativ
     ``q{100 q:g}_kmh`` per quantile (e.g. ``q50_kmh``; linear interpolation, numpy's default).
     Only ok rows with ``event`` True count; a group without collisions has NaN statistics.
     """
-    _check_table(df, "df")
+    check_table(df, "df")
     if speed not in df.columns:
         raise ValueError(f"speed = {speed!r}: no such column")
     qs = tuple(quantiles)
     if not qs or any(not (isinstance(q, (int, float)) and 0.0 <= q <= 1.0) for q in qs):
         raise ValueError(f"quantiles = {quantiles!r}: allowed numbers in [0, 1]")
-    keys = _group_keys(df, by)
+    keys = group_keys(df, by)
     keep = event_column(df, event) & ~failed_mask(df)
     frame = pd.DataFrame({"v": pd.to_numeric(df[speed], errors="coerce"), "keep": keep})
     if keys:
@@ -132,10 +133,10 @@ def impact_speed_ecdf(df: pd.DataFrame, by=None, speed: str = "impact_relative_s
     columns ``*by``, ``speed_kmh``, ``ecdf`` (fraction of runs with impact speed <= speed_kmh),
     ``exceed`` (1 - ecdf, the fraction of runs that hit faster), ``runs``.
     """
-    _check_table(df, "df")
+    check_table(df, "df")
     if speed not in df.columns:
         raise ValueError(f"speed = {speed!r}: no such column")
-    keys = _group_keys(df, by)
+    keys = group_keys(df, by)
     ok = ~failed_mask(df)
     hit = event_column(df, event)
     v = pd.to_numeric(df[speed], errors="coerce").where(hit, 0.0)

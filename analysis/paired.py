@@ -26,7 +26,9 @@ import numpy as np
 import pandas as pd
 from statsmodels.stats.contingency_tables import mcnemar
 
-from analysis.rates import _check_confidence, _check_table, _group_keys, event_column, failed_mask, rate_interval
+from analysis.binomial import check_confidence, rate_interval
+from analysis.rates import event_column, failed_mask
+from analysis.tables import check_table, group_keys
 
 TABLE_COLUMNS = ("n", "both", "only_a", "only_b", "neither")
 
@@ -46,7 +48,7 @@ def newcombe_paired_interval(both: int, only_a: int, only_b: int, neither: int,
     for name, v in counts.items():
         if not (isinstance(v, (int, np.integer)) and v >= 0):
             raise ValueError(f"{name} = {v!r}: allowed a whole number >= 0")
-    _check_confidence(confidence)
+    check_confidence(confidence)
     a, b, c, d = both, only_a, only_b, neither
     n = a + b + c + d
     if n < 1:
@@ -70,7 +72,7 @@ def paired_table(df: pd.DataFrame, a: str, b: str, event: str = "collision",
     """The paired 2x2 counts of ``event`` for controllers ``a`` and ``b`` (dict with ``n``, ``both``,
     ``only_a``, ``only_b``, ``neither``): the rows of ``a`` and ``b`` joined on ``sample``, keeping
     the samples where both runs are ok (``status`` "ok" and no ``error``)."""
-    _check_table(df, "df")
+    check_table(df, "df")
     for name, col in (("controller", controller), ("sample", sample)):
         if col not in df.columns:
             raise ValueError(f"{name} = {col!r}: no such column; columns are {', '.join(map(str, df.columns))}")
@@ -108,7 +110,7 @@ def paired_comparison(df: pd.DataFrame, a: str, b: str, event: str = "collision"
     ``mcnemar_p`` (exact two-sided McNemar p-value; 1.0 with no discordant pair). NaN everywhere
     but the counts when there is no common ok sample.
     """
-    _check_confidence(confidence)
+    check_confidence(confidence)
     t = paired_table(df, a, b, event, controller, sample)
     out = {"a": a, "b": b, "event": event, **t}
     nan = float("nan")
@@ -143,12 +145,12 @@ def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[st
     between the tests, which pairs sharing a controller have. A single test keeps its p-value;
     the risk-difference intervals are per pair, not simultaneous.
     """
-    _check_table(df, "df")
-    _check_confidence(confidence)
+    check_table(df, "df")
+    check_confidence(confidence)
     if controller not in df.columns:
         raise ValueError(f"controller = {controller!r}: no such column")
     event_column(df, event)   # validate before grouping
-    keys = _group_keys(df, by)
+    keys = group_keys(df, by)
     controllers = list(dict.fromkeys(df[controller].astype(str)))
     if len(controllers) < 2:
         raise ValueError(f"controller = {controller!r}: the table has only {controllers}; need two or more")

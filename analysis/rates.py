@@ -10,28 +10,9 @@ outcome and is counted apart, never as a non-collision.
 from __future__ import annotations
 
 import pandas as pd
-from scipy.stats import binomtest
 
-METHODS = ("wilson", "exact")
-
-
-def rate_interval(k: int, n: int, confidence: float = 0.95, method: str = "wilson") -> tuple[float, float, float]:
-    """(rate, low, high) for ``k`` events in ``n`` runs.
-
-    Raises ValueError naming the argument for n < 1, k outside [0, n], a confidence outside
-    (0, 1) or an unknown method.
-    """
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: allowed {', '.join(map(repr, METHODS))}")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence = {confidence!r}: allowed 0 < confidence < 1")
-    if n < 1:
-        raise ValueError(f"n = {n!r}: allowed n >= 1")
-    if not 0 <= k <= n:
-        raise ValueError(f"k = {k!r}: allowed 0 <= k <= n = {n}")
-    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method=method)
-    return k / n, float(ci.low), float(ci.high)
-
+from analysis.binomial import check_confidence, rate_interval   # rate_interval: also this module's API
+from analysis.tables import check_table, group_keys
 
 def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, event: str = "collision",
                     confidence: float = 0.95, method: str = "wilson") -> pd.DataFrame:
@@ -46,10 +27,10 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
     :func:`analysis.importance.is_rate_interval` (events, weights, confidence) -> (rate, low, high)
     instead of the binomial interval, and ``method`` is not used.
     """
-    _check_table(outcomes)
+    check_table(outcomes)
     flags = event_column(outcomes, event)
-    _check_confidence(confidence)
-    keys = _group_keys(outcomes, by)
+    check_confidence(confidence)
+    keys = group_keys(outcomes, by)
     # a batch without proposals has weight 1.0 on every row: then the plain binomial interval (and
     # ``method``) applies; with all weights 1 the importance interval would be Wilson's anyway
     weighted = "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all()
@@ -88,26 +69,6 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
 #: Derived events: name -> the boolean columns whose OR it is. ``any_collision``: the ego hit
 #: its leader (front contact) or the vehicle behind ran into the ego (either contact).
 DERIVED_EVENTS: dict[str, tuple[str, ...]] = {"any_collision": ("collision", "follower_collision")}
-
-
-def _check_table(df: pd.DataFrame, name: str = "outcomes") -> None:
-    if not isinstance(df, pd.DataFrame):
-        raise ValueError(f"{name} must be a pandas DataFrame, got {type(df).__name__}")
-    if df.empty:
-        raise ValueError(f"{name} is empty: no rows to analyse")
-
-
-def _check_confidence(confidence: float) -> None:
-    if not (isinstance(confidence, (int, float)) and 0.0 < confidence < 1.0):
-        raise ValueError(f"confidence = {confidence!r}: allowed 0 < confidence < 1")
-
-
-def _group_keys(df: pd.DataFrame, by) -> list[str]:
-    keys = [by] if isinstance(by, str) else (list(by) if by else [])
-    missing = [k for k in keys if k not in df.columns]
-    if missing:
-        raise ValueError(f"by = {by!r}: no column(s) {missing}; columns are {', '.join(map(str, df.columns))}")
-    return keys
 
 
 def failed_mask(df: pd.DataFrame) -> pd.Series:
@@ -160,14 +121,14 @@ def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision
     ``rate``, ``ci_low``, ``ci_high`` (rates are fractions of runs, dimensionless), one row per
     (group, event), groups in order of appearance.
     """
-    _check_table(outcomes)
-    _check_confidence(confidence)
+    check_table(outcomes)
+    check_confidence(confidence)
     if isinstance(events, str):
         events = (events,)
     events = tuple(events)
     if not events:
         raise ValueError("events is empty: give at least one event column")
-    keys = _group_keys(outcomes, by)
+    keys = group_keys(outcomes, by)
     if "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all():
         # importance-sampled rows: each event's weighted estimate (collision_rates' weighted path)
         parts = [collision_rates(outcomes, by=keys or None, event=e, confidence=confidence).reset_index()

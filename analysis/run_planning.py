@@ -19,7 +19,7 @@ import math
 
 from scipy.stats import norm
 
-from analysis.rates import _check_confidence, rate_interval
+from analysis.binomial import check_confidence, rate_interval
 
 
 def _check_rel(rel_half_width: float) -> None:
@@ -32,7 +32,7 @@ def runs_for_precision(p: float, rel_half_width: float = 0.2, confidence: float 
     """Runs n = z^2 (1 - p) / (p l^2) for relative half-width ``rel_half_width`` (l) at
     ``confidence`` of a rate ``p`` (0 < p < 1), rounded up to a whole run; inf for p = 0."""
     _check_rel(rel_half_width)
-    _check_confidence(confidence)
+    check_confidence(confidence)
     if not (isinstance(p, (int, float)) and 0.0 <= p < 1.0):
         raise ValueError(f"p = {p!r}: allowed 0 <= p < 1")
     if p == 0.0:
