@@ -66,11 +66,13 @@ import os
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 EXAMPLES = HERE.parent / "examples"
+sys.path.insert(0, str(HERE))   # naive_loop, traffic_ceiling beside this file
+
+from naive_loop import naive, time_runs  # noqa: E402
 
 
 def batched(config_path: Path, n: int, workers: int, out: Path, overrides: dict | None = None) -> tuple[float, int, object]:
@@ -82,24 +84,6 @@ def batched(config_path: Path, n: int, workers: int, out: Path, overrides: dict 
     t = time.perf_counter()
     summary = run_batch(cfg, out, workers=workers, progress=False, force=True)
     return time.perf_counter() - t, summary, cfg
-
-
-def _today(sc):
-    """The scenario as the single-run path ran it before batches: its own traffic warm-up."""
-    return replace(sc, traffic=replace(sc.traffic, warmup_pool=0)) if sc.traffic is not None else sc
-
-
-def naive(cfg, runs: int) -> tuple[float, int]:
-    """Wall time [s] of run_scenario (with its log, and each traffic sample with its own
-    warm-up, as before batches) over the first ``runs`` (sample, controller) pairs."""
-    from cosim.run import run_scenario
-
-    pairs = [(s, c) for s in cfg.samples(range(min(cfg.n, runs))) for c in cfg.controllers][:runs]
-    run_scenario(replace(_today(pairs[0][0].scenario), controller=pairs[0][1]))   # imports, kernel load: not timed
-    t = time.perf_counter()
-    for s, c in pairs:
-        run_scenario(replace(_today(s.scenario), controller=c))
-    return time.perf_counter() - t, len(pairs)
 
 
 def naive_in_child(config_path: Path, n: int, runs: int, preload: Path | None) -> tuple[float, int]:
@@ -119,15 +103,10 @@ def _naive_share(args) -> tuple[float, int]:
     """One process's share of :func:`naive_loaded`: (wall time [s], runs) of its runs."""
     path, n, start, stop = args
     from cosim.batch_config import load_batch_config
-    from cosim.run import run_scenario
 
     cfg = load_batch_config(path, n=n)
     pairs = [(s, c) for s in cfg.samples(range(min(cfg.n, stop))) for c in cfg.controllers][start:stop]
-    run_scenario(replace(_today(pairs[0][0].scenario), controller=pairs[0][1]))   # imports, kernel load: not timed
-    t = time.perf_counter()
-    for s, c in pairs:
-        run_scenario(replace(_today(s.scenario), controller=c))
-    return time.perf_counter() - t, len(pairs)
+    return time_runs(pairs), len(pairs)
 
 
 def naive_loaded(config_path: Path, n: int, runs: int, workers: int) -> tuple[float, int]:

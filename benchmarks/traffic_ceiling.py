@@ -256,7 +256,7 @@ def main() -> int:
         print(json.dumps(measure(Path(args.config), *args.measure_child)))
         return 0
 
-    from batch_throughput import naive   # beside this file: the naive loop as the throughput benchmark times it
+    from naive_loop import naive   # beside this file: the naive loop as the throughput benchmark times it
 
     from cosim.allocator import worker_preload
     from cosim.batch_config import load_batch_config
