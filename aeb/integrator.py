@@ -158,7 +158,7 @@ def _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, 
 
 
 @njit(cache=True)
-def _residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor):
+def residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor):
     """Backward-Euler residuals and Jacobian I - h df/dy of one vehicle at (V, omega_f, omega_r)."""
     den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
     r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
@@ -194,7 +194,7 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
 
     The Jacobian at an accepted point is computed only when another iteration follows
     (the converged point's, which the iteration never uses, is not), from the forces
-    its residual was computed with: the same numbers as :func:`_residual` at that point.
+    its residual was computed with: the same numbers as :func:`residual` at that point.
 
     Returns (V, omega_f, omega_r, iterations, converged, locked_f, locked_r, V_dynamics):
     ``V_dynamics`` is the speed the equations give, before the snap to exact rest (below

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 
-def _check(name: str, value: float, *, lo: float | None = None, hi: float | None = None,
+def check_range(name: str, value: float, *, lo: float | None = None, hi: float | None = None,
            lo_open: bool = False, hi_open: bool = False) -> None:
     """Raise ValueError naming ``name`` unless ``lo (<|<=) value (<|<=) hi``."""
     try:
@@ -37,12 +37,12 @@ def _check(name: str, value: float, *, lo: float | None = None, hi: float | None
 
 def _positive(obj, *names: str) -> None:
     for n in names:
-        _check(f"{type(obj).__name__}.{n}", getattr(obj, n), lo=0.0, lo_open=True)
+        check_range(f"{type(obj).__name__}.{n}", getattr(obj, n), lo=0.0, lo_open=True)
 
 
 def _non_negative(obj, *names: str) -> None:
     for n in names:
-        _check(f"{type(obj).__name__}.{n}", getattr(obj, n), lo=0.0)
+        check_range(f"{type(obj).__name__}.{n}", getattr(obj, n), lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -63,8 +63,8 @@ class TyreParams:
     def __post_init__(self) -> None:
         _positive(self, "B", "D")
         # C in (1, 2): the curve has an interior peak at tan(pi/2C)/B and stays positive up to lambda = 1.
-        _check("TyreParams.C", self.C, lo=1.0, hi=2.0, lo_open=True, hi_open=True)
-        _check("TyreParams.D", self.D, hi=2.0)
+        check_range("TyreParams.C", self.C, lo=1.0, hi=2.0, lo_open=True, hi_open=True)
+        check_range("TyreParams.D", self.D, hi=2.0)
 
     @property
     def peak_slip(self) -> float:
@@ -181,9 +181,9 @@ class ActuatorParams:
             raise ValueError(f"ActuatorParams.slip_prediction = {self.slip_prediction!r}: expected True or False")
         _positive(self, "max_brake_torque_Nm")
         _non_negative(self, "max_drive_torque_Nm", "torque_rate_limit_Nmps")
-        _check("ActuatorParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=1.0)
-        _check("ActuatorParams.dead_time_s", self.dead_time_s, lo=0.0, hi=1.0)
-        _check("ActuatorParams.feedback_time_s", self.feedback_time_s, lo=0.0, hi=1.0)
+        check_range("ActuatorParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=1.0)
+        check_range("ActuatorParams.dead_time_s", self.dead_time_s, lo=0.0, hi=1.0)
+        check_range("ActuatorParams.feedback_time_s", self.feedback_time_s, lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -213,8 +213,8 @@ class SensorParams:
 
     def __post_init__(self) -> None:
         _non_negative(self, "gap_noise_std_m", "speed_noise_std_mps")
-        _check("SensorParams.latency_s", self.latency_s, lo=0.0, hi=1.0)
-        _check("SensorParams.dropout_probability", self.dropout_probability, lo=0.0, hi=1.0, hi_open=True)
+        check_range("SensorParams.latency_s", self.latency_s, lo=0.0, hi=1.0)
+        check_range("SensorParams.dropout_probability", self.dropout_probability, lo=0.0, hi=1.0, hi_open=True)
 
     @property
     def is_random(self) -> bool:
@@ -298,15 +298,15 @@ class SupervisorParams:
 
     def __post_init__(self) -> None:
         _non_negative(self, "margin_m", "min_speed_mps")
-        _check("SupervisorParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=2.0)
-        _check("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
+        check_range("SupervisorParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=2.0)
+        check_range("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
                lo=0.0, hi=1.0, lo_open=True)
-        _check("SupervisorParams.stop_slip_limit_ratio", self.stop_slip_limit_ratio, lo=0.0, hi=100.0)
-        _check("SupervisorParams.emergency_slip_limit", self.emergency_slip_limit, lo=0.0, hi=1.0)
-        _check("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
-        _check("SupervisorParams.release_hysteresis_m", self.release_hysteresis_m, lo=0.0, hi=50.0)
-        _check("SupervisorParams.min_dwell_s", self.min_dwell_s, lo=0.0, hi=10.0)
-        _check("SupervisorParams.intervention_end_s", self.intervention_end_s, lo=0.0, hi=60.0)
+        check_range("SupervisorParams.stop_slip_limit_ratio", self.stop_slip_limit_ratio, lo=0.0, hi=100.0)
+        check_range("SupervisorParams.emergency_slip_limit", self.emergency_slip_limit, lo=0.0, hi=1.0)
+        check_range("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
+        check_range("SupervisorParams.release_hysteresis_m", self.release_hysteresis_m, lo=0.0, hi=50.0)
+        check_range("SupervisorParams.min_dwell_s", self.min_dwell_s, lo=0.0, hi=10.0)
+        check_range("SupervisorParams.intervention_end_s", self.intervention_end_s, lo=0.0, hi=60.0)
 
     def sample_steps(self, step_s: float) -> int:
         """The supervisor's sample period as a whole number of ego steps (>= 1).
@@ -404,7 +404,7 @@ class LQRParams:
     def __post_init__(self) -> None:
         _positive(self, "q_slip", "r_torque")
         _non_negative(self, "q_speed", "q_omega")
-        _check("LQRParams.max_design_slip_fraction", self.max_design_slip_fraction,
+        check_range("LQRParams.max_design_slip_fraction", self.max_design_slip_fraction,
                lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         for name in ("schedule_speeds_mps", "schedule_slip_fractions"):
             vals = getattr(self, name)
@@ -465,12 +465,12 @@ class TTCAEBParams:
     reset_speed_mps: float = 1.0 / 3.6
 
     def __post_init__(self) -> None:
-        _check("TTCAEBParams.headway_offset_m", self.headway_offset_m, lo=0.0, hi=50.0)
-        _check("TTCAEBParams.fcw_time_s", self.fcw_time_s, lo=0.0, hi=10.0)
-        _check("TTCAEBParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=2.0)
-        _check("TTCAEBParams.reset_speed_mps", self.reset_speed_mps, lo=0.0, hi=10.0)
+        check_range("TTCAEBParams.headway_offset_m", self.headway_offset_m, lo=0.0, hi=50.0)
+        check_range("TTCAEBParams.fcw_time_s", self.fcw_time_s, lo=0.0, hi=10.0)
+        check_range("TTCAEBParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=2.0)
+        check_range("TTCAEBParams.reset_speed_mps", self.reset_speed_mps, lo=0.0, hi=10.0)
         for n in ("fcw_decel_mps2", "pb1_decel_mps2", "pb2_decel_mps2", "fb_decel_mps2"):
-            _check(f"TTCAEBParams.{n}", getattr(self, n), lo=0.0, hi=20.0, lo_open=True)
+            check_range(f"TTCAEBParams.{n}", getattr(self, n), lo=0.0, hi=20.0, lo_open=True)
         weaker = ttc_stages_error(self.pb1_decel_mps2, self.pb2_decel_mps2, self.fb_decel_mps2)
         if weaker:
             raise ValueError(f"TTCAEBParams: {weaker}")
@@ -500,10 +500,10 @@ class DriverParams:
     brakes: bool = True
 
     def __post_init__(self) -> None:
-        _check("DriverParams.notice_decel_mps2", self.notice_decel_mps2, lo=0.0, hi=20.0, lo_open=True)
-        _check("DriverParams.notice_ttc_s", self.notice_ttc_s, lo=0.0, hi=30.0)
-        _check("DriverParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=10.0)
-        _check("DriverParams.decel_mps2", self.decel_mps2, lo=0.0, hi=20.0, lo_open=True)
+        check_range("DriverParams.notice_decel_mps2", self.notice_decel_mps2, lo=0.0, hi=20.0, lo_open=True)
+        check_range("DriverParams.notice_ttc_s", self.notice_ttc_s, lo=0.0, hi=30.0)
+        check_range("DriverParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=10.0)
+        check_range("DriverParams.decel_mps2", self.decel_mps2, lo=0.0, hi=20.0, lo_open=True)
         if not isinstance(self.brakes, bool):
             raise ValueError(f"DriverParams.brakes = {self.brakes!r}: expected True or False")
 
@@ -559,7 +559,7 @@ class EgoConfig:
         if self.controller not in CONTROLLERS:
             raise ValueError(f"EgoConfig.controller = {self.controller!r}: allowed "
                              f"{', '.join(map(repr, CONTROLLERS))}")
-        _check("EgoConfig.step_s", self.step_s, lo=0.0, hi=0.1, lo_open=True)
+        check_range("EgoConfig.step_s", self.step_s, lo=0.0, hi=0.1, lo_open=True)
         check_no_wheel_lift(self.vehicle, self.tyre)
         if self.controller_tyre is not None and isinstance(self.controller_tyre, TyreParams):
             check_no_wheel_lift(self.vehicle, self.controller_tyre)

@@ -172,7 +172,7 @@ def _bare_traffic_child(payload: str) -> None:
     tr = sc.traffic
     road = NETWORKS[sc.road]
     tmp = Path(tempfile.mkdtemp(prefix="aeb-bare-tr-"))
-    (tmp / "t.add.xml").write_text(br._vtype_xml(tr, 4.5, 4.5))
+    (tmp / "t.add.xml").write_text(br.vtype_xml(tr, 4.5, 4.5))
     rate = tr.flow_veh_per_h_per_lane / 3600.0
     end = tr.warmup_s + sc.duration_s
     flows = [f'    <route id="{br.ROUTE_ID}" edges="road"/>']
@@ -244,7 +244,7 @@ def main() -> int:
 
     import cosim.multiroad as multiroad
     from cosim.allocator import worker_preload
-    compiled = multiroad._slot_calls is not None
+    compiled = multiroad.COMPILED_SLOT_CALLS
     print(f"lead batches make their per-road libsumo calls "
           f"{'from C++ (cosim._slot_calls)' if compiled else 'from Python (cosim._slot_calls is not built)'}",
           flush=True)

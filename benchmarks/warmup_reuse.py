@@ -126,14 +126,14 @@ def main() -> None:
     arms = {arm: summarize(f) for arm, f in frames.items()}
     pvalues = {"pool": {c: ks(frames["fresh"], frames["pool"], c) for c in ("min_gap_m", "min_follower_gap_m", "min_ttc_s")}}
     print(f"traffic preset, duration_s = {args.duration:g}, N = {args.n} per arm, pool P = {args.pool} "
-          f"({len(bridge._WARM_CACHE)} warm states made); {' '.join(args.overrides)}")
+          f"({bridge.warm_states_made()} warm states made); {' '.join(args.overrides)}")
     print_side_by_side({"fresh (pool 0)": arms["fresh"], f"pool {args.pool}": arms["pool"]},
                        {f"pool {args.pool}": pvalues["pool"]})
     speedup = arms["fresh"]["wall_s_mean"] / arms["pool"]["wall_s_mean"]
     print(f"wall time per run: fresh / pool = {speedup:.2f}x (mean)")
     print(json.dumps({"benchmark": "warmup_reuse", "n": args.n, "pool": args.pool, "duration_s": args.duration,
                       "arms": arms, "ks_pvalues": pvalues["pool"], "speedup_mean": speedup,
-                      "warm_states_made": len(bridge._WARM_CACHE)}))
+                      "warm_states_made": bridge.warm_states_made()}))
 
 
 if __name__ == "__main__":

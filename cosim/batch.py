@@ -146,7 +146,7 @@ from cosim import allocator, outputs
 from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome
 # the worker side; the test hooks' variables are read there (and named here for the tests)
 from cosim.batch_worker import (CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV,  # noqa: F401
-                                 _worker_main, config_api, run_chunk_task, worker_variables)
+                                 worker_main, config_api, run_chunk_task, worker_variables)
 from cosim.outputs import OutputError
 
 #: The manifest of a batch folder.
@@ -195,7 +195,7 @@ def _now() -> str:
 
 
 # -- schema and rows -------------------------------------------------------------------------
-def _arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
+def arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
     """The Arrow type of a sampled column from some of its values (bool, int64, float64 or string)."""
     kinds = set()
     for v in values:
@@ -250,7 +250,7 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
                 values += list(dist.support())     # every value a choice (or fixed) field can take
             except Exception:  # noqa: BLE001 - the probe alone decides then
                 pass
-        fields.append(pa.field(name, _arrow_type(values, name)))
+        fields.append(pa.field(name, arrow_type(values, name)))
     fields.append(pa.field("weight", pa.float64()))   # the importance weight f/q (1.0 without proposals)
     fields += [pa.field(k, _ARROW_TYPES[t]) for k, t in OUTCOME_COLUMNS.items()]
     fields += [pa.field(k, _ARROW_TYPES[KEY_COLUMNS[k]]) for k in ("status", "error")]
@@ -341,7 +341,7 @@ class PartStore:
                 try:
                     p.unlink()
                 except OSError as exc:
-                    raise OutputError(f"cannot remove {p}: {outputs._reason(exc)}", 1) from None
+                    raise OutputError(f"cannot remove {p}: {outputs.os_error_reason(exc)}", 1) from None
             gone += n
         return gone
 
@@ -360,7 +360,7 @@ class PartStore:
                     try:
                         names.pop(name).unlink()
                     except OSError as exc:
-                        raise OutputError(f"cannot remove {self.folder / name}: {outputs._reason(exc)}", 1) from None
+                        raise OutputError(f"cannot remove {self.folder / name}: {outputs.os_error_reason(exc)}", 1) from None
                     gone += 1
         return gone
 
@@ -402,7 +402,7 @@ class PartStore:
                 try:
                     p.unlink()
                 except OSError as exc:
-                    raise OutputError(f"cannot remove {p}: {outputs._reason(exc)}", 1) from None
+                    raise OutputError(f"cannot remove {p}: {outputs.os_error_reason(exc)}", 1) from None
         return len(parts), len(self.parts())
 
     def write(self, rows: list[dict]) -> Path:
@@ -412,7 +412,7 @@ class PartStore:
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise OutputError(f"cannot create the folder {self.folder}: {outputs._reason(exc)}", 1) from None
+            raise OutputError(f"cannot create the folder {self.folder}: {outputs.os_error_reason(exc)}", 1) from None
         path = self.folder / f"part-{min(ids):06d}-{max(ids):06d}-{secrets.token_hex(4)}.parquet"
         return outputs.atomic_write(path, lambda tmp: pq.write_table(table, tmp))
 
@@ -456,7 +456,7 @@ def _remove_outputs(folder: Path) -> None:
             if d.is_dir() and not any(d.iterdir()):
                 d.rmdir()
     except OSError as exc:
-        raise OutputError(f"cannot remove the previous results in {folder}: {outputs._reason(exc)}", 1) from None
+        raise OutputError(f"cannot remove the previous results in {folder}: {outputs.os_error_reason(exc)}", 1) from None
 
 
 def read_batch_manifest(folder: Path) -> dict | None:
@@ -507,7 +507,7 @@ def lock_batch_dir(folder: Path):
     try:
         f = open(path, "a+")
     except OSError as exc:
-        raise OutputError(f"cannot create {path}: {outputs._reason(exc)}", 1) from None
+        raise OutputError(f"cannot create {path}: {outputs.os_error_reason(exc)}", 1) from None
     try:
         import fcntl
     except ImportError:   # pragma: no cover - no flock (Windows): no lock
@@ -538,7 +538,7 @@ class BatchLog:
             with open(self.path, "a", encoding="utf-8") as f:
                 f.write(f"{_now()} {message}\n")
         except OSError as exc:
-            raise OutputError(f"cannot write {self.path}: {outputs._reason(exc)}", 1) from None
+            raise OutputError(f"cannot write {self.path}: {outputs.os_error_reason(exc)}", 1) from None
 
 
 # -- the work ------------------------------------------------------------------------------
@@ -690,7 +690,7 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
 
     def start() -> _Worker:
         parent, child = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=_worker_main, args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
+        proc = ctx.Process(target=worker_main, args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
                            daemon=True, name="aeb-cosim-batch-worker")
         # the child reads these at its start; the parent's own threads and allocator do not change
         with allocator.temporary_environ(worker_variables(os.environ, run.preload)):
@@ -1071,7 +1071,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
         try:
             (out / TRACE_DIR).mkdir(exist_ok=True)
         except OSError as exc:
-            raise OutputError(f"cannot create the folder {out / TRACE_DIR}: {outputs._reason(exc)}", 1) from None
+            raise OutputError(f"cannot create the folder {out / TRACE_DIR}: {outputs.os_error_reason(exc)}", 1) from None
     left = {s: len(c) for s, c in todo.items()}   # rows still missing per sample
     bar = _Progress(n, n - len(todo), 0, 0, progress)
     buffer: list[dict] = []

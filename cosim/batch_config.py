@@ -162,7 +162,7 @@ else:  # pragma: no cover
 
 from aeb.params import CONTROLLERS
 from cosim.scenario import (KMH, NAME_PATTERN, SECTIONS, HardBrakingSpec, LeadSegment, LeadSpec, Scenario,
-                            ScenarioError, TrafficSpec, _parse_value, load_scenario, scenario_from_dict,
+                            ScenarioError, TrafficSpec, parse_set_value, load_scenario, scenario_from_dict,
                             scenario_to_dict, set_dotted)
 
 __all__ = ["BatchConfig", "BatchConfigError", "CONTROLLERS", "DERIVED_FIELDS", "DISTRIBUTIONS", "Distribution",
@@ -864,7 +864,7 @@ class BatchConfig:
         out: dict[str, Any] = {"name": self.name, "base": self.base, "controllers": list(self.controllers),
                                "n": self.n, "seed": self.seed, "method": self.method}
         if self.base_overrides:
-            out["set"] = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in self.base_overrides)}
+            out["set"] = {k: parse_set_value(v) for k, v in (o.split("=", 1) for o in self.base_overrides)}
         out["fields"] = {k: d.to_dict() for k, d in self.fields.items()}
         return out
 

@@ -91,7 +91,7 @@ def _failed(row: dict, exc: BaseException) -> dict:
     return row
 
 
-def _alone(sample, controller: str, traces: str, trace_dir: Path | None) -> dict:
+def run_alone(sample, controller: str, traces: str, trace_dir: Path | None) -> dict:
     """One (sample, controller) through run_scenario; a trace only if it is to be kept."""
     from dataclasses import replace
 
@@ -115,7 +115,7 @@ def _alone(sample, controller: str, traces: str, trace_dir: Path | None) -> dict
 
 def _together(sample, controllers: list[str], traces: str, trace_dir: Path | None) -> Iterator[dict]:
     """The rows of ``sample`` with each of ``controllers`` from :func:`cosim.run.run_controllers`
-    (the same outcomes as :func:`_alone`'s, bit for bit); if that raises, each alone (so a
+    (the same outcomes as :func:`run_alone`'s, bit for bit); if that raises, each alone (so a
     failure is one controller's failed row, with its own error)."""
     from cosim.run import run_controllers
 
@@ -123,7 +123,7 @@ def _together(sample, controllers: list[str], traces: str, trace_dir: Path | Non
         results = run_controllers(sample.scenario, controllers, share_start=True)
     except Exception:  # noqa: BLE001 - run them alone: a controller's own error becomes its row
         for controller in controllers:
-            yield _alone(sample, controller, traces, trace_dir)
+            yield run_alone(sample, controller, traces, trace_dir)
         return
     for controller, res in zip(controllers, results):
         row = _row(sample, controller)
@@ -220,7 +220,7 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
             yield row
         for sample, controller in jobs:
             if (sample.sample_id, controller) not in done:
-                yield _alone(sample, controller, traces, trace_dir)
+                yield run_alone(sample, controller, traces, trace_dir)
     # the rest one sample at a time, its controllers sharing the run's start where they can
     # (cosim.run.run_controllers: a fork where their egos part; not with every trace kept)
     by_sample: dict[int, tuple] = {}
@@ -229,6 +229,6 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
     for sample, ctls in by_sample.values():
         if traces == "all" or len(ctls) < 2 or not can_share_start():
             for controller in ctls:
-                yield _alone(sample, controller, traces, trace_dir)
+                yield run_alone(sample, controller, traces, trace_dir)
             continue
         yield from _together(sample, ctls, traces, trace_dir)

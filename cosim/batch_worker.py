@@ -1,14 +1,14 @@
 """The worker side of ``aeb-cosim batch``: what a local worker process or a Dask task runs.
 
 :mod:`cosim.batch` (the parent: planning, the executors, the results folder) starts local
-workers on :func:`_worker_main` and submits :func:`run_chunk_task` to Dask. They live here,
+workers on :func:`worker_main` and submits :func:`run_chunk_task` to Dask. They live here,
 apart from it, so that a worker imports only what running scenarios needs: not pandas and
 pyarrow, which the parent needs for the results and a worker does not (their import was
 0.3 s of the 1.3 s a worker took to its first row).
 
 A Dask task does not run its chunk in the Dask worker's own process but in a *helper*: a
 process of ours that the task starts (once per Dask worker thread, then reused), which runs
-:func:`_worker_main` as a local worker does and which the task talks to over a pipe
+:func:`worker_main` as a local worker does and which the task talks to over a pipe
 (:class:`Helper`). The Dask worker is the user's process, with threads of its own, so a run
 could not fork there to share its controllers' start (:func:`cosim.run.can_share_start`), nor
 start with mimalloc (:mod:`cosim.allocator`), and two tasks on two threads would have shared
@@ -38,7 +38,7 @@ CRASH_ENV = "AEB_COSIM_TEST_CRASH_SAMPLE"
 CRASH_ONCE_ENV = "AEB_COSIM_TEST_CRASH_ONCE"
 DELAY_ENV = "AEB_COSIM_TEST_SAMPLE_DELAY_S"
 
-#: A local worker sends its finished rows at least this often [s] (with the next row after it; see _worker_main).
+#: A local worker sends its finished rows at least this often [s] (with the next row after it; see worker_main).
 ROW_BATCH_S = 0.05
 #: A worker process uses one core: its BLAS / OpenMP pools get one thread each (unless the
 #: user set these); W workers with a pool of W threads each would oversubscribe the cores
@@ -151,7 +151,7 @@ class ChunkError(RuntimeError):
 
 
 class Helper:
-    """A process of ours that runs a Dask worker's chunks: :func:`_worker_main` (what a local
+    """A process of ours that runs a Dask worker's chunks: :func:`worker_main` (what a local
     worker runs) in ``python -c``, started with :func:`subprocess.Popen` (a Dask worker is a
     daemonic process, and multiprocessing starts no children there) with the Dask worker's
     environment, one thread for BLAS (:data:`SINGLE_THREAD_ENV`, unless set) and the batch
@@ -337,7 +337,7 @@ def _helper_main(fd: int, parent_pid: int) -> None:
         config_dict, factory, traces, trace_dir = conn.recv()
     except (EOFError, OSError):
         return
-    _worker_main(conn, config_dict, factory, traces, trace_dir)
+    worker_main(conn, config_dict, factory, traces, trace_dir)
 
 
 def _chunk_samples(config, ids, unit) -> Iterator:
@@ -349,7 +349,7 @@ def _exit_on_sigterm(signum, frame) -> None:
     raise SystemExit(128 + signum)
 
 
-def _worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> None:
+def worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> None:
     """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly

@@ -77,6 +77,11 @@ SPEED_MODE_DEFAULT = 31
 # 200 m upstream); a further arrival is dropped and counted in ``rejected_arrivals``
 MAX_WAITING_PER_LANE = 30
 _ACTIVE: "EgoBridge | None" = None   # the bridge that holds this process's libsumo simulation
+
+
+def simulation_open() -> bool:
+    """True while an :class:`EgoBridge` holds this process's libsumo simulation (libsumo runs one)."""
+    return _ACTIVE is not None and _ACTIVE._open
 #: Cars' speed factors: SUMO's ``normc(mean, std, 0.2, 2.0)`` (its passenger default is
 #: normc(1, 0.1, 0.2, 2)), bounds [-] of the truncated normal drawn by :func:`truncated_normal`.
 CAR_SPEED_FACTOR_BOUNDS = (0.2, 2.0)
@@ -133,7 +138,7 @@ def _traffic_vtype_lines(traffic: TrafficSpec) -> list[str]:
     ]
 
 
-def _vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float,
+def vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float,
                mirrored: bool = False) -> str:
     """Vehicle types: the ego (external), a scripted lead, and the traffic mix.
 
@@ -270,6 +275,11 @@ def _cache_dir() -> Path:
         _CACHE_DIR = Path(tempfile.mkdtemp(prefix="aeb-warm-"))
         atexit.register(shutil.rmtree, _CACHE_DIR, True)
     return _CACHE_DIR
+
+
+def warm_states_made() -> int:
+    """How many warm states this process holds (made or loaded since the last clear)."""
+    return len(_WARM_CACHE)
 
 
 def clear_warm_cache() -> None:
@@ -503,7 +513,7 @@ class EgoBridge:
                  sensor_range_m: float = 200.0, max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
                  extra_sumo_args: tuple[str, ...] | list[str] = ()) -> None:
         global _ACTIVE
-        if _ACTIVE is not None and _ACTIVE._open:
+        if simulation_open():
             raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
         self.road = road
         self.net_file, self.lanes, self.length_m = NETWORKS[road][2], NETWORKS[road][3], NETWORKS[road][4]
@@ -517,7 +527,7 @@ class EgoBridge:
         lead_length_m = lead[2] if lead is not None else 4.5
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
-        add.write_text(_vtype_xml(traffic, ego_length_m, lead_length_m))
+        add.write_text(vtype_xml(traffic, ego_length_m, lead_length_m))
         n_warm = int(round(traffic.warmup_s / step_s)) if traffic is not None else 0
         self.insert_s = n_warm * step_s
         self.warm_state: WarmState | None = None

@@ -45,13 +45,13 @@ class SpeedProfile(Protocol):
         ...
 
 
-def _check(name: str, value: float, ok: bool, allowed: str) -> None:
+def require(name: str, value: float, ok: bool, allowed: str) -> None:
     """Raise a ValueError naming field ``name`` and its allowed range."""
     if not ok:
         raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
-def _finite(value: float) -> bool:
+def is_finite_number(value: float) -> bool:
     """True for a finite real number (bools excluded)."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -80,9 +80,9 @@ class ConstantDecelerationToStop:
 
     def __post_init__(self) -> None:
         v0, a, t0 = self.initial_speed_mps, self.decel_mps2, self.t_start_s
-        _check("initial_speed_mps", v0, _finite(v0) and v0 >= 0.0, "a finite number >= 0 (m/s)")
-        _check("decel_mps2", a, _finite(a) and a > 0.0, "a finite number > 0 (m/s^2, positive magnitude)")
-        _check("t_start_s", t0, _finite(t0) and t0 >= 0.0, "a finite number >= 0 (s)")
+        require("initial_speed_mps", v0, is_finite_number(v0) and v0 >= 0.0, "a finite number >= 0 (m/s)")
+        require("decel_mps2", a, is_finite_number(a) and a > 0.0, "a finite number > 0 (m/s^2, positive magnitude)")
+        require("t_start_s", t0, is_finite_number(t0) and t0 >= 0.0, "a finite number >= 0 (s)")
 
     @property
     def t_stop_s(self) -> float:
@@ -147,7 +147,7 @@ class Hold:
 
     def __post_init__(self) -> None:
         d = self.duration_s
-        _check("duration_s", d, _finite(d) and d >= 0.0, "a finite number >= 0 (s)")
+        require("duration_s", d, is_finite_number(d) and d >= 0.0, "a finite number >= 0 (s)")
 
 
 @dataclass(frozen=True)
@@ -183,9 +183,9 @@ class ChangeSpeed:
 
     def __post_init__(self) -> None:
         v, a, r = self.target_speed_mps, self.accel_mps2, self.ramp_s
-        _check("target_speed_mps", v, _finite(v) and v >= 0.0, "a finite number >= 0 (m/s)")
-        _check("accel_mps2", a, _finite(a) and a > 0.0, "a finite number > 0 (m/s^2, positive magnitude)")
-        _check("ramp_s", r, _finite(r) and r >= 0.0, "a finite number >= 0 (s)")
+        require("target_speed_mps", v, is_finite_number(v) and v >= 0.0, "a finite number >= 0 (m/s)")
+        require("accel_mps2", a, is_finite_number(a) and a > 0.0, "a finite number > 0 (m/s^2, positive magnitude)")
+        require("ramp_s", r, is_finite_number(r) and r >= 0.0, "a finite number >= 0 (s)")
 
 
 Segment = Hold | ChangeSpeed
@@ -304,14 +304,14 @@ class PiecewiseProfile:
 
     def __post_init__(self) -> None:
         v0, t0 = self.initial_speed_mps, self.t_start_s
-        _check("initial_speed_mps", v0, _finite(v0) and v0 >= 0.0, "a finite number >= 0 (m/s)")
-        _check("t_start_s", t0, _finite(t0) and t0 >= 0.0, "a finite number >= 0 (s)")
+        require("initial_speed_mps", v0, is_finite_number(v0) and v0 >= 0.0, "a finite number >= 0 (m/s)")
+        require("t_start_s", t0, is_finite_number(t0) and t0 >= 0.0, "a finite number >= 0 (s)")
         segs = self.segments
         ok = not isinstance(segs, (str, bytes)) and hasattr(segs, "__iter__")
-        _check("segments", segs, ok, "a sequence of Hold / ChangeSpeed segments")
+        require("segments", segs, ok, "a sequence of Hold / ChangeSpeed segments")
         segs = tuple(segs)
         for i, seg in enumerate(segs):
-            _check(f"segments[{i}]", seg, isinstance(seg, (Hold, ChangeSpeed)), "a Hold or a ChangeSpeed")
+            require(f"segments[{i}]", seg, isinstance(seg, (Hold, ChangeSpeed)), "a Hold or a ChangeSpeed")
         object.__setattr__(self, "segments", segs)
         pieces = _compile_pieces(float(v0), float(t0), segs)
         object.__setattr__(self, "_pieces", pieces)
@@ -406,12 +406,12 @@ def _validate_trace(times: Sequence[object], speeds: Sequence[object], where: _L
         raise ValueError("times_s must hold at least one sample (at time 0), got none")
     prev: float | None = None
     for i, (t, v) in enumerate(zip(times, speeds)):
-        _check(where("time", i), t, _finite(t), "a finite number (s)")
+        require(where("time", i), t, is_finite_number(t), "a finite number (s)")
         if prev is None:
-            _check(where("time", i), t, t == 0.0, "0 (the trace starts at scenario time 0, s)")
+            require(where("time", i), t, t == 0.0, "0 (the trace starts at scenario time 0, s)")
         else:
-            _check(where("time", i), t, t > prev, f"> the previous time {prev!r} (times strictly increasing, s)")
-        _check(where("speed", i), v, _finite(v) and v >= 0.0, "a finite number >= 0 (m/s)")
+            require(where("time", i), t, t > prev, f"> the previous time {prev!r} (times strictly increasing, s)")
+        require(where("speed", i), v, is_finite_number(v) and v >= 0.0, "a finite number >= 0 (m/s)")
         prev = t  # type: ignore[assignment]
 
 
@@ -456,7 +456,7 @@ class RecordedSpeedTrace:
         for name in ("times_s", "speeds_mps"):
             seq = getattr(self, name)
             ok = not isinstance(seq, (str, bytes)) and hasattr(seq, "__len__") and hasattr(seq, "__iter__")
-            _check(name, seq, ok, "a sequence of numbers")
+            require(name, seq, ok, "a sequence of numbers")
         times, speeds = list(self.times_s), list(self.speeds_mps)
         _validate_trace(times, speeds, _field_locator)
         t = tuple(float(x) for x in times)

@@ -64,6 +64,8 @@ try:   # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python l
         _slot_calls = None
 except ImportError:
     _slot_calls = None
+#: True where the per-slot libsumo calls run from C++ (cosim/_slot_calls.cpp is built and loads).
+COMPILED_SLOT_CALLS = _slot_calls is not None
 
 #: Lateral spacing of the road copies [m].
 ROAD_SPACING_M = 50.0
@@ -299,14 +301,14 @@ class SharedRoads:
         self.length_m = NETWORKS["straight"].length_m
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-roads-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
-        add.write_text(br._vtype_xml(None, 4.5, 4.5, mirrored=True))
+        add.write_text(br.vtype_xml(None, 4.5, 4.5, mirrored=True))
         args = ["sumo", "-n", str(roads_network(self.K)), "-a", str(add),
                 "--step-length", f"{self.dt:.3f}", "--step-method.ballistic", "true",
                 "--collision.action", "warn", "--collision.mingap-factor", "0",
                 "--time-to-teleport", "-1", "--seed", "0",
                 "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
                 "--default.speeddev", "0"]
-        if br._ACTIVE is not None and br._ACTIVE._open:
+        if br.simulation_open():
             raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
         libsumo.start(args)
         self._open = True

@@ -35,7 +35,7 @@ from typing import Any
 
 import pandas as pd
 
-from cosim.manoeuvre import ChangeSpeed, Hold, PiecewiseProfile, _check, _finite
+from cosim.manoeuvre import ChangeSpeed, Hold, PiecewiseProfile, require, is_finite_number
 
 #: The test families, in protocol order.
 FAMILIES: tuple[str, ...] = ("CCRs", "CCRm", "CCRb")
@@ -70,7 +70,7 @@ def _num(value: float) -> str:
 
 
 def _check_family(family: object) -> None:
-    _check("family", family, family in FAMILIES, "one of " + ", ".join(repr(f) for f in FAMILIES))
+    require("family", family, family in FAMILIES, "one of " + ", ".join(repr(f) for f in FAMILIES))
 
 
 @dataclass(frozen=True)
@@ -113,24 +113,24 @@ class NcapTest:
         fam, ve, vt = self.family, self.ego_speed_kmh, self.target_speed_kmh
         a, h = self.target_decel_mps2, self.headway_m
         _check_family(fam)
-        _check("ego_speed_kmh", ve, _finite(ve) and ve > 0.0, "a finite number > 0 (km/h)")
+        require("ego_speed_kmh", ve, is_finite_number(ve) and ve > 0.0, "a finite number > 0 (km/h)")
         if fam == "CCRs":
-            _check("target_speed_kmh", vt, _finite(vt) and vt == 0.0, "0 for CCRs (stationary target, km/h)")
+            require("target_speed_kmh", vt, is_finite_number(vt) and vt == 0.0, "0 for CCRs (stationary target, km/h)")
         elif fam == "CCRm":
-            _check(
+            require(
                 "target_speed_kmh",
                 vt,
-                _finite(vt) and 0.0 < vt < ve,
+                is_finite_number(vt) and 0.0 < vt < ve,
                 f"a finite number in (0, ego_speed_kmh = {ve!r}) for CCRm (km/h)",
             )
         else:
-            _check("target_speed_kmh", vt, _finite(vt) and vt > 0.0, "a finite number > 0 for CCRb (km/h)")
+            require("target_speed_kmh", vt, is_finite_number(vt) and vt > 0.0, "a finite number > 0 for CCRb (km/h)")
         if fam == "CCRb":
-            _check("target_decel_mps2", a, _finite(a) and a > 0.0, "a finite number > 0 for CCRb (m/s^2, magnitude)")
-            _check("headway_m", h, h is not None and _finite(h) and h > 0.0, "a finite number > 0 for CCRb (m)")
+            require("target_decel_mps2", a, is_finite_number(a) and a > 0.0, "a finite number > 0 for CCRb (m/s^2, magnitude)")
+            require("headway_m", h, h is not None and is_finite_number(h) and h > 0.0, "a finite number > 0 for CCRb (m)")
         else:
-            _check("target_decel_mps2", a, _finite(a) and a == 0.0, f"0 for {fam} (constant target speed, m/s^2)")
-            _check("headway_m", h, h is None, f"None for {fam} (the gap follows from TTC = {TTC_START_S} s)")
+            require("target_decel_mps2", a, is_finite_number(a) and a == 0.0, f"0 for {fam} (constant target speed, m/s^2)")
+            require("headway_m", h, h is None, f"None for {fam} (the gap follows from TTC = {TTC_START_S} s)")
 
     # ------------------------------------------------------------ constructors
 
@@ -285,7 +285,7 @@ def impact_score(family: str, impact_speed_kmh: float | None) -> float:
     v = impact_speed_kmh
     if v is None or (isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isnan(v)):
         return 1.0  # no contact
-    _check("impact_speed_kmh", v, _finite(v) and v >= 0.0, "a finite number >= 0 (km/h), or None / NaN for no contact")
+    require("impact_speed_kmh", v, is_finite_number(v) and v >= 0.0, "a finite number >= 0 (km/h), or None / NaN for no contact")
     for limit_kmh, score in IMPACT_SCORE_BANDS:
         if v < limit_kmh:
             return score

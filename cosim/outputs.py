@@ -80,7 +80,7 @@ class OutputError(Exception):
         self.exit_code = exit_code
 
 
-def _reason(exc: OSError) -> str:
+def os_error_reason(exc: OSError) -> str:
     """What went wrong, in the OS's words ("File too large", "No space left on device")."""
     if exc.errno:
         return os.strerror(exc.errno)
@@ -111,7 +111,7 @@ def check_out_dir(folder: Path, option: str = "--out") -> Path:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{where}: cannot create the folder: {_reason(exc)}", 2) from None
+        raise OutputError(f"{where}: cannot create the folder: {os_error_reason(exc)}", 2) from None
     probe = folder / f"{TMP_PREFIX}probe-{os.getpid()}-{secrets.token_hex(4)}"
     try:
         probe.write_bytes(b"aeb-cosim write probe\n")
@@ -121,7 +121,7 @@ def check_out_dir(folder: Path, option: str = "--out") -> Path:
             probe.unlink(missing_ok=True)
         except OSError:
             pass
-        raise OutputError(f"{where}: cannot write in the folder: {_reason(exc)}", 2) from None
+        raise OutputError(f"{where}: cannot write in the folder: {os_error_reason(exc)}", 2) from None
     return folder
 
 
@@ -180,7 +180,7 @@ def remove_outputs(folder: Path) -> list[Path]:
             if d.is_dir() and not any(d.iterdir()):
                 d.rmdir()
     except OSError as exc:
-        raise OutputError(f"cannot remove the previous results in {folder}: {_reason(exc)}", 1) from None
+        raise OutputError(f"cannot remove the previous results in {folder}: {os_error_reason(exc)}", 1) from None
     return gone
 
 
@@ -212,7 +212,7 @@ def atomic_write(path: Path, write: Callable[[Path], object]) -> Path:
         _fsync(tmp)
         os.replace(tmp, path)
     except OSError as exc:
-        raise OutputError(f"cannot write {path}: {_reason(exc)}", 1) from None
+        raise OutputError(f"cannot write {path}: {os_error_reason(exc)}", 1) from None
     finally:
         try:
             tmp.unlink(missing_ok=True)
@@ -284,7 +284,7 @@ def write_figures(folder: Path, draw: Callable[[Path], Iterable[Path]]) -> list[
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"cannot create the folder {folder}: {_reason(exc)}", 1) from None
+        raise OutputError(f"cannot create the folder {folder}: {os_error_reason(exc)}", 1) from None
     tmp = _temp_name(folder / "figures")
     done: list[Path] = []
     try:
@@ -296,11 +296,11 @@ def write_figures(folder: Path, draw: Callable[[Path], Iterable[Path]]) -> list[
                 _fsync(p)
                 os.replace(p, final)
             except OSError as exc:
-                raise OutputError(f"cannot write {final}: {_reason(exc)}", 1) from None
+                raise OutputError(f"cannot write {final}: {os_error_reason(exc)}", 1) from None
             done.append(final)
     except OSError as exc:
         name = _failed_file(exc, tmp)
-        raise OutputError(f"cannot write {folder / name if name else folder}: {_reason(exc)}", 1) from None
+        raise OutputError(f"cannot write {folder / name if name else folder}: {os_error_reason(exc)}", 1) from None
     finally:
         try:
             if tmp.is_dir():
@@ -522,7 +522,7 @@ class ChunkStore:
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise OutputError(f"cannot create the folder {self.folder}: {_reason(exc)}", 1) from None
+            raise OutputError(f"cannot create the folder {self.folder}: {os_error_reason(exc)}", 1) from None
         import pandas as pd
 
         return write_parquet(self.path(row["controller"], row["test_id"]), pd.DataFrame([row]))

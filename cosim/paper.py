@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S, _check
+from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S, check_range
 from aeb.slip_lqr import GainSchedule
 from analysis.paper_metrics import paper_summary
 from cosim.run import run_scenario
@@ -65,14 +65,14 @@ class PaperScenario:
     max_duration_s: float = 15.0
 
     def __post_init__(self) -> None:
-        _check("speed_kmh", self.speed_kmh, lo=0.0, hi=250.0, lo_open=True)
-        _check("gap_m", self.gap_m, lo=0.0, hi=500.0, lo_open=True)
-        _check("lead_decel_mps2", self.lead_decel_mps2, lo=0.0, hi=15.0, lo_open=True)
-        _check("mu", self.mu, lo=0.0, hi=1.5, lo_open=True)
-        _check("margin_m", self.margin_m, lo=0.0, hi=50.0)
-        _check("ego_step_s", self.ego_step_s, lo=EGO_STEP_MIN_S, hi=EGO_STEP_MAX_S)
-        _check("sumo_step_s", self.sumo_step_s, lo=0.0, hi=1.0, lo_open=True)
-        _check("max_duration_s", self.max_duration_s, lo=0.0, hi=600.0, lo_open=True)
+        check_range("speed_kmh", self.speed_kmh, lo=0.0, hi=250.0, lo_open=True)
+        check_range("gap_m", self.gap_m, lo=0.0, hi=500.0, lo_open=True)
+        check_range("lead_decel_mps2", self.lead_decel_mps2, lo=0.0, hi=15.0, lo_open=True)
+        check_range("mu", self.mu, lo=0.0, hi=1.5, lo_open=True)
+        check_range("margin_m", self.margin_m, lo=0.0, hi=50.0)
+        check_range("ego_step_s", self.ego_step_s, lo=EGO_STEP_MIN_S, hi=EGO_STEP_MAX_S)
+        check_range("sumo_step_s", self.sumo_step_s, lo=0.0, hi=1.0, lo_open=True)
+        check_range("max_duration_s", self.max_duration_s, lo=0.0, hi=600.0, lo_open=True)
         ratio = self.sumo_step_s / self.ego_step_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}")

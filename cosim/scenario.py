@@ -730,7 +730,7 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | tuple[str, ..
         raise ScenarioError(f"{path.name}: {exc}") from None
 
 
-def _parse_value(text_value: str):
+def parse_set_value(text_value: str):
     try:
         return tomllib.loads(f"v = {text_value}")["v"]
     except tomllib.TOMLDecodeError:
@@ -790,7 +790,7 @@ def apply_overrides(sc: Scenario, overrides) -> Scenario:
         if "=" not in item:
             raise ScenarioError(f"--set {item!r}: expected key=value")
         key, raw = item.split("=", 1)
-        pairs.append((key.strip(), _parse_value(raw.strip())))
+        pairs.append((key.strip(), parse_set_value(raw.strip())))
     keys = {k for k, _ in pairs}
     if any(k == "lead.csv" and v for k, v in pairs) and isinstance(data.get("lead"), dict):
         for scripted in ("segments", "speed_kmh", "start_delay_s"):

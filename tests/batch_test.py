@@ -166,12 +166,12 @@ def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
 
 def test_sampled_column_types():
     import pyarrow as pa
-    assert batch._arrow_type([1, 2], "ego_lane") == pa.int64()
-    assert batch._arrow_type([1, 2.5], "x") == pa.float64()
-    assert batch._arrow_type(["dry", 0.5], "road_friction") == pa.string()   # a preset name or a number
-    assert batch._arrow_type([True, False], "b") == pa.bool_()
+    assert batch.arrow_type([1, 2], "ego_lane") == pa.int64()
+    assert batch.arrow_type([1, 2.5], "x") == pa.float64()
+    assert batch.arrow_type(["dry", 0.5], "road_friction") == pa.string()   # a preset name or a number
+    assert batch.arrow_type([True, False], "b") == pa.bool_()
     with pytest.raises(batch.BatchError, match="sampled field x"):
-        batch._arrow_type([object()], "x")
+        batch.arrow_type([object()], "x")
 
 
 # -- resume after a real SIGKILL, Ctrl-C ----------------------------------------------------------

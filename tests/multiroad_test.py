@@ -192,8 +192,8 @@ def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch
     samples = cfg.samples(range(300, 340))   # sample 308 collides with both controllers (seed 1)
     plain = {(r["sample_id"], r["controller"]): r for r in run_chunk(samples, ["smc", "lqr"])}
     alone = []
-    real_alone = runner._alone
-    monkeypatch.setattr(runner, "_alone", lambda *a, **k: alone.append(a[:2]) or real_alone(*a, **k))
+    real_alone = runner.run_alone
+    monkeypatch.setattr(runner, "run_alone", lambda *a, **k: alone.append(a[:2]) or real_alone(*a, **k))
     rows = list(run_chunk(samples, ["smc", "lqr"], traces="collisions", trace_dir=tmp_path))
     hits = sorted((r["sample_id"], r["controller"]) for r in rows if r["collision"])
     assert len(rows) == 80 and all(r["status"] == "ok" and r["error"] == "" for r in rows)

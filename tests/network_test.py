@@ -11,7 +11,7 @@ import sumolib
 
 import sumo_nets
 from cosim import network
-from cosim.bridge import EGO_TYPE, LEAD_TYPE, _vtype_xml
+from cosim.bridge import EGO_TYPE, LEAD_TYPE, vtype_xml
 from cosim.network import (
     NET_DIR,
     STRAIGHT_EDGES,
@@ -134,7 +134,7 @@ def test_speed_limits_allow_the_schema_and_motorway_speeds() -> None:
 
 def test_ego_and_lead_vtypes_are_faster_than_every_road() -> None:
     """SUMO caps a vehicle at its vType's maxSpeed: it must not cut the ego below the road's limit."""
-    vtypes = _vtype_xml(None, 4.5, 4.5)
+    vtypes = vtype_xml(None, 4.5, 4.5)
     fastest = max(road.speed_limit_mps for road in NETWORKS.values())
     for vtype in (EGO_TYPE, LEAD_TYPE):
         line = next(ln for ln in vtypes.splitlines() if f'id="{vtype}"' in ln)

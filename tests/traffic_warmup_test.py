@@ -65,9 +65,9 @@ def test_pooled_run_is_reproducible_in_a_fresh_process_and_after_other_runs():
 def test_a_run_loading_the_cached_state_equals_the_run_that_made_it():
     bridge.clear_warm_cache()
     made = run_scenario(pooled(21))
-    assert len(bridge._WARM_CACHE) == 1
+    assert bridge.warm_states_made() == 1
     loaded = run_scenario(pooled(21))
-    assert len(bridge._WARM_CACHE) == 1
+    assert bridge.warm_states_made() == 1
     assert_same_run(made, loaded)
 
 

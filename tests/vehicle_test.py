@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aeb.integrator import _residual
+from aeb.integrator import residual
 
 from aeb.params import ModelParams, TyreParams, VehicleParams
 from aeb.vehicle import EgoState, Plant
@@ -113,7 +113,7 @@ def _residual_at(v, wf, wr, start=(20.0, 60.0, 60.0), tb=(500.0, 300.0)):
     """The integrator's backward-Euler residual and Jacobian (the code Newton uses) at (V, omega_f, omega_r),
     for a fixed state at the start of the step and fixed brake torques."""
     p, t, mp = VEH, TyreParams(), ModelParams()
-    out = _residual(v, wf, wr, start[0], start[1], start[2], tb[0], tb[1], 0.0, 0.0, H, p.mass_kg, p.g_mps2, p.lr_m,
+    out = residual(v, wf, wr, start[0], start[1], start[2], tb[0], tb[1], 0.0, 0.0, H, p.mass_kg, p.g_mps2, p.lr_m,
                     p.wheelbase_m, p.h_m, p.wheel_radius_m, p.wheel_inertia_kgm2, t.B, t.C, t.D,
                     mp.slip_speed_floor_mps)
     return np.array(out[:3]), np.array(out[3:12]).reshape(3, 3)
