@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-import stops
+from tests.support import stops
 
 from aeb.params import EgoConfig, TyreParams
 from aeb.road import (

@@ -26,12 +26,11 @@ from cosim.batch_config import batch_config_from_dict
 from cosim.cli import main
 from cosim.paper import PaperScenario, run_paper
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-@pytest.fixture(autouse=True)
-def _worktree_on_path(monkeypatch):
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+# subprocesses import this checkout (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("worktree_on_path")
 
 
 def _png_ok(path) -> None:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -58,16 +57,8 @@ TRAFFIC_N = 3
 KEYS = ["sample_id", "controller"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _worktree_on_path():
-    """Worker processes (spawned, Dask) import this checkout's packages."""
-    old = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), old or ""])
-    yield
-    if old is None:
-        os.environ.pop("PYTHONPATH", None)
-    else:
-        os.environ["PYTHONPATH"] = old
+# subprocesses import this checkout (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("worktree_on_path")
 
 
 def _table(out: Path) -> pd.DataFrame:

@@ -45,7 +45,7 @@ def test_release_time_matches_the_kinematics(run):
     # the ego brakes at the friction peak from t = 0, so the first release is the ideal one
     # delayed only by the slip build-up (a few ms)
     t_ideal = ideal_release_time()
-    assert t_ideal == pytest.approx(1.6332, abs=1e-4)   # the formula of the README
+    assert t_ideal == pytest.approx(1.6332, abs=1e-4)   # the formula of docs/paper-scenario.md
     assert t_ideal <= run.summary["t_release_s"] <= t_ideal + 0.02
     assert run.summary["t_release_s"] < run.summary["t_reengage_s"] < 3.0
 

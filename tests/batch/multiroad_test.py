@@ -11,6 +11,7 @@ whole Euro NCAP grid.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -85,7 +86,23 @@ def test_compiled_calls_are_built():
     """The install built cosim._slot_calls and it found its libsumo functions (else batches fall back,
     silently slower, to the Python loops)."""
     import cosim.multiroad as mr
-    assert mr._slot_calls is not None, "cosim._slot_calls is not built (no C++ compiler at install?)"
+    assert mr.COMPILED_SLOT_CALLS, "cosim._slot_calls is not built (no C++ compiler at install?)"
+
+
+def test_compiled_calls_are_used_only_with_the_libsumo_release_they_were_written_for():
+    """The extension looks up libsumo's C++ symbols by their mangled names: another release may
+    keep a name and change what it does, so any release but SLOT_CALLS_LIBSUMO's runs the Python
+    loops (with a warning), and the dependencies hold libsumo to that release."""
+    import tomllib
+
+    import cosim.multiroad as mr
+    assert mr.slot_calls_fit(mr.libsumo_release())          # this install's
+    assert mr.slot_calls_fit(mr.SLOT_CALLS_LIBSUMO + ".7")
+    for other in ("1.29.0", "1.2.8", "2.28.0", "unknown", ""):
+        assert not mr.slot_calls_fit(other), other
+    deps = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]["dependencies"]
+    for wheel in ("libsumo", "eclipse-sumo", "sumolib", "sumo-data"):
+        assert f"{wheel}=={mr.SLOT_CALLS_LIBSUMO}.*" in deps, wheel
 
 
 def test_compiled_calls_equal_the_python_loops(alone):
@@ -183,12 +200,11 @@ def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch
     """--traces collisions: a kept trace is a run alone (a simulation of its own), made after the
     shared roads' SUMO closed. Made inside the roads' loop it ended their simulation, and the rest
     of the chunk silently ran alone, one run at a time (188 of 800 runs in one chunk)."""
-    from pathlib import Path
 
     import cosim.batch_runner as runner
     from cosim.batch_config import load_batch_config
 
-    cfg = load_batch_config(Path(__file__).resolve().parent.parent / "examples" / "lead_braking_mc.toml", n=400)
+    cfg = load_batch_config(Path(__file__).resolve().parents[2] / "examples" / "lead_braking_mc.toml", n=400)
     samples = cfg.samples(range(300, 340))   # sample 308 collides with both controllers (seed 1)
     plain = {(r["sample_id"], r["controller"]): r for r in run_chunk(samples, ["smc", "lqr"])}
     alone = []

@@ -18,7 +18,7 @@ from cosim.batch_config import (CONTROLLERS, BatchConfig, BatchConfigError, Dist
                                 load_batch_config, scenario_seed)
 from cosim.scenario import KMH, ScenarioError, apply_overrides, load_scenario
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def write(tmp_path: Path, fields: str = "", *, base="paper", n=40, seed=3, method="random", head: str = "",

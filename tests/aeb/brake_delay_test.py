@@ -1,32 +1,25 @@
 """Brakes with delay: the brake chain (dead time, rate limit, first-order lag),
 the controllers' actuator-state feedback, the supervisor's reaction distance, and the lag table.
 
-The table runs are those of ``benchmarks/brake_delay.py`` (the lead moved exactly, no SUMO).
+The table runs are those of ``tests/support/brake_delay.py``, printed by ``benchmarks/brake_delay.py`` (the lead moved exactly, no SUMO).
 """
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-import stops
+from tests.support import stops
 
 from aeb.actuator import (HYDRAULIC_BRAKE, BrakeActuator, BrakeLag, equivalent_delay_s, feedback_command,
                           feedback_ratio_of, predicted_state)
 from aeb.params import ActuatorParams, EgoConfig, SupervisorParams
 from aeb.supervisor import braking_threshold, supervise, threshold_of
 
-_spec = importlib.util.spec_from_file_location(
-    "brake_delay", Path(__file__).resolve().parents[1] / "benchmarks" / "brake_delay.py")
-bd = importlib.util.module_from_spec(_spec)
-sys.modules["brake_delay"] = bd   # dataclasses look their module up
-_spec.loader.exec_module(bd)
+from tests.support import brake_delay as bd
 
 G, D = 9.81, 0.9
 STEPS = (1e-3, 1e-4)

@@ -12,9 +12,7 @@ The rise and distance measurements are those of ``benchmarks/brake_rise.py``.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -32,11 +30,7 @@ from cosim.point_mass import CLEAR_BAND_M, agreement, beside_point_mass, lead_tr
 from cosim.run import run_scenario
 from cosim.scenario import ScenarioError, load_scenario
 
-_spec = importlib.util.spec_from_file_location(
-    "brake_rise", Path(__file__).resolve().parents[1] / "benchmarks" / "brake_rise.py")
-br = importlib.util.module_from_spec(_spec)
-sys.modules["brake_rise"] = br
-_spec.loader.exec_module(br)
+from tests.support import brake_rise as br
 
 G, D = 9.81, 0.9
 STEPS = (1e-3, 1e-4)

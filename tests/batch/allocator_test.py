@@ -16,7 +16,7 @@ import pytest
 from cosim import allocator, batch
 from cosim.batch_config import load_batch_config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LINUX = sys.platform.startswith("linux")
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -47,10 +46,8 @@ RARE = ROOT / "examples" / "lead_braking_rare.toml"
 ACCEL, HEADWAY, LATENCY = "lead.segments.0.accel_mps2", "lead.time_headway_s", "sensor.latency_s"
 
 
-@pytest.fixture(autouse=True)
-def _worktree_on_path(monkeypatch):
-    """Spawned workers import this checkout's packages."""
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+# subprocesses import this checkout (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("worktree_on_path")
 
 
 def rare_dict(**changes) -> dict:

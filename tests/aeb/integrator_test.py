@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import stops
+from tests.support import stops
 
 from aeb.ego import Ego
 from aeb.integrator import backward_euler_step

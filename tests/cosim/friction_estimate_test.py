@@ -23,9 +23,7 @@ Checked here, at ego steps of 1 ms and 0.1 ms:
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,9 +33,7 @@ from aeb.switching import EMERGENCY, MODE_NAMES
 from cosim.run import run_scenario
 from cosim.scenario import load_scenario
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from friction_cases import INSTANTANEOUS, friction_case  # noqa: E402
+from tests.support.friction_cases import INSTANTANEOUS, friction_case
 
 G = 9.81
 STEPS = (1e-3, 1e-4)
@@ -127,7 +123,7 @@ def test_hydraulic_full_stop_believed_dry_shorter_and_physical(road, gain_m, con
     and ice the trigger (0.5) lies above the peak slip (0.31, 0.39): no friction is thrown away."""
     from aeb.actuator import HYDRAULIC_BRAKE
     from aeb.params import ActuatorParams, EgoConfig, SupervisorParams
-    from stops import full_braking_stop
+    from tests.support.stops import full_braking_stop
 
     tyre = friction_preset(road)
     v0 = 50 / 3.6

@@ -22,9 +22,7 @@ the slip controllers still stand down below 4 m/s. Checked here:
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,8 +36,7 @@ from aeb.switching import STOPPING
 from cosim.run import run_scenario
 from cosim.scenario import load_scenario
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from friction_cases import INSTANTANEOUS, friction_case  # noqa: E402
+from tests.support.friction_cases import INSTANTANEOUS, friction_case
 
 G = 9.81
 STEPS = (1e-3, 1e-4)
@@ -146,7 +143,7 @@ def test_dry_stopping_through_a_lagged_brake_same_at_both_steps():
     Without the limit the front wheel locked at 3.9 m/s at a 1 ms step (slip 1.0, minimum gap
     0.81 m) but not at 0.1 ms (slip 0.06): a lock that followed the step size, numerics. With the
     limit both steps give the same stop: slip below 0.25 and 1.00 m short of the target."""
-    import brake_delay as bd
+    from tests.support import brake_delay as bd
 
     def run(h, ratio):
         cfg = bd.config("lqr", 0.02, True, h)

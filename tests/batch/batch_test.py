@@ -40,10 +40,8 @@ TIMEOUT_S = 180.0
 ROOT = Path(cosim.__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _worktree_on_path(monkeypatch):
-    """Subprocesses (the CLI, spawned workers, Dask workers) import this checkout's packages."""
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+# subprocesses import this checkout (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("worktree_on_path")
 
 
 # Short CCRs runs: a 12 m sensor and 4.5 s, so the faster samples collide (about 30-60 ms a run;

@@ -28,7 +28,7 @@ import cosim
 from cosim.network import NETWORKS
 from cosim.presets import PRESET_DIR, preset_names, preset_path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 # Top-level entries of the checkout a wheel build has no business reading.
 _SKIP_TOP = {".git", ".venv", "venv", "build", "dist", "results", ".pytest_cache", "tests", "benchmarks", ".ci"}

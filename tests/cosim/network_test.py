@@ -34,7 +34,7 @@ def test_sumo_home_is_set() -> None:
 def test_paths_point_into_repo() -> None:
     # NET_DIR is the data package sumo_nets; in this (editable) checkout that is <repo>/sumo_nets.
     assert NET_DIR == Path(sumo_nets.__file__).resolve().parent
-    assert NET_DIR == Path(__file__).resolve().parent.parent / "sumo_nets"
+    assert NET_DIR == Path(__file__).resolve().parents[2] / "sumo_nets"
     for road in NETWORKS.values():
         for f in (road.nodes, road.edges, road.net):
             assert f.is_file(), f

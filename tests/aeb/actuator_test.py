@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-import stops
+from tests.support import stops
 
 from aeb.actuator import BrakeLag
 from aeb.integrator import backward_euler_step

@@ -24,7 +24,7 @@ from cosim.bridge import EGO_ID, EgoBridge, truncated_normal, warm_state, warmup
 from cosim.run import run_scenario
 from cosim.scenario import HardBrakingSpec, TrafficSpec, load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 OVERRIDES = ["duration_s=4", "traffic.warmup_s=20", "ego_start_m=600", "traffic.warmup_pool=4",
              "traffic.hard_braking.rate_per_veh_h=600", "trace_resolution=sumo_step"]
 
@@ -49,7 +49,7 @@ def assert_same_run(a, b) -> None:
 def test_pooled_run_is_reproducible_in_a_fresh_process_and_after_other_runs():
     """Seed 11 in a fresh process, and here after runs of other seeds (some on the same warm
     state, some not): the same trace and outcome, bit for bit."""
-    code = ("import sys, tests.traffic_warmup_test as t; from cosim.run import run_scenario; "
+    code = ("import sys, tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario; "
             "print(t.digest(run_scenario(t.pooled(11))))")
     fresh = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True,
                            text=True).stdout.strip().splitlines()[-1]
@@ -188,7 +188,7 @@ def test_shared_warm_state_folder_gives_the_same_run(tmp_path, monkeypatch):
     made = run_scenario(pooled(21))
     files = sorted(p.suffix for p in (tmp_path / "warm").iterdir())
     assert files == [".json", ".lock", ".xml"]   # the state, its metadata and the lock its maker held
-    code = ("import tests.traffic_warmup_test as t; from cosim.run import run_scenario; "
+    code = ("import tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario; "
             "print(t.digest(run_scenario(t.pooled(21))))")
     loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True, text=True,
                             env={**__import__("os").environ, bridge.WARM_DIR_ENV: str(tmp_path / "warm")}
@@ -207,7 +207,7 @@ def test_a_shared_warm_state_is_made_once(tmp_path):
     assert run.outcome["sim_time_s"] == pytest.approx(4.0) and run.outcome["end_reason"] == "duration"
     own = digest(run)
     bridge.clear_warm_cache()
-    code = ("import cosim.bridge as b, tests.traffic_warmup_test as t; from cosim.run import run_scenario\n"
+    code = ("import cosim.bridge as b, tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario\n"
             "made = b.make_warm_state\n"
             "def counted(*a, **k):\n    print('MADE', flush=True)\n    return made(*a, **k)\n"
             "b.make_warm_state = counted\n"
