@@ -60,9 +60,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import fmax, fmin, same_bits, vec
+from .numerics import fmax, fmin, same_bits, vec
 from .actuator import feedback_ratio_of
 from .driver import driver_decide_one
 from .params import DECISION_KIND, EgoConfig
@@ -389,7 +389,7 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     # STOPPING phase ends), then T = min(open-loop T, the torque that holds lim at the measured
     # deceleration). With the friction known the slip never reaches lim (2 lambda*): no effect.
     # (Not in EMERGENCY: there a limit from the believed tyre lies below the peak slip of snow and
-    # ice, 0.31 and 0.39, and lengthened the dry-believing stop on ice by 16 %; see the README.)
+    # ice, 0.31 and 0.39, and lengthened the dry-believing stop on ice by 16 %; see docs/friction.md.)
     lim = par.stop_slip_limit
     if mode == STOPPING and lim > 0.0:
         if lam_f > lim:

@@ -27,7 +27,7 @@ Parameters: :class:`aeb.params.DriverParams` (fields ``driver_*`` of
 
 from __future__ import annotations
 
-from numba import njit
+from .kernel_cache import njit
 
 from .supervisor import S_STAGE, S_TIMER
 

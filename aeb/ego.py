@@ -34,11 +34,12 @@ the sensor's own order (:meth:`aeb.sensor.LeadSensor.draw`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import borrowed, fmin, same_bits
+from .numerics import borrowed, fmin, same_bits
 from .actuator import (BrakeActuator, actuator_one, advance_prediction, dead_steps_of, feedback_command,
                        feedback_ratio_of)
 from .controller import (CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params,
@@ -155,7 +156,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
     sensor is not ideal moves its sample count ``s_count`` and cursor ``s_cursor`` on by K
     (:meth:`aeb.sensor.LeadSensor.reserve` must have made K numbers available beforehand).
     """
-    # borrowed views (aeb._num.borrowed): the blocks inlined below bind these arrays at every
+    # borrowed views (aeb.numerics.borrowed): the blocks inlined below bind these arrays at every
     # substep, and counting references to them was 40 % of this kernel; the caller holds them
     (active, inp, par, steps, has_inc, x, v, w, inc_v, inc_w, lag_torque, act_held, act_buf, pred_torque, pred_held,
      s_count, s_pool, s_cursor, s_gap_std, s_speed_std, s_dropout, s_latency) = (
@@ -529,11 +530,18 @@ class Ego:
         self._inc_w = np.zeros((n, 2))
         self._inputs = np.empty((6, n))
         self._no_log = np.empty((_N_LOG, 0, 0))
-        self._last_duration, self._last_K = None, 0
+        self._last_duration: float | None = None
+        self._last_K = 0
         # advance_one: its kernel argument list (the same objects every call), the state it advances in
         # place, its inputs' and outputs' arrays, and the kernel's compiled entry point for those types
-        self._one_call = self._one_state = self._one_inputs = self._one_out = self._one_accel = None
-        self._one_entry = self._one_rearm = None
+        # (all set together by _one_gather)
+        self._one_call: tuple | None = None
+        self._one_state: EgoState | None = None
+        self._one_inputs: memoryview[float] | None = None
+        self._one_out: np.ndarray | None = None
+        self._one_accel: np.ndarray | None = None
+        self._one_entry: Callable[..., object] | None = None
+        self._one_rearm: float | None = None
 
     @property
     def n(self) -> int:
@@ -564,6 +572,7 @@ class Ego:
         if config.controller == "lqr":
             schedule = lqr_schedule or gain_schedule(config.vehicle, config.assumed_tyre, config.lqr)
         row = ego_params(config, self._schedules.index_of(schedule), schedule)
+        assert EGO_DTYPE.names is not None   # a structured dtype: its fields' names
         self.params[i] = tuple(row[name] for name in EGO_DTYPE.names)
         ctl = self.controller
         reg = ctl.regulator
@@ -673,6 +682,7 @@ class Ego:
         if call is None or self.state is not self._one_state or call[0] != K or self._one_rearm != self.rearm_s:
             call = self._one_gather(K)
         inp = self._one_inputs   # float64 stores, as numpy's (a bool is 1.0 or 0.0)
+        assert inp is not None   # gathered with call
         inp[0] = lead_rear_pos_m
         inp[1] = lead_speed_mps
         inp[2] = lead_accel_mps2
@@ -684,6 +694,7 @@ class Ego:
         if not ideal:
             sensor.reserve(K)   # the kernel moves the counts and cursors
         out = self._one_out
+        assert out is not None   # gathered with call
         out[1, 0] = np.inf
         entry = self._one_entry
         if entry is not None:
@@ -691,6 +702,7 @@ class Ego:
         else:
             _advance_kernel(*call)
             self._one_entry = _compiled_entry(_advance_kernel, call)
+        assert self._one_accel is not None   # gathered with call
         self.last_accel_mps2 = self._one_accel
         self._steps += K
         self.time_s = self._steps * self.config.step_s
@@ -706,7 +718,9 @@ class Ego:
         pre, mid, post = self._kernel_args()
         out = np.empty((2, 1))
         self._one_out, self._one_accel = out, out[0]
-        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # the (6, 1) inputs, flat
+        # the (6, 1) inputs, flat; the ignore: an ndarray has the buffer protocol, but numpy's stubs
+        # declare its __buffer__ (PEP 688) only for Python >= 3.12, so for 3.10 it is no "Buffer"
+        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # type: ignore[arg-type]
         self._one_rearm = self.rearm_s
         self._one_call = (K, self.config.step_s, *pre, s.position_m, s.speed_mps, s.wheel_speed_radps, *mid, out,
                           self.outcome, float(self.rearm_s), False, self._no_log, *post)
@@ -767,7 +781,7 @@ class Ego:
         out[1] = np.inf
         pre, mid, post = self._kernel_args()
         _advance_kernel(K, h, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), record, log, *post)
-        if record:
+        if recorder is not None:
             recorder.record_packed(LOG_COLUMNS, log, _LOG_DTYPES)
         self.state = EgoState(x, v, w)
         self.last_accel_mps2 = out[0]

@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .vehicle import EgoState, Plant, TyreState
 

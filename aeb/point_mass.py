@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .actuator import actuator_one, advance_prediction, dead_steps_of, feedback_command, feedback_ratio_of
 from .params import EgoConfig

@@ -90,24 +90,25 @@ class Recorder:
 
     def columns(self) -> dict[str, np.ndarray]:
         """Histories as arrays of shape (steps, n)."""
-        if self._names is None:
+        names = self._names
+        if names is None:
             return {}
         # runs of consecutive packed blocks are joined first: one concatenation per run, not per block and column
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in self._names}
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in names}
         dtypes: dict = {}
         run: list[np.ndarray] = []
 
         def flush() -> None:
             if run:
                 big = run[0] if len(run) == 1 else np.concatenate(run, axis=1)
-                for c, name in enumerate(self._names):
+                for c, name in enumerate(names):
                     parts[name].append(big[c])
                 run.clear()
 
         for chunk in self._chunks:
             if isinstance(chunk, dict):
                 flush()
-                for name in self._names:
+                for name in names:
                     parts[name].append(chunk[name])
             else:
                 run.append(chunk[1])

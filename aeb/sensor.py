@@ -35,8 +35,10 @@ through a per-vehicle cursor.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .params import SensorParams
 
@@ -95,7 +97,9 @@ def _spawn_used(rng: np.random.Generator, params: SensorParams) -> tuple:
     draws from built, None for the others: the same streams (Generator.spawn builds each child
     generator from the next child seed sequence) at less than half the cost, per scenario start."""
     bits = type(rng.bit_generator)
-    seqs = rng.bit_generator.seed_seq.spawn(3)
+    # numpy types seed_seq as the ISeedSequence interface, which has no spawn; here it is the
+    # SeedSequence that rng.spawn would spawn from too (and what bits(seed=...) takes)
+    seqs = cast(np.random.SeedSequence, rng.bit_generator.seed_seq).spawn(3)
     used = (params.gap_noise_std_m > 0.0, params.speed_noise_std_mps > 0.0, params.dropout_probability > 0.0)
     return tuple(type(rng)(bits(seed=ss)) if u else None for ss, u in zip(seqs, used))
 
@@ -148,6 +152,7 @@ class LeadSensor:
         self._held_det = np.zeros(n, dtype=bool)
         self._streams: list = [None] * n
         if params.is_random:
+            assert rng is not None   # checked above: a random sensor raises without rng
             children = rng.spawn(3 * n)
             self._streams = [tuple(children[3 * i:3 * i + 3]) for i in range(n)]
         self.pool = np.zeros((3, n, self.POOL))
@@ -174,7 +179,11 @@ class LeadSensor:
         self._count[i] = 0
         self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
         was_random = self._streams[i] is not None
-        self._streams[i] = _spawn_used(rng, params) if params.is_random else None
+        if params.is_random:
+            assert rng is not None   # checked above: a random sensor raises without rng
+            self._streams[i] = _spawn_used(rng, params)
+        else:
+            self._streams[i] = None
         self._n_random += (self._streams[i] is not None) - was_random
         self._set_flags()
         if params.is_random:

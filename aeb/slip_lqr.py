@@ -36,9 +36,9 @@ true target. This is one source of the LQR's slip error, as the paper says of it
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import as_float, fmax, fmin
+from .numerics import as_float, fmax, fmin
 from .params import LQRParams, TyreParams, VehicleParams
 from .tyre import friction, friction_of, friction_slope
 

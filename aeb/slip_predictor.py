@@ -34,7 +34,7 @@ friction estimate read the measured car.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .actuator import lag_update
 from .integrator import newton_solve_forces

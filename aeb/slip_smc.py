@@ -27,7 +27,7 @@ friction estimate the equivalent control is wrong and the switching term absorbs
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
 from .params import SMCParams, VehicleParams
 

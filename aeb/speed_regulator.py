@@ -28,9 +28,9 @@ that those kernels update in place, and its methods are batch wrappers.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import fmax, fmin, vec
+from .numerics import fmax, fmin, vec
 from .params import PIDParams
 
 

@@ -26,9 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import as_float, vec
+from .numerics import as_float, vec
 from .params import SupervisorParams
 
 

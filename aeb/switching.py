@@ -19,9 +19,9 @@ The modes are small integers so a batch can hold them in one array.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import vec
+from .numerics import vec
 
 CRUISE = 0
 EMERGENCY = 1

@@ -25,7 +25,7 @@ All parameters are :class:`aeb.params.TTCAEBParams` (fields ``ttc_*`` of
 
 from __future__ import annotations
 
-from numba import njit
+from .kernel_cache import njit
 
 from .supervisor import S_STAGE
 

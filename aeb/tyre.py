@@ -11,9 +11,9 @@ kernels call with scalars.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import as_float, fmax, fmin
+from .numerics import as_float, fmax, fmin
 from .params import TyreParams
 
 

@@ -40,9 +40,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 
-from ._num import fmax
+from .numerics import fmax
 from .params import ModelParams, TyreParams, VehicleParams, check_no_wheel_lift
 from .tyre import friction_of
 

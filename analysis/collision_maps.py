@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 import statsmodels.api as sm
+from statsmodels.genmod.generalized_linear_model import GLMResultsWrapper
 from statsmodels.tools.sm_exceptions import PerfectSeparationError, PerfectSeparationWarning
 
 from analysis.binomial import check_confidence, rate_interval
@@ -107,7 +108,7 @@ class LogisticSurface:
     ``result.conf_int()`` named by :attr:`terms_names`), ``grid`` (DataFrame: ``x``, ``y`` in the
     parameters' units, ``p``, ``p_low``, ``p_high``), the column names ``x``, ``y``, ``terms``."""
 
-    result: object
+    result: GLMResultsWrapper
     grid: pd.DataFrame
     x: str
     y: str

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import cast
 
 import matplotlib
 
@@ -240,9 +241,10 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
     hit = contacts(df, col)
     groups = list(dict.fromkeys(df[by])) if by else [None]
     speeds = hit[col].astype(float)
-    if np.ndim(bins) == 0:
+    edges: int | Sequence[float] | np.ndarray = bins
+    if np.ndim(bins) == 0:   # a number of bins
         hi = float(speeds.max()) if len(speeds) else 1.0
-        bins = np.linspace(0.0, max(hi, 1.0) * 1.02, int(bins) + 1)
+        edges = np.linspace(0.0, max(hi, 1.0) * 1.02, int(cast(int, bins)) + 1)
     fig, (ah, ae) = plt.subplots(1, 2, figsize=(10, 4.2))
     colours = plt.get_cmap("tab10")
     for gi, g in enumerate(groups):
@@ -252,7 +254,7 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
         label = f"{g if g is not None else 'all'}: {len(v)} contacts / {n_runs} runs"
         c = colours(gi % 10)
         if len(v):
-            ah.hist(v, bins=bins, histtype="step", lw=1.6, color=c, label=label)
+            ah.hist(v, bins=edges, histtype="step", lw=1.6, color=c, label=label)
             ae.step(np.r_[0.0, v], np.r_[0.0, np.arange(1, len(v) + 1) / len(v)], where="post", color=c, lw=1.6,
                     label=label)
         else:
@@ -291,7 +293,7 @@ def injury_risk_figure(age: float | Sequence[float] = (30.0, 50.0, 70.0), risk_f
     the runs' impact speeds, drawn as a rug under the curves (NaN = no contact, skipped).
     """
     fn = risk_fn or _default_risk_fn()
-    ages = [float(age)] if np.ndim(age) == 0 else [float(a) for a in age]
+    ages = [float(cast(float, age))] if np.ndim(age) == 0 else [float(a) for a in cast("Sequence[float]", age)]
     if not ages:
         raise ValueError("age: give at least one age in years")
     if not speed_max_kmh > 0:
@@ -345,9 +347,9 @@ def ncap_matrix_figure(ncap_df: pd.DataFrame, colour_fn: Callable[[pd.Series], s
     bad = sorted(set(df.loc[~failed, "colour"].dropna()) - set(NCAP_COLOURS))
     if bad:
         raise ValueError(f"ncap_df: colour {bad} not one of {list(NCAP_COLOURS)}")
-    for c in ("target_decel_mps2", "headway_m"):
-        if c not in df.columns:
-            df[c] = np.nan
+    for name in ("target_decel_mps2", "headway_m"):
+        if name not in df.columns:
+            df[name] = np.nan
     df["variant"] = df.apply(ncap_variant, axis=1)
     order = {"CCRs": 0, "CCRm": 1, "CCRb": 2}
     variants = sorted(df["variant"].unique(), key=lambda s: (order.get(s.split()[0], 9), s))

@@ -9,6 +9,8 @@ outcome and is counted apart, never as a non-collision.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pandas as pd
 
 from analysis.binomial import check_confidence, rate_interval   # rate_interval: also this module's API
@@ -34,7 +36,7 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
     # a batch without proposals has weight 1.0 on every row: then the plain binomial interval (and
     # ``method``) applies; with all weights 1 the importance interval would be Wilson's anyway
     weighted = "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all()
-    is_rate_interval = None
+    is_rate_interval: Callable[..., tuple[float, float, float]] | None = None
     if weighted:
         try:
             from analysis.importance import is_rate_interval
@@ -56,6 +58,7 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
         if not n:
             rate, lo, hi = (float("nan"),) * 3
         elif weighted:
+            assert is_rate_interval is not None   # imported above whenever weighted (or raised)
             rate, lo, hi = (float(x) for x in is_rate_interval(ok["_event"].to_numpy(), ok["_weight"].to_numpy(),
                                                               confidence))
         else:

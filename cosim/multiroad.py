@@ -37,6 +37,8 @@ nothing else here is random, so neighbours cannot change a scenario's run.
 from __future__ import annotations
 
 import math
+import importlib.metadata
+import logging
 import os
 import tempfile
 from dataclasses import dataclass, replace
@@ -46,9 +48,9 @@ from typing import Callable, Iterable, Iterator
 import libsumo
 from libsumo import _libsumo as _ls
 import numpy as np
-from numba import njit
+from aeb.kernel_cache import njit
 
-from aeb._num import fmax, fmin
+from aeb.numerics import fmax, fmin
 from aeb.ego import Ego
 from analysis.outcomes import REARM_S
 from cosim import bridge as br
@@ -58,9 +60,31 @@ from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M
                        ego_config, friction_tyre, lead_setup)
 from cosim.scenario import Scenario
 
+#: The libsumo release whose C++ symbols cosim/_slot_calls.cpp looks up; any other runs the Python loops.
+SLOT_CALLS_LIBSUMO = "1.28"
+
+
+def libsumo_release() -> str:
+    """The installed libsumo wheel's version ("unknown" when its metadata is missing)."""
+    try:
+        return importlib.metadata.version("libsumo")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def slot_calls_fit(release: str) -> bool:
+    """Whether the compiled calls were written for libsumo ``release`` (same major.minor)."""
+    return ".".join(release.split(".")[:2]) == SLOT_CALLS_LIBSUMO
+
+
 try:   # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python loops below otherwise
     from cosim import _slot_calls
-    if not _slot_calls.load(_ls.__file__):
+    if not slot_calls_fit(libsumo_release()):
+        logging.getLogger(__name__).warning(
+            "libsumo %s is not %s.*, the release cosim._slot_calls was written for: lead batches make their "
+            "libsumo calls from Python (the same outcomes, slower)", libsumo_release(), SLOT_CALLS_LIBSUMO)
+        _slot_calls = None
+    elif not _slot_calls.load(_ls.__file__):
         _slot_calls = None
 except ImportError:
     _slot_calls = None

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from .kernel_cache import njit
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
