@@ -1,122 +1,16 @@
 """The executor of ``aeb-cosim batch``: many sampled scenarios on worker processes or a Dask cluster.
 
-A batch configuration (:mod:`cosim.batch_config`) names a base scenario, the controllers
-and the sampled fields; :func:`run_batch` runs every (sample, controller) pair with
-:func:`cosim.batch_runner.run_chunk` and keeps the rows in an output folder ``DIR``:
+A batch configuration (:mod:`cosim.batch_config`) names a base scenario, the controllers and
+the sampled fields; :func:`run_batch` plans the samples into chunks, runs every (sample,
+controller) pair on local worker processes (:mod:`cosim.batch_worker`, one per core by
+default) or as Dask tasks in helper processes, and keeps the rows in a resumable output folder
+``DIR``: ``batch.toml`` (the resolved configuration and versions), ``results.parquet/`` (atomic
+part files, at most one row per pair, compacted at the end), ``batch.log``, and ``traces/``,
+``warm_states/`` and ``replay/`` where used. Failed rows run again on resume; a worker that dies
+is replaced and its samples retried once; one batch at a time holds the folder's lock.
 
-``DIR/batch.toml``
-    The resolved configuration (``config.to_dict()``, with ``n`` and ``seed`` as used),
-    the command line, the package, SUMO and Python versions, the run settings
-    (workers, scheduler, chunk size, traces: not compared) and the start / finish
-    times. The same resolved configuration and versions resume the folder; any other
-    is refused, naming the first differences, unless ``--force`` (which removes only
-    the files listed below, then starts afresh).
-``DIR/results.parquet/``
-    A Parquet dataset folder; ``pandas.read_parquet(DIR / "results.parquet")`` reads
-    it in one call. Each file ``part-<first sample>-<last sample>-<8 hex>.parquet``
-    holds the rows finished since the previous part (flushed every
-    :data:`FLUSH_S` seconds, at most :data:`PART_ROWS` rows, and at the end, on
-    Ctrl-C and on a worker's death), written atomically (temporary file beside it,
-    fsync, rename; temporary names start with ``.`` so a reader never sees them).
-    Every part has the same explicit Arrow schema (:func:`results_schema`): the key
-    columns, the sampled columns typed from the configuration's values, ``weight`` (the
-    sample's importance weight f/q, 1.0 without proposals), the outcome
-    columns of :data:`cosim.batch_runner.OUTCOME_COLUMNS`, ``status`` and ``error``.
-    When a batch ends (not on Ctrl-C), more than :data:`COMPACT_MIN_PARTS` small parts are
-    merged into parts of up to :data:`COMPACT_ROWS` rows (:meth:`PartStore.compact`; a
-    merged part names the parts it replaced, and a kill before they are removed is
-    finished by the next command on the folder).
-``DIR/batch.log``
-    Appended log lines: start, configuration, resume counts, each part written, each
-    failure with its error, worker deaths, the end summary.
-``DIR/traces/<sample>_<controller>.parquet``
-    Kept traces (``--traces collisions`` or ``all``).
-``DIR/warm_states/``
-    Traffic warm states (``traffic.warmup_pool >= 1``) shared by the local workers: each is
-    made once by whichever worker needs it first (:data:`cosim.bridge.WARM_DIR_ENV`).
-``DIR/replay/<sample>/``
-    What ``aeb-cosim batch DIR --replay ID`` writes: ``trace_<controller>.parquet``,
-    ``summary.json`` and ``scenario.toml`` (``aeb-cosim run`` reproduces it).
-
-Rows, resume and de-duplication
--------------------------------
-The dataset holds at most one row per (sample_id, controller), and a row once written
-is never rewritten unless it is a failed row:
-
-- rows are written only for pairs not yet on disk (the parent keeps the set of pairs
-  on disk and drops any second row of a pair, e.g. from a retried sample);
-- on resume the parts are read first; a part holding ``status == "failed"`` rows is
-  atomically rewritten without them (removed if nothing is left), *before* any work
-  starts, so those pairs are simply not done and run again; rows with status "ok" are
-  kept and their pairs skipped. A kill during that clean-up loses only failed rows,
-  which run again anyway; it never loses an ok row or leaves a duplicate.
-- a kill (even SIGKILL) loses at most the rows not yet flushed (a few seconds of work).
-
-When a batch ends, the dataset has exactly one row per (sample, controller): "ok" or
-"failed" with its ``error``. ``aeb-cosim batch`` then prints the rows, ok and failed
-counts and the collision rate per controller, with ``aeb-cosim batch DIR --replay ID``
-for the first few failed or colliding samples, and exits with 0, or 1 if a row failed
-(the same command runs the failed rows again). Ctrl-C stops the workers, writes the
-finished rows and exits with 130; a part that cannot be written (a full disk) is an
-:class:`~cosim.outputs.OutputError`, one line, exit 1, the earlier parts intact.
-
-Progress: on a terminal a tqdm bar of samples done / total (rate, time left; failed
-and collisions in its postfix); otherwise a line on stderr every 10 % or 30 s.
-
-Workers
--------
-Locally (no ``--scheduler``) one worker process per ``--workers`` (default: one per
-core; at most one per chunk and as many as the memory holds, :func:`local_worker_count`), started with the "spawn" method (libsumo runs one simulation per process, so
-never threads, and never a worker forked from a process that loaded libsumo; a worker
-forks a running traffic sample on purpose where its controllers part:
-:func:`cosim.run.run_controllers`). Each worker
-rebuilds the configuration from its plain dict (``batch_config_from_dict``) and runs
-the chunks (lists of sample ids) the parent hands it one at a time, sending each row
-back as it finishes. A worker process that dies (``os._exit``, a segfault inside
-libsumo, the OOM killer) is replaced; the samples of its chunk that had not reported
-all their rows are retried once, each in a chunk of its own, and if that worker dies
-too the sample's rows are recorded as failed, with an error naming the exit code or
-signal. A sample that raises is a failed row (:func:`cosim.batch_runner.run_chunk`).
-
-Test hook: ``AEB_COSIM_TEST_CRASH_SAMPLE=<id>[,<id>...]`` makes a worker (local or
-Dask) call ``os._exit(3)`` when it is about to run one of these samples; with
-``AEB_COSIM_TEST_CRASH_ONCE=<file>`` as well, only while ``<file>`` does not exist (the
-worker creates it just before dying), so the retry succeeds.
-``AEB_COSIM_TEST_SAMPLE_DELAY_S=<s>`` makes a worker sleep that long before each sample
-(so that a test's signal surely lands mid-batch; the rows do not change).
-
-Dask
-----
-``--scheduler local`` starts a ``distributed.LocalCluster(n_workers=W,
-threads_per_worker=1, processes=True)``; ``--scheduler tcp://HOST:8786`` connects to a
-running cluster. Each chunk is a task (:func:`run_chunk_task`, ``pure=False``,
-``retries=1``) that runs the chunk in a helper process of the Dask worker
-(:class:`cosim.batch_worker.Helper`: a local worker's loop; it rebuilds the configuration
-from its dict) and returns the chunk's rows; the results are gathered as they complete into
-the same resumable ``DIR``. A task that fails (an exception, ``WorkerDied`` when its helper
-died, or ``KilledWorker`` once the scheduler gave up after workers died running it) is split
-into one task per sample; a sample that
-fails alone becomes failed rows carrying the error. No more tasks are out than the
-cluster has threads (the rest wait in the client), so a worker holds only the task it
-runs and a dying worker counts against no other task. (The LocalCluster gives up on a
-task after 2 deaths; a cluster of your own has its scheduler's setting,
-``distributed.scheduler.allowed-failures``, default 3.)
-
-A cluster on several machines::
-
-    # on the scheduler machine
-    dask scheduler                      # listens on tcp://HOST:8786
-    # on every worker machine (each thread's tasks run in a helper process using one core)
-    dask worker tcp://HOST:8786 --nworkers N --nthreads 1
-    # where the results go
-    aeb-cosim batch my-batch.toml --scheduler tcp://HOST:8786 --out /shared/my-batch
-
-Every machine needs the same aeb-cosim, SUMO and Python versions installed (the rows
-are only comparable then; ``batch.toml`` records the client's). Rows travel back to
-the client, which alone writes ``DIR/results.parquet``; but kept traces
-(``--traces collisions|all``) are written by the workers into ``DIR/traces``, so
-``DIR`` must then be on a file system shared by all machines, at the same path (and
-so must any lead CSV trace that a scenario names).
+See docs/batches.md (the folder, resume, a cluster) and docs/batch-internals.md (workers,
+chunks, Dask helpers, the rules for rows and resume, the test hooks).
 """
 
 from __future__ import annotations
@@ -654,7 +548,7 @@ def _retry_or_fail(run: _Run, chunk: Chunk, missing: dict[int, list[str]], why: 
 
 #: A local worker process's resident memory [bytes] (SUMO, the ego kernel, numba's compiled code,
 #: pandas): its largest RSS was 286 MB in a batch of the shipped lead example (400 samples) and
-#: 277 MB in one of the traffic example, 2026-12-22; rounded up (README, "Monte Carlo batches")
+#: 277 MB in one of the traffic example, 2026-12-22; rounded up (docs/batch-internals.md)
 WORKER_MEMORY_BYTES = 300e6
 
 

@@ -1,143 +1,16 @@
 """The batch definition file of ``aeb-cosim batch``: what to sample, how, and its checks.
 
-A batch is one base scenario, a few of its fields drawn from distributions, ``n``
-samples of them, and the controllers that each run every sample (on the same resolved
-scenario with the same seed: common random numbers, so controller comparisons are
-paired). This module reads and validates the file and makes the samples; it runs
-nothing (:mod:`cosim.batch` schedules, :mod:`cosim.batch_runner` runs).
+A batch is one base scenario, a few of its fields drawn from distributions (:class:`Distribution`:
+uniform, normal, lognormal, choice, fixed; optionally an importance-sampling ``proposal``), ``n``
+samples of them, and the controllers that each run every sample on the same resolved scenario
+with the same seed (common random numbers). This module reads and validates the file
+(:func:`load_batch_config`, :func:`batch_config_from_dict`: every error a
+:class:`BatchConfigError` naming the key, the value and what is allowed) and makes the samples
+(``random``, ``sobol`` or ``lhs``; a sample depends only on (seed, sample_id), and n for lhs);
+it runs nothing (:mod:`cosim.batch` schedules, :mod:`cosim.batch_runner` runs).
 
-Layout of a file (TOML; units in the key names, as in a scenario file)::
-
-    name = "lead_braking_mc"      # required: letters, digits, ".", "_", "-" (it names the output)
-    base = "paper"                # required: a preset name or a scenario file, relative to this file
-    controllers = ["smc", "lqr"]  # required: each of CONTROLLERS ("smc", "lqr", "ttc", "none"), no repeats
-    n = 1000                      # required: samples, 1 .. 10_000_000 (--n overrides)
-    seed = 1                      # default 0: 0 .. 2**63 - 1 (--seed overrides)
-    method = "sobol"              # default "random": "random", "sobol" or "lhs"
-
-    [set]                         # optional: fixed overrides of the base, as --set key=value
-    duration_s = 5.0
-    "lead.segments.0.ramp_s" = 0.5   # a dotted key (quoted), or a nested table [set.lead]
-    "actuator.dead_time_s" = 0.02
-
-    [fields]                      # the sampled fields by their dotted --set names, in this order
-    "ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 80.0 }
-    "lead.time_headway_s" = { dist = "normal", mean = 1.2, std = 0.3, low = 0.5, high = 3.0 }
-    "road_friction" = { dist = "choice", values = ["dry", "wet"], p = [0.7, 0.3] }
-    "sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, high = 0.2 }
-    "actuator.brake_lag_s" = { dist = "fixed", value = 0.07 }
-
-(each field may also be its own table, ``[fields."ego_speed_kmh"]`` with ``dist = ...``
-on the lines below). The distributions (:class:`Distribution`):
-
-========== ============================ =================================================
-dist       parameters                   value
-========== ============================ =================================================
-uniform    low < high                   uniform on [low, high)
-normal     mean, std > 0; low, high     normal, truncated to [low, high] when given
-lognormal  mu, sigma > 0; low >= 0, high exp(normal(mu, sigma)), truncated when given
-choice     values; p (default equal)    one of values, with probabilities p (sum 1)
-fixed      value                        always value (a column of every row; no dimension)
-========== ============================ =================================================
-
-Unknown keys anywhere are errors naming them. ``name``, ``seed`` and ``controller`` of
-the scenario can be neither set nor sampled: a sample's name is ``<base name>-<id>``,
-its seed is derived (below) and the controllers are the batch's.
-
-Importance sampling (rare events)
----------------------------------
-A non-fixed field may carry a ``proposal``: a second distribution table of the same form,
-from which its values are drawn instead of the nominal one (for a rare event, e.g. a
-collision, tilted toward where it happens)::
-
-    [fields."lead.segments.0.accel_mps2"]           # the lead's deceleration [m/s^2]
-    dist = "uniform"
-    low = 2.0
-    high = 9.0
-    proposal = { dist = "normal", mean = 7.5, std = 2.0, low = 2.0, high = 9.0 }
-
-    [fields."road_friction"]                        # (an inline table is one line in TOML)
-    dist = "choice"
-    values = ["dry", "wet"]
-    p = [0.7, 0.3]
-    proposal = { dist = "choice", values = ["dry", "wet"], p = [0.3, 0.7] }
-
-Every sample then carries the weight ``prod_f f(x_f) / q(x_f)`` over the fields with a
-proposal (:attr:`Sample.weight`, the ``weight`` column of every batch row; 1.0 without
-proposals), with f the nominal and q the proposal density (:meth:`Distribution.logpdf`:
-truncated normal and lognormal densities normalised over [low, high]; a choice's p / q of
-the value drawn). ``mean(collision x weight)`` estimates the nominal rate without bias
-(:func:`analysis.importance.is_rate_interval`). The unit-cube point ``u`` is mapped through
-the proposal's inverse CDF, for every method, so a sample's values and weight still depend
-only on (seed, sample_id) (and n for lhs) and resume, replay and growing n work unchanged.
-The weight is recorded with the row; the proposals are part of the configuration that
-``batch.toml`` records (a changed proposal is a different batch). Checked, naming the
-field: the proposal's own parameters (``fields."x".proposal.std = ...``); its kind (a
-continuous field's proposal is uniform, normal or lognormal, a choice's is a choice; a
-fixed field takes none); that its support covers the nominal's (``low <= `` the nominal's
-low, ``high >=`` its high; every value of a choice with p > 0 has q > 0): else values of
-nominal density > 0 are never drawn and the estimate is biased; that the weight is finite
-(below e^700) at the extremes of both distributions; and the values it draws, as a
-nominal's (the extremes below are the proposal's). :meth:`BatchConfig.without_proposals`
-is the same batch as plain Monte Carlo.
-
-Sampled fields
---------------
-Any scenario field by its dotted name as ``--set`` knows it (``ego_speed_kmh``,
-``road_friction``, ``assumed_friction``, ``lead.gap_m``, ``lead.start_delay_s``,
-``lead.segments.0.accel_mps2`` (a numeric part indexes a list), ``ncap.headway_m``,
-``sensor.latency_s``, ``actuator.brake_lag_s``, ``traffic.car_following``,
-``traffic.hard_braking.rate_per_veh_h``, ...). The field's section (``[lead]``,
-``[ncap]``, ``[traffic]``) must exist in the base (or be created by ``[set]``). An integer
-field (``ego_lane``) takes a ``choice`` or ``fixed`` of integers. Derived fields
-(:data:`DERIVED_FIELDS`), computed per sample after the plain fields:
-
-* ``lead.time_headway_s``: the initial time gap [s]; sets ``lead.gap_m`` = headway x
-  the sample's ego speed [m/s]. The base needs a ``[lead]`` (for an NCAP base sample
-  ``ncap.headway_m``, the CCRb gap in metres, directly).
-* ``lead.speed_offset_kmh``: the lead's initial speed minus the ego's [km/h]; sets
-  ``lead.speed_kmh`` = the sample's ego speed + offset (``fixed`` 0: a lead at the
-  ego's speed, as in CCRb).
-
-A derived field and the field it sets cannot both be sampled. A sample's ``values``
-(a batch row's value columns, :meth:`BatchConfig.sampled_columns`) are the fields as
-drawn, fixed ones included; what a derived field sets is in the sample's scenario.
-
-Sampling and reproducibility
-----------------------------
-Each sample maps a point ``u`` of the unit cube (one dimension per non-fixed field, in
-file order) through each distribution's inverse CDF (:meth:`Distribution.ppf`; the
-proposal's where the field has one). With
-``ss = numpy.random.SeedSequence(seed, spawn_key=(sample_id,))``:
-
-* ``random``: ``u = default_rng(ss.spawn(1)[0]).random(d)`` (the child is built directly
-  as ``SeedSequence(seed, spawn_key=(sample_id, 0))``).
-* ``sobol``: point ``sample_id`` of ``scipy.stats.qmc.Sobol(d, scramble=True)`` seeded with
-  ``default_rng(SeedSequence(seed, spawn_key=(2**32,)))`` (the engine is kept, so a
-  contiguous range costs one fast-forward).
-* ``lhs``: row ``sample_id`` of one ``qmc.LatinHypercube(d).random(n)`` design seeded with
-  ``default_rng(SeedSequence(seed, spawn_key=(2**32 + 1,)))``, made once and kept
-  (n <= :data:`LHS_MAX_N`).
-
-For ``random`` and ``sobol`` a sample depends only on (seed, sample_id): growing ``n``
-keeps the samples already made. For ``lhs`` it depends on (seed, n, sample_id). The
-scenario's own seed (SUMO's and the sensor noise's) is
-``int(ss.generate_state(1, uint32)[0]) >> 1``, in [0, 2**31 - 1] and independent of ``u``.
-
-Validation (:func:`batch_config_from_dict`, :func:`load_batch_config`), before any run
-------------------------------------------------------------------------------------
-Every error is a :class:`BatchConfigError` starting with the file's name and naming the
-key, the value and what is allowed. Checked: the keys and their types and ranges; each
-distribution's parameters; the base and ``[set]``; each field against the base (its
-section, its list indices, an unknown name with the scenario layer's "unknown key", a
-continuous distribution on an integer field); then each field at each extreme of its
-:meth:`Distribution.support` (every value of a choice) with the others at their medians
-(u = 0.5), and the corners of all supports together (all combinations when there are
-at most :data:`MAX_CORNERS`, e.g. ten two-valued fields, else all at their low and all
-at their high ends). An unbounded distribution on any scenario field
-is therefore an error (give low/high to truncate). :func:`load_batch_config` also builds
-every sample's scenario (the first :data:`CHECK_FIRST` only when n >
-:data:`CHECK_ALL_MAX_N`); about 0.1 ms per sample.
+See docs/batches.md (the file's layout, the distributions, derived fields, sampling and
+reproducibility, the checks) and docs/rare-events.md (proposals and weights).
 """
 
 from __future__ import annotations

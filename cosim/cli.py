@@ -9,7 +9,7 @@
     aeb-cosim report DIR
 
 Controllers: "smc" and "lqr" are the paper's AEB with that slip controller; "ttc" (the common
-TTC-staged AEB) and "none" (no AEB, a driver model) are the baselines (README, "Baselines");
+TTC-staged AEB) and "none" (no AEB, a driver model) are the baselines (docs/baselines.md);
 ``both`` is smc and lqr.
 
 ``aeb-cosim paper`` runs both controllers and writes to ``results/paper``:

@@ -1,4 +1,4 @@
-"""The README's controller comparison: the paper's AEB (SMC and LQR), the TTC-staged AEB and no AEB
+"""The controller comparison of docs/comparison.md: the paper's AEB (SMC and LQR), the TTC-staged AEB and no AEB
 (a driver) on the same samples of the shipped lead-braking and traffic batches, on a dry and a wet
 road, with the friction known to the controller and over-estimated.
 
