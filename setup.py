@@ -7,5 +7,15 @@ C++ (see its header). It is optional: without a C++ compiler the install goes on
 
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("cosim._slot_calls", ["cosim/_slot_calls.cpp"], language="c++",
-                             extra_compile_args=["-std=c++17", "-O2"], libraries=["dl"], optional=True)])
+setup(
+    ext_modules=[
+        Extension(
+            "cosim._slot_calls",
+            ["cosim/_slot_calls.cpp"],
+            language="c++",
+            extra_compile_args=["-std=c++17", "-O2"],
+            libraries=["dl"],
+            optional=True,
+        )
+    ]
+)

@@ -105,8 +105,9 @@ def dead_steps_of(dead_time_s: float, step_s: float) -> int:
     return int(round(dead_time_s / step_s))
 
 
-def feedback_ratio_of(lag_s: float, feedback_time_s: float, step_s: float, dead_time_s: float = 0.0,
-                      rate_limit_Nmps: float = 0.0) -> float:
+def feedback_ratio_of(
+    lag_s: float, feedback_time_s: float, step_s: float, dead_time_s: float = 0.0, rate_limit_Nmps: float = 0.0
+) -> float:
     """g_c / g = (1 - exp(-h / tau_c)) / (1 - exp(-h / tau)) [-], at least 1; 0 when the feedback is off.
 
     Off when tau_c = 0 or the brake is instantaneous (no lag, dead time or rate limit).
@@ -138,16 +139,16 @@ def actuator_one(i, axle, command_Nm, slot, dead_steps, rate_step_Nm, lag_gain, 
     ``rate_step_Nm`` = r h (0: no limit); ``lag_gain`` = 1 - exp(-h / tau) (1: no lag).
     Updates ``buf`` (n, N, 2), ``held`` (n, 2, the lag's input u) and ``torque`` (n, 2).
     """
-    if dead_steps > 0:                     # dead time: the command of Td ago comes out
+    if dead_steps > 0:  # dead time: the command of Td ago comes out
         c = buf[i, slot, axle]
         buf[i, slot, axle] = command_Nm
     else:
         c = command_Nm
-    if rate_step_Nm > 0.0:                 # rate limit on the lag's input
+    if rate_step_Nm > 0.0:  # rate limit on the lag's input
         u0 = held[i, axle]
         c = u0 + min(max(c - u0, -rate_step_Nm), rate_step_Nm)
     held[i, axle] = c
-    if lag_gain < 1.0:                     # exact first-order lag, u held over the step
+    if lag_gain < 1.0:  # exact first-order lag, u held over the step
         torque[i, axle] = lag_update(torque[i, axle], c, lag_gain)
     else:
         torque[i, axle] = c
@@ -205,7 +206,7 @@ def _y_minus_log_root(c):
     y = 1.0 + math.sqrt(2.0 * d) + d if d < 0.5 else 2.0 * c
     for _ in range(60):
         step = (y - math.log(y) - c) / (1.0 - 1.0 / y)
-        if not step > 0.0:     # at the root (or the rounding below it): done
+        if not step > 0.0:  # at the root (or the rounding below it): done
             break
         y -= step
         if step <= 1e-16 * y:
@@ -232,12 +233,12 @@ def feedback_command(desired_Nm, predicted_Nm, ratio, max_Nm, rate_tau_Nm=0.0):
     u = predicted_Nm + ratio * (desired_Nm - predicted_Nm)
     if rate_tau_Nm > 0.0:
         rt = rate_tau_Nm
-        if desired_Nm > predicted_Nm:      # building: largest u with peak(u) <= T_des
+        if desired_Nm > predicted_Nm:  # building: largest u with peak(u) <= T_des
             hi = max(max_Nm, desired_Nm)
             if hi - rt * math.log1p((hi - predicted_Nm) / rt) > desired_Nm:
                 y = _y_minus_log_root(1.0 + (desired_Nm - predicted_Nm) / rt)
                 u = min(u, max(predicted_Nm + rt * (y - 1.0), desired_Nm))
-        elif desired_Nm < predicted_Nm:    # releasing: smallest u with trough(u) >= T_des
+        elif desired_Nm < predicted_Nm:  # releasing: smallest u with trough(u) >= T_des
             lo = min(0.0, desired_Nm)
             if lo + rt * math.log1p((predicted_Nm - lo) / rt) < desired_Nm:
                 y = _y_minus_log_root(1.0 + (predicted_Nm - desired_Nm) / rt)
@@ -284,8 +285,16 @@ class BrakeActuator:
     def apply(self, command_Nm: np.ndarray) -> np.ndarray:
         """Advance one ego step with ``command_Nm`` (n, 2); return the applied torque (n, 2) [N m] (a copy)."""
         cmd = np.asarray(command_Nm, dtype=float)
-        _apply_batch(cmd, self.count % max(self.dead_steps, 1), self.dead_steps, self.rate_step_Nm,
-                     self.lag.gain, self.buffer_Nm, self.held_Nm, self.torque_Nm)
+        _apply_batch(
+            cmd,
+            self.count % max(self.dead_steps, 1),
+            self.dead_steps,
+            self.rate_step_Nm,
+            self.lag.gain,
+            self.buffer_Nm,
+            self.held_Nm,
+            self.torque_Nm,
+        )
         self.count += 1
         return self.torque_Nm.copy()
 

@@ -68,8 +68,7 @@ from .driver import driver_decide_one
 from .params import DECISION_KIND, EgoConfig
 from .slip_lqr import GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_torque_one
 from .slip_smc import smc_torque_of
-from .speed_regulator import (SpeedRegulator, desired_speed_step, driver_desired_speed, load_shares,
-                              pid_torque_one)
+from .speed_regulator import SpeedRegulator, desired_speed_step, driver_desired_speed, load_shares, pid_torque_one
 from .supervisor import supervise_held_one, supervisor_state
 from .ttc_aeb import ttc_decide_one
 from .switching import CRUISE, EMERGENCY, STOPPING, mode_of
@@ -81,20 +80,36 @@ from .vehicle import Plant, acceleration_of, front_load_of, tyre_forces_of
 #: added here and in :func:`controller_params`, nowhere else. The vehicle and tyre are the
 #: controller's own model: ``tyre_*`` is the *assumed* tyre (its friction estimate).
 CONTROLLER_FIELDS: tuple[tuple[str, str], ...] = (
-    ("wheel_radius_m", "R [m]"), ("wheel_inertia_kgm2", "I [kg m^2]"), ("mass_kg", "m [kg]"),
-    ("g_mps2", "g [m/s^2]"), ("lf_m", "CG to front axle [m]"), ("lr_m", "CG to rear axle [m]"),
-    ("wheelbase_m", "L [m]"), ("h_cg_m", "CG height [m]"), ("weight_N", "m g [N]"),
+    ("wheel_radius_m", "R [m]"),
+    ("wheel_inertia_kgm2", "I [kg m^2]"),
+    ("mass_kg", "m [kg]"),
+    ("g_mps2", "g [m/s^2]"),
+    ("lf_m", "CG to front axle [m]"),
+    ("lr_m", "CG to rear axle [m]"),
+    ("wheelbase_m", "L [m]"),
+    ("h_cg_m", "CG height [m]"),
+    ("weight_N", "m g [N]"),
     ("slip_floor_mps", "speed floor of the slip definition [m/s]"),
-    ("tyre_B", "assumed magic-formula B"), ("tyre_C", "assumed C"), ("tyre_D", "assumed peak friction D"),
-    ("margin_m", "safety margin of eq. (2.2.1.1.2) [m]"), ("min_speed_mps", "slip control below this speed off [m/s]"),
+    ("tyre_B", "assumed magic-formula B"),
+    ("tyre_C", "assumed C"),
+    ("tyre_D", "assumed peak friction D"),
+    ("margin_m", "safety margin of eq. (2.2.1.1.2) [m]"),
+    ("min_speed_mps", "slip control below this speed off [m/s]"),
     ("stop_decel_fraction", "stopping brake's fraction of mu g"),
-    ("kp", "PID P"), ("ki", "PID I"), ("kd", "PID D"), ("pid_filter_N", "PID derivative filter N [1/s]"),
+    ("kp", "PID P"),
+    ("ki", "PID I"),
+    ("kd", "PID D"),
+    ("pid_filter_N", "PID derivative filter N [1/s]"),
     ("resume_accel_mps2", "driver command's resume acceleration [m/s^2]"),
-    ("smc_eta", "SMC eta"), ("smc_a", "SMC a"),
-    ("max_brake_Nm", "brake torque limit per axle [N m]"), ("max_drive_Nm", "drive torque limit per axle [N m]"),
-    ("pid_brake_limit_Nm", "PID sat(.) braking [N m]"), ("pid_drive_limit_Nm", "PID sat(.) driving [N m]"),
+    ("smc_eta", "SMC eta"),
+    ("smc_a", "SMC a"),
+    ("max_brake_Nm", "brake torque limit per axle [N m]"),
+    ("max_drive_Nm", "drive torque limit per axle [N m]"),
+    ("pid_brake_limit_Nm", "PID sat(.) braking [N m]"),
+    ("pid_drive_limit_Nm", "PID sat(.) driving [N m]"),
     ("sample_steps", "supervisor sample time in ego steps (0: every step)"),
-    ("release_hysteresis_m", "supervisor release hysteresis [m]"), ("min_dwell_s", "supervisor minimum dwell [s]"),
+    ("release_hysteresis_m", "supervisor release hysteresis [m]"),
+    ("min_dwell_s", "supervisor minimum dwell [s]"),
     ("intervention_end_s", "intervention end after release [s]"),
     ("reaction_time_s", "reaction time in the threshold [s]"),
     ("stop_slip_limit", "stopping brake's slip limit (ratio * believed lambda*; 0: off)"),
@@ -127,12 +142,18 @@ def delay_compensated(config: EgoConfig) -> bool:
     ``ActuatorParams.slip_prediction`` is set. They then start from the feed-forward torque and, behind
     a dead time, act on the predicted wheel state (:mod:`aeb.slip_predictor`)."""
     act = config.actuator
-    return act.slip_prediction and feedback_ratio_of(act.brake_lag_s, act.feedback_time_s, config.step_s,
-                                                     act.dead_time_s, act.torque_rate_limit_Nmps) > 0.0
+    return (
+        act.slip_prediction
+        and feedback_ratio_of(
+            act.brake_lag_s, act.feedback_time_s, config.step_s, act.dead_time_s, act.torque_rate_limit_Nmps
+        )
+        > 0.0
+    )
 
 
-def controller_params(config: EgoConfig, schedule_index: int = 0,
-                      schedule: GainSchedule | None = None) -> dict[str, float]:
+def controller_params(
+    config: EgoConfig, schedule_index: int = 0, schedule: GainSchedule | None = None
+) -> dict[str, float]:
     """The values of :data:`CONTROLLER_FIELDS` for one vehicle with ``config`` (SI units).
 
     ``schedule_index``/``schedule``: where the vehicle's LQR gain schedule sits among the
@@ -144,34 +165,58 @@ def controller_params(config: EgoConfig, schedule_index: int = 0,
     mg = veh.mass_kg * veh.g_mps2
     mu_peak = tyre.D
     return {
-        "wheel_radius_m": veh.wheel_radius_m, "wheel_inertia_kgm2": veh.wheel_inertia_kgm2, "mass_kg": veh.mass_kg,
-        "g_mps2": veh.g_mps2, "lf_m": veh.lf_m, "lr_m": veh.lr_m, "wheelbase_m": veh.wheelbase_m, "h_cg_m": veh.h_m,
-        "weight_N": mg, "slip_floor_mps": config.model.slip_speed_floor_mps,
-        "tyre_B": tyre.B, "tyre_C": tyre.C, "tyre_D": tyre.D,
-        "margin_m": sup.margin_m, "min_speed_mps": sup.min_speed_mps, "stop_decel_fraction": sup.stop_decel_fraction,
-        "kp": pid.kp, "ki": pid.ki, "kd": pid.kd, "pid_filter_N": pid.filter_N, "resume_accel_mps2": pid.resume_accel_mps2,
-        "smc_eta": smc.eta, "smc_a": smc.a,
-        "max_brake_Nm": act.max_brake_torque_Nm, "max_drive_Nm": act.max_drive_torque_Nm,
+        "wheel_radius_m": veh.wheel_radius_m,
+        "wheel_inertia_kgm2": veh.wheel_inertia_kgm2,
+        "mass_kg": veh.mass_kg,
+        "g_mps2": veh.g_mps2,
+        "lf_m": veh.lf_m,
+        "lr_m": veh.lr_m,
+        "wheelbase_m": veh.wheelbase_m,
+        "h_cg_m": veh.h_m,
+        "weight_N": mg,
+        "slip_floor_mps": config.model.slip_speed_floor_mps,
+        "tyre_B": tyre.B,
+        "tyre_C": tyre.C,
+        "tyre_D": tyre.D,
+        "margin_m": sup.margin_m,
+        "min_speed_mps": sup.min_speed_mps,
+        "stop_decel_fraction": sup.stop_decel_fraction,
+        "kp": pid.kp,
+        "ki": pid.ki,
+        "kd": pid.kd,
+        "pid_filter_N": pid.filter_N,
+        "resume_accel_mps2": pid.resume_accel_mps2,
+        "smc_eta": smc.eta,
+        "smc_a": smc.a,
+        "max_brake_Nm": act.max_brake_torque_Nm,
+        "max_drive_Nm": act.max_drive_torque_Nm,
         # sat(.) of eq. (2.2.1.2.3): adhesion limit mu m g R, and the actuators' total
         "pid_brake_limit_Nm": min(mu_peak * mg * veh.wheel_radius_m, 2 * act.max_brake_torque_Nm),
         "pid_drive_limit_Nm": min(mu_peak * mg * veh.wheel_radius_m, 2 * act.max_drive_torque_Nm),
         "sample_steps": sup.sample_steps(config.step_s),
-        "release_hysteresis_m": sup.release_hysteresis_m, "min_dwell_s": sup.min_dwell_s,
+        "release_hysteresis_m": sup.release_hysteresis_m,
+        "min_dwell_s": sup.min_dwell_s,
         "intervention_end_s": sup.intervention_end_s,
-        "reaction_time_s": sup.reaction_time_s,   # reaction distance V t_r in the threshold (0: the paper)
-        "stop_slip_limit": sup.stop_slip_limit_ratio * tyre.peak_slip,   # the stopping brake's slip limit
-        "emergency_slip_limit": sup.emergency_slip_limit,   # the friction estimate's slip trigger (0: off)
+        "reaction_time_s": sup.reaction_time_s,  # reaction distance V t_r in the threshold (0: the paper)
+        "stop_slip_limit": sup.stop_slip_limit_ratio * tyre.peak_slip,  # the stopping brake's slip limit
+        "emergency_slip_limit": sup.emergency_slip_limit,  # the friction estimate's slip trigger (0: off)
         "use_lqr": 1.0 if config.controller == "lqr" else 0.0,
         "slip_feedforward": 1.0 if delay_compensated(config) else 0.0,
         "lqr_schedule": float(schedule_index),
         "lqr_max_design_slip": float(schedule.max_design_slip) if schedule is not None else 0.0,
         "decision_kind": float(DECISION_KIND[config.controller]),
-        "ttc_headway_offset_m": ttc.headway_offset_m, "ttc_fcw_time_s": ttc.fcw_time_s,
-        "ttc_fcw_decel_mps2": ttc.fcw_decel_mps2, "ttc_pb1_decel_mps2": ttc.pb1_decel_mps2,
-        "ttc_pb2_decel_mps2": ttc.pb2_decel_mps2, "ttc_fb_decel_mps2": ttc.fb_decel_mps2,
-        "ttc_brake_lag_s": ttc.brake_lag_s, "ttc_reset_speed_mps": ttc.reset_speed_mps,
-        "driver_notice_decel_mps2": drv.notice_decel_mps2, "driver_notice_ttc_s": drv.notice_ttc_s,
-        "driver_reaction_time_s": drv.reaction_time_s, "driver_decel_mps2": drv.decel_mps2,
+        "ttc_headway_offset_m": ttc.headway_offset_m,
+        "ttc_fcw_time_s": ttc.fcw_time_s,
+        "ttc_fcw_decel_mps2": ttc.fcw_decel_mps2,
+        "ttc_pb1_decel_mps2": ttc.pb1_decel_mps2,
+        "ttc_pb2_decel_mps2": ttc.pb2_decel_mps2,
+        "ttc_fb_decel_mps2": ttc.fb_decel_mps2,
+        "ttc_brake_lag_s": ttc.brake_lag_s,
+        "ttc_reset_speed_mps": ttc.reset_speed_mps,
+        "driver_notice_decel_mps2": drv.notice_decel_mps2,
+        "driver_notice_ttc_s": drv.notice_ttc_s,
+        "driver_reaction_time_s": drv.reaction_time_s,
+        "driver_decel_mps2": drv.decel_mps2,
         "driver_brakes": 1.0 if drv.brakes else 0.0,
     }
 
@@ -190,14 +235,14 @@ STOPPING_STATE_COLUMNS = 9
 class ControlOutput:
     """What the controller commands and decided for one sample (arrays over the batch)."""
 
-    brake_torque_Nm: np.ndarray    # (n, 2) >= 0
-    drive_torque_Nm: np.ndarray    # (n, 2) >= 0
-    mode: np.ndarray               # (n,) int8, see aeb.switching
-    threshold_m: np.ndarray        # (n,) Delta x_thres
+    brake_torque_Nm: np.ndarray  # (n, 2) >= 0
+    drive_torque_Nm: np.ndarray  # (n, 2) >= 0
+    mode: np.ndarray  # (n,) int8, see aeb.switching
+    threshold_m: np.ndarray  # (n,) Delta x_thres
     target_decel_mps2: np.ndarray  # (n,) |a_desired|
     desired_speed_mps: np.ndarray  # (n,) eq. (2.2.1.2.1)
-    slip_ref: np.ndarray           # (n, 2) slip targets (NaN outside EMERGENCY)
-    slip_measured: np.ndarray      # (n, 2)
+    slip_ref: np.ndarray  # (n, 2) slip targets (NaN outside EMERGENCY)
+    slip_measured: np.ndarray  # (n, 2)
 
 
 @njit(cache=True)
@@ -246,14 +291,52 @@ def peak_torque_at_of(mu, mg, lr, h, L, R, J, g, B, C):
 @njit(cache=True, inline="always")
 def controller_tyre_of(v, wf, wr, par):
     """The controller's tyre model at (v, wf, wr): :func:`aeb.vehicle.tyre_forces_of` with ``par``'s values."""
-    return tyre_forces_of(v, wf, wr, par.wheel_radius_m, par.slip_floor_mps, par.tyre_B, par.tyre_C, par.tyre_D,
-                          par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
+    return tyre_forces_of(
+        v,
+        wf,
+        wr,
+        par.wheel_radius_m,
+        par.slip_floor_mps,
+        par.tyre_B,
+        par.tyre_C,
+        par.tyre_D,
+        par.weight_N,
+        par.lr_m,
+        par.h_cg_m,
+        par.wheelbase_m,
+    )
 
 
-@njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
-def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip, sup_state,
-                stop_state, tyre, slip_view, lead_speed=0.0, lead_accel=0.0):
+@njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
+def control_one(
+    i,
+    v,
+    wf,
+    wr,
+    gap,
+    detected,
+    driver_speed,
+    dt,
+    par,
+    desired,
+    integral,
+    derivative,
+    prev_error,
+    pid_active,
+    use_lqr,
+    speed_ref,
+    engaged,
+    gains,
+    slips,
+    speeds,
+    max_design_slip,
+    sup_state,
+    stop_state,
+    tyre,
+    slip_view,
+    lead_speed=0.0,
+    lead_accel=0.0,
+):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
@@ -287,28 +370,42 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     g = par.g_mps2
     mu_peak = par.tyre_D
     kind = par.decision_kind
-    if kind == 0.0:   # the paper's RBSC                                                              # 1.
+    if kind == 0.0:  # the paper's RBSC                                                              # 1.
         thr, brake, decel, ok, intervention = supervise_held_one(
-            i, v, gap, detected, mu_peak, par.margin_m, par.min_speed_mps, g, dt, par.sample_steps,
-            par.release_hysteresis_m, par.min_dwell_s, par.intervention_end_s, sup_state, par.reaction_time_s)
-    else:             # a baseline's decision layer (aeb.ttc_aeb, aeb.driver)
+            i,
+            v,
+            gap,
+            detected,
+            mu_peak,
+            par.margin_m,
+            par.min_speed_mps,
+            g,
+            dt,
+            par.sample_steps,
+            par.release_hysteresis_m,
+            par.min_dwell_s,
+            par.intervention_end_s,
+            sup_state,
+            par.reaction_time_s,
+        )
+    else:  # a baseline's decision layer (aeb.ttc_aeb, aeb.driver)
         if kind == 1.0:
-            thr, brake, decel, ok, intervention, halt = ttc_decide_one(i, v, gap, detected, lead_speed, par,
-                                                                       sup_state)
+            thr, brake, decel, ok, intervention, halt = ttc_decide_one(i, v, gap, detected, lead_speed, par, sup_state)
         else:
-            thr, brake, decel, ok, intervention, halt = driver_decide_one(i, v, gap, detected, lead_speed,
-                                                                          lead_accel, dt, par, sup_state)
-        if halt:   # the baseline let go at rest: the speed regulator holds the car there
+            thr, brake, decel, ok, intervention, halt = driver_decide_one(
+                i, v, gap, detected, lead_speed, lead_accel, dt, par, sup_state
+            )
+        if halt:  # the baseline let go at rest: the speed regulator holds the car there
             desired[i] = 0.0
-    mode = mode_of(brake, ok)                                                                          # 2.
-    vd = desired_speed_step(desired[i], decel, dt)                                   # 3. eq. (2.2.1.2.1)
+    mode = mode_of(brake, ok)  # 2.
+    vd = desired_speed_step(desired[i], decel, dt)  # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par.resume_accel_mps2, dt)
     desired[i] = vd
     # measured slip, modelled friction, loads and forces (the controller's own tyre model)
     lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre
     # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
     mu_target = fmin(decel / g, mu_peak)
-    if same_bits(mu_target, stop_state[i, ST_MU_TARGET]):   # the same demand as last time, bit for bit
+    if same_bits(mu_target, stop_state[i, ST_MU_TARGET]):  # the same demand as last time, bit for bit
         slip_ref = stop_state[i, ST_SLIP_REF]
     else:
         slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
@@ -323,9 +420,33 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     vs, wsf, wsr, tyre_s = slip_view
     lam_sf, lam_sr, _, _, _, _, F_sf, F_sr = tyre_s
     if use_lqr:
-        tf, tr = lqr_torque_one(i, vs, wsf, wsr, slip_ref, slip_ref, emergency, dt, speed_ref, engaged,
-                                gains, slips, speeds, max_design_slip, par.tyre_B, par.tyre_C, par.tyre_D,
-                                par.mass_kg, par.lf_m, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g)
+        tf, tr = lqr_torque_one(
+            i,
+            vs,
+            wsf,
+            wsr,
+            slip_ref,
+            slip_ref,
+            emergency,
+            dt,
+            speed_ref,
+            engaged,
+            gains,
+            slips,
+            speeds,
+            max_design_slip,
+            par.tyre_B,
+            par.tyre_C,
+            par.tyre_D,
+            par.mass_kg,
+            par.lf_m,
+            par.lr_m,
+            par.h_cg_m,
+            par.wheelbase_m,
+            R,
+            par.wheel_inertia_kgm2,
+            g,
+        )
         if emergency:
             bf, br = tf, tr
     elif emergency:
@@ -341,8 +462,9 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
             stop_state[i, ST_FF_DONE_F] = 1.0
         if lam_sr >= slip_ref:
             stop_state[i, ST_FF_DONE_R] = 1.0
-        ff_f, ff_r = holding_torque_of(mu_target, slip_ref, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R,
-                                       par.wheel_inertia_kgm2, g)
+        ff_f, ff_r = holding_torque_of(
+            mu_target, slip_ref, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g
+        )
         if stop_state[i, ST_FF_DONE_F] == 0.0:
             bf = fmax(bf, ff_f)
         if stop_state[i, ST_FF_DONE_R] == 0.0:
@@ -363,14 +485,24 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
             stop_state[i, ST_EM] = 0.0
             stop_state[i, ST_AMAX] = 0.0
         elif emergency:
-            a_x = (v - stop_state[i, ST_V_PREV]) / dt   # measured deceleration (odometry), m/s^2
+            a_x = (v - stop_state[i, ST_V_PREV]) / dt  # measured deceleration (odometry), m/s^2
             stop_state[i, ST_AMAX] = fmax(stop_state[i, ST_AMAX], -a_x)
             if lam_f > em_lim or lam_r > em_lim:
                 stop_state[i, ST_EM] = 1.0
             if stop_state[i, ST_EM] != 0.0:
                 mu_est = fmin(stop_state[i, ST_AMAX] / g, mu_peak)
-                cap_f, cap_r = peak_torque_at_of(mu_est, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2,
-                                                 g, par.tyre_B, par.tyre_C)
+                cap_f, cap_r = peak_torque_at_of(
+                    mu_est,
+                    par.weight_N,
+                    par.lr_m,
+                    par.h_cg_m,
+                    par.wheelbase_m,
+                    R,
+                    par.wheel_inertia_kgm2,
+                    g,
+                    par.tyre_B,
+                    par.tyre_C,
+                )
                 bf = fmin(bf, cap_f)
                 br = fmin(br, cap_r)
     if mode == STOPPING:
@@ -397,15 +529,23 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         if lam_r > lim:
             stop_state[i, ST_LIM_R] = 1.0
         if stop_state[i, ST_LIM_F] != 0.0 or stop_state[i, ST_LIM_R] != 0.0:
-            a_x = (v - stop_state[i, ST_V_PREV]) / dt   # measured deceleration (odometry), m/s^2
+            a_x = (v - stop_state[i, ST_V_PREV]) / dt  # measured deceleration (odometry), m/s^2
             mu_hat = max(-a_x, 0.0) / g
             fzh_f = front_load_of(mu_hat, mu_hat, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
             if stop_state[i, ST_LIM_F] != 0.0:
-                bf = fmin(bf, stopping_limit_torque_of(lam_f, lim, v, fzh_f, a_x, par.smc_eta, par.smc_a,
-                                                       par.wheel_inertia_kgm2, R, g))
+                bf = fmin(
+                    bf,
+                    stopping_limit_torque_of(
+                        lam_f, lim, v, fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
+                    ),
+                )
             if stop_state[i, ST_LIM_R] != 0.0:
-                br = fmin(br, stopping_limit_torque_of(lam_r, lim, v, par.weight_N - fzh_f, a_x, par.smc_eta,
-                                                       par.smc_a, par.wheel_inertia_kgm2, R, g))
+                br = fmin(
+                    br,
+                    stopping_limit_torque_of(
+                        lam_r, lim, v, par.weight_N - fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
+                    ),
+                )
     else:
         stop_state[i, ST_LIM_F] = 0.0
         stop_state[i, ST_LIM_R] = 0.0
@@ -413,9 +553,23 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
     # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
     limit = par.pid_drive_limit_Nm if vd >= v else par.pid_brake_limit_Nm
     if intervention and vd >= v:
-        limit = 0.0   # no drive during an AEB intervention; sat at 0 also stops the integrator winding up
-    total = pid_torque_one(i, vd, v, mode == CRUISE, limit, dt, par.kp, par.ki, par.kd, par.pid_filter_N,
-                           integral, derivative, prev_error, pid_active)
+        limit = 0.0  # no drive during an AEB intervention; sat at 0 also stops the integrator winding up
+    total = pid_torque_one(
+        i,
+        vd,
+        v,
+        mode == CRUISE,
+        limit,
+        dt,
+        par.kp,
+        par.ki,
+        par.kd,
+        par.pid_filter_N,
+        integral,
+        derivative,
+        prev_error,
+        pid_active,
+    )
     if mode == CRUISE:
         k_f, k_r = load_shares(fz_f, fz_r)
         per_f = k_f * total
@@ -424,7 +578,7 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
         br = fmax(-per_r, 0.0)
         df = fmax(per_f, 0.0)
         dr = fmax(per_r, 0.0)
-        if intervention:   # a braking derivative kick with vd >= v may be negative: never drive anyway
+        if intervention:  # a braking derivative kick with vd >= v may be negative: never drive anyway
             df = 0.0
             dr = 0.0
     bf = fmin(fmax(bf, 0.0), par.max_brake_Nm)
@@ -435,9 +589,31 @@ def control_one(i, v, wf, wr, gap, detected, driver_speed, dt, par, desired, int
 
 
 @njit(cache=True)
-def _control_batch(v, w, gap, detected, driver, lead_speed, lead_accel, dt, par, desired, integral, derivative,
-                   prev_error, pid_active, use_lqr, speed_ref, engaged, gains, slips, speeds, max_design_slip,
-                   sup_state, stop_state):
+def _control_batch(
+    v,
+    w,
+    gap,
+    detected,
+    driver,
+    lead_speed,
+    lead_accel,
+    dt,
+    par,
+    desired,
+    integral,
+    derivative,
+    prev_error,
+    pid_active,
+    use_lqr,
+    speed_ref,
+    engaged,
+    gains,
+    slips,
+    speeds,
+    max_design_slip,
+    sup_state,
+    stop_state,
+):
     n = v.shape[0]
     brake = np.empty((n, 2))
     drive = np.empty((n, 2))
@@ -449,12 +625,47 @@ def _control_batch(v, w, gap, detected, driver, lead_speed, lead_accel, dt, par,
     slip = np.empty((n, 2))
     for i in range(n):
         tyre = controller_tyre_of(v[i], w[i, 0], w[i, 1], par[i])
-        (brake[i, 0], brake[i, 1], drive[i, 0], drive[i, 1], mode[i], thr[i], decel[i], vd[i], sr,
-         slip[i, 0], slip[i, 1]) = control_one(i, v[i], w[i, 0], w[i, 1], gap[i], detected[i], driver[i], dt, par[i],
-                                               desired, integral, derivative, prev_error, pid_active, use_lqr,
-                                               speed_ref, engaged, gains, slips, speeds, max_design_slip,
-                                               sup_state, stop_state, tyre, (v[i], w[i, 0], w[i, 1], tyre),
-                                               lead_speed[i], lead_accel[i])
+        (
+            brake[i, 0],
+            brake[i, 1],
+            drive[i, 0],
+            drive[i, 1],
+            mode[i],
+            thr[i],
+            decel[i],
+            vd[i],
+            sr,
+            slip[i, 0],
+            slip[i, 1],
+        ) = control_one(
+            i,
+            v[i],
+            w[i, 0],
+            w[i, 1],
+            gap[i],
+            detected[i],
+            driver[i],
+            dt,
+            par[i],
+            desired,
+            integral,
+            derivative,
+            prev_error,
+            pid_active,
+            use_lqr,
+            speed_ref,
+            engaged,
+            gains,
+            slips,
+            speeds,
+            max_design_slip,
+            sup_state,
+            stop_state,
+            tyre,
+            (v[i], w[i, 0], w[i, 1], tyre),
+            lead_speed[i],
+            lead_accel[i],
+        )
         slip_ref[i, 0] = sr
         slip_ref[i, 1] = sr
     return brake, drive, mode, thr, decel, vd, slip_ref, slip
@@ -476,7 +687,7 @@ class AEBController:
         v0 = np.atleast_1d(np.asarray(initial_speed_mps, dtype=float))
         self.n = v0.shape[0]
         tyre = config.assumed_tyre
-        self.model = Plant(config.vehicle, tyre, config.model)   # the controller's own model
+        self.model = Plant(config.vehicle, tyre, config.model)  # the controller's own model
         self.mu_peak = tyre.D
         self.regulator = SpeedRegulator(config.pid, v0)
         self.lqr: ScheduledLQRSlipControl | None = None
@@ -485,32 +696,56 @@ class AEBController:
             self.lqr = ScheduledLQRSlipControl(schedule, config.vehicle, tyre, self.n)
         row = controller_params(config, 0, self.lqr.schedule if self.lqr is not None else None)
         self._pid_limit_brake, self._pid_limit_drive = row["pid_brake_limit_Nm"], row["pid_drive_limit_Nm"]
-        par = np.empty(self.n, dtype=CONTROLLER_DTYPE)   # one record per vehicle, all alike here
+        par = np.empty(self.n, dtype=CONTROLLER_DTYPE)  # one record per vehicle, all alike here
         for name, value in row.items():
             par[name] = value
-        self.supervisor_state = supervisor_state(self.n)   # sampled decision, dwell, intervention (in place)
-        self.stopping_state = np.zeros((self.n, STOPPING_STATE_COLUMNS))   # ST_* columns (in place)
-        self.stopping_state[:, ST_V_PREV] = v0             # a_x = 0 at the first sample
+        self.supervisor_state = supervisor_state(self.n)  # sampled decision, dwell, intervention (in place)
+        self.stopping_state = np.zeros((self.n, STOPPING_STATE_COLUMNS))  # ST_* columns (in place)
+        self.stopping_state[:, ST_V_PREV] = v0  # a_x = 0 at the first sample
         self.params = par
-        if self.lqr is None:   # placeholders of the right types for the compiled kernel
-            self._lqr_dummy = (np.zeros((self.n, 2)), np.zeros(self.n, dtype=bool), np.zeros((2, 2, 2, 2)),
-                               np.array([0.0, 1.0]), np.array([0.0, 1.0]), 0.0)
+        if self.lqr is None:  # placeholders of the right types for the compiled kernel
+            self._lqr_dummy = (
+                np.zeros((self.n, 2)),
+                np.zeros(self.n, dtype=bool),
+                np.zeros((2, 2, 2, 2)),
+                np.array([0.0, 1.0]),
+                np.array([0.0, 1.0]),
+                0.0,
+            )
 
     def kernel_args(self) -> tuple:
         """The parameters and state arrays :func:`control_one` takes after ``par`` (its state is updated in place)."""
         r = self.regulator
         if self.lqr is not None:
             sch = self.lqr.schedule
-            lqr = (True, self.lqr.speed_ref_mps, self.lqr.engaged, sch.gains, sch.slips, sch.speeds_mps,
-                   float(sch.max_design_slip))
+            lqr = (
+                True,
+                self.lqr.speed_ref_mps,
+                self.lqr.engaged,
+                sch.gains,
+                sch.slips,
+                sch.speeds_mps,
+                float(sch.max_design_slip),
+            )
         else:
             lqr = (False,) + self._lqr_dummy
-        return ((self.params, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active) + lqr
-                + (self.supervisor_state, self.stopping_state))
+        return (
+            (self.params, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active)
+            + lqr
+            + (self.supervisor_state, self.stopping_state)
+        )
 
-    def step(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, gap_m: np.ndarray,
-             leader_detected: np.ndarray, dt: float, driver_speed_mps: np.ndarray | None = None,
-             lead_speed_mps: np.ndarray | None = None, lead_accel_mps2: np.ndarray | None = None) -> ControlOutput:
+    def step(
+        self,
+        speed_mps: np.ndarray,
+        wheel_speed_radps: np.ndarray,
+        gap_m: np.ndarray,
+        leader_detected: np.ndarray,
+        dt: float,
+        driver_speed_mps: np.ndarray | None = None,
+        lead_speed_mps: np.ndarray | None = None,
+        lead_accel_mps2: np.ndarray | None = None,
+    ) -> ControlOutput:
         """One control sample for the batch.
 
         Parameters
@@ -530,7 +765,14 @@ class AEBController:
         w[...] = wheel_speed_radps
         driver = vec(np.nan if driver_speed_mps is None else driver_speed_mps, n)
         brake, drive, mode, thr, decel, vd, slip_ref, slip = _control_batch(
-            vec(speed_mps, n), w, vec(gap_m, n), vec(leader_detected, n, bool), driver,
+            vec(speed_mps, n),
+            w,
+            vec(gap_m, n),
+            vec(leader_detected, n, bool),
+            driver,
             vec(0.0 if lead_speed_mps is None else lead_speed_mps, n),
-            vec(0.0 if lead_accel_mps2 is None else lead_accel_mps2, n), float(dt), *self.kernel_args())
+            vec(0.0 if lead_accel_mps2 is None else lead_accel_mps2, n),
+            float(dt),
+            *self.kernel_args(),
+        )
         return ControlOutput(brake, drive, mode, thr, decel, vd, slip_ref, slip)

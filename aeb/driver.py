@@ -57,8 +57,9 @@ def over(v, detected, lead_speed, lead_accel, notice_decel_mps2):
 
 
 @njit(cache=True)
-def driver_stage_of(stage, timer, v, gap, detected, lead_speed, lead_accel, dt, brakes, notice_decel_mps2,
-                    notice_ttc_s, reaction_time_s):
+def driver_stage_of(
+    stage, timer, v, gap, detected, lead_speed, lead_accel, dt, brakes, notice_decel_mps2, notice_ttc_s, reaction_time_s
+):
     """(stage, timer [s]) after one sample of ``dt`` [s] from (stage, timer) before (module docstring)."""
     if stage == BRAKING:
         if v <= 0.0 or over(v, detected, lead_speed, lead_accel, notice_decel_mps2):
@@ -76,7 +77,7 @@ def driver_stage_of(stage, timer, v, gap, detected, lead_speed, lead_accel, dt, 
     return REACTING, timer
 
 
-@njit(cache=True, inline="always")   # array argument: inlined, no call and refcount cost
+@njit(cache=True, inline="always")  # array argument: inlined, no call and refcount cost
 def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, state):
     """The driver's decision for vehicle ``i`` (the place of :func:`aeb.supervisor.supervise_held_one`).
 
@@ -87,13 +88,30 @@ def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, stat
     the sample the brake is released at rest (the controller then sets its desired speed to 0).
     """
     before = int(state[i, S_STAGE])
-    stage, timer = driver_stage_of(before, state[i, S_TIMER], v, gap, detected, lead_speed, lead_accel, dt,
-                                   par.driver_brakes != 0.0, par.driver_notice_decel_mps2, par.driver_notice_ttc_s,
-                                   par.driver_reaction_time_s)
+    stage, timer = driver_stage_of(
+        before,
+        state[i, S_TIMER],
+        v,
+        gap,
+        detected,
+        lead_speed,
+        lead_accel,
+        dt,
+        par.driver_brakes != 0.0,
+        par.driver_notice_decel_mps2,
+        par.driver_notice_ttc_s,
+        par.driver_reaction_time_s,
+    )
     state[i, S_STAGE] = stage
     state[i, S_TIMER] = timer
     brake = stage == BRAKING
     decel = par.driver_decel_mps2 if brake else 0.0
     closing = max(v - lead_speed, 0.0) if detected else 0.0
-    return (par.driver_notice_ttc_s * closing, brake, decel, v > par.min_speed_mps, brake,
-            before == BRAKING and stage == UNAWARE and v <= 0.0)
+    return (
+        par.driver_notice_ttc_s * closing,
+        brake,
+        decel,
+        v > par.min_speed_mps,
+        brake,
+        before == BRAKING and stage == UNAWARE and v <= 0.0,
+    )

@@ -40,18 +40,29 @@ import numpy as np
 from .kernel_cache import njit
 
 from .numerics import borrowed, fmin, same_bits
-from .actuator import (BrakeActuator, actuator_one, advance_prediction, dead_steps_of, feedback_command,
-                       feedback_ratio_of)
-from .controller import (CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params,
-                         controller_tyre_of)
+from .actuator import (
+    BrakeActuator,
+    actuator_one,
+    advance_prediction,
+    dead_steps_of,
+    feedback_command,
+    feedback_ratio_of,
+)
+from .controller import CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params, controller_tyre_of
 from .integrator import newton_solve_forces, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
 from .supervisor import S_STAGE, supervisor_state
 from .slip_lqr import GainSchedule, gain_schedule, restart_reference
-from .slip_predictor import (advance_beside, advance_predicted, chain_quiet, fresh_predictor, predicted_view,
-                             start_prediction)
+from .slip_predictor import (
+    advance_beside,
+    advance_predicted,
+    chain_quiet,
+    fresh_predictor,
+    predicted_view,
+    start_prediction,
+)
 from .switching import CRUISE, EMERGENCY, STOPPING
 from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 
@@ -64,33 +75,66 @@ from .vehicle import EgoState, Plant, front_load_of, tyre_forces_of
 #: 4 FB, :mod:`aeb.ttc_aeb`; "none": 0 unaware, 1 reacting, 2 braking, :mod:`aeb.driver`);
 #: always 0 for the paper's RBSC ("smc", "lqr").
 LOG_COLUMNS = (
-    "time_s", "gap_m", "threshold_m", "ego_position_m", "ego_speed_mps", "lead_speed_mps", "leader_detected",
-    "measured_gap_m", "measured_lead_speed_mps", "aeb_target", "desired_speed_mps",
-    "desired_accel_mps2", "mode", "ego_accel_mps2", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
-    "wheel_speed_front_radps", "wheel_speed_rear_radps", "brake_torque_front_Nm", "brake_torque_rear_Nm",
-    "brake_torque_cmd_front_Nm", "brake_torque_cmd_rear_Nm", "drive_torque_front_Nm", "drive_torque_rear_Nm",
-    "normal_load_front_N", "normal_load_rear_N", "decision_stage",
+    "time_s",
+    "gap_m",
+    "threshold_m",
+    "ego_position_m",
+    "ego_speed_mps",
+    "lead_speed_mps",
+    "leader_detected",
+    "measured_gap_m",
+    "measured_lead_speed_mps",
+    "aeb_target",
+    "desired_speed_mps",
+    "desired_accel_mps2",
+    "mode",
+    "ego_accel_mps2",
+    "slip_front",
+    "slip_rear",
+    "slip_ref_front",
+    "slip_ref_rear",
+    "wheel_speed_front_radps",
+    "wheel_speed_rear_radps",
+    "brake_torque_front_Nm",
+    "brake_torque_rear_Nm",
+    "brake_torque_cmd_front_Nm",
+    "brake_torque_cmd_rear_Nm",
+    "drive_torque_front_Nm",
+    "drive_torque_rear_Nm",
+    "normal_load_front_N",
+    "normal_load_rear_N",
+    "decision_stage",
 )
 _LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8, "decision_stage": np.int8}
 _N_LOG = len(LOG_COLUMNS)
 _PY_SCALARS = {float, int, bool}
-_MAX_ITER = 25          # Newton iterations per step (aeb.integrator.backward_euler_step's default)
-_MAX_SPLIT = 8          # a step whose Newton solve does not converge is retried in 2, 4, 8 equal parts
-_TOL_SPEED_MPS = 1e-7   # Newton tolerance on V and omega*R [m/s] (same default)
+_MAX_ITER = 25  # Newton iterations per step (aeb.integrator.backward_euler_step's default)
+_MAX_SPLIT = 8  # a step whose Newton solve does not converge is retried in 2, 4, 8 equal parts
+_TOL_SPEED_MPS = 1e-7  # Newton tolerance on V and omega*R [m/s] (same default)
 
 
 #: The true plant's and brake chain's parameters per vehicle, after :data:`CONTROLLER_FIELDS`
 #: in :data:`EGO_DTYPE` (one record per vehicle, read by name in the kernel). ``road_*`` is
 #: the real tyre-road friction (the controller's belief is ``tyre_*``).
 PLANT_FIELDS: tuple[tuple[str, str], ...] = (
-    ("plant_mass_kg", "m [kg]"), ("plant_g_mps2", "g [m/s^2]"), ("plant_lr_m", "CG to rear axle [m]"),
-    ("plant_wheelbase_m", "L [m]"), ("plant_h_cg_m", "CG height [m]"), ("plant_wheel_radius_m", "R [m]"),
-    ("plant_wheel_inertia_kgm2", "I [kg m^2]"), ("road_B", "magic-formula B"), ("road_C", "C"),
-    ("road_D", "peak friction D"), ("plant_slip_floor_mps", "slip definition's speed floor [m/s]"),
-    ("plant_rest_speed_mps", "snap to rest below [m/s]"), ("plant_weight_N", "m g [N]"),
-    ("brake_lag_gain", "1 - exp(-h / tau) (1: no lag)"), ("brake_dead_steps", "dead time in ego steps"),
+    ("plant_mass_kg", "m [kg]"),
+    ("plant_g_mps2", "g [m/s^2]"),
+    ("plant_lr_m", "CG to rear axle [m]"),
+    ("plant_wheelbase_m", "L [m]"),
+    ("plant_h_cg_m", "CG height [m]"),
+    ("plant_wheel_radius_m", "R [m]"),
+    ("plant_wheel_inertia_kgm2", "I [kg m^2]"),
+    ("road_B", "magic-formula B"),
+    ("road_C", "C"),
+    ("road_D", "peak friction D"),
+    ("plant_slip_floor_mps", "slip definition's speed floor [m/s]"),
+    ("plant_rest_speed_mps", "snap to rest below [m/s]"),
+    ("plant_weight_N", "m g [N]"),
+    ("brake_lag_gain", "1 - exp(-h / tau) (1: no lag)"),
+    ("brake_dead_steps", "dead time in ego steps"),
     ("brake_rate_step_Nm", "rate limit per ego step [N m] (0: none)"),
-    ("brake_feedback_ratio", "actuator-state feedback g_c / g (0: off)"), ("brake_max_Nm", "largest brake torque [N m]"),
+    ("brake_feedback_ratio", "actuator-state feedback g_c / g (0: off)"),
+    ("brake_max_Nm", "largest brake torque [N m]"),
     ("brake_rate_tau_Nm", "r tau [N m] (0: no rate limit)"),
     ("brake_peak_front_Nm", "torque holding the believed tyre at its peak, front [N m]"),
     ("brake_peak_rear_Nm", "the same, rear [N m]"),
@@ -101,12 +145,17 @@ EGO_DTYPE = np.dtype([(name, np.float64) for name, _ in CONTROLLER_FIELDS + PLAN
 #: What the kernel accumulates per vehicle over a run, substep by substep (the outcome
 #: computed online, with no log): see :meth:`Ego.outcome_record`. All float64.
 OUTCOME_FIELDS: tuple[tuple[str, str], ...] = (
-    ("rows", "ego steps taken"), ("min_gap_m", "smallest gap to a detected leader [m] (inf: none)"),
-    ("final_gap_m", "gap at the last step [m] (inf: no leader)"), ("min_ttc_s", "smallest TTC [s] (inf: never closing)"),
-    ("contact", "1 once gap <= 0"), ("impact_speed_mps", "ego speed at the first contact [m/s]"),
+    ("rows", "ego steps taken"),
+    ("min_gap_m", "smallest gap to a detected leader [m] (inf: none)"),
+    ("final_gap_m", "gap at the last step [m] (inf: no leader)"),
+    ("min_ttc_s", "smallest TTC [s] (inf: never closing)"),
+    ("contact", "1 once gap <= 0"),
+    ("impact_speed_mps", "ego speed at the first contact [m/s]"),
     ("impact_closing_mps", "closing speed at the first contact [m/s]"),
-    ("first_brake_s", "first AEB braking (EMERGENCY or STOPPING) [s]"), ("n_activations", "AEB interventions"),
-    ("braking", "1 while the AEB brakes"), ("last_release_s", "time of the last release [s]"),
+    ("first_brake_s", "first AEB braking (EMERGENCY or STOPPING) [s]"),
+    ("n_activations", "AEB interventions"),
+    ("braking", "1 while the AEB brakes"),
+    ("last_release_s", "time of the last release [s]"),
     ("peak_decel_mps2", "largest deceleration [m/s^2]"),
     ("max_drac_mps2", "largest DRAC = closing^2 / (2 gap) while closing, gap > 0 [m/s^2] (-inf: never)"),
     ("min_thw_s", "smallest time headway max(gap, 0) / ego speed while moving [s] (inf: never)"),
@@ -133,13 +182,58 @@ def fresh_outcome(acc: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_w, lag_torque, act_held, act_buf,
-                    pred_torque, pred_held,
-                    s_count, s_pool, s_cursor, s_gap_std, s_speed_std, s_dropout, s_latency,
-                    buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det,
-                    has_braked, unconverged, out, acc, rearm_s, record, log,
-                    desired, integral, derivative, prev_error, pid_active, speed_ref, engaged,
-                    gains, slips, speeds, sup_state, stop_state, pred):
+def _advance_kernel(
+    K,
+    h,
+    active,
+    inp,
+    par,
+    steps,
+    has_inc,
+    x,
+    v,
+    w,
+    inc_v,
+    inc_w,
+    lag_torque,
+    act_held,
+    act_buf,
+    pred_torque,
+    pred_held,
+    s_count,
+    s_pool,
+    s_cursor,
+    s_gap_std,
+    s_speed_std,
+    s_dropout,
+    s_latency,
+    buf_gap,
+    buf_speed,
+    buf_det,
+    held_gap,
+    held_speed,
+    held_det,
+    has_braked,
+    unconverged,
+    out,
+    acc,
+    rearm_s,
+    record,
+    log,
+    desired,
+    integral,
+    derivative,
+    prev_error,
+    pid_active,
+    speed_ref,
+    engaged,
+    gains,
+    slips,
+    speeds,
+    sup_state,
+    stop_state,
+    pred,
+):
     """``K`` substeps of ``h`` seconds for every active vehicle; see :meth:`Ego.advance` for the physics.
 
     ``inp`` (6, n) holds this outer step's inputs: leader rear bumper [m], speed [m/s],
@@ -158,21 +252,94 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
     """
     # borrowed views (aeb.numerics.borrowed): the blocks inlined below bind these arrays at every
     # substep, and counting references to them was 40 % of this kernel; the caller holds them
-    (active, inp, par, steps, has_inc, x, v, w, inc_v, inc_w, lag_torque, act_held, act_buf, pred_torque, pred_held,
-     s_count, s_pool, s_cursor, s_gap_std, s_speed_std, s_dropout, s_latency) = (
-        borrowed(active), borrowed(inp), borrowed(par), borrowed(steps), borrowed(has_inc), borrowed(x), borrowed(v),
-        borrowed(w), borrowed(inc_v), borrowed(inc_w), borrowed(lag_torque), borrowed(act_held), borrowed(act_buf),
-        borrowed(pred_torque), borrowed(pred_held), borrowed(s_count), borrowed(s_pool), borrowed(s_cursor),
-        borrowed(s_gap_std), borrowed(s_speed_std), borrowed(s_dropout), borrowed(s_latency))
+    (
+        active,
+        inp,
+        par,
+        steps,
+        has_inc,
+        x,
+        v,
+        w,
+        inc_v,
+        inc_w,
+        lag_torque,
+        act_held,
+        act_buf,
+        pred_torque,
+        pred_held,
+        s_count,
+        s_pool,
+        s_cursor,
+        s_gap_std,
+        s_speed_std,
+        s_dropout,
+        s_latency,
+    ) = (
+        borrowed(active),
+        borrowed(inp),
+        borrowed(par),
+        borrowed(steps),
+        borrowed(has_inc),
+        borrowed(x),
+        borrowed(v),
+        borrowed(w),
+        borrowed(inc_v),
+        borrowed(inc_w),
+        borrowed(lag_torque),
+        borrowed(act_held),
+        borrowed(act_buf),
+        borrowed(pred_torque),
+        borrowed(pred_held),
+        borrowed(s_count),
+        borrowed(s_pool),
+        borrowed(s_cursor),
+        borrowed(s_gap_std),
+        borrowed(s_speed_std),
+        borrowed(s_dropout),
+        borrowed(s_latency),
+    )
     pred = borrowed(pred)
     (buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det, has_braked, unconverged, out, acc, log) = (
-        borrowed(buf_gap), borrowed(buf_speed), borrowed(buf_det), borrowed(held_gap), borrowed(held_speed),
-        borrowed(held_det), borrowed(has_braked), borrowed(unconverged), borrowed(out), borrowed(acc), borrowed(log))
-    (desired, integral, derivative, prev_error, pid_active, speed_ref, engaged, gains, slips, speeds, sup_state,
-     stop_state) = (
-        borrowed(desired), borrowed(integral), borrowed(derivative), borrowed(prev_error), borrowed(pid_active),
-        borrowed(speed_ref), borrowed(engaged), borrowed(gains), borrowed(slips), borrowed(speeds),
-        borrowed(sup_state), borrowed(stop_state))
+        borrowed(buf_gap),
+        borrowed(buf_speed),
+        borrowed(buf_det),
+        borrowed(held_gap),
+        borrowed(held_speed),
+        borrowed(held_det),
+        borrowed(has_braked),
+        borrowed(unconverged),
+        borrowed(out),
+        borrowed(acc),
+        borrowed(log),
+    )
+    (
+        desired,
+        integral,
+        derivative,
+        prev_error,
+        pid_active,
+        speed_ref,
+        engaged,
+        gains,
+        slips,
+        speeds,
+        sup_state,
+        stop_state,
+    ) = (
+        borrowed(desired),
+        borrowed(integral),
+        borrowed(derivative),
+        borrowed(prev_error),
+        borrowed(pid_active),
+        borrowed(speed_ref),
+        borrowed(engaged),
+        borrowed(gains),
+        borrowed(slips),
+        borrowed(speeds),
+        borrowed(sup_state),
+        borrowed(stop_state),
+    )
     n = v.shape[0]
     for i in range(n):
         if not active[i]:
@@ -201,15 +368,34 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         # on (its magic formula extrapolated to first order when the last Newton step was within the
         # tolerance: aeb.integrator.newton_solve_forces), and are taken from there (fv, fwf, fwr: that
         # point; NaN: none yet). A snap to rest or a differing zero sign moves the point: computed again
-        same_tyre = (p.wheel_radius_m == R and p.slip_floor_mps == floor and floor > 0.0 and p.tyre_B == B
-                     and p.tyre_C == C and p.tyre_D == D and p.weight_N == m * g and p.lr_m == lr
-                     and p.h_cg_m == hc and p.wheelbase_m == L)
+        same_tyre = (
+            p.wheel_radius_m == R
+            and p.slip_floor_mps == floor
+            and floor > 0.0
+            and p.tyre_B == B
+            and p.tyre_C == C
+            and p.tyre_D == D
+            and p.weight_N == m * g
+            and p.lr_m == lr
+            and p.h_cg_m == hc
+            and p.wheelbase_m == L
+        )
         # behind a dead time the slip controllers act on the wheel state one dead time ahead (aeb.slip_predictor);
         # when the controller's model is the plant the Smith correction is zero
         predict = dead_steps > 0 and p.slip_feedforward != 0.0
-        model_is_plant = (p.wheel_radius_m == R and p.slip_floor_mps == floor and p.tyre_B == B and p.tyre_C == C
-                          and p.tyre_D == D and p.mass_kg == m and p.g_mps2 == g and p.lr_m == lr
-                          and p.h_cg_m == hc and p.wheelbase_m == L and p.wheel_inertia_kgm2 == J)
+        model_is_plant = (
+            p.wheel_radius_m == R
+            and p.slip_floor_mps == floor
+            and p.tyre_B == B
+            and p.tyre_C == C
+            and p.tyre_D == D
+            and p.mass_kg == m
+            and p.g_mps2 == g
+            and p.lr_m == lr
+            and p.h_cg_m == hc
+            and p.wheelbase_m == L
+            and p.wheel_inertia_kgm2 == J
+        )
         q = pred[i]
         fv, fwf, fwr = np.nan, np.nan, np.nan
         forces = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -227,9 +413,26 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 z_gap = s_pool[0, i, c] if gap_std > 0.0 else 0.0
                 z_speed = s_pool[1, i, c] if speed_std > 0.0 else 0.0
                 u = s_pool[2, i, c] if dropout_p > 0.0 else 1.0
-                mgap, mv, mdet = sense_one(i, s_count[i] + k, gap, lead_v_now, det, z_gap, z_speed, u, gap_std,
-                                           speed_std, dropout_p, latency_steps, buf_gap, buf_speed, buf_det,
-                                           held_gap, held_speed, held_det)
+                mgap, mv, mdet = sense_one(
+                    i,
+                    s_count[i] + k,
+                    gap,
+                    lead_v_now,
+                    det,
+                    z_gap,
+                    z_speed,
+                    u,
+                    gap_std,
+                    speed_std,
+                    dropout_p,
+                    latency_steps,
+                    buf_gap,
+                    buf_speed,
+                    buf_det,
+                    held_gap,
+                    held_speed,
+                    held_det,
+                )
             mdet = mdet and target
             x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
             if same_tyre and same_bits(v0, fv) and same_bits(w0f, fwf) and same_bits(w0r, fwr):
@@ -242,9 +445,34 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             else:
                 slip_view = (v0, w0f, w0r, tyre)
             (cbf, cbr, cdf, cdr, mode, thr, decel, vd, slip_ref, _, _) = control_one(
-                i, v0, w0f, w0r, mgap, mdet, driver, h, p, desired, integral, derivative, prev_error,
-                pid_active, use_lqr, speed_ref, engaged, gains_i, slips_i, speeds_i, p.lqr_max_design_slip, sup_state,
-                stop_state, tyre, slip_view, mv, la)
+                i,
+                v0,
+                w0f,
+                w0r,
+                mgap,
+                mdet,
+                driver,
+                h,
+                p,
+                desired,
+                integral,
+                derivative,
+                prev_error,
+                pid_active,
+                use_lqr,
+                speed_ref,
+                engaged,
+                gains_i,
+                slips_i,
+                speeds_i,
+                p.lqr_max_design_slip,
+                sup_state,
+                stop_state,
+                tyre,
+                slip_view,
+                mv,
+                la,
+            )
             if mode != CRUISE:
                 has_braked[i] = True
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
@@ -253,8 +481,10 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             upf = upr = 0.0
             # the stopping brake's slip limit, once engaged, is slip control too (aeb.controller.stopping_limit_torque_of)
             limiting = mode == STOPPING and (stop_state[i, 1] != 0.0 or stop_state[i, 2] != 0.0)
-            if fb_ratio > 0.0 and (emergency or limiting):   # slip control: actuator-state feedback on the predicted torque
-                if dead_steps > 0:   # the dead time's prediction, carried along (aeb.actuator.advance_prediction)
+            if fb_ratio > 0.0 and (
+                emergency or limiting
+            ):  # slip control: actuator-state feedback on the predicted torque
+                if dead_steps > 0:  # the dead time's prediction, carried along (aeb.actuator.advance_prediction)
                     tpf, upf = pred_torque[i, 0], pred_held[i, 0]
                     tpr, upr = pred_torque[i, 1], pred_held[i, 1]
                 else:
@@ -278,13 +508,37 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 advance_prediction(i, 1, cbr, rate_step, lag_gain, pred_held, pred_torque)
             if predict:
                 q.zero_commands = q.zero_commands + 1.0 if (cbf == 0.0 and cbr == 0.0) else 0.0
-            if has_inc[i] or k > 0:   # Newton predictor: last step's increment
+            if has_inc[i] or k > 0:  # Newton predictor: last step's increment
                 vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
             else:
                 vg, wgf, wgr = v0, w0f, w0r
             vn, wfn, wrn, _, conv, _, _, v_dyn, forces_at, forces = newton_solve_forces(
-                v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest,
-                _MAX_ITER, _TOL_SPEED_MPS)
+                v0,
+                w0f,
+                w0r,
+                vg,
+                wgf,
+                wgr,
+                tbf,
+                tbr,
+                cdf,
+                cdr,
+                h,
+                m,
+                g,
+                lr,
+                L,
+                hc,
+                R,
+                J,
+                B,
+                C,
+                D,
+                floor,
+                rest,
+                _MAX_ITER,
+                _TOL_SPEED_MPS,
+            )
             nsub = 2
             while not conv and nsub <= _MAX_SPLIT:
                 # near a fold of the implicit equation (a wheel past its friction peak below the slip
@@ -293,8 +547,32 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 sv, swf, swr, sok = v0, w0f, w0r, True
                 for _ in range(nsub):
                     sv, swf, swr, _, sc, _, _, v_dyn, forces_at, forces = newton_solve_forces(
-                        sv, swf, swr, sv, swf, swr, tbf, tbr, cdf, cdr, h / nsub, m, g, lr, L, hc, R, J, B, C, D,
-                        floor, rest, _MAX_ITER, _TOL_SPEED_MPS)
+                        sv,
+                        swf,
+                        swr,
+                        sv,
+                        swf,
+                        swr,
+                        tbf,
+                        tbr,
+                        cdf,
+                        cdr,
+                        h / nsub,
+                        m,
+                        g,
+                        lr,
+                        L,
+                        hc,
+                        R,
+                        J,
+                        B,
+                        C,
+                        D,
+                        floor,
+                        rest,
+                        _MAX_ITER,
+                        _TOL_SPEED_MPS,
+                    )
                     sok = sok and sc
                 if sok:
                     vn, wfn, wrn, conv = sv, swf, swr, True
@@ -305,7 +583,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             inc_v[i] = vn - v0
             inc_w[i, 0] = wfn - w0f
             inc_w[i, 1] = wrn - w0r
-            accel = (v_dyn - v0) / h   # the dynamics' acceleration: the snap to rest is not one
+            accel = (v_dyn - v0) / h  # the dynamics' acceleration: the snap to rest is not one
             t_row = float(steps0 + k) * h
             # the outcome, online (analysis.outcomes.outcome_record on the same rows gives the same)
             a = acc[i]
@@ -315,7 +593,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
                 closing = v0 - lead_v_now
                 if closing > 0.0:
                     a.min_ttc_s = fmin(a.min_ttc_s, max(gap, 0.0) / closing)
-                    if gap > 0.0:   # DRAC (Cooper & Ferguson 1976): the deceleration that just avoids contact
+                    if gap > 0.0:  # DRAC (Cooper & Ferguson 1976): the deceleration that just avoids contact
                         a.max_drac_mps2 = max(a.max_drac_mps2, closing * closing / (2.0 * gap))
                 if v0 > 0.0:
                     a.min_thw_s = fmin(a.min_thw_s, max(gap, 0.0) / v0)
@@ -328,7 +606,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             if braking_now and a.braking == 0.0:
                 if a.n_activations == 0.0 or t_row - a.last_release_s >= rearm_s:
                     a.n_activations += 1.0
-                if a.first_brake_s != a.first_brake_s:   # NaN: the first braking of the run
+                if a.first_brake_s != a.first_brake_s:  # NaN: the first braking of the run
                     a.first_brake_s = t_row
             elif a.braking != 0.0 and not braking_now:
                 a.last_release_s = t_row
@@ -336,25 +614,70 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
             a.peak_decel_mps2 = max(a.peak_decel_mps2, -accel)
             if record:
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
-                row = (t_row, gap, thr, x0, v0, lead_v_now, 1.0 if det else 0.0, mgap, mv, 1.0 if mdet else 0.0, vd,
-                       -decel, float(mode), accel, lam_f, lam_r, slip_ref, slip_ref, w0f, w0r, tbf, tbr, cbf, cbr,
-                       cdf, cdr, fz_f, fz_r, sup_state[i, S_STAGE])
+                row = (
+                    t_row,
+                    gap,
+                    thr,
+                    x0,
+                    v0,
+                    lead_v_now,
+                    1.0 if det else 0.0,
+                    mgap,
+                    mv,
+                    1.0 if mdet else 0.0,
+                    vd,
+                    -decel,
+                    float(mode),
+                    accel,
+                    lam_f,
+                    lam_r,
+                    slip_ref,
+                    slip_ref,
+                    w0f,
+                    w0r,
+                    tbf,
+                    tbr,
+                    cbf,
+                    cbr,
+                    cdf,
+                    cdr,
+                    fz_f,
+                    fz_r,
+                    sup_state[i, S_STAGE],
+                )
                 for c in range(len(row)):
                     log[c, k, i] = row[c]
-            if predict:   # the prediction one dead time ahead, for the next step's slip controllers
+            if predict:  # the prediction one dead time ahead, for the next step's slip controllers
                 if q.running != 0.0:
                     if not emergency and chain_quiet(i, q.zero_commands, dead_steps, act_held, lag_torque):
-                        q.running = 0.0   # the brake is at rest: the prediction is the measured state again
+                        q.running = 0.0  # the brake is at rest: the prediction is the measured state again
                     else:
-                        if not model_is_plant:   # the Smith predictor's model beside the car
+                        if not model_is_plant:  # the Smith predictor's model beside the car
                             advance_beside(i, p, tbf, tbr, cdf, cdr, h, pred)
                         advance_predicted(i, p, pred_torque[i, 0], pred_torque[i, 1], cdf, cdr, h, pred)
-                elif emergency:   # the first EMERGENCY sample: from the car through the commands in the dead time
-                    start_prediction(i, p, vn, wfn, wrn, (slot + 1) % dead_steps, dead_steps, rate_step, lag_gain,
-                                     act_buf, act_held, lag_torque, h, pred)
+                elif emergency:  # the first EMERGENCY sample: from the car through the commands in the dead time
+                    start_prediction(
+                        i,
+                        p,
+                        vn,
+                        wfn,
+                        wrn,
+                        (slot + 1) % dead_steps,
+                        dead_steps,
+                        rate_step,
+                        lag_gain,
+                        act_buf,
+                        act_held,
+                        lag_torque,
+                        h,
+                        pred,
+                    )
             if building:
-                restart_reference(i, speed_ref, predicted_view(q, vn, wfn, wrn, model_is_plant)[0]
-                                  if predict and q.running != 0.0 else vn)
+                restart_reference(
+                    i,
+                    speed_ref,
+                    predicted_view(q, vn, wfn, wrn, model_is_plant)[0] if predict and q.running != 0.0 else vn,
+                )
             x[i] = trapezoid_position(x0, v0, vn, h)
             v[i] = vn
             w[i, 0] = wfn
@@ -363,7 +686,7 @@ def _advance_kernel(K, h, active, inp, par, steps, has_inc, x, v, w, inc_v, inc_
         out[1, i] = gap_min
         steps[i] = steps0 + K
         has_inc[i] = True
-        if not ideal:   # the sensor's sample count and its streams' cursor (LeadSensor.reserve drew these K)
+        if not ideal:  # the sensor's sample count and its streams' cursor (LeadSensor.reserve drew these K)
             s_count[i] += K
             s_cursor[i] += K
 
@@ -385,8 +708,9 @@ def kernel_cached() -> bool:
     :meth:`Ego.advance` compiles it, about 10 s). A hint for progress messages only."""
     try:
         import os
+
         return os.path.exists(_advance_kernel._cache._cache_file._index_path)
-    except AttributeError:   # another numba version's internals: assume cached, say nothing
+    except AttributeError:  # another numba version's internals: assume cached, say nothing
         return True
 
 
@@ -394,24 +718,39 @@ def ego_params(config: EgoConfig, schedule_index: int = 0, schedule: GainSchedul
     """The values of :data:`EGO_DTYPE` for one vehicle with ``config`` (SI units)."""
     p, t, mp, act = config.vehicle, config.tyre, config.model, config.actuator
     row = controller_params(config, schedule_index, schedule)
-    dead_steps = dead_steps_of(act.dead_time_s, config.step_s)          # as BrakeActuator has them
+    dead_steps = dead_steps_of(act.dead_time_s, config.step_s)  # as BrakeActuator has them
     rate_step = float(act.torque_rate_limit_Nmps) * float(config.step_s)
-    lag_gain = -math.expm1(-config.step_s / act.brake_lag_s) if act.brake_lag_s != 0.0 else 1.0   # BrakeLag.gain
+    lag_gain = -math.expm1(-config.step_s / act.brake_lag_s) if act.brake_lag_s != 0.0 else 1.0  # BrakeLag.gain
     delayed = dead_steps > 0 or rate_step > 0
     peak_f, peak_r = peak_torques_of(config) if delayed else (np.inf, np.inf)
-    row.update({
-        "plant_mass_kg": p.mass_kg, "plant_g_mps2": p.g_mps2, "plant_lr_m": p.lr_m, "plant_wheelbase_m": p.wheelbase_m,
-        "plant_h_cg_m": p.h_m, "plant_wheel_radius_m": p.wheel_radius_m, "plant_wheel_inertia_kgm2": p.wheel_inertia_kgm2,
-        "road_B": t.B, "road_C": t.C, "road_D": t.D, "plant_slip_floor_mps": mp.slip_speed_floor_mps,
-        "plant_rest_speed_mps": mp.rest_speed_mps, "plant_weight_N": p.mass_kg * p.g_mps2,
-        "brake_lag_gain": lag_gain,
-        "brake_dead_steps": float(dead_steps), "brake_rate_step_Nm": rate_step,
-        "brake_feedback_ratio": feedback_ratio_of(act.brake_lag_s, act.feedback_time_s, config.step_s,
-                                                  act.dead_time_s, act.torque_rate_limit_Nmps),
-        "brake_max_Nm": act.max_brake_torque_Nm, "brake_rate_tau_Nm": act.torque_rate_limit_Nmps * act.brake_lag_s,
-        "brake_peak_front_Nm": peak_f, "brake_peak_rear_Nm": peak_r,
-        "sensor_ideal": 1.0 if config.sensor.is_ideal else 0.0,
-    })
+    row.update(
+        {
+            "plant_mass_kg": p.mass_kg,
+            "plant_g_mps2": p.g_mps2,
+            "plant_lr_m": p.lr_m,
+            "plant_wheelbase_m": p.wheelbase_m,
+            "plant_h_cg_m": p.h_m,
+            "plant_wheel_radius_m": p.wheel_radius_m,
+            "plant_wheel_inertia_kgm2": p.wheel_inertia_kgm2,
+            "road_B": t.B,
+            "road_C": t.C,
+            "road_D": t.D,
+            "plant_slip_floor_mps": mp.slip_speed_floor_mps,
+            "plant_rest_speed_mps": mp.rest_speed_mps,
+            "plant_weight_N": p.mass_kg * p.g_mps2,
+            "brake_lag_gain": lag_gain,
+            "brake_dead_steps": float(dead_steps),
+            "brake_rate_step_Nm": rate_step,
+            "brake_feedback_ratio": feedback_ratio_of(
+                act.brake_lag_s, act.feedback_time_s, config.step_s, act.dead_time_s, act.torque_rate_limit_Nmps
+            ),
+            "brake_max_Nm": act.max_brake_torque_Nm,
+            "brake_rate_tau_Nm": act.torque_rate_limit_Nmps * act.brake_lag_s,
+            "brake_peak_front_Nm": peak_f,
+            "brake_peak_rear_Nm": peak_r,
+            "sensor_ideal": 1.0 if config.sensor.is_ideal else 0.0,
+        }
+    )
     return row
 
 
@@ -426,6 +765,7 @@ def _compiled_entry(dispatcher, args: tuple):
     """
     try:
         from numba import typeof
+
         cres = dispatcher.overloads.get(tuple(typeof(a) for a in args))
         return getattr(cres, "entry_point", None)
     except Exception:  # noqa: BLE001 - another numba's internals: use the dispatcher
@@ -438,7 +778,7 @@ class _Schedules:
     def __init__(self) -> None:
         self._index: dict[int, int] = {}
         self._items: list[GainSchedule] = []
-        self.gains = np.zeros((1, 2, 2, 2, 2))          # a placeholder for an SMC-only batch
+        self.gains = np.zeros((1, 2, 2, 2, 2))  # a placeholder for an SMC-only batch
         self.slips = np.array([[0.0, 1.0]])
         self.speeds = np.array([[0.0, 1.0]])
 
@@ -449,8 +789,10 @@ class _Schedules:
         if key in self._index:
             return self._index[key]
         if self._items and (schedule.gains.shape != self._items[0].gains.shape):
-            raise ValueError("Ego: LQR gain schedules of one batch must have the same grid sizes "
-                             f"({schedule.gains.shape} vs {self._items[0].gains.shape})")
+            raise ValueError(
+                "Ego: LQR gain schedules of one batch must have the same grid sizes "
+                f"({schedule.gains.shape} vs {self._items[0].gains.shape})"
+            )
         self._items.append(schedule)
         self._index[key] = len(self._items) - 1
         self.gains = np.stack([sc.gains for sc in self._items])
@@ -489,11 +831,19 @@ class Ego:
     #: (:data:`analysis.outcomes.REARM_S`; the co-simulation sets it from there).
     rearm_s = 1.0
 
-    def __init__(self, config: EgoConfig, initial_speed_mps, initial_position_m=0.0,
-                 lqr_schedule: GainSchedule | None = None, *, rng: np.random.Generator | None = None) -> None:
+    def __init__(
+        self,
+        config: EgoConfig,
+        initial_speed_mps,
+        initial_position_m=0.0,
+        lqr_schedule: GainSchedule | None = None,
+        *,
+        rng: np.random.Generator | None = None,
+    ) -> None:
         if config.sensor.is_random and rng is None:
-            raise ValueError("Ego: EgoConfig.sensor has noise or dropouts, so Ego(..., rng=...) needs a "
-                             "numpy.random.Generator")
+            raise ValueError(
+                "Ego: EgoConfig.sensor has noise or dropouts, so Ego(..., rng=...) needs a numpy.random.Generator"
+            )
         self.config = config
         self.plant = Plant(config.vehicle, config.tyre, config.model)
         self.state = EgoState.rolling(initial_speed_mps, initial_position_m, config.vehicle.wheel_radius_m)
@@ -502,16 +852,17 @@ class Ego:
         self.controller = AEBController(config, self.state.speed_mps, lqr_schedule)
         self.sensor = LeadSensor(config.sensor, n, config.step_s, rng)
         act = config.actuator
-        self.brake_actuator = BrakeActuator(act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s, n,
-                                            config.step_s)
+        self.brake_actuator = BrakeActuator(
+            act.dead_time_s, act.torque_rate_limit_Nmps, act.brake_lag_s, n, config.step_s
+        )
         self.brake_lag = self.brake_actuator.lag
         self.time_s = 0.0
         self._steps = 0
-        self.steps = np.zeros(n, dtype=np.int64)         # ego steps per vehicle (its own clock)
-        self._has_inc = np.zeros(n, dtype=bool)          # the Newton predictor has an increment
-        self.active = np.ones(n, dtype=bool)             # slots that advance
+        self.steps = np.zeros(n, dtype=np.int64)  # ego steps per vehicle (its own clock)
+        self._has_inc = np.zeros(n, dtype=bool)  # the Newton predictor has an increment
+        self.active = np.ones(n, dtype=bool)  # slots that advance
         self.last_accel_mps2 = np.zeros(n)
-        self.has_braked = np.zeros(n, dtype=bool)   # any AEB braking so far
+        self.has_braked = np.zeros(n, dtype=bool)  # any AEB braking so far
         self.unconverged_steps = np.zeros(n, dtype=np.int64)  # Newton diagnostics
         self._schedules = _Schedules()
         lqr = self.controller.lqr
@@ -525,8 +876,8 @@ class Ego:
             self.params[name] = value
         self.outcome = np.empty(n, dtype=OUTCOME_DTYPE)
         fresh_outcome(self.outcome)
-        self.predictor = fresh_predictor(n)   # the slip controllers' view one dead time ahead (aeb.slip_predictor)
-        self._inc_v = np.zeros(n)          # Newton predictor, updated in place by the kernel
+        self.predictor = fresh_predictor(n)  # the slip controllers' view one dead time ahead (aeb.slip_predictor)
+        self._inc_v = np.zeros(n)  # Newton predictor, updated in place by the kernel
         self._inc_w = np.zeros((n, 2))
         self._inputs = np.empty((6, n))
         self._no_log = np.empty((_N_LOG, 0, 0))
@@ -547,8 +898,16 @@ class Ego:
     def n(self) -> int:
         return self.state.n
 
-    def reset_vehicle(self, i: int, config: EgoConfig, initial_speed_mps: float, initial_position_m: float,
-                      lqr_schedule: GainSchedule | None = None, *, rng: np.random.Generator | None = None) -> None:
+    def reset_vehicle(
+        self,
+        i: int,
+        config: EgoConfig,
+        initial_speed_mps: float,
+        initial_position_m: float,
+        lqr_schedule: GainSchedule | None = None,
+        *,
+        rng: np.random.Generator | None = None,
+    ) -> None:
         """Put a new vehicle with ``config`` into slot ``i``: at rest in every state, rolling at
         ``initial_speed_mps`` [m/s] from ``initial_position_m`` [m], its clock and outcome at 0.
 
@@ -558,7 +917,9 @@ class Ego:
         vehicle then runs exactly as it would alone in a batch of one.
         """
         if config.step_s != self.config.step_s:
-            raise ValueError(f"Ego.reset_vehicle: step_s = {config.step_s} differs from the batch's {self.config.step_s}")
+            raise ValueError(
+                f"Ego.reset_vehicle: step_s = {config.step_s} differs from the batch's {self.config.step_s}"
+            )
         if config.sensor.is_random and rng is None:
             raise ValueError("Ego.reset_vehicle: EgoConfig.sensor has noise or dropouts, so it needs rng=...")
         i = int(i)
@@ -572,7 +933,7 @@ class Ego:
         if config.controller == "lqr":
             schedule = lqr_schedule or gain_schedule(config.vehicle, config.assumed_tyre, config.lqr)
         row = ego_params(config, self._schedules.index_of(schedule), schedule)
-        assert EGO_DTYPE.names is not None   # a structured dtype: its fields' names
+        assert EGO_DTYPE.names is not None  # a structured dtype: its fields' names
         self.params[i] = tuple(row[name] for name in EGO_DTYPE.names)
         ctl = self.controller
         reg = ctl.regulator
@@ -587,9 +948,9 @@ class Ego:
         self.sensor.reset_vehicle(i, config.sensor, rng)
         ba = self.brake_actuator
         dead = int(row["brake_dead_steps"])
-        if dead > ba.buffer_Nm.shape[1]:   # a longer dead time than the batch had: grow the ring buffers
+        if dead > ba.buffer_Nm.shape[1]:  # a longer dead time than the batch had: grow the ring buffers
             grown = np.zeros((self.n, dead, 2))
-            grown[:, :ba.buffer_Nm.shape[1]] = ba.buffer_Nm
+            grown[:, : ba.buffer_Nm.shape[1]] = ba.buffer_Nm
             ba.buffer_Nm = grown
         ba.buffer_Nm[i] = 0.0
         ba.held_Nm[i] = 0.0
@@ -604,10 +965,10 @@ class Ego:
         self.last_accel_mps2[i] = 0.0
         self.has_braked[i] = False
         self.unconverged_steps[i] = 0
-        fresh_outcome(self.outcome[i:i + 1])
+        fresh_outcome(self.outcome[i : i + 1])
         self.configs[i] = config
         self.active[i] = True
-        self._one_call = self._one_entry = None   # the brake and sensor buffers may have grown: new arrays
+        self._one_call = self._one_entry = None  # the brake and sensor buffers may have grown: new arrays
 
     def outcome_record(self, i: int = 0) -> dict:
         """Vehicle ``i``'s outcome so far, computed online (the kernel's accumulators).
@@ -619,23 +980,33 @@ class Ego:
         measures toward the leader ``max_drac_mps2`` and ``min_thw_s``, and ``ego_steps``.
         """
         a = self.outcome[i]
+
         def finite(x):
             return float(x) if np.isfinite(x) else math.nan
+
         contact = bool(a["contact"])
-        return {"collision": contact,
-                "impact_speed_kmh": float(a["impact_speed_mps"]) * 3.6 if contact else math.nan,
-                "impact_relative_speed_kmh": float(a["impact_closing_mps"]) * 3.6 if contact else math.nan,
-                "min_gap_m": finite(a["min_gap_m"]), "final_gap_m": finite(a["final_gap_m"]),
-                "min_ttc_s": finite(a["min_ttc_s"]), "t_first_activation_s": float(a["first_brake_s"]),
-                "n_activations": int(a["n_activations"]), "peak_decel_mps2": float(a["peak_decel_mps2"]),
-                "max_drac_mps2": finite(a["max_drac_mps2"]), "min_thw_s": finite(a["min_thw_s"]),
-                "ego_steps": int(a["rows"])}
+        return {
+            "collision": contact,
+            "impact_speed_kmh": float(a["impact_speed_mps"]) * 3.6 if contact else math.nan,
+            "impact_relative_speed_kmh": float(a["impact_closing_mps"]) * 3.6 if contact else math.nan,
+            "min_gap_m": finite(a["min_gap_m"]),
+            "final_gap_m": finite(a["final_gap_m"]),
+            "min_ttc_s": finite(a["min_ttc_s"]),
+            "t_first_activation_s": float(a["first_brake_s"]),
+            "n_activations": int(a["n_activations"]),
+            "peak_decel_mps2": float(a["peak_decel_mps2"]),
+            "max_drac_mps2": finite(a["max_drac_mps2"]),
+            "min_thw_s": finite(a["min_thw_s"]),
+            "ego_steps": int(a["rows"]),
+        }
 
     def substeps_for(self, duration_s: float) -> int:
         """Number of ego steps in ``duration_s``; it must be a whole multiple of the step."""
         k = round(duration_s / self.config.step_s)
         if k < 1 or abs(k * self.config.step_s - duration_s) > 1e-9 * max(1.0, duration_s):
-            raise ValueError(f"outer step {duration_s} s is not a whole multiple of EgoConfig.step_s = {self.config.step_s} s")
+            raise ValueError(
+                f"outer step {duration_s} s is not a whole multiple of EgoConfig.step_s = {self.config.step_s} s"
+            )
         return k
 
     def _kernel_args(self) -> tuple[tuple, tuple, tuple]:
@@ -646,16 +1017,51 @@ class Ego:
         reg = ctl.regulator
         sch = self._schedules
         ba = self.brake_actuator
-        return ((self.active, self._inputs, self.params, self.steps, self._has_inc),
-                (self._inc_v, self._inc_w, ba.torque_Nm, ba.held_Nm, ba.buffer_Nm, ba.pred_torque_Nm, ba.pred_held_Nm,
-                 sensor._count, sensor.pool, sensor.cursor, *sensor.kernel_params(), *sensor.kernel_state(),
-                 self.has_braked, self.unconverged_steps),
-                (reg.desired_speed_mps, reg.integral, reg.derivative, reg.prev_error, reg.active,
-                 self._speed_ref, self._engaged, sch.gains, sch.slips, sch.speeds, ctl.supervisor_state,
-                 ctl.stopping_state, self.predictor))
+        return (
+            (self.active, self._inputs, self.params, self.steps, self._has_inc),
+            (
+                self._inc_v,
+                self._inc_w,
+                ba.torque_Nm,
+                ba.held_Nm,
+                ba.buffer_Nm,
+                ba.pred_torque_Nm,
+                ba.pred_held_Nm,
+                sensor._count,
+                sensor.pool,
+                sensor.cursor,
+                *sensor.kernel_params(),
+                *sensor.kernel_state(),
+                self.has_braked,
+                self.unconverged_steps,
+            ),
+            (
+                reg.desired_speed_mps,
+                reg.integral,
+                reg.derivative,
+                reg.prev_error,
+                reg.active,
+                self._speed_ref,
+                self._engaged,
+                sch.gains,
+                sch.slips,
+                sch.speeds,
+                ctl.supervisor_state,
+                ctl.stopping_state,
+                self.predictor,
+            ),
+        )
 
-    def advance_one(self, duration_s: float, lead_rear_pos_m: float, lead_speed_mps: float, leader_detected: bool,
-                    lead_accel_mps2: float = 0.0, driver_speed_mps: float = math.nan, target: bool = True) -> float:
+    def advance_one(
+        self,
+        duration_s: float,
+        lead_rear_pos_m: float,
+        lead_speed_mps: float,
+        leader_detected: bool,
+        lead_accel_mps2: float = 0.0,
+        driver_speed_mps: float = math.nan,
+        target: bool = True,
+    ) -> float:
         """:meth:`advance` for a batch of one vehicle, with plain numbers and no log (a co-simulation
         without a trace calls this once per SUMO step): the same kernel on the same numbers, so the
         same state, outcome and result bit for bit, at less Python per call.
@@ -681,8 +1087,8 @@ class Ego:
         call = self._one_call
         if call is None or self.state is not self._one_state or call[0] != K or self._one_rearm != self.rearm_s:
             call = self._one_gather(K)
-        inp = self._one_inputs   # float64 stores, as numpy's (a bool is 1.0 or 0.0)
-        assert inp is not None   # gathered with call
+        inp = self._one_inputs  # float64 stores, as numpy's (a bool is 1.0 or 0.0)
+        assert inp is not None  # gathered with call
         inp[0] = lead_rear_pos_m
         inp[1] = lead_speed_mps
         inp[2] = lead_accel_mps2
@@ -692,9 +1098,9 @@ class Ego:
         sensor = self.sensor
         ideal = sensor.all_ideal
         if not ideal:
-            sensor.reserve(K)   # the kernel moves the counts and cursors
+            sensor.reserve(K)  # the kernel moves the counts and cursors
         out = self._one_out
-        assert out is not None   # gathered with call
+        assert out is not None  # gathered with call
         out[1, 0] = np.inf
         entry = self._one_entry
         if entry is not None:
@@ -702,7 +1108,7 @@ class Ego:
         else:
             _advance_kernel(*call)
             self._one_entry = _compiled_entry(_advance_kernel, call)
-        assert self._one_accel is not None   # gathered with call
+        assert self._one_accel is not None  # gathered with call
         self.last_accel_mps2 = self._one_accel
         self._steps += K
         self.time_s = self._steps * self.config.step_s
@@ -712,24 +1118,48 @@ class Ego:
         """advance_one's kernel arguments for ``K`` substeps, on a copy of the current state (float64, C order)."""
         s = self.state
         if s is not self._one_state:
-            s = EgoState(np.array(s.position_m, dtype=float, order="C"), np.array(s.speed_mps, dtype=float, order="C"),
-                         np.array(s.wheel_speed_radps, dtype=float, order="C"))
+            s = EgoState(
+                np.array(s.position_m, dtype=float, order="C"),
+                np.array(s.speed_mps, dtype=float, order="C"),
+                np.array(s.wheel_speed_radps, dtype=float, order="C"),
+            )
             self.state = self._one_state = s
         pre, mid, post = self._kernel_args()
         out = np.empty((2, 1))
         self._one_out, self._one_accel = out, out[0]
         # the (6, 1) inputs, flat; the ignore: an ndarray has the buffer protocol, but numpy's stubs
         # declare its __buffer__ (PEP 688) only for Python >= 3.12, so for 3.10 it is no "Buffer"
-        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")   # type: ignore[arg-type]
+        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")  # type: ignore[arg-type]
         self._one_rearm = self.rearm_s
-        self._one_call = (K, self.config.step_s, *pre, s.position_m, s.speed_mps, s.wheel_speed_radps, *mid, out,
-                          self.outcome, float(self.rearm_s), False, self._no_log, *post)
+        self._one_call = (
+            K,
+            self.config.step_s,
+            *pre,
+            s.position_m,
+            s.speed_mps,
+            s.wheel_speed_radps,
+            *mid,
+            out,
+            self.outcome,
+            float(self.rearm_s),
+            False,
+            self._no_log,
+            *post,
+        )
         self._one_entry = None
         return self._one_call
 
-    def advance(self, duration_s: float, lead_rear_pos_m, lead_speed_mps, leader_detected,
-                recorder: Recorder | None = None, lead_accel_mps2=0.0, driver_speed_mps=None,
-                target=None) -> np.ndarray:
+    def advance(
+        self,
+        duration_s: float,
+        lead_rear_pos_m,
+        lead_speed_mps,
+        leader_detected,
+        recorder: Recorder | None = None,
+        lead_accel_mps2=0.0,
+        driver_speed_mps=None,
+        target=None,
+    ) -> np.ndarray:
         """Advance all active egos by ``duration_s`` with the leader information of this outer step.
 
         Parameters
@@ -759,22 +1189,28 @@ class Ego:
         else:
             K = self.substeps_for(duration_s)
             self._last_duration, self._last_K = duration_s, K
-        inp = self._inputs     # (6, n), rewritten every call
-        vals = (lead_rear_pos_m, lead_speed_mps, lead_accel_mps2, leader_detected,
-                True if target is None else target, np.nan if driver_speed_mps is None else driver_speed_mps)
-        if n == 1 and {type(a) for a in vals} <= _PY_SCALARS:   # one vehicle, plain numbers (co-simulation)
+        inp = self._inputs  # (6, n), rewritten every call
+        vals = (
+            lead_rear_pos_m,
+            lead_speed_mps,
+            lead_accel_mps2,
+            leader_detected,
+            True if target is None else target,
+            np.nan if driver_speed_mps is None else driver_speed_mps,
+        )
+        if n == 1 and {type(a) for a in vals} <= _PY_SCALARS:  # one vehicle, plain numbers (co-simulation)
             inp[:, 0] = vals
         else:
             for row, a in enumerate(vals):
                 inp[row] = a
-        s = self.state        # copied: a state handed out stays as it was
+        s = self.state  # copied: a state handed out stays as it was
         x = np.array(s.position_m, dtype=float, order="C")
         v = np.array(s.speed_mps, dtype=float, order="C")
         w = np.array(s.wheel_speed_radps, dtype=float, order="C")
         sensor = self.sensor
-        ideal = sensor.all_ideal   # then nothing to draw or count (the kernel never calls the sensor)
+        ideal = sensor.all_ideal  # then nothing to draw or count (the kernel never calls the sensor)
         if not ideal:
-            sensor.reserve(K)   # the kernel moves the counts and cursors
+            sensor.reserve(K)  # the kernel moves the counts and cursors
         record = recorder is not None
         log = np.empty((_N_LOG, K, n)) if record else self._no_log
         out = np.empty((2, n))

@@ -41,12 +41,20 @@ class StepInfo:
 
     iterations: int
     converged: np.ndarray  # (n,) bool
-    locked: np.ndarray     # (n, 2) bool: wheel held at rest by its brake
+    locked: np.ndarray  # (n, 2) bool: wheel held at rest by its brake
 
 
-def backward_euler_step(plant: Plant, state: EgoState, brake_torque_Nm: np.ndarray,
-                        drive_torque_Nm: np.ndarray, h: float, *, guess: EgoState | None = None,
-                        max_iter: int = 25, tol_speed_mps: float = 1e-7) -> tuple[EgoState, StepInfo]:
+def backward_euler_step(
+    plant: Plant,
+    state: EgoState,
+    brake_torque_Nm: np.ndarray,
+    drive_torque_Nm: np.ndarray,
+    h: float,
+    *,
+    guess: EgoState | None = None,
+    max_iter: int = 25,
+    tol_speed_mps: float = 1e-7,
+) -> tuple[EgoState, StepInfo]:
     """Advance ``state`` by ``h`` seconds with torques held constant.
 
     Parameters
@@ -68,11 +76,28 @@ def backward_euler_step(plant: Plant, state: EgoState, brake_torque_Nm: np.ndarr
     p, t, mp = plant.vehicle, plant.tyre, plant.model
     src = state if guess is None else guess
     v, w, iters, conv, locked = _backward_euler_kernel(
-        state.speed_mps, state.wheel_speed_radps, src.speed_mps, src.wheel_speed_radps,
-        np.ascontiguousarray(brake_torque_Nm, dtype=float), np.ascontiguousarray(drive_torque_Nm, dtype=float),
-        float(h), p.mass_kg, p.g_mps2, p.lr_m, p.wheelbase_m, p.h_m, p.wheel_radius_m,
-        p.wheel_inertia_kgm2, t.B, t.C, t.D, mp.slip_speed_floor_mps, mp.rest_speed_mps,
-        int(max_iter), float(tol_speed_mps))
+        state.speed_mps,
+        state.wheel_speed_radps,
+        src.speed_mps,
+        src.wheel_speed_radps,
+        np.ascontiguousarray(brake_torque_Nm, dtype=float),
+        np.ascontiguousarray(drive_torque_Nm, dtype=float),
+        float(h),
+        p.mass_kg,
+        p.g_mps2,
+        p.lr_m,
+        p.wheelbase_m,
+        p.h_m,
+        p.wheel_radius_m,
+        p.wheel_inertia_kgm2,
+        t.B,
+        t.C,
+        t.D,
+        mp.slip_speed_floor_mps,
+        mp.rest_speed_mps,
+        int(max_iter),
+        float(tol_speed_mps),
+    )
     x = trapezoid_position(state.position_m, state.speed_mps, v, float(h))
     return EgoState(x, v, w), StepInfo(int(iters.max(initial=0)), conv, locked)
 
@@ -82,16 +107,16 @@ def _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor):
     """Slip, friction, loads and forces of one vehicle at (V, omega_f, omega_r), eq. (2.1.2)-(2.1.6)."""
     mg = m * g
     den = max(v, floor)
-    lam_f = (v - wf * R) / den                             # eq. (2.1.2)
+    lam_f = (v - wf * R) / den  # eq. (2.1.2)
     lam_r = (v - wr * R) / den
     af = np.arctan(B * lam_f)
     ar = np.arctan(B * lam_r)
-    muf = D * np.sin(C * af)                               # eq. (2.1.3)
+    muf = D * np.sin(C * af)  # eq. (2.1.3)
     mur = D * np.sin(C * ar)
     dn = L - hc * (muf - mur)
-    ffz = mg * (lr + hc * mur) / dn                        # eq. (2.1.4)
-    frz = mg - ffz                                         # eq. (2.1.5)
-    Ff = muf * ffz                                         # eq. (2.1.6)
+    ffz = mg * (lr + hc * mur) / dn  # eq. (2.1.4)
+    frz = mg - ffz  # eq. (2.1.5)
+    Ff = muf * ffz  # eq. (2.1.6)
     Fr = mur * frz
     return den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr
 
@@ -99,9 +124,9 @@ def _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor):
 @njit(cache=True)
 def _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr):
     """Backward-Euler residuals of eq. (2.1.1), (2.1.7)-(2.1.8) and the stiction test per wheel."""
-    r0 = v - v0 + h / m * (Ff + Fr)                        # eq. (2.1.1)
-    r1 = wf - w0f - h / J * (Ff * R - tbf + tdf)           # eq. (2.1.7)
-    r2 = wr - w0r - h / J * (Fr * R - tbr + tdr)           # eq. (2.1.8)
+    r0 = v - v0 + h / m * (Ff + Fr)  # eq. (2.1.1)
+    r1 = wf - w0f - h / J * (Ff * R - tbf + tdf)  # eq. (2.1.7)
+    r2 = wr - w0r - h / J * (Fr * R - tbr + tdr)  # eq. (2.1.8)
     # brake stiction: a wheel at rest whose brake can hold it stays at rest (row: omega = 0)
     lock_f = wf <= 0.0 and tbf >= Ff * R + tdf + J * w0f / h
     lock_r = wr <= 0.0 and tbr >= Fr * R + tdr + J * w0r / h
@@ -121,8 +146,9 @@ def _merit(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J
 
 
 @njit(cache=True)
-def _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
-              lock_f, lock_r):
+def _jacobian(
+    v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r
+):
     """The Jacobian I - h df/dy of the backward-Euler residuals at (V, omega_f, omega_r), from that point's
     :func:`_forces` (``den`` ... ``frz``) and :func:`_residual_rows` (``lock_f``, ``lock_r``)."""
     dmuf = D * C * B * np.cos(C * af) / (1.0 + (B * lam_f) ** 2)
@@ -162,25 +188,52 @@ def residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R,
     """Backward-Euler residuals and Jacobian I - h df/dy of one vehicle at (V, omega_f, omega_r)."""
     den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
     r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
-    j00, j01, j02, j10, j11, j12, j20, j21, j22, _, _ = _jacobian(v, wf, wr, h, m, hc, R, J, B, C, D, floor, den,
-                                                                  lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
-                                                                  lock_f, lock_r)
+    j00, j01, j02, j10, j11, j12, j20, j21, j22, _, _ = _jacobian(
+        v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r
+    )
     return r0, r1, r2, j00, j01, j02, j10, j11, j12, j20, j21, j22, lock_f, lock_r
 
 
 @njit(cache=True)
-def newton_solve(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D,
-                 floor, rest_speed, max_iter, tol):
+def newton_solve(
+    v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol
+):
     """:func:`newton_solve_forces` without the forces: (V, omega_f, omega_r, iterations, converged, locked_f,
     locked_r, V_dynamics)."""
-    out = newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D,
-                              floor, rest_speed, max_iter, tol)
+    out = newton_solve_forces(
+        v0,
+        w0f,
+        w0r,
+        vg,
+        wgf,
+        wgr,
+        tbf,
+        tbr,
+        tdf,
+        tdr,
+        h,
+        m,
+        g,
+        lr,
+        L,
+        hc,
+        R,
+        J,
+        B,
+        C,
+        D,
+        floor,
+        rest_speed,
+        max_iter,
+        tol,
+    )
     return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7]
 
 
 @njit(cache=True)
-def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D,
-                        floor, rest_speed, max_iter, tol):
+def newton_solve_forces(
+    v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol
+):
     """Backward Euler + damped Newton for one vehicle (compiled, scalar maths).
 
     Unknowns: V, omega_f, omega_r, from the start state (v0, w0f, w0r) and the first
@@ -212,10 +265,11 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
     wf = max(wgf, 0.0)
     wr = max(wgr, 0.0)
     den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, Ff, Fr = _forces(v, wf, wr, m, g, lr, L, hc, R, B, C, D, floor)
-    fv, fwf, fwr = v, wf, wr   # where the forces above were computed
+    fv, fwf, fwr = v, wf, wr  # where the forces above were computed
     r0, r1, r2, lock_f, lock_r = _residual_rows(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, Ff, Fr)
     j00, j01, j02, j10, j11, j12, j20, j21, j22, dmuf, dmur = _jacobian(
-        v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r)
+        v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz, lock_f, lock_r
+    )
     merit = r0 * r0 + (R * r1) ** 2 + (R * r2) ** 2
     iters = 0
     conv = False
@@ -228,8 +282,14 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
         d0 = (r0 * c00 + r1 * (j02 * j21 - j01 * j22) + r2 * (j01 * j12 - j02 * j11)) / det
         d1 = (r0 * c01 + r1 * (j00 * j22 - j02 * j20) + r2 * (j02 * j10 - j00 * j12)) / det
         d2 = (r0 * c02 + r1 * (j01 * j20 - j00 * j21) + r2 * (j00 * j11 - j01 * j10)) / det
-        if (max(abs(d0), abs(d1) * R, abs(d2) * R) <= tol and not lock_f and not lock_r
-                and v - d0 > 0.0 and wf - d1 > 0.0 and wr - d2 > 0.0):
+        if (
+            max(abs(d0), abs(d1) * R, abs(d2) * R) <= tol
+            and not lock_f
+            and not lock_r
+            and v - d0 > 0.0
+            and wf - d1 > 0.0
+            and wr - d2 > 0.0
+        ):
             # Converged: the full step moves V and omega R by no more than tol. It is taken without the
             # line search (a step this short always passes it), and the forces at the new point follow
             # from this point's to first order in the step, instead of a magic-formula evaluation there:
@@ -239,15 +299,15 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
             # exactly as _forces computes them.
             v, wf, wr = v - d0, wf - d1, wr - d2
             den = max(v, floor)
-            lam_f_new = (v - wf * R) / den                 # eq. (2.1.2)
+            lam_f_new = (v - wf * R) / den  # eq. (2.1.2)
             lam_r_new = (v - wr * R) / den
-            muf = muf + dmuf * (lam_f_new - lam_f)         # eq. (2.1.3), to first order
+            muf = muf + dmuf * (lam_f_new - lam_f)  # eq. (2.1.3), to first order
             mur = mur + dmur * (lam_r_new - lam_r)
             lam_f, lam_r = lam_f_new, lam_r_new
             dn = L - hc * (muf - mur)
-            ffz = m * g * (lr + hc * mur) / dn             # eq. (2.1.4)
-            frz = m * g - ffz                              # eq. (2.1.5)
-            Ff = muf * ffz                                 # eq. (2.1.6)
+            ffz = m * g * (lr + hc * mur) / dn  # eq. (2.1.4)
+            frz = m * g - ffz  # eq. (2.1.5)
+            Ff = muf * ffz  # eq. (2.1.6)
             Fr = mur * frz
             fv, fwf, fwr = v, wf, wr
             iters = it + 1
@@ -274,16 +334,18 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
                     # and the current point fails the test at every remaining alpha
                     stalled = True
                     break
-                merit_new = _merit(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h,
-                                   m, g, lr, L, hc, R, J, B, C, D, floor)
+                merit_new = _merit(
+                    v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor
+                )
                 if merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0:
                     break
-            if stalled:   # stay: the current point's residual and Jacobian go on
+            if stalled:  # stay: the current point's residual and Jacobian go on
                 merit_new = merit
             else:
                 fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
-                rows = _residual_rows(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J,
-                                      fo[10], fo[11])
+                rows = _residual_rows(
+                    v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, fo[10], fo[11]
+                )
         change = max(abs(v_new - v), abs(wf_new - wf) * R, abs(wr_new - wr) * R)
         v, wf, wr = v_new, wf_new, wr_new
         if not stalled:
@@ -295,16 +357,49 @@ def newton_solve_forces(v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g,
         if change <= tol or merit <= 1e-24:
             conv = True
             break
-        if not stalled and it + 1 < max_iter:   # the next iteration's Jacobian, at the accepted point
+        if not stalled and it + 1 < max_iter:  # the next iteration's Jacobian, at the accepted point
             j00, j01, j02, j10, j11, j12, j20, j21, j22, dmuf, dmur = _jacobian(
-                v, wf, wr, h, m, hc, R, J, B, C, D, floor, den, lam_f, lam_r, af, ar, muf, mur, dn, ffz, frz,
-                lock_f, lock_r)
+                v,
+                wf,
+                wr,
+                h,
+                m,
+                hc,
+                R,
+                J,
+                B,
+                C,
+                D,
+                floor,
+                den,
+                lam_f,
+                lam_r,
+                af,
+                ar,
+                muf,
+                mur,
+                dn,
+                ffz,
+                frz,
+                lock_f,
+                lock_r,
+            )
     # exact rest: slow, wheels not spinning faster than the road, nothing driving
     v_dynamics = v
     if v < rest_speed and wf * R <= rest_speed and wr * R <= rest_speed and tdf <= 0.0 and tdr <= 0.0:
         v, wf, wr = 0.0, 0.0, 0.0
-    return (v, wf, wr, iters, conv, lock_f, lock_r, v_dynamics, (fv, fwf, fwr),
-            (lam_f, lam_r, muf, mur, ffz, frz, Ff, Fr))
+    return (
+        v,
+        wf,
+        wr,
+        iters,
+        conv,
+        lock_f,
+        lock_r,
+        v_dynamics,
+        (fv, fwf, fwr),
+        (lam_f, lam_r, muf, mur, ffz, frz, Ff, Fr),
+    )
 
 
 @njit(cache=True)
@@ -314,8 +409,9 @@ def trapezoid_position(x0, v0, v, h):
 
 
 @njit(cache=True)
-def _backward_euler_kernel(v0s, w0s, vgs, wgs, tb, td, h, m, g, lr, L, hc, R, J, B, C, D,
-                           floor, rest_speed, max_iter, tol):
+def _backward_euler_kernel(
+    v0s, w0s, vgs, wgs, tb, td, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol
+):
     """:func:`newton_solve` for each vehicle of the batch."""
     n = v0s.shape[0]
     v_out = np.empty(n)
@@ -325,8 +421,32 @@ def _backward_euler_kernel(v0s, w0s, vgs, wgs, tb, td, h, m, g, lr, L, hc, R, J,
     locked = np.zeros((n, 2), dtype=np.bool_)
     for i in range(n):
         (v_out[i], w_out[i, 0], w_out[i, 1], iters[i], conv[i], locked[i, 0], locked[i, 1], _) = newton_solve(
-            v0s[i], w0s[i, 0], w0s[i, 1], vgs[i], wgs[i, 0], wgs[i, 1], tb[i, 0], tb[i, 1], td[i, 0], td[i, 1],
-            h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol)
+            v0s[i],
+            w0s[i, 0],
+            w0s[i, 1],
+            vgs[i],
+            wgs[i, 0],
+            wgs[i, 1],
+            tb[i, 0],
+            tb[i, 1],
+            td[i, 0],
+            td[i, 1],
+            h,
+            m,
+            g,
+            lr,
+            L,
+            hc,
+            R,
+            J,
+            B,
+            C,
+            D,
+            floor,
+            rest_speed,
+            max_iter,
+            tol,
+        )
     return v_out, w_out, iters, conv, locked
 
 

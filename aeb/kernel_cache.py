@@ -51,7 +51,7 @@ def njit(*args, **kwargs):
     """
     if not kwargs.get("cache"):
         return numba.njit(*args, **kwargs)
-    if args and callable(args[0]):            # bare use: @njit(cache=True) is the usual form
+    if args and callable(args[0]):  # bare use: @njit(cache=True) is the usual form
         return njit(**kwargs)(args[0])
 
     def decorate(fn):
@@ -61,4 +61,5 @@ def njit(*args, **kwargs):
             return numba.njit(*args, **kwargs)(fn)
         finally:
             numba_config.CACHE_DIR = saved
+
     return decorate

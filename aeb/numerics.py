@@ -72,10 +72,11 @@ def borrowed(typingctx, arr):
     handed ``arr`` by its caller (who holds it), never returned, stored or captured.
     The data, shape and strides are those of ``arr``: reads and writes are the same.
     """
+
     def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, value=args[0])
         view = make_array(sig.return_type)(context, builder)
-        populate_array(view, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
-                       meminfo=None)
+        populate_array(view, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize, meminfo=None)
         return view._getvalue()
+
     return arr(arr), codegen

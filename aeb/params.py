@@ -15,8 +15,15 @@ import math
 from dataclasses import dataclass, field, fields
 
 
-def check_range(name: str, value: float, *, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = False, hi_open: bool = False) -> None:
+def check_range(
+    name: str,
+    value: float,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> None:
     """Raise ValueError naming ``name`` unless ``lo (<|<=) value (<|<=) hi``."""
     try:
         v = float(value)
@@ -99,8 +106,7 @@ class VehicleParams:
     length_m: float = 4.5
 
     def __post_init__(self) -> None:
-        _positive(self, "mass_kg", "g_mps2", "lf_m", "lr_m", "wheel_radius_m",
-                  "wheel_inertia_kgm2", "length_m")
+        _positive(self, "mass_kg", "g_mps2", "lf_m", "lr_m", "wheel_radius_m", "wheel_inertia_kgm2", "length_m")
         _non_negative(self, "h_m", "yaw_inertia_kgm2")
 
     @property
@@ -118,7 +124,8 @@ def check_no_wheel_lift(vehicle: VehicleParams, tyre: TyreParams) -> None:
     if vehicle.h_m * tyre.D >= vehicle.lf_m:
         raise ValueError(
             f"VehicleParams.h_m * TyreParams.D = {vehicle.h_m} * {tyre.D} = {vehicle.h_m * tyre.D:.3f} "
-            f"must be < VehicleParams.lf_m = {vehicle.lf_m}: the rear axle would lift when braking at the peak")
+            f"must be < VehicleParams.lf_m = {vehicle.lf_m}: the rear axle would lift when braking at the peak"
+        )
 
 
 @dataclass(frozen=True)
@@ -299,8 +306,7 @@ class SupervisorParams:
     def __post_init__(self) -> None:
         _non_negative(self, "margin_m", "min_speed_mps")
         check_range("SupervisorParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=2.0)
-        check_range("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction,
-               lo=0.0, hi=1.0, lo_open=True)
+        check_range("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction, lo=0.0, hi=1.0, lo_open=True)
         check_range("SupervisorParams.stop_slip_limit_ratio", self.stop_slip_limit_ratio, lo=0.0, hi=100.0)
         check_range("SupervisorParams.emergency_slip_limit", self.emergency_slip_limit, lo=0.0, hi=1.0)
         check_range("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
@@ -318,8 +324,10 @@ class SupervisorParams:
             return 1
         k = round(self.sample_time_s / step_s)
         if k < 1 or abs(k * step_s - self.sample_time_s) > 1e-6 * step_s:
-            raise ValueError(f"SupervisorParams.sample_time_s = {self.sample_time_s!r} must be a whole multiple "
-                             f"of the ego step {step_s!r} s")
+            raise ValueError(
+                f"SupervisorParams.sample_time_s = {self.sample_time_s!r} must be a whole multiple "
+                f"of the ego step {step_s!r} s"
+            )
         return k
 
 
@@ -397,19 +405,29 @@ class LQRParams:
     q_speed: float = 1.0e-2
     q_omega: float = 0.0
     r_torque: float = 1.0e-6
-    schedule_speeds_mps: tuple[float, ...] = tuple(float(v) for v in (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 18, 22, 26, 30, 35, 40, 50, 60, 70))
+    schedule_speeds_mps: tuple[float, ...] = tuple(
+        float(v) for v in (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 18, 22, 26, 30, 35, 40, 50, 60, 70)
+    )
     schedule_slip_fractions: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 0.9, 0.95)
     max_design_slip_fraction: float = 0.95
 
     def __post_init__(self) -> None:
         _positive(self, "q_slip", "r_torque")
         _non_negative(self, "q_speed", "q_omega")
-        check_range("LQRParams.max_design_slip_fraction", self.max_design_slip_fraction,
-               lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        check_range(
+            "LQRParams.max_design_slip_fraction",
+            self.max_design_slip_fraction,
+            lo=0.0,
+            hi=1.0,
+            lo_open=True,
+            hi_open=True,
+        )
         for name in ("schedule_speeds_mps", "schedule_slip_fractions"):
             vals = getattr(self, name)
             if len(vals) < 2 or any(b <= a for a, b in zip(vals, vals[1:])) or vals[0] <= 0:
-                raise ValueError(f"LQRParams.{name} must hold at least two positive, strictly increasing values, got {vals!r}")
+                raise ValueError(
+                    f"LQRParams.{name} must hold at least two positive, strictly increasing values, got {vals!r}"
+                )
 
 
 @dataclass(frozen=True)
@@ -436,8 +454,10 @@ def ttc_stages_error(pb1_decel_mps2: float, pb2_decel_mps2: float, fb_decel_mps2
     None: the one check of :class:`TTCAEBParams` and of a scenario's ``[ttc_aeb]`` section."""
     if pb1_decel_mps2 <= pb2_decel_mps2 <= fb_decel_mps2:
         return None
-    return ("the braking stages must not weaken: allowed pb1_decel_mps2 <= pb2_decel_mps2 <= fb_decel_mps2, "
-            f"got {pb1_decel_mps2:g}, {pb2_decel_mps2:g}, {fb_decel_mps2:g}")
+    return (
+        "the braking stages must not weaken: allowed pb1_decel_mps2 <= pb2_decel_mps2 <= fb_decel_mps2, "
+        f"got {pb1_decel_mps2:g}, {pb2_decel_mps2:g}, {fb_decel_mps2:g}"
+    )
 
 
 @dataclass(frozen=True)
@@ -557,8 +577,7 @@ class EgoConfig:
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
-            raise ValueError(f"EgoConfig.controller = {self.controller!r}: allowed "
-                             f"{', '.join(map(repr, CONTROLLERS))}")
+            raise ValueError(f"EgoConfig.controller = {self.controller!r}: allowed {', '.join(map(repr, CONTROLLERS))}")
         check_range("EgoConfig.step_s", self.step_s, lo=0.0, hi=0.1, lo_open=True)
         check_no_wheel_lift(self.vehicle, self.tyre)
         if self.controller_tyre is not None and isinstance(self.controller_tyre, TyreParams):

@@ -33,7 +33,7 @@ class Recorder:
         # chunks in order: a dict {name: (samples, ...) array}, or (names, block (columns, samples, n), dtypes)
         self._chunks: list = []
         self._len = 0
-        self._last_full: np.ndarray | None = None   # the last packed block before decimation
+        self._last_full: np.ndarray | None = None  # the last packed block before decimation
 
     def _check_names(self, names) -> None:
         names = tuple(names)
@@ -64,7 +64,7 @@ class Recorder:
         self._check_names(names)
         if self.every > 1:
             self._last_full = block
-            block = np.ascontiguousarray(block[:, ::self.every])   # a copy: the full block is not kept alive
+            block = np.ascontiguousarray(block[:, :: self.every])  # a copy: the full block is not kept alive
         self._chunks.append((self._names, block, dtypes or {}))
         self._len += block.shape[1]
 

@@ -82,10 +82,10 @@ MATHWORKS_MAGIC_FORMULA: dict[str, tuple[float, float, float, float]] = {
 
 #: Tyre sets for our formula mu = D sin(C atan(B lambda)), eq. (2.1.3); see the module docstring.
 FRICTION_PRESETS: dict[str, TyreParams] = {
-    "dry": TyreParams(B=24.0, C=1.5, D=0.9),        # Table 1 of the paper, exactly
-    "wet": TyreParams(B=20.31, C=1.4798, D=0.82),    # MathWorks wet tarmac, adapted
-    "snow": TyreParams(B=8.613, C=1.2939, D=0.3),    # MathWorks snow, adapted
-    "ice": TyreParams(B=6.821, C=1.2974, D=0.1),     # MathWorks ice, adapted
+    "dry": TyreParams(B=24.0, C=1.5, D=0.9),  # Table 1 of the paper, exactly
+    "wet": TyreParams(B=20.31, C=1.4798, D=0.82),  # MathWorks wet tarmac, adapted
+    "snow": TyreParams(B=8.613, C=1.2939, D=0.3),  # MathWorks snow, adapted
+    "ice": TyreParams(B=6.821, C=1.2974, D=0.1),  # MathWorks ice, adapted
 }
 
 
@@ -155,7 +155,7 @@ def adapt_magic_formula(B: float, C: float, D: float, E: float) -> TyreParams:
     peak_slip = _peak_slip_with_e(B, C, D, E)
     locked_ratio = magic_formula_with_e(1.0, B, C, D, E) / D
 
-    def excess(c: float) -> float:   # mu(1)/D of our curve at this C minus the source's; falls with c
+    def excess(c: float) -> float:  # mu(1)/D of our curve at this C minus the source's; falls with c
         b = math.tan(math.pi / (2.0 * c)) / peak_slip
         return math.sin(c * math.atan(b)) - locked_ratio
 

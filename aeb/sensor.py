@@ -45,27 +45,45 @@ from .params import SensorParams
 __all__ = ["LeadSensor", "SensorParams"]
 
 
-@njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
-def sense_one(i, count, gap, speed, det, z_gap, z_speed, u, gap_std, speed_std, dropout_p, latency_steps,
-              buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det):
+@njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
+def sense_one(
+    i,
+    count,
+    gap,
+    speed,
+    det,
+    z_gap,
+    z_speed,
+    u,
+    gap_std,
+    speed_std,
+    dropout_p,
+    latency_steps,
+    buf_gap,
+    buf_speed,
+    buf_det,
+    held_gap,
+    held_speed,
+    held_det,
+):
     """One sensor step for vehicle ``i`` (the ``count``-th step): steps 1-3 of the module docstring.
 
     ``z_gap``, ``z_speed`` are this step's standard normal draws and ``u`` its uniform
     draw (unused where the matching setting is zero). Updates the ring buffers
     (L + 1, n) and the held measurement at ``i``; returns (gap [m], speed [m/s], detected).
     """
-    if gap_std > 0.0 and det:                 # 1. noise
+    if gap_std > 0.0 and det:  # 1. noise
         gap = gap + gap_std * z_gap
     if speed_std > 0.0 and det:
         speed = speed + speed_std * z_speed
-    size = latency_steps + 1                  # 2. latency
+    size = latency_steps + 1  # 2. latency
     slot = count % size
     buf_gap[slot, i] = gap
     buf_speed[slot, i] = speed
     buf_det[slot, i] = det
     out = max(count - latency_steps, 0) % size
     gap, speed, det = buf_gap[out, i], buf_speed[out, i], buf_det[out, i]
-    if dropout_p > 0.0 and u < dropout_p:     # 3. dropout: repeat the last delivered measurement
+    if dropout_p > 0.0 and u < dropout_p:  # 3. dropout: repeat the last delivered measurement
         gap, speed, det = held_gap[i], held_speed[i], held_det[i]
     held_gap[i] = gap
     held_speed[i] = speed
@@ -74,17 +92,50 @@ def sense_one(i, count, gap, speed, det, z_gap, z_speed, u, gap_std, speed_std, 
 
 
 @njit(cache=True)
-def _sense_batch(count, gap, speed, det, pool, cursor, gap_std, speed_std, dropout_p, latency_steps,
-                 buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det):
+def _sense_batch(
+    count,
+    gap,
+    speed,
+    det,
+    pool,
+    cursor,
+    gap_std,
+    speed_std,
+    dropout_p,
+    latency_steps,
+    buf_gap,
+    buf_speed,
+    buf_det,
+    held_gap,
+    held_speed,
+    held_det,
+):
     n = gap.shape[0]
     og = np.empty(n)
     osp = np.empty(n)
     od = np.empty(n, dtype=np.bool_)
     for i in range(n):
         c = cursor[i]
-        og[i], osp[i], od[i] = sense_one(i, count[i], gap[i], speed[i], det[i], pool[0, i, c], pool[1, i, c],
-                                         pool[2, i, c], gap_std[i], speed_std[i], dropout_p[i], latency_steps[i],
-                                         buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det)
+        og[i], osp[i], od[i] = sense_one(
+            i,
+            count[i],
+            gap[i],
+            speed[i],
+            det[i],
+            pool[0, i, c],
+            pool[1, i, c],
+            pool[2, i, c],
+            gap_std[i],
+            speed_std[i],
+            dropout_p[i],
+            latency_steps[i],
+            buf_gap,
+            buf_speed,
+            buf_det,
+            held_gap,
+            held_speed,
+            held_det,
+        )
     return og, osp, od
 
 
@@ -125,8 +176,7 @@ class LeadSensor:
     #: Random numbers drawn at once per stream (the kernel reads them through a cursor).
     POOL = 1024
 
-    def __init__(self, params: SensorParams, n: int, step_s: float,
-                 rng: np.random.Generator | None = None) -> None:
+    def __init__(self, params: SensorParams, n: int, step_s: float, rng: np.random.Generator | None = None) -> None:
         if not (np.isfinite(step_s) and step_s > 0.0):
             raise ValueError(f"LeadSensor step_s = {step_s!r} is out of range: allowed 0.0 < step_s")
         if params.is_random and rng is None:
@@ -145,19 +195,19 @@ class LeadSensor:
         self._buf_gap = np.empty((size, n))
         self._buf_speed = np.empty((size, n))
         self._buf_det = np.zeros((size, n), dtype=bool)
-        self._count = np.zeros(n, dtype=np.int64)   # samples pushed so far, per vehicle
+        self._count = np.zeros(n, dtype=np.int64)  # samples pushed so far, per vehicle
         # last delivered measurement (what a dropout repeats); none yet
         self._held_gap = np.full(n, np.inf)
         self._held_speed = np.full(n, np.nan)
         self._held_det = np.zeros(n, dtype=bool)
         self._streams: list = [None] * n
         if params.is_random:
-            assert rng is not None   # checked above: a random sensor raises without rng
+            assert rng is not None  # checked above: a random sensor raises without rng
             children = rng.spawn(3 * n)
-            self._streams = [tuple(children[3 * i:3 * i + 3]) for i in range(n)]
+            self._streams = [tuple(children[3 * i : 3 * i + 3]) for i in range(n)]
         self.pool = np.zeros((3, n, self.POOL))
-        self.cursor = np.full(n, self.POOL, dtype=np.int64)   # at the end: refilled before use
-        self._budget = 0   # numbers left at least at every cursor (reserve's cheap path): none known
+        self.cursor = np.full(n, self.POOL, dtype=np.int64)  # at the end: refilled before use
+        self._budget = 0  # numbers left at least at every cursor (reserve's cheap path): none known
         self._update_ideal()
 
     def reset_vehicle(self, i: int, params: SensorParams, rng: np.random.Generator | None = None) -> None:
@@ -165,7 +215,7 @@ class LeadSensor:
         if params.is_random and rng is None:
             raise ValueError("LeadSensor: SensorParams with noise or dropouts needs a numpy.random.Generator (rng)")
         lat = _latency_steps(params, self.step_s)
-        if lat + 1 > self._buf_gap.shape[0]:   # grow the ring buffers (a vehicle uses its first lat + 1 rows)
+        if lat + 1 > self._buf_gap.shape[0]:  # grow the ring buffers (a vehicle uses its first lat + 1 rows)
             extra = lat + 1 - self._buf_gap.shape[0]
             self._buf_gap = np.vstack([self._buf_gap, np.empty((extra, self.n))])
             self._buf_speed = np.vstack([self._buf_speed, np.empty((extra, self.n))])
@@ -180,7 +230,7 @@ class LeadSensor:
         self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
         was_random = self._streams[i] is not None
         if params.is_random:
-            assert rng is not None   # checked above: a random sensor raises without rng
+            assert rng is not None  # checked above: a random sensor raises without rng
             self._streams[i] = _spawn_used(rng, params)
         else:
             self._streams[i] = None
@@ -271,8 +321,16 @@ class LeadSensor:
         speed = np.broadcast_to(np.asarray(lead_speed_mps, dtype=float), (n,)).copy()
         det = np.broadcast_to(np.asarray(detected, dtype=bool), (n,)).copy()
         self.ensure(1)
-        out = _sense_batch(self._count, gap, speed, det, self.pool, np.minimum(self.cursor, self.POOL - 1),
-                           *self.kernel_params(), *self.kernel_state())
+        out = _sense_batch(
+            self._count,
+            gap,
+            speed,
+            det,
+            self.pool,
+            np.minimum(self.cursor, self.POOL - 1),
+            *self.kernel_params(),
+            *self.kernel_state(),
+        )
         self.advance(1)
         return out
 

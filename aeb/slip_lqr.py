@@ -50,7 +50,7 @@ def axle_masses_of(mu_ref, m, lf, lr, hc, L):
     return m * lr / L + shift, m * lf / L - shift
 
 
-@njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
+@njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
 def gain_of(gains, slips, speeds, axle, slip, speed_mps):
     """Bilinear interpolation of the scheduled K = (dT/dV, dT/domega) of one axle at (slip, speed)."""
     s = fmin(fmax(slip, slips[0]), slips[-1])
@@ -59,16 +59,49 @@ def gain_of(gains, slips, speeds, axle, slip, speed_mps):
     kv = min(max(np.searchsorted(speeds, v) - 1, 0), speeds.size - 2)
     ws = (s - slips[js]) / (slips[js + 1] - slips[js])
     wv = (v - speeds[kv]) / (speeds[kv + 1] - speeds[kv])
-    k0 = ((1 - ws) * (1 - wv) * gains[axle, js, kv, 0] + ws * (1 - wv) * gains[axle, js + 1, kv, 0]
-          + (1 - ws) * wv * gains[axle, js, kv + 1, 0] + ws * wv * gains[axle, js + 1, kv + 1, 0])
-    k1 = ((1 - ws) * (1 - wv) * gains[axle, js, kv, 1] + ws * (1 - wv) * gains[axle, js + 1, kv, 1]
-          + (1 - ws) * wv * gains[axle, js, kv + 1, 1] + ws * wv * gains[axle, js + 1, kv + 1, 1])
+    k0 = (
+        (1 - ws) * (1 - wv) * gains[axle, js, kv, 0]
+        + ws * (1 - wv) * gains[axle, js + 1, kv, 0]
+        + (1 - ws) * wv * gains[axle, js, kv + 1, 0]
+        + ws * wv * gains[axle, js + 1, kv + 1, 0]
+    )
+    k1 = (
+        (1 - ws) * (1 - wv) * gains[axle, js, kv, 1]
+        + ws * (1 - wv) * gains[axle, js + 1, kv, 1]
+        + (1 - ws) * wv * gains[axle, js, kv + 1, 1]
+        + ws * wv * gains[axle, js + 1, kv + 1, 1]
+    )
     return k0, k1
 
 
-@njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
-def lqr_torque_one(i, speed_mps, wf, wr, slip_ref_f, slip_ref_r, active, dt, speed_ref, engaged,
-                   gains, slips, speeds, max_design_slip, B, C, D, m, lf, lr, hc, L, R, J, g):
+@njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
+def lqr_torque_one(
+    i,
+    speed_mps,
+    wf,
+    wr,
+    slip_ref_f,
+    slip_ref_r,
+    active,
+    dt,
+    speed_ref,
+    engaged,
+    gains,
+    slips,
+    speeds,
+    max_design_slip,
+    B,
+    C,
+    D,
+    m,
+    lf,
+    lr,
+    hc,
+    L,
+    R,
+    J,
+    g,
+):
     """Brake torque (front, rear) [N m] of vehicle ``i``, zero when inactive, eq. (2.2.3.3)-(2.2.3.12).
 
     Updates the reference speeds ``speed_ref[i]`` (n, 2) and ``engaged[i]``: a reference
@@ -84,7 +117,7 @@ def lqr_torque_one(i, speed_mps, wf, wr, slip_ref_f, slip_ref_r, active, dt, spe
     engaged[i] = True
     mu_f = friction_of(slip_ref_f, B, C, D)
     mu_r = friction_of(slip_ref_r, B, C, D)
-    m_f, m_r = axle_masses_of((mu_f + mu_r) / 2.0, m, lf, lr, hc, L)   # eq. (2.2.3.5)
+    m_f, m_r = axle_masses_of((mu_f + mu_r) / 2.0, m, lf, lr, hc, L)  # eq. (2.2.3.5)
     tf = 0.0
     tr = 0.0
     for axle in range(2):
@@ -93,11 +126,11 @@ def lqr_torque_one(i, speed_mps, wf, wr, slip_ref_f, slip_ref_r, active, dt, spe
         m_i = m_f if axle == 0 else m_r
         w = wf if axle == 0 else wr
         v_ref = speed_ref[i, axle]
-        w_ref = v_ref * (1.0 - lam) / R                                  # eq. (2.2.3.4)
-        dv_ref = -g * mu                                                 # eq. (2.2.3.3)
-        t_ref = m_i * g * mu * R - J * dv_ref * (1.0 - lam) / R          # eq. (2.2.3.5)
+        w_ref = v_ref * (1.0 - lam) / R  # eq. (2.2.3.4)
+        dv_ref = -g * mu  # eq. (2.2.3.3)
+        t_ref = m_i * g * mu * R - J * dv_ref * (1.0 - lam) / R  # eq. (2.2.3.5)
         k0, k1 = gain_of(gains, slips, speeds, axle, fmin(lam, max_design_slip), v_ref)
-        torque = t_ref - (k0 * (speed_mps - v_ref) + k1 * (w - w_ref))   # eq. (2.2.3.11)-(2.2.3.12)
+        torque = t_ref - (k0 * (speed_mps - v_ref) + k1 * (w - w_ref))  # eq. (2.2.3.11)-(2.2.3.12)
         # advance the reference to the next sample (it never goes below standstill)
         speed_ref[i, axle] = fmax(v_ref + dv_ref * dt, 0.0)
         if axle == 0:
@@ -134,14 +167,60 @@ def _gain_batch(gains, slips, speeds, slip, speed):
 
 
 @njit(cache=True)
-def _lqr_batch(speed, w, slip_ref, active, dt, speed_ref, engaged, gains, slips, speeds, max_design_slip,
-               B, C, D, m, lf, lr, hc, L, R, J, g):
+def _lqr_batch(
+    speed,
+    w,
+    slip_ref,
+    active,
+    dt,
+    speed_ref,
+    engaged,
+    gains,
+    slips,
+    speeds,
+    max_design_slip,
+    B,
+    C,
+    D,
+    m,
+    lf,
+    lr,
+    hc,
+    L,
+    R,
+    J,
+    g,
+):
     n = speed.shape[0]
     out = np.empty((n, 2))
     for i in range(n):
-        out[i, 0], out[i, 1] = lqr_torque_one(i, speed[i], w[i, 0], w[i, 1], slip_ref[i, 0], slip_ref[i, 1],
-                                              active[i], dt, speed_ref, engaged, gains, slips, speeds,
-                                              max_design_slip, B, C, D, m, lf, lr, hc, L, R, J, g)
+        out[i, 0], out[i, 1] = lqr_torque_one(
+            i,
+            speed[i],
+            w[i, 0],
+            w[i, 1],
+            slip_ref[i, 0],
+            slip_ref[i, 1],
+            active[i],
+            dt,
+            speed_ref,
+            engaged,
+            gains,
+            slips,
+            speeds,
+            max_design_slip,
+            B,
+            C,
+            D,
+            m,
+            lf,
+            lr,
+            hc,
+            L,
+            R,
+            J,
+            g,
+        )
     return out
 
 
@@ -152,20 +231,22 @@ def axle_mass_kg(mu_ref, vehicle: VehicleParams) -> np.ndarray:
     return np.stack([front, rear], axis=-1)
 
 
-def linearisation(speed_mps: float, slip: float, axle_mass: float, vehicle: VehicleParams,
-                  tyre: TyreParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def linearisation(
+    speed_mps: float, slip: float, axle_mass: float, vehicle: VehicleParams, tyre: TyreParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A, B, C of eq. (2.2.3.7)-(2.2.3.8) about (V_ref, lambda_ref) for one axle."""
     R, J, g = vehicle.wheel_radius_m, vehicle.wheel_inertia_kgm2, vehicle.g_mps2
     V = speed_mps
-    c = np.array([(1.0 - slip) / V, -R / V])                 # eq. (2.2.3.8): d lambda / d[V, omega]
+    c = np.array([(1.0 - slip) / V, -R / V])  # eq. (2.2.3.8): d lambda / d[V, omega]
     dmu = float(friction_slope(slip, tyre))
-    A = g * dmu * np.outer([-1.0, axle_mass * R / J], c)     # eq. (2.2.3.7), rank one
+    A = g * dmu * np.outer([-1.0, axle_mass * R / J], c)  # eq. (2.2.3.7), rank one
     B = np.array([[0.0], [-1.0 / J]])
     return A, B, c[None, :]
 
 
-def lqr_gain(speed_mps: float, slip: float, axle_mass: float, vehicle: VehicleParams,
-             tyre: TyreParams, params: LQRParams) -> np.ndarray:
+def lqr_gain(
+    speed_mps: float, slip: float, axle_mass: float, vehicle: VehicleParams, tyre: TyreParams, params: LQRParams
+) -> np.ndarray:
     """K (1 x 2) from ``control.lqr`` at one schedule point, eq. (2.2.3.13)-(2.2.3.15)."""
     import control  # imported here: it takes about 2 s, and only the LQR needs it
 
@@ -211,14 +292,19 @@ class GainSchedule:
         sch.speeds_mps = np.array(arrays["speeds_mps"], dtype=float)
         sch.gains = np.array(arrays["gains"], dtype=float)
         if sch.gains.shape != (2, sch.slips.size, sch.speeds_mps.size, 2):
-            raise ValueError(f"gains of shape {sch.gains.shape} do not fit {sch.slips.size} slips "
-                             f"and {sch.speeds_mps.size} speeds")
+            raise ValueError(
+                f"gains of shape {sch.gains.shape} do not fit {sch.slips.size} slips and {sch.speeds_mps.size} speeds"
+            )
         return sch
 
     def arrays(self) -> dict[str, np.ndarray]:
         """What :meth:`from_arrays` needs: gains, slips, speeds_mps, max_design_slip."""
-        return {"gains": self.gains, "slips": self.slips, "speeds_mps": self.speeds_mps,
-                "max_design_slip": np.array(self.max_design_slip)}
+        return {
+            "gains": self.gains,
+            "slips": self.slips,
+            "speeds_mps": self.speeds_mps,
+            "max_design_slip": np.array(self.max_design_slip),
+        }
 
     def gain(self, slip: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
         """Interpolated K, shape (n, 2 axles, 2), for design slips (n, 2) and speeds (n, 2)."""
@@ -241,28 +327,49 @@ class ScheduledLQRSlipControl:
         self.schedule = schedule
         self.vehicle = vehicle
         self.tyre = tyre
-        self.speed_ref_mps = np.zeros((n, 2))   # V_ref per axle [m/s]
+        self.speed_ref_mps = np.zeros((n, 2))  # V_ref per axle [m/s]
         self.engaged = np.zeros(n, dtype=bool)
 
-    def torque(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, slip_ref: np.ndarray,
-               active: np.ndarray, dt: float) -> np.ndarray:
+    def torque(
+        self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, slip_ref: np.ndarray, active: np.ndarray, dt: float
+    ) -> np.ndarray:
         """Brake torque per axle [N m] (n, 2) for the active vehicles (zero elsewhere).
 
         A reference trajectory starts at the measured speed when a vehicle becomes
         active and then decelerates at g mu(lambda_ref), eq. (2.2.3.3).
         """
         n = self.engaged.shape[0]
-        return _lqr_batch(np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,)).copy(),
-                          np.ascontiguousarray(wheel_speed_radps, dtype=float),
-                          np.broadcast_to(np.asarray(slip_ref, dtype=float), (n, 2)).copy(),
-                          np.broadcast_to(np.asarray(active, dtype=bool), (n,)).copy(), float(dt),
-                          self.speed_ref_mps, self.engaged, *self.kernel_args())
+        return _lqr_batch(
+            np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,)).copy(),
+            np.ascontiguousarray(wheel_speed_radps, dtype=float),
+            np.broadcast_to(np.asarray(slip_ref, dtype=float), (n, 2)).copy(),
+            np.broadcast_to(np.asarray(active, dtype=bool), (n,)).copy(),
+            float(dt),
+            self.speed_ref_mps,
+            self.engaged,
+            *self.kernel_args(),
+        )
 
     def kernel_args(self) -> tuple:
         """The schedule and model as the compiled kernels take them (after the state arguments)."""
         p, t, sch = self.vehicle, self.tyre, self.schedule
-        return (sch.gains, sch.slips, sch.speeds_mps, float(sch.max_design_slip), t.B, t.C, t.D,
-                p.mass_kg, p.lf_m, p.lr_m, p.h_m, p.wheelbase_m, p.wheel_radius_m, p.wheel_inertia_kgm2, p.g_mps2)
+        return (
+            sch.gains,
+            sch.slips,
+            sch.speeds_mps,
+            float(sch.max_design_slip),
+            t.B,
+            t.C,
+            t.D,
+            p.mass_kg,
+            p.lf_m,
+            p.lr_m,
+            p.h_m,
+            p.wheelbase_m,
+            p.wheel_radius_m,
+            p.wheel_inertia_kgm2,
+            p.g_mps2,
+        )
 
 
 #: The schedules of this process by (vehicle, tyre, weights); at most _MAX_SCHEDULES, oldest dropped.

@@ -48,18 +48,22 @@ QUIET_TORQUE_NM = 1e-3
 PREDICTOR_FIELDS: tuple[tuple[str, str], ...] = (
     ("running", "1 while the prediction runs"),
     ("speed_mps", "predicted V one dead time ahead [m/s]"),
-    ("wheel_front_radps", "predicted omega_f [rad/s]"), ("wheel_rear_radps", "predicted omega_r [rad/s]"),
+    ("wheel_front_radps", "predicted omega_f [rad/s]"),
+    ("wheel_rear_radps", "predicted omega_r [rad/s]"),
     ("inc_speed_mps", "last model step's increment of V (Newton's first iterate) [m/s]"),
-    ("inc_front_radps", "the same, omega_f [rad/s]"), ("inc_rear_radps", "the same, omega_r [rad/s]"),
+    ("inc_front_radps", "the same, omega_f [rad/s]"),
+    ("inc_rear_radps", "the same, omega_r [rad/s]"),
     ("zero_commands", "commands in a row that were 0 on both axles [-]"),
     ("now_speed_mps", "the model beside the car, driven by the applied torque: V [m/s]"),
-    ("now_front_radps", "the same, omega_f [rad/s]"), ("now_rear_radps", "the same, omega_r [rad/s]"),
+    ("now_front_radps", "the same, omega_f [rad/s]"),
+    ("now_rear_radps", "the same, omega_r [rad/s]"),
     ("now_inc_speed_mps", "its last step's increment of V [m/s]"),
-    ("now_inc_front_radps", "the same, omega_f [rad/s]"), ("now_inc_rear_radps", "the same, omega_r [rad/s]"),
+    ("now_inc_front_radps", "the same, omega_f [rad/s]"),
+    ("now_inc_rear_radps", "the same, omega_r [rad/s]"),
 )
 PREDICTOR_DTYPE = np.dtype([(name, np.float64) for name, _ in PREDICTOR_FIELDS])
 
-_MAX_ITER = 25          # as aeb.ego's Newton solves
+_MAX_ITER = 25  # as aeb.ego's Newton solves
 _TOL_SPEED_MPS = 1e-7
 
 
@@ -74,9 +78,32 @@ def model_step(p, v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h):
     its believed tyre and car) from (v0, w0f, w0r) with brake and drive torques held [N m].
     Returns (V, omega_f, omega_r) at the end of the step."""
     vn, wfn, wrn, _, _, _, _, _, _, _ = newton_solve_forces(
-        v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, p.mass_kg, p.g_mps2, p.lr_m, p.wheelbase_m, p.h_cg_m,
-        p.wheel_radius_m, p.wheel_inertia_kgm2, p.tyre_B, p.tyre_C, p.tyre_D, p.slip_floor_mps,
-        p.plant_rest_speed_mps, _MAX_ITER, _TOL_SPEED_MPS)
+        v0,
+        w0f,
+        w0r,
+        vg,
+        wgf,
+        wgr,
+        tbf,
+        tbr,
+        tdf,
+        tdr,
+        h,
+        p.mass_kg,
+        p.g_mps2,
+        p.lr_m,
+        p.wheelbase_m,
+        p.h_cg_m,
+        p.wheel_radius_m,
+        p.wheel_inertia_kgm2,
+        p.tyre_B,
+        p.tyre_C,
+        p.tyre_D,
+        p.slip_floor_mps,
+        p.plant_rest_speed_mps,
+        _MAX_ITER,
+        _TOL_SPEED_MPS,
+    )
     return vn, wfn, wrn
 
 
@@ -135,9 +162,22 @@ def advance_predicted(i, p, tpf, tpr, tdf, tdr, h, pred):
     """Advance vehicle ``i``'s model one dead time ahead by one step with the torque the chain
     will apply one dead time from now (tpf, tpr) and the drive (tdf, tdr) [N m]."""
     q = pred[i]
-    (q.speed_mps, q.wheel_front_radps, q.wheel_rear_radps, q.inc_speed_mps, q.inc_front_radps,
-     q.inc_rear_radps) = _model_advance(p, q.speed_mps, q.wheel_front_radps, q.wheel_rear_radps, q.inc_speed_mps,
-                                        q.inc_front_radps, q.inc_rear_radps, tpf, tpr, tdf, tdr, h)
+    (q.speed_mps, q.wheel_front_radps, q.wheel_rear_radps, q.inc_speed_mps, q.inc_front_radps, q.inc_rear_radps) = (
+        _model_advance(
+            p,
+            q.speed_mps,
+            q.wheel_front_radps,
+            q.wheel_rear_radps,
+            q.inc_speed_mps,
+            q.inc_front_radps,
+            q.inc_rear_radps,
+            tpf,
+            tpr,
+            tdf,
+            tdr,
+            h,
+        )
+    )
 
 
 @njit(cache=True, inline="always")
@@ -145,10 +185,27 @@ def advance_beside(i, p, tbf, tbr, tdf, tdr, h, pred):
     """Advance vehicle ``i``'s model beside the car by one step with the torque applied now
     (tbf, tbr) and the drive (tdf, tdr) [N m] (only needed when the model is not the plant)."""
     q = pred[i]
-    (q.now_speed_mps, q.now_front_radps, q.now_rear_radps, q.now_inc_speed_mps, q.now_inc_front_radps,
-     q.now_inc_rear_radps) = _model_advance(p, q.now_speed_mps, q.now_front_radps, q.now_rear_radps,
-                                            q.now_inc_speed_mps, q.now_inc_front_radps, q.now_inc_rear_radps,
-                                            tbf, tbr, tdf, tdr, h)
+    (
+        q.now_speed_mps,
+        q.now_front_radps,
+        q.now_rear_radps,
+        q.now_inc_speed_mps,
+        q.now_inc_front_radps,
+        q.now_inc_rear_radps,
+    ) = _model_advance(
+        p,
+        q.now_speed_mps,
+        q.now_front_radps,
+        q.now_rear_radps,
+        q.now_inc_speed_mps,
+        q.now_inc_front_radps,
+        q.now_inc_rear_radps,
+        tbf,
+        tbr,
+        tdf,
+        tdr,
+        h,
+    )
 
 
 @njit(cache=True, inline="always")
@@ -157,13 +214,21 @@ def predicted_view(q, v, wf, wr, model_is_plant):
     itself when it is the plant, else the Smith predictor's x(t) + x_ahead - x_beside."""
     if model_is_plant:
         return q.speed_mps, q.wheel_front_radps, q.wheel_rear_radps
-    return (max(v + q.speed_mps - q.now_speed_mps, 0.0), max(wf + q.wheel_front_radps - q.now_front_radps, 0.0),
-            max(wr + q.wheel_rear_radps - q.now_rear_radps, 0.0))
+    return (
+        max(v + q.speed_mps - q.now_speed_mps, 0.0),
+        max(wf + q.wheel_front_radps - q.now_front_radps, 0.0),
+        max(wr + q.wheel_rear_radps - q.now_rear_radps, 0.0),
+    )
 
 
 @njit(cache=True, inline="always")
 def chain_quiet(i, zero_commands, dead_steps, held, torque):
     """Whether vehicle ``i``'s brake chain is at rest: its last ``dead_steps`` commands were 0,
     the lag's input is 0 and the applied torque below :data:`QUIET_TORQUE_NM` on both axles."""
-    return (zero_commands >= dead_steps and held[i, 0] == 0.0 and held[i, 1] == 0.0
-            and torque[i, 0] < QUIET_TORQUE_NM and torque[i, 1] < QUIET_TORQUE_NM)
+    return (
+        zero_commands >= dead_steps
+        and held[i, 0] == 0.0
+        and held[i, 1] == 0.0
+        and torque[i, 0] < QUIET_TORQUE_NM
+        and torque[i, 1] < QUIET_TORQUE_NM
+    )

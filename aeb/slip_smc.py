@@ -48,9 +48,9 @@ def switching_torque_of(s, speed_mps, eta, a, J, R):
 @njit(cache=True)
 def smc_torque_of(slip, slip_ref, speed_mps, force_N, accel_mps2, eta, a, J, R):
     """Brake torque of one axle [N m], eq. (2.2.2.11), before actuator limits."""
-    t_eq = force_N * R - J * (1.0 - slip) * accel_mps2 / R      # d lambda/dt = 0 in (2.2.2.3)
-    s = slip - slip_ref                                          # eq. (2.2.2.4)
-    return t_eq - switching_torque_of(s, speed_mps, eta, a, J, R)   # eq. (2.2.2.11)
+    t_eq = force_N * R - J * (1.0 - slip) * accel_mps2 / R  # d lambda/dt = 0 in (2.2.2.3)
+    s = slip - slip_ref  # eq. (2.2.2.4)
+    return t_eq - switching_torque_of(s, speed_mps, eta, a, J, R)  # eq. (2.2.2.11)
 
 
 @njit(cache=True)
@@ -75,18 +75,24 @@ def _c(x):
     return np.ascontiguousarray(x, dtype=float)
 
 
-def switching_term(s: np.ndarray, speed_mps: np.ndarray, params: SMCParams,
-                   vehicle: VehicleParams) -> np.ndarray:
+def switching_term(s: np.ndarray, speed_mps: np.ndarray, params: SMCParams, vehicle: VehicleParams) -> np.ndarray:
     """T_s of eq. (2.2.2.12) [N m], shape of ``s`` (n, 2); speed (n,) broadcast over the axle axis."""
     s = _c(s)
     speed = np.broadcast_to(_c(speed_mps), s.shape[:1]).copy()
-    return _switching_batch(s, speed, float(params.eta), float(params.a), vehicle.wheel_inertia_kgm2,
-                            vehicle.wheel_radius_m)
+    return _switching_batch(
+        s, speed, float(params.eta), float(params.a), vehicle.wheel_inertia_kgm2, vehicle.wheel_radius_m
+    )
 
 
-def smc_brake_torque(slip: np.ndarray, slip_ref: np.ndarray, speed_mps: np.ndarray,
-                     force_N: np.ndarray, accel_mps2: np.ndarray, params: SMCParams,
-                     vehicle: VehicleParams) -> np.ndarray:
+def smc_brake_torque(
+    slip: np.ndarray,
+    slip_ref: np.ndarray,
+    speed_mps: np.ndarray,
+    force_N: np.ndarray,
+    accel_mps2: np.ndarray,
+    params: SMCParams,
+    vehicle: VehicleParams,
+) -> np.ndarray:
     """Brake torque per axle [N m], eq. (2.2.2.11), before actuator limits.
 
     Parameters
@@ -98,7 +104,14 @@ def smc_brake_torque(slip: np.ndarray, slip_ref: np.ndarray, speed_mps: np.ndarr
     """
     slip = _c(slip)
     n = slip.shape[0]
-    return _smc_batch(slip, np.broadcast_to(_c(slip_ref), slip.shape).copy(),
-                      np.broadcast_to(_c(speed_mps), (n,)).copy(), np.broadcast_to(_c(force_N), slip.shape).copy(),
-                      np.broadcast_to(_c(accel_mps2), (n,)).copy(), float(params.eta), float(params.a),
-                      vehicle.wheel_inertia_kgm2, vehicle.wheel_radius_m)
+    return _smc_batch(
+        slip,
+        np.broadcast_to(_c(slip_ref), slip.shape).copy(),
+        np.broadcast_to(_c(speed_mps), (n,)).copy(),
+        np.broadcast_to(_c(force_N), slip.shape).copy(),
+        np.broadcast_to(_c(accel_mps2), (n,)).copy(),
+        float(params.eta),
+        float(params.a),
+        vehicle.wheel_inertia_kgm2,
+        vehicle.wheel_radius_m,
+    )

@@ -49,9 +49,23 @@ def driver_desired_speed(desired_speed_mps, driver_speed_mps, braking, resume_ac
     return desired_speed_mps
 
 
-@njit(cache=True, inline="always")   # array arguments: inlined, no call and refcount cost
-def pid_torque_one(i, desired_speed_mps, speed_mps, active, torque_limit_Nm, dt, kp, ki, kd, filter_N,
-                   integral, derivative, prev_error, was_active):
+@njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
+def pid_torque_one(
+    i,
+    desired_speed_mps,
+    speed_mps,
+    active,
+    torque_limit_Nm,
+    dt,
+    kp,
+    ki,
+    kd,
+    filter_N,
+    integral,
+    derivative,
+    prev_error,
+    was_active,
+):
     """Eq. (2.2.1.2.2)-(2.2.1.2.3) for vehicle ``i``: total torque [N m], 0 when inactive.
 
     Updates the PID state arrays at ``i`` (integral [m], filtered derivative [N m],
@@ -61,14 +75,14 @@ def pid_torque_one(i, desired_speed_mps, speed_mps, active, torque_limit_Nm, dt,
     if not active:
         was_active[i] = False
         return 0.0
-    e = desired_speed_mps - speed_mps                                  # eq. (2.2.1.2.2)
-    if not was_active[i]:                                              # bumpless start
+    e = desired_speed_mps - speed_mps  # eq. (2.2.1.2.2)
+    if not was_active[i]:  # bumpless start
         integral[i] = 0.0
         derivative[i] = 0.0
         prev_error[i] = e
     derivative[i] = (derivative[i] + kd * filter_N * (e - prev_error[i])) / (1.0 + filter_N * dt)
     integral_new = integral[i] + e * dt
-    raw = kp * e + ki * integral_new + derivative[i]                   # eq. (2.2.1.2.3)
+    raw = kp * e + ki * integral_new + derivative[i]  # eq. (2.2.1.2.3)
     out = fmin(fmax(raw, -torque_limit_Nm), torque_limit_Nm)
     # conditional integration: keep the new integral only while not saturated
     if out == raw:
@@ -94,12 +108,25 @@ def _driver_batch(desired, driver, braking, resume, dt):
 
 
 @njit(cache=True)
-def _pid_batch(desired, speed, active, limit, dt, kp, ki, kd, filter_N, integral, derivative, prev_error,
-               was_active):
+def _pid_batch(desired, speed, active, limit, dt, kp, ki, kd, filter_N, integral, derivative, prev_error, was_active):
     out = np.empty(speed.shape[0])
     for i in range(speed.shape[0]):
-        out[i] = pid_torque_one(i, desired[i], speed[i], active[i], limit[i], dt, kp, ki, kd, filter_N,
-                                integral, derivative, prev_error, was_active)
+        out[i] = pid_torque_one(
+            i,
+            desired[i],
+            speed[i],
+            active[i],
+            limit[i],
+            dt,
+            kp,
+            ki,
+            kd,
+            filter_N,
+            integral,
+            derivative,
+            prev_error,
+            was_active,
+        )
     return out
 
 
@@ -124,15 +151,14 @@ class SpeedRegulator:
         self.params = params
         v0 = np.atleast_1d(np.asarray(initial_speed_mps, dtype=float))
         self.desired_speed_mps = v0.copy()
-        self.integral = np.zeros_like(v0)      # int e dt [m]
-        self.derivative = np.zeros_like(v0)    # filtered kd de/dt [N m]
-        self.prev_error = np.zeros_like(v0)    # [m/s]
+        self.integral = np.zeros_like(v0)  # int e dt [m]
+        self.derivative = np.zeros_like(v0)  # filtered kd de/dt [N m]
+        self.prev_error = np.zeros_like(v0)  # [m/s]
         self.active = np.zeros(v0.shape, dtype=bool)
 
     def integrate_desired_speed(self, target_decel_mps2: np.ndarray, dt: float) -> None:
         """Eq. (2.2.1.2.1): V_desired -= |a_desired| dt, never below zero."""
-        self.desired_speed_mps = desired_speed_step(self.desired_speed_mps, vec(target_decel_mps2, self.n),
-                                                    float(dt))
+        self.desired_speed_mps = desired_speed_step(self.desired_speed_mps, vec(target_decel_mps2, self.n), float(dt))
 
     def track_driver(self, driver_speed_mps: np.ndarray, braking: np.ndarray, dt: float) -> None:
         """Follow a driver's speed command outside AEB braking (not in the paper).
@@ -143,11 +169,15 @@ class SpeedRegulator:
         intervention; NaN commands leave eq. (2.2.1.2.1) alone (the paper's case).
         """
         n = self.n
-        self.desired_speed_mps = _driver_batch(self.desired_speed_mps, vec(driver_speed_mps, n),
-                                               vec(braking, n, bool), self.params.resume_accel_mps2, float(dt))
+        self.desired_speed_mps = _driver_batch(
+            self.desired_speed_mps,
+            vec(driver_speed_mps, n),
+            vec(braking, n, bool),
+            self.params.resume_accel_mps2,
+            float(dt),
+        )
 
-    def torque(self, speed_mps: np.ndarray, active: np.ndarray, torque_limit_Nm: np.ndarray,
-               dt: float) -> np.ndarray:
+    def torque(self, speed_mps: np.ndarray, active: np.ndarray, torque_limit_Nm: np.ndarray, dt: float) -> np.ndarray:
         """Total wheel torque [N m] (n,), zero where inactive.
 
         Parameters
@@ -159,9 +189,21 @@ class SpeedRegulator:
         """
         p = self.params
         n = self.n
-        return _pid_batch(self.desired_speed_mps, vec(speed_mps, n), vec(active, n, bool),
-                          vec(torque_limit_Nm, n), float(dt), p.kp, p.ki, p.kd, p.filter_N,
-                          self.integral, self.derivative, self.prev_error, self.active)
+        return _pid_batch(
+            self.desired_speed_mps,
+            vec(speed_mps, n),
+            vec(active, n, bool),
+            vec(torque_limit_Nm, n),
+            float(dt),
+            p.kp,
+            p.ki,
+            p.kd,
+            p.filter_N,
+            self.integral,
+            self.derivative,
+            self.prev_error,
+            self.active,
+        )
 
     @property
     def n(self) -> int:

@@ -36,8 +36,8 @@ from .params import SupervisorParams
 class SupervisorOutput:
     """Decision of the RBSC for a batch (arrays of shape (n,))."""
 
-    threshold_m: np.ndarray      # Delta x_thres, eq. (2.2.1.1.2) [m]
-    brake: np.ndarray            # bool: leader detected and gap <= threshold
+    threshold_m: np.ndarray  # Delta x_thres, eq. (2.2.1.1.2) [m]
+    brake: np.ndarray  # bool: leader detected and gap <= threshold
     target_decel_mps2: np.ndarray  # |a_desired|, eq. (2.2.1.1.3), 0 when not braking [m/s^2]
     slip_control_ok: np.ndarray  # bool: V above Algorithm 1's limit (4 m/s)
 
@@ -70,8 +70,9 @@ def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, re
 #: baseline decision layers' (unused by the paper's rule): ``S_STAGE`` the stage (the TTC
 #: AEB's, :mod:`aeb.ttc_aeb`, or the driver's, :mod:`aeb.driver`; 0 = none) and ``S_TIMER``
 #: the driver's time since noticing the threat [s].
-(S_COUNTDOWN, S_THRESHOLD, S_BRAKE, S_DECEL, S_OK, S_BRAKE_TIME, S_RELEASE_TIME, S_INTERVENTION,
- S_STAGE, S_TIMER) = range(10)
+(S_COUNTDOWN, S_THRESHOLD, S_BRAKE, S_DECEL, S_OK, S_BRAKE_TIME, S_RELEASE_TIME, S_INTERVENTION, S_STAGE, S_TIMER) = (
+    range(10)
+)
 N_SUPERVISOR_STATE = 10
 
 
@@ -82,9 +83,24 @@ def supervisor_state(n: int) -> np.ndarray:
     return st
 
 
-@njit(cache=True, inline="always")   # array argument: inlined, no call and refcount cost
-def supervise_held_one(i, v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, dt, sample_steps,
-                       hysteresis_m, min_dwell_s, intervention_end_s, state, reaction_time_s=0.0):
+@njit(cache=True, inline="always")  # array argument: inlined, no call and refcount cost
+def supervise_held_one(
+    i,
+    v,
+    gap,
+    detected,
+    mu_peak,
+    margin_m,
+    min_speed_mps,
+    g_mps2,
+    dt,
+    sample_steps,
+    hysteresis_m,
+    min_dwell_s,
+    intervention_end_s,
+    state,
+    reaction_time_s=0.0,
+):
     """The rule of :func:`supervise_one` sampled, with release hysteresis and minimum dwell.
 
     Every ``sample_steps`` calls (ego steps of ``dt`` [s]) the rule is evaluated on the
@@ -103,15 +119,16 @@ def supervise_held_one(i, v, gap, detected, mu_peak, margin_m, min_speed_mps, g_
     braking (the paper: nothing outlasts the braking decision).
     """
     if state[i, S_COUNTDOWN] <= 0.0:
-        thr, brake, decel, ok = supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2,
-                                              reaction_time_s)
+        thr, brake, decel, ok = supervise_one(
+            v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, reaction_time_s
+        )
         held = state[i, S_BRAKE] != 0.0
         if held and not brake:
             # times are sums of dt: compared half a step early so rounding cannot add a step
             keep = (detected and gap <= thr + hysteresis_m) or state[i, S_BRAKE_TIME] < min_dwell_s - 0.5 * dt
             if keep:
                 brake = True
-                decel = mu_peak * g_mps2            # eq. (2.2.1.1.3), as when braking
+                decel = mu_peak * g_mps2  # eq. (2.2.1.1.3), as when braking
         if brake and not held:
             state[i, S_BRAKE_TIME] = 0.0
         state[i, S_THRESHOLD] = thr
@@ -125,12 +142,11 @@ def supervise_held_one(i, v, gap, detected, mu_peak, margin_m, min_speed_mps, g_
         state[i, S_BRAKE_TIME] += dt
         state[i, S_RELEASE_TIME] = 0.0
         state[i, S_INTERVENTION] = 1.0
-    else:   # S_RELEASE_TIME: time let go before this step
+    else:  # S_RELEASE_TIME: time let go before this step
         if intervention_end_s == 0.0 or (state[i, S_RELEASE_TIME] >= intervention_end_s - 0.5 * dt and not detected):
             state[i, S_INTERVENTION] = 0.0
         state[i, S_RELEASE_TIME] += dt
-    return (state[i, S_THRESHOLD], brake, state[i, S_DECEL], state[i, S_OK] != 0.0,
-            state[i, S_INTERVENTION] != 0.0)
+    return (state[i, S_THRESHOLD], brake, state[i, S_DECEL], state[i, S_OK] != 0.0, state[i, S_INTERVENTION] != 0.0)
 
 
 @njit(cache=True)
@@ -141,8 +157,9 @@ def _supervise_batch(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2,
     decel = np.empty(n)
     ok = np.empty(n, dtype=np.bool_)
     for i in range(n):
-        thr[i], brake[i], decel[i], ok[i] = supervise_one(v[i], gap[i], detected[i], mu_peak[i], margin_m,
-                                                          min_speed_mps, g_mps2, reaction_time_s)
+        thr[i], brake[i], decel[i], ok[i] = supervise_one(
+            v[i], gap[i], detected[i], mu_peak[i], margin_m, min_speed_mps, g_mps2, reaction_time_s
+        )
     return thr, brake, decel, ok
 
 
@@ -151,8 +168,14 @@ def braking_threshold(speed_mps, mu_peak, margin_m: float, g_mps2: float = 9.81)
     return threshold_of(as_float(speed_mps), as_float(mu_peak), float(margin_m), float(g_mps2))
 
 
-def supervise(speed_mps: np.ndarray, gap_m: np.ndarray, leader_detected: np.ndarray,
-              mu_peak, params: SupervisorParams, g_mps2: float = 9.81) -> SupervisorOutput:
+def supervise(
+    speed_mps: np.ndarray,
+    gap_m: np.ndarray,
+    leader_detected: np.ndarray,
+    mu_peak,
+    params: SupervisorParams,
+    g_mps2: float = 9.81,
+) -> SupervisorOutput:
     """Algorithms 1-2 for a batch.
 
     Parameters
@@ -165,8 +188,14 @@ def supervise(speed_mps: np.ndarray, gap_m: np.ndarray, leader_detected: np.ndar
     """
     v = np.atleast_1d(np.asarray(speed_mps, dtype=float))
     n = v.shape[0]
-    thr, brake, decel, ok = _supervise_batch(vec(v, n), vec(gap_m, n), vec(leader_detected, n, bool),
-                                             vec(mu_peak, n), float(params.margin_m),
-                                             float(params.min_speed_mps), float(g_mps2),
-                                             float(params.reaction_time_s))
+    thr, brake, decel, ok = _supervise_batch(
+        vec(v, n),
+        vec(gap_m, n),
+        vec(leader_detected, n, bool),
+        vec(mu_peak, n),
+        float(params.margin_m),
+        float(params.min_speed_mps),
+        float(g_mps2),
+        float(params.reaction_time_s),
+    )
     return SupervisorOutput(thr, brake, decel, ok)

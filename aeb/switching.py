@@ -50,6 +50,8 @@ def select_mode(brake: np.ndarray, slip_control_ok: np.ndarray) -> np.ndarray:
     b = np.asarray(brake, dtype=bool)
     shape = np.broadcast_shapes(b.shape, np.shape(slip_control_ok))
     n = int(np.prod(shape))
-    out = _select_batch(vec(np.broadcast_to(b, shape).ravel(), n, bool),
-                        vec(np.broadcast_to(np.asarray(slip_control_ok, dtype=bool), shape).ravel(), n, bool))
+    out = _select_batch(
+        vec(np.broadcast_to(b, shape).ravel(), n, bool),
+        vec(np.broadcast_to(np.asarray(slip_control_ok, dtype=bool), shape).ravel(), n, bool),
+    )
     return out.reshape(shape)

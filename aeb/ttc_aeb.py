@@ -37,13 +37,30 @@ STAGE_NAMES = {NONE: "none", FCW: "FCW", PB1: "PB1", PB2: "PB2", FB: "FB"}
 @njit(cache=True)
 def stopping_times_of(v, fcw_time_s, fcw_decel, pb1_decel, pb2_decel, fb_decel, brake_lag_s):
     """(t_FCW, t_PB1, t_PB2, t_FB) [s] at ego speed ``v`` [m/s] (module docstring)."""
-    return (fcw_time_s + v / fcw_decel, v / pb1_decel + brake_lag_s, v / pb2_decel + brake_lag_s,
-            v / fb_decel + brake_lag_s)
+    return (
+        fcw_time_s + v / fcw_decel,
+        v / pb1_decel + brake_lag_s,
+        v / pb2_decel + brake_lag_s,
+        v / fb_decel + brake_lag_s,
+    )
 
 
 @njit(cache=True)
-def ttc_stage_of(stage, v, gap, lead_speed, detected, headway_offset_m, fcw_time_s, fcw_decel, pb1_decel,
-                 pb2_decel, fb_decel, brake_lag_s, reset_speed_mps):
+def ttc_stage_of(
+    stage,
+    v,
+    gap,
+    lead_speed,
+    detected,
+    headway_offset_m,
+    fcw_time_s,
+    fcw_decel,
+    pb1_decel,
+    pb2_decel,
+    fb_decel,
+    brake_lag_s,
+    reset_speed_mps,
+):
     """The stage after one sample, from the stage before (``stage``, 0-4) and the measurements.
 
     ``v`` ego speed, ``lead_speed`` measured lead speed [m/s], ``gap`` measured gap [m],
@@ -57,8 +74,7 @@ def ttc_stage_of(stage, v, gap, lead_speed, detected, headway_offset_m, fcw_time
     if not closing > 0.0:
         return stage
     ttc = (gap - headway_offset_m) / closing
-    t_fcw, t_pb1, t_pb2, t_fb = stopping_times_of(v, fcw_time_s, fcw_decel, pb1_decel, pb2_decel, fb_decel,
-                                                  brake_lag_s)
+    t_fcw, t_pb1, t_pb2, t_fb = stopping_times_of(v, fcw_time_s, fcw_decel, pb1_decel, pb2_decel, fb_decel, brake_lag_s)
     new = NONE
     if ttc < t_fb:
         new = FB
@@ -83,7 +99,7 @@ def stage_decel_of(stage, pb1_decel, pb2_decel, fb_decel):
     return 0.0
 
 
-@njit(cache=True, inline="always")   # array argument: inlined, no call and refcount cost
+@njit(cache=True, inline="always")  # array argument: inlined, no call and refcount cost
 def ttc_decide_one(i, v, gap, detected, lead_speed, par, state):
     """The TTC AEB's decision for vehicle ``i`` (the place of :func:`aeb.supervisor.supervise_held_one`).
 
@@ -95,9 +111,21 @@ def ttc_decide_one(i, v, gap, detected, lead_speed, par, state):
     then sets its desired speed to 0, so the speed regulator holds the car).
     """
     before = int(state[i, S_STAGE])
-    stage = ttc_stage_of(before, v, gap, lead_speed, detected, par.ttc_headway_offset_m, par.ttc_fcw_time_s,
-                         par.ttc_fcw_decel_mps2, par.ttc_pb1_decel_mps2, par.ttc_pb2_decel_mps2,
-                         par.ttc_fb_decel_mps2, par.ttc_brake_lag_s, par.ttc_reset_speed_mps)
+    stage = ttc_stage_of(
+        before,
+        v,
+        gap,
+        lead_speed,
+        detected,
+        par.ttc_headway_offset_m,
+        par.ttc_fcw_time_s,
+        par.ttc_fcw_decel_mps2,
+        par.ttc_pb1_decel_mps2,
+        par.ttc_pb2_decel_mps2,
+        par.ttc_fb_decel_mps2,
+        par.ttc_brake_lag_s,
+        par.ttc_reset_speed_mps,
+    )
     state[i, S_STAGE] = stage
     brake = stage >= PB1
     decel = stage_decel_of(stage, par.ttc_pb1_decel_mps2, par.ttc_pb2_decel_mps2, par.ttc_fb_decel_mps2)

@@ -68,7 +68,7 @@ def tyre_forces_of(v, wf, wr, R, floor, B, C, D, mg, lr, hc, L):
     mu_r = friction_of(lam_r, B, C, D)
     fz_f = front_load_of(mu_f, mu_r, mg, lr, hc, L)
     fz_r = mg - fz_f
-    return lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, mu_f * fz_f, mu_r * fz_r   # eq. (2.1.6)
+    return lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, mu_f * fz_f, mu_r * fz_r  # eq. (2.1.6)
 
 
 @njit(cache=True)
@@ -105,8 +105,9 @@ def _tyres_batch(v, w, R, floor, B, C, D, mg, lr, hc, L):
     fz = np.empty((n, 2))
     force = np.empty((n, 2))
     for i in range(n):
-        (lam[i, 0], lam[i, 1], mu[i, 0], mu[i, 1], fz[i, 0], fz[i, 1],
-         force[i, 0], force[i, 1]) = tyre_forces_of(v[i], w[i, 0], w[i, 1], R, floor, B, C, D, mg, lr, hc, L)
+        (lam[i, 0], lam[i, 1], mu[i, 0], mu[i, 1], fz[i, 0], fz[i, 1], force[i, 0], force[i, 1]) = tyre_forces_of(
+            v[i], w[i, 0], w[i, 1], R, floor, B, C, D, mg, lr, hc, L
+        )
     return lam, mu, fz, force
 
 
@@ -145,10 +146,10 @@ class EgoState:
 class TyreState:
     """Tyre quantities of a batch at one instant (arrays of shape (n, 2), SI)."""
 
-    slip: np.ndarray          # lambda_i [-], eq. (2.1.2)
-    mu: np.ndarray            # mu_i [-], eq. (2.1.3)
+    slip: np.ndarray  # lambda_i [-], eq. (2.1.2)
+    mu: np.ndarray  # mu_i [-], eq. (2.1.3)
     normal_load_N: np.ndarray  # F_iz [N], eq. (2.1.4)-(2.1.5)
-    force_N: np.ndarray       # F_i = mu_i F_iz [N], braking positive, eq. (2.1.6)
+    force_N: np.ndarray  # F_i = mu_i F_iz [N], braking positive, eq. (2.1.6)
 
 
 class Plant:
@@ -172,9 +173,12 @@ class Plant:
 
     def slip(self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray) -> np.ndarray:
         """Practical slip lambda_i = (V - omega_i R) / max(|V|, V_floor), eq. (2.1.2), shape (n, 2)."""
-        return _slip_batch(np.ascontiguousarray(speed_mps, dtype=float),
-                           np.ascontiguousarray(wheel_speed_radps, dtype=float),
-                           self.vehicle.wheel_radius_m, self.model.slip_speed_floor_mps)
+        return _slip_batch(
+            np.ascontiguousarray(speed_mps, dtype=float),
+            np.ascontiguousarray(wheel_speed_radps, dtype=float),
+            self.vehicle.wheel_radius_m,
+            self.model.slip_speed_floor_mps,
+        )
 
     # -- eq. (2.1.4)-(2.1.5) ----------------------------------------------------------
     def normal_loads(self, mu: np.ndarray) -> np.ndarray:
@@ -186,9 +190,18 @@ class Plant:
         """Slip, friction, loads and forces for the given speeds, eq. (2.1.2)-(2.1.6)."""
         p, t = self.vehicle, self.tyre
         lam, mu, fz, force = _tyres_batch(
-            np.ascontiguousarray(speed_mps, dtype=float), np.ascontiguousarray(wheel_speed_radps, dtype=float),
-            p.wheel_radius_m, self.model.slip_speed_floor_mps, t.B, t.C, t.D,
-            p.mass_kg * p.g_mps2, p.lr_m, p.h_m, p.wheelbase_m)
+            np.ascontiguousarray(speed_mps, dtype=float),
+            np.ascontiguousarray(wheel_speed_radps, dtype=float),
+            p.wheel_radius_m,
+            self.model.slip_speed_floor_mps,
+            t.B,
+            t.C,
+            t.D,
+            p.mass_kg * p.g_mps2,
+            p.lr_m,
+            p.h_m,
+            p.wheelbase_m,
+        )
         return TyreState(lam, mu, fz, force)
 
     def acceleration(self, force_N: np.ndarray) -> np.ndarray:

@@ -31,9 +31,9 @@ import math
 import numpy as np
 import pandas as pd
 
-JUMP_NM = 1000.0        # a torque jump: more than this [N m] ...
-JUMP_WINDOW_S = 1e-3    # ... within this time [s]
-JERK_BIN_S = 0.01       # acceleration averaged over bins of this length for the jerk [s]
+JUMP_NM = 1000.0  # a torque jump: more than this [N m] ...
+JUMP_WINDOW_S = 1e-3  # ... within this time [s]
+JERK_BIN_S = 0.01  # acceleration averaged over bins of this length for the jerk [s]
 BRAKING_MODES = ("emergency", "stopping")
 
 
@@ -60,9 +60,18 @@ def chatter_metrics(trace: pd.DataFrame) -> dict:
     start, stop = intervention_window(trace)
     nan = math.nan
     if stop - start < 2:
-        return {"window_s": 0.0, "switches": 0, "switches_per_s": nan, "max_switches_1s": 0, "torque_jumps_per_s": nan,
-                "jerk_rms_mps3": nan, "max_drive_Nm": nan, "min_release_s": nan,
-                "vd_offset_min_mps": nan, "vd_offset_max_mps": nan}
+        return {
+            "window_s": 0.0,
+            "switches": 0,
+            "switches_per_s": nan,
+            "max_switches_1s": 0,
+            "torque_jumps_per_s": nan,
+            "jerk_rms_mps3": nan,
+            "max_drive_Nm": nan,
+            "min_release_s": nan,
+            "vd_offset_min_mps": nan,
+            "vd_offset_max_mps": nan,
+        }
     w = trace.iloc[start:stop]
     t = w["time_s"].to_numpy()
     h = float(t[1] - t[0])
@@ -82,7 +91,7 @@ def chatter_metrics(trace: pd.DataFrame) -> dict:
     nb = acc.size // b
     jerk_rms = nan
     if nb >= 2:
-        mean_acc = acc[:nb * b].reshape(nb, b).mean(axis=1)
+        mean_acc = acc[: nb * b].reshape(nb, b).mean(axis=1)
         jerk_rms = float(np.sqrt(np.mean((np.diff(mean_acc) / (b * h)) ** 2)))
     drive = w[["drive_torque_front_Nm", "drive_torque_rear_Nm"]].to_numpy()
     # shortest zero-brake run between braked rows
@@ -97,9 +106,15 @@ def chatter_metrics(trace: pd.DataFrame) -> dict:
             min_release = min(min_release, float(later[0] - s0) * h)
     rel = changed[np.isin(mode[changed - 1], BRAKING_MODES) & (mode[changed] == "cruise")]
     offset = (w["desired_speed_mps"].to_numpy() - w["ego_speed_mps"].to_numpy())[rel]
-    return {"window_s": window, "switches": int(changed.size), "switches_per_s": changed.size / window,
-            "max_switches_1s": per_1s,
-            "torque_jumps_per_s": jumps / window, "jerk_rms_mps3": jerk_rms,
-            "max_drive_Nm": float(drive.max()), "min_release_s": min_release,
-            "vd_offset_min_mps": float(offset.min()) if offset.size else nan,
-            "vd_offset_max_mps": float(offset.max()) if offset.size else nan}
+    return {
+        "window_s": window,
+        "switches": int(changed.size),
+        "switches_per_s": changed.size / window,
+        "max_switches_1s": per_1s,
+        "torque_jumps_per_s": jumps / window,
+        "jerk_rms_mps3": jerk_rms,
+        "max_drive_Nm": float(drive.max()),
+        "min_release_s": min_release,
+        "vd_offset_min_mps": float(offset.min()) if offset.size else nan,
+        "vd_offset_max_mps": float(offset.max()) if offset.size else nan,
+    }

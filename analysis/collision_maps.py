@@ -41,16 +41,28 @@ def _prepare(df: pd.DataFrame, x: str, y: str, event: str) -> pd.DataFrame:
     if x == y:
         raise ValueError(f"x = y = {x!r}: give two different parameters")
     flags = event_column(df, event)
-    frame = pd.DataFrame({"x": pd.to_numeric(df[x], errors="coerce"), "y": pd.to_numeric(df[y], errors="coerce"),
-                          "e": flags.astype(bool)})
+    frame = pd.DataFrame(
+        {
+            "x": pd.to_numeric(df[x], errors="coerce"),
+            "y": pd.to_numeric(df[y], errors="coerce"),
+            "e": flags.astype(bool),
+        }
+    )
     frame = frame[~failed_mask(df).to_numpy()].dropna(subset=["x", "y"])
     if frame.empty:
         raise ValueError(f"df: no ok rows with numeric {x!r} and {y!r}")
     return frame
 
 
-def binned_map(df: pd.DataFrame, x: str, y: str, event: str = "collision", bins=8, binning: str = "quantile",
-               confidence: float = 0.95) -> pd.DataFrame:
+def binned_map(
+    df: pd.DataFrame,
+    x: str,
+    y: str,
+    event: str = "collision",
+    bins=8,
+    binning: str = "quantile",
+    confidence: float = 0.95,
+) -> pd.DataFrame:
     """Event rate per cell of a 2-d binning of parameters ``x`` and ``y`` (column names).
 
     ``bins``: a number of bins for both, a pair (bins_x, bins_y), or explicit edges (a pair of
@@ -72,8 +84,11 @@ def binned_map(df: pd.DataFrame, x: str, y: str, event: str = "collision", bins=
         if isinstance(b, (int, np.integer)):
             if b < 1:
                 raise ValueError(f"bins for {name} = {b!r}: allowed >= 1")
-            cut = (pd.qcut(frame[col], b, duplicates="drop") if binning == "quantile"
-                   else pd.cut(frame[col], b, include_lowest=True))
+            cut = (
+                pd.qcut(frame[col], b, duplicates="drop")
+                if binning == "quantile"
+                else pd.cut(frame[col], b, include_lowest=True)
+            )
         else:
             edges = np.asarray(b, dtype=float)
             if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
@@ -85,10 +100,22 @@ def binned_map(df: pd.DataFrame, x: str, y: str, event: str = "collision", bins=
     for (bx, byy), g in frame.groupby(["x_bin", "y_bin"], observed=True, sort=True):
         n, k = len(g), int(g["e"].sum())
         rate, lo, hi = rate_interval(k, n, confidence, "wilson")
-        rows.append({"x_bin": bx, "y_bin": byy, "x_mid": float(bx.mid), "y_mid": float(byy.mid), "runs": n,
-                     "events": k, "rate": rate, "ci_low": lo, "ci_high": hi})
-    return pd.DataFrame(rows, columns=["x_bin", "y_bin", "x_mid", "y_mid", "runs", "events", "rate",
-                                       "ci_low", "ci_high"])
+        rows.append(
+            {
+                "x_bin": bx,
+                "y_bin": byy,
+                "x_mid": float(bx.mid),
+                "y_mid": float(byy.mid),
+                "runs": n,
+                "events": k,
+                "rate": rate,
+                "ci_low": lo,
+                "ci_high": hi,
+            }
+        )
+    return pd.DataFrame(
+        rows, columns=["x_bin", "y_bin", "x_mid", "y_mid", "runs", "events", "rate", "ci_low", "ci_high"]
+    )
 
 
 def _design(xv: np.ndarray, yv: np.ndarray, terms: str) -> tuple[np.ndarray, list[str]]:
@@ -97,7 +124,7 @@ def _design(xv: np.ndarray, yv: np.ndarray, terms: str) -> tuple[np.ndarray, lis
         cols.append(xv * yv)
         names.append("x:y")
     if terms == "quadratic":
-        cols += [xv ** 2, yv ** 2]
+        cols += [xv**2, yv**2]
         names += ["x^2", "y^2"]
     return np.column_stack(cols), names
 
@@ -120,9 +147,16 @@ class LogisticSurface:
         ``p_value``, indexed by term (``const``, ``x``, ``y``, ``x:y``, ``x^2``, ``y^2``)."""
         check_confidence(confidence)
         ci = np.asarray(self.result.conf_int(alpha=1 - confidence))
-        return pd.DataFrame({"coef": np.asarray(self.result.params), "se": np.asarray(self.result.bse),
-                             "ci_low": ci[:, 0], "ci_high": ci[:, 1], "p_value": np.asarray(self.result.pvalues)},
-                            index=self.terms_names)
+        return pd.DataFrame(
+            {
+                "coef": np.asarray(self.result.params),
+                "se": np.asarray(self.result.bse),
+                "ci_low": ci[:, 0],
+                "ci_high": ci[:, 1],
+                "p_value": np.asarray(self.result.pvalues),
+            },
+            index=self.terms_names,
+        )
 
     def predict(self, x_values, y_values, confidence: float = 0.95) -> pd.DataFrame:
         """Predicted probability at points (``x``, ``y``, ``p``, ``p_low``, ``p_high``)."""
@@ -130,12 +164,26 @@ class LogisticSurface:
         xv, yv = np.asarray(x_values, dtype=float).ravel(), np.asarray(y_values, dtype=float).ravel()
         X, _ = _design(xv, yv, self.terms)
         sf = self.result.get_prediction(X).summary_frame(alpha=1 - confidence)
-        return pd.DataFrame({"x": xv, "y": yv, "p": sf["mean"].to_numpy(), "p_low": sf["mean_ci_lower"].to_numpy(),
-                             "p_high": sf["mean_ci_upper"].to_numpy()})
+        return pd.DataFrame(
+            {
+                "x": xv,
+                "y": yv,
+                "p": sf["mean"].to_numpy(),
+                "p_low": sf["mean_ci_lower"].to_numpy(),
+                "p_high": sf["mean_ci_upper"].to_numpy(),
+            }
+        )
 
 
-def logistic_surface(df: pd.DataFrame, x: str, y: str, event: str = "collision", terms: str = "quadratic",
-                     grid_size: int = 41, confidence: float = 0.95) -> LogisticSurface:
+def logistic_surface(
+    df: pd.DataFrame,
+    x: str,
+    y: str,
+    event: str = "collision",
+    terms: str = "quadratic",
+    grid_size: int = 41,
+    confidence: float = 0.95,
+) -> LogisticSurface:
     """Fit logit P(event) = b0 + b1 x + b2 y [+ b3 x y [+ b4 x^2 + b5 y^2]] (``terms`` "linear",
     "interaction" or "quadratic") by maximum likelihood (statsmodels GLM Binomial) and predict it
     on a ``grid_size`` x ``grid_size`` grid spanning the observed ranges of ``x`` and ``y``.
@@ -156,6 +204,7 @@ def logistic_surface(df: pd.DataFrame, x: str, y: str, event: str = "collision",
     if len(frame) <= X.shape[1]:
         raise ValueError(f"df: {len(frame)} usable runs for {X.shape[1]} coefficients; need more runs")
     import warnings
+
     # exp(-z) overflows to inf (mu = 0, its limit) where the linear predictor runs away, as it does
     # on the way to a perfect separation, which is then raised below: numpy need not warn of it
     with warnings.catch_warnings(), np.errstate(over="ignore"):
@@ -163,8 +212,10 @@ def logistic_surface(df: pd.DataFrame, x: str, y: str, event: str = "collision",
         try:
             result = sm.GLM(frame["e"].astype(float).to_numpy(), X, family=sm.families.Binomial()).fit()
         except (PerfectSeparationError, PerfectSeparationWarning) as exc:
-            raise ValueError(f"event = {event!r}: the runs with and without it separate perfectly in "
-                             f"({x}, {y}); the logistic fit has no finite solution ({exc})") from exc
+            raise ValueError(
+                f"event = {event!r}: the runs with and without it separate perfectly in "
+                f"({x}, {y}); the logistic fit has no finite solution ({exc})"
+            ) from exc
     gx = np.linspace(frame["x"].min(), frame["x"].max(), grid_size)
     gy = np.linspace(frame["y"].min(), frame["y"].max(), grid_size)
     mx, my = np.meshgrid(gx, gy, indexing="ij")

@@ -41,10 +41,13 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 FIRST_FIGURE = {"smc": 3, "lqr": 8}
-TITLES = {"smc": "RBSC + sliding-mode slip control", "lqr": "RBSC + gain-scheduled LQR",
-          # the baselines (not in the paper): the same five figures, unnumbered
-          "ttc": "TTC-staged AEB + sliding-mode slip control (baseline, not in the paper)",
-          "none": "no AEB: a driver brakes (baseline, not in the paper)"}
+TITLES = {
+    "smc": "RBSC + sliding-mode slip control",
+    "lqr": "RBSC + gain-scheduled LQR",
+    # the baselines (not in the paper): the same five figures, unnumbered
+    "ttc": "TTC-staged AEB + sliding-mode slip control (baseline, not in the paper)",
+    "none": "no AEB: a driver brakes (baseline, not in the paper)",
+}
 #: Figure names in the paper's order (offset from FIRST_FIGURE).
 FIGURE_NAMES = ("speed_desired_vs_actual", "gap_vs_threshold", "ego_vs_lead_speed", "front_slip", "rear_slip")
 #: Half-width of the window that classifies a phase and of the slip envelope [s].
@@ -114,7 +117,7 @@ def mode_phases(trace: pd.DataFrame, window_s: float = PHASE_WINDOW_S) -> list[t
     w = max(1, int(round(window_s / dt))) if dt > 0 else 1
     switches = pd.Series(np.r_[0, (np.diff(codes) != 0).astype(int)], dtype=float)
     n_switch = switches.rolling(2 * w + 1, center=True, min_periods=1).sum().to_numpy()
-    phase = np.where(n_switch >= 2, -1, codes)   # one clean switch is a phase boundary, two or more alternate
+    phase = np.where(n_switch >= 2, -1, codes)  # one clean switch is a phase boundary, two or more alternate
     edges = np.flatnonzero(np.diff(phase)) + 1
     starts = np.r_[0, edges]
     ends = np.r_[edges, len(t)]
@@ -129,12 +132,22 @@ def _shade_phases(ax, phases) -> list[Patch]:
     seen = []
     for name, a, b in phases:
         label, colour = PHASE_STYLE.get(name, (name, "0.9"))
-        ax.axvspan(a, b, fc=colour, ec="#f0a050", alpha=0.3, lw=0, zorder=0,
-                   hatch="////" if name == "alternating" else None)
+        ax.axvspan(
+            a, b, fc=colour, ec="#f0a050", alpha=0.3, lw=0, zorder=0, hatch="////" if name == "alternating" else None
+        )
         if name not in seen:
             seen.append(name)
-    return [Patch(facecolor=PHASE_STYLE.get(n, (n, "0.9"))[1], alpha=0.4, ec="#f0a050", lw=0, label=PHASE_STYLE.get(n, (n,))[0],
-                  hatch="////" if n == "alternating" else None) for n in seen]
+    return [
+        Patch(
+            facecolor=PHASE_STYLE.get(n, (n, "0.9"))[1],
+            alpha=0.4,
+            ec="#f0a050",
+            lw=0,
+            label=PHASE_STYLE.get(n, (n,))[0],
+            hatch="////" if n == "alternating" else None,
+        )
+        for n in seen
+    ]
 
 
 def _mark_release(ax, t_release: float, t_reengage: float, y: float = 0.97) -> None:
@@ -142,9 +155,18 @@ def _mark_release(ax, t_release: float, t_reengage: float, y: float = 0.97) -> N
     for t, name, dx, ha in ((t_release, "t1", -4, "right"), (t_reengage, "t2", 4, "left")):
         if not math.isnan(t):
             ax.axvline(t, color="0.3", ls="--", lw=0.8, zorder=3)
-            ax.annotate(f"{name} = {t:.3f} s", (t, y), xycoords=("data", "axes fraction"),
-                        xytext=(dx, 0), textcoords="offset points", ha=ha, va="top", fontsize=8, zorder=6,
-                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
+            ax.annotate(
+                f"{name} = {t:.3f} s",
+                (t, y),
+                xycoords=("data", "axes fraction"),
+                xytext=(dx, 0),
+                textcoords="offset points",
+                ha=ha,
+                va="top",
+                fontsize=8,
+                zorder=6,
+                bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85),
+            )
 
 
 def _envelope(t: np.ndarray, y: pd.Series, window_s: float):
@@ -158,8 +180,16 @@ def _slip_axes(ax, zoom, t, trace, col, ref_col, phases):
     actual = trace[col].astype(float)
     lo, hi, _ = _envelope(t, actual, PHASE_WINDOW_S)
     mean = _envelope(t, actual, MEAN_WINDOW_S / 2)[2]
-    ax.fill_between(t, lo, hi, color=ACTUAL, alpha=0.35, lw=0, zorder=2,
-                    label=f"actual: min/max over {2 * PHASE_WINDOW_S * 1e3:g} ms")
+    ax.fill_between(
+        t,
+        lo,
+        hi,
+        color=ACTUAL,
+        alpha=0.35,
+        lw=0,
+        zorder=2,
+        label=f"actual: min/max over {2 * PHASE_WINDOW_S * 1e3:g} ms",
+    )
     ax.plot(t, mean, color="darkgreen", lw=1.0, zorder=3, label=f"actual: rolling mean over {MEAN_WINDOW_S * 1e3:g} ms")
     target = trace[ref_col].astype(float).to_numpy()
     alternating = np.zeros(len(t), dtype=bool)
@@ -167,10 +197,19 @@ def _slip_axes(ax, zoom, t, trace, col, ref_col, phases):
         if n == "alternating":
             alternating |= (t >= a) & (t < b)
     held = pd.Series(target).ffill().to_numpy()
-    if alternating.any():   # the target while slip control is on, in the phases where it switches on and off
-        ax.plot(t, np.where(alternating, held, np.nan), color=TARGET, ls=":", lw=1.2, zorder=5,
-                label="target while slip control is on (alternating)")
-    ax.plot(t, target, color=TARGET, ls=(0, (5, 2)), lw=1.4, zorder=5, label="slip target (none where slip control is off)")
+    if alternating.any():  # the target while slip control is on, in the phases where it switches on and off
+        ax.plot(
+            t,
+            np.where(alternating, held, np.nan),
+            color=TARGET,
+            ls=":",
+            lw=1.2,
+            zorder=5,
+            label="target while slip control is on (alternating)",
+        )
+    ax.plot(
+        t, target, color=TARGET, ls=(0, (5, 2)), lw=1.4, zorder=5, label="slip target (none where slip control is off)"
+    )
     # the zoom: raw samples where the envelope is widest, inside the alternating phases if there are any
     width = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
     if alternating.any():
@@ -178,8 +217,9 @@ def _slip_axes(ax, zoom, t, trace, col, ref_col, phases):
     span = 0.03
     tc = float(t[int(np.argmax(width))]) if width.max() > 0 else float(t[len(t) // 2])
     sel = (t >= tc - span) & (t <= tc + span)
-    _shade_phases(zoom, [(n, max(a, tc - span), min(b, tc + span)) for n, a, b in phases
-                         if b > tc - span and a < tc + span])
+    _shade_phases(
+        zoom, [(n, max(a, tc - span), min(b, tc + span)) for n, a, b in phases if b > tc - span and a < tc + span]
+    )
     zoom.plot(t[sel], actual.to_numpy()[sel], color=ACTUAL, lw=0.8, marker=".", ms=3, zorder=3, label="actual")
     zoom.plot(t[sel], target[sel], color=TARGET, ls=(0, (5, 2)), lw=1.4, zorder=5, label="target")
     zoom.set_xlim(tc - span, tc + span)
@@ -190,8 +230,9 @@ def _slip_axes(ax, zoom, t, trace, col, ref_col, phases):
     ax.axvspan(tc - span, tc + span, fill=False, ec="0.2", lw=0.8, zorder=6, label="zoom window (right)")
 
 
-def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: float, t_reengage: float,
-                 label: RunLabel | None = None) -> Figure:
+def paper_figure(
+    trace: pd.DataFrame, controller: str, index: int, t_release: float, t_reengage: float, label: RunLabel | None = None
+) -> Figure:
     """Figure ``FIRST_FIGURE[controller] + index`` of the paper (index 0..4, see FIGURE_NAMES) as a Figure.
 
     ``trace`` is a run's trace (columns time_s [s], mode, speeds [m/s], gap_m and threshold_m
@@ -225,13 +266,15 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
     elif name == "gap_vs_threshold":
         thr, gap = trace["threshold_m"].astype(float), trace["gap_m"].astype(float)
         # the threshold wide under the gap: where the gap tracks it both stay visible
-        thr_label = {"ttc": "gap at which PB1 starts, $d_0 + (v - v_l)\\,t_{PB1}$",
-                     "none": "gap at which the driver notices by TTC"}.get(controller, "threshold $\\Delta x_{thres}$")
+        thr_label = {
+            "ttc": "gap at which PB1 starts, $d_0 + (v - v_l)\\,t_{PB1}$",
+            "none": "gap at which the driver notices by TTC",
+        }.get(controller, "threshold $\\Delta x_{thres}$")
         # the threshold dashed under the gap, the gap drawn last: where it tracks the threshold both stay visible
         ax.plot(t, thr, color=REFERENCE, lw=1.6, ls=(0, (6, 3)), label=thr_label, zorder=4)
         ax.plot(t, gap, color=ACTUAL, lw=1.3, label="gap $\\Delta x$", zorder=5)
         top = float(np.nanmax([thr.max(), gap.max()]))
-        ax.set_ylim(0, top * 1.05)   # the whole threshold course: it starts near 45 m in the paper's scenario
+        ax.set_ylim(0, top * 1.05)  # the whole threshold course: it starts near 45 m in the paper's scenario
         ax.set_ylabel("Distance [m]")
         ins = ax.inset_axes([0.52, 0.42, 0.45, 0.42])
         _shade_phases(ins, phases)
@@ -242,7 +285,7 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
         near = np.flatnonzero(np.isfinite(g) & (g <= max(3.0 * final, 1.0)))
         t0 = float(t[near[0]]) if near.size else float(t[0])
         t0 = min(t0, float(t[-1]) - 0.5)
-        win = (t >= t0)
+        win = t >= t0
         ins.plot(t, thr, color=REFERENCE, lw=1.4, ls=(0, (6, 3)))
         ins.plot(t, gap, color=ACTUAL, lw=1.1, zorder=5)
         ins.set_xlim(t0, t[-1])
@@ -255,14 +298,21 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
         _slip_axes(ax, zoom, t, trace, f"slip_{axle}", f"slip_ref_{axle}", phases)
         sym = "f" if axle == "front" else "r"
         ax.set_ylabel(f"{axle.capitalize()} slip $\\lambda_{sym}$ [-]")
-    if name != "ego_vs_lead_speed":   # the paper marks t1/t2 on the speed and slip figures; the gap too helps
-        _mark_release(ax, t_release, t_reengage, 0.6 if slip else 0.97)   # slip: clear of the target line
+    if name != "ego_vs_lead_speed":  # the paper marks t1/t2 on the speed and slip figures; the gap too helps
+        _mark_release(ax, t_release, t_reengage, 0.6 if slip else 0.97)  # slip: clear of the target line
     ax.set_xlabel("Time [s]")
     ax.set_xlim(t[0], t[-1] if len(t) else 1.0)
     ax.grid(alpha=0.3)
-    lines, texts = ax.get_legend_handles_labels()   # below the axes: nothing of the data hides under it
-    ax.legend(lines + handles, texts + [h.get_label() for h in handles], fontsize=7, loc="upper center",
-              bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
+    lines, texts = ax.get_legend_handles_labels()  # below the axes: nothing of the data hides under it
+    ax.legend(
+        lines + handles,
+        texts + [h.get_label() for h in handles],
+        fontsize=7,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.14),
+        ncol=2,
+        frameon=False,
+    )
     head = f"Figure {number}" if number is not None else name.replace("_", " ").capitalize()
     fig.suptitle(f"{head}: {TITLES[controller]}", fontsize=11, y=0.99)
     ax.set_title(subtitle(label, trace), fontsize=8, color="0.25")
@@ -270,8 +320,14 @@ def paper_figure(trace: pd.DataFrame, controller: str, index: int, t_release: fl
     return fig
 
 
-def paper_figures(trace: pd.DataFrame, controller: str, out_dir: Path, t_release: float,
-                  t_reengage: float, label: RunLabel | None = None) -> list[Path]:
+def paper_figures(
+    trace: pd.DataFrame,
+    controller: str,
+    out_dir: Path,
+    t_release: float,
+    t_reengage: float,
+    label: RunLabel | None = None,
+) -> list[Path]:
     """Write the five figures of one controller to ``out_dir`` as PNG; returns their paths.
 
     ``label`` names the scenario, steps and options in each subtitle (default: scenario
@@ -282,8 +338,11 @@ def paper_figures(trace: pd.DataFrame, controller: str, out_dir: Path, t_release
     paths = []
     for i, name in enumerate(FIGURE_NAMES):
         fig = paper_figure(trace, controller, i, t_release, t_reengage, label)
-        path = out_dir / (f"fig{FIRST_FIGURE[controller] + i:02d}_{controller}_{name}.png" if controller in FIRST_FIGURE
-                          else f"{controller}_{name}.png")   # a baseline: not a figure of the paper
+        path = out_dir / (
+            f"fig{FIRST_FIGURE[controller] + i:02d}_{controller}_{name}.png"
+            if controller in FIRST_FIGURE
+            else f"{controller}_{name}.png"
+        )  # a baseline: not a figure of the paper
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)

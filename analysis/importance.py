@@ -61,8 +61,15 @@ from scipy.stats import norm
 
 from analysis.run_planning import plain_mc_runs
 
-__all__ = ["INTERVAL_METHODS", "effective_runs", "effective_sample_size", "is_rate_interval",
-           "plain_mc_runs_needed", "relative_half_width", "runs_needed"]
+__all__ = [
+    "INTERVAL_METHODS",
+    "effective_runs",
+    "effective_sample_size",
+    "is_rate_interval",
+    "plain_mc_runs_needed",
+    "relative_half_width",
+    "runs_needed",
+]
 
 INTERVAL_METHODS = ("wilson", "normal")
 
@@ -114,7 +121,7 @@ def effective_runs(events, weights) -> float:
     ``p_hat (1 - p_hat) / (v / n)`` with v the variance of I w with divisor n (Korn & Graubard
     1998; exactly n for all weights 1); n when v = 0 (no event)."""
     n, p, s2 = _moments(events, weights)
-    v = s2 * (n - 1) / n   # the variance with divisor n: for all weights 1 it is p (1 - p), and n_eff = n
+    v = s2 * (n - 1) / n  # the variance with divisor n: for all weights 1 it is p (1 - p), and n_eff = n
     if v <= 0.0 or not 0.0 < p < 1.0:
         return float(n)
     return p * (1.0 - p) / (v / n)
@@ -175,7 +182,7 @@ def plain_mc_runs_needed(p: float, rel_half_width: float = 0.3, confidence: floa
         raise ValueError(f"p = {p!r}: allowed 0 < p < 1")
     if not rel_half_width > 0:
         raise ValueError(f"rel_half_width = {rel_half_width!r}: allowed > 0")
-    _z(confidence)   # checks it
+    _z(confidence)  # checks it
     return plain_mc_runs(p, rel_half_width, confidence)
 
 
@@ -194,8 +201,14 @@ def runs_needed(events, weights, rel_half_width: float = 0.3, confidence: float 
     n, p, s2 = _moments(events, weights)
     if p <= 0.0:
         raise ValueError(f"events: no event in the {n} pilot runs; a pilot needs events to estimate the variance")
-    runs_is = z * z * s2 / (p * p * rel_half_width ** 2)
+    runs_is = z * z * s2 / (p * p * rel_half_width**2)
     runs_mc = plain_mc_runs_needed(min(p, 1.0 - 1e-12), rel_half_width, confidence)
-    return {"estimate": p, "variance_per_run": s2, "runs_is": runs_is, "runs_plain_mc": runs_mc,
-            "speedup": runs_mc / runs_is if runs_is > 0 else math.inf, "pilot_runs": n,
-            "pilot_events": int(e.sum())}
+    return {
+        "estimate": p,
+        "variance_per_run": s2,
+        "runs_is": runs_is,
+        "runs_plain_mc": runs_mc,
+        "speedup": runs_mc / runs_is if runs_is > 0 else math.inf,
+        "pilot_runs": n,
+        "pilot_events": int(e.sum()),
+    }

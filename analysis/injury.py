@@ -46,8 +46,12 @@ def mais3_risk(closing_speed_kmh, age_years: float = DEFAULT_AGE_YEARS):
     return float(p) if p.ndim == 0 else p
 
 
-def run_risk(df: pd.DataFrame, age_years: float = DEFAULT_AGE_YEARS, speed: str = "impact_relative_speed_kmh",
-             event: str = "collision") -> pd.Series:
+def run_risk(
+    df: pd.DataFrame,
+    age_years: float = DEFAULT_AGE_YEARS,
+    speed: str = "impact_relative_speed_kmh",
+    event: str = "collision",
+) -> pd.Series:
     """MAIS3+ risk of each row: :func:`mais3_risk` of ``speed`` where ``event`` is True, 0 where
     not, NaN in failed rows (``status`` not ok / an ``error``). Index as ``df``."""
     check_table(df, "df")
@@ -62,8 +66,13 @@ def run_risk(df: pd.DataFrame, age_years: float = DEFAULT_AGE_YEARS, speed: str 
     return pd.Series(risk, index=df.index, name="mais3_risk")
 
 
-def risk_by_group(df: pd.DataFrame, by=None, age_years: float = DEFAULT_AGE_YEARS,
-                  speed: str = "impact_relative_speed_kmh", event: str = "collision") -> pd.DataFrame:
+def risk_by_group(
+    df: pd.DataFrame,
+    by=None,
+    age_years: float = DEFAULT_AGE_YEARS,
+    speed: str = "impact_relative_speed_kmh",
+    event: str = "collision",
+) -> pd.DataFrame:
     """Mean MAIS3+ risk per run, per group.
 
     Returns columns ``*by``, ``runs`` (ok rows), ``collisions``, ``mean_risk`` (expected MAIS3+
@@ -82,17 +91,29 @@ def risk_by_group(df: pd.DataFrame, by=None, age_years: float = DEFAULT_AGE_YEAR
         key = key if isinstance(key, tuple) else (key,)
         n = len(g)
         hits = g.loc[g["hit"], "risk"]
-        rows.append({**dict(zip(keys, key)), "runs": n, "collisions": int(g["hit"].sum()),
-                     "mean_risk": float(g["risk"].mean()) if n else math.nan,
-                     "risk_se": float(g["risk"].std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan,
-                     "mean_risk_given_collision": float(hits.mean()) if len(hits) else math.nan,
-                     "age_years": float(age_years)})
-    return pd.DataFrame(rows, columns=[*keys, "runs", "collisions", "mean_risk", "risk_se",
-                                       "mean_risk_given_collision", "age_years"])
+        rows.append(
+            {
+                **dict(zip(keys, key)),
+                "runs": n,
+                "collisions": int(g["hit"].sum()),
+                "mean_risk": float(g["risk"].mean()) if n else math.nan,
+                "risk_se": float(g["risk"].std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan,
+                "mean_risk_given_collision": float(hits.mean()) if len(hits) else math.nan,
+                "age_years": float(age_years),
+            }
+        )
+    return pd.DataFrame(
+        rows, columns=[*keys, "runs", "collisions", "mean_risk", "risk_se", "mean_risk_given_collision", "age_years"]
+    )
 
 
-def impact_speed_summary(df: pd.DataFrame, by=None, speed: str = "impact_relative_speed_kmh",
-                         event: str = "collision", quantiles=(0.05, 0.25, 0.5, 0.75, 0.95)) -> pd.DataFrame:
+def impact_speed_summary(
+    df: pd.DataFrame,
+    by=None,
+    speed: str = "impact_relative_speed_kmh",
+    event: str = "collision",
+    quantiles=(0.05, 0.25, 0.5, 0.75, 0.95),
+) -> pd.DataFrame:
     """Distribution of the impact speed [km/h] over the collisions of each group.
 
     Returns columns ``*by``, ``collisions``, ``mean_kmh``, ``std_kmh``, ``max_kmh`` and one column
@@ -116,16 +137,20 @@ def impact_speed_summary(df: pd.DataFrame, by=None, speed: str = "impact_relativ
     for key, g in groups:
         key = key if isinstance(key, tuple) else (key,)
         v = g.loc[g["keep"], "v"].dropna().to_numpy()
-        stats = {"collisions": int(v.size), "mean_kmh": float(v.mean()) if v.size else math.nan,
-                 "std_kmh": float(v.std(ddof=1)) if v.size > 1 else math.nan,
-                 "max_kmh": float(v.max()) if v.size else math.nan}
+        stats = {
+            "collisions": int(v.size),
+            "mean_kmh": float(v.mean()) if v.size else math.nan,
+            "std_kmh": float(v.std(ddof=1)) if v.size > 1 else math.nan,
+            "max_kmh": float(v.max()) if v.size else math.nan,
+        }
         qv = np.quantile(v, qs) if v.size else [math.nan] * len(qs)
         rows.append({**dict(zip(keys, key)), **stats, **dict(zip(qcols, map(float, qv)))})
     return pd.DataFrame(rows, columns=[*keys, "collisions", "mean_kmh", "std_kmh", "max_kmh", *qcols])
 
 
-def impact_speed_ecdf(df: pd.DataFrame, by=None, speed: str = "impact_relative_speed_kmh",
-                      event: str = "collision", grid_kmh=None) -> pd.DataFrame:
+def impact_speed_ecdf(
+    df: pd.DataFrame, by=None, speed: str = "impact_relative_speed_kmh", event: str = "collision", grid_kmh=None
+) -> pd.DataFrame:
     """Empirical CDF of the impact speed over ALL ok runs of a group, a run without contact at
     speed 0 (so ``ecdf`` at 0 km/h is the fraction of runs without contact -- plus contacts at 0).
 

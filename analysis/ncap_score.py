@@ -51,17 +51,21 @@ from analysis.rates import failed_mask
 FAMILIES = ("CCRs", "CCRm", "CCRb")
 COLOURS = ("green", "yellow", "orange", "brown", "red")
 #: Points available per family and range (data_model.TOTAL_SCORES).
-POINTS_AVAILABLE = {"CCRs": {"Standard": 1.2, "Extended": 0.15, "Robustness": 0.15},
-                    "CCRm": {"Standard": 2.4, "Extended": 0.3, "Robustness": 0.3},
-                    "CCRb": {"Standard": 1.6, "Extended": 0.2, "Robustness": 0.2}}
+POINTS_AVAILABLE = {
+    "CCRs": {"Standard": 1.2, "Extended": 0.15, "Robustness": 0.15},
+    "CCRm": {"Standard": 2.4, "Extended": 0.3, "Robustness": 0.3},
+    "CCRb": {"Standard": 1.6, "Extended": 0.2, "Robustness": 0.2},
+}
 #: Points of a standard-range cell per colour (TestPoint.predicted_score).
 STANDARD_POINTS = {"green": 1.0, "yellow": 0.75, "orange": 0.5, "brown": 0.25, "red": 0.0}
 #: Band table per ego-speed row [km/h]: (colour, upper bound of v_rel in km/h, inclusive).
-BANDS = {10.0: (("green", 0.0), ("red", math.inf)),
-         20.0: (("green", 0.0), ("red", math.inf)),
-         30.0: (("green", 0.0), ("brown", 10.0), ("red", math.inf)),
-         40.0: (("green", 0.0), ("orange", 10.0), ("brown", 20.0), ("red", math.inf)),
-         50.0: (("green", 0.0), ("yellow", 10.0), ("orange", 20.0), ("brown", 30.0), ("red", math.inf))}
+BANDS = {
+    10.0: (("green", 0.0), ("red", math.inf)),
+    20.0: (("green", 0.0), ("red", math.inf)),
+    30.0: (("green", 0.0), ("brown", 10.0), ("red", math.inf)),
+    40.0: (("green", 0.0), ("orange", 10.0), ("brown", 20.0), ("red", math.inf)),
+    50.0: (("green", 0.0), ("yellow", 10.0), ("orange", 20.0), ("brown", 30.0), ("red", math.inf)),
+}
 #: The gate: standard CCRs cells at or below this ego speed must all be green [km/h].
 GATE_SPEED_KMH = 20.0
 RANGES = ("Standard", "Extended")
@@ -70,8 +74,9 @@ RANGES = ("Standard", "Extended")
 def band_row(ego_speed_kmh: float) -> float:
     """The band-table row [km/h] of an ego speed: 50 for >= 50 km/h (as the calculator), else the
     row itself, or the next lower 10 km/h row for a speed between rows (e.g. 25 -> 20)."""
-    if not (isinstance(ego_speed_kmh, (int, float, np.floating)) and math.isfinite(ego_speed_kmh)
-            and ego_speed_kmh >= 10.0):
+    if not (
+        isinstance(ego_speed_kmh, (int, float, np.floating)) and math.isfinite(ego_speed_kmh) and ego_speed_kmh >= 10.0
+    ):
         raise ValueError(f"ego_speed_kmh = {ego_speed_kmh!r}: allowed a finite speed >= 10 km/h")
     if ego_speed_kmh >= 50.0:
         return 50.0
@@ -90,12 +95,13 @@ def cell_colour(ego_speed_kmh: float, relative_impact_speed_kmh: float | None) -
     if v is None or (isinstance(v, float) and math.isnan(v)):
         v = 0.0
     if not (math.isfinite(v) and v >= 0.0):
-        raise ValueError(f"relative_impact_speed_kmh = {v!r}: allowed a finite number >= 0 (km/h), "
-                         "or None / NaN for no contact")
+        raise ValueError(
+            f"relative_impact_speed_kmh = {v!r}: allowed a finite number >= 0 (km/h), or None / NaN for no contact"
+        )
     for colour, upper in BANDS[row]:
         if v <= upper:
             return colour
-    return "red"   # not reached: the last band is unbounded
+    return "red"  # not reached: the last band is unbounded
 
 
 def cell_points(colour: str, test_range: str = "Standard") -> float:
@@ -113,8 +119,10 @@ def cell_points(colour: str, test_range: str = "Standard") -> float:
 def extended_range_band(score: float, available: float) -> float:
     """Snap an extended-range score [points] to its band: < 50 % of ``available`` -> 0,
     [50 %, 75 %) -> 50 %, [75 %, 100 %) -> 75 %, else all of it (compared at 6 decimals, half up)."""
+
     def q(v: float) -> float:
         return math.floor(v * 1e6 + 0.5) / 1e6
+
     sc, half, three_q = q(score), q(0.5 * available), q(0.75 * available)
     if sc < half:
         return 0.0
@@ -127,8 +135,7 @@ def extended_range_band(score: float, available: float) -> float:
 
 def _check_rows(rows: str) -> None:
     if rows not in ("calculator", "all"):
-        raise ValueError(f"rows = {rows!r}: allowed 'calculator' (only the 2026 matrix rows, every 10 km/h) "
-                         "or 'all'")
+        raise ValueError(f"rows = {rows!r}: allowed 'calculator' (only the 2026 matrix rows, every 10 km/h) or 'all'")
 
 
 def score_cells(ncap: pd.DataFrame, rows: str = "calculator") -> pd.DataFrame:
@@ -160,8 +167,7 @@ def score_cells(ncap: pd.DataFrame, rows: str = "calculator") -> pd.DataFrame:
     failed = failed_mask(out).to_numpy()
     contact = out["collision"].fillna(False).astype(bool).to_numpy() if "collision" in out else None
     colours, points, rows_kmh = [], [], []
-    for i, (ve, v, rng) in enumerate(zip(out["ego_speed_kmh"], out["impact_relative_speed_kmh"],
-                                         out["test_range"])):
+    for i, (ve, v, rng) in enumerate(zip(out["ego_speed_kmh"], out["impact_relative_speed_kmh"], out["test_range"])):
         rows_kmh.append(band_row(float(ve)))
         if failed[i]:
             colours.append("")
@@ -207,8 +213,12 @@ def ncap_score(ncap: pd.DataFrame, rows: str = "calculator") -> pd.DataFrame:
         g = cells[cells["family"] == fam]
         counted = g[g["in_score"]]
         n_failed = int((g["colour"] == "").sum())
-        rec = {"family": fam, "cells": len(counted), "failed": n_failed,
-               **{c: int((counted["colour"] == c).sum()) for c in COLOURS}}
+        rec = {
+            "family": fam,
+            "cells": len(counted),
+            "failed": n_failed,
+            **{c: int((counted["colour"] == c).sum()) for c in COLOURS},
+        }
         score, avail = 0.0, 0.0
         mean_std = math.nan
         for rng in RANGES:
@@ -224,22 +234,28 @@ def ncap_score(ncap: pd.DataFrame, rows: str = "calculator") -> pd.DataFrame:
                     mean_std = mean
         if not len(counted):
             score = math.nan
-        rec.update({"mean_points": mean_std, "points_available": avail,
-                    "score_ungated": math.nan if n_failed else score})
+        rec.update(
+            {"mean_points": mean_std, "points_available": avail, "score_ungated": math.nan if n_failed else score}
+        )
         out.append(rec)
     table = pd.DataFrame(out).set_index("family")
-    gate_cells = cells[(cells["family"] == "CCRs") & (cells["test_range"] == "Standard")
-                       & (cells["ego_speed_kmh"] <= GATE_SPEED_KMH)]
+    gate_cells = cells[
+        (cells["family"] == "CCRs") & (cells["test_range"] == "Standard") & (cells["ego_speed_kmh"] <= GATE_SPEED_KMH)
+    ]
     gate_failed = bool((gate_cells["colour"] == "").any())
     gate = None if gate_cells.empty or gate_failed else bool((gate_cells["colour"] == "green").all())
     table["score"] = table["score_ungated"] * (0.0 if gate is False else 1.0)
     if gate_failed:
         table["score"] = math.nan
-    total = {"cells": int(table["cells"].sum()), "failed": int(table["failed"].sum()),
-             **{c: int(table[c].sum()) for c in COLOURS}, "mean_points": math.nan,
-             "points_available": float(table["points_available"].sum()),
-             "score_ungated": float(table["score_ungated"].sum(skipna=False)),
-             "score": float(table["score"].sum(skipna=False))}
+    total = {
+        "cells": int(table["cells"].sum()),
+        "failed": int(table["failed"].sum()),
+        **{c: int(table[c].sum()) for c in COLOURS},
+        "mean_points": math.nan,
+        "points_available": float(table["points_available"].sum()),
+        "score_ungated": float(table["score_ungated"].sum(skipna=False)),
+        "score": float(table["score"].sum(skipna=False)),
+    }
     table.loc["total"] = total
     table = table[list(SCORE_COLUMNS)]
     for c in ("cells", "failed", *COLOURS):

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:   # not imported at run time: a batch worker never needs pandas (0.25 s of its start)
+if TYPE_CHECKING:  # not imported at run time: a batch worker never needs pandas (0.25 s of its start)
     import pandas as pd
 
 from analysis.paper_metrics import BRAKING_MODES, paper_summary
@@ -78,8 +78,11 @@ def follower_measures(gap_m: np.ndarray, closing_mps: np.ndarray, speed_mps: np.
         ttc = np.where(there & (closing > 0.0), np.maximum(gap, 0.0) / closing, np.inf)
         drac = np.where(there & (closing > 0.0) & (gap > 0.0), closing * closing / (2.0 * gap), -np.inf)
         thw = np.where(np.isfinite(gap) & (speed > 0.0), np.maximum(gap, 0.0) / speed, np.inf)
-    return {"follower_min_ttc_s": _nan_min(ttc), "follower_max_drac_mps2": _nan_max(drac),
-            "follower_min_thw_s": _nan_min(thw)}
+    return {
+        "follower_min_ttc_s": _nan_min(ttc),
+        "follower_max_drac_mps2": _nan_max(drac),
+        "follower_min_thw_s": _nan_min(thw),
+    }
 
 
 def count_activations(time_s: np.ndarray, braking: np.ndarray, rearm_s: float = REARM_S) -> int:
@@ -113,11 +116,15 @@ def outcome_record(trace: pd.DataFrame) -> dict:
     braking = np.isin(trace["mode"].astype(str).to_numpy(), BRAKING_MODES)
     accel = trace["ego_accel_mps2"].to_numpy(dtype=float)
     fgap = trace["follower_gap_m"].to_numpy(dtype=float) if "follower_gap_m" in trace else np.full(len(t), np.nan)
-    fspeed = (trace["follower_speed_mps"].to_numpy(dtype=float) if "follower_speed_mps" in trace
-              else np.full(len(t), np.nan))
+    fspeed = (
+        trace["follower_speed_mps"].to_numpy(dtype=float) if "follower_speed_mps" in trace else np.full(len(t), np.nan)
+    )
     # the follower closes in on the ego as SUMO has it (the trace's ego speed changes within a SUMO step)
-    fclosing = (fspeed - trace["sumo_ego_speed_mps"].to_numpy(dtype=float) if "sumo_ego_speed_mps" in trace
-                else np.full(len(t), np.nan))
+    fclosing = (
+        fspeed - trace["sumo_ego_speed_mps"].to_numpy(dtype=float)
+        if "sumo_ego_speed_mps" in trace
+        else np.full(len(t), np.nan)
+    )
     fol = follower_measures(fgap, fclosing, fspeed)
     leaders = trace["leader_id"].astype(str).to_numpy() if "leader_id" in trace else np.array([""])
     record = {

@@ -33,8 +33,9 @@ from analysis.tables import check_table, group_keys
 TABLE_COLUMNS = ("n", "both", "only_a", "only_b", "neither")
 
 
-def newcombe_paired_interval(both: int, only_a: int, only_b: int, neither: int,
-                             confidence: float = 0.95) -> tuple[float, float, float]:
+def newcombe_paired_interval(
+    both: int, only_a: int, only_b: int, neither: int, confidence: float = 0.95
+) -> tuple[float, float, float]:
     """(p_A - p_B, low, high): Newcombe's (1998) method 10 interval for a paired risk difference.
 
     ``both`` .. ``neither`` are the counts of the paired 2x2 table (Newcombe's a, b, c, d).
@@ -67,8 +68,14 @@ def newcombe_paired_interval(both: int, only_a: int, only_b: int, neither: int,
     return diff, max(low, -1.0), min(high, 1.0)
 
 
-def paired_table(df: pd.DataFrame, a: str, b: str, event: str = "collision",
-                 controller: str = "controller", sample: str = "sample_id") -> dict:
+def paired_table(
+    df: pd.DataFrame,
+    a: str,
+    b: str,
+    event: str = "collision",
+    controller: str = "controller",
+    sample: str = "sample_id",
+) -> dict:
     """The paired 2x2 counts of ``event`` for controllers ``a`` and ``b`` (dict with ``n``, ``both``,
     ``only_a``, ``only_b``, ``neither``): the rows of ``a`` and ``b`` joined on ``sample``, keeping
     the samples where both runs are ok (``status`` "ok" and no ``error``)."""
@@ -84,8 +91,14 @@ def paired_table(df: pd.DataFrame, a: str, b: str, event: str = "collision",
         raise ValueError(f"a = b = {a!r}: compare two different controllers")
     flags = event_column(df, event)
     ok = ~failed_mask(df)
-    frame = pd.DataFrame({"sample": df[sample].to_numpy(), "ctl": df[controller].astype(str).to_numpy(),
-                          "e": flags.to_numpy(), "ok": ok.to_numpy()})
+    frame = pd.DataFrame(
+        {
+            "sample": df[sample].to_numpy(),
+            "ctl": df[controller].astype(str).to_numpy(),
+            "e": flags.to_numpy(),
+            "ok": ok.to_numpy(),
+        }
+    )
     side = {}
     for name, c in (("a", a), ("b", b)):
         part = frame[frame["ctl"] == c]
@@ -96,12 +109,24 @@ def paired_table(df: pd.DataFrame, a: str, b: str, event: str = "collision",
     j = side["a"].join(side["b"], how="inner")
     j = j[j["ok_a"] & j["ok_b"]]
     ea, eb = j["e_a"].to_numpy(bool), j["e_b"].to_numpy(bool)
-    return {"n": int(len(j)), "both": int(np.sum(ea & eb)), "only_a": int(np.sum(ea & ~eb)),
-            "only_b": int(np.sum(~ea & eb)), "neither": int(np.sum(~ea & ~eb))}
+    return {
+        "n": int(len(j)),
+        "both": int(np.sum(ea & eb)),
+        "only_a": int(np.sum(ea & ~eb)),
+        "only_b": int(np.sum(~ea & eb)),
+        "neither": int(np.sum(~ea & ~eb)),
+    }
 
 
-def paired_comparison(df: pd.DataFrame, a: str, b: str, event: str = "collision", confidence: float = 0.95,
-                      controller: str = "controller", sample: str = "sample_id") -> dict:
+def paired_comparison(
+    df: pd.DataFrame,
+    a: str,
+    b: str,
+    event: str = "collision",
+    confidence: float = 0.95,
+    controller: str = "controller",
+    sample: str = "sample_id",
+) -> dict:
     """Paired comparison of controllers ``a`` and ``b`` on ``event`` over the samples both ran ok.
 
     Returns a dict: ``a``, ``b``, ``event``, the 2x2 counts (``n``, ``both``, ``only_a``, ``only_b``,
@@ -115,22 +140,52 @@ def paired_comparison(df: pd.DataFrame, a: str, b: str, event: str = "collision"
     out = {"a": a, "b": b, "event": event, **t}
     nan = float("nan")
     if t["n"] == 0:
-        return {**out, "rate_a": nan, "rate_b": nan, "risk_difference": nan, "rd_low": nan, "rd_high": nan,
-                "mcnemar_p": nan}
+        return {
+            **out,
+            "rate_a": nan,
+            "rate_b": nan,
+            "risk_difference": nan,
+            "rd_low": nan,
+            "rd_high": nan,
+            "mcnemar_p": nan,
+        }
     table = np.array([[t["both"], t["only_a"]], [t["only_b"], t["neither"]]])
     p = float(mcnemar(table, exact=True).pvalue)
     rd, lo, hi = newcombe_paired_interval(t["both"], t["only_a"], t["only_b"], t["neither"], confidence)
-    return {**out, "rate_a": (t["both"] + t["only_a"]) / t["n"], "rate_b": (t["both"] + t["only_b"]) / t["n"],
-            "risk_difference": rd, "rd_low": lo, "rd_high": hi, "mcnemar_p": p}
+    return {
+        **out,
+        "rate_a": (t["both"] + t["only_a"]) / t["n"],
+        "rate_b": (t["both"] + t["only_b"]) / t["n"],
+        "risk_difference": rd,
+        "rd_low": lo,
+        "rd_high": hi,
+        "mcnemar_p": p,
+    }
 
 
-PAIRWISE_COLUMNS = ("a", "b", "event", *TABLE_COLUMNS, "rate_a", "rate_b", "risk_difference", "rd_low", "rd_high",
-                    "mcnemar_p", "mcnemar_p_holm")
+PAIRWISE_COLUMNS = (
+    "a",
+    "b",
+    "event",
+    *TABLE_COLUMNS,
+    "rate_a",
+    "rate_b",
+    "risk_difference",
+    "rd_low",
+    "rd_high",
+    "mcnemar_p",
+    "mcnemar_p_holm",
+)
 
 
-def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[str] | None = None,
-                   confidence: float = 0.95, controller: str = "controller",
-                   sample: str = "sample_id") -> pd.DataFrame:
+def pairwise_table(
+    df: pd.DataFrame,
+    event: str = "collision",
+    by: str | list[str] | None = None,
+    confidence: float = 0.95,
+    controller: str = "controller",
+    sample: str = "sample_id",
+) -> pd.DataFrame:
     """:func:`paired_comparison` for every pair of controllers (in order of appearance), optionally
     per condition group ``by`` (columns that are the same for both runs of a sample, e.g. a binned
     ``road_friction``).
@@ -149,7 +204,7 @@ def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[st
     check_confidence(confidence)
     if controller not in df.columns:
         raise ValueError(f"controller = {controller!r}: no such column")
-    event_column(df, event)   # validate before grouping
+    event_column(df, event)  # validate before grouping
     keys = group_keys(df, by)
     controllers = list(dict.fromkeys(df[controller].astype(str)))
     if len(controllers) < 2:
@@ -161,8 +216,9 @@ def pairwise_table(df: pd.DataFrame, event: str = "collision", by: str | list[st
         present = set(g[controller].astype(str))
         for ca, cb in itertools.combinations(controllers, 2):
             if ca in present and cb in present:
-                rows.append({**dict(zip(keys, key)),
-                             **paired_comparison(g, ca, cb, event, confidence, controller, sample)})
+                rows.append(
+                    {**dict(zip(keys, key)), **paired_comparison(g, ca, cb, event, confidence, controller, sample)}
+                )
     out = pd.DataFrame(rows, columns=[*keys, *PAIRWISE_COLUMNS[:-1]])
     out["mcnemar_p_holm"] = holm_adjusted(out["mcnemar_p"].to_numpy(dtype=float))
     return out

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:   # annotations only (see analysis.outcomes)
+if TYPE_CHECKING:  # annotations only (see analysis.outcomes)
     import pandas as pd
 
 BRAKING_MODES = ("emergency", "stopping")
@@ -43,7 +43,7 @@ def release_and_reengage(trace: pd.DataFrame) -> tuple[float, float]:
     if released.size == 0:
         return math.nan, math.nan
     t = trace["time_s"].to_numpy()
-    back = np.flatnonzero(braking[released[0]:])
+    back = np.flatnonzero(braking[released[0] :])
     return float(t[released[0]]), (float(t[released[0] + back[0]]) if back.size else math.nan)
 
 

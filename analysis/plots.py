@@ -62,8 +62,10 @@ def _bin_column(df: pd.DataFrame, name: str, axis: str) -> pd.Series:
     for c in (f"{axis}_bin", f"{name}_bin", name):
         if c in df.columns:
             return df[c]
-    raise ValueError(f"map_df: no {axis} bin column: expected one of '{axis}_bin', '{name}_bin' or '{name}' "
-                     f"(as index level or column); columns are {list(map(str, df.columns))}")
+    raise ValueError(
+        f"map_df: no {axis} bin column: expected one of '{axis}_bin', '{name}_bin' or '{name}' "
+        f"(as index level or column); columns are {list(map(str, df.columns))}"
+    )
 
 
 def _edges(values: pd.Series, axis: str) -> tuple[np.ndarray, np.ndarray]:
@@ -86,9 +88,15 @@ def _edges(values: pd.Series, axis: str) -> tuple[np.ndarray, np.ndarray]:
     return edges, np.searchsorted(uniq, centres)
 
 
-def collision_map_figure(map_df: pd.DataFrame, x: str, y: str, surface: pd.DataFrame | None = None,
-                         levels: Sequence[float] = (0.01, 0.1, 0.5, 0.9), title: str | None = None,
-                         cmap: str = "magma_r") -> Figure:
+def collision_map_figure(
+    map_df: pd.DataFrame,
+    x: str,
+    y: str,
+    surface: pd.DataFrame | None = None,
+    levels: Sequence[float] = (0.01, 0.1, 0.5, 0.9),
+    title: str | None = None,
+    cmap: str = "magma_r",
+) -> Figure:
     """A binned collision-probability map: cells coloured by ``rate``, annotated ``events/runs``.
 
     Parameters
@@ -116,12 +124,13 @@ def collision_map_figure(map_df: pd.DataFrame, x: str, y: str, surface: pd.DataF
     grid[yi, xi] = df["rate"].to_numpy(float)
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
     vmax = max(float(np.nanmax(grid)) if np.isfinite(grid).any() else 1.0, 1e-9)
-    mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(grid), cmap=cmap, vmin=0.0, vmax=vmax,
-                         edgecolors="0.85", linewidth=0.5)
+    mesh = ax.pcolormesh(
+        xe, ye, np.ma.masked_invalid(grid), cmap=cmap, vmin=0.0, vmax=vmax, edgecolors="0.85", linewidth=0.5
+    )
     cbar = fig.colorbar(mesh, ax=ax)
     cbar.set_label("collision rate (events / runs)")
     small = len(df) > 60
-    for (cx, cy, k, n, r) in zip(xi, yi, df["events"], df["runs"], df["rate"]):
+    for cx, cy, k, n, r in zip(xi, yi, df["events"], df["runs"], df["rate"]):
         xc, yc = (xe[cx] + xe[cx + 1]) / 2, (ye[cy] + ye[cy + 1]) / 2
         colour = _text_colour(mesh.cmap(mesh.norm(r))) if np.isfinite(r) else "black"
         ax.text(xc, yc, f"{int(k)}/{int(n)}", ha="center", va="center", fontsize=6 if small else 8, color=colour)
@@ -130,8 +139,14 @@ def collision_map_figure(map_df: pd.DataFrame, x: str, y: str, surface: pd.DataF
         sy = "y" if "y" in surface.columns else y
         _need(surface, (sx, sy, "p"), "surface")
         piv = surface.pivot_table(index=sy, columns=sx, values="p")
-        cs = ax.contour(piv.columns.to_numpy(float), piv.index.to_numpy(float), piv.to_numpy(float),
-                        levels=sorted(levels), colors="tab:cyan", linewidths=1.3)
+        cs = ax.contour(
+            piv.columns.to_numpy(float),
+            piv.index.to_numpy(float),
+            piv.to_numpy(float),
+            levels=sorted(levels),
+            colors="tab:cyan",
+            linewidths=1.3,
+        )
         ax.clabel(cs, fmt=lambda v: f"p = {v:g}", fontsize=7)
         ax.plot([], [], color="tab:cyan", label="fitted surface (contours of p)")
         ax.legend(loc="upper left", fontsize=7, framealpha=0.9)
@@ -140,8 +155,11 @@ def collision_map_figure(map_df: pd.DataFrame, x: str, y: str, surface: pd.DataF
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     runs = int(df["runs"].sum())
-    ax.set_title(title or f"Collision rate by {x} and {y}: {int(df['events'].sum())} events in {runs} runs "
-                          f"(cell text: events/runs)", fontsize=9)
+    ax.set_title(
+        title
+        or f"Collision rate by {x} and {y}: {int(df['events'].sum())} events in {runs} runs (cell text: events/runs)",
+        fontsize=9,
+    )
     fig.tight_layout()
     return fig
 
@@ -158,8 +176,13 @@ def _ordered(values: pd.Series) -> list:
         return seen
 
 
-def rate_bars_figure(rates_df: pd.DataFrame, group: str, condition: str | None = None,
-                     title: str | None = None, ylabel: str = "collision rate") -> Figure:
+def rate_bars_figure(
+    rates_df: pd.DataFrame,
+    group: str,
+    condition: str | None = None,
+    title: str | None = None,
+    ylabel: str = "collision rate",
+) -> Figure:
     """Rates with their confidence-interval error bars, one bar per ``group`` (e.g. controller)
     within each ``condition`` (x axis; one cluster if None).
 
@@ -187,21 +210,36 @@ def rate_bars_figure(rates_df: pd.DataFrame, group: str, condition: str | None =
         if {"events", "runs"} <= set(sub.columns):
             for p, hi, k, n in zip(pos, sub["ci_high"], sub["events"], sub["runs"]):
                 if pd.notna(k) and pd.notna(n):
-                    ax.annotate(f"{int(k)}/{int(n)}", (p, hi), xytext=(0, 2), textcoords="offset points",
-                                ha="center", va="bottom", fontsize=7)
+                    ax.annotate(
+                        f"{int(k)}/{int(n)}",
+                        (p, hi),
+                        xytext=(0, 2),
+                        textcoords="offset points",
+                        ha="center",
+                        va="bottom",
+                        fontsize=7,
+                    )
     ax.set_xticks(np.arange(len(conds)))
-    ax.set_xticklabels([str(c) for c in conds] if condition else [""], rotation=30 if len(conds) > 5 else 0,
-                       ha="right" if len(conds) > 5 else "center")
+    ax.set_xticklabels(
+        [str(c) for c in conds] if condition else [""],
+        rotation=30 if len(conds) > 5 else 0,
+        ha="right" if len(conds) > 5 else "center",
+    )
     if condition:
         ax.set_xlabel(condition)
     ax.set_ylabel(ylabel)
     top = float(np.nanmax(df["ci_high"].to_numpy(float))) if len(df) else 1.0
-    ax.set_ylim(0, min(1.0, top) * 1.15 if top > 0 else 0.05)   # room for the events/runs text above 1.0
+    ax.set_ylim(0, min(1.0, top) * 1.15 if top > 0 else 0.05)  # room for the events/runs text above 1.0
     ax.set_yticks([t for t in ax.get_yticks() if t <= 1.0 + 1e-9])
     ax.grid(axis="y", alpha=0.3, zorder=0)
     ax.legend(title=group, fontsize=8)
-    ax.set_title(title or f"{ylabel} per {group}" + (f" and {condition}" if condition else "")
-                 + " (bars: confidence interval; text: events/runs)", fontsize=9)
+    ax.set_title(
+        title
+        or f"{ylabel} per {group}"
+        + (f" and {condition}" if condition else "")
+        + " (bars: confidence interval; text: events/runs)",
+        fontsize=9,
+    )
     fig.tight_layout()
     return fig
 
@@ -228,8 +266,13 @@ def contacts(df: pd.DataFrame, column: str) -> pd.DataFrame:
     return df[ok]
 
 
-def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column: str | None = None,
-                        bins: int | Sequence[float] = 15, title: str | None = None) -> Figure:
+def impact_speed_figure(
+    df: pd.DataFrame,
+    by: str | None = "controller",
+    column: str | None = None,
+    bins: int | Sequence[float] = 15,
+    title: str | None = None,
+) -> Figure:
     """Histogram (left) and ECDF (right) of the impact speed of contacts [km/h], per ``by`` group.
 
     ``df``: one row per run (e.g. a batch or NCAP table); only contacts are drawn (see
@@ -242,7 +285,7 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
     groups = list(dict.fromkeys(df[by])) if by else [None]
     speeds = hit[col].astype(float)
     edges: int | Sequence[float] | np.ndarray = bins
-    if np.ndim(bins) == 0:   # a number of bins
+    if np.ndim(bins) == 0:  # a number of bins
         hi = float(speeds.max()) if len(speeds) else 1.0
         edges = np.linspace(0.0, max(hi, 1.0) * 1.02, int(cast(int, bins)) + 1)
     fig, (ah, ae) = plt.subplots(1, 2, figsize=(10, 4.2))
@@ -255,8 +298,9 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
         c = colours(gi % 10)
         if len(v):
             ah.hist(v, bins=edges, histtype="step", lw=1.6, color=c, label=label)
-            ae.step(np.r_[0.0, v], np.r_[0.0, np.arange(1, len(v) + 1) / len(v)], where="post", color=c, lw=1.6,
-                    label=label)
+            ae.step(
+                np.r_[0.0, v], np.r_[0.0, np.arange(1, len(v) + 1) / len(v)], where="post", color=c, lw=1.6, label=label
+            )
         else:
             ah.plot([], [], color=c, label=label + " (none drawn)")
     ah.set_xlabel(f"{col} [km/h]")
@@ -268,8 +312,9 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
     for a in (ah, ae):
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
-    fig.suptitle(title or f"Impact speed of contacts ({col}), per {by}" if by else "Impact speed of contacts",
-                 fontsize=10)
+    fig.suptitle(
+        title or f"Impact speed of contacts ({col}), per {by}" if by else "Impact speed of contacts", fontsize=10
+    )
     fig.tight_layout()
     return fig
 
@@ -277,15 +322,19 @@ def impact_speed_figure(df: pd.DataFrame, by: str | None = "controller", column:
 # -- injury risk -----------------------------------------------------------------------------
 def _default_risk_fn() -> Callable:
     try:
-        from analysis.injury import mais3_risk   # the Lubbe et al. (2022) curve, kept in one place
+        from analysis.injury import mais3_risk  # the Lubbe et al. (2022) curve, kept in one place
     except ImportError:
         raise ValueError("risk_fn: analysis.injury.mais3_risk is not available; pass risk_fn(closing_kmh, age)")
     return mais3_risk
 
 
-def injury_risk_figure(age: float | Sequence[float] = (30.0, 50.0, 70.0), risk_fn: Callable | None = None,
-                       impact_speeds_kmh: pd.Series | Sequence[float] | None = None,
-                       speed_max_kmh: float = 120.0, title: str | None = None) -> Figure:
+def injury_risk_figure(
+    age: float | Sequence[float] = (30.0, 50.0, 70.0),
+    risk_fn: Callable | None = None,
+    impact_speeds_kmh: pd.Series | Sequence[float] | None = None,
+    speed_max_kmh: float = 120.0,
+    title: str | None = None,
+) -> Figure:
     """MAIS3+ risk of a car occupant against closing speed [km/h], one curve per occupant age [years].
 
     ``risk_fn(closing_kmh: ndarray, age: float) -> ndarray`` in [0, 1]; default
@@ -305,8 +354,17 @@ def injury_risk_figure(age: float | Sequence[float] = (30.0, 50.0, 70.0), risk_f
     if impact_speeds_kmh is not None:
         s = pd.Series(impact_speeds_kmh, dtype=float).dropna().to_numpy()
         if len(s):
-            ax.plot(s, np.full(len(s), 0.025), "|", color="0.2", ms=12, mew=1.0, alpha=0.7,
-                    transform=ax.get_xaxis_transform(), label=f"impact speeds of the runs ({len(s)} contacts)")
+            ax.plot(
+                s,
+                np.full(len(s), 0.025),
+                "|",
+                color="0.2",
+                ms=12,
+                mew=1.0,
+                alpha=0.7,
+                transform=ax.get_xaxis_transform(),
+                label=f"impact speeds of the runs ({len(s)} contacts)",
+            )
     ax.set_xlim(0, speed_max_kmh)
     ax.set_ylim(0, None)
     ax.set_xlabel("closing (impact) speed [km/h]")
@@ -326,8 +384,12 @@ def ncap_variant(row: pd.Series) -> str:
     return str(row["family"])
 
 
-def ncap_matrix_figure(ncap_df: pd.DataFrame, colour_fn: Callable[[pd.Series], str] | None = None,
-                       speed_column: str | None = None, title: str | None = None) -> Figure:
+def ncap_matrix_figure(
+    ncap_df: pd.DataFrame,
+    colour_fn: Callable[[pd.Series], str] | None = None,
+    speed_column: str | None = None,
+    title: str | None = None,
+) -> Figure:
     """The NCAP grid as Euro NCAP draws it: rows VUT (ego) speed, columns test family / target
     variant, each cell coloured green/yellow/orange/brown/red and annotated with the impact speed.
 
@@ -353,10 +415,11 @@ def ncap_matrix_figure(ncap_df: pd.DataFrame, colour_fn: Callable[[pd.Series], s
     df["variant"] = df.apply(ncap_variant, axis=1)
     order = {"CCRs": 0, "CCRm": 1, "CCRb": 2}
     variants = sorted(df["variant"].unique(), key=lambda s: (order.get(s.split()[0], 9), s))
-    speeds = sorted(df["ego_speed_kmh"].unique())   # low speeds at the top, as Euro NCAP draws it
+    speeds = sorted(df["ego_speed_kmh"].unique())  # low speeds at the top, as Euro NCAP draws it
     panels = list(dict.fromkeys(df["controller"])) if "controller" in df.columns else [None]
-    fig, axes = plt.subplots(1, len(panels), figsize=(1.35 * len(variants) * len(panels) + 2.5,
-                                                       0.33 * len(speeds) + 2.4), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(1.35 * len(variants) * len(panels) + 2.5, 0.33 * len(speeds) + 2.4), squeeze=False
+    )
     for ax, p in zip(axes[0], panels):
         sub = df if p is None else df[df["controller"] == p]
         for r, v in enumerate(speeds):
@@ -372,8 +435,15 @@ def ncap_matrix_figure(ncap_df: pd.DataFrame, colour_fn: Callable[[pd.Series], s
                 fc = NCAP_COLOURS[row["colour"]]
                 ax.add_patch(plt.Rectangle((c, r), 1, 1, fc=fc, ec="white", lw=1.5))
                 hit = bool(row.get("collision", pd.notna(row[col]))) and pd.notna(row[col])
-                ax.text(c + 0.5, r + 0.5, f"{row[col]:.1f}" if hit else "0", ha="center", va="center",
-                        fontsize=8, color=_text_colour(fc))
+                ax.text(
+                    c + 0.5,
+                    r + 0.5,
+                    f"{row[col]:.1f}" if hit else "0",
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color=_text_colour(fc),
+                )
         ax.set_xlim(0, len(variants))
         ax.set_ylim(len(speeds), 0)
         ax.set_xticks(np.arange(len(variants)) + 0.5)
@@ -385,8 +455,13 @@ def ncap_matrix_figure(ncap_df: pd.DataFrame, colour_fn: Callable[[pd.Series], s
         for side in ax.spines.values():
             side.set_visible(False)
         ax.set_title(f"controller {p}" if p is not None else "", fontsize=9)
-    fig.legend(handles=[Patch(fc=v, label=k) for k, v in NCAP_COLOURS.items()], loc="lower center",
-               ncol=len(NCAP_COLOURS), fontsize=8, frameon=False)
+    fig.legend(
+        handles=[Patch(fc=v, label=k) for k, v in NCAP_COLOURS.items()],
+        loc="lower center",
+        ncol=len(NCAP_COLOURS),
+        fontsize=8,
+        frameon=False,
+    )
     fig.suptitle(title or f"Euro NCAP car-to-car rear: cell text = {col} (0 = no contact)", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     return fig

@@ -13,11 +13,17 @@ from collections.abc import Callable
 
 import pandas as pd
 
-from analysis.binomial import check_confidence, rate_interval   # rate_interval: also this module's API
+from analysis.binomial import check_confidence, rate_interval  # rate_interval: also this module's API
 from analysis.tables import check_table, group_keys
 
-def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, event: str = "collision",
-                    confidence: float = 0.95, method: str = "wilson") -> pd.DataFrame:
+
+def collision_rates(
+    outcomes: pd.DataFrame,
+    by: str | list[str] | None = None,
+    event: str = "collision",
+    confidence: float = 0.95,
+    method: str = "wilson",
+) -> pd.DataFrame:
     """Rate of ``event`` (a boolean column, or a derived event such as ``any_collision``) per group,
     with its confidence interval.
 
@@ -41,11 +47,12 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
         try:
             from analysis.importance import is_rate_interval
         except ImportError as exc:
-            raise ImportError("outcomes has a 'weight' column (importance sampling), but "
-                              "analysis.importance.is_rate_interval is not available; drop the column for "
-                              f"plain binomial rates ({exc})") from exc
-    df = pd.DataFrame({"_event": flags.to_numpy(), "_failed": failed_mask(outcomes).to_numpy()},
-                      index=outcomes.index)
+            raise ImportError(
+                "outcomes has a 'weight' column (importance sampling), but "
+                "analysis.importance.is_rate_interval is not available; drop the column for "
+                f"plain binomial rates ({exc})"
+            ) from exc
+    df = pd.DataFrame({"_event": flags.to_numpy(), "_failed": failed_mask(outcomes).to_numpy()}, index=outcomes.index)
     if weighted:
         df["_weight"] = pd.to_numeric(outcomes["weight"], errors="coerce")
     if keys:
@@ -58,16 +65,27 @@ def collision_rates(outcomes: pd.DataFrame, by: str | list[str] | None = None, e
         if not n:
             rate, lo, hi = (float("nan"),) * 3
         elif weighted:
-            assert is_rate_interval is not None   # imported above whenever weighted (or raised)
-            rate, lo, hi = (float(x) for x in is_rate_interval(ok["_event"].to_numpy(), ok["_weight"].to_numpy(),
-                                                              confidence))
+            assert is_rate_interval is not None  # imported above whenever weighted (or raised)
+            rate, lo, hi = (
+                float(x) for x in is_rate_interval(ok["_event"].to_numpy(), ok["_weight"].to_numpy(), confidence)
+            )
         else:
             rate, lo, hi = rate_interval(k, n, confidence, method)
         key = key if isinstance(key, tuple) else (key,)
-        rows.append({**dict(zip(keys, key)), "runs": n, "failed": int(g["_failed"].sum()), "events": k,
-                     "rate": rate, "ci_low": lo, "ci_high": hi})
+        rows.append(
+            {
+                **dict(zip(keys, key)),
+                "runs": n,
+                "failed": int(g["_failed"].sum()),
+                "events": k,
+                "rate": rate,
+                "ci_low": lo,
+                "ci_high": hi,
+            }
+        )
     out = pd.DataFrame(rows)
     return out.set_index(keys) if keys else out
+
 
 #: Derived events: name -> the boolean columns whose OR it is. ``any_collision``: the ego hit
 #: its leader (front contact) or the vehicle behind ran into the ego (either contact).
@@ -101,14 +119,20 @@ def event_column(df: pd.DataFrame, event: str) -> pd.Series:
             out |= df[p].fillna(False).astype(bool)
         return out
     if event not in df.columns:
-        raise ValueError(f"event = {event!r}: no such column (nor a derived event: {', '.join(DERIVED_EVENTS)}); "
-                         f"columns are {', '.join(map(str, df.columns))}")
+        raise ValueError(
+            f"event = {event!r}: no such column (nor a derived event: {', '.join(DERIVED_EVENTS)}); "
+            f"columns are {', '.join(map(str, df.columns))}"
+        )
     return df[event].fillna(False).astype(bool)
 
 
-def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision", "any_collision"),
-                by: str | list[str] | None = None, confidence: float = 0.95,
-                method: str = "wilson") -> pd.DataFrame:
+def event_rates(
+    outcomes: pd.DataFrame,
+    events=("collision", "follower_collision", "any_collision"),
+    by: str | list[str] | None = None,
+    confidence: float = 0.95,
+    method: str = "wilson",
+) -> pd.DataFrame:
     """Rates of several boolean events per group, as one tidy (long) table.
 
     What: for each group of ``by`` (e.g. ``"controller"``, or ``["controller", "road_friction"]``)
@@ -134,10 +158,13 @@ def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision
     keys = group_keys(outcomes, by)
     if "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all():
         # importance-sampled rows: each event's weighted estimate (collision_rates' weighted path)
-        parts = [collision_rates(outcomes, by=keys or None, event=e, confidence=confidence).reset_index()
-                 .assign(event=e) for e in events]
-        return pd.concat(parts, ignore_index=True)[[*keys, "event", "runs", "failed", "events", "rate",
-                                                    "ci_low", "ci_high"]]
+        parts = [
+            collision_rates(outcomes, by=keys or None, event=e, confidence=confidence).reset_index().assign(event=e)
+            for e in events
+        ]
+        return pd.concat(parts, ignore_index=True)[
+            [*keys, "event", "runs", "failed", "events", "rate", "ci_low", "ci_high"]
+        ]
     bad = failed_mask(outcomes)
     flags = pd.DataFrame({e: event_column(outcomes, e) for e in events}, index=outcomes.index)
     frame = pd.concat([outcomes[keys], flags], axis=1) if keys else flags
@@ -150,6 +177,16 @@ def event_rates(outcomes: pd.DataFrame, events=("collision", "follower_collision
         for e in events:
             n, k = len(ok), int(ok[e].sum())
             rate, lo, hi = rate_interval(k, n, confidence, method) if n else (float("nan"),) * 3
-            rows.append({**dict(zip(keys, key)), "event": e, "runs": n, "failed": int(g["_failed"].sum()),
-                         "events": k, "rate": rate, "ci_low": lo, "ci_high": hi})
+            rows.append(
+                {
+                    **dict(zip(keys, key)),
+                    "event": e,
+                    "runs": n,
+                    "failed": int(g["_failed"].sum()),
+                    "events": k,
+                    "rate": rate,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                }
+            )
     return pd.DataFrame(rows, columns=[*keys, "event", "runs", "failed", "events", "rate", "ci_low", "ci_high"])

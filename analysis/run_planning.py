@@ -24,8 +24,10 @@ from analysis.binomial import check_confidence, rate_interval
 
 def _check_rel(rel_half_width: float) -> None:
     if not (isinstance(rel_half_width, (int, float)) and 0.0 < rel_half_width < 1.0):
-        raise ValueError(f"rel_half_width = {rel_half_width!r}: allowed 0 < rel_half_width < 1 "
-                         "(a fraction of the rate, e.g. 0.2 for +-20 %)")
+        raise ValueError(
+            f"rel_half_width = {rel_half_width!r}: allowed 0 < rel_half_width < 1 "
+            "(a fraction of the rate, e.g. 0.2 for +-20 %)"
+        )
 
 
 def runs_for_precision(p: float, rel_half_width: float = 0.2, confidence: float = 0.95) -> float:
@@ -44,11 +46,12 @@ def plain_mc_runs(p: float, rel_half_width: float, confidence: float) -> float:
     """The formula itself, not rounded and not checked: z^2 (1 - p) / (p l^2), z the two-sided
     normal quantile of ``confidence`` (the normal approximation of the binomial)."""
     z = norm.ppf(0.5 + confidence / 2.0)
-    return float(z * z * (1.0 - p) / (p * rel_half_width ** 2))
+    return float(z * z * (1.0 - p) / (p * rel_half_width**2))
 
 
-def runs_from_pilot(k: int, n: int, rel_half_width: float = 0.2, confidence: float = 0.95,
-                    method: str = "wilson") -> dict:
+def runs_from_pilot(
+    k: int, n: int, rel_half_width: float = 0.2, confidence: float = 0.95, method: str = "wilson"
+) -> dict:
     """Runs needed, planned from a pilot of ``k`` events in ``n`` runs.
 
     Returns a dict: ``pilot_events``, ``pilot_runs``, ``rate``, ``ci_low``, ``ci_high`` (the pilot
@@ -60,8 +63,16 @@ def runs_from_pilot(k: int, n: int, rel_half_width: float = 0.2, confidence: flo
     _check_rel(rel_half_width)
     rate, lo, hi = rate_interval(k, n, confidence, method)
     need = runs_for_precision(rate, rel_half_width, confidence) if rate < 1 else 0.0
-    return {"pilot_events": int(k), "pilot_runs": int(n), "rate": rate, "ci_low": lo, "ci_high": hi,
-            "runs_needed": need,
-            "runs_needed_at_ci_low": runs_for_precision(lo, rel_half_width, confidence) if lo < 1 else 0.0,
-            "runs_needed_at_ci_high": runs_for_precision(hi, rel_half_width, confidence) if hi < 1 else 0.0,
-            "more_runs": max(need - n, 0.0), "rel_half_width": rel_half_width, "confidence": confidence}
+    return {
+        "pilot_events": int(k),
+        "pilot_runs": int(n),
+        "rate": rate,
+        "ci_low": lo,
+        "ci_high": hi,
+        "runs_needed": need,
+        "runs_needed_at_ci_low": runs_for_precision(lo, rel_half_width, confidence) if lo < 1 else 0.0,
+        "runs_needed_at_ci_high": runs_for_precision(hi, rel_half_width, confidence) if hi < 1 else 0.0,
+        "more_runs": max(need - n, 0.0),
+        "rel_half_width": rel_half_width,
+        "confidence": confidence,
+    }

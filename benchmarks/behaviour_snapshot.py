@@ -35,8 +35,12 @@ VOLATILE = ("wall", "elapsed", "host", "pid", "worker", "path", "started", "fini
 def cli(args: list[str], env: dict) -> None:
     """Run ``aeb-cosim ARGS`` with this interpreter; fail loudly on a non-zero exit."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", *args],
-                   check=True, env=env, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main())", *args],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+    )
     print(f"  aeb-cosim {' '.join(args)}: {time.perf_counter() - t0:.1f} s", flush=True)
 
 
@@ -44,13 +48,34 @@ def snapshot(out: Path, lead_n: int, traffic_n: int) -> None:
     """Write the paper run, the NCAP grid and the two batches into ``out``."""
     env = dict(os.environ)
     import cosim
+
     print(f"snapshot of {Path(cosim.__file__).parent.parent} into {out}", flush=True)
     cli(["paper", "--out", str(out / "paper")], env)
     cli(["ncap", "--out", str(out / "ncap")], env)
-    cli(["batch", str(ROOT / "examples" / "lead_braking_mc.toml"), "--n", str(lead_n), "--out", str(out / "lead"),
-         "--force"], env)
-    cli(["batch", str(ROOT / "examples" / "traffic_mc.toml"), "--n", str(traffic_n), "--out", str(out / "traffic"),
-         "--force"], env)
+    cli(
+        [
+            "batch",
+            str(ROOT / "examples" / "lead_braking_mc.toml"),
+            "--n",
+            str(lead_n),
+            "--out",
+            str(out / "lead"),
+            "--force",
+        ],
+        env,
+    )
+    cli(
+        [
+            "batch",
+            str(ROOT / "examples" / "traffic_mc.toml"),
+            "--n",
+            str(traffic_n),
+            "--out",
+            str(out / "traffic"),
+            "--force",
+        ],
+        env,
+    )
 
 
 def _stable(df: pd.DataFrame) -> pd.DataFrame:

@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # measure this checkout's code
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # measure this checkout's code
 
 import pandas as pd  # noqa: E402
 
@@ -40,14 +40,23 @@ SCENARIOS = (("paper", "paper", ()), ("CCRm 70", "ccrm", ("ego_speed_kmh=70",)))
 def measure(preset: str, overrides: tuple[str, ...], sup: dict, controller: str, step_s: float) -> dict:
     """One run's chatter metrics plus final gap, t1 and t2."""
     fields = {**SupervisorSpec().__dict__, **sup}
-    sets = list(overrides) + [f"supervisor.{k}={v!r}" for k, v in fields.items()] + [f"ego_step_s={step_s!r}",
-                                                                                     f"controller={controller}"]
+    sets = (
+        list(overrides)
+        + [f"supervisor.{k}={v!r}" for k, v in fields.items()]
+        + [f"ego_step_s={step_s!r}", f"controller={controller}"]
+    )
     sc = load_scenario(preset, sets)
     res = run_scenario(sc)
     t1, t2 = release_and_reengage(res.trace)
     after = chatter_metrics(res.trace[res.trace["time_s"] >= t2])["switches_per_s"] if t2 == t2 else float("nan")
-    return {**chatter_metrics(res.trace), "switches_per_s_after_t2": after, "final_gap_m": res.outcome["final_gap_m"],
-            "collision": res.outcome["collision"], "t1_s": t1, "t2_s": t2}
+    return {
+        **chatter_metrics(res.trace),
+        "switches_per_s_after_t2": after,
+        "final_gap_m": res.outcome["final_gap_m"],
+        "collision": res.outcome["collision"],
+        "t1_s": t1,
+        "t2_s": t2,
+    }
 
 
 def main() -> None:
@@ -62,12 +71,31 @@ def main() -> None:
                 for step in steps:
                     m = measure(preset, overrides, sup, controller, step)
                     rows.append({"scenario": scen, "option": label, "ctrl": controller, "step_ms": step * 1e3, **m})
-                    print(f"{scen:8s} {label:28s} {controller} {step * 1e3:4.1f} ms: {m['switches_per_s']:7.1f} sw/s",
-                          file=sys.stderr, flush=True)
+                    print(
+                        f"{scen:8s} {label:28s} {controller} {step * 1e3:4.1f} ms: {m['switches_per_s']:7.1f} sw/s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
     df = pd.DataFrame(rows)
-    cols = ["scenario", "option", "ctrl", "step_ms", "switches", "switches_per_s", "max_switches_1s",
-            "switches_per_s_after_t2", "torque_jumps_per_s", "jerk_rms_mps3",
-            "max_drive_Nm", "min_release_s", "vd_offset_min_mps", "vd_offset_max_mps", "final_gap_m", "t1_s", "t2_s"]
+    cols = [
+        "scenario",
+        "option",
+        "ctrl",
+        "step_ms",
+        "switches",
+        "switches_per_s",
+        "max_switches_1s",
+        "switches_per_s_after_t2",
+        "torque_jumps_per_s",
+        "jerk_rms_mps3",
+        "max_drive_Nm",
+        "min_release_s",
+        "vd_offset_min_mps",
+        "vd_offset_max_mps",
+        "final_gap_m",
+        "t1_s",
+        "t2_s",
+    ]
     with pd.option_context("display.width", 250, "display.max_columns", 30, "display.max_rows", 200):
         print(df[cols].to_string(index=False, float_format=lambda x: f"{x:.3f}"))
 

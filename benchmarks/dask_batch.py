@@ -34,9 +34,27 @@ def run_once(code: Path, config: Path, n: int, workers: int, out: Path) -> float
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=str(code))
     t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-c", CLI, "batch", str(config), "--n", str(n), "--workers", str(workers),
-                        "--scheduler", "local", "--out", str(out)], env=env, cwd=tempfile.gettempdir(),
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            CLI,
+            "batch",
+            str(config),
+            "--n",
+            str(n),
+            "--workers",
+            str(workers),
+            "--scheduler",
+            "local",
+            "--out",
+            str(out),
+        ],
+        env=env,
+        cwd=tempfile.gettempdir(),
+        capture_output=True,
+        text=True,
+    )
     wall = time.perf_counter() - t
     if r.returncode != 0:
         raise SystemExit(f"{code}: aeb-cosim batch failed ({r.returncode}):\n{r.stderr[-2000:]}")
@@ -57,7 +75,7 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="aeb-dask-bench-"))
     walls: dict[str, list[float]] = {str(c): [] for c in codes}
     for r in range(a.rounds):
-        for k, code in (list(enumerate(codes)) if r % 2 == 0 else list(enumerate(codes))[::-1]):
+        for k, code in list(enumerate(codes)) if r % 2 == 0 else list(enumerate(codes))[::-1]:
             w = run_once(code, a.config.resolve(), a.n, a.workers, tmp / f"out{k}")
             walls[str(code)].append(w)
             print(f"round {r + 1}: {code}: {w:.1f} s", flush=True)
@@ -73,9 +91,18 @@ def main() -> int:
         print(f"{c}: mean {sum(v) / len(v):.1f} s; / {codes[0]} per round: {ratios[c]}")
     print(f"tables the same (all but wall times, bit for bit): {same}")
     shutil.rmtree(tmp, ignore_errors=True)
-    print(json.dumps({"config": str(a.config), "n": a.n, "workers": a.workers,
-                      "wall_s": {c: [round(x, 2) for x in v] for c, v in walls.items()},
-                      "ratio_to_first": ratios, "same_tables": same}))
+    print(
+        json.dumps(
+            {
+                "config": str(a.config),
+                "n": a.n,
+                "workers": a.workers,
+                "wall_s": {c: [round(x, 2) for x in v] for c, v in walls.items()},
+                "ratio_to_first": ratios,
+                "same_tables": same,
+            }
+        )
+    )
     return 0 if same else 1
 
 

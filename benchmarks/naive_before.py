@@ -25,7 +25,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-BEFORE_BATCHES = "8d0d46e"   # the last commit before Monte Carlo batches
+BEFORE_BATCHES = "8d0d46e"  # the last commit before Monte Carlo batches
 
 CHILD = r"""
 import json, re, sys, time
@@ -62,12 +62,13 @@ print(json.dumps({"runs": len(scs), "wall_s": time.perf_counter() - t}))
 def jobs_of(example: str, runs: int) -> list:
     from cosim.batch_config import load_batch_config
     from cosim.scenario import scenario_to_dict
+
     cfg = load_batch_config(ROOT / "examples" / example)
     out = []
     for s in cfg.samples(range(min(cfg.n, runs))):
         d = scenario_to_dict(s.scenario)
         if "traffic" in d:
-            d["traffic"]["warmup_pool"] = 0   # as before batches: every run its own warm-up
+            d["traffic"]["warmup_pool"] = 0  # as before batches: every run its own warm-up
         for c in cfg.controllers:
             out.append((d, c))
     return out[:runs]
@@ -80,8 +81,14 @@ def strip_new_fields(d: dict) -> dict:
 
 
 def run_child(cwd: Path, jobs: list) -> float:
-    r = subprocess.run([sys.executable, "-c", CHILD], cwd=cwd, input=json.dumps(jobs), capture_output=True,
-                       text=True, env={**os.environ, "PYTHONPATH": str(cwd)})
+    r = subprocess.run(
+        [sys.executable, "-c", CHILD],
+        cwd=cwd,
+        input=json.dumps(jobs),
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(cwd)},
+    )
     if r.returncode != 0:
         raise RuntimeError(r.stderr[-2000:])
     out = json.loads(r.stdout.strip().splitlines()[-1])
@@ -96,16 +103,23 @@ def main() -> int:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="aeb-before-"))
     wt = tmp / "wt"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), args.commit], check=True,
-                   capture_output=True)
+    subprocess.run(
+        ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), args.commit], check=True, capture_output=True
+    )
     try:
         result = {"commit": args.commit}
-        for label, example, n in (("lead", "lead_braking_mc.toml", args.lead), ("traffic", "traffic_mc.toml", args.traffic)):
+        for label, example, n in (
+            ("lead", "lead_braking_mc.toml", args.lead),
+            ("traffic", "traffic_mc.toml", args.traffic),
+        ):
             jobs = jobs_of(example, n)
             old = run_child(wt, [(strip_new_fields(d), c) for d, c in jobs])
             new = run_child(ROOT, jobs)
-            print(f"{label}: naive before ({args.commit}) {old:.2f} runs/s, naive now {new:.2f} runs/s "
-                  f"({len(jobs)} runs each, one core)", flush=True)
+            print(
+                f"{label}: naive before ({args.commit}) {old:.2f} runs/s, naive now {new:.2f} runs/s "
+                f"({len(jobs)} runs each, one core)",
+                flush=True,
+            )
             result[f"{label}_naive_before_per_s"] = round(old, 3)
             result[f"{label}_naive_now_per_s"] = round(new, 3)
         print(json.dumps(result))

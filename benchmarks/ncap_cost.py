@@ -45,10 +45,26 @@ def bare_sumo(steps: int) -> float:
         routes.write_text(
             '<routes><route id="r" edges="road"/>'
             f'<vehicle id="lead" route="r" depart="0" departPos="{100 + gap + 4.5}" departSpeed="0"/>'
-            f'<vehicle id="ego" route="r" depart="0" departPos="100" departSpeed="{50 / 3.6}"/></routes>')
+            f'<vehicle id="ego" route="r" depart="0" departPos="100" departSpeed="{50 / 3.6}"/></routes>'
+        )
         t = time.perf_counter()
-        libsumo.start(["sumo", "-n", str(STRAIGHT_NET), "-r", str(routes), "--step-length", "0.01",
-                       "--step-method.ballistic", "true", "--no-step-log", "true", "--no-warnings", "true"])
+        libsumo.start(
+            [
+                "sumo",
+                "-n",
+                str(STRAIGHT_NET),
+                "-r",
+                str(routes),
+                "--step-length",
+                "0.01",
+                "--step-method.ballistic",
+                "true",
+                "--no-step-log",
+                "true",
+                "--no-warnings",
+                "true",
+            ]
+        )
         for _ in range(steps):
             libsumo.simulationStep()
         libsumo.close()
@@ -58,8 +74,16 @@ def bare_sumo(steps: int) -> float:
 def bridge_only(steps: int) -> float:
     t = time.perf_counter()
     v0 = 50 / 3.6
-    with EgoBridge(road="straight", step_s=0.01, seed=0, rng=np.random.default_rng(0), ego_lane=0,
-                   ego_front_m=100.0, ego_speed_mps=v0, lead=(100.0 + TEST.initial_gap_m, 0.0, 4.5)) as b:
+    with EgoBridge(
+        road="straight",
+        step_s=0.01,
+        seed=0,
+        rng=np.random.default_rng(0),
+        ego_lane=0,
+        ego_front_m=100.0,
+        ego_speed_mps=v0,
+        lead=(100.0 + TEST.initial_gap_m, 0.0, 4.5),
+    ) as b:
         b.start()
         x, v = 100.0, v0
         for _ in range(steps):

@@ -33,9 +33,10 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cosim import batch                               # noqa: E402
+from cosim import batch  # noqa: E402
 from cosim.batch_config import batch_config_from_dict  # noqa: E402
 from cosim.point_mass import CLEAR_BAND_M, agreement, beside_point_mass  # noqa: E402
+
 
 def config_dict(case: str, n: int, seed: int, dead_max_s: float, no_drive: bool, slip_prediction: bool) -> dict:
     """The batch configuration of ``case`` (see the module docstring)."""
@@ -47,8 +48,12 @@ def config_dict(case: str, n: int, seed: int, dead_max_s: float, no_drive: bool,
         "lead.segments.0.ramp_s": {"dist": "fixed", "value": 1.0},
         "actuator.dead_time_s": {"dist": "uniform", "low": 0.0, "high": dead_max_s},
     }
-    sets = {"duration_s": 10.0, "sensor.target_rule": "threat", "actuator.feedback_time_s": 0.002,
-            "actuator.slip_prediction": slip_prediction}
+    sets = {
+        "duration_s": 10.0,
+        "sensor.target_rule": "threat",
+        "actuator.feedback_time_s": 0.002,
+        "actuator.slip_prediction": slip_prediction,
+    }
     if case == "paper":
         fields["lead.start_delay_s"] = {"dist": "fixed", "value": 1.0}
         if no_drive:
@@ -57,13 +62,28 @@ def config_dict(case: str, n: int, seed: int, dead_max_s: float, no_drive: bool,
         fields["lead.start_delay_s"] = {"dist": "uniform", "low": 0.5, "high": 2.0}
         fields["lead.segments.0.ramp_s"] = {"dist": "uniform", "low": 0.2, "high": 1.0}
         fields["actuator.brake_lag_s"] = {"dist": "uniform", "low": 0.0, "high": 0.15}
-        sets.update({"supervisor.sample_time_s": 0.01, "supervisor.release_hysteresis_m": 0.5,
-                     "supervisor.min_dwell_s": 0.1, "supervisor.intervention_end_s": 1.0,
-                     "actuator.torque_rate_limit_Nmps": 3.0e4, "actuator.reaction_time_s": 0.14})
+        sets.update(
+            {
+                "supervisor.sample_time_s": 0.01,
+                "supervisor.release_hysteresis_m": 0.5,
+                "supervisor.min_dwell_s": 0.1,
+                "supervisor.intervention_end_s": 1.0,
+                "actuator.torque_rate_limit_Nmps": 3.0e4,
+                "actuator.reaction_time_s": 0.14,
+            }
+        )
     else:
         raise ValueError(f"case = {case!r}: expected 'paper' or 'realistic'")
-    return {"name": f"point_mass_{case}", "base": "paper", "controllers": ["smc", "lqr"], "n": n, "seed": seed,
-            "method": "sobol", "set": sets, "fields": fields}
+    return {
+        "name": f"point_mass_{case}",
+        "base": "paper",
+        "controllers": ["smc", "lqr"],
+        "n": n,
+        "seed": seed,
+        "method": "sobol",
+        "set": sets,
+        "fields": fields,
+    }
 
 
 def compare(table: dict, out: Path, workers: int | None = None) -> pd.DataFrame:
@@ -79,8 +99,12 @@ def main(argv=None) -> None:
     ap.add_argument("--case", default="paper", choices=("paper", "realistic"))
     ap.add_argument("--n", type=int, default=1024)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--dead-max", type=float, default=None,
-                    help="largest dead time [s] (default: 0.06 for paper, 0.3 for realistic)")
+    ap.add_argument(
+        "--dead-max",
+        type=float,
+        default=None,
+        help="largest dead time [s] (default: 0.06 for paper, 0.3 for realistic)",
+    )
     ap.add_argument("--no-drive", action="store_true")
     ap.add_argument("--before", action="store_true")
     ap.add_argument("--workers", type=int, default=None)
@@ -92,8 +116,10 @@ def main(argv=None) -> None:
     table = config_dict(args.case, args.n, args.seed, args.dead_max, args.no_drive, not args.before)
     with tempfile.TemporaryDirectory() as tmp:
         rows = compare(table, args.out or Path(tmp) / "batch", args.workers)
-    print(f"case {args.case}, n {args.n}, dead time 0-{args.dead_max} s, no drive {args.no_drive}, "
-          f"{'before (measured wheel state)' if args.before else 'after (predicted wheel state)'}")
+    print(
+        f"case {args.case}, n {args.n}, dead time 0-{args.dead_max} s, no drive {args.no_drive}, "
+        f"{'before (measured wheel state)' if args.before else 'after (predicted wheel state)'}"
+    )
     print(agreement(rows, args.band).to_string(index=False))
 
 

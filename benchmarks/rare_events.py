@@ -36,6 +36,7 @@ RARE = HERE.parent / "examples" / "lead_braking_rare.toml"
 
 def _run(cfg, out: Path, workers: int):
     from cosim.batch import run_batch
+
     t = time.perf_counter()
     summary = run_batch(cfg, out, workers=workers, progress=False, force=True)
     df = summary.table
@@ -44,8 +45,13 @@ def _run(cfg, out: Path, workers: int):
 
 
 def main(argv=None) -> dict:
-    from analysis.importance import (effective_sample_size, is_rate_interval, plain_mc_runs_needed,
-                                     relative_half_width, runs_needed)
+    from analysis.importance import (
+        effective_sample_size,
+        is_rate_interval,
+        plain_mc_runs_needed,
+        relative_half_width,
+        runs_needed,
+    )
     from analysis.rates import rate_interval
     from cosim.batch_config import load_batch_config
 
@@ -64,32 +70,64 @@ def main(argv=None) -> dict:
     cfg = load_batch_config(args.config, n=args.n, seed=args.seed)
     if len(cfg.controllers) != 1:
         raise SystemExit("the rare-event benchmark expects one controller")
-    out: dict = {"config": str(args.config.name), "controller": cfg.controllers[0], "workers": args.workers,
-                 "seed": args.seed, "rel_half_width": args.rel, "confidence": args.confidence}
+    out: dict = {
+        "config": str(args.config.name),
+        "controller": cfg.controllers[0],
+        "workers": args.workers,
+        "seed": args.seed,
+        "rel_half_width": args.rel,
+        "confidence": args.confidence,
+    }
     with tempfile.TemporaryDirectory(prefix="aeb-rare-") as tmp:
         df, wall, failed = _run(cfg, Path(tmp) / "is", args.workers)
         ev, w = df["collision"].to_numpy(bool), df["weight"].to_numpy(float)
         p, lo, hi = is_rate_interval(ev, w, args.confidence)
-        stop = next((k for k in range(args.step, len(df) + 1, args.step)
-                     if relative_half_width(ev[:k], w[:k], args.confidence) <= args.rel), None)
-        pilot = runs_needed(ev[:args.pilot], w[:args.pilot], args.rel, args.confidence)
-        out.update({"is_runs": len(df), "is_failed": failed, "is_events": int(ev.sum()), "is_estimate": p,
-                    "is_ci": [lo, hi], "is_rel_half_width": relative_half_width(ev, w, args.confidence),
-                    "is_kish_ess": effective_sample_size(w), "is_mean_weight": float(w.mean()),
-                    "runs_is_measured": stop, "runs_is_predicted": pilot["runs_is"],
-                    "pilot_runs": pilot["pilot_runs"], "pilot_events": pilot["pilot_events"],
-                    "pilot_estimate": pilot["estimate"],
-                    "runs_is_from_all": runs_needed(ev, w, args.rel, args.confidence)["runs_is"],
-                    "runs_plain_mc_needed": plain_mc_runs_needed(p, args.rel, args.confidence),
-                    "is_wall_s": wall, "is_runs_per_s": len(df) / wall})
+        stop = next(
+            (
+                k
+                for k in range(args.step, len(df) + 1, args.step)
+                if relative_half_width(ev[:k], w[:k], args.confidence) <= args.rel
+            ),
+            None,
+        )
+        pilot = runs_needed(ev[: args.pilot], w[: args.pilot], args.rel, args.confidence)
+        out.update(
+            {
+                "is_runs": len(df),
+                "is_failed": failed,
+                "is_events": int(ev.sum()),
+                "is_estimate": p,
+                "is_ci": [lo, hi],
+                "is_rel_half_width": relative_half_width(ev, w, args.confidence),
+                "is_kish_ess": effective_sample_size(w),
+                "is_mean_weight": float(w.mean()),
+                "runs_is_measured": stop,
+                "runs_is_predicted": pilot["runs_is"],
+                "pilot_runs": pilot["pilot_runs"],
+                "pilot_events": pilot["pilot_events"],
+                "pilot_estimate": pilot["estimate"],
+                "runs_is_from_all": runs_needed(ev, w, args.rel, args.confidence)["runs_is"],
+                "runs_plain_mc_needed": plain_mc_runs_needed(p, args.rel, args.confidence),
+                "is_wall_s": wall,
+                "is_runs_per_s": len(df) / wall,
+            }
+        )
         out["speedup"] = out["runs_plain_mc_needed"] / stop if stop else None
         if args.plain_n:
             plain = load_batch_config(args.config, n=args.plain_n, seed=args.seed + 1).without_proposals()
             dfp, wallp, failedp = _run(plain, Path(tmp) / "plain", args.workers)
             k = int(dfp["collision"].sum())
             r, plo, phi = rate_interval(k, len(dfp), args.confidence)
-            out.update({"plain_runs": len(dfp), "plain_failed": failedp, "plain_events": k, "plain_rate": r,
-                        "plain_ci": [plo, phi], "plain_wall_s": wallp})
+            out.update(
+                {
+                    "plain_runs": len(dfp),
+                    "plain_failed": failedp,
+                    "plain_events": k,
+                    "plain_rate": r,
+                    "plain_ci": [plo, phi],
+                    "plain_wall_s": wallp,
+                }
+            )
     for key, v in out.items():
         print(f"{key:>24}: {v}", file=sys.stderr)
     print(json.dumps({k: (round(v, 6) if isinstance(v, float) else v) for k, v in out.items()}))

@@ -51,19 +51,44 @@ from aeb.params import EgoConfig
 
 try:
     from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S
-except ImportError:           # before the range is defined in aeb.params: the proposed values
+except ImportError:  # before the range is defined in aeb.params: the proposed values
     EGO_STEP_MIN_S, EGO_STEP_MAX_S = 1e-5, 2e-3
 from aeb.switching import EMERGENCY
 
 G = 9.81
 D = 0.9
 V0 = 100 / 3.6
-BOUND_M = V0**2 / (2 * D * G)            # 43.70 m
+BOUND_M = V0**2 / (2 * D * G)  # 43.70 m
 REFERENCE_MS = 0.1
 #: the issue's steps, refined between 2 and 5 ms (where the LQR leaves the band) and between 5 and
 #: 10 ms (SMC), plus 1 us and 5 us for the cost of small steps
-STEPS_MS = (0.001, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 2.1, 2.15, 2.2, 2.5, 2.8, 3, 3.5, 4, 5, 6, 8,
-            10, 20, 50, 100)
+STEPS_MS = (
+    0.001,
+    0.005,
+    0.01,
+    0.02,
+    0.05,
+    0.1,
+    0.2,
+    0.5,
+    1,
+    2,
+    2.1,
+    2.15,
+    2.2,
+    2.5,
+    2.8,
+    3,
+    3.5,
+    4,
+    5,
+    6,
+    8,
+    10,
+    20,
+    50,
+    100,
+)
 PAPER_STEPS_MS = (0.01, 0.05, 0.1, 1, 2, 2.15, 2.5, 3, 4, 5, 8, 10, 20, 100)
 BYTES_PER_SUBSTEP = 8 * len(LOG_COLUMNS)  # the kernel's float64 log block
 _TIME = LOG_COLUMNS.index("time_s")
@@ -108,8 +133,8 @@ class _Probe:
 
     def record_packed(self, names, block, dtypes=None) -> None:
         v0 = block[_SPEED, :, 0]
-        v1 = np.append(v0[1:], np.nan)     # the block's last end speed comes with the next block
-        if self._last_v is not None:       # the previous block's last substep ends at this block's v0[0]
+        v1 = np.append(v0[1:], np.nan)  # the block's last end speed comes with the next block
+        if self._last_v is not None:  # the previous block's last substep ends at this block's v0[0]
             self._decel(np.array([self._last_v]), v0[:1])
         self._decel(v0[:-1], v1[:-1])
         self._last_v = float(v0[-1])
@@ -176,30 +201,42 @@ def braking_stop(controller: str, step_s: float, outer_s: float, v0: float = V0,
     dist = float(ego.state.position_m[0])
     at_rest = bool(ego.state.speed_mps[0] == 0.0)
     slip_f, slip_r = probe.slip_error_pct
-    return {"distance_m": dist, "t_rest_s": probe.t_rest, "at_rest": at_rest,
-            "unconverged": int(ego.unconverged_steps[0]), "peak_decel_mps2": probe.peak_decel,
-            "plausible": at_rest and dist >= BOUND_M and probe.peak_decel <= D * G * (1 + 1e-9),
-            "slip_err_front_pct": slip_f, "slip_err_rear_pct": slip_r,
-            "wall_s": wall, "substeps": probe.substeps}
+    return {
+        "distance_m": dist,
+        "t_rest_s": probe.t_rest,
+        "at_rest": at_rest,
+        "unconverged": int(ego.unconverged_steps[0]),
+        "peak_decel_mps2": probe.peak_decel,
+        "plausible": at_rest and dist >= BOUND_M and probe.peak_decel <= D * G * (1 + 1e-9),
+        "slip_err_front_pct": slip_f,
+        "slip_err_rear_pct": slip_r,
+        "wall_s": wall,
+        "substeps": probe.substeps,
+    }
 
 
 def stop_table(steps_ms) -> dict:
-    Ego(EgoConfig(controller="lqr"), V0).advance(0.01, 1.0, V0, True)   # compile / load caches, LQR schedule
+    Ego(EgoConfig(controller="lqr"), V0).advance(0.01, 1.0, V0, True)  # compile / load caches, LQR schedule
     Ego(EgoConfig(controller="smc"), V0).advance(0.01, 1.0, V0, True)
     rows = {}
     for controller in ("smc", "lqr"):
         for ms in sorted(set(steps_ms) | {REFERENCE_MS}):
             outer = outer_step_ms(ms)
-            rows[controller, ms] = dict(braking_stop(controller, ms * 1e-3, float(outer) * 1e-3),
-                                        outer_ms=float(outer))
-    print(f"Full-braking stop from 100 km/h, dry (D = {D}); bound v0^2/(2 D g) = {BOUND_M:.3f} m, "
-          f"D g = {D * G:.3f} m/s^2; errors relative to the {REFERENCE_MS} ms stop")
-    print(f"1%: |distance error| <= 1 %; range: inside [EGO_STEP_MIN_S, EGO_STEP_MAX_S] = "
-          f"[{EGO_STEP_MIN_S * 1e3:g}, {EGO_STEP_MAX_S * 1e3:g}] ms; peak a [m/s^2], rest snap credited; "
-          "slip: mean |lambda - ref| / ref over EMERGENCY; wall: the stop alone, log MB/s: log size per simulated s")
-    head = (f"{'ctrl':>4} {'step ms':>8} {'outer ms':>8} {'distance m':>11} {'err %':>8} {'t rest s':>9} "
-            f"{'err %':>8} {'unconv':>6} {'peak a':>7} {'plaus.':>6} {'slip f %':>8} {'slip r %':>8} {'wall s':>7} "
-            f"{'log MB/s':>9} {'1%':>3} {'range':>5}")
+            rows[controller, ms] = dict(braking_stop(controller, ms * 1e-3, float(outer) * 1e-3), outer_ms=float(outer))
+    print(
+        f"Full-braking stop from 100 km/h, dry (D = {D}); bound v0^2/(2 D g) = {BOUND_M:.3f} m, "
+        f"D g = {D * G:.3f} m/s^2; errors relative to the {REFERENCE_MS} ms stop"
+    )
+    print(
+        f"1%: |distance error| <= 1 %; range: inside [EGO_STEP_MIN_S, EGO_STEP_MAX_S] = "
+        f"[{EGO_STEP_MIN_S * 1e3:g}, {EGO_STEP_MAX_S * 1e3:g}] ms; peak a [m/s^2], rest snap credited; "
+        "slip: mean |lambda - ref| / ref over EMERGENCY; wall: the stop alone, log MB/s: log size per simulated s"
+    )
+    head = (
+        f"{'ctrl':>4} {'step ms':>8} {'outer ms':>8} {'distance m':>11} {'err %':>8} {'t rest s':>9} "
+        f"{'err %':>8} {'unconv':>6} {'peak a':>7} {'plaus.':>6} {'slip f %':>8} {'slip r %':>8} {'wall s':>7} "
+        f"{'log MB/s':>9} {'1%':>3} {'range':>5}"
+    )
     print(head)
     print("-" * len(head))
     for controller in ("smc", "lqr"):
@@ -209,12 +246,14 @@ def stop_table(steps_ms) -> dict:
             err = (r["distance_m"] - ref["distance_m"]) / ref["distance_m"] * 100
             terr = (r["t_rest_s"] - ref["t_rest_s"]) / ref["t_rest_s"] * 100
             r["err_pct"], r["t_err_pct"] = err, terr
-            log_mb_per_s = BYTES_PER_SUBSTEP / (ms * 1e-3) / 1e6   # kept log per simulated second
-            print(f"{controller:>4} {ms:>8g} {r['outer_ms']:>8g} {r['distance_m']:>11.4f} {err:>+8.3f} "
-                  f"{r['t_rest_s']:>9.4f} {terr:>+8.3f} {r['unconverged']:>6d} {r['peak_decel_mps2']:>7.3f} "
-                  f"{'yes' if r['plausible'] else 'NO':>6} {r['slip_err_front_pct']:>8.2f} {r['slip_err_rear_pct']:>8.2f} "
-                  f"{r['wall_s']:>7.3f} {log_mb_per_s:>9.2f} {'ok' if abs(err) <= 1.0 else 'OUT':>3} "
-                  f"{'in' if in_range(ms * 1e-3) else '':>5}")
+            log_mb_per_s = BYTES_PER_SUBSTEP / (ms * 1e-3) / 1e6  # kept log per simulated second
+            print(
+                f"{controller:>4} {ms:>8g} {r['outer_ms']:>8g} {r['distance_m']:>11.4f} {err:>+8.3f} "
+                f"{r['t_rest_s']:>9.4f} {terr:>+8.3f} {r['unconverged']:>6d} {r['peak_decel_mps2']:>7.3f} "
+                f"{'yes' if r['plausible'] else 'NO':>6} {r['slip_err_front_pct']:>8.2f} {r['slip_err_rear_pct']:>8.2f} "
+                f"{r['wall_s']:>7.3f} {log_mb_per_s:>9.2f} {'ok' if abs(err) <= 1.0 else 'OUT':>3} "
+                f"{'in' if in_range(ms * 1e-3) else '':>5}"
+            )
         print()
     return rows
 
@@ -233,7 +272,7 @@ def paper_run(controller: str, step_s: float, sumo_step_s: float) -> tuple[dict,
     try:
         run = run_paper(controller, PaperScenario(ego_step_s=step_s, sumo_step_s=sumo_step_s))
         return {**run.summary, "wall_s": time.perf_counter() - t0}, len(run.trace), False
-    except ValueError:          # ScenarioError is a ValueError
+    except ValueError:  # ScenarioError is a ValueError
         sc = PaperScenario().scenario(controller)
         object.__setattr__(sc, "ego_step_s", step_s)
         object.__setattr__(sc, "sumo_step_s", sumo_step_s)
@@ -243,14 +282,18 @@ def paper_run(controller: str, step_s: float, sumo_step_s: float) -> tuple[dict,
 
 
 def paper_table(steps_ms) -> None:
-    paper_run("smc", 1e-3, 1e-2)   # warm-up: SUMO, numba caches, the LQR gain schedule
+    paper_run("smc", 1e-3, 1e-2)  # warm-up: SUMO, numba caches, the LQR gain schedule
     paper_run("lqr", 1e-3, 1e-2)
-    head = (f"{'ctrl':>4} {'ego ms':>7} {'sumo ms':>7} {'collision':>9} {'min gap':>8} {'final gap':>9} {'t1 s':>7} "
-            f"{'t2 s':>7} {'t rest s':>8} {'stop m':>7} {'slip f %':>8} {'slip r %':>8} {'wall s':>7} {'log MB':>7} "
-            f"{'range':>5}")
+    head = (
+        f"{'ctrl':>4} {'ego ms':>7} {'sumo ms':>7} {'collision':>9} {'min gap':>8} {'final gap':>9} {'t1 s':>7} "
+        f"{'t2 s':>7} {'t rest s':>8} {'stop m':>7} {'slip f %':>8} {'slip r %':>8} {'wall s':>7} {'log MB':>7} "
+        f"{'range':>5}"
+    )
     print("Paper scenario (cosim.paper.run_paper, SUMO moves the lead); SUMO step as the stop's outer step;")
-    print("wall: the whole run_paper call (SUMO start, ego, trace, summary); log MB: the per-ego-step log kept (224 B per row); "
-          "range: outside, the scenario's validation was bypassed")
+    print(
+        "wall: the whole run_paper call (SUMO start, ego, trace, summary); log MB: the per-ego-step log kept (224 B per row); "
+        "range: outside, the scenario's validation was bypassed"
+    )
     print(head)
     print("-" * len(head))
     for controller in ("smc", "lqr"):
@@ -258,15 +301,17 @@ def paper_table(steps_ms) -> None:
             sumo = outer_step_ms(ms)
             try:
                 s, rows, bypassed = paper_run(controller, ms * 1e-3, float(sumo) * 1e-3)
-            except ValueError as exc:      # e.g. cosim.run.check_log_fits: the log would not fit in memory
+            except ValueError as exc:  # e.g. cosim.run.check_log_fits: the log would not fit in memory
                 print(f"{controller:>4} {ms:>7g} {float(sumo):>7g} refused: {exc}")
                 continue
             mb = rows * BYTES_PER_SUBSTEP / 1e6
-            print(f"{controller:>4} {ms:>7g} {float(sumo):>7g} {'YES' if s['collision'] else 'no':>9} "
-                  f"{s['min_gap_m']:>8.3f} {s['final_gap_m']:>9.3f} {s['t_release_s']:>7.3f} {s['t_reengage_s']:>7.3f} "
-                  f"{s['t_stop_s']:>8.3f} {s['stopping_distance_m']:>7.2f} {s['slip_error_pct_front']:>8.2f} "
-                  f"{s['slip_error_pct_rear']:>8.2f} {s['wall_s']:>7.2f} {mb:>7.1f} "
-                  f"{'in' if in_range(ms * 1e-3) and not bypassed else 'out':>5}")
+            print(
+                f"{controller:>4} {ms:>7g} {float(sumo):>7g} {'YES' if s['collision'] else 'no':>9} "
+                f"{s['min_gap_m']:>8.3f} {s['final_gap_m']:>9.3f} {s['t_release_s']:>7.3f} {s['t_reengage_s']:>7.3f} "
+                f"{s['t_stop_s']:>8.3f} {s['stopping_distance_m']:>7.2f} {s['slip_error_pct_front']:>8.2f} "
+                f"{s['slip_error_pct_rear']:>8.2f} {s['wall_s']:>7.2f} {mb:>7.1f} "
+                f"{'in' if in_range(ms * 1e-3) and not bypassed else 'out':>5}"
+            )
         print()
 
 
@@ -277,8 +322,9 @@ def _ms_list(text: str):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps-ms", type=_ms_list, default=STEPS_MS, help="ego steps of the stop table [ms]")
-    ap.add_argument("--paper-steps-ms", type=_ms_list, default=PAPER_STEPS_MS,
-                    help="ego steps of the paper-scenario table [ms]")
+    ap.add_argument(
+        "--paper-steps-ms", type=_ms_list, default=PAPER_STEPS_MS, help="ego steps of the paper-scenario table [ms]"
+    )
     ap.add_argument("--no-paper", action="store_true", help="skip the paper scenario (no SUMO)")
     args = ap.parse_args()
     stop_table(args.steps_ms)

@@ -50,14 +50,14 @@ class _Clock:
     """Time inside the wrapped calls of a run's run phase, per SUMO step (cumulative)."""
 
     def __init__(self) -> None:
-        self.warmups: list[float] = []   # each warm-up's wall time [s]
+        self.warmups: list[float] = []  # each warm-up's wall time [s]
         self.reset()
 
     def reset(self) -> None:
         """Before a run: nothing timed yet, and not in its run phase."""
         self.on = False
         self.sumo = self.traci = self.ego = 0.0
-        self.at_step: list[tuple[float, float]] = []   # (SUMO, TraCI) totals after each step
+        self.at_step: list[tuple[float, float]] = []  # (SUMO, TraCI) totals after each step
 
 
 def _install(clock: _Clock):
@@ -96,12 +96,16 @@ def _install(clock: _Clock):
             r = f(*a, **kw)
             clock.traci += perf() - t
             return r
+
         return timed
 
     for name in dir(lib):
-        if (name.startswith(("vehicle_", "simulation_", "lane_")) and name != "simulation_step"
-                and callable(getattr(lib, name)) and not name.startswith(("simulation_start", "simulation_close",
-                                                                          "simulation_load"))):
+        if (
+            name.startswith(("vehicle_", "simulation_", "lane_"))
+            and name != "simulation_step"
+            and callable(getattr(lib, name))
+            and not name.startswith(("simulation_start", "simulation_close", "simulation_load"))
+        ):
             patch(lib, name, traci(getattr(lib, name)))
 
     advance_one = ego_mod.Ego.advance_one
@@ -137,6 +141,7 @@ def _install(clock: _Clock):
     def undo():
         for owner, name, old in reversed(saved):
             setattr(owner, name, old)
+
     return undo
 
 
@@ -160,7 +165,7 @@ def measure(config: Path, start: int, stop: int) -> dict:
     undo = _install(clock)
     sums = {"sumo_s": 0.0, "traci_s": 0.0, "ego_s": 0.0, "start_s": 0.0}
     try:
-        run_scenario(replace(scens[0], controller=ctrls[0], duration_s=1.0), trace=False)   # not timed: imports
+        run_scenario(replace(scens[0], controller=ctrls[0], duration_s=1.0), trace=False)  # not timed: imports
         bridge.clear_warm_cache()
         clock.warmups.clear()
         for sc, n_shared in zip(scens, shared_steps):
@@ -171,18 +176,22 @@ def measure(config: Path, start: int, stop: int) -> dict:
                 o = run_scenario(replace(sc, controller=c), trace=False).outcome
                 starts.append(o["warmup_wall_s"] - sum(clock.warmups[n_made:]))
                 sumo, traci = clock.sumo, clock.traci
-                if i > 0 and n_shared > 0:   # the steps this run shared with the first controller's
+                if i > 0 and n_shared > 0:  # the steps this run shared with the first controller's
                     s_sh, t_sh = clock.at_step[min(n_shared, len(clock.at_step)) - 1]
                     sumo, traci = sumo - s_sh, traci - t_sh
                 sums["sumo_s"] += sumo
                 sums["traci_s"] += traci
                 sums["ego_s"] += clock.ego
-            sums["start_s"] += min(starts)   # one start per sample
+            sums["start_s"] += min(starts)  # one start per sample
     finally:
         undo()
-    return {**sums, "runs": len(scens) * len(ctrls), "controllers": len(ctrls),
-            "shared": [n / round(sc.duration_s / sc.sumo_step_s) for n, sc in zip(shared_steps, scens)],
-            "warmups": list(clock.warmups)}
+    return {
+        **sums,
+        "runs": len(scens) * len(ctrls),
+        "controllers": len(ctrls),
+        "shared": [n / round(sc.duration_s / sc.sumo_step_s) for n, sc in zip(shared_steps, scens)],
+        "warmups": list(clock.warmups),
+    }
 
 
 def _children(config: str, bounds: list[tuple[int, int]], preload) -> list[dict]:
@@ -190,9 +199,16 @@ def _children(config: str, bounds: list[tuple[int, int]], preload) -> list[dict]
     import subprocess
 
     from cosim.allocator import worker_environment
+
     with worker_environment(preload):
-        procs = [subprocess.Popen([sys.executable, __file__, "--measure-child", str(a), str(b), "--config", config],
-                                  stdout=subprocess.PIPE, text=True) for a, b in bounds]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, __file__, "--measure-child", str(a), str(b), "--config", config],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            for a, b in bounds
+        ]
     outs = []
     for p in procs:
         out, _ = p.communicate()
@@ -226,6 +242,7 @@ def example_warmups(full) -> tuple[int, int]:
             t = s.scenario.traffic if pool is None else replace(s.scenario.traffic, warmup_pool=pool)
             out.add(bridge.warmup_seed(s.scenario.road, t, s.scenario.sumo_step_s, s.scenario.seed)[2])
         return len(out)
+
     return keys(), keys(1)
 
 
@@ -240,15 +257,22 @@ def ceilings(naive_run_s: float, f: dict, warmups: int, configurations: int) -> 
     """The batched/naive ratios of a batch paying only the floor ``f`` (:func:`_floor`): SUMO's part;
     with the ego and the TraCI calls; and the latter with one warm state per traffic configuration."""
     pool1 = f["floor_s"] - f["warmup_share_s"] * (1.0 - configurations / warmups)
-    return {"ceiling_sumo": round(naive_run_s / f["floor_sumo_s"], 3), "ceiling": round(naive_run_s / f["floor_s"], 3),
-            "ceiling_one_warm_state": round(naive_run_s / pool1, 3)}
+    return {
+        "ceiling_sumo": round(naive_run_s / f["floor_sumo_s"], 3),
+        "ceiling": round(naive_run_s / f["floor_s"], 3),
+        "ceiling_one_warm_state": round(naive_run_s / pool1, 3),
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=16, help="samples measured (x the example's controllers)")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                    help="measuring processes at once for the loaded figures, as the batch's workers")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="measuring processes at once for the loaded figures, as the batch's workers",
+    )
     ap.add_argument("--config", default=str(EXAMPLES / "traffic_mc.toml"))
     ap.add_argument("--measure-child", nargs=2, type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -256,7 +280,7 @@ def main() -> int:
         print(json.dumps(measure(Path(args.config), *args.measure_child)))
         return 0
 
-    from naive_loop import naive   # beside this file: the naive loop as the throughput benchmark times it
+    from naive_loop import naive  # beside this file: the naive loop as the throughput benchmark times it
 
     from cosim.allocator import worker_preload
     from cosim.batch_config import load_batch_config
@@ -277,25 +301,47 @@ def main() -> int:
     t_n2, _ = naive(cfg, n_runs)
     print(f"naive, window 2: {n_runs} runs in {t_n2:.1f} s ({t_n2 / n_runs:.3f} s a run)", flush=True)
     naive_run = (t_n1 + t_n2) / (2 * n_runs)
-    print(f"{args.samples} samples x {len(cfg.controllers)} controllers (allocator: {malloc}); their egos agreed "
-          f"for {alone['shared_fraction']:.0%} of the run on average; the example's {batch_runs} runs make "
-          f"{warmups} warm-ups")
+    print(
+        f"{args.samples} samples x {len(cfg.controllers)} controllers (allocator: {malloc}); their egos agreed "
+        f"for {alone['shared_fraction']:.0%} of the run on average; the example's {batch_runs} runs make "
+        f"{warmups} warm-ups"
+    )
     for name, f in (("one process alone", alone), (f"{w} processes at once", loaded)):
-        print(f"{name}, per batched run [s]: SUMO's steps {f['sumo_s']:.3f}, warm-ups {f['warmup_share_s']:.3f} "
-              f"(of {f['warmup_s']:.3f} s each), SUMO's start {f['start_s']:.3f}; TraCI calls {f['traci_s']:.3f}, "
-              f"ego {f['ego_s']:.3f}: a batch paying SUMO alone would be {naive_run / f['floor_sumo_s']:.2f}x "
-              f"the naive run ({naive_run:.3f} s), {naive_run / f['floor_s']:.2f}x with the ego and the TraCI calls",
-              flush=True)
-    r4 = lambda d: {key: round(v, 4) for key, v in d.items()}   # noqa: E731
-    c_alone, c_loaded = ceilings(naive_run, alone, warmups, configurations), ceilings(naive_run, loaded, warmups,
-                                                                                      configurations)
-    print(f"with one warm state per traffic configuration ({configurations} warm-ups), the ego and the TraCI calls: "
-          f"{c_alone['ceiling_one_warm_state']:.2f}x alone, {c_loaded['ceiling_one_warm_state']:.2f}x loaded")
-    print(json.dumps({"samples": args.samples, "controllers": len(cfg.controllers), "warmups": warmups,
-                      "configurations": configurations, "batch_runs": batch_runs, "naive_run_s": round(naive_run, 4),
-                      "naive_windows_s": [round(t_n1 / n_runs, 4), round(t_n2 / n_runs, 4)],
-                      "alone": r4(alone), "loaded": r4(loaded), "workers": w, "worker_malloc": malloc,
-                      **c_alone, **{f"{key}_loaded": v for key, v in c_loaded.items()}}))
+        print(
+            f"{name}, per batched run [s]: SUMO's steps {f['sumo_s']:.3f}, warm-ups {f['warmup_share_s']:.3f} "
+            f"(of {f['warmup_s']:.3f} s each), SUMO's start {f['start_s']:.3f}; TraCI calls {f['traci_s']:.3f}, "
+            f"ego {f['ego_s']:.3f}: a batch paying SUMO alone would be {naive_run / f['floor_sumo_s']:.2f}x "
+            f"the naive run ({naive_run:.3f} s), {naive_run / f['floor_s']:.2f}x with the ego and the TraCI calls",
+            flush=True,
+        )
+    r4 = lambda d: {key: round(v, 4) for key, v in d.items()}  # noqa: E731
+    c_alone, c_loaded = (
+        ceilings(naive_run, alone, warmups, configurations),
+        ceilings(naive_run, loaded, warmups, configurations),
+    )
+    print(
+        f"with one warm state per traffic configuration ({configurations} warm-ups), the ego and the TraCI calls: "
+        f"{c_alone['ceiling_one_warm_state']:.2f}x alone, {c_loaded['ceiling_one_warm_state']:.2f}x loaded"
+    )
+    print(
+        json.dumps(
+            {
+                "samples": args.samples,
+                "controllers": len(cfg.controllers),
+                "warmups": warmups,
+                "configurations": configurations,
+                "batch_runs": batch_runs,
+                "naive_run_s": round(naive_run, 4),
+                "naive_windows_s": [round(t_n1 / n_runs, 4), round(t_n2 / n_runs, 4)],
+                "alone": r4(alone),
+                "loaded": r4(loaded),
+                "workers": w,
+                "worker_malloc": malloc,
+                **c_alone,
+                **{f"{key}_loaded": v for key, v in c_loaded.items()},
+            }
+        )
+    )
     return 0
 
 

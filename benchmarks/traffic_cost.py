@@ -32,8 +32,8 @@ import subprocess
 import sys
 import time
 
-SEGMENT_S = 10.0     # per-segment timing resolution [s of simulated time]
-EDGE_S = 60.0        # "first" and "last" windows [s of simulated time]
+SEGMENT_S = 10.0  # per-segment timing resolution [s of simulated time]
+EDGE_S = 60.0  # "first" and "last" windows [s of simulated time]
 
 
 def child(duration: float, bridge_file: str | None, overrides: list[str]) -> dict:
@@ -50,7 +50,7 @@ def child(duration: float, bridge_file: str | None, overrides: list[str]) -> dic
         sys.modules["baseline_bridge"] = mod
         spec.loader.exec_module(mod)
         base = mod.EgoBridge
-    marks: list[tuple[float, float]] = []   # (simulated s, wall s) at 0 and every SEGMENT_S
+    marks: list[tuple[float, float]] = []  # (simulated s, wall s) at 0 and every SEGMENT_S
     final: dict = {}
     every = None
 
@@ -58,15 +58,17 @@ def child(duration: float, bridge_file: str | None, overrides: list[str]) -> dic
         def step(self, *a, **kw):
             nonlocal every
             if not marks:
-                marks.append((0.0, time.perf_counter()))   # simulated time 0: the loop's first step
+                marks.append((0.0, time.perf_counter()))  # simulated time 0: the loop's first step
             sur = super().step(*a, **kw)
             every = every or int(round(SEGMENT_S / self.step_s))
             self._k = getattr(self, "_k", 0) + 1
             if self._k % every == 0:
                 marks.append((self._k * self.step_s, time.perf_counter()))
-                final.update(vehicles=libsumo.vehicle.getIDCount(),
-                             pending=len(libsumo.simulation.getPendingVehicles()),
-                             rejected=getattr(self, "rejected_arrivals", None))
+                final.update(
+                    vehicles=libsumo.vehicle.getIDCount(),
+                    pending=len(libsumo.simulation.getPendingVehicles()),
+                    rejected=getattr(self, "rejected_arrivals", None),
+                )
             return sur
 
     run.EgoBridge = Timed
@@ -82,11 +84,18 @@ def child(duration: float, bridge_file: str | None, overrides: list[str]) -> dic
     sim = result.outcome["sim_time_s"]
     edges = [sim * i / 6 for i in range(7)]
     blocks = [per_s(a, b) for a, b in zip(edges, edges[1:])]
-    return {"blocks": blocks, "duration_s": duration, "sim_s": sim, "wall_s": wall, "cpu_s": cpu,
-            "first_wall_per_s": per_s(0.0, EDGE_S),
-            "last_wall_per_s": per_s(sim - EDGE_S, sim),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            "trace_resolution": sc.effective_trace_resolution(), **final}
+    return {
+        "blocks": blocks,
+        "duration_s": duration,
+        "sim_s": sim,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "first_wall_per_s": per_s(0.0, EDGE_S),
+        "last_wall_per_s": per_s(sim - EDGE_S, sim),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "trace_resolution": sc.effective_trace_resolution(),
+        **final,
+    }
 
 
 def main() -> None:
@@ -110,19 +119,23 @@ def main() -> None:
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         return json.loads(out.strip().splitlines()[-1])
 
-    spawn(0.1, None)   # compiles / loads the ego kernel once, outside the measurements
+    spawn(0.1, None)  # compiles / loads the ego kernel once, outside the measurements
     variants = [("current", None)] + ([("baseline", args.baseline)] if args.baseline else [])
     print(f"traffic preset, ego_set_speed_kmh=0 {' '.join(args.overrides)}")
-    print(f"{'sim s':>6} {'bridge':>9} {'wall s':>7} {'wall/sim':>9} {'cpu/sim':>8} {'first 60':>9} {'last 60':>8} "
-          f"{'vehicles':>9} {'pending':>8} {'rejected':>9} {'peak MB':>8}  trace")
+    print(
+        f"{'sim s':>6} {'bridge':>9} {'wall s':>7} {'wall/sim':>9} {'cpu/sim':>8} {'first 60':>9} {'last 60':>8} "
+        f"{'vehicles':>9} {'pending':>8} {'rejected':>9} {'peak MB':>8}  trace"
+    )
     for i, d in enumerate(args.durations):
-        for name, bridge in (variants if i % 2 == 0 else variants[::-1]):   # alternate who goes first
+        for name, bridge in variants if i % 2 == 0 else variants[::-1]:  # alternate who goes first
             r = min((spawn(d, bridge) for _ in range(args.repeats)), key=lambda x: x["wall_s"])
             rej = r.get("rejected")
-            print(f"{r['sim_s']:>6.0f} {name:>9} {r['wall_s']:>7.1f} {r['wall_s'] / r['sim_s']:>9.4f} "
-                  f"{r['cpu_s'] / r['sim_s']:>8.4f} {r['first_wall_per_s']:>9.4f} {r['last_wall_per_s']:>8.4f} "
-                  f"{r.get('vehicles', 0):>9d} {r.get('pending', 0):>8d} {'-' if rej is None else rej:>9} "
-                  f"{r['peak_rss_mb']:>8.0f}  {r['trace_resolution']}")
+            print(
+                f"{r['sim_s']:>6.0f} {name:>9} {r['wall_s']:>7.1f} {r['wall_s'] / r['sim_s']:>9.4f} "
+                f"{r['cpu_s'] / r['sim_s']:>8.4f} {r['first_wall_per_s']:>9.4f} {r['last_wall_per_s']:>8.4f} "
+                f"{r.get('vehicles', 0):>9d} {r.get('pending', 0):>8d} {'-' if rej is None else rej:>9} "
+                f"{r['peak_rss_mb']:>8.0f}  {r['trace_resolution']}"
+            )
             print(f"{'':>17}by sixths of the run: " + " ".join(f"{b:.4f}" for b in r["blocks"]), flush=True)
 
 

@@ -53,7 +53,7 @@ def measure(config: Path, samples: int, controller: str) -> dict:
     lib = libsumo._libsumo
     step = lib.simulation_step
     inside = [0.0]
-    on = [False]   # only the run phase's steps (after EgoBridge.start)
+    on = [False]  # only the run phase's steps (after EgoBridge.start)
     start = bridge.EgoBridge.start
 
     def timed(*a):
@@ -103,8 +103,10 @@ def main() -> int:
     if args.child or not args.code:
         r = measure(Path(args.config), args.samples, args.controller)
         if not args.child:
-            print(f"{r['steps']} steps: {r['wall_s'] / r['steps'] * 1e6:.1f} us per step, SUMO's own "
-                  f"{r['sumo_s'] / r['steps'] * 1e6:.1f} us: x {r['ratio']:.3f}")
+            print(
+                f"{r['steps']} steps: {r['wall_s'] / r['steps'] * 1e6:.1f} us per step, SUMO's own "
+                f"{r['sumo_s'] / r['steps'] * 1e6:.1f} us: x {r['ratio']:.3f}"
+            )
         print(json.dumps(r))
         return 0
     dirs = [str(Path(d).resolve()) for d in args.code]
@@ -112,21 +114,45 @@ def main() -> int:
     for k in range(args.rounds):
         for d in dirs:
             env = dict(os.environ, PYTHONPATH=d)
-            out = subprocess.run([sys.executable, str(HERE), "--child", "--samples", str(args.samples),
-                                  "--controller", args.controller, "--config", args.config],
-                                 cwd=d, env=env, capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [
+                    sys.executable,
+                    str(HERE),
+                    "--child",
+                    "--samples",
+                    str(args.samples),
+                    "--controller",
+                    args.controller,
+                    "--config",
+                    args.config,
+                ],
+                cwd=d,
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             r = json.loads(out.stdout.strip().splitlines()[-1])
             results[d].append(r)
-            sha = subprocess.run(["git", "-C", d, "rev-parse", "--short", "HEAD"], capture_output=True,
-                                 text=True).stdout.strip()
-            print(f"round {k + 1} {d} ({sha}): {r['wall_s'] / r['steps'] * 1e6:.1f} us per step, SUMO's own "
-                  f"{r['sumo_s'] / r['steps'] * 1e6:.1f} us: x {r['ratio']:.3f}", flush=True)
-    summary = {d: {"ratio": [round(r["ratio"], 3) for r in rs],
-                   "non_sumo_us_per_step": [round((r["wall_s"] - r["sumo_s"]) / r["steps"] * 1e6, 1) for r in rs],
-                   "sumo_us_per_step": [round(r["sumo_s"] / r["steps"] * 1e6, 1) for r in rs]}
-               for d, rs in results.items()}
-    print(json.dumps({"samples": args.samples, "controller": args.controller, "rounds": args.rounds,
-                      "results": summary}))
+            sha = subprocess.run(
+                ["git", "-C", d, "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+            ).stdout.strip()
+            print(
+                f"round {k + 1} {d} ({sha}): {r['wall_s'] / r['steps'] * 1e6:.1f} us per step, SUMO's own "
+                f"{r['sumo_s'] / r['steps'] * 1e6:.1f} us: x {r['ratio']:.3f}",
+                flush=True,
+            )
+    summary = {
+        d: {
+            "ratio": [round(r["ratio"], 3) for r in rs],
+            "non_sumo_us_per_step": [round((r["wall_s"] - r["sumo_s"]) / r["steps"] * 1e6, 1) for r in rs],
+            "sumo_us_per_step": [round(r["sumo_s"] / r["steps"] * 1e6, 1) for r in rs],
+        }
+        for d, rs in results.items()
+    }
+    print(
+        json.dumps({"samples": args.samples, "controller": args.controller, "rounds": args.rounds, "results": summary})
+    )
     return 0
 
 

@@ -61,7 +61,7 @@ def main() -> None:
     from cosim.scenario import load_scenario
 
     base = [f"duration_s={args.duration}", *args.overrides]
-    run_scenario(load_scenario("traffic", ["duration_s=0.1", "traffic.warmup_s=0"]))   # kernel load, outside
+    run_scenario(load_scenario("traffic", ["duration_s=0.1", "traffic.warmup_s=0"]))  # kernel load, outside
     rows: dict[float, list[dict]] = {s: [] for s in args.steps}
     t0 = time.perf_counter()
     for seed in range(1, args.n + 1):
@@ -75,14 +75,31 @@ def main() -> None:
     names = {s: f"SUMO {s * 1000:g} ms" for s in args.steps}
     arms = {names[s]: wr.summarize(f) for s, f in frames.items()}
     pvalues = {names[s]: {c: wr.ks(frames[ref], frames[s], c) for c in COLUMNS} for s in args.steps[1:]}
-    print(f"traffic preset, duration_s = {args.duration:g}, N = {args.n} seeds per step, ego_step_s 1 ms; "
-          f"KS against {names[ref]}; {' '.join(args.overrides)}")
+    print(
+        f"traffic preset, duration_s = {args.duration:g}, N = {args.n} seeds per step, ego_step_s 1 ms; "
+        f"KS against {names[ref]}; {' '.join(args.overrides)}"
+    )
     wr.print_side_by_side(arms, pvalues)
     speed = {names[s]: arms[names[ref]]["wall_s_mean"] / arms[names[s]]["wall_s_mean"] for s in args.steps}
-    print("wall time per run, speed-up against " + names[ref] + ": " +
-          ", ".join(f"{k} {v:.2f}x" for k, v in speed.items()))
-    print(json.dumps({"benchmark": "traffic_step", "n": args.n, "duration_s": args.duration, "steps_s": args.steps,
-                      "arms": arms, "ks_pvalues_vs_first": pvalues, "speedup_mean": speed}))
+    print(
+        "wall time per run, speed-up against "
+        + names[ref]
+        + ": "
+        + ", ".join(f"{k} {v:.2f}x" for k, v in speed.items())
+    )
+    print(
+        json.dumps(
+            {
+                "benchmark": "traffic_step",
+                "n": args.n,
+                "duration_s": args.duration,
+                "steps_s": args.steps,
+                "arms": arms,
+                "ks_pvalues_vs_first": pvalues,
+                "speedup_mean": speed,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

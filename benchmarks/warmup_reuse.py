@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from analysis.rates import rate_interval  # noqa: E402
 
-NEAR_MISS_TTC_S = 1.0   # a run is a near miss when its min TTC to the leader is below this [s]
+NEAR_MISS_TTC_S = 1.0  # a run is a near miss when its min TTC to the leader is below this [s]
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
@@ -55,9 +55,11 @@ def summarize(rows: pd.DataFrame) -> dict:
     """Rates with Wilson 95 % intervals and distribution figures of one arm's outcome rows."""
     n = len(rows)
     out: dict = {"runs": n}
-    events = {"collision": rows["collision"].astype(bool),
-              "follower_collision": rows["follower_collision"].astype(bool),
-              "near_miss": rows["min_ttc_s"].fillna(np.inf) < NEAR_MISS_TTC_S}
+    events = {
+        "collision": rows["collision"].astype(bool),
+        "follower_collision": rows["follower_collision"].astype(bool),
+        "near_miss": rows["min_ttc_s"].fillna(np.inf) < NEAR_MISS_TTC_S,
+    }
     for name, hit in events.items():
         k = int(hit.sum())
         rate, lo, hi = rate_interval(k, n)
@@ -65,8 +67,11 @@ def summarize(rows: pd.DataFrame) -> dict:
     for col in ("min_gap_m", "min_follower_gap_m", "min_ttc_s"):
         x = rows[col].to_numpy(dtype=float)
         x = x[np.isfinite(x)]
-        out[col] = {"n": int(x.size), "mean": float(x.mean()) if x.size else math.nan,
-                    **{f"q{int(q * 100):02d}": float(np.quantile(x, q)) if x.size else math.nan for q in QUANTILES}}
+        out[col] = {
+            "n": int(x.size),
+            "mean": float(x.mean()) if x.size else math.nan,
+            **{f"q{int(q * 100):02d}": float(np.quantile(x, q)) if x.size else math.nan for q in QUANTILES},
+        }
     out["hard_braking_events_per_run"] = float(rows["hard_braking_events"].mean())
     out["wall_s_mean"] = float(rows["wall_time_s"].mean())
     out["wall_s_median"] = float(rows["wall_time_s"].median())
@@ -90,8 +95,10 @@ def print_side_by_side(arms: dict[str, dict], pvalues: dict[str, dict[str, float
         label = {"near_miss": f"near miss (min TTC < {NEAR_MISS_TTC_S:g} s)"}.get(ev, ev + " (Wilson 95 %)")
         print(f"{label:44}" + "".join(f"{c:>{w}}" for c in cells))
     for col in ("min_gap_m", "min_follower_gap_m", "min_ttc_s"):
-        cells = [f"{a[col]['mean']:.2f} ({a[col]['q05']:.2f} {a[col]['q50']:.2f} {a[col]['q95']:.2f}) n={a[col]['n']}"
-                 for a in arms.values()]
+        cells = [
+            f"{a[col]['mean']:.2f} ({a[col]['q05']:.2f} {a[col]['q50']:.2f} {a[col]['q95']:.2f}) n={a[col]['n']}"
+            for a in arms.values()
+        ]
         print(f"{col + ' mean (q05 q50 q95)':44}" + "".join(f"{c:>{w}}" for c in cells))
         ps = [""] + [f"KS p = {pvalues[n][col]:.3f}" for n in names[1:]]
         print(f"{'':44}" + "".join(f"{c:>{w}}" for c in ps))
@@ -112,7 +119,7 @@ def main() -> None:
     from cosim.scenario import load_scenario
 
     base = [f"duration_s={args.duration}", *args.overrides]
-    run_scenario(load_scenario("traffic", ["duration_s=0.1", "traffic.warmup_s=0"]))   # kernel load, outside
+    run_scenario(load_scenario("traffic", ["duration_s=0.1", "traffic.warmup_s=0"]))  # kernel load, outside
     rows: dict[str, list[dict]] = {"fresh": [], "pool": []}
     t0 = time.perf_counter()
     for seed in range(1, args.n + 1):
@@ -124,16 +131,32 @@ def main() -> None:
             print(f"  {seed}/{args.n} seeds, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     frames = {arm: pd.DataFrame(r) for arm, r in rows.items()}
     arms = {arm: summarize(f) for arm, f in frames.items()}
-    pvalues = {"pool": {c: ks(frames["fresh"], frames["pool"], c) for c in ("min_gap_m", "min_follower_gap_m", "min_ttc_s")}}
-    print(f"traffic preset, duration_s = {args.duration:g}, N = {args.n} per arm, pool P = {args.pool} "
-          f"({bridge.warm_states_made()} warm states made); {' '.join(args.overrides)}")
-    print_side_by_side({"fresh (pool 0)": arms["fresh"], f"pool {args.pool}": arms["pool"]},
-                       {f"pool {args.pool}": pvalues["pool"]})
+    pvalues = {
+        "pool": {c: ks(frames["fresh"], frames["pool"], c) for c in ("min_gap_m", "min_follower_gap_m", "min_ttc_s")}
+    }
+    print(
+        f"traffic preset, duration_s = {args.duration:g}, N = {args.n} per arm, pool P = {args.pool} "
+        f"({bridge.warm_states_made()} warm states made); {' '.join(args.overrides)}"
+    )
+    print_side_by_side(
+        {"fresh (pool 0)": arms["fresh"], f"pool {args.pool}": arms["pool"]}, {f"pool {args.pool}": pvalues["pool"]}
+    )
     speedup = arms["fresh"]["wall_s_mean"] / arms["pool"]["wall_s_mean"]
     print(f"wall time per run: fresh / pool = {speedup:.2f}x (mean)")
-    print(json.dumps({"benchmark": "warmup_reuse", "n": args.n, "pool": args.pool, "duration_s": args.duration,
-                      "arms": arms, "ks_pvalues": pvalues["pool"], "speedup_mean": speedup,
-                      "warm_states_made": bridge.warm_states_made()}))
+    print(
+        json.dumps(
+            {
+                "benchmark": "warmup_reuse",
+                "n": args.n,
+                "pool": args.pool,
+                "duration_s": args.duration,
+                "arms": arms,
+                "ks_pvalues": pvalues["pool"],
+                "speedup_mean": speedup,
+                "warm_states_made": bridge.warm_states_made(),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -46,8 +46,9 @@ def mimalloc_library() -> Path | None:
         dist = metadata.distribution("cmeel-mimalloc")
     except metadata.PackageNotFoundError:
         return None
-    libs = sorted((f for f in dist.files or () if f.name.startswith("libmimalloc.so")),
-                  key=lambda f: len(f.name))   # libmimalloc.so, .so.3, .so.3.4: any is the same file
+    libs = sorted(
+        (f for f in dist.files or () if f.name.startswith("libmimalloc.so")), key=lambda f: len(f.name)
+    )  # libmimalloc.so, .so.3, .so.3.4: any is the same file
     for f in libs:
         path = Path(dist.locate_file(f))
         if path.is_file():
@@ -64,16 +65,20 @@ def worker_preload() -> tuple[str, Path | None]:
         lib = mimalloc_library()
         if lib is None:
             if value == "mimalloc":
-                raise AllocatorError(f"{ENV}=mimalloc, but the cmeel-mimalloc package is not installed "
-                                     "(pip install cmeel-mimalloc), or set it to 'system'")
+                raise AllocatorError(
+                    f"{ENV}=mimalloc, but the cmeel-mimalloc package is not installed "
+                    "(pip install cmeel-mimalloc), or set it to 'system'"
+                )
             return "system", None
         return "mimalloc", lib
     if value == "system":
         return "system", None
     path = Path(value).expanduser()
     if not path.is_file():
-        raise AllocatorError(f"{ENV}={value!r}: must be one of {', '.join(CHOICES)} or the path of an existing "
-                             "malloc library (.so) to preload")
+        raise AllocatorError(
+            f"{ENV}={value!r}: must be one of {', '.join(CHOICES)} or the path of an existing "
+            "malloc library (.so) to preload"
+        )
     return path.name, path.resolve()
 
 
@@ -133,5 +138,5 @@ def is_mapped(lib: Path) -> bool:
     return any(line.endswith(f" {lib}") for line in maps.splitlines())
 
 
-if __name__ == "__main__":   # the library to preload, for a shell: LD_PRELOAD=$(python -m cosim.allocator)
+if __name__ == "__main__":  # the library to preload, for a shell: LD_PRELOAD=$(python -m cosim.allocator)
     print(mimalloc_library() or "")

@@ -38,9 +38,17 @@ import tomli_w
 
 from cosim import allocator, outputs
 from cosim.batch_runner import KEY_COLUMNS, OUTCOME_COLUMNS, TRACE_CHOICES, failed_outcome
+
 # the worker side; the test hooks' variables are read there (and named here for the tests)
-from cosim.batch_worker import (CRASH_ENV, CRASH_ONCE_ENV, DELAY_ENV,  # noqa: F401
-                                 worker_main, config_api, run_chunk_task, worker_variables)
+from cosim.batch_worker import (
+    CRASH_ENV,  # noqa: F401
+    CRASH_ONCE_ENV,  # noqa: F401
+    DELAY_ENV,  # noqa: F401
+    worker_main,
+    config_api,
+    run_chunk_task,
+    worker_variables,
+)
 from cosim.outputs import OutputError
 
 #: The manifest of a batch folder.
@@ -50,7 +58,7 @@ RESULTS_DIR = "results.parquet"
 #: Kept traces, and replays.
 TRACE_DIR = "traces"
 REPLAY_DIR = "replay"
-WARM_DIR = "warm_states"    # traffic warm states shared by the local workers (cosim.bridge.WARM_DIR_ENV)
+WARM_DIR = "warm_states"  # traffic warm states shared by the local workers (cosim.bridge.WARM_DIR_ENV)
 #: The appended log.
 LOG_NAME = "batch.log"
 #: A part is flushed at least this often (seconds) while rows come in ...
@@ -94,7 +102,7 @@ def arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
     kinds = set()
     for v in values:
         if v is None:
-            continue   # a null
+            continue  # a null
         if isinstance(v, bool) or type(v).__name__ == "bool_":
             kinds.add("bool")
         elif isinstance(v, int) or (hasattr(v, "dtype") and getattr(v.dtype, "kind", "") in "iu"):
@@ -112,9 +120,9 @@ def arrow_type(values: Iterable[Any], name: str) -> pa.DataType:
     if kinds <= {"int", "float"} and kinds:
         return pa.float64()
     if "str" in kinds and not kinds & {"bool"}:
-        return pa.string()   # text, or text and numbers (road_friction "dry" or 0.5): as text
+        return pa.string()  # text, or text and numbers (road_friction "dry" or 0.5): as text
     if not kinds:
-        return pa.float64()   # no value yet: nulls
+        return pa.float64()  # no value yet: nulls
     raise BatchError(f"sampled field {name}: values of mixed types ({', '.join(sorted(kinds))})")
 
 
@@ -136,16 +144,16 @@ def results_schema(config, probe: int = 16) -> pa.Schema:
     for name in names:
         values = [s.values[name] for s in samples]
         dist = dists.get(name) if isinstance(dists, dict) else None
-        dist = getattr(dist, "sampler", dist)      # what is drawn: the proposal where there is one
+        dist = getattr(dist, "sampler", dist)  # what is drawn: the proposal where there is one
         if getattr(dist, "kind", None) in ("uniform", "normal", "lognormal"):
-            values.append(0.5)                     # a continuous field: float64 even if a draw was whole
+            values.append(0.5)  # a continuous field: float64 even if a draw was whole
         elif callable(getattr(dist, "support", None)):
             try:
-                values += list(dist.support())     # every value a choice (or fixed) field can take
+                values += list(dist.support())  # every value a choice (or fixed) field can take
             except Exception:  # noqa: BLE001 - the probe alone decides then
                 pass
         fields.append(pa.field(name, arrow_type(values, name)))
-    fields.append(pa.field("weight", pa.float64()))   # the importance weight f/q (1.0 without proposals)
+    fields.append(pa.field("weight", pa.float64()))  # the importance weight f/q (1.0 without proposals)
     fields += [pa.field(k, _ARROW_TYPES[t]) for k, t in OUTCOME_COLUMNS.items()]
     fields += [pa.field(k, _ARROW_TYPES[KEY_COLUMNS[k]]) for k in ("status", "error")]
     return pa.schema(fields)
@@ -171,9 +179,18 @@ def rows_table(rows: list[dict], schema: pa.Schema) -> pa.Table:
 
 def failed_rows(sample, controllers: Iterable[str], error: str) -> list[dict]:
     """Failed rows of ``sample`` for ``controllers`` (the sampled values, an empty outcome, ``error``)."""
-    return [{"sample_id": int(sample.sample_id), "controller": c, **dict(sample.values),
-             "weight": float(getattr(sample, "weight", 1.0)), **failed_outcome(),
-             "status": "failed", "error": error} for c in controllers]
+    return [
+        {
+            "sample_id": int(sample.sample_id),
+            "controller": c,
+            **dict(sample.values),
+            "weight": float(getattr(sample, "weight", 1.0)),
+            **failed_outcome(),
+            "status": "failed",
+            "error": error,
+        }
+        for c in controllers
+    ]
 
 
 # -- the parts of results.parquet -----------------------------------------------------------
@@ -192,8 +209,11 @@ class PartStore:
         try:
             return pq.read_table(path, columns=columns)
         except Exception as exc:  # noqa: BLE001 - an atomic writer leaves no half file: not ours
-            raise OutputError(f"{path}: cannot read this part ({type(exc).__name__}: {exc}); add --force to "
-                              "replace the folder's results, or choose another --out", 2) from None
+            raise OutputError(
+                f"{path}: cannot read this part ({type(exc).__name__}: {exc}); add --force to "
+                "replace the folder's results, or choose another --out",
+                2,
+            ) from None
 
     def scan(self) -> dict[tuple[int, str], str]:
         """(sample_id, controller) -> status of every row on disk."""
@@ -246,7 +266,7 @@ class PartStore:
         gone = 0
         names = {p.name: p for p in self.parts()}
         for p in list(names.values()):
-            if p.name not in names:   # itself replaced by a merged part seen before
+            if p.name not in names:  # itself replaced by a merged part seen before
                 continue
             meta = pq.read_schema(p).metadata or {}
             for name in json.loads(meta.get(REPLACES_KEY, b"[]")):
@@ -254,7 +274,9 @@ class PartStore:
                     try:
                         names.pop(name).unlink()
                     except OSError as exc:
-                        raise OutputError(f"cannot remove {self.folder / name}: {outputs.os_error_reason(exc)}", 1) from None
+                        raise OutputError(
+                            f"cannot remove {self.folder / name}: {outputs.os_error_reason(exc)}", 1
+                        ) from None
                     gone += 1
         return gone
 
@@ -350,7 +372,9 @@ def _remove_outputs(folder: Path) -> None:
             if d.is_dir() and not any(d.iterdir()):
                 d.rmdir()
     except OSError as exc:
-        raise OutputError(f"cannot remove the previous results in {folder}: {outputs.os_error_reason(exc)}", 1) from None
+        raise OutputError(
+            f"cannot remove the previous results in {folder}: {outputs.os_error_reason(exc)}", 1
+        ) from None
 
 
 def read_batch_manifest(folder: Path) -> dict | None:
@@ -379,12 +403,20 @@ def claim_batch_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
     resolved configuration and versions resume; other results are refused
     (:class:`OutputError`, exit 2) naming the first differences.
     """
+
     def keep_first_start(old: dict, new: dict) -> None:
         new["first_started"] = old.get("first_started", old.get("started"))
 
-    return outputs.claim_folder(folder, manifest, force, name=BATCH_MANIFEST, results=batch_outputs,
-                                remove_results=_remove_outputs, remove_temp=_remove_temp_files,
-                                on_resume=keep_first_start)
+    return outputs.claim_folder(
+        folder,
+        manifest,
+        force,
+        name=BATCH_MANIFEST,
+        results=batch_outputs,
+        remove_results=_remove_outputs,
+        remove_temp=_remove_temp_files,
+        on_resume=keep_first_start,
+    )
 
 
 #: The lock file of a batch folder: one ``aeb-cosim batch`` at a time writes into a folder.
@@ -404,7 +436,7 @@ def lock_batch_dir(folder: Path):
         raise OutputError(f"cannot create {path}: {outputs.os_error_reason(exc)}", 1) from None
     try:
         import fcntl
-    except ImportError:   # pragma: no cover - no flock (Windows): no lock
+    except ImportError:  # pragma: no cover - no flock (Windows): no lock
         return f
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -412,8 +444,9 @@ def lock_batch_dir(folder: Path):
         f.seek(0)
         holder = f.read().strip() or "another process"
         f.close()
-        raise BatchError(f"{folder} is in use by another aeb-cosim batch ({holder}); wait for it to end, "
-                         "or choose another --out") from None
+        raise BatchError(
+            f"{folder} is in use by another aeb-cosim batch ({holder}); wait for it to end, or choose another --out"
+        ) from None
     f.seek(0)
     f.truncate()
     f.write(f"pid {os.getpid()}\n")
@@ -469,7 +502,7 @@ def plan_chunks(todo: dict[int, tuple[str, ...]], chunk_size: int, guided_worker
             size = chunk_size
             if guided_workers:
                 size = min(chunk_size, max(MIN_GUIDED_CHUNK, math.ceil(left / (2 * guided_workers))))
-            chunks.append(Chunk(tuple(ids[i:i + size]), ctrls))
+            chunks.append(Chunk(tuple(ids[i : i + size]), ctrls))
             i += size
             left -= len(chunks[-1].ids)
     # the order they run in: larger first, then by sample. With one controller group that is sample
@@ -557,13 +590,13 @@ def local_worker_count(asked: int, chunks: int, available_bytes: float | None = 
     most one per chunk of work, and no more than the available memory holds at
     :data:`WORKER_MEMORY_BYTES` each (at least one)."""
     from cosim.run import available_memory_bytes
+
     n = max(1, min(asked, chunks))
     why = f"{chunks} chunk(s) of work" if n < asked else ""
     avail = available_memory_bytes() if available_bytes is None else available_bytes
     fit = max(1, int(avail // WORKER_MEMORY_BYTES)) if math.isfinite(avail) else n
     if fit < n:
-        n, why = fit, (f"{avail / 1e9:.1f} GB available holds {fit} at about "
-                       f"{WORKER_MEMORY_BYTES / 1e6:.0f} MB each")
+        n, why = fit, (f"{avail / 1e9:.1f} GB available holds {fit} at about {WORKER_MEMORY_BYTES / 1e6:.0f} MB each")
     return n, why
 
 
@@ -579,13 +612,17 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
     queue: deque[Chunk] = deque(chunks)
     pool: list[_Worker] = []
     next_id = 0
-    stillborn = 0   # workers in a row that died before they were ready
+    stillborn = 0  # workers in a row that died before they were ready
     gone: list[_Worker] = []
 
     def start() -> _Worker:
         parent, child = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=worker_main, args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
-                           daemon=True, name="aeb-cosim-batch-worker")
+        proc = ctx.Process(
+            target=worker_main,
+            args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
+            daemon=True,
+            name="aeb-cosim-batch-worker",
+        )
         # the child reads these at its start; the parent's own threads and allocator do not change
         with allocator.temporary_environ(worker_variables(os.environ, run.preload)):
             proc.start()
@@ -611,9 +648,9 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                         msg = w.conn.recv()
                         if msg[0] == "ready":
                             w.ready, stillborn = True, 0
-                            if len(msg) > 1 and msg[1] is False and run.preload is not None:   # ld.so ignored it
+                            if len(msg) > 1 and msg[1] is False and run.preload is not None:  # ld.so ignored it
                                 run.log(f"a worker runs with the system's allocator: {run.preload} was not preloaded")
-                                run.preload = None   # the next workers start without it
+                                run.preload = None  # the next workers start without it
                         elif msg[0] == "fatal":
                             raise BatchError(f"the worker processes cannot start: {msg[1]}")
                         elif msg[0] == "rows":
@@ -631,13 +668,15 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                     continue
                 w.proc.join(timeout=5)
                 if w.proc.is_alive():
-                    continue   # its pipe broke but it still runs: look again next time
+                    continue  # its pipe broke but it still runs: look again next time
                 why = f"WorkerDied: the worker process died ({_death(w.proc.exitcode)}) while running this sample"
                 if not w.ready:
                     stillborn += 1
                     if stillborn >= 3:
-                        raise BatchError(f"the worker processes cannot start: 3 died before they were ready "
-                                         f"({_death(w.proc.exitcode)})")
+                        raise BatchError(
+                            f"the worker processes cannot start: 3 died before they were ready "
+                            f"({_death(w.proc.exitcode)})"
+                        )
                 if w.chunk is not None:
                     c = w.chunk[1]
                     missing: dict[int, list[str]] = {}
@@ -645,9 +684,11 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
                         left = [k for k in c.controllers if (sid, k) not in w.got]
                         if left:
                             missing[sid] = left
-                    run.log(f"worker {w.proc.pid} died ({_death(w.proc.exitcode)}) running samples "
-                            f"{c.ids[0]}-{c.ids[-1]}; {'failing' if c.retry else 'retrying'} "
-                            f"{len(missing)} sample(s)")
+                    run.log(
+                        f"worker {w.proc.pid} died ({_death(w.proc.exitcode)}) running samples "
+                        f"{c.ids[0]}-{c.ids[-1]}; {'failing' if c.retry else 'retrying'} "
+                        f"{len(missing)} sample(s)"
+                    )
                     out += _retry_or_fail(run, c, missing, why, queue)
                 w.conn.close()
                 gone.append(w)
@@ -655,7 +696,7 @@ def local_rows(run: _Run, chunks: list[Chunk], workers: int, poll_s: float = 0.5
             gone.clear()
             busy = sum(w.chunk is not None for w in pool)
             while len(pool) < min(workers, busy + len(queue)):
-                pool.append(start())   # a dead worker's replacement, while there is work for it
+                pool.append(start())  # a dead worker's replacement, while there is work for it
             yield out
     finally:
         for w in pool:
@@ -690,7 +731,7 @@ def probe_dask_scheduler(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> No
     import socket
     import struct
 
-    text = address[len("tcp://"):] if address.startswith("tcp://") else address
+    text = address[len("tcp://") :] if address.startswith("tcp://") else address
     if "://" in text:
         return
     host, sep, port_text = text.rpartition(":")
@@ -704,22 +745,29 @@ def probe_dask_scheduler(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> No
             while len(head) < 8:
                 part = sock.recv(8 - len(head))
                 if not part:
-                    raise BatchError(f"--scheduler {address}: the service closed the connection without a Dask "
-                                     "handshake: not a Dask scheduler")
+                    raise BatchError(
+                        f"--scheduler {address}: the service closed the connection without a Dask "
+                        "handshake: not a Dask scheduler"
+                    )
                 head += part
     except socket.timeout:
-        raise BatchError(f"--scheduler {address}: no Dask handshake within {timeout_s:g} s (a service that waits "
-                         "for the client to speak first, such as an HTTP server, is not a Dask scheduler)") from None
+        raise BatchError(
+            f"--scheduler {address}: no Dask handshake within {timeout_s:g} s (a service that waits "
+            "for the client to speak first, such as an HTTP server, is not a Dask scheduler)"
+        ) from None
     except OSError as exc:
         raise BatchError(f"--scheduler {address}: cannot connect ({exc.strerror or exc})") from None
     (size,) = struct.unpack("<Q", head)
     if not 0 < size <= _MAX_HANDSHAKE_BYTES:
-        raise BatchError(f"--scheduler {address}: the service answered with bytes that are not a Dask handshake "
-                         "(not a Dask scheduler)")
+        raise BatchError(
+            f"--scheduler {address}: the service answered with bytes that are not a Dask handshake "
+            "(not a Dask scheduler)"
+        )
 
 
-def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
-              poll_s: float = 0.05) -> Iterator[list[dict]]:
+def dask_rows(
+    run: _Run, chunks: list[Chunk], scheduler: str, workers: int, poll_s: float = 0.05
+) -> Iterator[list[dict]]:
     """Rows from a Dask cluster, chunk by chunk as the tasks complete (an empty list: a tick).
 
     ``scheduler``: "local" (a LocalCluster of ``workers`` processes, one thread each) or
@@ -737,8 +785,13 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
             # and at the cluster's close (Ctrl-C too) a worker's heartbeat can still race the closing
             # scheduler and log a CommClosedError traceback at ERROR, noise on the user's terminal
             # (seen once in a CI run of test_ctrl_c_on_a_dask_cluster_keeps_the_rows_and_resumes)
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.CRITICAL,
+            )
         client = Client(cluster)
     else:
         probe_dask_scheduler(scheduler)
@@ -751,8 +804,18 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
     t_threads, threads = -math.inf, 1
 
     def submit(c: Chunk):
-        f = client.submit(run_chunk_task, run.config_dict, list(c.ids), list(c.controllers), run.traces,
-                          run.trace_dir, run.factory, run.unit_points(c.ids), pure=False, retries=1)
+        f = client.submit(
+            run_chunk_task,
+            run.config_dict,
+            list(c.ids),
+            list(c.controllers),
+            run.traces,
+            run.trace_dir,
+            run.factory,
+            run.unit_points(c.ids),
+            pure=False,
+            retries=1,
+        )
         futures[f] = c
         return f
 
@@ -776,7 +839,7 @@ def dask_rows(run: _Run, chunks: list[Chunk], scheduler: str, workers: int,
                 except Exception as e:  # noqa: BLE001 - a cancelled future
                     exc = e
                 why = f"{type(exc).__name__}: {exc}"
-                if type(exc).__name__ == "KilledWorker":   # its first sentence says it all
+                if type(exc).__name__ == "KilledWorker":  # its first sentence says it all
                     why = "WorkerDied: " + why.split(". ")[0]
                 if c.retry or len(c.ids) == 1:
                     out += run.failed(c.ids, c.controllers, why)
@@ -813,6 +876,7 @@ class _Progress:
 
     def __init__(self, total: int, done: int, failed: int, collisions: int, enabled: bool | None) -> None:
         from tqdm import tqdm
+
         self.total, self.done, self.failed, self.collisions = total, done, failed, collisions
         tty = sys.stderr.isatty() if enabled is None else enabled
         self.bar = tqdm(total=total, initial=done, unit="sample", desc="batch", dynamic_ncols=True) if tty else None
@@ -841,19 +905,34 @@ class _Progress:
             rate = (self.done - self.start_done) / max(now - self.t0, 1e-9)
             left = (self.total - self.done) / rate if rate > 0 else math.inf
             eta = f"{left:.0f} s left" if math.isfinite(left) else "time left unknown"
-            print(f"batch: {self.done}/{self.total} samples ({100 * self.done / self.total:.0f} %), "
-                  f"{self.failed} failed, {self.collisions} collisions, {rate:.2f} samples/s, {eta}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"batch: {self.done}/{self.total} samples ({100 * self.done / self.total:.0f} %), "
+                f"{self.failed} failed, {self.collisions} collisions, {rate:.2f} samples/s, {eta}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
 
 
-def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str | None = None,
-              chunk_size: int | None = None, traces: str = "none", force: bool = False,
-              argv: list[str] | None = None, factory: Callable | None = None, progress: bool | None = None,
-              flush_s: float | None = None, part_rows: int | None = None, compact: bool = True) -> BatchSummary:
+def run_batch(
+    config,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    chunk_size: int | None = None,
+    traces: str = "none",
+    force: bool = False,
+    argv: list[str] | None = None,
+    factory: Callable | None = None,
+    progress: bool | None = None,
+    flush_s: float | None = None,
+    part_rows: int | None = None,
+    compact: bool = True,
+) -> BatchSummary:
     """Run (or resume) the batch ``config`` into the folder ``out``; return its summary.
 
     Parameters
@@ -907,36 +986,79 @@ def run_batch(config, out: Path, *, workers: int | None = None, scheduler: str |
     controllers = tuple(config.controllers)
     n = int(config.n)
     total = n * len(controllers)
-    schema = results_schema(config)   # before anything is written: a bad sampled value fails here
-    settings = {"workers": workers, "scheduler": scheduler or "processes", "chunk_size": chunk_size or "auto",
-                "traces": traces}
+    schema = results_schema(config)  # before anything is written: a bad sampled value fails here
+    settings = {
+        "workers": workers,
+        "scheduler": scheduler or "processes",
+        "chunk_size": chunk_size or "auto",
+        "traces": traces,
+    }
     preload = None
-    if scheduler is None:   # the local workers' allocator (cosim.allocator); Dask's workers are the user's
+    if scheduler is None:  # the local workers' allocator (cosim.allocator); Dask's workers are the user's
         try:
             settings["worker_malloc"], preload = allocator.worker_preload()
         except allocator.AllocatorError as exc:
             raise BatchError(str(exc)) from None
     manifest = batch_manifest(config, list(argv or ["aeb-cosim", "batch"]), settings)
-    lock = lock_batch_dir(out)   # held to the end of this call (and released by the kernel if killed)
+    lock = lock_batch_dir(out)  # held to the end of this call (and released by the kernel if killed)
     try:
-        return _run_locked(config, out, manifest, force=force, workers=workers, scheduler=scheduler,
-                           chunk_size=chunk_size, traces=traces, factory=factory, progress=progress, flush_s=flush_s,
-                           part_rows=part_rows, controllers=controllers, n=n, total=total, schema=schema,
-                           settings=settings, compact=compact, preload=preload)
+        return _run_locked(
+            config,
+            out,
+            manifest,
+            force=force,
+            workers=workers,
+            scheduler=scheduler,
+            chunk_size=chunk_size,
+            traces=traces,
+            factory=factory,
+            progress=progress,
+            flush_s=flush_s,
+            part_rows=part_rows,
+            controllers=controllers,
+            n=n,
+            total=total,
+            schema=schema,
+            settings=settings,
+            compact=compact,
+            preload=preload,
+        )
     finally:
         lock.close()
 
 
-def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size, traces, factory, progress, flush_s,
-                part_rows, controllers, n, total, schema, settings, compact, preload=None) -> BatchSummary:
+def _run_locked(
+    config,
+    out,
+    manifest,
+    *,
+    force,
+    workers,
+    scheduler,
+    chunk_size,
+    traces,
+    factory,
+    progress,
+    flush_s,
+    part_rows,
+    controllers,
+    n,
+    total,
+    schema,
+    settings,
+    compact,
+    preload=None,
+) -> BatchSummary:
     """The body of :func:`run_batch`, with the folder's lock held."""
     same = claim_batch_dir(out, manifest, force)
     log = BatchLog(out / LOG_NAME)
     store = PartStore(out / RESULTS_DIR, schema)
     log(f"start: {' '.join(manifest['argv'])}")
-    log(f"config: name={config.name} n={n} seed={config.seed} method={getattr(config, 'method', '?')} "
+    log(
+        f"config: name={config.name} n={n} seed={config.seed} method={getattr(config, 'method', '?')} "
         f"controllers={','.join(controllers)} fields={','.join(config.sampled_columns())}; "
-        f"workers={workers} scheduler={settings['scheduler']} traces={traces}")
+        f"workers={workers} scheduler={settings['scheduler']} traces={traces}"
+    )
     if "worker_malloc" in settings:
         log(f"workers' allocator: {settings['worker_malloc']}" + (f" ({preload}, LD_PRELOAD)" if preload else ""))
     done: set[tuple[int, str]] = set()
@@ -957,7 +1079,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
     todo = {sid: tuple(c for c in controllers if (sid, c) not in done) for sid in range(n)}
     todo = {s: c for s, c in todo.items() if c}
     size = chunk_size or auto_chunk_size(len(todo), workers)
-    chunks = plan_chunks(todo, size, None if chunk_size else workers)   # guided unless the size was given
+    chunks = plan_chunks(todo, size, None if chunk_size else workers)  # guided unless the size was given
     # an absolute path: a Dask worker on another machine (or in another folder) writes there too
     trace_dir = str((out / TRACE_DIR).resolve()) if traces != "none" else None
     run = _Run(config, config.to_dict(), factory, traces, trace_dir, log, preload)
@@ -965,8 +1087,10 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
         try:
             (out / TRACE_DIR).mkdir(exist_ok=True)
         except OSError as exc:
-            raise OutputError(f"cannot create the folder {out / TRACE_DIR}: {outputs.os_error_reason(exc)}", 1) from None
-    left = {s: len(c) for s, c in todo.items()}   # rows still missing per sample
+            raise OutputError(
+                f"cannot create the folder {out / TRACE_DIR}: {outputs.os_error_reason(exc)}", 1
+            ) from None
+    left = {s: len(c) for s, c in todo.items()}  # rows still missing per sample
     bar = _Progress(n, n - len(todo), 0, 0, progress)
     buffer: list[dict] = []
     keys: set[tuple[int, str]] = set()
@@ -984,20 +1108,26 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
             keys.clear()
         t_flush = time.monotonic()
 
-    log(f"running {len(todo)} samples ({sum(len(c) for c in todo.values())} rows) in {len(chunks)} chunks "
-        f"of up to {size}")
+    log(
+        f"running {len(todo)} samples ({sum(len(c) for c in todo.values())} rows) in {len(chunks)} chunks "
+        f"of up to {size}"
+    )
     # the local workers share the traffic warm states through a folder of the batch (cosim.bridge)
     from cosim.bridge import WARM_DIR_ENV
-    warm_before = os.environ.get(WARM_DIR_ENV)   # set for this batch's workers only (they inherit it)
+
+    warm_before = os.environ.get(WARM_DIR_ENV)  # set for this batch's workers only (they inherit it)
     os.environ[WARM_DIR_ENV] = warm_before or str((out / WARM_DIR).resolve())
-    if scheduler in (None, "local") and chunks:   # processes on this machine: no more than the work and memory
+    if scheduler in (None, "local") and chunks:  # processes on this machine: no more than the work and memory
         workers, why = local_worker_count(workers, len(chunks))
         if why:
             msg = f"workers: {workers} of the {settings['workers']} asked ({why})"
             log(msg)
             print(f"batch: {msg}", file=sys.stderr, flush=True)
-    rows_iter = (local_rows(run, chunks, workers) if scheduler is None
-                 else dask_rows(run, chunks, scheduler, workers)) if chunks else iter(())
+    rows_iter = (
+        (local_rows(run, chunks, workers) if scheduler is None else dask_rows(run, chunks, scheduler, workers))
+        if chunks
+        else iter(())
+    )
     try:
         try:
             for rows in rows_iter:
@@ -1005,7 +1135,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
                 for r in rows:
                     k = (int(r["sample_id"]), str(r["controller"]))
                     if k in done or k in keys or k[0] not in left:
-                        continue   # a second row of a pair (a retried sample): the first one stays
+                        continue  # a second row of a pair (a retried sample): the first one stays
                     keys.add(k)
                     buffer.append(r)
                     ran += 1
@@ -1029,7 +1159,7 @@ def _run_locked(config, out, manifest, *, force, workers, scheduler, chunk_size,
                 os.environ.pop(WARM_DIR_ENV, None)
     except KeyboardInterrupt:
         try:
-            disk = store.scan()   # a part the interrupt caught just after its rename is not written twice
+            disk = store.scan()  # a part the interrupt caught just after its rename is not written twice
             buffer = [r for r in buffer if (int(r["sample_id"]), str(r["controller"])) not in disk]
             flush()
         except (OutputError, KeyboardInterrupt):
@@ -1055,35 +1185,43 @@ def summary_lines(summary: BatchSummary, hints: int = REPLAY_HINTS) -> list[str]
     """Rows, ok, failed, collision rate per controller (and, with proposals, the importance-weighted
     rate, :func:`analysis.importance.is_rate_interval`), and replay commands for a few samples."""
     df = summary.table
-    lines = [f"{len(df)} rows ({summary.ran_rows} run now, {len(df) - summary.ran_rows} from before): "
-             f"{int((df['status'] == 'ok').sum())} ok, {int((df['status'] != 'ok').sum())} failed"]
+    lines = [
+        f"{len(df)} rows ({summary.ran_rows} run now, {len(df) - summary.ran_rows} from before): "
+        f"{int((df['status'] == 'ok').sum())} ok, {int((df['status'] != 'ok').sum())} failed"
+    ]
     groups = dict(tuple(df.groupby("controller", sort=False)))
     order = [c for c in summary.controllers if c in groups] + [c for c in groups if c not in summary.controllers]
-    for c in order:   # the configuration's order
+    for c in order:  # the configuration's order
         g = groups[c]
         ok = g[g["status"] == "ok"]
         rate = ok["collision"].astype(bool).mean() if len(ok) else math.nan
-        lines.append(f"  {c}: {len(g)} rows, {len(ok)} ok, {len(g) - len(ok)} failed, "
-                     f"collision rate {rate:.1%} ({int(ok['collision'].astype(bool).sum())} of {len(ok)})")
+        lines.append(
+            f"  {c}: {len(g)} rows, {len(ok)} ok, {len(g) - len(ok)} failed, "
+            f"collision rate {rate:.1%} ({int(ok['collision'].astype(bool).sum())} of {len(ok)})"
+        )
         if len(ok) and "weight" in ok and not (ok["weight"] == 1.0).all():
             from analysis.importance import is_rate_interval
+
             p, lo, hi = is_rate_interval(ok["collision"].astype(bool), ok["weight"], 0.95)
-            lines.append(f"  {c}: importance-weighted collision rate (under the nominal distributions) {p:.3g}, "
-                         f"95 % interval [{lo:.3g}, {hi:.3g}]; the rate above is the proposal's")
+            lines.append(
+                f"  {c}: importance-weighted collision rate (under the nominal distributions) {p:.3g}, "
+                f"95 % interval [{lo:.3g}, {hi:.3g}]; the rate above is the proposal's"
+            )
     bad = df[(df["status"] != "ok") | df["collision"].astype(bool)]
     ids = list(dict.fromkeys(int(s) for s in bad["sample_id"]))
     if ids:
         lines.append(f"replay a failed or colliding sample (first {min(hints, len(ids))} of {len(ids)}):")
         for sid in ids[:hints]:
-            what = ", ".join(f"{r.controller} {'failed' if r.status != 'ok' else 'collision'}"
-                             for r in bad[bad["sample_id"] == sid].itertuples())
+            what = ", ".join(
+                f"{r.controller} {'failed' if r.status != 'ok' else 'collision'}"
+                for r in bad[bad["sample_id"] == sid].itertuples()
+            )
             lines.append(f"  aeb-cosim batch {summary.folder} --replay {sid}    # {what}")
     return lines
 
 
 # -- replay ------------------------------------------------------------------------------------
-def replay(folder: Path, sample_id: int, controller: str | None = None,
-           factory: Callable | None = None) -> dict:
+def replay(folder: Path, sample_id: int, controller: str | None = None, factory: Callable | None = None) -> dict:
     """Run one sample of the batch in ``folder`` again, with its traces; return what was written.
 
     Reads ``folder/batch.toml``, rebuilds the configuration, runs
@@ -1120,9 +1258,17 @@ def replay(folder: Path, sample_id: int, controller: str | None = None,
     for c in controllers:
         res = run_scenario(replace(sample.scenario, controller=c))
         traces[c] = outputs.write_parquet(rdir / f"trace_{c}.parquet", res.trace)
-        records.append({"sample_id": int(sample_id), **dict(sample.values), "weight": float(sample.weight),
-                        **res.outcome})
+        records.append(
+            {"sample_id": int(sample_id), **dict(sample.values), "weight": float(sample.weight), **res.outcome}
+        )
         outputs.write_json(rdir / "summary.json", records)
-    return {"folder": rdir, "scenario": rdir / "scenario.toml", "summary": rdir / "summary.json",
-            "traces": traces, "outcomes": records, "values": dict(sample.values), "weight": float(sample.weight),
-            "controllers": controllers}
+    return {
+        "folder": rdir,
+        "scenario": rdir / "scenario.toml",
+        "summary": rdir / "summary.json",
+        "traces": traces,
+        "outcomes": records,
+        "values": dict(sample.values),
+        "weight": float(sample.weight),
+        "controllers": controllers,
+    }

@@ -34,12 +34,35 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from aeb.params import CONTROLLERS
-from cosim.scenario import (KMH, NAME_PATTERN, SECTIONS, HardBrakingSpec, LeadSegment, LeadSpec, Scenario,
-                            ScenarioError, TrafficSpec, parse_set_value, load_scenario, scenario_from_dict,
-                            scenario_to_dict, set_dotted)
+from cosim.scenario import (
+    KMH,
+    NAME_PATTERN,
+    SECTIONS,
+    HardBrakingSpec,
+    LeadSegment,
+    LeadSpec,
+    Scenario,
+    ScenarioError,
+    TrafficSpec,
+    parse_set_value,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+    set_dotted,
+)
 
-__all__ = ["BatchConfig", "BatchConfigError", "CONTROLLERS", "DERIVED_FIELDS", "DISTRIBUTIONS", "Distribution",
-           "METHODS", "Sample", "batch_config_from_dict", "load_batch_config"]
+__all__ = [
+    "BatchConfig",
+    "BatchConfigError",
+    "CONTROLLERS",
+    "DERIVED_FIELDS",
+    "DISTRIBUTIONS",
+    "Distribution",
+    "METHODS",
+    "Sample",
+    "batch_config_from_dict",
+    "load_batch_config",
+]
 
 #: The ways of placing the samples in the unit cube.
 METHODS = ("random", "sobol", "lhs")
@@ -151,11 +174,14 @@ class Distribution:
         for name in params:
             given = getattr(self, name) is not None
             if name in required and not given:
-                raise BatchConfigError(f"{name} is required for dist = {self.kind!r} "
-                                       f"(parameters: {', '.join(required + optional)})")
+                raise BatchConfigError(
+                    f"{name} is required for dist = {self.kind!r} (parameters: {', '.join(required + optional)})"
+                )
             if given and name not in required + optional:
-                raise BatchConfigError(f"{name} = {getattr(self, name)!r} is not a parameter of dist = {self.kind!r}; "
-                                       f"allowed: {', '.join(required + optional)}")
+                raise BatchConfigError(
+                    f"{name} = {getattr(self, name)!r} is not a parameter of dist = {self.kind!r}; "
+                    f"allowed: {', '.join(required + optional)}"
+                )
         for name in ("low", "high", "mean", "std", "mu", "sigma"):
             v = getattr(self, name)
             if v is not None:
@@ -178,23 +204,30 @@ class Distribution:
             raise BatchConfigError(f"{shown}: a proposal takes no proposal of its own")
         if self.kind == "choice":
             if q.kind != "choice":
-                raise BatchConfigError(f"{shown}: the nominal is a choice; the proposal must be a choice "
-                                       "of (at least) the same values")
+                raise BatchConfigError(
+                    f"{shown}: the nominal is a choice; the proposal must be a choice of (at least) the same values"
+                )
             missing = [v for v in self.support() if q._choice_logp(v) == -math.inf]
             if missing:
-                raise BatchConfigError(f"{shown}: it never draws {', '.join(map(repr, missing))}, which the nominal "
-                                       "choice draws with probability > 0 (those samples would be missing: a "
-                                       "biased estimate); give every such value a probability > 0")
+                raise BatchConfigError(
+                    f"{shown}: it never draws {', '.join(map(repr, missing))}, which the nominal "
+                    "choice draws with probability > 0 (those samples would be missing: a "
+                    "biased estimate); give every such value a probability > 0"
+                )
             return
         if q.kind not in CONTINUOUS:
-            raise BatchConfigError(f"{shown}: the nominal {self.kind} is continuous; the proposal must be one of "
-                                   f"{', '.join(map(repr, CONTINUOUS))}")
+            raise BatchConfigError(
+                f"{shown}: the nominal {self.kind} is continuous; the proposal must be one of "
+                f"{', '.join(map(repr, CONTINUOUS))}"
+            )
         a, b = self.support()
         c, d = q.support()
         if c > a or d < b:
-            raise BatchConfigError(f"{shown}: its support [{c:g}, {d:g}] does not cover the nominal {self.kind}'s "
-                                   f"support [{a:g}, {b:g}] (values where the nominal density is > 0 would never "
-                                   f"be drawn: a biased estimate); expected low <= {a:g} and high >= {b:g}")
+            raise BatchConfigError(
+                f"{shown}: its support [{c:g}, {d:g}] does not cover the nominal {self.kind}'s "
+                f"support [{a:g}, {b:g}] (values where the nominal density is > 0 would never "
+                f"be drawn: a biased estimate); expected low <= {a:g} and high >= {b:g}"
+            )
 
     def _check_bounds(self) -> None:
         if self.low is not None and self.high is not None and not self.low < self.high:
@@ -222,16 +255,19 @@ class Distribution:
     def _set_truncation(self, mean, std, lo, hi) -> None:
         """Keep the standard normal CDF at the (log) truncation bounds, and check the mass."""
         from scipy.special import ndtr
+
         a = -math.inf if lo is None else (lo - mean) / std
         b = math.inf if hi is None else (hi - mean) / std
         # in the upper tail work with the mirror image, where the CDF values are precise
         flip = a > 0
         ca, cb = (float(ndtr(-b)), float(ndtr(-a))) if flip else (float(ndtr(a)), float(ndtr(b)))
         if not cb - ca > 1e-12:
-            raise BatchConfigError(f"low = {self.low!r}, high = {self.high!r}: the truncation interval holds "
-                                   f"no probability (it is {min(abs(a), abs(b)):.3g} standard deviations "
-                                   f"from the {'mean' if self.kind == 'normal' else 'median'}); expected a "
-                                   "range that overlaps the distribution")
+            raise BatchConfigError(
+                f"low = {self.low!r}, high = {self.high!r}: the truncation interval holds "
+                f"no probability (it is {min(abs(a), abs(b)):.3g} standard deviations "
+                f"from the {'mean' if self.kind == 'normal' else 'median'}); expected a "
+                "range that overlaps the distribution"
+            )
         object.__setattr__(self, "_cdf", (ca, cb, flip))
 
     def _check_choice(self) -> None:
@@ -268,8 +304,9 @@ class Distribution:
     # -- sampling -------------------------------------------------------------------
     def _truncated_normal_ppf(self, u: float, mean: float, std: float) -> float:
         from scipy.special import ndtri
+
         ca, cb, flip = self._cdf
-        u = min(max(u, U_EPS), 1.0 - U_EPS)   # an unbounded side ends at about 8.2 sigma, not at inf
+        u = min(max(u, U_EPS), 1.0 - U_EPS)  # an unbounded side ends at about 8.2 sigma, not at inf
         if flip:
             z = -float(ndtri(cb - u * (cb - ca)))
         else:
@@ -391,8 +428,10 @@ class Distribution:
         required, optional = DISTRIBUTIONS[kind]
         unknown = sorted(set(table) - {"dist", "proposal", *required, *optional})
         if unknown:
-            raise BatchConfigError(f": unknown key(s) {', '.join(unknown)} for dist = {kind!r}; "
-                                   f"allowed: dist, {', '.join(required + optional)}, proposal")
+            raise BatchConfigError(
+                f": unknown key(s) {', '.join(unknown)} for dist = {kind!r}; "
+                f"allowed: dist, {', '.join(required + optional)}, proposal"
+            )
         kwargs = {k: v for k, v in table.items() if k not in ("dist", "proposal")}
         if "proposal" in table:
             try:
@@ -471,7 +510,7 @@ def _toml_value(v) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)   # a TOML basic string for these escapes
+        return json.dumps(v)  # a TOML basic string for these escapes
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
@@ -507,7 +546,7 @@ def _field_meta(path: str):
         elif cls is TrafficSpec and p == "hard_braking":
             cls = HardBrakingSpec
         elif cls is LeadSpec and p == "segments" and i + 1 < len(parts) and parts[i + 1].isdigit():
-            return _field_meta_segment(parts[i + 2:])
+            return _field_meta_segment(parts[i + 2 :])
         else:
             return None
     return None
@@ -607,17 +646,20 @@ class BatchConfig:
         if d == 0 or not ids:
             return np.zeros((len(ids), d))
         if self.method == "random":
-            return np.array([np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0))).random(d)
-                             for i in ids])
+            return np.array(
+                [np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0))).random(d) for i in ids]
+            )
         if self.method == "lhs":
             if "lhs" not in self._cache:
                 from scipy.stats import qmc
+
                 self._cache["lhs"] = _qmc_engine(qmc.LatinHypercube, d, LHS_KEY, self.seed).random(self.n)
             return self._cache["lhs"][ids]
         return self._sobol(ids, d)
 
     def _sobol(self, ids: list[int], d: int) -> np.ndarray:
         from scipy.stats import qmc
+
         if "sobol" not in self._cache:
             self._cache["sobol"] = _qmc_engine(qmc.Sobol, d, SOBOL_KEY, self.seed, scramble=True)
         eng = self._cache["sobol"]
@@ -634,7 +676,7 @@ class BatchConfig:
                 stop = ids[order[end]] + 1
                 if start < eng.num_generated:
                     eng.reset()
-                if start > eng.num_generated:   # (fast_forward(0) raises)
+                if start > eng.num_generated:  # (fast_forward(0) raises)
                     eng.fast_forward(start - eng.num_generated)
                 block = eng.random(stop - start)
                 for t in range(j, end + 1):
@@ -650,13 +692,14 @@ class BatchConfig:
             if dist.kind == "fixed":
                 out[name] = dist.value
             else:
-                out[name] = _plain(dist.sampler.ppf(u[j]))   # drawn from the proposal where given
+                out[name] = _plain(dist.sampler.ppf(u[j]))  # drawn from the proposal where given
                 j += 1
         return out
 
     def without_proposals(self) -> "BatchConfig":
         """The same batch drawn from the nominal distributions (plain Monte Carlo; every weight 1)."""
         from dataclasses import replace
+
         return replace(self, fields={k: replace(d, proposal=None) for k, d in self.fields.items()})
 
     @property
@@ -671,12 +714,16 @@ class BatchConfig:
     def weight_of(self, values: dict) -> float:
         """The importance weight of ``values``: exp(:meth:`log_weight`), finite (BatchConfigError if not)."""
         lw = self.log_weight(values)
-        if not lw <= LOG_WEIGHT_MAX:   # (nan too)
-            worst = max((k for k, d in self.fields.items() if d.proposal is not None),
-                        key=lambda k: self.fields[k].log_weight(values[k]))
-            raise BatchConfigError(f'fields."{worst}": the importance weight f/q at {worst} = {values[worst]!r} '
-                                   f"is exp({lw:.4g}), not finite: the proposal's tail is far lighter than the "
-                                   "nominal's there; widen the proposal")
+        if not lw <= LOG_WEIGHT_MAX:  # (nan too)
+            worst = max(
+                (k for k, d in self.fields.items() if d.proposal is not None),
+                key=lambda k: self.fields[k].log_weight(values[k]),
+            )
+            raise BatchConfigError(
+                f'fields."{worst}": the importance weight f/q at {worst} = {values[worst]!r} '
+                f"is exp({lw:.4g}), not finite: the proposal's tail is far lighter than the "
+                "nominal's there; widen the proposal"
+            )
         return math.exp(lw)
 
     def _data(self, values: dict) -> dict:
@@ -698,7 +745,7 @@ class BatchConfig:
         data = self._data(values)
         base_name = self._base()[0].name
         suffix = f"-{sample_id}"
-        data["name"] = base_name[:100 - len(suffix)] + suffix
+        data["name"] = base_name[: 100 - len(suffix)] + suffix
         data["seed"] = scenario_seed(self.seed, sample_id)
         return scenario_from_dict(data)
 
@@ -734,8 +781,14 @@ class BatchConfig:
 
     def to_dict(self) -> dict:
         """The batch as plain data (TOML-writable) that :func:`batch_config_from_dict` reads back equal."""
-        out: dict[str, Any] = {"name": self.name, "base": self.base, "controllers": list(self.controllers),
-                               "n": self.n, "seed": self.seed, "method": self.method}
+        out: dict[str, Any] = {
+            "name": self.name,
+            "base": self.base,
+            "controllers": list(self.controllers),
+            "n": self.n,
+            "seed": self.seed,
+            "method": self.method,
+        }
         if self.base_overrides:
             out["set"] = {k: parse_set_value(v) for k, v in (o.split("=", 1) for o in self.base_overrides)}
         out["fields"] = {k: d.to_dict() for k, d in self.fields.items()}
@@ -751,6 +804,7 @@ def _int_in(key: str, v, lo: int, hi: int, how: str = "") -> int:
 
 def _resolve_base(base, base_dir: Path | None) -> str:
     from cosim.presets import preset_names, preset_path
+
     if not isinstance(base, str) or not base:
         raise BatchConfigError(f"base = {base!r}: expected a preset name or a scenario file path")
     p = Path(base)
@@ -759,10 +813,11 @@ def _resolve_base(base, base_dir: Path | None) -> str:
     if p.is_file():
         return str(p.resolve())
     name = base[:-5] if base.endswith(".toml") else base
-    if preset_path(name) is not None:   # "ccrb" or "ccrb.toml", as load_scenario takes them
+    if preset_path(name) is not None:  # "ccrb" or "ccrb.toml", as load_scenario takes them
         return name
-    raise BatchConfigError(f"base = {base!r}: no scenario file {str(p)!r} and no preset of that name; "
-                           f"presets: {', '.join(preset_names())}")
+    raise BatchConfigError(
+        f"base = {base!r}: no scenario file {str(p)!r} and no preset of that name; presets: {', '.join(preset_names())}"
+    )
 
 
 def _parse_fields(table) -> dict:
@@ -774,16 +829,19 @@ def _parse_fields(table) -> dict:
         for k, v in t.items():
             name = f"{prefix}{k}"
             if isinstance(v, dict) and "dist" not in v and v and all(isinstance(x, dict) for x in v.values()):
-                walk(v, name + ".")   # [fields.lead.gap_m] unquoted: a namespace
+                walk(v, name + ".")  # [fields.lead.gap_m] unquoted: a namespace
             else:
                 flat[name] = v
+
     walk(table, "")
     out = {}
     for name, t in flat.items():
         where = f'fields."{name}"'
         if name in RESERVED:
-            raise BatchConfigError(f"{where}: the batch owns the scenario's {name} (sample name <base>-<id>, "
-                                   "seed derived from the batch seed, controllers = [...]); it cannot be sampled")
+            raise BatchConfigError(
+                f"{where}: the batch owns the scenario's {name} (sample name <base>-<id>, "
+                "seed derived from the batch seed, controllers = [...]); it cannot be sampled"
+            )
         try:
             out[name] = Distribution.from_dict(t)
         except BatchConfigError as exc:
@@ -800,8 +858,10 @@ def _parse_set(table) -> tuple[str, ...]:
     out = []
     for key, v in _flatten(table).items():
         if key in RESERVED:
-            raise BatchConfigError(f'set."{key}": the batch owns the scenario\'s {key} (sample name <base>-<id>, '
-                                   "seed derived from the batch seed, controllers = [...]); remove it")
+            raise BatchConfigError(
+                f'set."{key}": the batch owns the scenario\'s {key} (sample name <base>-<id>, '
+                "seed derived from the batch seed, controllers = [...]); remove it"
+            )
         if key in DERIVED_FIELDS:
             raise BatchConfigError(f'set."{key}": a derived field can only be sampled (or fixed) in [fields]')
         try:
@@ -824,28 +884,33 @@ def _check_fields(cfg: BatchConfig) -> None:
             alt = "; for an NCAP base sample ncap.headway_m (the CCRb gap) directly" if base_sc.ncap else ""
             raise BatchConfigError(f"{where}: the base scenario has no [lead] (time headway sets lead.gap_m){alt}")
         if section in ("lead", "ncap", "traffic") and getattr(base_sc, section) is None:
-            raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no [{section}]; "
-                                   f"sample a field it has, or create [{section}] with [set]")
+            raise BatchConfigError(
+                f"{where}: the base scenario {base_sc.name!r} has no [{section}]; "
+                f"sample a field it has, or create [{section}] with [set]"
+            )
         if name in DERIVED_FIELDS:
             continue
-        try:   # the path: sections, list indices (values are checked below)
+        try:  # the path: sections, list indices (values are checked below)
             set_dotted(_copy(base_data), name, medians[name], where=where)
         except ScenarioError as exc:
             raise BatchConfigError(str(exc)) from None
         meta = _field_meta(name)
-        if meta is None:   # a name the scenario does not have: the scenario layer's message
+        if meta is None:  # a name the scenario does not have: the scenario layer's message
             try:
                 cfg.scenario_for({name: medians[name]}, 0)
             except ScenarioError as exc:
-                raise BatchConfigError(f"{where}: the base scenario {base_sc.name!r} has no such field: "
-                                       f"{exc}") from None
+                raise BatchConfigError(
+                    f"{where}: the base scenario {base_sc.name!r} has no such field: {exc}"
+                ) from None
         elif meta.get("kind") == "int" and dist.kind in ("uniform", "normal", "lognormal"):
-            raise BatchConfigError(f"{where}: {dist.kind} gives fractional values but {name} is an integer; "
-                                   'use dist = "choice" (or "fixed") with integer values')
+            raise BatchConfigError(
+                f"{where}: {dist.kind} gives fractional values but {name} is an integer; "
+                'use dist = "choice" (or "fixed") with integer values'
+            )
     # 2. each field at each extreme, the others at their medians
     for name, dist in cfg.fields.items():
         meta = None if name in DERIVED_FIELDS else _field_meta(name)
-        if dist.proposal is not None:   # the weight is finite at the extremes of both (where f > 0)
+        if dist.proposal is not None:  # the weight is finite at the extremes of both (where f > 0)
             if dist.kind == "choice":
                 ends = dist.support()
             else:
@@ -853,10 +918,12 @@ def _check_fields(cfg: BatchConfig) -> None:
             for v in ends:
                 lw = dist.log_weight(_plain(v))
                 if not lw <= LOG_WEIGHT_MAX:
-                    raise BatchConfigError(f'fields."{name}": the importance weight f/q at {name} = {v!r} (an '
-                                           f"extreme of the nominal or the proposal) is exp({lw:.4g}), not finite: "
-                                           "the proposal has practically no probability where the nominal has "
-                                           "(its tail is far lighter); widen the proposal")
+                    raise BatchConfigError(
+                        f'fields."{name}": the importance weight f/q at {name} = {v!r} (an '
+                        f"extreme of the nominal or the proposal) is exp({lw:.4g}), not finite: "
+                        "the proposal has practically no probability where the nominal has "
+                        "(its tail is far lighter); widen the proposal"
+                    )
         for v in dist.sampler.support():
             try:
                 cfg.scenario_for({**medians, name: v}, 0)
@@ -865,11 +932,15 @@ def _check_fields(cfg: BatchConfig) -> None:
                 if isinstance(v, float) and math.isinf(v):
                     side, bound = ("below", "lo") if v < 0 else ("above", "hi")
                     limit = f" {meta[bound]:g}" if meta and meta.get(bound) is not None else " any bound"
-                    raise BatchConfigError(f'fields."{name}": {kind} on {name} can produce values {side}{limit}; '
-                                           f"give low/high to truncate ({exc})") from None
+                    raise BatchConfigError(
+                        f'fields."{name}": {kind} on {name} can produce values {side}{limit}; '
+                        f"give low/high to truncate ({exc})"
+                    ) from None
                 which = "one of its values" if dist.sampler.kind == "choice" else "an extreme of its support"
-                raise BatchConfigError(f'fields."{name}": {kind} on {name} can produce {v!r} ({which}, '
-                                       f"the other fields at their medians): {exc}") from None
+                raise BatchConfigError(
+                    f'fields."{name}": {kind} on {name} can produce {v!r} ({which}, '
+                    f"the other fields at their medians): {exc}"
+                ) from None
     # 3. the corners of all supports together
     names = list(cfg.fields)
     supports = [cfg.fields[k].sampler.support() for k in names]
@@ -888,8 +959,15 @@ def _check_fields(cfg: BatchConfig) -> None:
             raise BatchConfigError(f"fields: {what} ({shown}) is no valid scenario: {exc}") from None
 
 
-def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str | Path | None = None,
-                           n: int | None = None, seed: int | None = None, check_fields: bool = True) -> BatchConfig:
+def batch_config_from_dict(
+    data: dict,
+    source: str = "<dict>",
+    *,
+    base_dir: str | Path | None = None,
+    n: int | None = None,
+    seed: int | None = None,
+    check_fields: bool = True,
+) -> BatchConfig:
     """Build and validate a :class:`BatchConfig` from the structure of a batch file.
 
     Parameters
@@ -926,28 +1004,36 @@ def batch_config_from_dict(data: dict, source: str = "<dict>", *, base_dir: str 
                 raise BatchConfigError(f"{key} is required")
         name = data["name"]
         if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-            raise BatchConfigError(f"name = {name!r}: expected 1-100 letters, digits, '.', '_' or '-', starting "
-                                   "with a letter or digit (it names the output)")
+            raise BatchConfigError(
+                f"name = {name!r}: expected 1-100 letters, digits, '.', '_' or '-', starting "
+                "with a letter or digit (it names the output)"
+            )
         ctl = data["controllers"]
         if not isinstance(ctl, (list, tuple)) or not ctl:
-            raise BatchConfigError(f"controllers = {ctl!r}: expected a non-empty list of "
-                                   f"{', '.join(map(repr, CONTROLLERS))}")
+            raise BatchConfigError(
+                f"controllers = {ctl!r}: expected a non-empty list of {', '.join(map(repr, CONTROLLERS))}"
+            )
         for c in ctl:
             if c not in CONTROLLERS:
-                raise BatchConfigError(f"controllers = {list(ctl)!r}: {c!r} is not a controller; allowed "
-                                       f"{', '.join(map(repr, CONTROLLERS))}")
+                raise BatchConfigError(
+                    f"controllers = {list(ctl)!r}: {c!r} is not a controller; allowed "
+                    f"{', '.join(map(repr, CONTROLLERS))}"
+                )
         if len(set(ctl)) != len(ctl):
             raise BatchConfigError(f"controllers = {list(ctl)!r}: each controller once")
         n_value = _int_in("n", data["n"], N_MIN, N_MAX) if n is None else _int_in("n", n, N_MIN, N_MAX, " (--n)")
         seed_raw = data.get("seed", 0)
-        seed_value = _int_in("seed", seed_raw, 0, SEED_MAX) if seed is None else _int_in("seed", seed, 0, SEED_MAX,
-                                                                                           " (--seed)")
+        seed_value = (
+            _int_in("seed", seed_raw, 0, SEED_MAX) if seed is None else _int_in("seed", seed, 0, SEED_MAX, " (--seed)")
+        )
         method = data.get("method", "random")
         if method not in METHODS:
             raise BatchConfigError(f"method = {method!r}: allowed {', '.join(map(repr, METHODS))}")
         if method == "lhs" and n_value > LHS_MAX_N:
-            raise BatchConfigError(f"n = {n_value} with method = \"lhs\": a Latin hypercube design is held in "
-                                   f"memory, allowed n <= {LHS_MAX_N}; use method = \"sobol\"")
+            raise BatchConfigError(
+                f'n = {n_value} with method = "lhs": a Latin hypercube design is held in '
+                f'memory, allowed n <= {LHS_MAX_N}; use method = "sobol"'
+            )
         base = _resolve_base(data["base"], Path(base_dir) if base_dir is not None else None)
         overrides = _parse_set(data.get("set", {}))
         dists = _parse_fields(data.get("fields", {}))

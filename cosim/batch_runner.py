@@ -55,8 +55,13 @@ OUTCOME_COLUMNS: dict[str, str] = {
     "rejected_arrivals": "int64",
 }
 #: Columns every row has besides the sampled values and the outcome.
-KEY_COLUMNS: dict[str, str] = {"sample_id": "int64", "controller": "string", "weight": "float64", "status": "string",
-                               "error": "string"}
+KEY_COLUMNS: dict[str, str] = {
+    "sample_id": "int64",
+    "controller": "string",
+    "weight": "float64",
+    "status": "string",
+    "error": "string",
+}
 TRACE_CHOICES = ("none", "collisions", "all")
 
 
@@ -81,8 +86,12 @@ def trace_path(trace_dir: Path, sample_id: int, controller: str) -> Path:
 
 
 def _row(sample, controller: str) -> dict:
-    return {"sample_id": int(sample.sample_id), "controller": controller, **dict(sample.values),
-            "weight": float(getattr(sample, "weight", 1.0))}
+    return {
+        "sample_id": int(sample.sample_id),
+        "controller": controller,
+        **dict(sample.values),
+        "weight": float(getattr(sample, "weight", 1.0)),
+    }
 
 
 def _failed(row: dict, exc: BaseException) -> dict:
@@ -153,8 +162,13 @@ def _keep_trace(sample, controller: str, trace_dir: Path) -> None:
     write_parquet(trace_path(trace_dir, sample.sample_id, controller), res.trace)
 
 
-def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none",
-              trace_dir: Path | None = None, slots: int | None = None) -> Iterator[dict]:
+def run_chunk(
+    samples: Iterable,
+    controllers: Iterable[str],
+    traces: str = "none",
+    trace_dir: Path | None = None,
+    slots: int | None = None,
+) -> Iterator[dict]:
     """Rows of every (sample, controller), as they finish (not in input order).
 
     ``samples``: :class:`cosim.batch_config.Sample` objects (``sample_id``, ``values``,
@@ -188,22 +202,23 @@ def run_chunk(samples: Iterable, controllers: Iterable[str], traces: str = "none
         by_key = {(s.sample_id, c): s for s, c in jobs}
         done: set = set()
         failed_rows: list[dict] = []
-        keep: list[tuple[dict, object, str]] = []   # (row, sample, controller) whose trace is kept after
+        keep: list[tuple[dict, object, str]] = []  # (row, sample, controller) whose trace is kept after
 
         def on_error(key, controller, exc, _by=by_key, _out=failed_rows):
             _out.append(_failed(_row(_by[key], controller), exc))
 
         try:
             with SharedRoads(min(slots or DEFAULT_SLOTS, len(jobs)), sumo_step, ego_step) as roads:
-                for (sid, controller), c, outcome in roads.run((((s.sample_id, c), s.scenario, c) for s, c in jobs),
-                                                                on_error=on_error):
+                for (sid, controller), c, outcome in roads.run(
+                    (((s.sample_id, c), s.scenario, c) for s, c in jobs), on_error=on_error
+                ):
                     sample = by_key[(sid, controller)]
                     row = _row(sample, controller)
                     row.update(outcome_columns(outcome))
                     row.update(status="ok", error="")
                     done.add((sid, controller))
                     if traces == "collisions" and outcome["collision"]:
-                        keep.append((row, sample, controller))   # after the roads' SUMO is closed
+                        keep.append((row, sample, controller))  # after the roads' SUMO is closed
                     else:
                         yield row
                     while failed_rows:

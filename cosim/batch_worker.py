@@ -65,6 +65,7 @@ def config_api():
     It provides ``load_batch_config``, ``batch_config_from_dict`` and ``BatchConfigError``.
     """
     from cosim import batch_config
+
     return batch_config
 
 
@@ -98,6 +99,7 @@ def _thread_lock_for_tqdm() -> None:
     import threading
 
     from tqdm import tqdm
+
     if not getattr(tqdm, "_aeb_thread_lock", False):
         tqdm.set_lock(threading.RLock())
         tqdm._aeb_thread_lock = True
@@ -115,15 +117,22 @@ def _rebuild(config_dict: dict, factory: Callable | None):
     key = _config_key(config_dict, factory)
     if key not in _CONFIG_CACHE:
         _CONFIG_CACHE.clear()
-        if factory is None:   # the parent (or the Dask client) checked this configuration's fields already
+        if factory is None:  # the parent (or the Dask client) checked this configuration's fields already
             _CONFIG_CACHE[key] = config_api().batch_config_from_dict(config_dict, check_fields=False)
         else:
             _CONFIG_CACHE[key] = factory(config_dict)
     return _CONFIG_CACHE[key]
 
 
-def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], traces: str = "none",
-                   trace_dir: str | None = None, factory: Callable | None = None, unit=None) -> list[dict]:
+def run_chunk_task(
+    config_dict: dict,
+    ids: list[int],
+    controllers: list[str],
+    traces: str = "none",
+    trace_dir: str | None = None,
+    factory: Callable | None = None,
+    unit=None,
+) -> list[dict]:
     """The rows of one chunk: the Dask task (runs on any worker that can import aeb-cosim), in a
     helper process of this Dask worker (:class:`Helper`, made on the first task and reused).
 
@@ -136,9 +145,9 @@ def run_chunk_task(config_dict: dict, ids: list[int], controllers: list[str], tr
     try:
         return helper.run(ids, controllers, unit)
     except ChunkError:
-        raise   # the chunk failed in a healthy helper (e.g. its samples could not be made)
+        raise  # the chunk failed in a healthy helper (e.g. its samples could not be made)
     except BaseException:
-        _drop_thread_helper()   # dead, or interrupted mid-chunk: not reused
+        _drop_thread_helper()  # dead, or interrupted mid-chunk: not reused
         raise
 
 
@@ -165,8 +174,9 @@ class Helper:
     watches the Dask worker's process only.
     """
 
-    def __init__(self, key: str, config_dict: dict, factory: Callable | None, traces: str,
-                 trace_dir: str | None) -> None:
+    def __init__(
+        self, key: str, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None
+    ) -> None:
         import socket
         from multiprocessing.connection import Connection
 
@@ -175,7 +185,7 @@ class Helper:
         try:
             lib = allocator.worker_preload()[1]
         except allocator.AllocatorError:
-            lib = None   # a bad AEB_COSIM_WORKER_MALLOC on this machine: the system's allocator
+            lib = None  # a bad AEB_COSIM_WORKER_MALLOC on this machine: the system's allocator
         env = dict(os.environ)
         env.update(worker_variables(env, lib))
         fd = theirs.fileno()
@@ -183,8 +193,9 @@ class Helper:
         code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch_worker import _helper_main; _helper_main({fd}, {os.getpid()})"
         try:
             # its own session: a Ctrl-C on the terminal is the client's to handle, not the helper's
-            self.proc = subprocess.Popen([sys.executable, "-c", code], env=env, pass_fds=(fd,),
-                                         stdin=subprocess.DEVNULL, start_new_session=True)
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", code], env=env, pass_fds=(fd,), stdin=subprocess.DEVNULL, start_new_session=True
+            )
         except BaseException:
             ours.close()
             raise
@@ -209,17 +220,19 @@ class Helper:
                 if self.conn.poll(1.0):
                     return self.conn.recv()
             except (EOFError, OSError):
-                break   # its end is closed: it is gone
+                break  # its end is closed: it is gone
             if self.proc.poll() is not None:
                 break
             waited += 1.0
             if timeout_s is not None and waited >= timeout_s:
                 self.close()
-                raise WorkerDied(f"the worker's helper process (pid {self.proc.pid}) did not answer in "
-                                 f"{timeout_s:.0f} s while {doing}")
+                raise WorkerDied(
+                    f"the worker's helper process (pid {self.proc.pid}) did not answer in "
+                    f"{timeout_s:.0f} s while {doing}"
+                )
         try:
             code = self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:   # its pipe broke but it still runs
+        except subprocess.TimeoutExpired:  # its pipe broke but it still runs
             self.proc.kill()
             code = self.proc.wait(timeout=5)
         raise WorkerDied(f"the worker's helper process died ({_exit_text(code)}) while {doing}")
@@ -230,8 +243,7 @@ class Helper:
         self.conn.send((cid, list(ids), list(controllers), unit))
         rows: list[dict] = []
         while True:
-            msg = self._recv(None, "running this sample" if len(ids) == 1 else
-                             f"running samples {ids[0]}-{ids[-1]}")
+            msg = self._recv(None, "running this sample" if len(ids) == 1 else f"running samples {ids[0]}-{ids[-1]}")
             if msg[0] == "rows":
                 rows += msg[2]
             elif msg[0] == "done":
@@ -320,7 +332,8 @@ def _die_with_parent_thread(parent_pid: int) -> None:
     our parent is already gone. Elsewhere nothing: we then stop at our next read or row."""
     try:
         import ctypes
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))   # 1: PR_SET_PDEATHSIG
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1: PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return
     if os.getppid() != parent_pid:
@@ -351,9 +364,9 @@ def _exit_on_sigterm(signum, frame) -> None:
 
 def worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, trace_dir: str | None) -> None:
     """A local worker process: rebuild the configuration, then run the chunks the parent sends."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)   # the parent stops us: exit cleanly
-    preloaded = restore_preload()   # the preloaded allocator is in; LD_PRELOAD back as the user had it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # the parent stops us: exit cleanly
+    preloaded = restore_preload()  # the preloaded allocator is in; LD_PRELOAD back as the user had it
     try:
         config = _rebuild(config_dict, factory)
     except Exception as exc:  # noqa: BLE001 - tell the parent why, then stop
@@ -367,7 +380,7 @@ def worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, 
         try:
             task = conn.recv()
         except (EOFError, OSError):
-            return   # the parent is gone
+            return  # the parent is gone
         if task is None:
             return
         cid, ids, controllers, unit = task
@@ -384,7 +397,7 @@ def worker_main(conn, config_dict: dict, factory: Callable | None, traces: str, 
             if rows:
                 conn.send(("rows", cid, rows))
             conn.send(("done", cid))
-            if first:   # the kernel and the modules are loaded: out of the cyclic collector's way
+            if first:  # the kernel and the modules are loaded: out of the cyclic collector's way
                 gc.collect()
                 gc.freeze()
                 first = False

@@ -59,7 +59,7 @@ from pathlib import Path
 
 import libsumo
 import numpy as np
-from libsumo import _libsumo as _lib   # libsumo's C functions (the wrappers in libsumo.vehicle call these)
+from libsumo import _libsumo as _lib  # libsumo's C functions (the wrappers in libsumo.vehicle call these)
 
 from cosim.network import NETWORKS
 from cosim.scenario import TrafficSpec
@@ -76,12 +76,14 @@ SPEED_MODE_DEFAULT = 31
 # at most this many arrivals per lane wait for room at the road's start (a queue of about
 # 200 m upstream); a further arrival is dropped and counted in ``rejected_arrivals``
 MAX_WAITING_PER_LANE = 30
-_ACTIVE: "EgoBridge | None" = None   # the bridge that holds this process's libsumo simulation
+_ACTIVE: "EgoBridge | None" = None  # the bridge that holds this process's libsumo simulation
 
 
 def simulation_open() -> bool:
     """True while an :class:`EgoBridge` holds this process's libsumo simulation (libsumo runs one)."""
     return _ACTIVE is not None and _ACTIVE._open
+
+
 #: Cars' speed factors: SUMO's ``normc(mean, std, 0.2, 2.0)`` (its passenger default is
 #: normc(1, 0.1, 0.2, 2)), bounds [-] of the truncated normal drawn by :func:`truncated_normal`.
 CAR_SPEED_FACTOR_BOUNDS = (0.2, 2.0)
@@ -90,7 +92,7 @@ TRUCK_SPEED_FACTOR = (1.0, 0.05, 0.5, 1.2)
 #: Bump when the warm-up procedure changes: it is part of every warm state's cache key.
 WARMUP_VERSION = 1
 #: SeedSequence spawn keys of the streams derived from a scenario seed.
-_WARMUP_STREAM = 0x5741524D      # pool 0: the run's own warm-up
+_WARMUP_STREAM = 0x5741524D  # pool 0: the run's own warm-up
 _POOL_INDEX_STREAM = 0x504F4F4C  # pool P >= 1: which warm state the sample starts from
 #: SUMO writes a state's positions, speeds and speed factors with this many digits.
 STATE_PRECISION = 17
@@ -101,12 +103,12 @@ class Surroundings:
     """What SUMO says is around the ego after a step (SI units)."""
 
     time_s: float
-    leader_id: str            # "" when there is none within range
-    gap_m: float              # bumper gap to the leader (inf without leader)
+    leader_id: str  # "" when there is none within range
+    gap_m: float  # bumper gap to the leader (inf without leader)
     leader_speed_mps: float
     leader_accel_mps2: float
     follower_id: str
-    follower_gap_m: float     # bumper gap of the follower to the ego's rear (inf without)
+    follower_gap_m: float  # bumper gap of the follower to the ego's rear (inf without)
     follower_speed_mps: float
     sumo_collisions: tuple[tuple[str, str], ...]  # (collider, victim) pairs SUMO reported this step
 
@@ -138,8 +140,7 @@ def _traffic_vtype_lines(traffic: TrafficSpec) -> list[str]:
     ]
 
 
-def vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float,
-               mirrored: bool = False) -> str:
+def vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: float, mirrored: bool = False) -> str:
     """Vehicle types: the ego (external), a scripted lead, and the traffic mix.
 
     ``mirrored``: the ego and the lead are only moved and commanded, with no other vehicle
@@ -149,7 +150,7 @@ def vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: f
     cost SUMO's step about a tenth more; no outcome changes (tested).
     """
     ego_cf = 'carFollowModel="Krauss" sigma="0"' if mirrored else 'carFollowModel="EIDM"'
-    lead_cf = ' carFollowModel="Krauss" sigma="0"' if mirrored else ''
+    lead_cf = ' carFollowModel="Krauss" sigma="0"' if mirrored else ""
     lines = [
         f'    <vType id="{EGO_TYPE}" {ego_cf} length="{ego_length_m}" minGap="{EGO_MIN_GAP_M}" '
         f'accel="2.6" decel="4.5" emergencyDecel="10" tau="1.2" maxSpeed="70" speedDev="0" color="1,0,0"/>',
@@ -163,12 +164,37 @@ def vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: f
 
 def _sumo_args(net_file: Path, add: Path, routes: Path, step_s: float, seed: int) -> list[str]:
     """The SUMO command line of every session (warm-up and run)."""
-    return ["sumo", "-n", str(net_file), "-a", str(add), "-r", str(routes),
-            "--step-length", f"{step_s:.3f}", "--step-method.ballistic", "true",
-            "--collision.action", "warn", "--collision.mingap-factor", "0",
-            "--time-to-teleport", "-1", "--seed", str(int(seed)),
-            "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
-            "--default.speeddev", "0", "--eager-insert", "true"]
+    return [
+        "sumo",
+        "-n",
+        str(net_file),
+        "-a",
+        str(add),
+        "-r",
+        str(routes),
+        "--step-length",
+        f"{step_s:.3f}",
+        "--step-method.ballistic",
+        "true",
+        "--collision.action",
+        "warn",
+        "--collision.mingap-factor",
+        "0",
+        "--time-to-teleport",
+        "-1",
+        "--seed",
+        str(int(seed)),
+        "--no-step-log",
+        "true",
+        "--duration-log.disable",
+        "true",
+        "--no-warnings",
+        "true",
+        "--default.speeddev",
+        "0",
+        "--eager-insert",
+        "true",
+    ]
 
 
 class _Arrivals:
@@ -182,14 +208,21 @@ class _Arrivals:
     hard-braking event time there).
     """
 
-    def __init__(self, traffic: TrafficSpec, lanes: int, max_waiting_per_lane: int,
-                 next_id: int = 0, waiting: dict[str, int] | None = None, rejected: int = 0) -> None:
+    def __init__(
+        self,
+        traffic: TrafficSpec,
+        lanes: int,
+        max_waiting_per_lane: int,
+        next_id: int = 0,
+        waiting: dict[str, int] | None = None,
+        rejected: int = 0,
+    ) -> None:
         self.traffic = traffic
         self.lanes = lanes
         self.max_waiting_per_lane = int(max_waiting_per_lane)
         self.next_id = next_id
         self.next_arrival: np.ndarray | None = None
-        self.waiting: dict[str, int] = dict(waiting or {})   # added to SUMO, maybe not yet entered -> lane
+        self.waiting: dict[str, int] = dict(waiting or {})  # added to SUMO, maybe not yet entered -> lane
         self.rejected = rejected
         #: the earliest next arrival of any lane [s] (-inf: not drawn yet; inf: no flow), so that a step
         #: with no arrival due costs one comparison (``spawn`` does nothing before it)
@@ -202,7 +235,7 @@ class _Arrivals:
         rate = tr.flow_veh_per_h_per_lane / 3600.0
         if self.next_arrival is None:
             self.next_arrival = now + rng.exponential(1.0 / rate, self.lanes)
-        waiting = None   # per lane, asked of SUMO only in a step with an arrival
+        waiting = None  # per lane, asked of SUMO only in a step with an arrival
         lo, hi = CAR_SPEED_FACTOR_BOUNDS
         for lane in range(self.lanes):
             while self.next_arrival[lane] <= now + 1e-9:
@@ -218,8 +251,15 @@ class _Arrivals:
                 if waiting[lane] >= self.max_waiting_per_lane:
                     self.rejected += 1
                 else:
-                    libsumo.vehicle.add(vid, ROUTE_ID, typeID="truck" if truck else "car", depart="now",
-                                        departLane=str(lane), departPos="base", departSpeed="max")
+                    libsumo.vehicle.add(
+                        vid,
+                        ROUTE_ID,
+                        typeID="truck" if truck else "car",
+                        depart="now",
+                        departLane=str(lane),
+                        departPos="base",
+                        departSpeed="max",
+                    )
                     libsumo.vehicle.setSpeedFactor(vid, speed_factor)
                     if not tr.lane_changes:
                         libsumo.vehicle.setLaneChangeMode(vid, 0)
@@ -285,7 +325,7 @@ def warm_states_made() -> int:
 def clear_warm_cache() -> None:
     """Forget (and delete) this process's cached warm states."""
     for ws in _WARM_CACHE.values():
-        if _CACHE_DIR is not None and ws.path.parent == _CACHE_DIR:   # never a shared folder's (WARM_DIR_ENV)
+        if _CACHE_DIR is not None and ws.path.parent == _CACHE_DIR:  # never a shared folder's (WARM_DIR_ENV)
             ws.path.unlink(missing_ok=True)
     _WARM_CACHE.clear()
 
@@ -301,9 +341,17 @@ def warmup_config(road: str, traffic: TrafficSpec, step_s: float, max_waiting_pe
     if road not in _NET_DIGEST:
         _NET_DIGEST[road] = hashlib.sha256(net_file.read_bytes()).hexdigest()
     spec = {f.name: getattr(traffic, f.name) for f in fields(traffic) if f.name not in POST_WARMUP_FIELDS}
-    return {"version": WARMUP_VERSION, "sumo": libsumo.getVersion()[1], "road": road, "net": _NET_DIGEST[road],
-            "traffic": spec, "vtypes": _traffic_vtype_lines(traffic), "step_s": round(float(step_s), 9),
-            "max_waiting_per_lane": int(max_waiting_per_lane), "state_precision": STATE_PRECISION}
+    return {
+        "version": WARMUP_VERSION,
+        "sumo": libsumo.getVersion()[1],
+        "road": road,
+        "net": _NET_DIGEST[road],
+        "traffic": spec,
+        "vtypes": _traffic_vtype_lines(traffic),
+        "step_s": round(float(step_s), 9),
+        "max_waiting_per_lane": int(max_waiting_per_lane),
+        "state_precision": STATE_PRECISION,
+    }
 
 
 def _digest(obj) -> str:
@@ -316,8 +364,9 @@ def warmup_index(seed: int, pool: int) -> int:
     return int(ss.generate_state(1, np.uint64)[0] % np.uint64(pool))
 
 
-def warmup_seed(road: str, traffic: TrafficSpec, step_s: float, seed: int,
-                max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> tuple[np.random.SeedSequence, int | None, str]:
+def warmup_seed(
+    road: str, traffic: TrafficSpec, step_s: float, seed: int, max_waiting_per_lane: int = MAX_WAITING_PER_LANE
+) -> tuple[np.random.SeedSequence, int | None, str]:
     """(SeedSequence of the warm-up, pool index or None, cache key) for a sample ``seed``.
 
     ``traffic.warmup_pool`` = 0: the warm-up is seeded by the sample seed alone (its
@@ -334,9 +383,16 @@ def warmup_seed(road: str, traffic: TrafficSpec, step_s: float, seed: int,
     return ss, index, _digest({"config": config, "entropy": str(ss.entropy), "spawn_key": list(ss.spawn_key)})
 
 
-def make_warm_state(road: str, traffic: TrafficSpec, step_s: float, ss: np.random.SeedSequence, path: Path,
-                    max_waiting_per_lane: int = MAX_WAITING_PER_LANE, index: int | None = None,
-                    key: str = "") -> WarmState:
+def make_warm_state(
+    road: str,
+    traffic: TrafficSpec,
+    step_s: float,
+    ss: np.random.SeedSequence,
+    path: Path,
+    max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
+    index: int | None = None,
+    key: str = "",
+) -> WarmState:
     """Run a warm-up in its own libsumo session and save its state to ``path``.
 
     The session has the traffic only (no ego, no lead), SUMO seed and numpy Generator
@@ -365,17 +421,24 @@ def make_warm_state(road: str, traffic: TrafficSpec, step_s: float, ss: np.rando
             for _ in range(n_warm - 1):
                 arrivals.spawn(rng, libsumo.simulation.getTime())
                 libsumo.simulationStep()
-            arrivals.waiting_per_lane()      # prune the entered ones
+            arrivals.waiting_per_lane()  # prune the entered ones
             libsumo.simulation.saveState(str(path))
             time_s = libsumo.simulation.getTime()
         finally:
             libsumo.close()
-    return WarmState(Path(path), time_s, arrivals.next_id, tuple(arrivals.waiting.items()), arrivals.rejected,
-                     index, key)
+    return WarmState(
+        Path(path), time_s, arrivals.next_id, tuple(arrivals.waiting.items()), arrivals.rejected, index, key
+    )
 
 
-def warm_state(road: str, traffic: TrafficSpec, step_s: float, seed: int, workdir: Path,
-               max_waiting_per_lane: int = MAX_WAITING_PER_LANE) -> WarmState:
+def warm_state(
+    road: str,
+    traffic: TrafficSpec,
+    step_s: float,
+    seed: int,
+    workdir: Path,
+    max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
+) -> WarmState:
     """The warm state a run with sample ``seed`` starts from (made now, or cached).
 
     Pool 0: made in ``workdir`` (the bridge's own directory) for this run only. Pool
@@ -392,8 +455,9 @@ def warm_state(road: str, traffic: TrafficSpec, step_s: float, seed: int, workdi
     if shared:
         ws = _shared_warm_state(Path(shared), road, traffic, step_s, ss, max_waiting_per_lane, index, key)
     else:
-        ws = make_warm_state(road, traffic, step_s, ss, _cache_dir() / f"{key[:32]}.xml", max_waiting_per_lane,
-                             index, key)
+        ws = make_warm_state(
+            road, traffic, step_s, ss, _cache_dir() / f"{key[:32]}.xml", max_waiting_per_lane, index, key
+        )
     _WARM_CACHE[key] = ws
     return ws
 
@@ -413,10 +477,17 @@ def _read_shared(state: Path, meta: Path, index: int, key: str) -> WarmState | N
         return None
     try:
         m = json.loads(meta.read_text())
-        return WarmState(state, float(m["time_s"]), int(m["next_id"]),
-                         tuple((str(a), int(b)) for a, b in m["waiting"]), int(m["rejected"]), index, key)
+        return WarmState(
+            state,
+            float(m["time_s"]),
+            int(m["next_id"]),
+            tuple((str(a), int(b)) for a, b in m["waiting"]),
+            int(m["rejected"]),
+            index,
+            key,
+        )
     except (OSError, ValueError, KeyError, TypeError):
-        return None   # unreadable: make it again
+        return None  # unreadable: make it again
 
 
 @contextlib.contextmanager
@@ -425,7 +496,7 @@ def _exclusive(lock_path: Path):
     killed); no lock where ``fcntl`` is missing (then two processes may both make a state: same file)."""
     try:
         import fcntl
-    except ImportError:   # not POSIX
+    except ImportError:  # not POSIX
         yield
         return
     with open(lock_path, "a") as fh:
@@ -436,8 +507,9 @@ def _exclusive(lock_path: Path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _shared_warm_state(folder: Path, road: str, traffic: TrafficSpec, step_s: float, ss, max_waiting_per_lane: int,
-                       index: int, key: str) -> WarmState:
+def _shared_warm_state(
+    folder: Path, road: str, traffic: TrafficSpec, step_s: float, ss, max_waiting_per_lane: int, index: int, key: str
+) -> WarmState:
     folder.mkdir(parents=True, exist_ok=True)
     name = f"{key[:32]}-{_SOURCE_DIGEST}"
     state, meta = folder / f"{name}.xml", folder / f"{name}.json"
@@ -447,15 +519,18 @@ def _shared_warm_state(folder: Path, road: str, traffic: TrafficSpec, step_s: fl
     # one process makes it while the others that need it wait, then load it (two workers needing the
     # same state at once both made it before: 2 of 39 warm-ups in a batch of 48 traffic samples)
     with _exclusive(folder / f".{name}.lock"):
-        found = _read_shared(state, meta, index, key)   # made while we waited
+        found = _read_shared(state, meta, index, key)  # made while we waited
         if found is not None:
             return found
         tmp = folder / f".{name}.{os.getpid()}.xml"
         ws = make_warm_state(road, traffic, step_s, ss, tmp, max_waiting_per_lane, index, key)
         os.replace(tmp, state)
         tmp_meta = folder / f".{name}.{os.getpid()}.json"
-        tmp_meta.write_text(json.dumps({"time_s": ws.time_s, "next_id": ws.next_id, "waiting": list(ws.waiting),
-                                        "rejected": ws.rejected}))
+        tmp_meta.write_text(
+            json.dumps(
+                {"time_s": ws.time_s, "next_id": ws.next_id, "waiting": list(ws.waiting), "rejected": ws.rejected}
+            )
+        )
         os.replace(tmp_meta, meta)
     return WarmState(state, ws.time_s, ws.next_id, ws.waiting, ws.rejected, index, key)
 
@@ -506,12 +581,23 @@ class EgoBridge:
     cross-check; options that change the dynamics are the caller's responsibility.
     """
 
-    def __init__(self, *, road: str, step_s: float, seed: int, rng: np.random.Generator,
-                 ego_lane: int, ego_front_m: float, ego_speed_mps: float,
-                 lead: tuple[float, float, float] | None = None,
-                 traffic: TrafficSpec | None = None, ego_length_m: float = 4.5,
-                 sensor_range_m: float = 200.0, max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
-                 extra_sumo_args: tuple[str, ...] | list[str] = ()) -> None:
+    def __init__(
+        self,
+        *,
+        road: str,
+        step_s: float,
+        seed: int,
+        rng: np.random.Generator,
+        ego_lane: int,
+        ego_front_m: float,
+        ego_speed_mps: float,
+        lead: tuple[float, float, float] | None = None,
+        traffic: TrafficSpec | None = None,
+        ego_length_m: float = 4.5,
+        sensor_range_m: float = 200.0,
+        max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
+        extra_sumo_args: tuple[str, ...] | list[str] = (),
+    ) -> None:
         global _ACTIVE
         if simulation_open():
             raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
@@ -523,7 +609,7 @@ class EgoBridge:
         self.sensor_range_m = sensor_range_m
         self.ego_length_m = ego_length_m
         self._open = False
-        self._forked = False   # forked_copy()
+        self._forked = False  # forked_copy()
         lead_length_m = lead[2] if lead is not None else 4.5
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
@@ -542,12 +628,16 @@ class EgoBridge:
         routes = Path(self._tmp.name) / "ego.rou.xml"
         vehicles = [f'    <route id="{ROUTE_ID}" edges="road"/>']
         if lead is not None:
-            vehicles.append(f'    <vehicle id="{LEAD_ID}" type="{LEAD_TYPE}" route="{ROUTE_ID}" depart="{self.insert_s:.3f}" '
-                            f'departLane="{ego_lane}" departPos="{float(lead[0] + lead[2])!r}" '
-                            f'departSpeed="{float(lead[1])!r}" insertionChecks="none"/>')
-        vehicles.append(f'    <vehicle id="{EGO_ID}" type="{EGO_TYPE}" route="{ROUTE_ID}" depart="{self.insert_s:.3f}" '
-                        f'departLane="{ego_lane}" departPos="{float(ego_front_m)!r}" departSpeed="{float(ego_speed_mps)!r}" '
-                        f'insertionChecks="none"/>')
+            vehicles.append(
+                f'    <vehicle id="{LEAD_ID}" type="{LEAD_TYPE}" route="{ROUTE_ID}" depart="{self.insert_s:.3f}" '
+                f'departLane="{ego_lane}" departPos="{float(lead[0] + lead[2])!r}" '
+                f'departSpeed="{float(lead[1])!r}" insertionChecks="none"/>'
+            )
+        vehicles.append(
+            f'    <vehicle id="{EGO_ID}" type="{EGO_TYPE}" route="{ROUTE_ID}" depart="{self.insert_s:.3f}" '
+            f'departLane="{ego_lane}" departPos="{float(ego_front_m)!r}" departSpeed="{float(ego_speed_mps)!r}" '
+            f'insertionChecks="none"/>'
+        )
         routes.write_text("<routes>\n" + "\n".join(vehicles) + "\n</routes>\n")
         self._ego_spec = (ego_lane, ego_front_m, ego_speed_mps)
         args = _sumo_args(self.net_file, add, routes, step_s, seed)
@@ -555,8 +645,10 @@ class EgoBridge:
         # e.g. SUMO's SSM device, ("--device.ssm.probability", "1", "--device.ssm.file", path)
         if isinstance(extra_sumo_args, str) or not all(isinstance(a, str) for a in extra_sumo_args):
             self._tmp.cleanup()
-            raise ValueError("EgoBridge: extra_sumo_args must be a sequence of strings (SUMO command-line "
-                             f"tokens), got {extra_sumo_args!r}")
+            raise ValueError(
+                "EgoBridge: extra_sumo_args must be a sequence of strings (SUMO command-line "
+                f"tokens), got {extra_sumo_args!r}"
+            )
         args += list(extra_sumo_args)
         if self.warm_state is not None:
             args += ["--load-state", str(self.warm_state.path)]
@@ -569,11 +661,18 @@ class EgoBridge:
         _ACTIVE = self
         self._lane_y = [libsumo.lane.getShape(f"road_{i}")[0][1] for i in range(self.lanes)]
         ws = self.warm_state
-        self._arrivals = (_Arrivals(traffic, self.lanes, max_waiting_per_lane,
-                                    *((ws.next_id, dict(ws.waiting), ws.rejected) if ws is not None else ()))
-                          if traffic is not None else None)
+        self._arrivals = (
+            _Arrivals(
+                traffic,
+                self.lanes,
+                max_waiting_per_lane,
+                *((ws.next_id, dict(ws.waiting), ws.rejected) if ws is not None else ()),
+            )
+            if traffic is not None
+            else None
+        )
         self._braking: dict[str, tuple[float, float]] = {}  # vehicle -> (decel, end time)
-        self._events: list[tuple[float, int, str]] = []    # (time [s], sequence number, vehicle): a heap
+        self._events: list[tuple[float, int, str]] = []  # (time [s], sequence number, vehicle): a heap
         self._event_seq = 0
         hb = traffic.hard_braking if traffic is not None else None
         self._hb_rate_per_s = hb.rate_per_veh_h / 3600.0 if hb is not None else 0.0
@@ -582,8 +681,8 @@ class EgoBridge:
         self.lead_present = lead is not None
         self.hard_braking_events = 0
         self._ego_y = self._lane_y[ego_lane]
-        self._follower_id, self._follower_min_gap_m = "", math.nan   # the last follower seen and its minGap [m]
-        self._sumo_step = libsumo.simulationStep   # start() takes the C++ step itself when no step listeners
+        self._follower_id, self._follower_min_gap_m = "", math.nan  # the last follower seen and its minGap [m]
+        self._sumo_step = libsumo.simulationStep  # start() takes the C++ step itself when no step listeners
 
     # bookkeeping of the arrivals (names the tests and benchmarks use)
     @property
@@ -614,8 +713,11 @@ class EgoBridge:
         lane, front, _ = self._ego_spec
         if self.warm_state is not None and self._hb_rate_per_s > 0:
             # the loaded traffic's hard-braking clocks, drawn in insertion (id) order
-            ours = [vid for vid in libsumo.vehicle.getIDList() + libsumo.simulation.getPendingVehicles()
-                    if vid[:1] == "t" and vid[1:].isdigit()]
+            ours = [
+                vid
+                for vid in libsumo.vehicle.getIDList() + libsumo.simulation.getPendingVehicles()
+                if vid[:1] == "t" and vid[1:].isdigit()
+            ]
             for vid in sorted(set(ours), key=lambda x: int(x[1:])):
                 self._schedule(vid, self.time_s, self.rng)
         for k in range(self._pre_steps):
@@ -638,8 +740,16 @@ class EgoBridge:
         # wrapper, when no TraCI step listener is registered (the wrapper then does nothing more)
         listeners = getattr(getattr(libsumo, "_stepManager", None), "_stepListeners", None)
         step = getattr(getattr(libsumo, "_libsumo", None), "simulation_step", None)
-        self._sumo_step = step if (isinstance(listeners, dict) and not listeners and step is not None
-                                   and libsumo.simulationStep.__module__ == "libsumo") else libsumo.simulationStep
+        self._sumo_step = (
+            step
+            if (
+                isinstance(listeners, dict)
+                and not listeners
+                and step is not None
+                and libsumo.simulationStep.__module__ == "libsumo"
+            )
+            else libsumo.simulationStep
+        )
         return self.surroundings(())
 
     def _clear_place(self, lane: int, front_m: float, behind_m: float = 30.0) -> None:
@@ -655,12 +765,18 @@ class EgoBridge:
     # -- per step ----------------------------------------------------------------------
     def step(self, ego_front_m: float, ego_speed_mps: float, lead_speed_next_mps: float | None = None) -> Surroundings:
         """Mirror the ego (state at the END of this step), drive the lead, advance SUMO, read back."""
-        lid, gap, ls, la, fid, fgap, fs, collisions = self.advance(ego_front_m, ego_speed_mps, lead_speed_next_mps,
-                                                                   collisions=True)
+        lid, gap, ls, la, fid, fgap, fs, collisions = self.advance(
+            ego_front_m, ego_speed_mps, lead_speed_next_mps, collisions=True
+        )
         return Surroundings(self.time_s - getattr(self, "_t0", 0.0), lid, gap, ls, la, fid, fgap, fs, collisions)
 
-    def advance(self, ego_front_m: float, ego_speed_mps: float, lead_speed_next_mps: float | None = None,
-                collisions: bool = False) -> tuple:
+    def advance(
+        self,
+        ego_front_m: float,
+        ego_speed_mps: float,
+        lead_speed_next_mps: float | None = None,
+        collisions: bool = False,
+    ) -> tuple:
         """:meth:`step` as a plain tuple, what a run's loop reads every SUMO step:
         (leader id, gap [m], leader speed [m/s], leader acceleration [m/s^2], follower id,
         follower gap [m], follower speed [m/s], SUMO's collisions), the fields of
@@ -684,9 +800,9 @@ class EgoBridge:
             if self._hb_rate_per_s > 0 and (self._braking or (self._events and self._events[0][0] <= now)):
                 self._hard_braking(ego_front_m, now)
         self._sumo_step()
-        col = (tuple((c.collider, c.victim) for c in lib.simulation_getCollisions()) if collisions else None)
+        col = tuple((c.collider, c.victim) for c in lib.simulation_getCollisions()) if collisions else None
         rng_m = self.sensor_range_m
-        lid, d = lib.vehicle_getLeader(EGO_ID, rng_m)   # ('', -1): none
+        lid, d = lib.vehicle_getLeader(EGO_ID, rng_m)  # ('', -1): none
         if lid and d + EGO_MIN_GAP_M <= rng_m:
             gap = d + EGO_MIN_GAP_M
             ls, la = lib.vehicle_getSpeed(lid), lib.vehicle_getAcceleration(lid)
@@ -694,9 +810,9 @@ class EgoBridge:
             lid, gap, ls, la = "", math.inf, math.nan, math.nan
         fid, d = lib.vehicle_getFollower(EGO_ID, rng_m)
         if fid:
-            if fid != self._follower_id:   # a vehicle's minGap is its type's: asked once per follower
+            if fid != self._follower_id:  # a vehicle's minGap is its type's: asked once per follower
                 self._follower_id, self._follower_min_gap_m = fid, lib.vehicle_getMinGap(fid)
-            fgap = d + self._follower_min_gap_m   # SUMO's follower gap excludes the follower's minGap
+            fgap = d + self._follower_min_gap_m  # SUMO's follower gap excludes the follower's minGap
             fs = lib.vehicle_getSpeed(fid)
         else:
             fid, fgap, fs = "", math.inf, math.nan
@@ -727,8 +843,9 @@ class EgoBridge:
         """
         if not math.isfinite(gap_m):
             return set_speed_mps
-        follow = _lib.vehicle_getFollowSpeed(EGO_ID, float(ego_speed_mps), float(gap_m - EGO_MIN_GAP_M),
-                                             float(leader_speed_mps), 4.5)
+        follow = _lib.vehicle_getFollowSpeed(
+            EGO_ID, float(ego_speed_mps), float(gap_m - EGO_MIN_GAP_M), float(leader_speed_mps), 4.5
+        )
         return min(set_speed_mps, max(follow, 0.0))
 
     # -- traffic -----------------------------------------------------------------------
@@ -764,17 +881,17 @@ class EgoBridge:
         if self._hb_rate_per_s <= 0:
             return
         hb = self.traffic.hard_braking
-        now = self.time_s if now is None else now   # SUMO's time at this step's start [s]
+        now = self.time_s if now is None else now  # SUMO's time at this step's start [s]
         v = libsumo.vehicle
         get_speed, set_speed, step_s = _lib.vehicle_getSpeed, _lib.vehicle_setSpeed, self.step_s
         for vid, (decel, end) in list(self._braking.items()):
             try:
                 speed = get_speed(vid)
-            except libsumo.TraCIException:      # it left the road
+            except libsumo.TraCIException:  # it left the road
                 del self._braking[vid]
                 continue
             if now >= end or speed <= 0.0:
-                set_speed(vid, -1)                    # back to its car-following model
+                set_speed(vid, -1)  # back to its car-following model
                 v.setSpeedMode(vid, SPEED_MODE_DEFAULT)
                 del self._braking[vid]
             else:
@@ -784,8 +901,8 @@ class EgoBridge:
             t, _, vid = heapq.heappop(events)
             if vid not in self._braking:
                 try:
-                    pos = v.getLanePosition(vid)     # a vehicle still waiting to enter: -2^30
-                except libsumo.TraCIException:       # it left the road (or was removed): no more events
+                    pos = v.getLanePosition(vid)  # a vehicle still waiting to enter: -2^30
+                except libsumo.TraCIException:  # it left the road (or was removed): no more events
                     continue
                 if abs(pos - ego_front_m) <= hb.radius_m:
                     decel = self.rng.uniform(hb.decel_min_mps2, hb.decel_max_mps2)
@@ -800,7 +917,7 @@ class EgoBridge:
     def close(self) -> None:
         if self._open:
             self._open = False
-            if self._forked:   # a forked copy: its SUMO goes with the process; the files are the original's
+            if self._forked:  # a forked copy: its SUMO goes with the process; the files are the original's
                 return
             libsumo.close()
             self._tmp.cleanup()

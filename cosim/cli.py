@@ -38,13 +38,12 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:   # imported where a table is made: a batch worker (which imports this module) needs none
+if TYPE_CHECKING:  # imported where a table is made: a batch worker (which imports this module) needs none
     import pandas as pd
 
 from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S
 from cosim import outputs
 from cosim.outputs import OutputError
-
 
 
 def _positive_seconds(text: str) -> float:
@@ -65,80 +64,158 @@ def _out_folder(text: str) -> Path:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="aeb-cosim", description="Hierarchical AEB co-simulated with SUMO",
-                                epilog="Start with `aeb-cosim paper`: the paper's scenario with both slip "
-                                       "controllers, results in results/paper. `aeb-cosim COMMAND --help` "
-                                       "for a command's options.")
+    p = argparse.ArgumentParser(
+        prog="aeb-cosim",
+        description="Hierarchical AEB co-simulated with SUMO",
+        epilog="Start with `aeb-cosim paper`: the paper's scenario with both slip "
+        "controllers, results in results/paper. `aeb-cosim COMMAND --help` "
+        "for a command's options.",
+    )
     sub = p.add_subparsers(dest="command")
     paper = sub.add_parser("paper", help="run the paper's scenario (section 3) headless")
-    paper.add_argument("--controller", choices=CONTROLLERS + ("both",), default="both",
-                       help="the paper's AEB with SMC or LQR slip control, or a baseline (ttc, none); "
-                            "both = smc and lqr (default)")
-    paper.add_argument("--out", type=_out_folder, default=Path("results/paper"),
-                       help="output folder (default: results/paper)")
-    paper.add_argument("--ego-step", type=_positive_seconds, default=1e-3,
-                       help=f"ego control/integration step in s, {EGO_STEP_MIN_S:g} to {EGO_STEP_MAX_S:g} (the range in "
-                            "which the integrator is shown accurate; default 0.001)")
-    paper.add_argument("--sumo-step", type=_positive_seconds, default=0.01,
-                       help="SUMO step in s, a whole multiple of the ego step (default 0.01)")
+    paper.add_argument(
+        "--controller",
+        choices=CONTROLLERS + ("both",),
+        default="both",
+        help="the paper's AEB with SMC or LQR slip control, or a baseline (ttc, none); both = smc and lqr (default)",
+    )
+    paper.add_argument(
+        "--out", type=_out_folder, default=Path("results/paper"), help="output folder (default: results/paper)"
+    )
+    paper.add_argument(
+        "--ego-step",
+        type=_positive_seconds,
+        default=1e-3,
+        help=f"ego control/integration step in s, {EGO_STEP_MIN_S:g} to {EGO_STEP_MAX_S:g} (the range in "
+        "which the integrator is shown accurate; default 0.001)",
+    )
+    paper.add_argument(
+        "--sumo-step",
+        type=_positive_seconds,
+        default=0.01,
+        help="SUMO step in s, a whole multiple of the ego step (default 0.01)",
+    )
     paper.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     paper.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     run = sub.add_parser("run", help="run one scenario (a TOML file, or a preset name: see cosim/scenarios/)")
     run.add_argument("scenario", help="path to a .toml file, or a preset: paper, ccrs, ccrm, ccrb, traffic")
-    run.add_argument("--controller", choices=CONTROLLERS, default=None,
-                     help="override the scenario's controller (ttc, none: the baselines)")
-    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a scenario field, e.g. --set ego_speed_kmh=60 or --set traffic.warmup_s=30")
-    run.add_argument("--out", type=_out_folder, default=None, help="output folder (default: results/runs/<scenario name>)")
+    run.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        default=None,
+        help="override the scenario's controller (ttc, none: the baselines)",
+    )
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario field, e.g. --set ego_speed_kmh=60 or --set traffic.warmup_s=30",
+    )
+    run.add_argument(
+        "--out", type=_out_folder, default=None, help="output folder (default: results/runs/<scenario name>)"
+    )
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     ncap = sub.add_parser("ncap", help="run the Euro NCAP CCRs/CCRm/CCRb grid")
-    ncap.add_argument("--controller", choices=CONTROLLERS + ("both",), default="both",
-                      help="the controller (ttc, none: the baselines); both: smc and lqr (default)")
-    ncap.add_argument("--out", type=_out_folder, default=Path("results/ncap"), help="output folder (default: results/ncap)")
+    ncap.add_argument(
+        "--controller",
+        choices=CONTROLLERS + ("both",),
+        default="both",
+        help="the controller (ttc, none: the baselines); both: smc and lqr (default)",
+    )
+    ncap.add_argument(
+        "--out", type=_out_folder, default=Path("results/ncap"), help="output folder (default: results/ncap)"
+    )
     ncap.add_argument("--subset", action="store_true", help="only a small representative subset of the grid")
-    ncap.add_argument("--force", action="store_true",
-                      help=FORCE_HELP + "; without it, the same command continues an interrupted grid")
+    ncap.add_argument(
+        "--force", action="store_true", help=FORCE_HELP + "; without it, the same command continues an interrupted grid"
+    )
 
-    batch = sub.add_parser("batch", help="run a sampled batch of scenarios on worker processes or a Dask cluster",
-                           description="Run the samples of a batch configuration (or, with --replay, one sample "
-                                       "of a finished batch folder again, with its traces).")
-    batch.add_argument("config", metavar="CONFIG.toml|DIR",
-                       help="the batch configuration; with --replay, the batch's output folder")
-    batch.add_argument("--n", type=_whole(1), default=None, metavar="N", help="number of samples (overrides the config's n)")
-    batch.add_argument("--seed", type=_whole(0), default=None, metavar="S", help="sampling seed (overrides the config's seed)")
-    batch.add_argument("--workers", type=_whole(1), default=None, metavar="W",
-                       help="worker processes, or the LocalCluster's with --scheduler local (default: one per core, "
-                            "here %d); with --scheduler ADDRESS it only sizes the chunks" % (os.cpu_count() or 1))
-    batch.add_argument("--scheduler", default=None, metavar="local|ADDRESS",
-                       help="run on Dask: 'local' starts a LocalCluster of --workers processes, tcp://HOST:PORT "
-                            "connects to a running scheduler (default: local worker processes, no Dask)")
-    batch.add_argument("--out", type=_out_folder, default=None, metavar="DIR",
-                       help="output folder (default: results/<config name>)")
-    batch.add_argument("--traces", choices=("none", "collisions", "all"), default="none",
-                       help="keep the traces of no run, of runs with a collision, or of all, in DIR/traces "
-                            "(default: none)")
-    batch.add_argument("--chunk-size", type=_whole(1), default=None, metavar="C",
-                       help="samples per chunk handed to a worker, all chunks that size (default: guided, chunks "
-                            "of up to min(500, samples / (4 workers)) that shrink towards the end, each at most "
-                            "1/(2 workers) of the samples left and at least 32, so the workers finish together)")
-    batch.add_argument("--force", action="store_true",
-                       help=FORCE_HELP + "; without it, the same command continues an interrupted batch")
-    batch.add_argument("--replay", type=_whole(0), default=None, metavar="ID",
-                       help="run sample ID of the batch in folder DIR again, writing DIR/replay/ID/")
-    batch.add_argument("--controller", choices=CONTROLLERS, default=None,
-                       help="with --replay: only this controller (default: the batch's controllers)")
+    batch = sub.add_parser(
+        "batch",
+        help="run a sampled batch of scenarios on worker processes or a Dask cluster",
+        description="Run the samples of a batch configuration (or, with --replay, one sample "
+        "of a finished batch folder again, with its traces).",
+    )
+    batch.add_argument(
+        "config", metavar="CONFIG.toml|DIR", help="the batch configuration; with --replay, the batch's output folder"
+    )
+    batch.add_argument(
+        "--n", type=_whole(1), default=None, metavar="N", help="number of samples (overrides the config's n)"
+    )
+    batch.add_argument(
+        "--seed", type=_whole(0), default=None, metavar="S", help="sampling seed (overrides the config's seed)"
+    )
+    batch.add_argument(
+        "--workers",
+        type=_whole(1),
+        default=None,
+        metavar="W",
+        help="worker processes, or the LocalCluster's with --scheduler local (default: one per core, "
+        "here %d); with --scheduler ADDRESS it only sizes the chunks" % (os.cpu_count() or 1),
+    )
+    batch.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="local|ADDRESS",
+        help="run on Dask: 'local' starts a LocalCluster of --workers processes, tcp://HOST:PORT "
+        "connects to a running scheduler (default: local worker processes, no Dask)",
+    )
+    batch.add_argument(
+        "--out", type=_out_folder, default=None, metavar="DIR", help="output folder (default: results/<config name>)"
+    )
+    batch.add_argument(
+        "--traces",
+        choices=("none", "collisions", "all"),
+        default="none",
+        help="keep the traces of no run, of runs with a collision, or of all, in DIR/traces (default: none)",
+    )
+    batch.add_argument(
+        "--chunk-size",
+        type=_whole(1),
+        default=None,
+        metavar="C",
+        help="samples per chunk handed to a worker, all chunks that size (default: guided, chunks "
+        "of up to min(500, samples / (4 workers)) that shrink towards the end, each at most "
+        "1/(2 workers) of the samples left and at least 32, so the workers finish together)",
+    )
+    batch.add_argument(
+        "--force",
+        action="store_true",
+        help=FORCE_HELP + "; without it, the same command continues an interrupted batch",
+    )
+    batch.add_argument(
+        "--replay",
+        type=_whole(0),
+        default=None,
+        metavar="ID",
+        help="run sample ID of the batch in folder DIR again, writing DIR/replay/ID/",
+    )
+    batch.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        default=None,
+        help="with --replay: only this controller (default: the batch's controllers)",
+    )
 
-    report = sub.add_parser("report", help="turn a batch, ncap, paper or run folder into DIR/report.html",
-                            description="Write DIR/report.html: the folder's tables and figures in one "
-                                        "self-contained page (readable offline), and print its path.")
-    report.add_argument("folder", type=Path, metavar="DIR", help="an output folder of aeb-cosim batch, ncap, paper or run")
+    report = sub.add_parser(
+        "report",
+        help="turn a batch, ncap, paper or run folder into DIR/report.html",
+        description="Write DIR/report.html: the folder's tables and figures in one "
+        "self-contained page (readable offline), and print its path.",
+    )
+    report.add_argument(
+        "folder", type=Path, metavar="DIR", help="an output folder of aeb-cosim batch, ncap, paper or run"
+    )
     return p
 
 
 def _whole(lowest: int):
     """An argparse type: a whole number >= ``lowest``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -147,12 +224,14 @@ def _whole(lowest: int):
         if value < lowest:
             raise argparse.ArgumentTypeError(f"expected a whole number >= {lowest}, got {text}")
         return value
+
     return parse
 
 
 #: Help text of ``--force`` (all three commands).
-FORCE_HELP = ("replace the results of a different run in the output folder (removes only the files this "
-              "tool writes there)")
+FORCE_HELP = (
+    "replace the results of a different run in the output folder (removes only the files this tool writes there)"
+)
 
 
 def run_paper_command(args: argparse.Namespace) -> int:
@@ -167,8 +246,11 @@ def run_paper_command(args: argparse.Namespace) -> int:
         return 2
     controllers = ["smc", "lqr"] if args.controller == "both" else [args.controller]
     out: Path = args.out
-    manifest = outputs.make_manifest("paper", _argv(args), {
-        "controllers": controllers, "scenarios": {c: scenario_to_dict(scenario.scenario(c)) for c in controllers}})
+    manifest = outputs.make_manifest(
+        "paper",
+        _argv(args),
+        {"controllers": controllers, "scenarios": {c: scenario_to_dict(scenario.scenario(c)) for c in controllers}},
+    )
     outputs.claim_out_dir(out, manifest, args.force)
     summaries = []
     try:
@@ -176,15 +258,24 @@ def run_paper_command(args: argparse.Namespace) -> int:
             run = run_paper(c, scenario)
             outputs.write_parquet(out / f"trace_{c}.parquet", run.trace)
             if not args.no_figures:
-                label = RunLabel("paper", scenario.ego_step_s, scenario.sumo_step_s,
-                                 f"mu = {scenario.mu:g}, margin {scenario.margin_m:g} m")
-                outputs.write_figures(out / "figures", lambda tmp, run=run, c=c, label=label: paper_figures(
-                    run.trace, c, tmp, run.summary["t_release_s"], run.summary["t_reengage_s"], label))
+                label = RunLabel(
+                    "paper",
+                    scenario.ego_step_s,
+                    scenario.sumo_step_s,
+                    f"mu = {scenario.mu:g}, margin {scenario.margin_m:g} m",
+                )
+                outputs.write_figures(
+                    out / "figures",
+                    lambda tmp, run=run, c=c, label=label: paper_figures(
+                        run.trace, c, tmp, run.summary["t_release_s"], run.summary["t_reengage_s"], label
+                    ),
+                )
             summaries.append(run.summary)
-            outputs.write_json(out / "summary.json", summaries)   # after each controller: a finished one is kept
+            outputs.write_json(out / "summary.json", summaries)  # after each controller: a finished one is kept
     except KeyboardInterrupt:
-        return _interrupted("paper", f"{len(summaries)} of {len(controllers)} controller(s) finished, "
-                                     f"their results are in {out}/")
+        return _interrupted(
+            "paper", f"{len(summaries)} of {len(controllers)} controller(s) finished, their results are in {out}/"
+        )
     outputs.finish_manifest(out, manifest)
     print(results_table(summaries).to_string())
     print(f"\nego step {scenario.ego_step_s} s, SUMO step {scenario.sumo_step_s} s; results in {out}/")
@@ -195,13 +286,23 @@ def results_table(summaries: list[dict]) -> pd.DataFrame:
     """Our figures beside the paper's, one column per (controller, source)."""
     from cosim.paper import PAPER_REPORTS
 
-    keys = ["collision", "min_gap_m", "final_gap_m", "t_release_s", "t_reengage_s", "t_stop_s",
-            "stopping_distance_m", "slip_error_pct_front", "slip_error_pct_rear", "wall_time_s"]
+    keys = [
+        "collision",
+        "min_gap_m",
+        "final_gap_m",
+        "t_release_s",
+        "t_reengage_s",
+        "t_stop_s",
+        "stopping_distance_m",
+        "slip_error_pct_front",
+        "slip_error_pct_rear",
+        "wall_time_s",
+    ]
     cols = {}
     for s in summaries:
         c = s["controller"]
         cols[(c, "ours")] = [s[k] for k in keys]
-        cols[(c, "paper")] = [PAPER_REPORTS.get(c, {}).get(k, "") for k in keys]   # the baselines: not in the paper
+        cols[(c, "paper")] = [PAPER_REPORTS.get(c, {}).get(k, "") for k in keys]  # the baselines: not in the paper
     import pandas as pd
 
     df = pd.DataFrame(cols, index=keys)
@@ -214,7 +315,7 @@ def run_command(args: argparse.Namespace) -> int:
 
     try:
         scenario = load_scenario(args.scenario, args.overrides)
-        check_log_fits(scenario)   # before anything is written
+        check_log_fits(scenario)  # before anything is written
     except ScenarioError as exc:
         print(f"aeb-cosim run: {exc}", file=sys.stderr)
         return 2
@@ -253,6 +354,7 @@ def _run_inputs(scenario, controller: str | None) -> dict:
     import hashlib
 
     from cosim.scenario import scenario_to_dict
+
     resolved = scenario if controller is None else dataclasses.replace(scenario, controller=controller)
     inputs: dict = {"scenario": scenario_to_dict(resolved)}
     if resolved.lead is not None and resolved.lead.csv:
@@ -266,11 +368,14 @@ def _ncap_inputs(controllers: list[str], tests) -> dict:
     resolved preset scenario of each family (what a test changes of it are its fields)."""
     from cosim.ncap import FAMILIES
     from cosim.scenario import load_scenario, scenario_to_dict
+
     fields = ("test_id", "family", "ego_speed_kmh", "target_speed_kmh", "target_decel_mps2", "headway_m")
     families = [f for f in FAMILIES if any(t.family == f for t in tests)]
-    return {"controllers": list(controllers),
-            "tests": [{k: getattr(t, k) for k in fields} for t in tests],
-            "presets": {f.lower(): scenario_to_dict(load_scenario(f.lower())) for f in families}}
+    return {
+        "controllers": list(controllers),
+        "tests": [{k: getattr(t, k) for k in fields} for t in tests],
+        "presets": {f.lower(): scenario_to_dict(load_scenario(f.lower())) for f in families},
+    }
 
 
 def ncap_command(args: argparse.Namespace) -> int:
@@ -287,29 +392,36 @@ def ncap_command(args: argparse.Namespace) -> int:
     same = outputs.claim_out_dir(out, manifest, args.force)
     store = outputs.ChunkStore(out / outputs.PARTS_DIR)
     keys = [(c, t.test_id) for c in controllers for t in tests]
-    rows = store.finished(keys) if same else {}   # a test that failed (an error row) runs again
+    rows = store.finished(keys) if same else {}  # a test that failed (an error row) runs again
     if rows:
-        print(f"resuming: {len(rows)} of {len(keys)} tests done in {store.folder}/, "
-              f"running the other {len(keys) - len(rows)}", flush=True)
+        print(
+            f"resuming: {len(rows)} of {len(keys)} tests done in {store.folder}/, "
+            f"running the other {len(keys) - len(rows)}",
+            flush=True,
+        )
     try:
-        terminal = sys.stderr.isatty()   # a bar on a terminal, plain lines in a log (as batch does)
+        terminal = sys.stderr.isatty()  # a bar on a terminal, plain lines in a log (as batch does)
         for c in controllers:
             todo = [t for t in tests if (c, t.test_id) not in rows]
-            with tqdm(total=len(tests), initial=len(tests) - len(todo), desc=f"NCAP {c}", unit="test",
-                      disable=not terminal) as bar:
+            with tqdm(
+                total=len(tests), initial=len(tests) - len(todo), desc=f"NCAP {c}", unit="test", disable=not terminal
+            ) as bar:
                 for test in todo:
-                    row = run_ncap_test(test, c)   # a failing test is a row with its error, not a crash
-                    store.save(row)                # on disk as soon as it ends
+                    row = run_ncap_test(test, c)  # a failing test is a row with its error, not a crash
+                    store.save(row)  # on disk as soon as it ends
                     rows[(c, test.test_id)] = row
                     bar.update()
                     if not terminal:
                         done_c = sum((c, t.test_id) in rows for t in tests)
-                        print(f"NCAP {c}: {done_c}/{len(tests)} tests ({test.test_id} done)", file=sys.stderr,
-                              flush=True)
+                        print(
+                            f"NCAP {c}: {done_c}/{len(tests)} tests ({test.test_id} done)", file=sys.stderr, flush=True
+                        )
     except KeyboardInterrupt:
-        saved = sum(store.path(*k).is_file() for k in keys)   # counted on disk: what a resume will find
-        return _interrupted("ncap", f"{saved} of {len(keys)} tests finished, kept in {store.folder}/; "
-                                    "run the same command again to continue")
+        saved = sum(store.path(*k).is_file() for k in keys)  # counted on disk: what a resume will find
+        return _interrupted(
+            "ncap",
+            f"{saved} of {len(keys)} tests finished, kept in {store.folder}/; run the same command again to continue",
+        )
     import pandas as pd
 
     df = pd.DataFrame([rows[k] for k in keys])
@@ -320,20 +432,39 @@ def ncap_command(args: argparse.Namespace) -> int:
     df["colour"], df["points"] = cells["colour"], cells["points"]
     outputs.write_parquet(out / "ncap.parquet", df)
     outputs.finish_manifest(out, manifest)
-    show = ["controller", "test_id", "ego_speed_kmh", "target_speed_kmh", "collision", "impact_speed_kmh",
-            "impact_relative_speed_kmh", "colour", "points"]
+    show = [
+        "controller",
+        "test_id",
+        "ego_speed_kmh",
+        "target_speed_kmh",
+        "collision",
+        "impact_speed_kmh",
+        "impact_relative_speed_kmh",
+        "colour",
+        "points",
+    ]
     print(df[[c for c in show if c in df]].to_string(index=False))
     for c in controllers:
         scored = ncap_score(scoring[scoring["controller"] == c])
-        gate = {True: "passed", False: "FAILED (a CCRs test <= 20 km/h not green: frontal score 0)",
-                None: "not tested (no CCRs test <= 20 km/h)"}[scored.attrs["gate_passed"]]
+        gate = {
+            True: "passed",
+            False: "FAILED (a CCRs test <= 20 km/h not green: frontal score 0)",
+            None: "not tested (no CCRs test <= 20 km/h)",
+        }[scored.attrs["gate_passed"]]
         print(f"\nEuro NCAP 2026 car-to-car rear score, {c} (points; low-speed gate {gate}):")
-        print(scored[["cells", "failed", "green", "yellow", "orange", "brown", "red", "points_available",
-                      "score"]].to_string(float_format=lambda v: f"{v:.3f}"))
-        subset = (f" (--subset: {len(tests)} of the grid's {len(ncap_grid())} tests, not a rating)"
-                  if args.subset else "")
-        print(f"total: {scored.loc['total', 'score']:.3f} of {scored.loc['total', 'points_available']:g} points"
-              + ("" if scored.attrs["complete"] else " (incomplete: a test failed to run)") + subset)
+        print(
+            scored[
+                ["cells", "failed", "green", "yellow", "orange", "brown", "red", "points_available", "score"]
+            ].to_string(float_format=lambda v: f"{v:.3f}")
+        )
+        subset = (
+            f" (--subset: {len(tests)} of the grid's {len(ncap_grid())} tests, not a rating)" if args.subset else ""
+        )
+        print(
+            f"total: {scored.loc['total', 'score']:.3f} of {scored.loc['total', 'points_available']:g} points"
+            + ("" if scored.attrs["complete"] else " (incomplete: a test failed to run)")
+            + subset
+        )
     failed = df["error"].astype(bool).sum() if "error" in df else 0
     if failed:
         print(f"\n{failed} test(s) failed to run; see the 'error' column of ncap.parquet", file=sys.stderr)
@@ -348,35 +479,50 @@ def batch_command(args: argparse.Namespace) -> int:
     if args.replay is not None:
         return _batch_replay(args)
     if args.controller is not None:
-        print("aeb-cosim batch: --controller goes with --replay (a batch runs the config's controllers)",
-              file=sys.stderr)
+        print(
+            "aeb-cosim batch: --controller goes with --replay (a batch runs the config's controllers)", file=sys.stderr
+        )
         return 2
-    if args.scheduler is not None and not (args.scheduler == "local" or "://" in args.scheduler
-                                           or ":" in args.scheduler):
-        print(f"aeb-cosim batch: --scheduler {args.scheduler!r}: expected 'local' or a scheduler address "
-              "such as tcp://HOST:8786", file=sys.stderr)
+    if args.scheduler is not None and not (
+        args.scheduler == "local" or "://" in args.scheduler or ":" in args.scheduler
+    ):
+        print(
+            f"aeb-cosim batch: --scheduler {args.scheduler!r}: expected 'local' or a scheduler address "
+            "such as tcp://HOST:8786",
+            file=sys.stderr,
+        )
         return 2
     path = Path(args.config)
     if path.is_dir():
-        print(f"aeb-cosim batch: {path} is a folder; give a batch configuration (.toml), or --replay ID "
-              "to replay a sample of the batch in it", file=sys.stderr)
+        print(
+            f"aeb-cosim batch: {path} is a folder; give a batch configuration (.toml), or --replay ID "
+            "to replay a sample of the batch in it",
+            file=sys.stderr,
+        )
         return 2
     try:
         api = batch.config_api()
     except ImportError as exc:
-        print(f"aeb-cosim batch: batch configurations are not available in this installation ({exc})",
-              file=sys.stderr)
+        print(f"aeb-cosim batch: batch configurations are not available in this installation ({exc})", file=sys.stderr)
         return 2
     try:
         config = api.load_batch_config(path, n=args.n, seed=args.seed)
-    except ScenarioError as exc:   # BatchConfigError too: one line naming the field, nothing written
+    except ScenarioError as exc:  # BatchConfigError too: one line naming the field, nothing written
         print(f"aeb-cosim batch: {exc}", file=sys.stderr)
         return 2
     out: Path = args.out or Path("results") / config.name
     try:
-        summary = batch.run_batch(config, out, workers=args.workers, scheduler=args.scheduler,
-                                  chunk_size=args.chunk_size, traces=args.traces, force=args.force,
-                                  argv=_argv(args), factory=api.batch_config_from_dict)
+        summary = batch.run_batch(
+            config,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            chunk_size=args.chunk_size,
+            traces=args.traces,
+            force=args.force,
+            argv=_argv(args),
+            factory=api.batch_config_from_dict,
+        )
     except batch.BatchInterrupted as exc:
         print(f"aeb-cosim batch: {exc}", file=sys.stderr)
         return 130
@@ -385,12 +531,14 @@ def batch_command(args: argparse.Namespace) -> int:
         return exc.exit_code
     for line in batch.summary_lines(summary):
         print(line)
-    print(f"\nresults in {out / batch.RESULTS_DIR}/ (pandas.read_parquet reads the folder); log in "
-          f"{out / batch.LOG_NAME}")
+    print(
+        f"\nresults in {out / batch.RESULTS_DIR}/ (pandas.read_parquet reads the folder); log in {out / batch.LOG_NAME}"
+    )
     failed = int((summary.table["status"] != "ok").sum())
     if failed:
-        print(f"{failed} row(s) failed to run; see the 'error' column (the same command runs them again)",
-              file=sys.stderr)
+        print(
+            f"{failed} row(s) failed to run; see the 'error' column (the same command runs them again)", file=sys.stderr
+        )
     return 1 if failed else 0
 
 
@@ -399,30 +547,35 @@ def _batch_replay(args: argparse.Namespace) -> int:
 
     folder = Path(args.config)
     if not folder.is_dir():
-        print(f"aeb-cosim batch: --replay needs the batch's output folder, and {folder} is not a folder",
-              file=sys.stderr)
+        print(
+            f"aeb-cosim batch: --replay needs the batch's output folder, and {folder} is not a folder", file=sys.stderr
+        )
         return 2
     try:
         done = batch.replay(folder, args.replay, args.controller)
     except ImportError as exc:
-        print(f"aeb-cosim batch: batch configurations are not available in this installation ({exc})",
-              file=sys.stderr)
+        print(f"aeb-cosim batch: batch configurations are not available in this installation ({exc})", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return _interrupted("batch", f"the replay did not finish; files written so far are in "
-                                     f"{folder / batch.REPLAY_DIR / str(args.replay)}/")
+        return _interrupted(
+            "batch",
+            f"the replay did not finish; files written so far are in {folder / batch.REPLAY_DIR / str(args.replay)}/",
+        )
     values = ", ".join(f"{k} = {v}" for k, v in done["values"].items())
     print(f"sample {args.replay}: {values}")
     keys = ["collision", "impact_speed_kmh", "min_gap_m", "final_gap_m", "min_ttc_s", "end_reason", "sim_time_s"]
     for rec in done["outcomes"]:
-        shown = ", ".join(f"{k} {rec[k]:.3f}" if isinstance(rec[k], float) else f"{k} {rec[k]}"
-                          for k in keys if k in rec)
+        shown = ", ".join(
+            f"{k} {rec[k]:.3f}" if isinstance(rec[k], float) else f"{k} {rec[k]}" for k in keys if k in rec
+        )
         print(f"  {rec['controller']}: {shown}")
     for c, p in done["traces"].items():
         print(f"trace {c}: {p}")
     print(f"summary: {done['summary']}")
-    print(f"scenario: {done['scenario']}  (reproduce: aeb-cosim run {done['scenario']}"
-          + (" --controller C)" if len(done["controllers"]) > 1 else ")"))
+    print(
+        f"scenario: {done['scenario']}  (reproduce: aeb-cosim run {done['scenario']}"
+        + (" --controller C)" if len(done["controllers"]) > 1 else ")")
+    )
     return 0
 
 
@@ -441,27 +594,32 @@ def report_command(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     typed = ["aeb-cosim", *argv]
-    if not argv:   # nothing asked: the help, not a run that writes results
+    if not argv:  # nothing asked: the help, not a run that writes results
         _parser().print_help()
         return 0
     if argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         _parser().print_usage(sys.stderr)
-        print(f"aeb-cosim: {argv[0]} needs a command first, e.g. `aeb-cosim paper {' '.join(argv)}`",
-              file=sys.stderr)
+        print(f"aeb-cosim: {argv[0]} needs a command first, e.g. `aeb-cosim paper {' '.join(argv)}`", file=sys.stderr)
         return 2
     args = _parser().parse_args(argv)
     args.argv = typed
-    commands = {"paper": run_paper_command, "run": run_command, "ncap": ncap_command, "batch": batch_command,
-                "report": report_command}
+    commands = {
+        "paper": run_paper_command,
+        "run": run_command,
+        "ncap": ncap_command,
+        "batch": batch_command,
+        "report": report_command,
+    }
     if args.command not in commands:
         _parser().print_help()
         return 2
     if args.command in ("paper", "run", "ncap", "batch"):
         from cosim.run import announce_kernel_compile
+
         announce_kernel_compile()
     try:
         return commands[args.command](args)
-    except OutputError as exc:   # a bad or stale --out, a full disk: one line, no traceback
+    except OutputError as exc:  # a bad or stale --out, a full disk: one line, no traceback
         print(f"aeb-cosim {args.command}: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:

@@ -95,7 +95,7 @@ def _write(folder: Path, path: Path, key: str, schedule: slip_lqr.GainSchedule) 
             Path(tmp).unlink(missing_ok=True)
             raise
     except OSError:
-        pass   # a read-only or full disk: the schedule is just not kept
+        pass  # a read-only or full disk: the schedule is just not kept
 
 
 def gain_schedule(vehicle: VehicleParams, tyre: TyreParams, params: LQRParams) -> slip_lqr.GainSchedule:

@@ -399,9 +399,7 @@ _Locator = Callable[[str, int], str]
 def _validate_trace(times: Sequence[object], speeds: Sequence[object], where: _Locator) -> None:
     """Check a trace: equal lengths, >= 1 sample, finite, times 0 and rising, speeds >= 0."""
     if len(times) != len(speeds):
-        raise ValueError(
-            f"times_s and speeds_mps must have the same length, got {len(times)} and {len(speeds)}"
-        )
+        raise ValueError(f"times_s and speeds_mps must have the same length, got {len(times)} and {len(speeds)}")
     if len(times) == 0:
         raise ValueError("times_s must hold at least one sample (at time 0), got none")
     prev: float | None = None

@@ -56,8 +56,17 @@ from analysis.outcomes import REARM_S
 from cosim import bridge as br
 from cosim.gain_cache import gain_schedule
 from cosim.network import NETWORKS, build_network
-from cosim.run import (BRAKING_LEADER_MPS2, CLOSING_TOLERANCE_MPS, END_OF_ROAD_M, KMH, LEAD_G_MPS2, SETTLE_S,
-                       ego_config, friction_tyre, lead_setup)
+from cosim.run import (
+    BRAKING_LEADER_MPS2,
+    CLOSING_TOLERANCE_MPS,
+    END_OF_ROAD_M,
+    KMH,
+    LEAD_G_MPS2,
+    SETTLE_S,
+    ego_config,
+    friction_tyre,
+    lead_setup,
+)
 from cosim.scenario import Scenario
 
 #: The libsumo release whose C++ symbols cosim/_slot_calls.cpp looks up; any other runs the Python loops.
@@ -77,12 +86,16 @@ def slot_calls_fit(release: str) -> bool:
     return ".".join(release.split(".")[:2]) == SLOT_CALLS_LIBSUMO
 
 
-try:   # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python loops below otherwise
+try:  # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python loops below otherwise
     from cosim import _slot_calls
+
     if not slot_calls_fit(libsumo_release()):
         logging.getLogger(__name__).warning(
             "libsumo %s is not %s.*, the release cosim._slot_calls was written for: lead batches make their "
-            "libsumo calls from Python (the same outcomes, slower)", libsumo_release(), SLOT_CALLS_LIBSUMO)
+            "libsumo calls from Python (the same outcomes, slower)",
+            libsumo_release(),
+            SLOT_CALLS_LIBSUMO,
+        )
         _slot_calls = None
     elif not _slot_calls.load(_ls.__file__):
         _slot_calls = None
@@ -98,7 +111,7 @@ DEFAULT_SLOTS = 100
 
 
 def can_share(sc: Scenario) -> str:
-    """"" if ``sc`` can run on a shared road of this module, else why not (it then runs alone)."""
+    """ "" if ``sc`` can run on a shared road of this module, else why not (it then runs alone)."""
     if sc.traffic is not None:
         return "it has traffic"
     if sc.road != "straight":
@@ -120,17 +133,32 @@ def roads_network(k: int, folder: Path | None = None) -> Path:
     atomically so that processes building it at once do not clash.
     """
     ref = NETWORKS["straight"]
-    folder = Path(folder or Path(tempfile.gettempdir()) / f"aeb-cosim-nets-{os.getuid() if hasattr(os, 'getuid') else 0}")
+    folder = Path(
+        folder or Path(tempfile.gettempdir()) / f"aeb-cosim-nets-{os.getuid() if hasattr(os, 'getuid') else 0}"
+    )
     folder.mkdir(parents=True, exist_ok=True)
     net = folder / f"roads-{k}-{int(ref.length_m)}-{ref.speed_limit_mps:.2f}.net.xml"
     if net.is_file():
         return net
     tmp = Path(tempfile.mkdtemp(dir=folder))
-    nodes = ["<nodes>"] + [f'    <node id="s{j}" x="0.00" y="{j * ROAD_SPACING_M:.2f}" type="priority"/>\n'
-                           f'    <node id="e{j}" x="{ref.length_m:.2f}" y="{j * ROAD_SPACING_M:.2f}" type="priority"/>'
-                           for j in range(k)] + ["</nodes>"]
-    edges = ["<edges>"] + [f'    <edge id="road{j}" from="s{j}" to="e{j}" priority="1" numLanes="1" '
-                           f'speed="{ref.speed_limit_mps:.2f}"/>' for j in range(k)] + ["</edges>"]
+    nodes = (
+        ["<nodes>"]
+        + [
+            f'    <node id="s{j}" x="0.00" y="{j * ROAD_SPACING_M:.2f}" type="priority"/>\n'
+            f'    <node id="e{j}" x="{ref.length_m:.2f}" y="{j * ROAD_SPACING_M:.2f}" type="priority"/>'
+            for j in range(k)
+        ]
+        + ["</nodes>"]
+    )
+    edges = (
+        ["<edges>"]
+        + [
+            f'    <edge id="road{j}" from="s{j}" to="e{j}" priority="1" numLanes="1" '
+            f'speed="{ref.speed_limit_mps:.2f}"/>'
+            for j in range(k)
+        ]
+        + ["</edges>"]
+    )
     (tmp / "r.nod.xml").write_text("\n".join(nodes) + "\n")
     (tmp / "r.edg.xml").write_text("\n".join(edges) + "\n")
     out = build_network(tmp / "r.nod.xml", tmp / "r.edg.xml", tmp / "r.net.xml")
@@ -176,10 +204,12 @@ def profile_speeds(profile, times_s: np.ndarray) -> np.ndarray:
     expression, same order of operations); any other profile is called per time.
     """
     from cosim.manoeuvre import PiecewiseProfile
+
     t = np.asarray(times_s, dtype=float)
     if isinstance(profile, PiecewiseProfile):
-        table = np.array([(p.t0_s, p.v0_mps, p.a0_mps2, p.jerk_mps3, p.v_lo_mps, p.v_hi_mps) for p in profile._pieces],
-                         dtype=float).reshape(-1, 6)
+        table = np.array(
+            [(p.t0_s, p.v0_mps, p.a0_mps2, p.jerk_mps3, p.v_lo_mps, p.v_hi_mps) for p in profile._pieces], dtype=float
+        ).reshape(-1, 6)
         return _piecewise_speeds(t, table, float(profile.initial_speed_mps))
     return np.array([profile.speed(float(x)) for x in t])
 
@@ -207,6 +237,7 @@ def _piecewise_speeds(t, table, initial_mps):
 # SUMO step (their call overhead, not the arithmetic, was the cost). Each helper computes the
 # same expressions, operand for operand, as run_scenario's scalar code, so the floats are the same.
 
+
 @njit(cache=True)
 def _ego_inputs(lid_ok, gap, ls, la, ev, ex, threat_rule, lead_x, lead_v, lead_a, target):
     """The ego's leader inputs from what SUMO reported (``lid_ok``, ``gap`` [m], ``ls`` [m/s], ``la``
@@ -215,8 +246,11 @@ def _ego_inputs(lid_ok, gap, ls, la, ev, ex, threat_rule, lead_x, lead_v, lead_a
     for j in range(lid_ok.shape[0]):
         ok = lid_ok[j]
         if ok and threat_rule[j]:
-            target[j] = ((ls[j] < ev[j] - CLOSING_TOLERANCE_MPS) or (ls[j] <= 0.0 and ev[j] > 0.0)
-                         or la[j] < -BRAKING_LEADER_MPS2)
+            target[j] = (
+                (ls[j] < ev[j] - CLOSING_TOLERANCE_MPS)
+                or (ls[j] <= 0.0 and ev[j] > 0.0)
+                or la[j] < -BRAKING_LEADER_MPS2
+            )
         else:
             target[j] = ok
         lead_x[j] = ex[j] + gap[j] if ok else ex[j] + 1e9
@@ -225,8 +259,25 @@ def _ego_inputs(lid_ok, gap, ls, la, ev, ex, threat_rule, lead_x, lead_v, lead_a
 
 
 @njit(cache=True)
-def _after_advance(running, lid_ok, min_gap, steps_done, end, contact_code, x_end, v_start, v_end, dt, cmd,
-                   contact, mirror, cmd_pos, lead_next, changed, acc_next):
+def _after_advance(
+    running,
+    lid_ok,
+    min_gap,
+    steps_done,
+    end,
+    contact_code,
+    x_end,
+    v_start,
+    v_end,
+    dt,
+    cmd,
+    contact,
+    mirror,
+    cmd_pos,
+    lead_next,
+    changed,
+    acc_next,
+):
     """After the egos' advance: count the step of the running slots, mark contacts (on our gap; end code
     ``contact_code``), and per slot the ego's moveTo position (SUMO then moves it by dt (v_prev + v_new) / 2),
     the lead's next command ``cmd[j, step]`` [m/s], whether it differs from the last one, and the
@@ -249,8 +300,24 @@ def _after_advance(running, lid_ok, min_gap, steps_done, end, contact_code, x_en
 
 
 @njit(cache=True)
-def _end_conditions(running, contact, ncap, lid_ok, ls, over, steps_done, n_steps, ev, ex, has_braked, length_m, dt,
-                    rest_since, end, ending):
+def _end_conditions(
+    running,
+    contact,
+    ncap,
+    lid_ok,
+    ls,
+    over,
+    steps_done,
+    n_steps,
+    ev,
+    ex,
+    has_braked,
+    length_m,
+    dt,
+    rest_since,
+    end,
+    ending,
+):
     """run_scenario's end conditions, in its order, for the running slots without contact: the ego slower
     than a Euro NCAP target after its manoeuvre, the end of the road, at rest (behind a standing leader or
     none) for SETTLE_S, the duration. Sets ``end`` (END_CODE) and ``ending``; updates ``rest_since``
@@ -261,8 +328,15 @@ def _end_conditions(running, contact, ncap, lid_ok, ls, over, steps_done, n_step
         live = running[j] and not contact[j]
         k = steps_done[j]
         t_next = k * dt
-        slower = (live and ncap[j] and lid_ok[j] and ls[j] > 0.0 and over[j, min(k, last)]
-                  and ev[j] < ls[j] + CLOSING_TOLERANCE_MPS and has_braked[j])
+        slower = (
+            live
+            and ncap[j]
+            and lid_ok[j]
+            and ls[j] > 0.0
+            and over[j, min(k, last)]
+            and ev[j] < ls[j] + CLOSING_TOLERANCE_MPS
+            and has_braked[j]
+        )
         road_end = live and not slower and ex[j] >= length_m - END_OF_ROAD_M
         rest_ok = live and not slower and not road_end and ev[j] == 0.0 and (not lid_ok[j] or ls[j] == 0.0)
         if rest_ok:
@@ -295,11 +369,11 @@ class _Slot:
     j: int
     ego_id: str
     lead_id: str
-    capped: np.ndarray       # any lead command capped at D g up to this step
-    peak: np.ndarray         # largest commanded lead deceleration up to this step [m/s^2]
-    over: np.ndarray         # the lead's manoeuvre is over at this step
+    capped: np.ndarray  # any lead command capped at D g up to this step
+    peak: np.ndarray  # largest commanded lead deceleration up to this step [m/s^2]
+    over: np.ndarray  # the lead's manoeuvre is over at this step
     sensor_range_m: float
-    lead_id_now: str = ""    # the ego's leader after the last step (the Python loop's; _slot_calls keeps its own)
+    lead_id_now: str = ""  # the ego's leader after the last step (the Python loop's; _slot_calls keeps its own)
 
 
 class SharedRoads:
@@ -326,12 +400,33 @@ class SharedRoads:
         self._tmp = tempfile.TemporaryDirectory(prefix="aeb-cosim-roads-")
         add = Path(self._tmp.name) / "vtypes.add.xml"
         add.write_text(br.vtype_xml(None, 4.5, 4.5, mirrored=True))
-        args = ["sumo", "-n", str(roads_network(self.K)), "-a", str(add),
-                "--step-length", f"{self.dt:.3f}", "--step-method.ballistic", "true",
-                "--collision.action", "warn", "--collision.mingap-factor", "0",
-                "--time-to-teleport", "-1", "--seed", "0",
-                "--no-step-log", "true", "--duration-log.disable", "true", "--no-warnings", "true",
-                "--default.speeddev", "0"]
+        args = [
+            "sumo",
+            "-n",
+            str(roads_network(self.K)),
+            "-a",
+            str(add),
+            "--step-length",
+            f"{self.dt:.3f}",
+            "--step-method.ballistic",
+            "true",
+            "--collision.action",
+            "warn",
+            "--collision.mingap-factor",
+            "0",
+            "--time-to-teleport",
+            "-1",
+            "--seed",
+            "0",
+            "--no-step-log",
+            "true",
+            "--duration-log.disable",
+            "true",
+            "--no-warnings",
+            "true",
+            "--default.speeddev",
+            "0",
+        ]
         if br.simulation_open():
             raise RuntimeError("libsumo runs one simulation per process: close the open EgoBridge first")
         libsumo.start(args)
@@ -345,25 +440,25 @@ class SharedRoads:
         self.ego: Ego | None = None
         self.slots: list[_Slot | None] = [None] * self.K
         K = self.K
-        self.starting = np.zeros(K, dtype=bool)      # added, runs from the next step
+        self.starting = np.zeros(K, dtype=bool)  # added, runs from the next step
         self.steps_done = np.zeros(K, dtype=np.int64)
         self.n_steps = np.zeros(K, dtype=np.int64)
-        self.rest_since = np.full(K, np.nan)         # at rest behind a standing leader since [s]
+        self.rest_since = np.full(K, np.nan)  # at rest behind a standing leader since [s]
         self.threat_rule = np.zeros(K, dtype=bool)
         self.ncap = np.zeros(K, dtype=bool)
-        self.end = np.zeros(K, dtype=np.int64)       # END_REASONS code, 0 while running
-        self.busy = np.zeros(K, dtype=bool)          # the slot holds a scenario (started or starting)
+        self.end = np.zeros(K, dtype=np.int64)  # END_REASONS code, 0 while running
+        self.busy = np.zeros(K, dtype=bool)  # the slot holds a scenario (started or starting)
         self._n_busy = 0
         self.sensor_range_m = np.zeros(K)
         self.leader_changes = np.zeros(K, dtype=np.int64)
         if self._calls is not None:
             self._calls.resize(K)
-        self._cmd = np.zeros((K, 1))                 # the lead's command per slot and step [m/s]
-        self._over = np.zeros((K, 1), dtype=bool)    # the lead's manoeuvre is over, per slot and step
+        self._cmd = np.zeros((K, 1))  # the lead's command per slot and step [m/s]
+        self._over = np.zeros((K, 1), dtype=bool)  # the lead's manoeuvre is over, per slot and step
         self._rows = np.arange(K)
-        self._slot_vehicles: list = [None] * K   # ((ego id, type), (lead id, type)) of each slot's scenario
-        self._kept: list = [None] * K            # those of a finished scenario, kept for the slot's next
-        self._last_setup: tuple | None = None   # (scenario, what _setup made of it)
+        self._slot_vehicles: list = [None] * K  # ((ego id, type), (lead id, type)) of each slot's scenario
+        self._kept: list = [None] * K  # those of a finished scenario, kept for the slot's next
+        self._last_setup: tuple | None = None  # (scenario, what _setup made of it)
 
     # -- vehicle types of a given length ------------------------------------------------
     def _vtype(self, base: str, length_m: float, cache: dict) -> str:
@@ -392,8 +487,9 @@ class SharedRoads:
         n_steps = int(round(sc.duration_s / self.dt))
         wanted = profile_speeds(profile, np.arange(n_steps + 1) * self.dt)
         limit = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
-        commands = _lead_commands(wanted, float(lead_v0), limit * self.dt, float(getattr(profile, "t_end_s", 0.0)),
-                                  self.dt)
+        commands = _lead_commands(
+            wanted, float(lead_v0), limit * self.dt, float(getattr(profile, "t_end_s", 0.0)), self.dt
+        )
         self._last_setup = (sc, cfg, gap0, lead_v0, lead_len, n_steps, commands)
         return self._last_setup[1:]
 
@@ -408,22 +504,33 @@ class SharedRoads:
             self.ego.active[:] = False
         sched = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr) if cfg.controller == "lqr" else None
         self.ego.reset_vehicle(j, cfg, v0, sc.ego_start_m, sched, rng=rng)
-        self.ego.active[j] = False   # from the next step
+        self.ego.active[j] = False  # from the next step
         lane = f"road{j}_0"
         # put both one step's travel behind the start: after the next SUMO step they stand there at
         # their speeds. The vehicles of the slot's last scenario, if kept, are moved there (the ego
         # first: it goes back behind where the lead will stand), else new ones are added
-        places = ((self._vtype(br.EGO_TYPE, cfg.vehicle.length_m, self._ego_types), sc.ego_start_m, v0),
-                  (self._vtype(br.LEAD_TYPE, lead_len, self._lead_types), sc.ego_start_m + gap0 + lead_len, lead_v0))
+        places = (
+            (self._vtype(br.EGO_TYPE, cfg.vehicle.length_m, self._ego_types), sc.ego_start_m, v0),
+            (self._vtype(br.LEAD_TYPE, lead_len, self._lead_types), sc.ego_start_m + gap0 + lead_len, lead_v0),
+        )
         ego_id, lead_id = self._place(j, lane, places)
-        self.slots[j] = _Slot(key=key, controller=cfg.controller, j=j, ego_id=ego_id, lead_id=lead_id,
-                              capped=capped, peak=peak, over=over, sensor_range_m=sc.sensor.range_m)
-        if n_steps + 1 > self._cmd.shape[1]:   # a longer scenario than any so far: room for its steps
+        self.slots[j] = _Slot(
+            key=key,
+            controller=cfg.controller,
+            j=j,
+            ego_id=ego_id,
+            lead_id=lead_id,
+            capped=capped,
+            peak=peak,
+            over=over,
+            sensor_range_m=sc.sensor.range_m,
+        )
+        if n_steps + 1 > self._cmd.shape[1]:  # a longer scenario than any so far: room for its steps
             width = max(n_steps + 1, 2 * self._cmd.shape[1])
             self._cmd = np.pad(self._cmd, ((0, 0), (0, width - self._cmd.shape[1])))
             self._over = np.pad(self._over, ((0, 0), (0, width - self._over.shape[1])))
-        self._cmd[j, :n_steps + 1] = cmd
-        self._over[j, :n_steps + 1] = over
+        self._cmd[j, : n_steps + 1] = cmd
+        self._over[j, : n_steps + 1] = over
         if self._calls is not None:
             self._calls.bind(j, ego_id, lead_id, lane)
         self.busy[j] = True
@@ -469,8 +576,15 @@ class SharedRoads:
             n = self._n_added
             self._n_added += 1
             vid = f"v{n}"
-            vmod.add(vid, f"r{j}", typeID=vtype, depart="now", departLane="0", departPos=repr(float(front)),
-                     departSpeed=repr(float(speed)))
+            vmod.add(
+                vid,
+                f"r{j}",
+                typeID=vtype,
+                depart="now",
+                departLane="0",
+                departPos=repr(float(front)),
+                departSpeed=repr(float(speed)),
+            )
             vmod.moveTo(vid, lane, start)
             vmod.setSpeedMode(vid, 0)
             vmod.setLaneChangeMode(vid, 0)
@@ -496,13 +610,24 @@ class SharedRoads:
         o = self.ego.outcome_record(j)
         o.pop("ego_steps")
         reason = END_REASONS[int(self.end[j])]
-        o.update({"follower_collision": False, "min_follower_gap_m": math.nan, "follower_min_ttc_s": math.nan,
-                  "follower_max_drac_mps2": math.nan, "follower_min_thw_s": math.nan, "leader_changes": int(self.leader_changes[j]),
-                  "sim_time_s": k * self.dt, "end_reason": reason,
-                  "lead_peak_decel_mps2": float(s.peak[k]), "lead_decel_capped": bool(s.capped[k]),
-                  "hard_braking_events": 0, "rejected_arrivals": 0,
-                  "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
-                  "unconverged_steps": int(self.ego.unconverged_steps[j])})
+        o.update(
+            {
+                "follower_collision": False,
+                "min_follower_gap_m": math.nan,
+                "follower_min_ttc_s": math.nan,
+                "follower_max_drac_mps2": math.nan,
+                "follower_min_thw_s": math.nan,
+                "leader_changes": int(self.leader_changes[j]),
+                "sim_time_s": k * self.dt,
+                "end_reason": reason,
+                "lead_peak_decel_mps2": float(s.peak[k]),
+                "lead_decel_capped": bool(s.capped[k]),
+                "hard_braking_events": 0,
+                "rejected_arrivals": 0,
+                "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
+                "unconverged_steps": int(self.ego.unconverged_steps[j]),
+            }
+        )
         self._release(j)
         if not keep:
             self._drop_kept(j)
@@ -518,8 +643,11 @@ class SharedRoads:
             self._kept[j], self._slot_vehicles[j] = self._slot_vehicles[j], None
 
     # -- the loop ---------------------------------------------------------------------------
-    def run(self, jobs: Iterable[tuple[object, Scenario, str]],
-            on_error: Callable[[object, str, Exception], None] | None = None) -> Iterator[tuple]:
+    def run(
+        self,
+        jobs: Iterable[tuple[object, Scenario, str]],
+        on_error: Callable[[object, str, Exception], None] | None = None,
+    ) -> Iterator[tuple]:
         """Run ``jobs`` ((key, scenario, controller), all with this runner's steps) and yield
         (key, controller, outcome dict) as each scenario ends (not in job order).
 
@@ -540,20 +668,21 @@ class SharedRoads:
                         key, sc, controller = next(jobs)
                     except StopIteration:
                         pending = False
-                        for i in range(K):   # no scenario is coming for a free slot: its kept vehicles leave
+                        for i in range(K):  # no scenario is coming for a free slot: its kept vehicles leave
                             if self.slots[i] is None:
                                 self._drop_kept(i)
                         break
                     if sc.sumo_step_s != self.dt or sc.ego_step_s != self.h or can_share(sc):
-                        raise ValueError(f"{sc.name}: cannot run on this SharedRoads "
-                                         f"({can_share(sc) or 'its steps differ'})")
+                        raise ValueError(
+                            f"{sc.name}: cannot run on this SharedRoads ({can_share(sc) or 'its steps differ'})"
+                        )
                     try:
                         self._start(j, key, sc, controller)
                     except Exception as exc:  # noqa: BLE001 - one bad scenario must not stop the others
                         if on_error is None:
                             raise
                         on_error(key, controller, exc)
-                        self._release(j)   # vehicles placed before it failed serve the next one
+                        self._release(j)  # vehicles placed before it failed serve the next one
 
         get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
         move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
@@ -570,24 +699,45 @@ class SharedRoads:
         self._n_busy = 0
         calls = self._calls
         refill()
-        while self._n_busy:   # any slot busy (self.busy.any(), counted)
+        while self._n_busy:  # any slot busy (self.busy.any(), counted)
             ego = self.ego
-            running = ego.active.copy()   # started and not finished
+            running = ego.active.copy()  # started and not finished
             # 1. the egos advance on what SUMO reported after the last step (run_scenario's loop body)
-            v_start = ego.state.speed_mps   # advance hands out a new state: this array stays as it is
-            _ego_inputs(lid_ok, gap, ls, la, v_start, ego.state.position_m, self.threat_rule,
-                        lead_x, lead_v, lead_a, target)
+            v_start = ego.state.speed_mps  # advance hands out a new state: this array stays as it is
+            _ego_inputs(
+                lid_ok, gap, ls, la, v_start, ego.state.position_m, self.threat_rule, lead_x, lead_v, lead_a, target
+            )
             min_gap = ego.advance(dt, lead_x, lead_v, lid_ok, None, lead_accel_mps2=lead_a, target=target)
-            _after_advance(running, lid_ok, min_gap, self.steps_done, self.end, END_CODE["contact"],
-                           ego.state.position_m, v_start, ego.state.speed_mps, dt, self._cmd,
-                           contact, mirror, cmd_pos, lead_next, changed, acc_next)
+            _after_advance(
+                running,
+                lid_ok,
+                min_gap,
+                self.steps_done,
+                self.end,
+                END_CODE["contact"],
+                ego.state.position_m,
+                v_start,
+                ego.state.speed_mps,
+                dt,
+                self._cmd,
+                contact,
+                mirror,
+                cmd_pos,
+                lead_next,
+                changed,
+                acc_next,
+            )
             # 2. mirror the egos (SUMO then moves each by dt (v_prev + v_new) / 2 in the step), drive the leads;
             #    a lead's setSpeed holds until changed (speed mode 0): tell SUMO only a new command
             if calls is not None:
                 calls.mirror(mirror, cmd_pos, ego.state.speed_mps, changed, lead_next)
             else:
                 cmd_pos_l, v_new, changed_l, lead_next_l = (
-                    cmd_pos.tolist(), ego.state.speed_mps.tolist(), changed.tolist(), lead_next.tolist())
+                    cmd_pos.tolist(),
+                    ego.state.speed_mps.tolist(),
+                    changed.tolist(),
+                    lead_next.tolist(),
+                )
                 slots, lanes = self.slots, self._lanes
                 for j in np.flatnonzero(mirror).tolist():
                     s = slots[j]
@@ -596,7 +746,7 @@ class SharedRoads:
                     if changed_l[j]:
                         set_speed(s.lead_id, lead_next_l[j])
             for j in np.flatnonzero(contact).tolist():
-                yield self._finish(j, keep=False)   # SUMO's step comes before a refill: they leave now
+                yield self._finish(j, keep=False)  # SUMO's step comes before a refill: they leave now
             # 3. SUMO steps every road at once
             libsumo.simulationStep()
             # 4. what each ego sees now; a slot added before the step starts running. The lead's speed
@@ -604,8 +754,20 @@ class SharedRoads:
             #    the command and (command - previous command) / dt, bit for bit (tested): lead_next and
             #    acc_next of _after_advance (nothing between changes a slot's step count or commands)
             if calls is not None:
-                calls.leaders(self.busy, self.sensor_range_m, ego_min_gap, lead_next, acc_next, lid_ok, gap, ls, la,
-                              self.starting, ego.active, self.leader_changes)
+                calls.leaders(
+                    self.busy,
+                    self.sensor_range_m,
+                    ego_min_gap,
+                    lead_next,
+                    acc_next,
+                    lid_ok,
+                    gap,
+                    ls,
+                    la,
+                    self.starting,
+                    ego.active,
+                    self.leader_changes,
+                )
             else:
                 starting = self.starting.tolist()
                 ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
@@ -621,7 +783,7 @@ class SharedRoads:
                         if lid == s.lead_id:
                             ls_l[j] = lead_next_l[j]
                             la_l[j] = acc_next_l[j]
-                        else:   # not this road's lead (cannot happen on a road of its own): ask SUMO
+                        else:  # not this road's lead (cannot happen on a road of its own): ask SUMO
                             ls_l[j] = get_speed(lid)
                             la_l[j] = get_accel(lid)
                     else:
@@ -634,9 +796,24 @@ class SharedRoads:
                     s.lead_id_now = lid
                 lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
             # 5. the end conditions of run_scenario, in its order
-            _end_conditions(running, contact, self.ncap, lid_ok, ls, self._over, self.steps_done, self.n_steps,
-                            ego.state.speed_mps, ego.state.position_m, ego.has_braked, self.length_m, dt,
-                            self.rest_since, self.end, ending)
+            _end_conditions(
+                running,
+                contact,
+                self.ncap,
+                lid_ok,
+                ls,
+                self._over,
+                self.steps_done,
+                self.n_steps,
+                ego.state.speed_mps,
+                ego.state.position_m,
+                ego.has_braked,
+                self.length_m,
+                dt,
+                self.rest_since,
+                self.end,
+                ending,
+            )
             for j in np.flatnonzero(ending).tolist():
                 yield self._finish(j, keep=pending)
             refill()
@@ -657,5 +834,6 @@ class SharedRoads:
 #: How a scenario ended (``end_reason``), as the runner codes it.
 END_REASONS = ("", "contact", "slower_than_target", "end_of_road", "at_rest", "duration")
 END_CODE = {name: i for i, name in enumerate(END_REASONS)}
-_END_SLOWER, _END_ROAD, _END_REST, _END_DURATION = (END_CODE[name] for name in
-    ("slower_than_target", "end_of_road", "at_rest", "duration"))
+_END_SLOWER, _END_ROAD, _END_REST, _END_DURATION = (
+    END_CODE[name] for name in ("slower_than_target", "end_of_road", "at_rest", "duration")
+)

@@ -126,10 +126,19 @@ class NcapTest:
         else:
             require("target_speed_kmh", vt, is_finite_number(vt) and vt > 0.0, "a finite number > 0 for CCRb (km/h)")
         if fam == "CCRb":
-            require("target_decel_mps2", a, is_finite_number(a) and a > 0.0, "a finite number > 0 for CCRb (m/s^2, magnitude)")
-            require("headway_m", h, h is not None and is_finite_number(h) and h > 0.0, "a finite number > 0 for CCRb (m)")
+            require(
+                "target_decel_mps2",
+                a,
+                is_finite_number(a) and a > 0.0,
+                "a finite number > 0 for CCRb (m/s^2, magnitude)",
+            )
+            require(
+                "headway_m", h, h is not None and is_finite_number(h) and h > 0.0, "a finite number > 0 for CCRb (m)"
+            )
         else:
-            require("target_decel_mps2", a, is_finite_number(a) and a == 0.0, f"0 for {fam} (constant target speed, m/s^2)")
+            require(
+                "target_decel_mps2", a, is_finite_number(a) and a == 0.0, f"0 for {fam} (constant target speed, m/s^2)"
+            )
             require("headway_m", h, h is None, f"None for {fam} (the gap follows from TTC = {TTC_START_S} s)")
 
     # ------------------------------------------------------------ constructors
@@ -285,7 +294,12 @@ def impact_score(family: str, impact_speed_kmh: float | None) -> float:
     v = impact_speed_kmh
     if v is None or (isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isnan(v)):
         return 1.0  # no contact
-    require("impact_speed_kmh", v, is_finite_number(v) and v >= 0.0, "a finite number >= 0 (km/h), or None / NaN for no contact")
+    require(
+        "impact_speed_kmh",
+        v,
+        is_finite_number(v) and v >= 0.0,
+        "a finite number >= 0 (km/h), or None / NaN for no contact",
+    )
     for limit_kmh, score in IMPACT_SCORE_BANDS:
         if v < limit_kmh:
             return score

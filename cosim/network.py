@@ -118,10 +118,14 @@ STRAIGHT_LENGTH_M = 3000.0
 # * ``--offset.disable-normalization``: keep the node coordinates exactly as
 #   written (the lane then starts at x = 0).
 _NETCONVERT_OPTIONS: tuple[str, ...] = (
-    "--xml-validation", "local",
-    "--no-turnarounds", "true",
-    "--no-internal-links", "true",
-    "--offset.disable-normalization", "true",
+    "--xml-validation",
+    "local",
+    "--no-turnarounds",
+    "true",
+    "--no-internal-links",
+    "true",
+    "--offset.disable-normalization",
+    "true",
 )
 
 # netconvert writes one leading comment "<!-- generated on <timestamp> by
@@ -166,16 +170,18 @@ def build_network(node_file: Path, edge_file: Path, out_file: Path) -> Path:
     cwd = node_file.parent
     cmd = [
         sumolib.checkBinary("netconvert"),
-        "--node-files", _relative_to(node_file, cwd),
-        "--edge-files", _relative_to(edge_file, cwd),
+        "--node-files",
+        _relative_to(node_file, cwd),
+        "--edge-files",
+        _relative_to(edge_file, cwd),
         *_NETCONVERT_OPTIONS,
-        "--output-file", _relative_to(out, cwd),
+        "--output-file",
+        _relative_to(out, cwd),
     ]
     proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(
-            f"netconvert failed with exit code {proc.returncode}:\n"
-            f"{' '.join(cmd)}\n{proc.stderr.strip()}"
+            f"netconvert failed with exit code {proc.returncode}:\n{' '.join(cmd)}\n{proc.stderr.strip()}"
         )
     return out
 

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 import tomli_w
 
-if TYPE_CHECKING:   # imported where used: the CLI (and so every batch worker it spawns) starts without it
+if TYPE_CHECKING:  # imported where used: the CLI (and so every batch worker it spawns) starts without it
     import pandas as pd
 
 if sys.version_info >= (3, 11):
@@ -76,7 +76,7 @@ class OutputError(Exception):
     """
 
     def __init__(self, message: str, exit_code: int = 1) -> None:
-        super().__init__(" ".join(message.split()))   # one line, whatever the OS said
+        super().__init__(" ".join(message.split()))  # one line, whatever the OS said
         self.exit_code = exit_code
 
 
@@ -104,8 +104,9 @@ def check_out_dir(folder: Path, option: str = "--out") -> Path:
         pass
     for root in VIRTUAL_ROOTS:
         if resolved == Path(root) or Path(root) in resolved.parents:
-            raise OutputError(f"{where}: is inside {root}, a virtual file system of the kernel; "
-                              "choose a folder on a disk", 2)
+            raise OutputError(
+                f"{where}: is inside {root}, a virtual file system of the kernel; choose a folder on a disk", 2
+            )
     if folder.exists() and not folder.is_dir():
         raise OutputError(f"{where}: is a file, not a folder", 2)
     try:
@@ -158,7 +159,7 @@ def remove_temp_files(folder: Path) -> None:
                 try:
                     p.rmdir()
                 except OSError:
-                    pass   # not ours after all: it holds more than our files
+                    pass  # not ours after all: it holds more than our files
             else:
                 p.unlink(missing_ok=True)
 
@@ -240,6 +241,7 @@ def _json_value(v: Any) -> Any:
 def write_json(path: Path, obj: dict | list[dict]) -> Path:
     """A record (dict) or a list of them as JSON at ``path``, NaN written as ``null``, atomically."""
     import json
+
     if isinstance(obj, list):
         obj = [{k: _json_value(v) for k, v in o.items()} for o in obj]
     else:
@@ -308,7 +310,7 @@ def write_figures(folder: Path, draw: Callable[[Path], Iterable[Path]]) -> list[
                     q.unlink(missing_ok=True)
                 tmp.rmdir()
         except OSError:
-            pass   # removed by remove_temp_files when the folder is next used
+            pass  # removed by remove_temp_files when the folder is next used
     return done
 
 
@@ -320,11 +322,13 @@ def _now() -> str:
 def versions() -> dict[str, str]:
     """The versions that can change a result: this package, SUMO, Python."""
     from importlib.metadata import PackageNotFoundError, version
+
     try:
         ours = version("aeb-cosim")
-    except PackageNotFoundError:   # pragma: no cover - running from an uninstalled tree
+    except PackageNotFoundError:  # pragma: no cover - running from an uninstalled tree
         ours = "unknown"
     import libsumo
+
     sumo = str(libsumo.getVersion()[1]).removeprefix("SUMO ").strip()
     return {"aeb_cosim": ours, "sumo": sumo, "python": platform.python_version()}
 
@@ -337,15 +341,16 @@ def toml_data(value: Any) -> Any:
         return [toml_data(v) for v in value if v is not None]
     if isinstance(value, Path):
         return str(value)
-    if hasattr(value, "item") and not isinstance(value, (str, bytes)):   # numpy scalars
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):  # numpy scalars
         return value.item()
     return value
 
 
 def make_manifest(command: str, argv: list[str], inputs: dict) -> dict:
     """What ``run.toml`` records: command, argv, start time, versions and the resolved inputs."""
-    return toml_data({"command": command, "argv": list(argv), "started": _now(),
-                      "versions": versions(), "inputs": inputs})
+    return toml_data(
+        {"command": command, "argv": list(argv), "started": _now(), "versions": versions(), "inputs": inputs}
+    )
 
 
 def write_manifest(folder: Path, manifest: dict, name: str = MANIFEST_NAME) -> Path:
@@ -370,8 +375,9 @@ def read_manifest(folder: Path, name: str = MANIFEST_NAME) -> dict | None:
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise OutputError(f"{path}: cannot read it ({exc}); add --force to replace this folder's results, "
-                          "or choose another --out", 2) from None
+        raise OutputError(
+            f"{path}: cannot read it ({exc}); add --force to replace this folder's results, or choose another --out", 2
+        ) from None
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
@@ -451,15 +457,28 @@ def claim_out_dir(folder: Path, manifest: dict, force: bool = False) -> bool:
     - otherwise raises :class:`OutputError` (exit code 2) naming the first differing
       inputs and ``--force``.
     """
-    return claim_folder(folder, manifest, force, name=MANIFEST_NAME,
-                        results=lambda f: [p for p in tool_outputs(f) if p.name != MANIFEST_NAME],
-                        remove_results=remove_outputs, remove_temp=remove_temp_files)
+    return claim_folder(
+        folder,
+        manifest,
+        force,
+        name=MANIFEST_NAME,
+        results=lambda f: [p for p in tool_outputs(f) if p.name != MANIFEST_NAME],
+        remove_results=remove_outputs,
+        remove_temp=remove_temp_files,
+    )
 
 
-def claim_folder(folder: Path, manifest: dict, force: bool, *, name: str,
-                 results: Callable[[Path], list[Path]], remove_results: Callable[[Path], object],
-                 remove_temp: Callable[[Path], object],
-                 on_resume: Callable[[dict, dict], object] | None = None) -> bool:
+def claim_folder(
+    folder: Path,
+    manifest: dict,
+    force: bool,
+    *,
+    name: str,
+    results: Callable[[Path], list[Path]],
+    remove_results: Callable[[Path], object],
+    remove_temp: Callable[[Path], object],
+    on_resume: Callable[[dict, dict], object] | None = None,
+) -> bool:
     """:func:`claim_out_dir` for any manifest file ``name`` and any set of result files.
 
     ``results(folder)``: the result files of ours there (the manifest not included);
@@ -474,22 +493,24 @@ def claim_folder(folder: Path, manifest: dict, force: bool, *, name: str,
         write_manifest(folder, manifest, name)
         return False
     ours = results(folder)
-    if not ours:   # no results (at most the manifest of a run that wrote none): a fresh folder
+    if not ours:  # no results (at most the manifest of a run that wrote none): a fresh folder
         write_manifest(folder, manifest, name)
         return False
     old = read_manifest(folder, name)
     hint = "add --force to replace them, or choose another --out"
     if old is None:
         names = ", ".join(str(p.relative_to(folder)) for p in ours[:3]) + (", ..." if len(ours) > 3 else "")
-        raise OutputError(f"--out {folder} already holds results ({names}) without a {name} recording "
-                          f"their inputs; {hint}", 2)
+        raise OutputError(
+            f"--out {folder} already holds results ({names}) without a {name} recording their inputs; {hint}", 2
+        )
     diff = manifest_differences(old, manifest)
     if diff:
         new = tomllib.loads(tomli_w.dumps(toml_data(manifest)))
         shown = "; ".join(f"{k}: {_short(_lookup(old, k))} -> {_short(_lookup(new, k))}" for k in diff[:3])
         more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
-        raise OutputError(f"--out {folder} holds the results of a different {old.get('command', '?')} run "
-                          f"({shown}{more}); {hint}", 2)
+        raise OutputError(
+            f"--out {folder} holds the results of a different {old.get('command', '?')} run ({shown}{more}); {hint}", 2
+        )
     if on_resume is not None:
         on_resume(old, manifest)
     write_manifest(folder, manifest, name)
@@ -562,8 +583,16 @@ def scenario_record(sc) -> dict:
     ``cosim.scenario.scenario_from_dict(tomllib.loads(...))`` turns back into it.
     """
     from cosim.scenario import scenario_to_dict
-    return {"scenario": sc.name, "road": sc.road, "road_friction": str(sc.road_friction),
-            "assumed_friction": str(sc.assumed_friction), "margin_m": float(sc.margin_m),
-            "ego_step_s": float(sc.ego_step_s), "sumo_step_s": float(sc.sumo_step_s),
-            "duration_s": float(sc.duration_s), "seed": int(sc.seed),
-            "scenario_toml": tomli_w.dumps(toml_data(scenario_to_dict(sc)))}
+
+    return {
+        "scenario": sc.name,
+        "road": sc.road,
+        "road_friction": str(sc.road_friction),
+        "assumed_friction": str(sc.assumed_friction),
+        "margin_m": float(sc.margin_m),
+        "ego_step_s": float(sc.ego_step_s),
+        "sumo_step_s": float(sc.sumo_step_s),
+        "duration_s": float(sc.duration_s),
+        "seed": int(sc.seed),
+        "scenario_toml": tomli_w.dumps(toml_data(scenario_to_dict(sc))),
+    }

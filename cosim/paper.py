@@ -29,12 +29,23 @@ from cosim.scenario import ActuatorSpec, LeadSegment, LeadSpec, Scenario, Sensor
 #: the final gap is "the desired relative distance of 1 meter", the SMC's slip error "near 0%",
 #: the LQR's "approximately 4.4%"; the release and re-engagement times are read off Figures 4 and 9.
 PAPER_REPORTS = {
-    "smc": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.676, "t_reengage_s": 2.157,
-            "slip_error_pct_front": "near 0", "slip_error_pct_rear": "near 0"},
-    "lqr": {"collision": "no", "final_gap_m": "1 (the margin)", "t_release_s": 1.780, "t_reengage_s": 2.524,
-            "slip_error_pct_front": "about 4.4", "slip_error_pct_rear": "about 4.4"},
+    "smc": {
+        "collision": "no",
+        "final_gap_m": "1 (the margin)",
+        "t_release_s": 1.676,
+        "t_reengage_s": 2.157,
+        "slip_error_pct_front": "near 0",
+        "slip_error_pct_rear": "near 0",
+    },
+    "lqr": {
+        "collision": "no",
+        "final_gap_m": "1 (the margin)",
+        "t_release_s": 1.780,
+        "t_reengage_s": 2.524,
+        "slip_error_pct_front": "about 4.4",
+        "slip_error_pct_rear": "about 4.4",
+    },
 }
-
 
 
 @dataclass(frozen=True)
@@ -75,19 +86,33 @@ class PaperScenario:
         check_range("max_duration_s", self.max_duration_s, lo=0.0, hi=600.0, lo_open=True)
         ratio = self.sumo_step_s / self.ego_step_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ValueError(f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}")
-        self.scenario()   # the scenario's own checks (SUMO's whole milliseconds, speed limits): fail here, not mid-run
+            raise ValueError(
+                f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}"
+            )
+        self.scenario()  # the scenario's own checks (SUMO's whole milliseconds, speed limits): fail here, not mid-run
 
     def scenario(self, controller: str = "smc") -> Scenario:
         """The same scenario as a :class:`cosim.scenario.Scenario` (what ``cosim/scenarios/paper.toml`` holds)."""
-        return Scenario(name="paper", road="straight", duration_s=self.max_duration_s, controller=controller,
-                        ego_speed_kmh=self.speed_kmh, ego_start_m=self.ego_start_m, road_friction=self.mu,
-                        margin_m=self.margin_m, ego_step_s=self.ego_step_s, sumo_step_s=self.sumo_step_s,
-                        lead=LeadSpec(gap_m=self.gap_m, speed_kmh=self.speed_kmh,
-                                      segments=(LeadSegment(change_to_kmh=0.0, accel_mps2=self.lead_decel_mps2),)),
-                        sensor=SensorSpec(target_rule="any"),
-                        supervisor=SupervisorSpec(**SupervisorSpec.PAPER),   # the rule at every ego step
-                        actuator=ActuatorSpec(**ActuatorSpec.PAPER))         # an instantaneous brake
+        return Scenario(
+            name="paper",
+            road="straight",
+            duration_s=self.max_duration_s,
+            controller=controller,
+            ego_speed_kmh=self.speed_kmh,
+            ego_start_m=self.ego_start_m,
+            road_friction=self.mu,
+            margin_m=self.margin_m,
+            ego_step_s=self.ego_step_s,
+            sumo_step_s=self.sumo_step_s,
+            lead=LeadSpec(
+                gap_m=self.gap_m,
+                speed_kmh=self.speed_kmh,
+                segments=(LeadSegment(change_to_kmh=0.0, accel_mps2=self.lead_decel_mps2),),
+            ),
+            sensor=SensorSpec(target_rule="any"),
+            supervisor=SupervisorSpec(**SupervisorSpec.PAPER),  # the rule at every ego step
+            actuator=ActuatorSpec(**ActuatorSpec.PAPER),
+        )  # an instantaneous brake
 
 
 @dataclass
@@ -99,11 +124,11 @@ class PaperRun:
     summary: dict
 
 
-def run_paper(controller: str = "smc", scenario: PaperScenario | None = None,
-              lqr_schedule: GainSchedule | None = None) -> PaperRun:
+def run_paper(
+    controller: str = "smc", scenario: PaperScenario | None = None, lqr_schedule: GainSchedule | None = None
+) -> PaperRun:
     """Run the paper scenario with one low-level controller ("smc" or "lqr") through SUMO."""
     sc = (scenario or PaperScenario()).scenario(controller)
     result = run_scenario(sc, lqr_schedule=lqr_schedule)
-    summary = {"controller": controller, **paper_summary(result.trace),
-               "wall_time_s": result.outcome["wall_time_s"]}
+    summary = {"controller": controller, **paper_summary(result.trace), "wall_time_s": result.outcome["wall_time_s"]}
     return PaperRun(controller, result.trace, summary)

@@ -35,9 +35,9 @@ def lead_track(sc: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     cmd = v0
     for k in range(n - 1):
         wanted = profile.speed((k + 1) * dt)
-        cmd = min(max(wanted, cmd - limit * dt), cmd + limit * dt)   # as cosim.run: the road's friction
+        cmd = min(max(wanted, cmd - limit * dt), cmd + limit * dt)  # as cosim.run: the road's friction
         v[k + 1] = cmd
-        x[k + 1] = x[k] + 0.5 * (v[k] + cmd) * dt                   # SUMO's ballistic update
+        x[k + 1] = x[k] + 0.5 * (v[k] + cmd) * dt  # SUMO's ballistic update
         a[k + 1] = (cmd - v[k]) / dt
     return x, v, a
 
@@ -47,9 +47,19 @@ def point_mass_outcome(sc: Scenario, controller: str | None = None, trace: bool 
     supervisor, brake chain and friction, an ideal slip controller (:func:`aeb.point_mass.run_point_mass`)."""
     cfg = ego_config(sc, controller)
     x, v, a = lead_track(sc)
-    return run_point_mass(cfg, x, v, a, sc.sumo_step_s, sc.ego_speed_kmh / 3.6, sc.ego_start_m,
-                          threat_rule=sc.sensor.target_rule == "threat", closing_tolerance_mps=CLOSING_TOLERANCE_MPS,
-                          braking_leader_mps2=BRAKING_LEADER_MPS2, trace=trace)
+    return run_point_mass(
+        cfg,
+        x,
+        v,
+        a,
+        sc.sumo_step_s,
+        sc.ego_speed_kmh / 3.6,
+        sc.ego_start_m,
+        threat_rule=sc.sensor.target_rule == "threat",
+        closing_tolerance_mps=CLOSING_TOLERANCE_MPS,
+        braking_leader_mps2=BRAKING_LEADER_MPS2,
+        trace=trace,
+    )
 
 
 #: the point mass "stops clear" when its smallest gap exceeds this [m]: the slip build-up's measured
@@ -90,15 +100,22 @@ def agreement(rows: pd.DataFrame, band_m: float = CLEAR_BAND_M) -> pd.DataFrame:
         both = g[~g.collision & ~g.pm_collision]
         loss = both.pm_min_gap_m - both.min_gap_m
         hit = g[g.collision & ~g.pm_collision]
-        out.append({"controller": ctl, "samples": len(g), "failed": int((g.status != "ok").sum()),
-                    "pm_clear": len(clear), "full_collides": len(lost),
-                    "worst_impact_kmh": float(lost.impact_speed_kmh.max()) if len(lost) else 0.0,
-                    "pm_collides_full_clear": int((g.pm_collision & ~g.collision).sum()),
-                    "pm_gap_max_full_collides_m": float(hit.pm_min_gap_m.max()) if len(hit) else 0.0,
-                    "gap_loss_m_p50": float(loss.median()) if len(both) else np.nan,
-                    "gap_loss_m_p99": float(loss.quantile(0.99)) if len(both) else np.nan,
-                    "gap_loss_m_max": float(loss.max()) if len(both) else np.nan,
-                    "gap_gain_m_max": float(-loss.min()) if len(both) else np.nan})
+        out.append(
+            {
+                "controller": ctl,
+                "samples": len(g),
+                "failed": int((g.status != "ok").sum()),
+                "pm_clear": len(clear),
+                "full_collides": len(lost),
+                "worst_impact_kmh": float(lost.impact_speed_kmh.max()) if len(lost) else 0.0,
+                "pm_collides_full_clear": int((g.pm_collision & ~g.collision).sum()),
+                "pm_gap_max_full_collides_m": float(hit.pm_min_gap_m.max()) if len(hit) else 0.0,
+                "gap_loss_m_p50": float(loss.median()) if len(both) else np.nan,
+                "gap_loss_m_p99": float(loss.quantile(0.99)) if len(both) else np.nan,
+                "gap_loss_m_max": float(loss.max()) if len(both) else np.nan,
+                "gap_gain_m_max": float(-loss.min()) if len(both) else np.nan,
+            }
+        )
     return pd.DataFrame(out)
 
 

@@ -49,8 +49,8 @@ class Section:
                 shown[c] = shown[c].map(lambda x: "" if pd.isna(x) else floatfmt.format(x))
         cap = f"<caption>{html.escape(caption)}</caption>" if caption else ""
         body = shown.to_html(index=index, border=0, classes="tab", escape=True, na_rep="")
-        body = re.sub(r"<table[^>]*>", lambda m: f'<table class="tab">{cap}', body, count=1)   # pandas' own tag varies
-        self.parts.append(f'<div class="wide">{body}</div>')   # a wide table scrolls, the page keeps its margin
+        body = re.sub(r"<table[^>]*>", lambda m: f'<table class="tab">{cap}', body, count=1)  # pandas' own tag varies
+        self.parts.append(f'<div class="wide">{body}</div>')  # a wide table scrolls, the page keeps its margin
 
     def figure(self, fig, caption: str = "") -> None:
         """Embed a matplotlib figure as a PNG data URI (then close it: a report may hold dozens)."""
@@ -64,7 +64,9 @@ class Section:
     def image(self, png: bytes, caption: str = "") -> None:
         data = base64.b64encode(png).decode("ascii")
         cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
-        self.parts.append(f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">{cap}</figure>')
+        self.parts.append(
+            f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">{cap}</figure>'
+        )
 
 
 _STYLE = """
@@ -83,13 +85,15 @@ def page(title: str, meta: str, sections: list[Section]) -> str:
     """The whole HTML document: a table of contents, then the sections."""
     toc = "".join(f'<li><a href="#s{i}">{html.escape(s.title)}</a></li>' for i, s in enumerate(sections))
     body = "".join(f'<h2 id="s{i}">{html.escape(s.title)}</h2>' + "".join(s.parts) for i, s in enumerate(sections))
-    return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
-            f"<style>{_STYLE}</style></head><body><h1>{html.escape(title)}</h1><p class=\"meta\">{html.escape(meta)}</p>"
-            f"<ul>{toc}</ul>{body}</body></html>")
+    return (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+        f'<style>{_STYLE}</style></head><body><h1>{html.escape(title)}</h1><p class="meta">{html.escape(meta)}</p>'
+        f"<ul>{toc}</ul>{body}</body></html>"
+    )
 
 
 def folder_kind(folder: Path) -> str:
-    """"batch", "ncap" or "paper", from the files a command leaves in ``folder``."""
+    """ "batch", "ncap" or "paper", from the files a command leaves in ``folder``."""
     from cosim import batch
 
     folder = Path(folder)
@@ -101,9 +105,11 @@ def folder_kind(folder: Path) -> str:
         return "ncap"
     if (folder / "summary.json").is_file():
         return "paper"
-    raise ReportError(f"{folder} holds no results of this toolkit: expected {batch.BATCH_MANIFEST} and "
-                      f"{batch.RESULTS_DIR}/ (aeb-cosim batch), ncap.parquet (aeb-cosim ncap) or "
-                      "summary.json (aeb-cosim paper / run)")
+    raise ReportError(
+        f"{folder} holds no results of this toolkit: expected {batch.BATCH_MANIFEST} and "
+        f"{batch.RESULTS_DIR}/ (aeb-cosim batch), ncap.parquet (aeb-cosim ncap) or "
+        "summary.json (aeb-cosim paper / run)"
+    )
 
 
 def build_report(folder: Path) -> Path:
@@ -111,9 +117,14 @@ def build_report(folder: Path) -> Path:
     folder = Path(folder)
     kind = folder_kind(folder)
     builders: dict[str, Callable[[Path], tuple[str, list[Section]]]] = {
-        "batch": batch_sections, "ncap": ncap_sections, "paper": paper_sections}
+        "batch": batch_sections,
+        "ncap": ncap_sections,
+        "paper": paper_sections,
+    }
     title, sections = builders[kind](folder)
-    meta = f"{kind} results in {folder.resolve().name}/; " + ", ".join(f"{k} {v}" for k, v in outputs.versions().items())
+    meta = f"{kind} results in {folder.resolve().name}/; " + ", ".join(
+        f"{k} {v}" for k, v in outputs.versions().items()
+    )
     return outputs.write_text(folder / REPORT_NAME, page(title, meta, sections))
 
 
@@ -151,7 +162,7 @@ def map_axes(df: pd.DataFrame, numeric: list[str], event: str = "collision") -> 
         return []
     y = ok[event].astype(float)
     strength = {f: abs(ok[f].astype(float).corr(y)) for f in numeric}
-    strength = {f: v for f, v in strength.items() if v == v}   # NaN: a constant column
+    strength = {f: v for f, v in strength.items() if v == v}  # NaN: a constant column
     return sorted(strength, key=strength.get, reverse=True)[:2]
 
 
@@ -163,18 +174,28 @@ def _describe(spec: dict) -> str:
 
 def compact_rates(tab: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     """One row per group, one column per event: "rate [low, high] (events/runs)"."""
-    cell = tab.apply(lambda r: f"{r['rate']:.4f} [{r['ci_low']:.4f}, {r['ci_high']:.4f}] "
-                               f"({int(r['events'])}/{int(r['runs'])})" if r["runs"] else "no runs", axis=1)
+    cell = tab.apply(
+        lambda r: (
+            f"{r['rate']:.4f} [{r['ci_low']:.4f}, {r['ci_high']:.4f}] ({int(r['events'])}/{int(r['runs'])})"
+            if r["runs"]
+            else "no runs"
+        ),
+        axis=1,
+    )
     wide = tab.assign(cell=cell).pivot_table(index=by, columns="event", values="cell", aggfunc="first", sort=False)
     return wide.reset_index().rename_axis(columns=None)
 
 
 #: (column, how it is summarised over a group's runs, its label).
-SURROGATES = (("min_ttc_s", 0.05, "min TTC, 5 % quantile [s]"), ("min_ttc_s", 0.5, "min TTC, median [s]"),
-              ("max_drac_mps2", 0.95, "max DRAC, 95 % quantile [m/s^2]"), ("min_thw_s", 0.5, "min THW, median [s]"),
-              ("follower_min_ttc_s", 0.05, "follower min TTC, 5 % [s]"),
-              ("follower_max_drac_mps2", 0.95, "follower max DRAC, 95 % [m/s^2]"),
-              ("follower_min_thw_s", 0.5, "follower min THW, median [s]"))
+SURROGATES = (
+    ("min_ttc_s", 0.05, "min TTC, 5 % quantile [s]"),
+    ("min_ttc_s", 0.5, "min TTC, median [s]"),
+    ("max_drac_mps2", 0.95, "max DRAC, 95 % quantile [m/s^2]"),
+    ("min_thw_s", 0.5, "min THW, median [s]"),
+    ("follower_min_ttc_s", 0.05, "follower min TTC, 5 % [s]"),
+    ("follower_max_drac_mps2", 0.95, "follower max DRAC, 95 % [m/s^2]"),
+    ("follower_min_thw_s", 0.5, "follower min THW, median [s]"),
+)
 
 
 def surrogate_summary(df: pd.DataFrame, by: list[str]) -> pd.DataFrame | None:
@@ -217,14 +238,19 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
 
     sec = Section("The batch")
     n_samples = df["sample_id"].nunique()
-    sec.text(f"{config.get('name', folder.name)}: {n_samples} samples (of n = {config.get('n', '?')}, seed "
-             f"{config.get('seed', '?')}, method {config.get('method', '?')}) of the base scenario "
-             f"{config.get('base', '?')!r}, each run by every controller ({', '.join(map(str, df['controller'].unique()))}) "
-             "on the same resolved scenario with the same random streams, so the comparisons are paired.")
-    specs = (config.get("fields") or {})
+    sec.text(
+        f"{config.get('name', folder.name)}: {n_samples} samples (of n = {config.get('n', '?')}, seed "
+        f"{config.get('seed', '?')}, method {config.get('method', '?')}) of the base scenario "
+        f"{config.get('base', '?')!r}, each run by every controller ({', '.join(map(str, df['controller'].unique()))}) "
+        "on the same resolved scenario with the same random streams, so the comparisons are paired."
+    )
+    specs = config.get("fields") or {}
     if fields:
-        sec.table(pd.DataFrame({"field": fields, "distribution": [_describe(specs.get(f) or {}) for f in fields]}),
-                  "sampled fields", index=False)
+        sec.table(
+            pd.DataFrame({"field": fields, "distribution": [_describe(specs.get(f) or {}) for f in fields]}),
+            "sampled fields",
+            index=False,
+        )
     failed = df[df["status"] != "ok"] if "status" in df else df.iloc[:0]
     if len(failed):
         sec.text(f"{len(failed)} row(s) failed to run (not counted in any rate); the first errors:")
@@ -234,23 +260,33 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     weighted = "weight" in df and not (df["weight"] == 1.0).all()
     sec = Section("Rates with 95 % intervals")
     if weighted:
-        sec.text("The samples were drawn from a proposal tilted toward collisions; every rate is the "
-                 "importance-sampling estimate with the likelihood-ratio weights (column weight).")
+        sec.text(
+            "The samples were drawn from a proposal tilted toward collisions; every rate is the "
+            "importance-sampling estimate with the likelihood-ratio weights (column weight)."
+        )
     events = [e for e in BATCH_EVENTS if e in df or e in rates.DERIVED_EVENTS]
     if weighted:
-        tab = pd.concat({e: rates.collision_rates(df, by=by, event=e) for e in events if e in df},
-                        names=["event"]).reset_index()
+        tab = pd.concat(
+            {e: rates.collision_rates(df, by=by, event=e) for e in events if e in df}, names=["event"]
+        ).reset_index()
     else:
         tab = rates.event_rates(df, events=tuple(events), by=by)
-    sec.table(compact_rates(tab, by), "rate [95 % interval] (events / runs)" + (
-        "" if weighted else ", Wilson score interval") + "; rows by controller in the configuration's order"
-        + (", then " + ", ".join(by[1:]) if len(by) > 1 else ""), index=False)
+    sec.table(
+        compact_rates(tab, by),
+        "rate [95 % interval] (events / runs)"
+        + ("" if weighted else ", Wilson score interval")
+        + "; rows by controller in the configuration's order"
+        + (", then " + ", ".join(by[1:]) if len(by) > 1 else ""),
+        index=False,
+    )
     if conditions and by == ["controller"]:
-        sec.text(f"The conditions ({', '.join(conditions)}) make {combos} combinations, too many for one "
-                 "table's cells to hold enough runs: each gets its own table below.")
+        sec.text(
+            f"The conditions ({', '.join(conditions)}) make {combos} combinations, too many for one "
+            "table's cells to hold enough runs: each gets its own table below."
+        )
         for cond in conditions:
             b = ["controller", cond]
-            t = (rates.collision_rates(df, by=b) if weighted else rates.event_rates(df, events=tuple(events), by=b))
+            t = rates.collision_rates(df, by=b) if weighted else rates.event_rates(df, events=tuple(events), by=b)
             if weighted:
                 t = t.assign(event="collision")
             sec.table(compact_rates(t, b), f"by controller and {cond}", index=False)
@@ -265,75 +301,102 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     for e in ("collision", "follower_collision"):
         if e not in bars or not (e == "collision" or bars[e].astype(bool).any()):
             continue
-        if not bars[e].astype(bool).any():   # bars of height 0 show nothing but their whiskers: say it instead
-            sec.text(f"No run had a {e.replace('_', ' ')}: every rate is 0, and the table gives each group's "
-                     "upper 95 % bound.")
+        if not bars[e].astype(bool).any():  # bars of height 0 show nothing but their whiskers: say it instead
+            sec.text(
+                f"No run had a {e.replace('_', ' ')}: every rate is 0, and the table gives each group's "
+                "upper 95 % bound."
+            )
             continue
         for column, label in splits or [(None, "")]:
             r = rates.collision_rates(bars, by=["controller", column] if column else "controller", event=e)
-            sec.figure(plots.rate_bars_figure(r, "controller", column, ylabel=f"{e.replace('_', ' ')} rate"),
-                       f"{e.replace('_', ' ')} rate per controller" + (f" and {label}" if label else ""))
+            sec.figure(
+                plots.rate_bars_figure(r, "controller", column, ylabel=f"{e.replace('_', ' ')} rate"),
+                f"{e.replace('_', ' ')} rate per controller" + (f" and {label}" if label else ""),
+            )
     secs.append(sec)
 
     if df["controller"].nunique() > 1:
         sec = Section("Paired differences")
-        sec.text("Each pair of controllers on the same samples: both collide, only one, neither; the exact "
-                 "McNemar test (its p-value, and adjusted by Holm's method over every test of the table: "
-                 "mcnemar_p_holm) and the risk difference with Newcombe's paired interval (method 10).")
+        sec.text(
+            "Each pair of controllers on the same samples: both collide, only one, neither; the exact "
+            "McNemar test (its p-value, and adjusted by Holm's method over every test of the table: "
+            "mcnemar_p_holm) and the risk difference with Newcombe's paired interval (method 10)."
+        )
         shown = 0
         for e in ("collision", "follower_collision"):
             if e in df and df[e].astype(bool).any():
                 sec.table(paired.pairwise_table(df, event=e, by=by[1:] or None), f"paired: {e}", index=False)
                 shown += 1
         if not shown:
-            sec.text("No run had a collision or a follower collision: there is no discordant pair, every "
-                     "paired difference is 0 and there is nothing to test.")
+            sec.text(
+                "No run had a collision or a follower collision: there is no discordant pair, every "
+                "paired difference is 0 and there is nothing to test."
+            )
         secs.append(sec)
 
     sec = Section("Impact speed and injury risk")
-    sec.text("MAIS3+ risk per run from the car-occupant curve of Lubbe, Wu and Jeppsson (2022) at the closing "
-             f"speed of the first contact (occupant age {injury.DEFAULT_AGE_YEARS} years; 0 without contact), "
-             "so a controller that only lowers the impact speed gets credit.")
-    sec.table(injury.risk_by_group(df, by=by), "MAIS3+ risk per run (mean, its standard error, and the mean over collisions)", index=False)
+    sec.text(
+        "MAIS3+ risk per run from the car-occupant curve of Lubbe, Wu and Jeppsson (2022) at the closing "
+        f"speed of the first contact (occupant age {injury.DEFAULT_AGE_YEARS} years; 0 without contact), "
+        "so a controller that only lowers the impact speed gets credit."
+    )
+    sec.table(
+        injury.risk_by_group(df, by=by),
+        "MAIS3+ risk per run (mean, its standard error, and the mean over collisions)",
+        index=False,
+    )
     if df["collision"].astype(bool).any():
-        sec.table(injury.impact_speed_summary(df, by=by), "impact (closing) speed of the collisions [km/h]", index=False)
+        sec.table(
+            injury.impact_speed_summary(df, by=by), "impact (closing) speed of the collisions [km/h]", index=False
+        )
         sec.figure(plots.impact_speed_figure(df, by="controller"), "impact speeds: histogram and ECDF")
-        sec.figure(plots.injury_risk_figure(impact_speeds_kmh=df.loc[df["collision"].astype(bool),
-                                                                     "impact_relative_speed_kmh"].dropna()),
-                   "MAIS3+ risk against closing speed, with the runs' impact speeds")
+        sec.figure(
+            plots.injury_risk_figure(
+                impact_speeds_kmh=df.loc[df["collision"].astype(bool), "impact_relative_speed_kmh"].dropna()
+            ),
+            "MAIS3+ risk against closing speed, with the runs' impact speeds",
+        )
     else:
-        sec.text("No run collided, so there are no impact speeds to show (no histogram or ECDF), and no "
-                 "collision probability map below.")
+        sec.text(
+            "No run collided, so there are no impact speeds to show (no histogram or ECDF), and no "
+            "collision probability map below."
+        )
     secs.append(sec)
 
     sur = surrogate_summary(df, by)
     if sur is not None:
         sec = Section("Surrogate safety")
-        sec.text("Per run: min TTC (gap / closing speed while closing), max DRAC (closing^2 / (2 gap), the "
-                 "deceleration that would just avoid the crash) and min time headway (gap / ego speed) toward "
-                 "the leader; the same from the follower toward the ego where there is one. Quantiles over "
-                 "the runs of each group (a run that never closes in has no TTC or DRAC and is left out).")
+        sec.text(
+            "Per run: min TTC (gap / closing speed while closing), max DRAC (closing^2 / (2 gap), the "
+            "deceleration that would just avoid the crash) and min time headway (gap / ego speed) toward "
+            "the leader; the same from the follower toward the ego where there is one. Quantiles over "
+            "the runs of each group (a run that never closes in has no TTC or DRAC and is left out)."
+        )
         sec.table(sur, index=False)
         secs.append(sec)
 
     axes = map_axes(df, numeric)
     if not axes and df["collision"].astype(bool).any():
-        secs[-1].text("No collision probability map: it needs two numeric sampled fields with more than "
-                      f"{MAX_CONDITION_VALUES} distinct values" + (f" (this batch has {len(numeric)}: "
-                                                                  f"{', '.join(numeric)})" if numeric else
-                                                                  " (this batch has none)") + ".")
+        secs[-1].text(
+            "No collision probability map: it needs two numeric sampled fields with more than "
+            f"{MAX_CONDITION_VALUES} distinct values"
+            + (f" (this batch has {len(numeric)}: {', '.join(numeric)})" if numeric else " (this batch has none)")
+            + "."
+        )
     if axes:
         x, y = axes
         sec = Section(f"Collision probability over {x} and {y}")
-        sec.text("The two sampled parameters most associated with a collision. Cells: collisions / runs in "
-                 "quantile bins of each controller's runs; contours: a logistic regression on the two parameters (linear terms) fitted to the same runs.")
+        sec.text(
+            "The two sampled parameters most associated with a collision. Cells: collisions / runs in "
+            "quantile bins of each controller's runs; contours: a logistic regression on the two parameters (linear terms) fitted to the same runs."
+        )
         for c, g in df.groupby("controller", sort=False):
             if not g["collision"].astype(bool).any():
                 continue
             cells = collision_maps.binned_map(g, x, y, bins=5)
-            try:   # linear terms: a few events cannot carry a quadratic surface
+            try:  # linear terms: a few events cannot carry a quadratic surface
                 surface = collision_maps.logistic_surface(g, x, y, terms="linear").grid
-            except Exception as exc:   # a separable or degenerate fit: the map without its contours
+            except Exception as exc:  # a separable or degenerate fit: the map without its contours
                 surface = None
                 sec.text(f"{c}: no logistic surface ({exc})")
             sec.figure(plots.collision_map_figure(cells, x, y, surface=surface, title=f"{c}"), f"{c}: collision map")
@@ -355,16 +418,32 @@ def ncap_sections(folder: Path) -> tuple[str, list[Section]]:
     df = read_results(folder / "ncap.parquet")
     scored = ncap_score.score_cells(df)
     sec = Section("Euro NCAP 2026 car-to-car rear score")
-    sec.text("As Euro NCAP's 2026 rating calculator scores it: a colour per test from the relative impact "
-             "speed at its ego-speed row, points per colour, the family's points available, and the low-speed "
-             "gate (a CCRs test at <= 20 km/h that is not avoided zeroes the score). Only the 100 % overlap "
-             "is simulated.")
+    sec.text(
+        "As Euro NCAP's 2026 rating calculator scores it: a colour per test from the relative impact "
+        "speed at its ego-speed row, points per colour, the family's points available, and the low-speed "
+        "gate (a CCRs test at <= 20 km/h that is not avoided zeroes the score). Only the 100 % overlap "
+        "is simulated."
+    )
     sec.table(ncap_score.ncap_scores(df), index=False)
     sec.figure(plots.ncap_matrix_figure(scored), "the grid as Euro NCAP shows it (impact speed in the cell)")
     secs = [sec]
     sec = Section("Tests")
-    show = [c for c in ("controller", "test_id", "ego_speed_kmh", "target_speed_kmh", "collision",
-                        "impact_relative_speed_kmh", "min_gap_m", "colour", "points", "error") if c in scored]
+    show = [
+        c
+        for c in (
+            "controller",
+            "test_id",
+            "ego_speed_kmh",
+            "target_speed_kmh",
+            "collision",
+            "impact_relative_speed_kmh",
+            "min_gap_m",
+            "colour",
+            "points",
+            "error",
+        )
+        if c in scored
+    ]
     sec.table(scored[show], index=False)
     secs.append(sec)
     return "AEB Euro NCAP car-to-car rear", secs
@@ -381,20 +460,24 @@ def paper_sections(folder: Path) -> tuple[str, list[Section]]:
     rows = summary if isinstance(summary, list) else [summary]
     sec = Section("Outcome")
     if command == "paper":
-        sec.text("The paper's scenario (section 3): both cars at 100 km/h, the lead 10 m ahead brakes at 8 m/s^2 "
-                 "to a stop; mu = 0.9, margin 1 m. Ours beside what the paper reports (Figures 3-12).")
+        sec.text(
+            "The paper's scenario (section 3): both cars at 100 km/h, the lead 10 m ahead brakes at 8 m/s^2 "
+            "to a stop; mu = 0.9, margin 1 m. Ours beside what the paper reports (Figures 3-12)."
+        )
         table = {}
         for r in rows:
             c = r.get("controller", "?")
             table[f"{c} ours"] = {k: v for k, v in r.items() if k != "controller"}
             table[f"{c} paper"] = PAPER_REPORTS.get(c, {})
         frame = pd.DataFrame(table).astype(object)
-        for col in frame.columns:   # what the paper does not give is said so, not NaN
+        for col in frame.columns:  # what the paper does not give is said so, not NaN
             if col.endswith(" paper"):
                 frame[col] = frame[col].where(frame[col].notna(), "not given")
-        sec.text("The paper's values as it states them (the final gap: \"the desired relative distance of 1 "
-                 "meter\"; the slip errors: \"near 0%\" and \"approximately 4.4%\"); its times are read off "
-                 "Figures 4 and 9.")
+        sec.text(
+            "The paper's values as it states them (the final gap: \"the desired relative distance of 1 "
+            'meter"; the slip errors: "near 0%" and "approximately 4.4%"); its times are read off '
+            "Figures 4 and 9."
+        )
         sec.table(frame)
     else:
         sec.table(pd.DataFrame({"value": rows[0]}))
@@ -428,8 +511,10 @@ def read_results(path: Path) -> pd.DataFrame:
         files = sorted(f for f in path.iterdir() if not f.name.startswith((".", "_")))
         stray = [f for f in files if not (f.is_file() and f.name.startswith("part-") and f.suffix == ".parquet")]
         if stray:
-            raise ReportError(f"{stray[0]}: not a part of this toolkit's results (a stray file in {path.name}/); "
-                              "move it out of the folder")
+            raise ReportError(
+                f"{stray[0]}: not a part of this toolkit's results (a stray file in {path.name}/); "
+                "move it out of the folder"
+            )
     for f in files:
         try:
             pq.read_table(f)

@@ -37,8 +37,19 @@ import numpy as np
 from tqdm import tqdm
 
 from aeb.ego import LOG_COLUMNS, Ego, kernel_cached
-from aeb.params import (ActuatorParams, DriverParams, EgoConfig, LQRParams, ModelParams, PIDParams, SMCParams,
-                        SupervisorParams, TTCAEBParams, TyreParams, VehicleParams)
+from aeb.params import (
+    ActuatorParams,
+    DriverParams,
+    EgoConfig,
+    LQRParams,
+    ModelParams,
+    PIDParams,
+    SMCParams,
+    SupervisorParams,
+    TTCAEBParams,
+    TyreParams,
+    VehicleParams,
+)
 from aeb.recorder import Recorder
 from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import REARM_S, outcome_record
@@ -48,17 +59,17 @@ from cosim.gain_cache import gain_schedule
 from aeb.switching import MODE_NAMES
 from cosim.scenario import Scenario, ScenarioError
 
-if TYPE_CHECKING:   # imported where a trace is made: a batch worker never needs pandas (0.25 s of its start)
+if TYPE_CHECKING:  # imported where a trace is made: a batch worker never needs pandas (0.25 s of its start)
     import pandas as pd
 
-KMH = 1.0 / 3.6             # km/h -> m/s
+KMH = 1.0 / 3.6  # km/h -> m/s
 
-BRAKING_LEADER_MPS2 = 2.0   # a leader decelerating harder than this is a threat [m/s^2]
+BRAKING_LEADER_MPS2 = 2.0  # a leader decelerating harder than this is a threat [m/s^2]
 #: A leader is "slower than the ego" only when the closing speed exceeds this [m/s]
 #: (0.18 km/h): a leader at the ego's speed, up to SUMO's rounding of it, is no threat.
 CLOSING_TOLERANCE_MPS = 0.05
-SETTLE_S = 0.5              # end once ego (and leader) have been at rest this long [s]
-END_OF_ROAD_M = 20.0        # end the run this far before the end of the road [m]
+SETTLE_S = 0.5  # end once ego (and leader) have been at rest this long [s]
+END_OF_ROAD_M = 20.0  # end the run this far before the end of the road [m]
 #: Gravity for the lead's friction limit: a scripted lead brakes and accelerates at most
 #: at D * g, D the road's peak friction (the ego's plant uses VehicleParams.g_mps2, also 9.81).
 LEAD_G_MPS2 = 9.81
@@ -66,8 +77,15 @@ LEAD_G_MPS2 = 9.81
 #: ``sumo_ego_speed_mps``: the ego's speed in SUMO when SUMO reported this step's surroundings
 #: (the ego's at the step's start, as the bridge mirrored it) [m/s]; the follower closes in on
 #: the ego at ``follower_speed_mps - sumo_ego_speed_mps``.
-SUMO_COLUMNS = ("leader_id", "lead_accel_mps2", "follower_id", "follower_gap_m", "follower_speed_mps",
-                "sumo_ego_speed_mps", "sumo_collision")
+SUMO_COLUMNS = (
+    "leader_id",
+    "lead_accel_mps2",
+    "follower_id",
+    "follower_gap_m",
+    "follower_speed_mps",
+    "sumo_ego_speed_mps",
+    "sumo_collision",
+)
 
 
 def follower_record(min_ttc_s: float, max_drac_mps2: float, min_thw_s: float) -> dict:
@@ -81,10 +99,15 @@ def follower_record(min_ttc_s: float, max_drac_mps2: float, min_thw_s: float) ->
     closing^2 / (2 gap) while closing with gap > 0 [m/s^2], min THW = max(gap, 0) / follower
     speed while it moves [s]. Gap [m]: bumper to bumper (inf: no follower).
     """
+
     def finite(x):
         return x if math.isfinite(x) else math.nan
-    return {"follower_min_ttc_s": finite(min_ttc_s), "follower_max_drac_mps2": finite(max_drac_mps2),
-            "follower_min_thw_s": finite(min_thw_s)}
+
+    return {
+        "follower_min_ttc_s": finite(min_ttc_s),
+        "follower_max_drac_mps2": finite(max_drac_mps2),
+        "follower_min_thw_s": finite(min_thw_s),
+    }
 
 
 @dataclass
@@ -158,13 +181,15 @@ def check_log_fits(sc: Scenario, available_bytes: float | None = None) -> None:
         raise ScenarioError(
             f"duration_s = {sc.duration_s:g} with ego_step_s = {sc.ego_step_s:g} and trace_resolution = "
             f"{res!r} needs a log of about {need / 1e9:.1f} GB, more than half of the {have / 1e9:.1f} GB available; "
-            "use trace_resolution = \"sumo_step\", a larger ego_step_s or a shorter duration_s")
+            'use trace_resolution = "sumo_step", a larger ego_step_s or a shorter duration_s'
+        )
 
 
 def friction_tyre(value) -> TyreParams:
     """A road friction preset name or a peak friction D (with the paper's B, C)."""
     if isinstance(value, str):
         from aeb.road import friction_preset
+
         return friction_preset(value)
     return TyreParams(D=float(value))
 
@@ -173,8 +198,13 @@ def friction_tyre(value) -> TyreParams:
 def _table1_parts() -> dict:
     """EgoConfig's default vehicle, PID, SMC, LQR and model parameters (Table 1), built and validated
     once: they are frozen, so every scenario's config can share them (a batch builds one per scenario)."""
-    return {"vehicle": VehicleParams(), "pid": PIDParams(), "smc": SMCParams(), "lqr": LQRParams(),
-            "model": ModelParams()}
+    return {
+        "vehicle": VehicleParams(),
+        "pid": PIDParams(),
+        "smc": SMCParams(),
+        "lqr": LQRParams(),
+        "model": ModelParams(),
+    }
 
 
 def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
@@ -185,44 +215,77 @@ def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
     assumed = None if sc.assumed_friction == "same" else friction_tyre(sc.assumed_friction)
     sv = sc.supervisor
     a = sc.actuator
-    cfg = EgoConfig(tyre=tyre, controller_tyre=assumed, **_table1_parts(),
-                    supervisor=SupervisorParams(margin_m=sc.margin_m, sample_time_s=sv.sample_time_s,
-                                                release_hysteresis_m=sv.release_hysteresis_m,
-                                                min_dwell_s=sv.min_dwell_s,
-                                                intervention_end_s=sv.intervention_end_s,
-                                                stop_slip_limit_ratio=sv.stop_slip_limit_ratio,
-                                                emergency_slip_limit=sv.emergency_slip_limit,
-                                                reaction_time_s=a.reaction_time_s),
-                    controller=controller or sc.controller, step_s=sc.ego_step_s,
-                    actuator=ActuatorParams(brake_lag_s=a.brake_lag_s, dead_time_s=a.dead_time_s,
-                                            torque_rate_limit_Nmps=a.torque_rate_limit_Nmps,
-                                            feedback_time_s=a.feedback_time_s, slip_prediction=a.slip_prediction))
+    cfg = EgoConfig(
+        tyre=tyre,
+        controller_tyre=assumed,
+        **_table1_parts(),
+        supervisor=SupervisorParams(
+            margin_m=sc.margin_m,
+            sample_time_s=sv.sample_time_s,
+            release_hysteresis_m=sv.release_hysteresis_m,
+            min_dwell_s=sv.min_dwell_s,
+            intervention_end_s=sv.intervention_end_s,
+            stop_slip_limit_ratio=sv.stop_slip_limit_ratio,
+            emergency_slip_limit=sv.emergency_slip_limit,
+            reaction_time_s=a.reaction_time_s,
+        ),
+        controller=controller or sc.controller,
+        step_s=sc.ego_step_s,
+        actuator=ActuatorParams(
+            brake_lag_s=a.brake_lag_s,
+            dead_time_s=a.dead_time_s,
+            torque_rate_limit_Nmps=a.torque_rate_limit_Nmps,
+            feedback_time_s=a.feedback_time_s,
+            slip_prediction=a.slip_prediction,
+        ),
+    )
     from aeb.sensor import SensorParams
+
     s = sc.sensor
-    return replace(cfg, sensor=SensorParams(gap_noise_std_m=s.gap_noise_std_m, speed_noise_std_mps=s.speed_noise_std_mps,
-                                            latency_s=s.latency_s, dropout_probability=s.dropout_probability),
-                   ttc_aeb=_ttc_params(sc.ttc_aeb), driver=_driver_params(sc.driver))
+    return replace(
+        cfg,
+        sensor=SensorParams(
+            gap_noise_std_m=s.gap_noise_std_m,
+            speed_noise_std_mps=s.speed_noise_std_mps,
+            latency_s=s.latency_s,
+            dropout_probability=s.dropout_probability,
+        ),
+        ttc_aeb=_ttc_params(sc.ttc_aeb),
+        driver=_driver_params(sc.driver),
+    )
 
 
 @functools.lru_cache(maxsize=64)
 def _ttc_params(t) -> TTCAEBParams:
     """aeb.params.TTCAEBParams of a scenario's [ttc_aeb] (frozen, so shared between equal sections)."""
-    return TTCAEBParams(headway_offset_m=t.headway_offset_m, fcw_time_s=t.fcw_time_s,
-                        fcw_decel_mps2=t.fcw_decel_mps2, pb1_decel_mps2=t.pb1_decel_mps2,
-                        pb2_decel_mps2=t.pb2_decel_mps2, fb_decel_mps2=t.fb_decel_mps2, brake_lag_s=t.brake_lag_s,
-                        reset_speed_mps=t.reset_speed_kmh * KMH)
+    return TTCAEBParams(
+        headway_offset_m=t.headway_offset_m,
+        fcw_time_s=t.fcw_time_s,
+        fcw_decel_mps2=t.fcw_decel_mps2,
+        pb1_decel_mps2=t.pb1_decel_mps2,
+        pb2_decel_mps2=t.pb2_decel_mps2,
+        fb_decel_mps2=t.fb_decel_mps2,
+        brake_lag_s=t.brake_lag_s,
+        reset_speed_mps=t.reset_speed_kmh * KMH,
+    )
 
 
 @functools.lru_cache(maxsize=64)
 def _driver_params(d) -> DriverParams:
     """aeb.params.DriverParams of a scenario's [driver] (frozen, so shared between equal sections)."""
-    return DriverParams(notice_decel_mps2=d.notice_decel_mps2, notice_ttc_s=d.notice_ttc_s,
-                        reaction_time_s=d.reaction_time_s, decel_mps2=d.decel_mps2, brakes=d.brakes)
+    return DriverParams(
+        notice_decel_mps2=d.notice_decel_mps2,
+        notice_ttc_s=d.notice_ttc_s,
+        reaction_time_s=d.reaction_time_s,
+        decel_mps2=d.decel_mps2,
+        brakes=d.brakes,
+    )
 
 
 def lead_setup(sc: Scenario):
     """(initial gap [m], initial speed [m/s], speed profile, length [m]) of the scripted lead, or None."""
     from cosim import manoeuvre as mv
+
     if sc.ncap is not None:
         test = sc.ncap_test()
         return test.initial_gap_m, test.target_profile().speed(0.0), test.target_profile(), 4.5
@@ -234,8 +297,12 @@ def lead_setup(sc: Scenario):
         v0 = profile.speed(0.0)
     else:
         v0 = L.initial_speed_kmh * KMH
-        segs = [mv.Hold(s.hold_s) if s.hold_s is not None
-                else mv.ChangeSpeed(s.change_to_kmh * KMH, s.accel_mps2, ramp_s=s.ramp_s) for s in L.segments]
+        segs = [
+            mv.Hold(s.hold_s)
+            if s.hold_s is not None
+            else mv.ChangeSpeed(s.change_to_kmh * KMH, s.accel_mps2, ramp_s=s.ramp_s)
+            for s in L.segments
+        ]
         profile = mv.PiecewiseProfile(v0, tuple(segs), t_start_s=L.start_delay_s or 0.0)
     return L.gap_m, v0, profile, L.length_m
 
@@ -245,9 +312,11 @@ def is_threat(leader_id: str, leader_speed: float, leader_accel: float, ego_spee
     :data:`CLOSING_TOLERANCE_MPS`), standing while the ego moves, or braking harder than
     :data:`BRAKING_LEADER_MPS2`. (A standing leader stays a target down to the ego's own
     standstill, so the AEB holds the ego behind it instead of letting go at 0.05 m/s.)"""
-    return bool(leader_id) and (leader_speed < ego_speed - CLOSING_TOLERANCE_MPS
-                                or (leader_speed <= 0.0 < ego_speed)
-                                or leader_accel < -BRAKING_LEADER_MPS2)
+    return bool(leader_id) and (
+        leader_speed < ego_speed - CLOSING_TOLERANCE_MPS
+        or (leader_speed <= 0.0 < ego_speed)
+        or leader_accel < -BRAKING_LEADER_MPS2
+    )
 
 
 _ANNOUNCED = False
@@ -265,8 +334,14 @@ def announce_kernel_compile() -> bool:
     return True
 
 
-def run_scenario(sc: Scenario, controller: str | None = None, lqr_schedule: GainSchedule | None = None,
-                 progress: bool = False, trace: bool = True, extra_sumo_args: tuple[str, ...] = ()) -> RunResult:
+def run_scenario(
+    sc: Scenario,
+    controller: str | None = None,
+    lqr_schedule: GainSchedule | None = None,
+    progress: bool = False,
+    trace: bool = True,
+    extra_sumo_args: tuple[str, ...] = (),
+) -> RunResult:
     """Run ``sc`` (optionally with another controller) and return trace and outcome.
 
     ``trace=False``: keep no per-step log (the result's ``trace`` is None) and compute
@@ -296,8 +371,9 @@ def can_share_start() -> bool:
     (:func:`run_controllers`): POSIX ``fork``, and no other Python thread (a Dask worker
     runs tasks beside its event loop's threads; a forked copy would inherit their locks)
     but tqdm's monitor (a daemon that wakes every 10 s to look at bars a copy never has)."""
-    return hasattr(os, "fork") and all(t is threading.main_thread() or type(t).__name__ == "TMonitor"
-                                       for t in threading.enumerate())
+    return hasattr(os, "fork") and all(
+        t is threading.main_thread() or type(t).__name__ == "TMonitor" for t in threading.enumerate()
+    )
 
 
 def run_controllers(sc: Scenario, controllers, share_start: bool | None = None) -> list[RunResult]:
@@ -330,13 +406,12 @@ def run_controllers(sc: Scenario, controllers, share_start: bool | None = None) 
         got.update(copies.collect())
     except BaseException as exc:
         if copies.is_copy:
-            copies.exit(None, exc)   # never returns: a copy must not go on into its caller's code
+            copies.exit(None, exc)  # never returns: a copy must not go on into its caller's code
         copies.abandon()
         raise
     if copies.is_copy:
         copies.exit(got)
-    return [got[i] if got.get(i) is not None else run_scenario(sc, c, trace=False)
-            for i, c in enumerate(controllers)]
+    return [got[i] if got.get(i) is not None else run_scenario(sc, c, trace=False) for i, c in enumerate(controllers)]
 
 
 class _Copies:
@@ -352,8 +427,8 @@ class _Copies:
         self.index = list(range(n))
         self.children: list[tuple[int, int]] = []
         self.pipe: int | None = None
-        self.bridge = None   # the run's EgoBridge, set when it is open
-        self.alone_since_s: float | None = None   # when this process's last group of egos became one
+        self.bridge = None  # the run's EgoBridge, set when it is open
+        self.alone_since_s: float | None = None  # when this process's last group of egos became one
 
     @property
     def is_copy(self) -> bool:
@@ -364,10 +439,16 @@ class _Copies:
         while they put the same bits into SUMO and end the step alike; else, per group that
         agrees, a forked copy (this process keeps the first group). ``t_s``: the simulated
         time at the step's end [s]."""
+
         def key(e, g):
             st = e.state
-            return (float(st.position_m[0]).hex(), float(st.speed_mps[0]).hex(), detected and g <= 0.0,
-                    bool(e.has_braked[0]) if is_ncap else False)
+            return (
+                float(st.position_m[0]).hex(),
+                float(st.speed_mps[0]).hex(),
+                detected and g <= 0.0,
+                bool(e.has_braked[0]) if is_ncap else False,
+            )
+
         keys = [key(e, g) for e, g in zip(egos, gaps)]
         if all(k == keys[0] for k in keys[1:]):
             return egos[0], egos[1:], gaps[0]
@@ -379,7 +460,7 @@ class _Copies:
         for part in parts[1:]:
             r, w = os.pipe()
             pid = os.fork()
-            if pid == 0:   # the copy: goes on with this group alone
+            if pid == 0:  # the copy: goes on with this group alone
                 os.close(r)
                 self._become_copy(w)
                 keep = part
@@ -393,14 +474,15 @@ class _Copies:
         return kept[0], kept[1:], gaps[keep[0]]
 
     def _become_copy(self, pipe: int) -> None:
-        for _, r in self.children:   # the original's other copies are not this one's
+        for _, r in self.children:  # the original's other copies are not this one's
             os.close(r)
         self.children = []
         self.pipe = pipe
-        try:   # die with the process this was forked from (Linux), e.g. a batch worker stopped on Ctrl-C
+        try:  # die with the process this was forked from (Linux), e.g. a batch worker stopped on Ctrl-C
             import ctypes
             import signal
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))   # PR_SET_PDEATHSIG
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
         except (OSError, AttributeError):
             pass
         if self.bridge is not None:
@@ -415,7 +497,7 @@ class _Copies:
         children, self.children = self.children, []
         for pid, r in children:
             with os.fdopen(r, "rb") as f:
-                data = f.read()   # to the copy's end (its write end closed)
+                data = f.read()  # to the copy's end (its write end closed)
             _, status = os.waitpid(pid, 0)
             if status == 0 and data:
                 results, _error = pickle.loads(data)
@@ -451,8 +533,15 @@ class _Copies:
         os._exit(code)
 
 
-def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, progress: bool, trace: bool,
-         extra_sumo_args: tuple[str, ...], copies: _Copies | None = None) -> dict:
+def _run(
+    sc: Scenario,
+    controllers: tuple,
+    lqr_schedule: GainSchedule | None,
+    progress: bool,
+    trace: bool,
+    extra_sumo_args: tuple[str, ...],
+    copies: _Copies | None = None,
+) -> dict:
     """The run of :func:`run_scenario`, with the egos of one or more controllers (several only
     without a trace and with ``copies``: see :func:`run_controllers`): {controller position:
     RunResult} of the egos this process ran."""
@@ -472,43 +561,80 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
     rows_per_step: list[int] = []
     rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1) if trace else None
     fol_contact, fol_min_gap, leader_changes, prev_leader = False, math.inf, 0, None
-    fm_ttc, fm_drac, fm_thw = math.inf, -math.inf, math.inf   # the follower's measures (follower_record)
+    fm_ttc, fm_drac, fm_thw = math.inf, -math.inf, math.inf  # the follower's measures (follower_record)
     lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
     n_steps = int(round(sc.duration_s / dt))
     # the scripted lead's commanded speed [m/s], its friction limit [m/s^2], what it really did
     lead_cmd = lead[1] if lead is not None else math.nan
     lead_limit_mps2 = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
     lead_capped, lead_peak_decel = False, 0.0
-    manoeuvre_over = False   # the lead's profile has ended and the lead (friction-capped) has caught up with it
+    manoeuvre_over = False  # the lead's profile has ended and the lead (friction-capped) has caught up with it
     # when the lead's scripted manoeuvre is over (0 for a constant speed; inf for none)
     manoeuvre_end_s = getattr(lead[2], "t_end_s", 0.0) if lead is not None else math.inf
     if progress:
         announce_kernel_compile()
     # no bar at all without progress: even a disabled tqdm bar starts tqdm's monitor thread
-    bar = tqdm(total=round(n_steps * dt, 3), unit="s", unit_scale=False, desc=f"{sc.name} {cfg.controller} (sim s)",
-               disable=None, leave=False,
-               bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]") if progress else _NO_BAR
-    with EgoBridge(road=sc.road, step_s=dt, seed=sc.seed, rng=rng, ego_lane=sc.ego_lane,
-                   ego_front_m=sc.ego_start_m, ego_speed_mps=v0, lead=lead_spec, traffic=sc.traffic,
-                   ego_length_m=cfg.vehicle.length_m, sensor_range_m=sc.sensor.range_m,
-                   extra_sumo_args=extra_sumo_args) as bridge, bar:
+    bar = (
+        tqdm(
+            total=round(n_steps * dt, 3),
+            unit="s",
+            unit_scale=False,
+            desc=f"{sc.name} {cfg.controller} (sim s)",
+            disable=None,
+            leave=False,
+            bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]",
+        )
+        if progress
+        else _NO_BAR
+    )
+    with (
+        EgoBridge(
+            road=sc.road,
+            step_s=dt,
+            seed=sc.seed,
+            rng=rng,
+            ego_lane=sc.ego_lane,
+            ego_front_m=sc.ego_start_m,
+            ego_speed_mps=v0,
+            lead=lead_spec,
+            traffic=sc.traffic,
+            ego_length_m=cfg.vehicle.length_m,
+            sensor_range_m=sc.sensor.range_m,
+            extra_sumo_args=extra_sumo_args,
+        ) as bridge,
+        bar,
+    ):
         sur = bridge.start()
         # what SUMO reports around the ego, per step (the fields of cosim.bridge.Surroundings; EgoBridge.advance)
-        lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = (sur.leader_id, sur.gap_m, sur.leader_speed_mps,
-                                                            sur.leader_accel_mps2, sur.follower_id, sur.follower_gap_m,
-                                                            sur.follower_speed_mps, sur.sumo_collisions)
+        lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = (
+            sur.leader_id,
+            sur.gap_m,
+            sur.leader_speed_mps,
+            sur.leader_accel_mps2,
+            sur.follower_id,
+            sur.follower_gap_m,
+            sur.follower_speed_mps,
+            sur.sumo_collisions,
+        )
         # SUMO's start, the traffic warm-up (made or loaded) and the insertion [s of wall time]
         warmup_wall_s = time.perf_counter() - t_wall
-        if lqr_schedule is None and cfg.controller == "lqr":   # read from the disk cache if there (cosim.gain_cache)
+        if lqr_schedule is None and cfg.controller == "lqr":  # read from the disk cache if there (cosim.gain_cache)
             lqr_schedule = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr)
         # the other controllers' egos, each with the sensor streams this one gets (the children
         # its generator's seed sequence spawns next)
         ss = rng.bit_generator.seed_seq
-        others = [Ego(c, v0, sc.ego_start_m, lqr_schedule=gain_schedule(c.vehicle, c.assumed_tyre, c.lqr)
-                      if c.controller == "lqr" else None,
-                      rng=np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key,
-                                                                       n_children_spawned=ss.n_children_spawned)))
-                  for c in cfgs[1:]]
+        others = [
+            Ego(
+                c,
+                v0,
+                sc.ego_start_m,
+                lqr_schedule=gain_schedule(c.vehicle, c.assumed_tyre, c.lqr) if c.controller == "lqr" else None,
+                rng=np.random.default_rng(
+                    np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key, n_children_spawned=ss.n_children_spawned)
+                ),
+            )
+            for c in cfgs[1:]
+        ]
         ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
         ego.rearm_s = REARM_S
         for e in others:
@@ -525,11 +651,21 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
         # per step, bound once: the bridge's step and the ego's (with a log: Ego.advance; without: advance_one)
         if type(bridge).step is bridge_module.EgoBridge.step:
             bridge_advance = bridge.advance
-        else:   # a bridge with a step of its own (a subclass that watches it, an older bridge): through it
+        else:  # a bridge with a step of its own (a subclass that watches it, an older bridge): through it
+
             def bridge_advance(x, v, lead_next, collisions, _step=bridge.step):
                 s = _step(x, v, lead_next)
-                return (s.leader_id, s.gap_m, s.leader_speed_mps, s.leader_accel_mps2, s.follower_id, s.follower_gap_m,
-                        s.follower_speed_mps, s.sumo_collisions)
+                return (
+                    s.leader_id,
+                    s.gap_m,
+                    s.leader_speed_mps,
+                    s.leader_accel_mps2,
+                    s.follower_id,
+                    s.follower_gap_m,
+                    s.follower_speed_mps,
+                    s.sumo_collisions,
+                )
+
         driver_speed = bridge.driver_speed
         bar_update = bar.update if bar is not _NO_BAR and not bar.disable else None
         ego_advance = ego.advance
@@ -538,9 +674,10 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
         ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
         for k in range(n_steps):
             # ego_x, ego_v: the ego's state at this step's start (its state after the last step)
-            if threat_rule:   # is_threat, inline
-                threat = bool(lid) and (s_ls < ego_v - CLOSING_TOLERANCE_MPS or (s_ls <= 0.0 < ego_v)
-                                        or s_la < -BRAKING_LEADER_MPS2)
+            if threat_rule:  # is_threat, inline
+                threat = bool(lid) and (
+                    s_ls < ego_v - CLOSING_TOLERANCE_MPS or (s_ls <= 0.0 < ego_v) or s_la < -BRAKING_LEADER_MPS2
+                )
             else:
                 threat = bool(lid)
             if lid:
@@ -549,18 +686,27 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
                 gap, lead_x, lead_v, lead_a = math.inf, ego_x + 1e9, 0.0, 0.0
             if rec is not None:
                 driver_cmd = driver_speed(driver, ego_v, gap, lead_v) if driver is not None else None
-                min_gap = ego_advance(dt, lead_x, lead_v, bool(lid), rec, lead_accel_mps2=lead_a,
-                                      driver_speed_mps=driver_cmd, target=threat)[0]
+                min_gap = ego_advance(
+                    dt,
+                    lead_x,
+                    lead_v,
+                    bool(lid),
+                    rec,
+                    lead_accel_mps2=lead_a,
+                    driver_speed_mps=driver_cmd,
+                    target=threat,
+                )[0]
             else:
                 driver_cmd = driver_speed(driver, ego_v, gap, lead_v) if driver is not None else math.nan
                 min_gap = ego_advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat)
-                if others:   # the other controllers' egos, on the same inputs; a fork where they part
-                    gaps = [min_gap] + [e.advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat)
-                                        for e in others]
+                if others:  # the other controllers' egos, on the same inputs; a fork where they part
+                    gaps = [min_gap] + [
+                        e.advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat) for e in others
+                    ]
                     ego, others, min_gap = copies.split([ego, *others], gaps, bool(lid), is_ncap, (k + 1) * dt)
                     ego_advance_one = ego.advance_one
             steps_done = k + 1
-            contact = bool(lid) and min_gap <= 0.0   # judged on our gap
+            contact = bool(lid) and min_gap <= 0.0  # judged on our gap
             if rec is not None:
                 sumo_cols["leader_id"].append(lid)
                 sumo_cols["lead_accel_mps2"].append(s_la)
@@ -570,9 +716,9 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
                 sumo_cols["sumo_ego_speed_mps"].append(ego_v)
                 sumo_cols["sumo_collision"].append(bool(s_col))
                 if contact:
-                    rec.expand_last()   # the contact step's log is kept at full resolution
+                    rec.expand_last()  # the contact step's log is kept at full resolution
                 rows_per_step.append(rec.last_block_rows)
-            else:   # the outcome's follower and leader-id parts, online
+            else:  # the outcome's follower and leader-id parts, online
                 fol_contact |= s_fgap <= 0.0
                 fol_min_gap = min(fol_min_gap, s_fgap)
                 # the follower's measures (follower_record): it closes in on the ego at the speed
@@ -606,8 +752,14 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
             ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
             lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = bridge_advance(ego_x, ego_v, lead_next, rec is not None)
             lead_still = (not lid) or s_ls == 0.0
-            if (is_ncap and lid and s_ls > 0.0 and manoeuvre_over
-                    and ego_v < s_ls + CLOSING_TOLERANCE_MPS and ego.has_braked[0]):
+            if (
+                is_ncap
+                and lid
+                and s_ls > 0.0
+                and manoeuvre_over
+                and ego_v < s_ls + CLOSING_TOLERANCE_MPS
+                and ego.has_braked[0]
+            ):
                 # Euro NCAP: the test ends when the ego, having braked, no longer closes in (within the
                 # threat rule's tolerance), once the target's manoeuvre is over
                 end_reason = "slower_than_target"
@@ -625,42 +777,62 @@ def _run(sc: Scenario, controllers: tuple, lqr_schedule: GainSchedule | None, pr
         hard_braking_events = bridge.hard_braking_events
         rejected_arrivals = bridge.rejected_arrivals
     results = {}
-    shared_s = 0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None
-                                           else steps_done * dt)
+    shared_s = (
+        0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None else steps_done * dt)
+    )
     for index, e in zip(copies.index if copies is not None else (0,), [ego, *others]):
         if rec is not None:
             log = trace_frame(rec)
             repeats = np.asarray(rows_per_step, dtype=np.int64)
-            for key, vals in sumo_cols.items():   # per SUMO step -> per logged row
+            for key, vals in sumo_cols.items():  # per SUMO step -> per logged row
                 dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
                 col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
                 if key == "follower_gap_m":
-                    col[~np.isfinite(col)] = np.nan   # no follower: NaN, as every absent vehicle's quantity
+                    col[~np.isfinite(col)] = np.nan  # no follower: NaN, as every absent vehicle's quantity
                 log[key] = col
             outcome = outcome_record(log)
         else:
             log = None
             outcome = e.outcome_record(0)
             outcome.pop("ego_steps")
-            outcome.update({"follower_collision": bool(fol_contact),
-                            "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
-                            "leader_changes": int(leader_changes), **follower_record(fm_ttc, fm_drac, fm_thw)})
-        outcome.update({"scenario": sc.name, "controller": cfgs[index].controller, "end_reason": end_reason,
-                        "sim_time_s": steps_done * dt,
-                        "trace_resolution": sc.effective_trace_resolution(),
-                        "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
-                        "lead_decel_capped": lead_capped,
-                        "hard_braking_events": hard_braking_events, "rejected_arrivals": rejected_arrivals,
-                        "unconverged_steps": int(e.unconverged_steps[0]),
-                        "wall_time_s": time.perf_counter() - t_wall, "warmup_wall_s": warmup_wall_s})
+            outcome.update(
+                {
+                    "follower_collision": bool(fol_contact),
+                    "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
+                    "leader_changes": int(leader_changes),
+                    **follower_record(fm_ttc, fm_drac, fm_thw),
+                }
+            )
+        outcome.update(
+            {
+                "scenario": sc.name,
+                "controller": cfgs[index].controller,
+                "end_reason": end_reason,
+                "sim_time_s": steps_done * dt,
+                "trace_resolution": sc.effective_trace_resolution(),
+                "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
+                "lead_decel_capped": lead_capped,
+                "hard_braking_events": hard_braking_events,
+                "rejected_arrivals": rejected_arrivals,
+                "unconverged_steps": int(e.unconverged_steps[0]),
+                "wall_time_s": time.perf_counter() - t_wall,
+                "warmup_wall_s": warmup_wall_s,
+            }
+        )
         if sc.ncap is not None:
             from cosim.ncap import impact_score
+
             test = sc.ncap_test()
             # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
             complete = end_reason == "contact" or manoeuvre_over
-            outcome.update({"family": test.family, "test_id": test.test_id, "manoeuvre_complete": complete,
-                            "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete
-                            else math.nan})
+            outcome.update(
+                {
+                    "family": test.family,
+                    "test_id": test.test_id,
+                    "manoeuvre_complete": complete,
+                    "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete else math.nan,
+                }
+            )
         results[index] = RunResult(sc, log, outcome, shared_s)
     return results
 
@@ -675,9 +847,16 @@ def run_ncap_test(test, controller: str) -> dict:
     from cosim.outputs import scenario_record
     from cosim.scenario import load_scenario
 
-    row = {"controller": controller, "family": test.family, "test_id": test.test_id,
-           "ego_speed_kmh": test.ego_speed_kmh, "target_speed_kmh": test.target_speed_kmh,
-           "target_decel_mps2": test.target_decel_mps2, "headway_m": test.headway_m, "error": ""}
+    row = {
+        "controller": controller,
+        "family": test.family,
+        "test_id": test.test_id,
+        "ego_speed_kmh": test.ego_speed_kmh,
+        "target_speed_kmh": test.target_speed_kmh,
+        "target_decel_mps2": test.target_decel_mps2,
+        "headway_m": test.headway_m,
+        "error": "",
+    }
     try:
         overrides = [f"ego_speed_kmh={test.ego_speed_kmh}", f"ncap.target_speed_kmh={test.target_speed_kmh}"]
         if test.family == "CCRb":
@@ -685,13 +864,30 @@ def run_ncap_test(test, controller: str) -> dict:
         sc = replace(load_scenario(test.family.lower(), overrides), controller=controller)
         row.update(scenario_record(sc))
         o = run_scenario(sc).outcome
-        row.update({k: o[k] for k in ("collision", "impact_speed_kmh", "impact_relative_speed_kmh", "min_gap_m",
-                                      "final_gap_m", "min_ttc_s", "t_first_activation_s", "peak_decel_mps2",
-                                      "end_reason", "sim_time_s", "wall_time_s")})
+        row.update(
+            {
+                k: o[k]
+                for k in (
+                    "collision",
+                    "impact_speed_kmh",
+                    "impact_relative_speed_kmh",
+                    "min_gap_m",
+                    "final_gap_m",
+                    "min_ttc_s",
+                    "t_first_activation_s",
+                    "peak_decel_mps2",
+                    "end_reason",
+                    "sim_time_s",
+                    "wall_time_s",
+                )
+            }
+        )
         row["score"] = o["score"]
-        if not o["manoeuvre_complete"]:   # ended before the target's manoeuvre played out: a failed test, not a pass
-            row["error"] = (f"IncompleteTest: the run ended ({o['end_reason']}) at t = {o['sim_time_s']:g} s, "
-                            "before the target's manoeuvre was over")
+        if not o["manoeuvre_complete"]:  # ended before the target's manoeuvre played out: a failed test, not a pass
+            row["error"] = (
+                f"IncompleteTest: the run ended ({o['end_reason']}) at t = {o['sim_time_s']:g} s, "
+                "before the target's manoeuvre was over"
+            )
     except Exception as exc:  # noqa: BLE001 - one failed test must not lose the others' results
         row["error"] = f"{type(exc).__name__}: {exc}"
     return row

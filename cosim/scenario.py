@@ -135,8 +135,17 @@ class ScenarioError(ValueError):
 # -- field helpers ---------------------------------------------------------------------
 def num(default, lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False, optional=False):
     """A numeric field with its allowed range (checked by :func:`_validate`)."""
-    return field(default=default, metadata={"kind": "int" if integer else "float", "lo": lo, "hi": hi,
-                                            "lo_open": lo_open, "hi_open": hi_open, "optional": optional})
+    return field(
+        default=default,
+        metadata={
+            "kind": "int" if integer else "float",
+            "lo": lo,
+            "hi": hi,
+            "lo_open": lo_open,
+            "hi_open": hi_open,
+            "optional": optional,
+        },
+    )
 
 
 def choice(default, options, *, allow_number=False):
@@ -239,9 +248,11 @@ class LeadSpec:
         if self.csv:
             for key in ("speed_kmh", "start_delay_s"):
                 if getattr(self, key) is not None:
-                    raise ScenarioError(f"lead.{key} = {getattr(self, key)!r} cannot be used with lead.csv: the trace "
-                                        "starts at t = 0 with its own first speed; remove one of them")
-            self.recorded_trace()   # read and checked now: what loads must run
+                    raise ScenarioError(
+                        f"lead.{key} = {getattr(self, key)!r} cannot be used with lead.csv: the trace "
+                        "starts at t = 0 with its own first speed; remove one of them"
+                    )
+            self.recorded_trace()  # read and checked now: what loads must run
 
     @property
     def initial_speed_kmh(self) -> float:
@@ -265,6 +276,7 @@ class LeadSpec:
         beyond :data:`MAX_TRACE_ACCEL_MPS2` between two samples.
         """
         from cosim.manoeuvre import RecordedSpeedTrace
+
         where = f"lead.csv = {self.csv!r}"
         path = Path(self.csv)
         if not path.is_file():
@@ -281,8 +293,10 @@ class LeadSpec:
         for i in range(len(t) - 1):
             a = (v[i + 1] - v[i]) / (t[i + 1] - t[i])
             if abs(a) > MAX_TRACE_ACCEL_MPS2:
-                raise ScenarioError(f"{where}: rows {i + 1}-{i + 2} (t = {t[i]:g}-{t[i + 1]:g} s) imply an acceleration "
-                                    f"of {a:.4g} m/s^2; allowed |a| <= {MAX_TRACE_ACCEL_MPS2:g} m/s^2")
+                raise ScenarioError(
+                    f"{where}: rows {i + 1}-{i + 2} (t = {t[i]:g}-{t[i + 1]:g} s) imply an acceleration "
+                    f"of {a:.4g} m/s^2; allowed |a| <= {MAX_TRACE_ACCEL_MPS2:g} m/s^2"
+                )
         return trace
 
 
@@ -303,11 +317,14 @@ class NcapSpec:
     def __post_init__(self) -> None:
         _validate(self, "ncap.")
         if self.family != "CCRb":
-            for key, why in (("headway_m", "its gap follows from TTC = 4 s"),
-                             ("target_decel_mps2", "its target does not brake")):
+            for key, why in (
+                ("headway_m", "its gap follows from TTC = 4 s"),
+                ("target_decel_mps2", "its target does not brake"),
+            ):
                 if getattr(self, key) is not None:
-                    raise ScenarioError(f"ncap.{key} = {getattr(self, key)!r} is only for CCRb; "
-                                        f"{self.family} does not use it ({why})")
+                    raise ScenarioError(
+                        f"ncap.{key} = {getattr(self, key)!r} is only for CCRb; {self.family} does not use it ({why})"
+                    )
 
     def test(self, ego_speed_kmh: float):
         """The :class:`cosim.ncap.NcapTest` this table describes at ``ego_speed_kmh``.
@@ -316,6 +333,7 @@ class NcapSpec:
         (an ego at rest, a moving CCRs target, a CCRm target not slower than the ego).
         """
         from cosim.ncap import NcapTest
+
         target = self.DEFAULT_TARGET_SPEED_KMH[self.family] if self.target_speed_kmh is None else self.target_speed_kmh
         try:
             if self.family == "CCRb":
@@ -376,7 +394,7 @@ class TrafficSpec:
 
     flow_veh_per_h_per_lane: float = num(1200.0, 0.0, 3000.0)
     car_following: str = choice("EIDM", CAR_FOLLOWING)
-    sigma_step_s: float | None = num(None, 0.0, 60.0, lo_open=True, optional=True)   # Krauss only (default 1 s)
+    sigma_step_s: float | None = num(None, 0.0, 60.0, lo_open=True, optional=True)  # Krauss only (default 1 s)
     speed_factor_mean: float = num(1.0, 0.2, 2.0)
     speed_factor_std: float = num(0.1, 0.0, 0.5)
     truck_share: float = num(0.1, 0.0, 1.0)
@@ -391,8 +409,10 @@ class TrafficSpec:
     def __post_init__(self) -> None:
         _validate(self, "traffic.")
         if self.sigma_step_s is not None and self.car_following != "Krauss":
-            raise ScenarioError(f"traffic.sigma_step_s = {self.sigma_step_s!r} is only for car_following = \"Krauss\" "
-                                f"(its driver imperfection); {self.car_following} does not use it")
+            raise ScenarioError(
+                f'traffic.sigma_step_s = {self.sigma_step_s!r} is only for car_following = "Krauss" '
+                f"(its driver imperfection); {self.car_following} does not use it"
+            )
         if not isinstance(self.lane_changes, bool):
             raise ScenarioError(f"traffic.lane_changes = {self.lane_changes!r}: expected true or false")
 
@@ -443,8 +463,13 @@ class ActuatorSpec:
     slip_prediction: bool = True
 
     #: The paper's brake: instantaneous, no compensation.
-    PAPER = {"brake_lag_s": 0.0, "dead_time_s": 0.0, "torque_rate_limit_Nmps": 0.0, "feedback_time_s": 0.0,
-             "reaction_time_s": 0.0}
+    PAPER = {
+        "brake_lag_s": 0.0,
+        "dead_time_s": 0.0,
+        "torque_rate_limit_Nmps": 0.0,
+        "feedback_time_s": 0.0,
+        "reaction_time_s": 0.0,
+    }
 
     def __post_init__(self) -> None:
         _validate(self, "actuator.")
@@ -529,8 +554,6 @@ class DriverSpec:
             raise ScenarioError(f"driver.brakes = {self.brakes!r}: expected true or false")
 
 
-
-
 @dataclass(frozen=True)
 class Scenario:
     """One co-simulation scenario (see the module docstring for the file layout)."""
@@ -563,13 +586,22 @@ class Scenario:
     def __post_init__(self) -> None:
         _validate(self, "")
         if not NAME_PATTERN.fullmatch(self.name):
-            raise ScenarioError(f"name = {self.name!r}: expected 1-100 letters, digits, '.', '_' or '-', starting "
-                                "with a letter or digit (it names the output folder)")
+            raise ScenarioError(
+                f"name = {self.name!r}: expected 1-100 letters, digits, '.', '_' or '-', starting "
+                "with a letter or digit (it names the output folder)"
+            )
         if self.lead is not None and self.ncap is not None:
             raise ScenarioError("give either [lead] or [ncap], not both")
-        for key, section in (("lead", LeadSpec), ("ncap", NcapSpec), ("traffic", TrafficSpec),
-                             ("sensor", SensorSpec), ("actuator", ActuatorSpec), ("supervisor", SupervisorSpec),
-                             ("ttc_aeb", TTCAEBSpec), ("driver", DriverSpec)):
+        for key, section in (
+            ("lead", LeadSpec),
+            ("ncap", NcapSpec),
+            ("traffic", TrafficSpec),
+            ("sensor", SensorSpec),
+            ("actuator", ActuatorSpec),
+            ("supervisor", SupervisorSpec),
+            ("ttc_aeb", TTCAEBSpec),
+            ("driver", DriverSpec),
+        ):
             value = getattr(self, key)
             if value is not None and not isinstance(value, section):
                 raise ScenarioError(f"{key}: expected a {section.__name__}, got {type(value).__name__}")
@@ -577,27 +609,38 @@ class Scenario:
         if self.ncap is not None:
             test = self.ncap.test(self.ego_speed_kmh)
             if self.ego_start_m + test.initial_gap_m + 4.5 > ROAD_LENGTH_M[self.road]:
-                raise ScenarioError(f"ego_start_m = {self.ego_start_m}: the {test.test_id} target starts "
-                                    f"{test.initial_gap_m:.1f} m ahead, beyond the end of road {self.road!r}")
+                raise ScenarioError(
+                    f"ego_start_m = {self.ego_start_m}: the {test.test_id} target starts "
+                    f"{test.initial_gap_m:.1f} m ahead, beyond the end of road {self.road!r}"
+                )
         if self.ego_lane >= LANES[self.road]:
             raise ScenarioError(f"ego_lane = {self.ego_lane}: road {self.road!r} has lanes 0..{LANES[self.road] - 1}")
         room = ROAD_LENGTH_M[self.road] - 50.0
         if self.ego_start_m > room:
-            raise ScenarioError(f"ego_start_m = {self.ego_start_m}: road {self.road!r} is {ROAD_LENGTH_M[self.road]:.0f} m "
-                                f"long; allowed 0 <= ego_start_m <= {room:.0f}")
+            raise ScenarioError(
+                f"ego_start_m = {self.ego_start_m}: road {self.road!r} is {ROAD_LENGTH_M[self.road]:.0f} m "
+                f"long; allowed 0 <= ego_start_m <= {room:.0f}"
+            )
         if self.lead is not None and self.ego_start_m + self.lead.gap_m + self.lead.length_m > ROAD_LENGTH_M[self.road]:
-            raise ScenarioError(f"lead.gap_m = {self.lead.gap_m}: the lead would start beyond the end of road {self.road!r}")
+            raise ScenarioError(
+                f"lead.gap_m = {self.lead.gap_m}: the lead would start beyond the end of road {self.road!r}"
+            )
         if self.traffic is not None and self.road != "multilane":
-            raise ScenarioError("[traffic] needs road = \"multilane\"")
+            raise ScenarioError('[traffic] needs road = "multilane"')
         ratio = self.sumo_step_s / self.ego_step_s
         if abs(ratio - round(ratio)) > 1e-6:
-            raise ScenarioError(f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}")
+            raise ScenarioError(
+                f"sumo_step_s = {self.sumo_step_s} must be a whole multiple of ego_step_s = {self.ego_step_s}"
+            )
         if abs(self.sumo_step_s * 1000 - round(self.sumo_step_s * 1000)) > 1e-9:
             raise ScenarioError(f"sumo_step_s = {self.sumo_step_s}: SUMO counts time in whole milliseconds")
         ts = self.supervisor.sample_time_s
-        if ts > 0.0 and (round(ts / self.ego_step_s) < 1 or abs(ts / self.ego_step_s - round(ts / self.ego_step_s)) > 1e-6):
-            raise ScenarioError(f"supervisor.sample_time_s = {ts} must be 0 or a whole multiple of "
-                                f"ego_step_s = {self.ego_step_s}")
+        if ts > 0.0 and (
+            round(ts / self.ego_step_s) < 1 or abs(ts / self.ego_step_s - round(ts / self.ego_step_s)) > 1e-6
+        ):
+            raise ScenarioError(
+                f"supervisor.sample_time_s = {ts} must be 0 or a whole multiple of ego_step_s = {self.ego_step_s}"
+            )
 
     def _check_speed_limits(self) -> None:
         """Every speed the scenario asks of a vehicle is within the road's speed limit."""
@@ -608,18 +651,22 @@ class Scenario:
                 speeds.append(("lead.csv (highest speed of the trace)", self.lead.max_speed_kmh()))
             else:
                 speeds.append(("lead.speed_kmh", self.lead.initial_speed_kmh))
-                speeds += [(f"lead.segments[{i}].change_to_kmh", g.change_to_kmh) for i, g in enumerate(self.lead.segments)]
+                speeds += [
+                    (f"lead.segments[{i}].change_to_kmh", g.change_to_kmh) for i, g in enumerate(self.lead.segments)
+                ]
         if self.ncap is not None and self.ncap.target_speed_kmh is not None:
             speeds.append(("ncap.target_speed_kmh", self.ncap.target_speed_kmh))
         for key, kmh in speeds:
             if kmh is not None and kmh * KMH > limit_mps + 1e-9:
                 other = [r for r in ROADS if SPEED_LIMIT_MPS[r] >= kmh * KMH]
                 hint = f"; road {other[0]!r} allows {SPEED_LIMIT_KMH[other[0]]:g} km/h" if other else ""
-                raise ScenarioError(f"{key} = {kmh:g} km/h is above the speed limit of road {self.road!r}: "
-                                    f"allowed <= {limit_kmh:g} km/h{hint}")
+                raise ScenarioError(
+                    f"{key} = {kmh:g} km/h is above the speed limit of road {self.road!r}: "
+                    f"allowed <= {limit_kmh:g} km/h{hint}"
+                )
 
     def effective_trace_resolution(self) -> str:
-        """"ego_step" or "sumo_step": what ``trace_resolution`` means for this run."""
+        """ "ego_step" or "sumo_step": what ``trace_resolution`` means for this run."""
         if self.trace_resolution != "auto":
             return self.trace_resolution
         return "ego_step" if self.duration_s <= LONG_RUN_S else "sumo_step"
@@ -629,9 +676,16 @@ class Scenario:
         return None if self.ncap is None else self.ncap.test(self.ego_speed_kmh)
 
 
-SECTIONS: dict[str, type] = {"lead": LeadSpec, "ncap": NcapSpec, "traffic": TrafficSpec,
-                             "sensor": SensorSpec, "actuator": ActuatorSpec, "supervisor": SupervisorSpec,
-                             "ttc_aeb": TTCAEBSpec, "driver": DriverSpec}
+SECTIONS: dict[str, type] = {
+    "lead": LeadSpec,
+    "ncap": NcapSpec,
+    "traffic": TrafficSpec,
+    "sensor": SensorSpec,
+    "actuator": ActuatorSpec,
+    "supervisor": SupervisorSpec,
+    "ttc_aeb": TTCAEBSpec,
+    "driver": DriverSpec,
+}
 
 
 def _build(cls, data: Any, path: str):
@@ -669,6 +723,7 @@ def scenario_from_dict(data: dict) -> Scenario:
 
 def scenario_to_dict(sc: Scenario) -> dict:
     """The scenario as plain data (the inverse of :func:`scenario_from_dict`, None left out)."""
+
     def clean(v):
         if isinstance(v, dict):
             return {k: clean(x) for k, x in v.items() if x is not None and x != ()}
@@ -677,6 +732,7 @@ def scenario_to_dict(sc: Scenario) -> dict:
         if dataclasses.is_dataclass(v):
             return clean(dataclasses.asdict(v))
         return v
+
     out = {}
     for f in fields(sc):
         v = getattr(sc, f.name)
@@ -689,6 +745,7 @@ def scenario_to_dict(sc: Scenario) -> dict:
 def _resolve(name_or_path: str | Path) -> Path:
     """A scenario file: the path if it exists, else a preset of that name (``ccrs`` or ``ccrs.toml``)."""
     from cosim.presets import preset_names, preset_path
+
     p = Path(name_or_path)
     if p.exists():
         return p
@@ -719,7 +776,7 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | tuple[str, ..
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"not valid TOML: {exc}") from None
         if "name" not in data:
-            raise ScenarioError("name is required (e.g. name = \"my-test\"; it names the output folder)")
+            raise ScenarioError('name is required (e.g. name = "my-test"; it names the output folder)')
         lead = data.get("lead")
         if isinstance(lead, dict) and isinstance(lead.get("csv"), str) and lead["csv"]:
             csv = Path(lead["csv"])
@@ -755,8 +812,11 @@ def set_dotted(data: dict, key: str, value, where: str | None = None) -> None:
         if isinstance(node, list):
             name = ".".join(parts[:i])
             if not p.isdigit():
-                raise ScenarioError(f"{where}: {name} is a list; index it with a number 0..{len(node) - 1}, "
-                                    f"not {p!r}" if node else f"{where}: {name} is an empty list")
+                raise ScenarioError(
+                    f"{where}: {name} is a list; index it with a number 0..{len(node) - 1}, not {p!r}"
+                    if node
+                    else f"{where}: {name} is an empty list"
+                )
             idx = int(p)
             if idx >= len(node):
                 have = f"has {len(node)} item(s), 0..{len(node) - 1}" if node else "is empty"

@@ -38,7 +38,7 @@ EXAMPLES = Path(__file__).resolve().parent
 CONTROLLERS = list(aeb.params.CONTROLLERS)
 #: The command line tool, run by this Python (no activated venv needed).
 AEB_COSIM = [sys.executable, "-m", "cosim.cli"]
-CONDITIONS = {   # name: (road_friction, assumed_friction)
+CONDITIONS = {  # name: (road_friction, assumed_friction)
     "dry, known": ("dry", "same"),
     "dry, over-estimated": ("dry", 1.0),
     "wet, known": ("wet", "same"),
@@ -81,7 +81,7 @@ def run_all(out: Path, lead_n: int, traffic_n: int, workers: int | None) -> pd.D
                 cmd += ["--workers", str(workers)]
             print(" ".join(cmd), flush=True)
             rc = subprocess.call(cmd)
-            if rc not in (0, 1):   # 1: some rows failed (they are in the table as failed rows)
+            if rc not in (0, 1):  # 1: some rows failed (they are in the table as failed rows)
                 raise SystemExit(f"{' '.join(cmd)} exited with {rc}")
             subprocess.call([*AEB_COSIM, "report", str(folder)])
             df = pd.read_parquet(folder / "results.parquet")
@@ -97,20 +97,26 @@ def summary_table(df: pd.DataFrame) -> pd.DataFrame:
     from analysis.rates import event_rates
 
     by = ["config", "condition", "controller"]
-    df = df.assign(near_miss=df["min_ttc_s"] < NEAR_MISS_TTC_S,
-                   follower_near_miss=df["follower_min_ttc_s"] < NEAR_MISS_TTC_S)
+    df = df.assign(
+        near_miss=df["min_ttc_s"] < NEAR_MISS_TTC_S, follower_near_miss=df["follower_min_ttc_s"] < NEAR_MISS_TTC_S
+    )
     r = event_rates(df, events=("collision", "follower_collision", "near_miss", "follower_near_miss"), by=by)
     cell = r.apply(lambda x: f"{100 * x['rate']:.2f} % [{100 * x['ci_low']:.2f}, {100 * x['ci_high']:.2f}]", axis=1)
     wide = r.assign(cell=cell).pivot_table(index=by, columns="event", values="cell", aggfunc="first", sort=False)
     runs = r[r["event"] == "collision"].set_index(by)["runs"]
     risk = risk_by_group(df, by=by).set_index(by)
     imp = df[df["collision"].astype(bool)].groupby(by, sort=False)["impact_relative_speed_kmh"].mean()
-    out = pd.DataFrame({"runs": runs, "collision (95 % CI)": wide["collision"],
-                        "follower collision (95 % CI)": wide["follower_collision"],
-                        "mean impact speed (km/h)": imp.reindex(runs.index).round(1),
-                        "mean MAIS3+ risk": risk["mean_risk"].reindex(runs.index),
-                        f"min TTC < {NEAR_MISS_TTC_S:g} s (95 % CI)": wide["near_miss"],
-                        f"follower min TTC < {NEAR_MISS_TTC_S:g} s (95 % CI)": wide["follower_near_miss"]})
+    out = pd.DataFrame(
+        {
+            "runs": runs,
+            "collision (95 % CI)": wide["collision"],
+            "follower collision (95 % CI)": wide["follower_collision"],
+            "mean impact speed (km/h)": imp.reindex(runs.index).round(1),
+            "mean MAIS3+ risk": risk["mean_risk"].reindex(runs.index),
+            f"min TTC < {NEAR_MISS_TTC_S:g} s (95 % CI)": wide["near_miss"],
+            f"follower min TTC < {NEAR_MISS_TTC_S:g} s (95 % CI)": wide["follower_near_miss"],
+        }
+    )
     return out.reset_index()
 
 
@@ -126,12 +132,19 @@ def paired_table(df: pd.DataFrame, reference: str = "smc") -> pd.DataFrame:
                 continue
             for event in ("collision", "follower_collision") if config == "traffic" else ("collision",):
                 c = paired_comparison(g, other, reference, event=event)
-                rows.append({"config": config, "condition": condition, "event": event,
-                             "comparison": f"{other} - {reference}", "only other": c["only_a"],
-                             f"only {reference}": c["only_b"],
-                             "difference (95 % CI)": f"{100 * c['risk_difference']:+.2f} % "
-                                                     f"[{100 * c['rd_low']:+.2f}, {100 * c['rd_high']:+.2f}]",
-                             "McNemar p": c["mcnemar_p"]})
+                rows.append(
+                    {
+                        "config": config,
+                        "condition": condition,
+                        "event": event,
+                        "comparison": f"{other} - {reference}",
+                        "only other": c["only_a"],
+                        f"only {reference}": c["only_b"],
+                        "difference (95 % CI)": f"{100 * c['risk_difference']:+.2f} % "
+                        f"[{100 * c['rd_low']:+.2f}, {100 * c['rd_high']:+.2f}]",
+                        "McNemar p": c["mcnemar_p"],
+                    }
+                )
     return pd.DataFrame(rows)
 
 
@@ -143,6 +156,7 @@ def in_order(rates: pd.DataFrame) -> pd.DataFrame:
 
 def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     import matplotlib
+
     matplotlib.use("Agg")
     from analysis import plots
     from analysis.rates import collision_rates
@@ -152,15 +166,24 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     for label in df["config"].unique():
         g = df[df["config"] == label]
         r = in_order(collision_rates(g, by=["controller", "condition"]))
-        fig = plots.rate_bars_figure(r, "controller", "condition",
-                                     title=f"{label}: collision rate per controller and road (95 % Wilson intervals)")
+        fig = plots.rate_bars_figure(
+            r,
+            "controller",
+            "condition",
+            title=f"{label}: collision rate per controller and road (95 % Wilson intervals)",
+        )
         paths.append(plots.save_png(fig, out / f"rates_{label.replace(' ', '_')}.png"))
     g = df[df["config"] == "traffic"]
-    if len(g):   # the traffic collides too seldom to tell the controllers apart; its near misses do
+    if len(g):  # the traffic collides too seldom to tell the controllers apart; its near misses do
         r = in_order(collision_rates(g, by=["controller", "condition"], event="follower_near_miss"))
-        fig = plots.rate_bars_figure(r, "controller", "condition", ylabel=f"follower min TTC < {NEAR_MISS_TTC_S:g} s",
-                                     title="traffic: runs whose follower came within "
-                                           f"{NEAR_MISS_TTC_S:g} s TTC of the ego (95 % Wilson intervals)")
+        fig = plots.rate_bars_figure(
+            r,
+            "controller",
+            "condition",
+            ylabel=f"follower min TTC < {NEAR_MISS_TTC_S:g} s",
+            title="traffic: runs whose follower came within "
+            f"{NEAR_MISS_TTC_S:g} s TTC of the ego (95 % Wilson intervals)",
+        )
         paths.append(plots.save_png(fig, out / "follower_near_misses_traffic.png"))
     lead = df[df["config"] == "lead braking"]
     fig = plots.impact_speed_figure(lead, by="controller", title="lead braking: impact speeds of the collisions")
@@ -170,8 +193,10 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
 
 def markdown(df: pd.DataFrame) -> str:
     """``df`` as a GitHub Markdown table (floats to 3 significant digits)."""
+
     def fmt(v):
         return f"{v:.3g}" if isinstance(v, float) else str(v)
+
     lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join(lines)

@@ -32,11 +32,11 @@ def test_step_response_reaches_63_percent_after_tau(tau: float) -> None:
     cmd = np.array([[1000.0, 400.0], [3000.0, 0.0]])
     out = [lag.apply(cmd) for _ in range(int(round(3 * tau / H)))]
     k = int(round(tau / H))
-    np.testing.assert_allclose(out[k - 1], cmd * (1 - math.exp(-1)), rtol=1e-12)      # 63.2 % at t = tau
+    np.testing.assert_allclose(out[k - 1], cmd * (1 - math.exp(-1)), rtol=1e-12)  # 63.2 % at t = tau
     np.testing.assert_allclose(out[2 * k - 1], cmd * (1 - math.exp(-2)), rtol=1e-12)  # 86.5 % at 2 tau
     np.testing.assert_allclose(out[0], cmd * (1 - math.exp(-H / tau)), rtol=1e-12)
     seq = np.stack(out)
-    assert np.all(np.diff(seq, axis=0) >= 0) and np.all(seq <= cmd)   # monotone, no overshoot
+    assert np.all(np.diff(seq, axis=0) >= 0) and np.all(seq <= cmd)  # monotone, no overshoot
 
 
 def test_discretisation_is_exact_at_any_step() -> None:
@@ -67,11 +67,14 @@ def test_zero_lag_passes_the_command_through_bit_for_bit() -> None:
         assert np.array_equal(out, cmd) and out is not cmd
 
 
-@pytest.mark.parametrize("value, message", [
-    (-0.01, "ActuatorParams.brake_lag_s = -0.01 is out of range: allowed 0.0 <= ActuatorParams.brake_lag_s <= 1.0"),
-    (1.5, "ActuatorParams.brake_lag_s = 1.5 is out of range: allowed 0.0 <= ActuatorParams.brake_lag_s <= 1.0"),
-    (float("nan"), "ActuatorParams.brake_lag_s must be finite"),
-])
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        (-0.01, "ActuatorParams.brake_lag_s = -0.01 is out of range: allowed 0.0 <= ActuatorParams.brake_lag_s <= 1.0"),
+        (1.5, "ActuatorParams.brake_lag_s = 1.5 is out of range: allowed 0.0 <= ActuatorParams.brake_lag_s <= 1.0"),
+        (float("nan"), "ActuatorParams.brake_lag_s must be finite"),
+    ],
+)
 def test_bad_lag_is_refused_by_name(value: float, message: str) -> None:
     with pytest.raises(ValueError, match=re.escape(message)):
         ActuatorParams(brake_lag_s=value)
@@ -87,7 +90,7 @@ def open_loop_stop(tau: float) -> float:
     """Stop from 100 km/h with a constant torque that holds 0.95 D on both axles, through the lag."""
     plant = Plant(VehicleParams(), TyreParams(), ModelParams())
     mu = np.full((1, 2), 0.95 * D)
-    cmd = plant.normal_loads(mu) * mu * VehicleParams().wheel_radius_m   # the stable side of the peak
+    cmd = plant.normal_loads(mu) * mu * VehicleParams().wheel_radius_m  # the stable side of the peak
     lag = BrakeLag(tau, 1, H)
     s = EgoState.rolling([V0])
     for _ in range(20_000):
@@ -115,7 +118,8 @@ def test_open_loop_lag_costs_v_tau(tau: float) -> None:
 def full_braking_stop(controller: str, tau: float):
     """Stop from 100 km/h under permanent full AEB demand (target 0.5 m ahead, as in integrator_test)."""
     dist, _, cols, _ = stops.full_braking_stop(
-        EgoConfig(controller=controller, actuator=ActuatorParams(brake_lag_s=tau)), V0, 15.0)
+        EgoConfig(controller=controller, actuator=ActuatorParams(brake_lag_s=tau)), V0, 15.0
+    )
     return dist, cols
 
 
@@ -139,7 +143,7 @@ def test_ego_applies_the_lagged_command(smc_stops) -> None:
         cmd = cols[f"brake_torque_cmd_{axle}_Nm"][:, 0]
         applied = cols[f"brake_torque_{axle}_Nm"][:, 0]
         expect = np.empty_like(cmd)
-        prev = 0.0   # brakes released at t = 0
+        prev = 0.0  # brakes released at t = 0
         for k, c in enumerate(cmd):
             prev = prev + gain * (c - prev)
             expect[k] = prev
@@ -157,7 +161,7 @@ def test_lag_makes_the_smc_stop_longer(tau: float, smc_stops) -> None:
     dist, cols = smc_stops[tau]
     assert dist >= V0**2 / (2 * D * G)
     extra = dist - base
-    assert V0 * tau - 0.5 * D * G * tau**2 < extra < 2.5 * V0 * tau   # never better than a lagged step
+    assert V0 * tau - 0.5 * D * G * tau**2 < extra < 2.5 * V0 * tau  # never better than a lagged step
     # once built up it brakes at the peak again: no cost beyond the build-up
     t = cols["time_s"][:, 0]
     assert cols["ego_accel_mps2"][(t > 1.0) & (t < 2.5), 0].mean() == pytest.approx(-D * G, rel=1e-3)
@@ -190,8 +194,9 @@ def test_carried_prediction_is_the_buffer_run_bit_for_bit(dead_time_s, rate, lag
     rng = np.random.default_rng(3)
     for k in range(400):
         slot = k % ba.dead_steps
-        expect = (predicted_state(0, 0, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm,
-                                  ba.torque_Nm))
+        expect = predicted_state(
+            0, 0, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm, ba.torque_Nm
+        )
         assert (ba.pred_torque_Nm[0, 0], ba.pred_held_Nm[0, 0]) == expect, k
         c = float(rng.uniform(0.0, 3000.0)) if k % 50 < 30 else 0.0
         actuator_one(0, 0, c, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm, ba.torque_Nm)

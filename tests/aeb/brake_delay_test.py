@@ -14,8 +14,15 @@ import pytest
 
 from tests.support import stops
 
-from aeb.actuator import (HYDRAULIC_BRAKE, BrakeActuator, BrakeLag, equivalent_delay_s, feedback_command,
-                          feedback_ratio_of, predicted_state)
+from aeb.actuator import (
+    HYDRAULIC_BRAKE,
+    BrakeActuator,
+    BrakeLag,
+    equivalent_delay_s,
+    feedback_command,
+    feedback_ratio_of,
+    predicted_state,
+)
 from aeb.params import ActuatorParams, EgoConfig, SupervisorParams
 from aeb.supervisor import braking_threshold, supervise, threshold_of
 
@@ -45,7 +52,7 @@ def test_dead_time_then_first_order_is_exact(h: float) -> None:
     expected = np.where(t <= td + 1e-12, 0.0, A * -np.expm1(-(t - td) / tau))
     np.testing.assert_allclose(y, expected, rtol=1e-9, atol=1e-9)
     k = int(round((td + tau) / h)) - 1
-    assert y[k] == pytest.approx(A * (1 - math.exp(-1)), rel=1e-9)   # 63.2 % at Td + tau
+    assert y[k] == pytest.approx(A * (1 - math.exp(-1)), rel=1e-9)  # 63.2 % at Td + tau
 
 
 def _ramp_lag(t, td, r, tau, A):
@@ -87,7 +94,11 @@ def test_rate_limit_alone_is_a_ramp_and_applies_to_release(h: float) -> None:
 
 def test_all_stages_off_is_a_bit_identical_pass_through_and_lag_only_is_the_old_lag() -> None:
     rng = np.random.default_rng(1)
-    off, chain, old = BrakeActuator(0.0, 0.0, 0.0, 3, 1e-3), BrakeActuator(0.0, 0.0, 0.07, 3, 1e-3), BrakeLag(0.07, 3, 1e-3)
+    off, chain, old = (
+        BrakeActuator(0.0, 0.0, 0.0, 3, 1e-3),
+        BrakeActuator(0.0, 0.0, 0.07, 3, 1e-3),
+        BrakeLag(0.07, 3, 1e-3),
+    )
     for _ in range(200):
         cmd = rng.uniform(0.0, 4000.0, (3, 2))
         assert np.array_equal(off.apply(cmd), cmd)
@@ -103,8 +114,9 @@ def test_predictor_is_the_torque_a_dead_time_later() -> None:
     history, predicted = [], []
     for k in range(300):
         slot = act.count % N
-        predicted.append(predicted_state(0, 0, slot, N, act.rate_step_Nm, act.lag_gain, act.buffer_Nm,
-                                         act.held_Nm, act.torque_Nm)[0])
+        predicted.append(
+            predicted_state(0, 0, slot, N, act.rate_step_Nm, act.lag_gain, act.buffer_Nm, act.held_Nm, act.torque_Nm)[0]
+        )
         history.append(act.torque_Nm[0, 0])
         act.apply(np.full((1, 2), rng.uniform(0.0, 4000.0)))
     history.append(act.torque_Nm[0, 0])
@@ -121,12 +133,12 @@ def test_feedback_makes_the_lag_a_first_order_loop_with_tau_c(h: float) -> None:
     ts, ys = [], []
     for k in range(int(round(0.05 / h))):
         u = feedback_command(target, act.torque_Nm[0, 0], ratio, 4000.0)
-        assert u < 4000.0       # unsaturated
+        assert u < 4000.0  # unsaturated
         ys.append(act.apply(np.full((1, 2), u))[0, 0])
         ts.append((k + 1) * h)
     np.testing.assert_allclose(ys, target * -np.expm1(-np.array(ts) / tau_c), rtol=1e-9)
-    assert feedback_ratio_of(0.0, tau_c, h) == 0.0 and feedback_ratio_of(tau, 0.0, h) == 0.0   # off
-    assert feedback_ratio_of(0.004, tau_c, h) == 1.0    # a lag already faster than tau_c: no gain
+    assert feedback_ratio_of(0.0, tau_c, h) == 0.0 and feedback_ratio_of(tau, 0.0, h) == 0.0  # off
+    assert feedback_ratio_of(0.004, tau_c, h) == 1.0  # a lag already faster than tau_c: no gain
     assert feedback_ratio_of(0.0, tau_c, h, dead_time_s=0.02) == 1.0
 
 
@@ -168,13 +180,20 @@ def test_equivalent_delay_is_the_centroid_shift_of_the_step_response() -> None:
 # parameters, the supervisor option and the scenario fields
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("dead_time_s", -0.01, "ActuatorParams.dead_time_s = -0.01 is out of range: allowed 0.0 <= ActuatorParams.dead_time_s <= 1.0"),
-    ("dead_time_s", 1.5, "ActuatorParams.dead_time_s = 1.5 is out of range"),
-    ("torque_rate_limit_Nmps", -1.0, "ActuatorParams.torque_rate_limit_Nmps = -1.0 is out of range"),
-    ("torque_rate_limit_Nmps", float("inf"), "ActuatorParams.torque_rate_limit_Nmps must be finite"),
-    ("feedback_time_s", 2.0, "ActuatorParams.feedback_time_s = 2.0 is out of range"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        (
+            "dead_time_s",
+            -0.01,
+            "ActuatorParams.dead_time_s = -0.01 is out of range: allowed 0.0 <= ActuatorParams.dead_time_s <= 1.0",
+        ),
+        ("dead_time_s", 1.5, "ActuatorParams.dead_time_s = 1.5 is out of range"),
+        ("torque_rate_limit_Nmps", -1.0, "ActuatorParams.torque_rate_limit_Nmps = -1.0 is out of range"),
+        ("torque_rate_limit_Nmps", float("inf"), "ActuatorParams.torque_rate_limit_Nmps must be finite"),
+        ("feedback_time_s", 2.0, "ActuatorParams.feedback_time_s = 2.0 is out of range"),
+    ],
+)
 def test_bad_actuator_fields_are_refused_by_name(field: str, value: float, message: str) -> None:
     with pytest.raises(ValueError, match=re.escape(message)):
         ActuatorParams(**{field: value})
@@ -190,7 +209,7 @@ def test_reaction_distance_adds_v_times_t_and_defaults_to_the_paper() -> None:
     np.testing.assert_allclose(threshold_of(v, D, 1.0, G, 0.12), paper + 0.12 * v, rtol=1e-15)
     out = supervise(v, np.array([5.0, 8.0, 47.0]), np.ones(3, bool), D, SupervisorParams(reaction_time_s=0.12), G)
     np.testing.assert_allclose(out.threshold_m, paper + 0.12 * v, rtol=1e-15)
-    assert out.brake.tolist() == [False, False, True]    # 47 m < 44.5 + 3.3 m at 27.7 m/s; 8 < 6.66+1.2 fails
+    assert out.brake.tolist() == [False, False, True]  # 47 m < 44.5 + 3.3 m at 27.7 m/s; 8 < 6.66+1.2 fails
     assert np.array_equal(supervise(v, v, np.ones(3, bool), D, SupervisorParams(), G).threshold_m, paper)
     with pytest.raises(ValueError, match=re.escape("SupervisorParams.reaction_time_s = -0.1 is out of range")):
         SupervisorParams(reaction_time_s=-0.1)
@@ -199,12 +218,21 @@ def test_reaction_distance_adds_v_times_t_and_defaults_to_the_paper() -> None:
 def test_scenario_actuator_fields_reach_the_ego() -> None:
     from cosim.run import ego_config
     from cosim.scenario import load_scenario, scenario_from_dict
+
     sc = load_scenario("paper")
     cfg = ego_config(sc)
     assert cfg.actuator == ActuatorParams() and cfg.supervisor.reaction_time_s == 0.0
-    d = {"name": "x", "lead": {"gap_m": 10.0, "segments": [{"change_to_kmh": 0.0, "accel_mps2": 8.0}]},
-         "actuator": {"dead_time_s": 0.02, "brake_lag_s": 0.07, "torque_rate_limit_Nmps": 3e4,
-                      "feedback_time_s": 0.002, "reaction_time_s": 0.09}}
+    d = {
+        "name": "x",
+        "lead": {"gap_m": 10.0, "segments": [{"change_to_kmh": 0.0, "accel_mps2": 8.0}]},
+        "actuator": {
+            "dead_time_s": 0.02,
+            "brake_lag_s": 0.07,
+            "torque_rate_limit_Nmps": 3e4,
+            "feedback_time_s": 0.002,
+            "reaction_time_s": 0.09,
+        },
+    }
     cfg = ego_config(scenario_from_dict(d))
     assert cfg.actuator == ActuatorParams(feedback_time_s=0.002, **HYDRAULIC_BRAKE)
     assert cfg.supervisor.reaction_time_s == 0.09
@@ -223,8 +251,11 @@ def test_full_stop_through_a_hydraulic_brake_obeys_physics_at_both_steps(control
     v0 = 100 / 3.6
     dist = {}
     for h in STEPS:
-        cfg = EgoConfig(controller=controller, step_s=h,
-                        actuator=ActuatorParams(feedback_time_s=bd.FEEDBACK_TIME_S, **HYDRAULIC_BRAKE))
+        cfg = EgoConfig(
+            controller=controller,
+            step_s=h,
+            actuator=ActuatorParams(feedback_time_s=bd.FEEDBACK_TIME_S, **HYDRAULIC_BRAKE),
+        )
         dist[h], _, log, _ = stops.full_braking_stop(cfg, v0)
         assert dist[h] >= v0 * HYDRAULIC_BRAKE["dead_time_s"] + v0 * v0 / (2 * D * G)
         cmd = np.asarray(log["brake_torque_front_Nm"]).ravel()
@@ -260,12 +291,17 @@ def test_lag_table_collisions_avoided_rows(table_1ms) -> None:
     after = df[df.variant == "after"]
     assert not after.collision.any(), after[after.collision]
     assert (after.min_gap_m > 0.5).all()
-    for case, ctl, first in (("paper", "smc", 50), ("CCRs50", "smc", 20), ("CCRs100", "smc", 20),
-                             ("CCRs50", "lqr", 50), ("CCRs100", "lqr", 50)):
+    for case, ctl, first in (
+        ("paper", "smc", 50),
+        ("CCRs50", "smc", 20),
+        ("CCRs100", "smc", 20),
+        ("CCRs50", "lqr", 50),
+        ("CCRs100", "lqr", 50),
+    ):
         for lag in (0, 20, 50, 100, 150):
             assert _row(df, case, ctl, lag, "before").collision == (lag >= first), (case, ctl, lag)
-    assert _row(df, "paper", "smc", 100, "before").impact_kmh == pytest.approx(22.0, abs=1.0)   # the 22 km/h
-    assert _row(df, "paper", "lqr", 100, "before").slip_error_pct == pytest.approx(107.0, abs=2.0)   # and 107 %
+    assert _row(df, "paper", "smc", 100, "before").impact_kmh == pytest.approx(22.0, abs=1.0)  # the 22 km/h
+    assert _row(df, "paper", "lqr", 100, "before").slip_error_pct == pytest.approx(107.0, abs=2.0)  # and 107 %
 
 
 def test_lag_table_slip_error_falls_and_lag_zero_is_unchanged(table_1ms) -> None:

@@ -17,7 +17,7 @@ from aeb.ego import Ego
 from aeb.params import EgoConfig, SupervisorParams
 from aeb.recorder import Recorder
 from aeb.slip_lqr import gain_schedule
-from aeb.supervisor import (S_BRAKE, supervise_held_one, supervise_one, supervisor_state)
+from aeb.supervisor import S_BRAKE, supervise_held_one, supervise_one, supervisor_state
 from analysis.chatter import chatter_metrics, intervention_window
 from cosim.run import ego_config, trace_frame
 
@@ -27,8 +27,9 @@ V0 = 100 / 3.6
 OUTER_S = 0.01
 REALISTIC = SupervisorParams(sample_time_s=0.01, release_hysteresis_m=0.5, min_dwell_s=0.1, intervention_end_s=1.0)
 #: what the non-paper presets get: the realistic timing plus the hydraulic brake's reaction time
-PRESET_SUPERVISOR = SupervisorParams(sample_time_s=0.01, release_hysteresis_m=0.5, min_dwell_s=0.1,
-                                     intervention_end_s=1.0, reaction_time_s=0.14)
+PRESET_SUPERVISOR = SupervisorParams(
+    sample_time_s=0.01, release_hysteresis_m=0.5, min_dwell_s=0.1, intervention_end_s=1.0, reaction_time_s=0.14
+)
 PAPER = SupervisorParams()
 _SCHEDULES: dict = {}
 
@@ -37,9 +38,25 @@ def held(params: SupervisorParams, dt: float, samples, n_state=None):
     """Run supervise_held_one over (v, gap, detected) samples; returns the list of its outputs."""
     st = supervisor_state(1) if n_state is None else n_state
     steps = params.sample_steps(dt)
-    return [supervise_held_one(0, v, gap, det, MU, params.margin_m, params.min_speed_mps, G, dt, float(steps),
-                               params.release_hysteresis_m, params.min_dwell_s, params.intervention_end_s, st)
-            for v, gap, det in samples]
+    return [
+        supervise_held_one(
+            0,
+            v,
+            gap,
+            det,
+            MU,
+            params.margin_m,
+            params.min_speed_mps,
+            G,
+            dt,
+            float(steps),
+            params.release_hysteresis_m,
+            params.min_dwell_s,
+            params.intervention_end_s,
+            st,
+        )
+        for v, gap, det in samples
+    ]
 
 
 # -- the rule in isolation ---------------------------------------------------------------------------
@@ -48,13 +65,13 @@ def test_paper_timing_is_the_rule_at_every_step() -> None:
     rng = np.random.default_rng(3)
     v = rng.uniform(0.0, 40.0, 2000)
     thr_ref = v * v / (2 * MU * G) + 1.0
-    gap = thr_ref + rng.normal(0.0, 0.5, v.size)      # around the threshold, both sides
+    gap = thr_ref + rng.normal(0.0, 0.5, v.size)  # around the threshold, both sides
     det = rng.random(v.size) < 0.9
     out = held(PAPER, 1e-3, zip(v, gap, det))
     for (thr, brake, decel, ok, interv), vi, gi, di in zip(out, v, gap, det):
         ref = supervise_one(vi, gi, di, MU, 1.0, 4.0, G)
         assert (thr, brake, decel, ok) == ref
-        assert interv == brake    # no intervention beyond the braking decision itself
+        assert interv == brake  # no intervention beyond the braking decision itself
 
 
 @pytest.mark.parametrize("dt", [1e-3, 1e-4])
@@ -71,7 +88,7 @@ def test_decision_is_held_between_samples(dt: float) -> None:
     gaps = [thr + 1.0 if j < cross else thr - 1.0 for j in range(n)]
     brake = np.array([o[1] for o in held(p, dt, [(v, g, True) for g in gaps])])
     first = int(np.flatnonzero(brake)[0])
-    assert first == 3 * k                   # the next sample after the crossing
+    assert first == 3 * k  # the next sample after the crossing
     assert np.all(brake[first:])
 
 
@@ -94,8 +111,8 @@ def test_min_dwell_holds_braking_but_never_delays_it(dt: float) -> None:
     # brake for one step, then far beyond the threshold: the brake is held 0.1 s
     gaps = [thr - 1.0] + [thr + 5.0] * (2 * n_dwell)
     brake = np.array([o[1] for o in held(p, dt, [(v, g, True) for g in gaps])])
-    assert brake[0]                                    # not delayed
-    assert np.count_nonzero(brake) == n_dwell          # held exactly 0.1 s
+    assert brake[0]  # not delayed
+    assert np.count_nonzero(brake) == n_dwell  # held exactly 0.1 s
     assert not brake[n_dwell:].any()
     # released, then threatened again at once: braking restarts on that very step
     st = supervisor_state(1)
@@ -122,7 +139,7 @@ def test_intervention_ends_after_release_with_no_target() -> None:
     held(p, dt, [(v, thr - 1.0, True)], st)
     out = held(p, dt, [(v, math.inf, False)] * 1100, st)
     interv = np.array([o[4] for o in out])
-    assert interv[:1000].all() and not interv[1000:].any()   # exactly 1 s of release
+    assert interv[:1000].all() and not interv[1000:].any()  # exactly 1 s of release
     assert st[0, S_BRAKE] == 0.0
 
 
@@ -156,7 +173,7 @@ def paper_manoeuvre(controller: str, step_s: float, sup: SupervisorParams, durat
         ego.advance(OUTER_S, x_lead, v_lead, True, rec, lead_accel_mps2=-a_lead if t < t_lead_stop else 0.0)
         if ego.state.speed_mps[0] == 0.0 and t > t_lead_stop:
             at_rest += 1
-            if at_rest == 2:   # one outer step at rest in the log
+            if at_rest == 2:  # one outer step at rest in the log
                 break
     return trace_frame(rec)
 
@@ -170,6 +187,7 @@ def runs():
         if key not in cache:
             cache[key] = paper_manoeuvre(controller, step_s, sup)
         return cache[key]
+
     return get
 
 
@@ -206,7 +224,7 @@ def test_no_drive_torque_during_an_intervention(runs, controller: str, step_s: f
     assert stop - start > 1000
     drive = tr[["drive_torque_front_Nm", "drive_torque_rear_Nm"]].to_numpy()[start:]
     assert np.all(drive == 0.0)
-    if controller == "lqr":   # the check can fail: the paper's rule does drive here
+    if controller == "lqr":  # the check can fail: the paper's rule does drive here
         paper = runs(controller, step_s, PAPER)
         s0, _ = intervention_window(paper)
         assert paper[["drive_torque_front_Nm", "drive_torque_rear_Nm"]].to_numpy()[s0:].max() > 100.0
@@ -220,13 +238,19 @@ def test_brake_never_releases_and_returns_within_a_sensor_cycle(runs, controller
     # the ego still stops behind the lead at about the margin, no contact (physics, not a figure)
     tr = runs(controller, step_s, REALISTIC)
     assert tr["gap_m"].min() > 0.5
-    assert (tr["ego_speed_mps"] == 0.0).any()   # at rest within the run
+    assert (tr["ego_speed_mps"] == 0.0).any()  # at rest within the run
 
 
 def test_ego_config_passes_the_supervisor_section_on() -> None:
     from cosim.scenario import load_scenario
+
     sup = ego_config(load_scenario("ccrm", ["supervisor.sample_time_s=0.02", "supervisor.min_dwell_s=0.3"])).supervisor
-    assert (sup.sample_time_s, sup.release_hysteresis_m, sup.min_dwell_s, sup.intervention_end_s) == (0.02, 0.5, 0.3, 1.0)
+    assert (sup.sample_time_s, sup.release_hysteresis_m, sup.min_dwell_s, sup.intervention_end_s) == (
+        0.02,
+        0.5,
+        0.3,
+        1.0,
+    )
     paper = ego_config(load_scenario("paper")).supervisor
     assert paper == SupervisorParams()
 
@@ -234,6 +258,7 @@ def test_ego_config_passes_the_supervisor_section_on() -> None:
 @pytest.mark.parametrize("name", ["ccrs", "ccrm", "ccrb", "traffic"])
 def test_presets_but_paper_take_the_realistic_timing(name: str) -> None:
     from cosim.scenario import SupervisorSpec, load_scenario
+
     assert load_scenario(name).supervisor == SupervisorSpec()
     assert ego_config(load_scenario(name)).supervisor == PRESET_SUPERVISOR
 
@@ -241,12 +266,14 @@ def test_presets_but_paper_take_the_realistic_timing(name: str) -> None:
 def test_paper_scenario_keeps_the_paper_rule() -> None:
     from cosim.paper import PaperScenario
     from cosim.scenario import SupervisorSpec, load_scenario
+
     assert PaperScenario().scenario().supervisor == SupervisorSpec(**SupervisorSpec.PAPER)
     assert load_scenario("paper").supervisor == PaperScenario().scenario().supervisor
 
 
 def test_scenario_rejects_a_sample_time_off_the_ego_clock() -> None:
     from cosim.scenario import ScenarioError, load_scenario
+
     with pytest.raises(ScenarioError, match="supervisor.sample_time_s"):
         load_scenario("ccrs", ["ego_step_s=0.002", "supervisor.sample_time_s=0.011"])
     with pytest.raises(ScenarioError, match="supervisor.min_dwell_s"):
@@ -260,6 +287,7 @@ def test_scenario_rejects_a_sample_time_off_the_ego_clock() -> None:
 def ccrm_runs():
     from cosim.run import run_scenario
     from cosim.scenario import ActuatorSpec, SupervisorSpec, load_scenario
+
     cache = {}
 
     def get(controller, step_s, paper=False):
@@ -272,6 +300,7 @@ def ccrm_runs():
                 sets += [f"actuator.{k}={v!r}" for k, v in ActuatorSpec.PAPER.items()]
             cache[key] = run_scenario(load_scenario("ccrm", sets)).trace
         return cache[key]
+
     return get
 
 
@@ -306,9 +335,9 @@ def test_drive_returns_only_when_the_intervention_is_over(step_s: float) -> None
     braking = tr["mode"].astype(str).isin(["emergency", "stopping"]).to_numpy()
     assert braking[0]
     released = t[np.flatnonzero(braking)[-1] + 1]
-    assert 0.5 <= released <= 0.5 + REALISTIC.sample_time_s + 1e-9   # let go at the first sample without the leader
+    assert 0.5 <= released <= 0.5 + REALISTIC.sample_time_s + 1e-9  # let go at the first sample without the leader
     drive = tr[["drive_torque_front_Nm", "drive_torque_rear_Nm"]].to_numpy().sum(axis=1)
     end = released + REALISTIC.intervention_end_s
     assert np.all(drive[t < end - 0.5 * step_s] == 0.0)
-    assert drive[(t > end) & (t < end + 0.1)].min() > 0.0   # the driver's command is served again at once
+    assert drive[(t > end) & (t < end + 0.1)].min() > 0.0  # the driver's command is served again at once
     assert tr["ego_speed_mps"].iloc[-1] > tr["ego_speed_mps"].to_numpy()[t < end].min()

@@ -42,11 +42,11 @@ def _pair(cfg: EgoConfig, outer_s: float, steps: int, driver: bool) -> tuple[Ego
 @pytest.mark.parametrize("step_s", [1e-3, 5e-4])
 @pytest.mark.parametrize("controller", ["smc", "lqr", "ttc"])
 def test_advance_one_is_advance_bit_for_bit(step_s: float, controller: str) -> None:
-    cfg = replace(EgoConfig(controller=controller, step_s=step_s),
-                  sensor=SensorParams(gap_noise_std_m=0.2, speed_noise_std_mps=0.1, latency_s=0.02,
-                                      dropout_probability=0.05),
-                  actuator=ActuatorParams(brake_lag_s=0.07, dead_time_s=0.02, torque_rate_limit_Nmps=3e4,
-                                          feedback_time_s=0.002))
+    cfg = replace(
+        EgoConfig(controller=controller, step_s=step_s),
+        sensor=SensorParams(gap_noise_std_m=0.2, speed_noise_std_mps=0.1, latency_s=0.02, dropout_probability=0.05),
+        actuator=ActuatorParams(brake_lag_s=0.07, dead_time_s=0.02, torque_rate_limit_Nmps=3e4, feedback_time_s=0.002),
+    )
     a, b, ga, gb, braked = _pair(cfg, 0.01, 600, driver=controller != "ttc")
     assert braked > 0, "the lead's braking must have made the AEB brake (else the test shows little)"
     assert ga == gb
@@ -65,12 +65,13 @@ def test_advance_one_copies_the_state_it_finds_then_advances_it_in_place() -> No
     x0 = s0.position_m.copy()
     e.advance_one(0.01, 100.0, 20.0, True)
     s1 = e.state
-    assert s1 is not s0 and np.array_equal(s0.position_m, x0)       # the state found is left as it was
-    assert s1.position_m[0] == pytest.approx(0.2, abs=1e-3)         # 20 m/s for 10 ms
+    assert s1 is not s0 and np.array_equal(s0.position_m, x0)  # the state found is left as it was
+    assert s1.position_m[0] == pytest.approx(0.2, abs=1e-3)  # 20 m/s for 10 ms
     e.advance_one(0.01, 100.0, 20.0, True)
-    assert e.state is s1 and s1.position_m[0] == pytest.approx(0.4, abs=1e-3)   # then in place
+    assert e.state is s1 and s1.position_m[0] == pytest.approx(0.4, abs=1e-3)  # then in place
     # a state put in by hand is taken as it is (copied) at the next call
     from aeb.vehicle import EgoState
+
     e.state = EgoState(np.array([5.0]), np.array([10.0]), np.array([[10.0 / 0.3, 10.0 / 0.3]]))
     e.advance_one(0.01, 100.0, 20.0, True)
     assert e.state.position_m[0] == pytest.approx(5.1, abs=1e-3)

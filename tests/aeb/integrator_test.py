@@ -23,7 +23,7 @@ from aeb.vehicle import EgoState, Plant
 G = 9.81
 D = 0.9
 V0 = 100 / 3.6
-BOUND_100 = V0**2 / (2 * D * G)   # 43.70 m: both axles at the friction peak all the way
+BOUND_100 = V0**2 / (2 * D * G)  # 43.70 m: both axles at the friction peak all the way
 OUTER = 0.01
 
 PLANT = Plant(VehicleParams(), TyreParams(), ModelParams())
@@ -67,7 +67,7 @@ def test_stop_from_100_kmh_never_beats_the_friction_bound(which: str, request) -
 def test_stop_from_100_kmh_is_within_2_percent_of_the_bound(which: str, request) -> None:
     dist, t, _, _ = request.getfixturevalue(which)
     assert dist <= 1.02 * BOUND_100
-    assert t == pytest.approx(V0 / (D * G), rel=0.03)   # 3.15 s at D g
+    assert t == pytest.approx(V0 / (D * G), rel=0.03)  # 3.15 s at D g
 
 
 def test_speed_and_position_monotone_during_stop(smc_stop) -> None:
@@ -83,7 +83,7 @@ def test_speed_and_position_monotone_during_stop(smc_stop) -> None:
 def test_stopped_ego_stays_at_rest_under_the_stopping_brake() -> None:
     ego = full_braking_stop("smc", v0=10.0)[3]
     x_stop = ego.state.position_m.copy()
-    for _ in range(100):   # one more second with the demand still on
+    for _ in range(100):  # one more second with the demand still on
         s = ego.state
         ego.advance(OUTER, s.position_m + 0.5, 0.0, True)
         assert ego.state.speed_mps[0] == 0.0
@@ -94,7 +94,7 @@ def test_stopped_ego_stays_at_rest_under_the_stopping_brake() -> None:
 @pytest.mark.parametrize("v0", [50 / 3.6, 80 / 3.6])
 def test_stops_from_other_speeds_respect_the_bound(v0: float) -> None:
     dist = full_braking_stop("smc", v0=v0)[0]
-    bound = v0**2 / (2 * D * G)   # 10.92 m at 50 km/h, 27.97 m at 80 km/h
+    bound = v0**2 / (2 * D * G)  # 10.92 m at 50 km/h, 27.97 m at 80 km/h
     assert bound <= dist <= 1.02 * bound
 
 
@@ -191,10 +191,10 @@ def test_at_rest_with_drive_torque_moves_forward_never_backward(drive: float) ->
 
 MIXED = [
     # (speed, omega_f, omega_r, brake_f, brake_r, drive_f, drive_r)
-    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),        # at rest, nothing
-    (0.0, 0.0, 0.0, 500.0, 500.0, 0.0, 0.0),    # at rest, braked
-    (0.0, 0.0, 0.0, 0.0, 0.0, 800.0, 0.0),      # at rest, front drive
-    (1e-9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),       # tiny speed, locked
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # at rest, nothing
+    (0.0, 0.0, 0.0, 500.0, 500.0, 0.0, 0.0),  # at rest, braked
+    (0.0, 0.0, 0.0, 0.0, 0.0, 800.0, 0.0),  # at rest, front drive
+    (1e-9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # tiny speed, locked
     (1e-6, 1e-6 / 0.3, 1e-6 / 0.3, 100.0, 100.0, 0.0, 0.0),
     (1e-4, 0.0, 1e-4 / 0.3, 0.0, 3000.0, 0.0, 0.0),
     (0.2, 0.0, 0.0, 4000.0, 4000.0, 0.0, 0.0),  # below the slip floor, locked
@@ -203,7 +203,7 @@ MIXED = [
     (4.0, 10.0, 13.3, 3000.0, 800.0, 0.0, 0.0),
     (27.0, 90.0, 90.0, 4000.0, 4000.0, 0.0, 0.0),
     (30.0, 100.0, 100.0, 0.0, 0.0, 2000.0, 2000.0),
-    (35.0, 0.0, 0.0, 1e6, 1e6, 0.0, 0.0),       # locked at speed
+    (35.0, 0.0, 0.0, 1e6, 1e6, 0.0, 0.0),  # locked at speed
 ]
 
 
@@ -234,11 +234,17 @@ def test_batch_equals_each_vehicle_alone() -> None:
     state, tb, td = mixed_batch()
     h = 1e-3
     batch = state
-    singles = [EgoState(state.position_m[i:i + 1].copy(), state.speed_mps[i:i + 1].copy(),
-                        state.wheel_speed_radps[i:i + 1].copy()) for i in range(state.n)]
+    singles = [
+        EgoState(
+            state.position_m[i : i + 1].copy(),
+            state.speed_mps[i : i + 1].copy(),
+            state.wheel_speed_radps[i : i + 1].copy(),
+        )
+        for i in range(state.n)
+    ]
     for _ in range(300):
         batch, _ = backward_euler_step(PLANT, batch, tb, td, h)
-        singles = [backward_euler_step(PLANT, s, tb[i:i + 1], td[i:i + 1], h)[0] for i, s in enumerate(singles)]
+        singles = [backward_euler_step(PLANT, s, tb[i : i + 1], td[i : i + 1], h)[0] for i, s in enumerate(singles)]
     for i, s in enumerate(singles):
         np.testing.assert_allclose(batch.speed_mps[i], s.speed_mps[0], rtol=1e-13, atol=0)
         np.testing.assert_allclose(batch.wheel_speed_radps[i], s.wheel_speed_radps[0], rtol=1e-13, atol=0)
@@ -253,17 +259,19 @@ def test_ego_batch_equals_each_ego_alone() -> None:
     detected = np.array([True, True, True, False])
     cfg = EgoConfig()
     batch = Ego(cfg, v0)
-    singles = [Ego(cfg, v0[i:i + 1]) for i in range(v0.size)]
+    singles = [Ego(cfg, v0[i : i + 1]) for i in range(v0.size)]
     lead_x = batch.state.position_m + lead_gap
     for _ in range(100):
         batch.advance(OUTER, lead_x, lead_speed, detected)
         for i, e in enumerate(singles):
-            e.advance(OUTER, lead_x[i:i + 1], lead_speed[i:i + 1], detected[i:i + 1])
+            e.advance(OUTER, lead_x[i : i + 1], lead_speed[i : i + 1], detected[i : i + 1])
         lead_x = lead_x + lead_speed * OUTER
     for i, e in enumerate(singles):
         np.testing.assert_allclose(batch.state.speed_mps[i], e.state.speed_mps[0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(batch.state.position_m[i], e.state.position_m[0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(batch.state.wheel_speed_radps[i], e.state.wheel_speed_radps[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            batch.state.wheel_speed_radps[i], e.state.wheel_speed_radps[0], rtol=1e-12, atol=1e-12
+        )
     # the scenario really exercised different behaviours
     assert batch.state.speed_mps[0] < 8.0 and batch.state.speed_mps[3] == pytest.approx(15.0)
 
@@ -279,5 +287,5 @@ def test_logged_deceleration_never_exceeds_the_friction_limit(step_s, controller
     accel = cols["ego_accel_mps2"][:, 0]
     limit = TyreParams().D * cfg.vehicle.g_mps2
     assert -accel.min() <= limit * (1 + 1e-6)
-    assert -accel.min() > 0.97 * limit          # it does brake at the peak
+    assert -accel.min() > 0.97 * limit  # it does brake at the peak
     assert cols["ego_speed_mps"][-1, 0] < 1e-3  # and the run did reach rest

@@ -27,7 +27,7 @@ def test_the_ego_kernel_is_cached_in_the_folder_of_the_current_sources():
 
 def test_importing_aeb_deletes_and_changes_no_file(tmp_path):
     pycache = kernel_cache.PACKAGE_DIR / "__pycache__"
-    stale = pycache / "tyre.friction_of-0.py311.1.nbc"      # what an older layout left behind
+    stale = pycache / "tyre.friction_of-0.py311.1.nbc"  # what an older layout left behind
     pycache.mkdir(exist_ok=True)
     made = not stale.exists()
     stale.write_bytes(b"old")

@@ -69,8 +69,9 @@ OUT_OF_RANGE = [
 ]
 
 
-@pytest.mark.parametrize("cls, name, value, allowed", OUT_OF_RANGE,
-                         ids=[f"{c.__name__}.{n}={v}" for c, n, v, _ in OUT_OF_RANGE])
+@pytest.mark.parametrize(
+    "cls, name, value, allowed", OUT_OF_RANGE, ids=[f"{c.__name__}.{n}={v}" for c, n, v, _ in OUT_OF_RANGE]
+)
 def test_out_of_range_value_names_field_and_allowed_range(cls, name, value, allowed) -> None:
     with pytest.raises(ValueError, match=re.escape(f"{cls.__name__}.{name} = {value!r} is out of range")) as exc:
         cls(**{name: value})
@@ -78,11 +79,20 @@ def test_out_of_range_value_names_field_and_allowed_range(cls, name, value, allo
 
 
 NUMERIC_FIELDS = [
-    (VehicleParams, "mass_kg"), (VehicleParams, "h_m"), (VehicleParams, "wheel_inertia_kgm2"),
-    (TyreParams, "B"), (TyreParams, "C"), (TyreParams, "D"),
-    (ActuatorParams, "max_brake_torque_Nm"), (SupervisorParams, "margin_m"),
-    (SupervisorParams, "stop_decel_fraction"), (PIDParams, "kp"), (SMCParams, "eta"),
-    (LQRParams, "q_speed"), (LQRParams, "r_torque"), (ModelParams, "slip_speed_floor_mps"),
+    (VehicleParams, "mass_kg"),
+    (VehicleParams, "h_m"),
+    (VehicleParams, "wheel_inertia_kgm2"),
+    (TyreParams, "B"),
+    (TyreParams, "C"),
+    (TyreParams, "D"),
+    (ActuatorParams, "max_brake_torque_Nm"),
+    (SupervisorParams, "margin_m"),
+    (SupervisorParams, "stop_decel_fraction"),
+    (PIDParams, "kp"),
+    (SMCParams, "eta"),
+    (LQRParams, "q_speed"),
+    (LQRParams, "r_torque"),
+    (ModelParams, "slip_speed_floor_mps"),
     (EgoConfig, "step_s"),
 ]
 
@@ -112,17 +122,22 @@ def test_known_controllers_are_accepted(name: str) -> None:
     assert EgoConfig(controller=name).controller == name
 
 
-@pytest.mark.parametrize("field_name, value", [
-    ("schedule_speeds_mps", (10.0,)),
-    ("schedule_speeds_mps", (1.0, 5.0, 5.0)),
-    ("schedule_speeds_mps", (10.0, 5.0)),
-    ("schedule_speeds_mps", (0.0, 5.0, 10.0)),
-    ("schedule_slip_fractions", (0.5,)),
-    ("schedule_slip_fractions", (0.5, 0.25)),
-    ("schedule_slip_fractions", (-0.1, 0.5)),
-])
+@pytest.mark.parametrize(
+    "field_name, value",
+    [
+        ("schedule_speeds_mps", (10.0,)),
+        ("schedule_speeds_mps", (1.0, 5.0, 5.0)),
+        ("schedule_speeds_mps", (10.0, 5.0)),
+        ("schedule_speeds_mps", (0.0, 5.0, 10.0)),
+        ("schedule_slip_fractions", (0.5,)),
+        ("schedule_slip_fractions", (0.5, 0.25)),
+        ("schedule_slip_fractions", (-0.1, 0.5)),
+    ],
+)
 def test_bad_lqr_schedule_is_rejected(field_name: str, value) -> None:
-    with pytest.raises(ValueError, match=rf"LQRParams\.{field_name} must hold at least two positive, strictly increasing"):
+    with pytest.raises(
+        ValueError, match=rf"LQRParams\.{field_name} must hold at least two positive, strictly increasing"
+    ):
         LQRParams(**{field_name: value})
 
 
@@ -134,7 +149,14 @@ def test_bad_controller_tyre_type_is_rejected() -> None:
 def test_defaults_are_table_1() -> None:
     v, t = VehicleParams(), TyreParams()
     assert (v.mass_kg, v.h_m, v.lf_m, v.lr_m, v.wheel_radius_m, v.wheel_inertia_kgm2, v.g_mps2) == (
-        1420.0, 0.55, 1.01, 1.452, 0.3, 0.6, 9.81)
+        1420.0,
+        0.55,
+        1.01,
+        1.452,
+        0.3,
+        0.6,
+        9.81,
+    )
     assert v.yaw_inertia_kgm2 == 1027.8
     assert (t.B, t.C, t.D) == (24.0, 1.5, 0.9)
     assert v.wheelbase_m == pytest.approx(2.462)

@@ -30,7 +30,7 @@ from aeb.tyre import friction
 G = 9.81
 OUTER = 0.01
 SOURCE_OF = {"wet": "wet tarmac", "snow": "snow", "ice": "ice"}
-SLIP = np.linspace(1e-5, 1.0, 200_001)   # dense slip grid for measuring curves
+SLIP = np.linspace(1e-5, 1.0, 200_001)  # dense slip grid for measuring curves
 
 
 def source_curve(name: str) -> np.ndarray:
@@ -55,8 +55,10 @@ STOP_SPEED_MPS = {"dry": 100 / 3.6, "wet": 100 / 3.6, "snow": 50 / 3.6, "ice": 5
 
 @pytest.fixture(scope="module")
 def preset_stops():
-    return {name: full_braking_stop(EgoConfig(tyre=friction_preset(name)), STOP_SPEED_MPS[name])
-            for name in FRICTION_PRESETS}
+    return {
+        name: full_braking_stop(EgoConfig(tyre=friction_preset(name)), STOP_SPEED_MPS[name])
+        for name in FRICTION_PRESETS
+    }
 
 
 # --------------------------------------------------------------------------------------
@@ -67,7 +69,7 @@ def test_names_and_dry_is_exactly_table_1() -> None:
     assert list(FRICTION_PRESETS) == ["dry", "wet", "snow", "ice"]
     dry = friction_preset("dry")
     assert (dry.B, dry.C, dry.D) == (24.0, 1.5, 0.9)
-    assert dry == TyreParams()   # the paper's case, the package default
+    assert dry == TyreParams()  # the paper's case, the package default
 
 
 def test_peak_friction_values_as_cited_and_ordered() -> None:
@@ -93,7 +95,7 @@ def test_adapted_set_keeps_the_sources_peak_slip_and_locked_friction(name: str) 
     # locked wheel (slip 1)
     assert ours[-1] == pytest.approx(src[-1], rel=1e-3)
     # the two curves are close everywhere, not only at the three points imposed (relative to the peak)
-    assert np.max(np.abs(ours - src)) / src.max() < 0.05   # measured 0.034 wet, 0.041 snow, 0.038 ice
+    assert np.max(np.abs(ours - src)) / src.max() < 0.05  # measured 0.034 wet, 0.041 snow, 0.038 ice
 
 
 @pytest.mark.parametrize("name", ["wet", "snow", "ice"])
@@ -134,7 +136,7 @@ def test_stop_on_each_preset_never_beats_its_friction_bound(name: str, preset_st
     dist, t, cols = preset_stops[name]
     bound = bound_m(v0, tyre)
     assert dist >= bound
-    assert dist <= 1.02 * bound           # the slip controller holds the (surface's own) peak
+    assert dist <= 1.02 * bound  # the slip controller holds the (surface's own) peak
     assert t == pytest.approx(v0 / (tyre.D * G), rel=0.05)
     # the deceleration never exceeds D g, except at the one step where the integrator puts the car
     # exactly at rest once it is below 1 mm/s (ModelParams.rest_speed_mps): that step shows about

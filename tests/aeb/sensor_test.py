@@ -27,7 +27,7 @@ def test_default_is_the_identity_and_draws_nothing() -> None:
         speed = gen.uniform(0.0, 40.0, 3)
         det = gen.random(3) < 0.7
         g, v, d = sensor.measure(gap, speed, det)
-        assert g is gap and v is speed and d is det   # passed through untouched
+        assert g is gap and v is speed and d is det  # passed through untouched
     assert rng.bit_generator.state == before
     # no generator needed when nothing is random
     g, v, d = LeadSensor(SensorParams(), 1, H).measure(np.array([5.0]), np.array([3.0]), np.array([True]))
@@ -47,7 +47,7 @@ def test_noise_has_the_asked_standard_deviation() -> None:
         gap_err.append(g - gap)
         speed_err.append(v - speed)
     ge, se = np.concatenate(gap_err), np.concatenate(speed_err)
-    N = ge.size   # 200 000 samples: the std is known to 0.16 % (1 sigma), the mean to 0.22 % of sigma
+    N = ge.size  # 200 000 samples: the std is known to 0.16 % (1 sigma), the mean to 0.22 % of sigma
     assert ge.std() == pytest.approx(0.3, rel=0.01)
     assert se.std() == pytest.approx(0.1, rel=0.01)
     assert abs(ge.mean()) < 4 * 0.3 / np.sqrt(N)
@@ -55,7 +55,7 @@ def test_noise_has_the_asked_standard_deviation() -> None:
     # gap and speed noise are independent of each other
     assert abs(np.corrcoef(ge, se)[0, 1]) < 4 / np.sqrt(N)
     # white: no correlation between successive steps of one vehicle
-    e = np.stack(gap_err)   # (steps, n)
+    e = np.stack(gap_err)  # (steps, n)
     assert abs(np.corrcoef(e[:-1].ravel(), e[1:].ravel())[0, 1]) < 4 / np.sqrt(N)
 
 
@@ -75,7 +75,7 @@ def test_latency_delays_by_the_rounded_number_of_steps(latency_s: float, steps: 
         speed = np.array([float(k), 2.0 * k])
         det = np.array([True, k % 3 != 0])
         g, v, d = sensor.measure(gap, speed, det)
-        j = max(k - steps, 0)   # before the buffer fills, the oldest sample
+        j = max(k - steps, 0)  # before the buffer fills, the oldest sample
         np.testing.assert_array_equal(g, [100.0 + j, 50.0 - 0.1 * j])
         np.testing.assert_array_equal(v, [float(j), 2.0 * j])
         np.testing.assert_array_equal(d, [True, j % 3 != 0])
@@ -93,7 +93,7 @@ def test_dropout_rate_matches_p_and_lost_samples_hold_the_last_delivered(p: floa
     lost = np.zeros((steps, n), bool)
     held = np.full(n, np.inf)
     for k in range(steps):
-        gap = np.full(n, float(k))   # a fresh value every step: a repeat means a lost sample
+        gap = np.full(n, float(k))  # a fresh value every step: a repeat means a lost sample
         g, _, d = sensor.measure(gap, np.full(n, 1.0), np.ones(n, bool))
         lost[k] = g != k
         # a lost sample repeats the last delivered one (inf and not detected if there never was one)
@@ -126,8 +126,11 @@ def test_all_effects_together_are_reproducible_with_the_same_seed() -> None:
 
 
 def test_random_sensor_needs_a_generator() -> None:
-    for p in (SensorParams(gap_noise_std_m=0.1), SensorParams(speed_noise_std_mps=0.1),
-              SensorParams(dropout_probability=0.1)):
+    for p in (
+        SensorParams(gap_noise_std_m=0.1),
+        SensorParams(speed_noise_std_mps=0.1),
+        SensorParams(dropout_probability=0.1),
+    ):
         with pytest.raises(ValueError, match="numpy.random.Generator"):
             LeadSensor(p, 1, H)
         with pytest.raises(ValueError, match=r"rng=.*numpy.random.Generator"):
@@ -189,8 +192,7 @@ def ideal_approach():
 
 
 @pytest.mark.parametrize("latency_s", [0.03, 0.1])
-def test_latency_delays_the_braking_onset_and_eats_v_times_latency_of_the_gap(latency_s: float,
-                                                                              ideal_approach) -> None:
+def test_latency_delays_the_braking_onset_and_eats_v_times_latency_of_the_gap(latency_s: float, ideal_approach) -> None:
     """Approaching a standing leader at 20 m/s: the braking starts exactly L steps later, and the
     car stops v0 * latency closer to the leader (0.6 m and 2 m). The paper's 1 m margin does not
     cover it at 0.1 s: the ego (0.86 m short of the leader with an ideal sensor) runs into it."""
@@ -199,10 +201,10 @@ def test_latency_delays_the_braking_onset_and_eats_v_times_latency_of_the_gap(la
     L = round(latency_s / H)
     k0 = int(np.argmax(base["mode"][:, 0] == EMERGENCY))
     k1 = int(np.argmax(late["mode"][:, 0] == EMERGENCY))
-    assert k0 > L   # the leader is first out of reach: cruise
+    assert k0 > L  # the leader is first out of reach: cruise
     assert k1 == k0 + L
     # the log keeps the true gap; the controller saw the one L steps old
-    np.testing.assert_array_equal(late["gap_m"][:k0 + 1], base["gap_m"][:k0 + 1])
+    np.testing.assert_array_equal(late["gap_m"][: k0 + 1], base["gap_m"][: k0 + 1])
     np.testing.assert_array_equal(late["measured_gap_m"][L:], late["gap_m"][:-L])
     final_base, final_late = base["gap_m"][-1, 0], late["gap_m"][-1, 0]
     assert final_base == pytest.approx(0.862, abs=0.01)

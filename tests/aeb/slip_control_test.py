@@ -39,11 +39,11 @@ def emergency_run(controller: str):
 
 def relative_slip_errors(cols, after_s: float = 0.05):
     sel = (cols["mode"][:, 0] == EMERGENCY) & (cols["time_s"][:, 0] >= after_s)
-    assert sel.sum() > 2000   # most of the 2.7 s above 4 m/s
+    assert sel.sum() > 2000  # most of the 2.7 s above 4 m/s
     out = []
     for axle in ("front", "rear"):
         ref = cols[f"slip_ref_{axle}"][sel, 0]
-        np.testing.assert_allclose(ref, TYRE.peak_slip, rtol=1e-12)   # full demand: the friction peak
+        np.testing.assert_allclose(ref, TYRE.peak_slip, rtol=1e-12)  # full demand: the friction peak
         out.append(np.abs(cols[f"slip_{axle}"][sel, 0] - ref) / ref)
     return out
 
@@ -59,6 +59,7 @@ def lqr_run():
 
 
 # ---------------------------------------------------------------------------- SMC
+
 
 def test_smc_tracks_peak_slip_within_1_percent_after_50_ms(smc_run) -> None:
     for err in relative_slip_errors(smc_run):
@@ -79,7 +80,7 @@ def test_switching_term_is_piecewise_as_eq_2_2_2_12(speed: float) -> None:
     sat = SMC.eta * VEH.wheel_inertia_kgm2 * speed / VEH.wheel_radius_m
     expected = np.where(s >= 1, sat, np.where(s <= -1, -sat, sat * SMC.a * s))
     np.testing.assert_allclose(ts, expected, rtol=1e-14, atol=0)
-    assert ts[0, 0] == pytest.approx(-sat) and ts[4, 1] == pytest.approx(sat)   # saturated outside |s| >= 1
+    assert ts[0, 0] == pytest.approx(-sat) and ts[4, 1] == pytest.approx(sat)  # saturated outside |s| >= 1
     assert ts[2, 0] == 0.0
 
 
@@ -106,7 +107,7 @@ def test_equivalent_control_holds_the_slip(speed: float, slip: float) -> None:
     acc = PLANT.acceleration(ty.force_N)
     lam = np.full((1, 2), slip)
     t_eq = smc_brake_torque(lam, lam, st.speed_mps, ty.force_N, acc, SMC, VEH)
-    h = 1e-6   # short against the open-loop slip pole (<= 8e3 1/s here), so the step shows the rate itself
+    h = 1e-6  # short against the open-loop slip pole (<= 8e3 1/s here), so the step shows the rate itself
 
     def slip_rate(torque):
         new, _ = backward_euler_step(PLANT, st, torque, np.zeros((1, 2)), h, tol_speed_mps=1e-14)
@@ -131,10 +132,11 @@ def test_smc_pushes_slip_back_to_the_surface(ds: float) -> None:
     s_before = ty.slip - ref
     s_after = PLANT.slip(new.speed_mps, new.wheel_speed_radps) - ref
     assert np.all(np.abs(s_after) < np.abs(s_before))
-    assert np.all(np.sign(s_after) == np.sign(s_before))   # no overshoot in one 0.1 ms step
+    assert np.all(np.sign(s_after) == np.sign(s_before))  # no overshoot in one 0.1 ms step
 
 
 # ---------------------------------------------------------------------------- LQR
+
 
 @pytest.fixture(scope="module")
 def schedule() -> GainSchedule:
@@ -149,7 +151,7 @@ def design_Q(C: np.ndarray) -> np.ndarray:
 def test_schedule_grid_is_as_configured(schedule: GainSchedule) -> None:
     np.testing.assert_allclose(schedule.speeds_mps, LQR.schedule_speeds_mps)
     assert schedule.slips.max() == pytest.approx(LQR.max_design_slip_fraction * TYRE.peak_slip)
-    assert schedule.slips.max() < TYRE.peak_slip   # never linearised at the peak (A = 0 there)
+    assert schedule.slips.max() < TYRE.peak_slip  # never linearised at the peak (A = 0 there)
     assert schedule.gains.shape == (2, schedule.slips.size, schedule.speeds_mps.size, 2)
     assert np.all(np.isfinite(schedule.gains))
 
@@ -173,7 +175,7 @@ def test_scheduled_gain_equals_control_lqr(schedule: GainSchedule, axle: int, j:
 def test_axle_masses_carry_the_load_transfer() -> None:
     m = axle_mass_kg(0.9, VEH)
     assert m.sum() == pytest.approx(VEH.mass_kg)
-    assert m[0] * G == pytest.approx(11.0e3, abs=50)   # front axle load at 0.9 g (field notes)
+    assert m[0] * G == pytest.approx(11.0e3, abs=50)  # front axle load at 0.9 g (field notes)
     assert m[1] * G == pytest.approx(2.9e3, abs=50)
 
 
@@ -201,7 +203,7 @@ def test_linearisation_matches_finite_differences_of_the_design_model(v: float, 
     np.testing.assert_allclose(A, fd_A, rtol=1e-5)
     np.testing.assert_allclose(C[0], fd_C, rtol=1e-6)
     np.testing.assert_allclose(B[:, 0], (f(x0, 1.0)[0] - f(x0, 0.0)[0]), rtol=1e-9, atol=1e-12)
-    assert np.linalg.det(A) == pytest.approx(0.0, abs=1e-9 * np.abs(A).max() ** 2)   # det A = 0 (field notes)
+    assert np.linalg.det(A) == pytest.approx(0.0, abs=1e-9 * np.abs(A).max() ** 2)  # det A = 0 (field notes)
 
 
 def test_interpolated_gain_at_grid_points_equals_grid(schedule: GainSchedule) -> None:
@@ -254,6 +256,7 @@ def test_lqr_tracks_peak_slip_within_5_percent_after_50_ms(lqr_run) -> None:
 def test_gain_schedule_is_built_once_per_parameter_set():
     from aeb.params import LQRParams, TyreParams, VehicleParams
     from aeb.slip_lqr import gain_schedule
+
     a = gain_schedule(VehicleParams(), TyreParams(), LQRParams())
     assert gain_schedule(VehicleParams(), TyreParams(), LQRParams()) is a
     b = gain_schedule(VehicleParams(), TyreParams(D=0.5), LQRParams())

@@ -42,9 +42,9 @@ def test_cruise_recovers_the_desired_speed_after_a_disturbance(kick: float) -> N
     rec = Recorder()
     cruise(ego, 3.0, rec)
     v = rec.columns()["ego_speed_mps"][:, 0]
-    assert ego.controller.regulator.desired_speed_mps[0] == 20.0   # no demand: the set point never moved
+    assert ego.controller.regulator.desired_speed_mps[0] == 20.0  # no demand: the set point never moved
     assert v[-1] == pytest.approx(20.0, abs=0.01)
-    assert np.max(np.abs(v - 20.0)) <= abs(kick) + 1e-9            # no overshoot beyond the kick
+    assert np.max(np.abs(v - 20.0)) <= abs(kick) + 1e-9  # no overshoot beyond the kick
 
 
 @pytest.mark.parametrize("v_new", [5.0, 25.0])
@@ -61,7 +61,7 @@ def test_step_in_desired_speed_converges_without_wild_overshoot(v_new: float) ->
     assert np.all(c["mode"] == CRUISE)
     assert v[-1] == pytest.approx(v_new, abs=0.02)
     overshoot = v_new - v.min() if v_new < v0 else v.max() - v_new
-    assert overshoot < 0.1 * step                 # measured ~0.14 m/s for a 5 m/s step
+    assert overshoot < 0.1 * step  # measured ~0.14 m/s for a 5 m/s step
     # it moves the right way and gets within 0.1 m/s in a reasonable time
     t = c["time_s"][:, 0] - c["time_s"][0, 0]
     assert np.all(t[np.abs(v - v_new) > 0.1] < 5.0)
@@ -99,7 +99,7 @@ def test_desired_speed_integrates_the_demand_and_is_held_afterwards() -> None:
     """Eq. (2.2.1.2.1): V_des = V(0) - int |a_desired| dt; between threats the PID holds it."""
     ego = Ego(EgoConfig(), 25.0)
     rec = Recorder()
-    lead_x = 30.0   # a slower leader 30 m ahead: inside the 36.4 m threshold at 25 m/s
+    lead_x = 30.0  # a slower leader 30 m ahead: inside the 36.4 m threshold at 25 m/s
     for _ in range(400):
         ego.advance(OUTER, lead_x, 15.0, True, recorder=rec)
         lead_x += 15.0 * OUTER
@@ -108,11 +108,12 @@ def test_desired_speed_integrates_the_demand_and_is_held_afterwards() -> None:
     assert braking_time > 0.1
     v_des = ego.controller.regulator.desired_speed_mps[0]
     assert v_des == pytest.approx(25.0 - D * G * braking_time, rel=1e-9)
-    assert np.all(np.diff(c["desired_speed_mps"][:, 0]) <= 0)   # only a demand changes it, and it only lowers it
+    assert np.all(np.diff(c["desired_speed_mps"][:, 0]) <= 0)  # only a demand changes it, and it only lowers it
     assert np.any(c["mode"][:, 0] == CRUISE) and np.any(c["mode"][:, 0] != CRUISE)
 
 
 # ---- the regulator on its own
+
 
 def test_inactive_regulator_gives_zero_torque() -> None:
     reg = SpeedRegulator(PIDParams(), np.array([20.0, 20.0]))
@@ -142,7 +143,7 @@ def test_saturation_and_no_windup() -> None:
     for _ in range(1000):
         out = reg.torque(np.array([20.0]), np.array([True]), limit, dt)
         assert out[0] == 500.0
-    assert reg.integral[0] == 0.0   # conditional integration: nothing accumulated while saturated
+    assert reg.integral[0] == 0.0  # conditional integration: nothing accumulated while saturated
     # the car then reaches the set point at 2 m/s^2; at zero error the output is not held at the
     # limit by a wound-up integral (a naive integral would hold ~25 m s * ki = 75 kN m here)
     for v in np.linspace(20.0, 30.0, 5001)[1:]:

@@ -42,7 +42,7 @@ from aeb.params import EGO_STEP_MAX_S, EGO_STEP_MIN_S, EgoConfig
 G = 9.81
 D = 0.9
 V0 = 100 / 3.6
-BOUND_M = V0**2 / (2 * D * G)      # 43.70 m
+BOUND_M = V0**2 / (2 * D * G)  # 43.70 m
 REFERENCE_S = 1e-4
 TOLERANCE = 0.01
 #: the issue's steps [ms]; the "next larger step" is taken from this list
@@ -53,7 +53,7 @@ _SPEED = LOG_COLUMNS.index("ego_speed_mps")
 
 def outer_step_s(step_s: float) -> float:
     """10 ms if the ego step divides it, else the smallest whole multiple of it that is whole ms."""
-    h = Fraction(step_s).limit_denominator(10**9) * 1000        # in ms
+    h = Fraction(step_s).limit_denominator(10**9) * 1000  # in ms
     if (Fraction(10) / h).denominator == 1:
         return 0.01
     k = 1
@@ -100,9 +100,13 @@ def stop(controller: str, step_s: float, max_time_s: float = 20.0) -> dict:
     snap = np.where(v[1:] == 0.0, np.minimum(cfg.model.rest_speed_mps, v[:-1]), 0.0)
     peak = float(np.max((v[:-1] - v[1:] - snap) / step_s))
     idx = np.flatnonzero(v == 0.0)
-    return {"distance_m": float(ego.state.position_m[0]), "at_rest": bool(ego.state.speed_mps[0] == 0.0),
-            "t_rest_s": float(idx[0] * step_s) if idx.size else math.nan,
-            "unconverged": int(ego.unconverged_steps[0]), "peak_decel_mps2": peak}
+    return {
+        "distance_m": float(ego.state.position_m[0]),
+        "at_rest": bool(ego.state.speed_mps[0] == 0.0),
+        "t_rest_s": float(idx[0] * step_s) if idx.size else math.nan,
+        "unconverged": int(ego.unconverged_steps[0]),
+        "peak_decel_mps2": peak,
+    }
 
 
 _cache: dict = {}
@@ -137,7 +141,7 @@ def test_bounds_are_ordered_and_contain_the_reference_and_default() -> None:
 def test_reference_stop_is_physical(controller: str) -> None:
     r = cached_stop(controller, REFERENCE_S)
     assert r["at_rest"] and r["unconverged"] == 0
-    assert BOUND_M <= r["distance_m"] <= 1.01 * BOUND_M     # 43.80 m SMC, 43.77 m LQR
+    assert BOUND_M <= r["distance_m"] <= 1.01 * BOUND_M  # 43.80 m SMC, 43.77 m LQR
     assert r["t_rest_s"] == pytest.approx(3.18, abs=0.01)
 
 
@@ -148,9 +152,9 @@ def test_stop_at_the_bounds_is_within_1_percent_and_physical(controller: str, bo
     r = cached_stop(controller, step)
     assert r["at_rest"], f"{controller} at {step * 1e3:g} ms: the ego did not come to rest"
     assert r["unconverged"] == 0
-    assert abs(rel_error(controller, step)) <= TOLERANCE     # measured: <= 0.14 % at 2 ms, <= 0.01 % at 0.01 ms
-    assert r["distance_m"] >= BOUND_M                        # never shorter than v0^2 / (2 D g)
-    assert r["peak_decel_mps2"] <= D * G * (1 + 1e-9)        # never harder than D g
+    assert abs(rel_error(controller, step)) <= TOLERANCE  # measured: <= 0.14 % at 2 ms, <= 0.01 % at 0.01 ms
+    assert r["distance_m"] >= BOUND_M  # never shorter than v0^2 / (2 D g)
+    assert r["peak_decel_mps2"] <= D * G * (1 + 1e-9)  # never harder than D g
     ref = cached_stop(controller, REFERENCE_S)
     assert r["t_rest_s"] == pytest.approx(ref["t_rest_s"], rel=TOLERANCE)
 

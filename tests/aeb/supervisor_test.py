@@ -13,13 +13,13 @@ from aeb.switching import CRUISE, EMERGENCY, MODE_NAMES, STOPPING, select_mode
 
 G = 9.81
 MU = 0.9
-PARAMS = SupervisorParams()   # margin 1 m, 4 m/s
+PARAMS = SupervisorParams()  # margin 1 m, 4 m/s
 
 
 def test_threshold_at_100_kmh_is_about_45_m() -> None:
     thr = braking_threshold(100 / 3.6, MU, 1.0, G)
     assert thr == pytest.approx(44.70, abs=0.005)
-    assert thr == pytest.approx(45, abs=0.5)   # the paper's "approximately 45 m"
+    assert thr == pytest.approx(45, abs=0.5)  # the paper's "approximately 45 m"
 
 
 @pytest.mark.parametrize("v", [0.0, 4.0, 13.9, 27.8, 40.0])

@@ -14,8 +14,8 @@ TABLE1 = TyreParams()  # B = 24, C = 1.5, D = 0.9
 
 TYRES = [
     TABLE1,
-    TyreParams(B=10.0, C=1.9, D=1.0),   # dry, soft peak
-    TyreParams(B=5.0, C=1.3, D=0.3),    # snow-like
+    TyreParams(B=10.0, C=1.9, D=1.0),  # dry, soft peak
+    TyreParams(B=5.0, C=1.3, D=0.3),  # snow-like
     TyreParams(B=30.0, C=1.1, D=1.2),
 ]
 

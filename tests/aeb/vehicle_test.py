@@ -32,10 +32,13 @@ def test_normal_loads_satisfy_pitch_moment_balance() -> None:
     np.testing.assert_allclose(lhs, rhs, rtol=1e-12)
 
 
-@pytest.mark.parametrize("mu, front_kN, rear_kN", [
-    (0.0, 8.2, 5.7),    # static (field notes)
-    (0.9, 11.0, 2.9),   # full braking at the peak (field notes)
-])
+@pytest.mark.parametrize(
+    "mu, front_kN, rear_kN",
+    [
+        (0.0, 8.2, 5.7),  # static (field notes)
+        (0.9, 11.0, 2.9),  # full braking at the peak (field notes)
+    ],
+)
 def test_axle_loads_match_field_notes(mu: float, front_kN: float, rear_kN: float) -> None:
     fz = PLANT.normal_loads(np.array([[mu, mu]]))[0]
     assert fz[0] / 1e3 == pytest.approx(front_kN, abs=0.05)
@@ -58,7 +61,9 @@ def test_braking_shifts_load_forward_and_driving_backward(mu: float) -> None:
     assert braking[0] - static[0] == pytest.approx(MG * mu * VEH.h_m / VEH.wheelbase_m, rel=1e-12)
 
 
-@pytest.mark.parametrize("speed, slip", [(30.0, 0.0), (20.0, 0.1), (10.0, 0.0722), (5.0, 1.0), (1.0, 0.5), (25.0, -0.05)])
+@pytest.mark.parametrize(
+    "speed, slip", [(30.0, 0.0), (20.0, 0.1), (10.0, 0.0722), (5.0, 1.0), (1.0, 0.5), (25.0, -0.05)]
+)
 def test_slip_definition_above_the_floor(speed: float, slip: float) -> None:
     R = VEH.wheel_radius_m
     omega = speed * (1 - slip) / R
@@ -79,7 +84,7 @@ def test_slip_denominator_is_floored_at_low_speed(speed: float) -> None:
 
 def test_forces_are_mu_times_load_and_decelerate() -> None:
     state = EgoState.rolling([20.0, 20.0])
-    state.wheel_speed_radps[1] *= 0.95   # second car braking at 5 % slip
+    state.wheel_speed_radps[1] *= 0.95  # second car braking at 5 % slip
     ty = PLANT.tyres(state.speed_mps, state.wheel_speed_radps)
     np.testing.assert_allclose(ty.force_N, ty.mu * ty.normal_load_N)
     acc = PLANT.acceleration(ty.force_N)
@@ -97,25 +102,46 @@ def test_peak_slip_on_both_axles_decelerates_at_exactly_D_g() -> None:
 
 
 JAC_CASES = [
-    (27.0, 0.05, 0.02),      # braking, front more
+    (27.0, 0.05, 0.02),  # braking, front more
     (15.0, 0.0722, 0.0722),  # at the peak
-    (10.0, 0.3, 0.01),       # front past the peak
-    (5.0, -0.03, -0.03),     # driving
-    (0.3, 0.4, 0.1),         # below the slip floor
-    (2.0, 1.0, 0.0),         # front locked
+    (10.0, 0.3, 0.01),  # front past the peak
+    (5.0, -0.03, -0.03),  # driving
+    (0.3, 0.4, 0.1),  # below the slip floor
+    (2.0, 1.0, 0.0),  # front locked
 ]
 
 
-H = 1e-3   # integration step of the Jacobian tests [s]
+H = 1e-3  # integration step of the Jacobian tests [s]
 
 
 def _residual_at(v, wf, wr, start=(20.0, 60.0, 60.0), tb=(500.0, 300.0)):
     """The integrator's backward-Euler residual and Jacobian (the code Newton uses) at (V, omega_f, omega_r),
     for a fixed state at the start of the step and fixed brake torques."""
     p, t, mp = VEH, TyreParams(), ModelParams()
-    out = residual(v, wf, wr, start[0], start[1], start[2], tb[0], tb[1], 0.0, 0.0, H, p.mass_kg, p.g_mps2, p.lr_m,
-                    p.wheelbase_m, p.h_m, p.wheel_radius_m, p.wheel_inertia_kgm2, t.B, t.C, t.D,
-                    mp.slip_speed_floor_mps)
+    out = residual(
+        v,
+        wf,
+        wr,
+        start[0],
+        start[1],
+        start[2],
+        tb[0],
+        tb[1],
+        0.0,
+        0.0,
+        H,
+        p.mass_kg,
+        p.g_mps2,
+        p.lr_m,
+        p.wheelbase_m,
+        p.h_m,
+        p.wheel_radius_m,
+        p.wheel_inertia_kgm2,
+        t.B,
+        t.C,
+        t.D,
+        mp.slip_speed_floor_mps,
+    )
     return np.array(out[:3]), np.array(out[3:12]).reshape(3, 3)
 
 
@@ -128,7 +154,7 @@ def test_newton_jacobian_matches_finite_differences(speed: float, slip_f: float,
     _, jac = _residual_at(*y)
     for j in range(3):
         d = 1e-6 * max(abs(y[j]), 1.0)
-        if j > 0 and y[j] - d < 0:    # a locked wheel: one-sided difference, omega stays >= 0
+        if j > 0 and y[j] - d < 0:  # a locked wheel: one-sided difference, omega stays >= 0
             yp, ym = y.copy(), y.copy()
             yp[j] += d
             fd = (_residual_at(*yp)[0] - _residual_at(*ym)[0]) / d
@@ -156,16 +182,20 @@ def test_rolling_state_has_zero_slip() -> None:
     np.testing.assert_allclose(PLANT.slip(s.speed_mps, s.wheel_speed_radps), 0.0, atol=1e-15)
 
 
-@pytest.mark.parametrize("vehicle_kw, tyre_kw", [
-    ({}, {"D": 2.0}),          # default car, the highest D that TyreParams allows
-    ({"h_m": 1.3}, {}),        # tall vehicle (van-like CoG height) on Table 1 tyres
-], ids=["D=2.0", "h=1.3m"])
+@pytest.mark.parametrize(
+    "vehicle_kw, tyre_kw",
+    [
+        ({}, {"D": 2.0}),  # default car, the highest D that TyreParams allows
+        ({"h_m": 1.3}, {}),  # tall vehicle (van-like CoG height) on Table 1 tyres
+    ],
+    ids=["D=2.0", "h=1.3m"],
+)
 def test_accepted_parameters_never_give_negative_axle_loads(vehicle_kw: dict, tyre_kw: dict) -> None:
     """Either the combination is refused where it enters, or the loads stay physical (>= 0)."""
     try:
         vehicle, tyre = VehicleParams(**vehicle_kw), TyreParams(**tyre_kw)
         plant = Plant(vehicle, tyre, ModelParams())
     except ValueError:
-        return   # refused at construction: acceptable fix
+        return  # refused at construction: acceptable fix
     mu = np.array([[tyre.D, tyre.D], [tyre.D, 0.0], [0.0, tyre.D]])
     assert np.all(plant.normal_loads(mu) >= 0.0)

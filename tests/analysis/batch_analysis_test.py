@@ -77,5 +77,5 @@ def test_maps_and_injury_on_a_batch(table):
     assert c.loc["x", "ci_high"] < 0
     assert np.isfinite(s.grid["p"]).all()
     risk = risk_by_group(table, by="controller")
-    assert (risk["mean_risk"] == 0).all() and (risk["collisions"] == 0).all()   # no contact, no injury
+    assert (risk["mean_risk"] == 0).all() and (risk["collisions"] == 0).all()  # no contact, no injury
     assert impact_speed_summary(table, by="controller")["collisions"].eq(0).all()

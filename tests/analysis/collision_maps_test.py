@@ -44,10 +44,10 @@ def test_interaction_term_is_found_when_present():
     df, _ = _synthetic(b=(-2.0, -4.0, -0.8, 1.5), seed=5)
     c = logistic_surface(df, X, Y, terms="interaction").coefficients()
     assert c.loc["x:y", "ci_low"] <= 1.5 <= c.loc["x:y", "ci_high"]
-    assert c.loc["x:y", "ci_low"] > 0   # significantly non-zero
+    assert c.loc["x:y", "ci_low"] > 0  # significantly non-zero
     q = logistic_surface(df, X, Y, terms="quadratic").coefficients()
     assert list(q.index) == ["const", "x", "y", "x:y", "x^2", "y^2"]
-    assert q.loc["x^2", "ci_low"] <= 0 <= q.loc["x^2", "ci_high"]   # no true square term
+    assert q.loc["x^2", "ci_low"] <= 0 <= q.loc["x^2", "ci_high"]  # no true square term
 
 
 def test_binned_map_counts_and_wilson():
@@ -61,23 +61,26 @@ def test_binned_map_counts_and_wilson():
     for _, g in m.groupby("y_bin", observed=True):
         g = g.sort_values("x_mid")
         assert g["rate"].iloc[0] > g["rate"].iloc[-1]
-    q = binned_map(df, X, Y, bins=5)   # quantile bins: about 80 runs per cell
+    q = binned_map(df, X, Y, bins=5)  # quantile bins: about 80 runs per cell
     assert len(q) == 25 and q["runs"].between(40, 130).all()
     e = binned_map(df, X, Y, bins=([0.2, 0.6, 1.0], [-9, -5, -1]))
     assert len(e) == 4 and e["runs"].sum() == 1999
 
 
-@pytest.mark.parametrize("call, match", [
-    (lambda df: logistic_surface(df, X, "mu"), "y = 'mu'"),
-    (lambda df: logistic_surface(df, X, X), "x = y"),
-    (lambda df: logistic_surface(df, X, Y, terms="cubic"), "terms = 'cubic'"),
-    (lambda df: logistic_surface(df.assign(collision=False), X, Y), "happened in 0 of"),
-    (lambda df: logistic_surface(df.assign(collision=df[X] < 0.5), X, Y), "separate perfectly"),
-    (lambda df: binned_map(df, X, Y, binning="log"), "binning = 'log'"),
-    (lambda df: binned_map(df, X, Y, bins=0), "bins for x"),
-    (lambda df: binned_map(df, X, Y, confidence=2), "confidence"),
-    (lambda df: binned_map(df.iloc[:0], X, Y), "empty"),
-])
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda df: logistic_surface(df, X, "mu"), "y = 'mu'"),
+        (lambda df: logistic_surface(df, X, X), "x = y"),
+        (lambda df: logistic_surface(df, X, Y, terms="cubic"), "terms = 'cubic'"),
+        (lambda df: logistic_surface(df.assign(collision=False), X, Y), "happened in 0 of"),
+        (lambda df: logistic_surface(df.assign(collision=df[X] < 0.5), X, Y), "separate perfectly"),
+        (lambda df: binned_map(df, X, Y, binning="log"), "binning = 'log'"),
+        (lambda df: binned_map(df, X, Y, bins=0), "bins for x"),
+        (lambda df: binned_map(df, X, Y, confidence=2), "confidence"),
+        (lambda df: binned_map(df.iloc[:0], X, Y), "empty"),
+    ],
+)
 def test_bad_input(call, match):
     df, _ = _synthetic(n=300)
     with pytest.raises(ValueError, match=match):

@@ -11,16 +11,38 @@ from analysis.ncap_score import cell_colour, cell_points, ncap_score, ncap_score
 from cosim.ncap import ncap_grid
 
 
-@pytest.mark.parametrize("ego, v, colour", [
-    (10, 0.0, "green"), (10, 0.01, "red"), (20, None, "green"), (20, 0.5, "red"),
-    (30, 0.0, "green"), (30, 10.0, "brown"), (30, 10.01, "red"),
-    (40, 0.0, "green"), (40, 0.1, "orange"), (40, 10.0, "orange"), (40, 10.1, "brown"), (40, 20.0, "brown"),
-    (40, 20.1, "red"),
-    (50, 0.0, "green"), (50, 10.0, "yellow"), (50, 10.1, "orange"), (50, 20.0, "orange"), (50, 20.1, "brown"),
-    (50, 30.0, "brown"), (50, 30.1, "red"),
-    (80, 30.0, "brown"), (80, 31.0, "red"), (65, 5.0, "yellow"),   # every ego speed >= 50 uses the 50 row
-    (25, 5.0, "red"), (35, 10.0, "brown"), (45, 15.0, "brown"), (45, 10.0, "orange"),   # between rows: the next lower row
-])
+@pytest.mark.parametrize(
+    "ego, v, colour",
+    [
+        (10, 0.0, "green"),
+        (10, 0.01, "red"),
+        (20, None, "green"),
+        (20, 0.5, "red"),
+        (30, 0.0, "green"),
+        (30, 10.0, "brown"),
+        (30, 10.01, "red"),
+        (40, 0.0, "green"),
+        (40, 0.1, "orange"),
+        (40, 10.0, "orange"),
+        (40, 10.1, "brown"),
+        (40, 20.0, "brown"),
+        (40, 20.1, "red"),
+        (50, 0.0, "green"),
+        (50, 10.0, "yellow"),
+        (50, 10.1, "orange"),
+        (50, 20.0, "orange"),
+        (50, 20.1, "brown"),
+        (50, 30.0, "brown"),
+        (50, 30.1, "red"),
+        (80, 30.0, "brown"),
+        (80, 31.0, "red"),
+        (65, 5.0, "yellow"),  # every ego speed >= 50 uses the 50 row
+        (25, 5.0, "red"),
+        (35, 10.0, "brown"),
+        (45, 15.0, "brown"),
+        (45, 10.0, "orange"),  # between rows: the next lower row
+    ],
+)
 def test_colour_at_each_band_edge(ego, v, colour):
     assert cell_colour(ego, v) == colour
 
@@ -34,9 +56,17 @@ def _grid(v_rel: dict, failed=()):
     rows = []
     for t in ncap_grid():
         v = v_rel.get(t.test_id, math.nan)
-        rows.append({"controller": "smc", "family": t.family, "test_id": t.test_id, "ego_speed_kmh": t.ego_speed_kmh,
-                     "collision": not math.isnan(v), "impact_relative_speed_kmh": v,
-                     "error": "boom" if t.test_id in failed else ""})
+        rows.append(
+            {
+                "controller": "smc",
+                "family": t.family,
+                "test_id": t.test_id,
+                "ego_speed_kmh": t.ego_speed_kmh,
+                "collision": not math.isnan(v),
+                "impact_relative_speed_kmh": v,
+                "error": "boom" if t.test_id in failed else "",
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -46,8 +76,7 @@ def test_scenario_score_by_hand():
     # mean = (5 * 1 + 0.75 + 0.25 + 0) / 8 = 0.75 -> 0.75 * 1.2 = 0.9
     # CCRm: 6 rows (30..80); 40 -> v 15 brown 0.25: (5 + 0.25) / 6 * 2.4 = 2.1
     # CCRb: 4 cells at the 50 row; 6-12 -> v 12 orange 0.5: (3 + 0.5) / 4 * 1.6 = 1.4
-    df = _grid({"CCRs-50": 8.0, "CCRs-60": 25.0, "CCRs-80": 45.0, "CCRs-55": 40.0, "CCRm-40": 15.0,
-                "CCRb-6-12": 12.0})
+    df = _grid({"CCRs-50": 8.0, "CCRs-60": 25.0, "CCRs-80": 45.0, "CCRs-55": 40.0, "CCRm-40": 15.0, "CCRb-6-12": 12.0})
     s = ncap_score(df)
     assert s.loc["CCRs", "cells"] == 8 and s.loc["CCRs", "red"] == 1 and s.loc["CCRs", "yellow"] == 1
     assert s.loc["CCRs", "score"] == pytest.approx(0.9)
@@ -98,10 +127,13 @@ def test_per_controller_and_bad_input():
         score_cells(df.iloc[:0])
 
 
-@pytest.mark.parametrize("score, banded", [(0.0, 0.0), (0.149, 0.0), (0.15, 0.15), (0.2249, 0.15), (0.225, 0.225),
-                                           (0.2999, 0.225), (0.3, 0.3)])
+@pytest.mark.parametrize(
+    "score, banded",
+    [(0.0, 0.0), (0.149, 0.0), (0.15, 0.15), (0.2249, 0.15), (0.225, 0.225), (0.2999, 0.225), (0.3, 0.3)],
+)
 def test_extended_range_bands(score, banded):
     from analysis.ncap_score import extended_range_band
+
     assert extended_range_band(score, 0.3) == pytest.approx(banded)
 
 
@@ -110,10 +142,10 @@ def test_extended_cells_score_in_their_own_range():
     # -> 0.5 * 0.3 = 0.15 = exactly 50 % -> band 0.15; standard 6 green cells -> 2.4
     df = _grid({}).query("family == 'CCRm'").copy()
     df["test_range"] = "Standard"
-    ext = df.iloc[[0, 2]].copy()   # CCRm-30 and CCRm-40 (calculator rows)
+    ext = df.iloc[[0, 2]].copy()  # CCRm-30 and CCRm-40 (calculator rows)
     ext["test_range"] = "Extended"
     ext["collision"] = True
-    ext["impact_relative_speed_kmh"] = [5.0, 25.0]   # 30 row: brown (<= 10); 40 row: red (> 20)
+    ext["impact_relative_speed_kmh"] = [5.0, 25.0]  # 30 row: brown (<= 10); 40 row: red (> 20)
     s = ncap_score(pd.concat([df, ext], ignore_index=True))
     assert s.loc["CCRm", "points_available"] == pytest.approx(2.7)
     assert s.loc["CCRm", "score"] == pytest.approx(2.4 + 0.15)

@@ -24,8 +24,7 @@ def test_newcombe_interval_covers_about_as_promised():
     probs, n, trials = [0.02, 0.08, 0.03, 0.87], 300, 1500
     d_true = probs[1] - probs[2]
     counts = rng.multinomial(n, probs, trials)
-    covered = np.mean([lo <= d_true <= hi for _, lo, hi in
-                       (newcombe_paired_interval(*map(int, c)) for c in counts)])
+    covered = np.mean([lo <= d_true <= hi for _, lo, hi in (newcombe_paired_interval(*map(int, c)) for c in counts)])
     assert 0.93 <= covered <= 0.975
 
 
@@ -33,12 +32,16 @@ def _table(n_both, n_a, n_b, n_neither, extra_failed=0):
     rows, sid = [], 0
     for ea, eb, count in ((True, True, n_both), (True, False, n_a), (False, True, n_b), (False, False, n_neither)):
         for _ in range(count):
-            rows += [{"sample_id": sid, "controller": "smc", "collision": ea, "status": "ok", "error": ""},
-                     {"sample_id": sid, "controller": "lqr", "collision": eb, "status": "ok", "error": ""}]
+            rows += [
+                {"sample_id": sid, "controller": "smc", "collision": ea, "status": "ok", "error": ""},
+                {"sample_id": sid, "controller": "lqr", "collision": eb, "status": "ok", "error": ""},
+            ]
             sid += 1
-    for _ in range(extra_failed):   # lqr failed: the pair drops out even though smc collided
-        rows += [{"sample_id": sid, "controller": "smc", "collision": True, "status": "ok", "error": ""},
-                 {"sample_id": sid, "controller": "lqr", "collision": False, "status": "failed", "error": "x"}]
+    for _ in range(extra_failed):  # lqr failed: the pair drops out even though smc collided
+        rows += [
+            {"sample_id": sid, "controller": "smc", "collision": True, "status": "ok", "error": ""},
+            {"sample_id": sid, "controller": "lqr", "collision": False, "status": "failed", "error": "x"},
+        ]
         sid += 1
     return pd.DataFrame(rows)
 
@@ -92,9 +95,15 @@ def test_pairwise_table_adjusts_its_p_values_by_holm():
     assert one.loc[0, "mcnemar_p_holm"] == pytest.approx(one.loc[0, "mcnemar_p"], rel=1e-15)
 
 
-@pytest.mark.parametrize("kwargs, match", [({"a": "pid"}, "a = 'pid'"), ({"b": "smc"}, "a = b"),
-                                           ({"event": "crash"}, "event = 'crash'"),
-                                           ({"confidence": 0}, "confidence")])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"a": "pid"}, "a = 'pid'"),
+        ({"b": "smc"}, "a = b"),
+        ({"event": "crash"}, "event = 'crash'"),
+        ({"confidence": 0}, "confidence"),
+    ],
+)
 def test_bad_arguments(kwargs, match):
     args = {"a": "smc", "b": "lqr", **kwargs}
     with pytest.raises(ValueError, match=match):

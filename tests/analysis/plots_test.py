@@ -38,7 +38,7 @@ def _png_ok(path) -> None:
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, path
     img = plt.imread(path)
     assert img.shape[0] > 300 and img.shape[1] > 400
-    assert img[..., :3].std() > 0.05          # not a blank canvas
+    assert img[..., :3].std() > 0.05  # not a blank canvas
 
 
 @pytest.fixture(scope="module", params=[1e-3, 5e-4], ids=["ego1ms", "ego0.5ms"])
@@ -50,8 +50,14 @@ def paper_run(request):
 # -- A: the paper's figures -------------------------------------------------------------------
 def test_paper_figures_are_written_with_the_paper_numbering(paper_run, tmp_path):
     sc, run = paper_run
-    paths = paper_figures(run.trace, "smc", tmp_path, run.summary["t_release_s"], run.summary["t_reengage_s"],
-                          RunLabel("paper", sc.ego_step_s, sc.sumo_step_s))
+    paths = paper_figures(
+        run.trace,
+        "smc",
+        tmp_path,
+        run.summary["t_release_s"],
+        run.summary["t_reengage_s"],
+        RunLabel("paper", sc.ego_step_s, sc.sumo_step_s),
+    )
     assert [p.name for p in paths] == [f"fig{3 + i:02d}_smc_{n}.png" for i, n in enumerate(FIGURE_NAMES)]
     for p in paths:
         _png_ok(p)
@@ -60,14 +66,14 @@ def test_paper_figures_are_written_with_the_paper_numbering(paper_run, tmp_path)
 def test_gap_figure_shows_the_whole_threshold_course(paper_run):
     sc, run = paper_run
     tr = run.trace
-    assert tr["threshold_m"].max() > 40.0          # the paper's ~45 m at 100 km/h (section 3)
+    assert tr["threshold_m"].max() > 40.0  # the paper's ~45 m at 100 km/h (section 3)
     fig = paper_figure(tr, "smc", 1, run.summary["t_release_s"], run.summary["t_reengage_s"])
     ax = fig.axes[0]
     lo, hi = ax.get_ylim()
     assert lo <= 0.0 and hi >= tr["threshold_m"].max() and hi >= tr["gap_m"].max()
-    assert hi < 1.2 * tr["threshold_m"].max()      # and not so far above that the lines shrink
+    assert hi < 1.2 * tr["threshold_m"].max()  # and not so far above that the lines shrink
     inset = [a for a in ax.child_axes]
-    assert inset and inset[0].get_ylim()[1] < 0.5 * hi   # the zoom on the gap
+    assert inset and inset[0].get_ylim()[1] < 0.5 * hi  # the zoom on the gap
     # it zooms in time too: the closing phase and the stop, not the whole run
     x0, x1 = inset[0].get_xlim()
     assert x1 == pytest.approx(tr["time_s"].iloc[-1]) and x0 > tr["time_s"].iloc[0] + 0.5
@@ -114,7 +120,7 @@ def test_stopping_phase_is_found_and_shaded(paper_run):
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
     assert any(s.startswith("STOPPING") for s in legend) and any("alternating" in s for s in legend)
     spans = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_x() == pytest.approx(stop[0][0])]
-    assert spans        # a shaded span starts at the STOPPING start
+    assert spans  # a shaded span starts at the STOPPING start
     plt.close(fig)
 
 
@@ -127,8 +133,8 @@ def test_slip_figure_draws_envelope_target_on_top_and_a_zoom(paper_run):
     actual = [ln for ln in ax.lines if ln.get_label().startswith("actual")][0]
     assert target.get_zorder() > actual.get_zorder() and target.get_linestyle() != "-"
     y = np.asarray(target.get_ydata(), float)
-    assert np.isnan(y[(tr["mode"] == "stopping").to_numpy()]).all()     # no target while slip control is off
-    band = ax.collections[0]                                            # the min/max envelope
+    assert np.isnan(y[(tr["mode"] == "stopping").to_numpy()]).all()  # no target while slip control is off
+    band = ax.collections[0]  # the min/max envelope
     assert band.get_paths()
     # the zoom shows the raw samples where the envelope is widest, inside the alternation
     zx = np.asarray(zoom.lines[0].get_xdata(), float)
@@ -145,10 +151,17 @@ def test_slip_figure_draws_envelope_target_on_top_and_a_zoom(paper_run):
 @pytest.fixture(scope="module")
 def tiny_batch(tmp_path_factory):
     """16 short CCRs samples x 2 controllers (the batch_test configuration): some collide."""
-    cfg = batch_config_from_dict({
-        "name": "plots", "base": "ccrs", "controllers": ["smc", "lqr"], "n": 16, "seed": 3,
-        "set": {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12},
-        "fields": {"ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0}}})
+    cfg = batch_config_from_dict(
+        {
+            "name": "plots",
+            "base": "ccrs",
+            "controllers": ["smc", "lqr"],
+            "n": 16,
+            "seed": 3,
+            "set": {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12},
+            "fields": {"ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0}},
+        }
+    )
     out = tmp_path_factory.mktemp("batch") / "b"
     df = batch.run_batch(cfg, out, workers=1, chunk_size=32, progress=False).table
     assert (df["status"] == "ok").all() and 0 < df["collision"].sum() < len(df)
@@ -191,7 +204,7 @@ def test_impact_speed_histogram_and_ecdf_of_contacts(tiny_batch, tmp_path):
         assert label in [t.get_text() for t in ah.get_legend().get_texts()]
         if len(v):
             ln = [ln for ln in ae.lines if ln.get_label() == label][0]
-            assert np.asarray(ln.get_xdata())[1:] == pytest.approx(v)        # the ECDF steps at each contact
+            assert np.asarray(ln.get_xdata())[1:] == pytest.approx(v)  # the ECDF steps at each contact
             assert np.asarray(ln.get_ydata())[-1] == 1.0
     _png_ok(plots.save_png(fig, tmp_path / "impact.png"))
     plt.close(fig)
@@ -200,7 +213,7 @@ def test_impact_speed_histogram_and_ecdf_of_contacts(tiny_batch, tmp_path):
         plots.impact_speed_figure(tiny_batch.drop(columns=["impact_relative_speed_kmh", "impact_speed_kmh"]))
 
 
-def _lubbe(v, age):   # the field notes' curve (Lubbe, Wu, Jeppsson 2022), the test's own copy
+def _lubbe(v, age):  # the field notes' curve (Lubbe, Wu, Jeppsson 2022), the test's own copy
     return 1.0 / (1.0 + np.exp(-(-7.654 + 0.041 * np.asarray(v, float) + 0.021 * age)))
 
 
@@ -235,8 +248,15 @@ def _field_notes_colour(row) -> str:
     """The field notes' colour rule (Euro NCAP 2026 calculator) for the test table."""
     v = 0.0 if not row["collision"] else float(row["impact_relative_speed_kmh"])
     s = row["ego_speed_kmh"]
-    limits = ((10, "yellow"), (20, "orange"), (30, "brown")) if s >= 50 else \
-             ((10, "orange"), (20, "brown")) if s >= 40 else ((10, "brown"),) if s >= 30 else ()
+    limits = (
+        ((10, "yellow"), (20, "orange"), (30, "brown"))
+        if s >= 50
+        else ((10, "orange"), (20, "brown"))
+        if s >= 40
+        else ((10, "brown"),)
+        if s >= 30
+        else ()
+    )
     if v == 0:
         return "green"
     return next((c for lim, c in limits if v <= lim), "red")
@@ -244,7 +264,7 @@ def _field_notes_colour(row) -> str:
 
 def test_ncap_matrix_from_a_real_subset_run(ncap_subset_table, tmp_path):
     df = ncap_subset_table
-    with pytest.raises(ValueError, match="colour"):   # without the colour column nor a rule
+    with pytest.raises(ValueError, match="colour"):  # without the colour column nor a rule
         plots.ncap_matrix_figure(df.drop(columns="colour"))
     # the table's own colours (analysis.ncap_score, in ncap.parquet) are the field notes' rule
     assert list(df["colour"]) == [_field_notes_colour(r) for _, r in df.iterrows()]
@@ -266,15 +286,23 @@ def test_ncap_matrix_from_a_real_subset_run(ncap_subset_table, tmp_path):
 
 def matplotlib_hex(rgba) -> str:
     from matplotlib.colors import to_hex
+
     return to_hex(rgba)
 
 
 def test_ncap_matrix_annotates_impact_speeds_and_colours():
-    df = pd.DataFrame({
-        "controller": "smc", "family": ["CCRs", "CCRs", "CCRs", "CCRm", "CCRb"],
-        "ego_speed_kmh": [20.0, 40.0, 50.0, 50.0, 50.0], "target_decel_mps2": [0, 0, 0, 0, 6.0],
-        "headway_m": [np.nan, np.nan, np.nan, np.nan, 12.0], "collision": [False, True, True, True, False],
-        "impact_relative_speed_kmh": [np.nan, 12.3, 35.0, 8.0, np.nan], "error": ""})
+    df = pd.DataFrame(
+        {
+            "controller": "smc",
+            "family": ["CCRs", "CCRs", "CCRs", "CCRm", "CCRb"],
+            "ego_speed_kmh": [20.0, 40.0, 50.0, 50.0, 50.0],
+            "target_decel_mps2": [0, 0, 0, 0, 6.0],
+            "headway_m": [np.nan, np.nan, np.nan, np.nan, 12.0],
+            "collision": [False, True, True, True, False],
+            "impact_relative_speed_kmh": [np.nan, 12.3, 35.0, 8.0, np.nan],
+            "error": "",
+        }
+    )
     df["colour"] = df.apply(_field_notes_colour, axis=1)
     assert list(df["colour"]) == ["green", "brown", "red", "yellow", "green"]
     fig = plots.ncap_matrix_figure(df)
@@ -296,8 +324,9 @@ def _map_table(intervals: bool) -> pd.DataFrame:
             k = int(rng.binomial(n, 1 / (1 + math.exp(-(0.15 * (x - 55) - 0.2 * (y - 15))))))
             xb = pd.Interval(x - 5, x + 5) if intervals else x
             yb = pd.Interval(y - 2.5, y + 2.5) if intervals else y
-            rows.append({"x_bin": xb, "y_bin": yb, "runs": n, "events": k, "rate": k / n,
-                         "ci_low": 0.0, "ci_high": 1.0})
+            rows.append(
+                {"x_bin": xb, "y_bin": yb, "runs": n, "events": k, "rate": k / n, "ci_low": 0.0, "ci_high": 1.0}
+            )
     return pd.DataFrame(rows)
 
 
@@ -314,9 +343,10 @@ def test_collision_map_cells_and_surface(intervals, tmp_path):
     arr = np.ma.filled(mesh.get_array(), np.nan).reshape(4, 5)
     flat = tab.reset_index()
     assert arr[0, 0] == pytest.approx(flat["rate"].iloc[0]) and arr[3, 4] == pytest.approx(flat["rate"].iloc[-1])
-    assert sorted(t.get_text() for t in ax.texts if "/" in t.get_text()) == \
-        sorted(f"{k}/{n}" for k, n in zip(flat["events"], flat["runs"]))
-    assert any(t.get_text().startswith("p = ") for t in ax.texts)        # labelled contour lines
+    assert sorted(t.get_text() for t in ax.texts if "/" in t.get_text()) == sorted(
+        f"{k}/{n}" for k, n in zip(flat["events"], flat["runs"])
+    )
+    assert any(t.get_text().startswith("p = ") for t in ax.texts)  # labelled contour lines
     _png_ok(plots.save_png(fig, tmp_path / "map.png"))
     plt.close(fig)
     with pytest.raises(ValueError, match="x bin column"):

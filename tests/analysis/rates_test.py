@@ -37,8 +37,13 @@ def test_interval_covers_the_true_rate_about_as_often_as_promised():
 
 
 def test_rates_by_group_and_failed_runs_apart():
-    df = pd.DataFrame({"family": ["A"] * 4 + ["B"] * 3, "collision": [True, False, False, False, True, True, False],
-                       "error": ["", "", "", "boom", "", "", ""]})
+    df = pd.DataFrame(
+        {
+            "family": ["A"] * 4 + ["B"] * 3,
+            "collision": [True, False, False, False, True, True, False],
+            "error": ["", "", "", "boom", "", "", ""],
+        }
+    )
     t = collision_rates(df, by="family")
     assert t.loc["A", "runs"] == 3 and t.loc["A", "failed"] == 1 and t.loc["A", "events"] == 1
     assert t.loc["B", "rate"] == pytest.approx(2 / 3)
@@ -47,8 +52,10 @@ def test_rates_by_group_and_failed_runs_apart():
     assert overall.loc[0, "runs"] == 6 and overall.loc[0, "events"] == 3
 
 
-@pytest.mark.parametrize("args, message", [((1, 0), "n = 0"), ((5, 3), "k = 5"), ((1, 3, 1.5), "confidence"),
-                                           ((1, 3, 0.95, "normal"), "method = 'normal'")])
+@pytest.mark.parametrize(
+    "args, message",
+    [((1, 0), "n = 0"), ((5, 3), "k = 5"), ((1, 3, 1.5), "confidence"), ((1, 3, 0.95, "normal"), "method = 'normal'")],
+)
 def test_bad_arguments(args, message):
     with pytest.raises(ValueError, match=message):
         rate_interval(*args)
@@ -65,14 +72,16 @@ from analysis.rates import event_rates  # noqa: E402
 
 def _batch_table():
     # 3 samples x 2 controllers; sample 2 of lqr failed
-    return pd.DataFrame({
-        "sample_id": [0, 1, 2, 0, 1, 2],
-        "controller": ["smc"] * 3 + ["lqr"] * 3,
-        "collision": [True, False, False, False, False, False],
-        "follower_collision": [False, True, False, False, True, True],
-        "status": ["ok", "ok", "ok", "ok", "ok", "failed"],
-        "error": ["", "", "", "", "", "boom"],
-    })
+    return pd.DataFrame(
+        {
+            "sample_id": [0, 1, 2, 0, 1, 2],
+            "controller": ["smc"] * 3 + ["lqr"] * 3,
+            "collision": [True, False, False, False, False, False],
+            "follower_collision": [False, True, False, False, True, True],
+            "status": ["ok", "ok", "ok", "ok", "ok", "failed"],
+            "error": ["", "", "", "", "", "boom"],
+        }
+    )
 
 
 def test_event_rates_tidy_table_with_either_contact():
@@ -130,18 +139,24 @@ def test_event_rates_honour_importance_weights():
     collision_rates; with all weights 1 the plain binomial rate, and ``method`` still applies."""
     from analysis.rates import collision_rates, event_rates
 
-    df = pd.DataFrame({"controller": ["a"] * 6 + ["b"] * 6,
-                       "collision": [True, False, False, True, False, False] * 2,
-                       "follower_collision": [False, True, False, False, False, False] * 2,
-                       "weight": [0.5, 2.0, 1.0, 0.25, 1.0, 1.0] * 2, "status": "ok"})
+    df = pd.DataFrame(
+        {
+            "controller": ["a"] * 6 + ["b"] * 6,
+            "collision": [True, False, False, True, False, False] * 2,
+            "follower_collision": [False, True, False, False, False, False] * 2,
+            "weight": [0.5, 2.0, 1.0, 0.25, 1.0, 1.0] * 2,
+            "status": "ok",
+        }
+    )
     ev = event_rates(df, events=("collision", "any_collision"), by="controller")
     col = collision_rates(df, by="controller").reset_index()
     got = ev[ev["event"] == "collision"].reset_index(drop=True)
     assert got["rate"].tolist() == pytest.approx(col["rate"].tolist())
-    assert got["rate"].iloc[0] == pytest.approx((0.5 + 0.25) / 6)        # mean(I w), not k / n
+    assert got["rate"].iloc[0] == pytest.approx((0.5 + 0.25) / 6)  # mean(I w), not k / n
     anyc = ev[ev["event"] == "any_collision"]["rate"].iloc[0]
     assert anyc == pytest.approx((0.5 + 2.0 + 0.25) / 6)
     plain = event_rates(df.assign(weight=1.0), events=("collision",), by="controller", method="exact")
     assert plain["rate"].iloc[0] == pytest.approx(2 / 6)
     from scipy.stats import binomtest
+
     assert plain["ci_low"].iloc[0] == pytest.approx(binomtest(2, 6).proportion_ci(method="exact").low)

@@ -21,9 +21,11 @@ def _check_self_contained(text: str) -> list[bytes]:
     stylesheet. Returns the embedded PNGs."""
     assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
     srcs = re.findall(r'src="([^"]*)"', text)
-    assert all(s.startswith("data:image/png;base64,") for s in srcs), [s[:40] for s in srcs if not s.startswith("data:")]
-    assert not re.search(r'<(link|script)\b', text)
-    assert not re.search(r'href="(?!#)', text)   # only the table of contents' anchors
+    assert all(s.startswith("data:image/png;base64,") for s in srcs), [
+        s[:40] for s in srcs if not s.startswith("data:")
+    ]
+    assert not re.search(r"<(link|script)\b", text)
+    assert not re.search(r'href="(?!#)', text)  # only the table of contents' anchors
     pngs = [base64.b64decode(s.split(",", 1)[1]) for s in srcs]
     assert all(p.startswith(b"\x89PNG") and len(p) > 2000 for p in pngs)
     return pngs
@@ -32,15 +34,24 @@ def _check_self_contained(text: str) -> list[bytes]:
 @pytest.fixture(scope="module")
 def batch_folder(tmp_path_factory):
     """A real 24-sample batch with two controllers and a sampled condition; some runs collide."""
-    cfg = batch_config_from_dict({
-        "name": "report", "base": "ccrs", "controllers": ["smc", "lqr"], "n": 24, "seed": 3,
-        "set": {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12},
-        "fields": {"ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0},
-                   "margin_m": {"dist": "uniform", "low": 0.5, "high": 1.5},
-                   "road_friction": {"dist": "choice", "values": ["dry", "wet"]}}})
+    cfg = batch_config_from_dict(
+        {
+            "name": "report",
+            "base": "ccrs",
+            "controllers": ["smc", "lqr"],
+            "n": 24,
+            "seed": 3,
+            "set": {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12},
+            "fields": {
+                "ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0},
+                "margin_m": {"dist": "uniform", "low": 0.5, "high": 1.5},
+                "road_friction": {"dist": "choice", "values": ["dry", "wet"]},
+            },
+        }
+    )
     out = tmp_path_factory.mktemp("report") / "b"
     df = batch.run_batch(cfg, out, workers=1, chunk_size=32, progress=False).table
-    assert (df["status"] == "ok").all() and 0 < df["collision"].sum() < len(df)   # it played out both ways
+    assert (df["status"] == "ok").all() and 0 < df["collision"].sum() < len(df)  # it played out both ways
     return out, df
 
 
@@ -52,10 +63,16 @@ def test_report_of_a_batch(batch_folder, capsys):
     assert capsys.readouterr().out.strip() == str(path)
     text = path.read_text()
     pngs = _check_self_contained(text)
-    assert len(pngs) >= 4   # rate bars, impact speeds, injury curve, a collision map per colliding controller
-    for title in ("The batch", "Rates with 95 % intervals", "Paired differences", "Impact speed and injury risk",
-                  "Surrogate safety", "max DRAC",
-                  "Collision probability over"):
+    assert len(pngs) >= 4  # rate bars, impact speeds, injury curve, a collision map per colliding controller
+    for title in (
+        "The batch",
+        "Rates with 95 % intervals",
+        "Paired differences",
+        "Impact speed and injury risk",
+        "Surrogate safety",
+        "max DRAC",
+        "Collision probability over",
+    ):
         assert title in text
     # the rates on the page are the analysis functions' own, group by group
     by = ["controller", "road_friction"]
@@ -73,7 +90,7 @@ def test_report_of_an_ncap_folder(tmp_path, capsys):
     capsys.readouterr()
     path = build_report(out)
     text = path.read_text()
-    assert len(_check_self_contained(text)) == 1   # the coloured matrix
+    assert len(_check_self_contained(text)) == 1  # the coloured matrix
     table = pd.read_parquet(out / "ncap.parquet")
     assert "Euro NCAP 2026" in text and "gate" in text
     for tid in table["test_id"]:
@@ -85,7 +102,7 @@ def test_report_of_the_paper_folder(tmp_path, capsys):
     assert main(["paper", "--out", str(out)]) == 0
     capsys.readouterr()
     text = build_report(out).read_text()
-    assert len(_check_self_contained(text)) == 10   # Figures 3-12
+    assert len(_check_self_contained(text)) == 10  # Figures 3-12
     assert "smc ours" in text and "lqr paper" in text
 
 
@@ -106,7 +123,7 @@ def test_a_damaged_or_foreign_file_is_one_line_naming_it(batch_folder, tmp_path,
     src, _ = batch_folder
     out = tmp_path / "copy"
     shutil.copytree(src, out)
-    (out / REPORT_NAME).unlink(missing_ok=True)   # an earlier test's page
+    (out / REPORT_NAME).unlink(missing_ok=True)  # an earlier test's page
     parts = sorted((out / batch.RESULTS_DIR).glob("part-*.parquet"))
     bad = parts[0]
     if damage == "zeroed":
@@ -133,15 +150,24 @@ def test_the_page_names_no_absolute_path(batch_folder):
 def quiet_batch(tmp_path_factory):
     """A real 12-sample batch where nothing collides, over three discrete conditions (2 x 3 x 3
     combinations, 11 of them drawn: a run or two per cell)."""
-    cfg = batch_config_from_dict({
-        "name": "quiet", "base": "ccrs", "controllers": ["smc", "lqr"], "n": 12, "seed": 1,
-        "set": {"duration_s": 4.5, "ego_step_s": 0.002},
-        "fields": {"road_friction": {"dist": "choice", "values": ["dry", "wet"]},
-                   "margin_m": {"dist": "choice", "values": [1.0, 1.5, 2.0]},
-                   "ego_speed_kmh": {"dist": "choice", "values": [20.0, 30.0, 40.0]}}})
+    cfg = batch_config_from_dict(
+        {
+            "name": "quiet",
+            "base": "ccrs",
+            "controllers": ["smc", "lqr"],
+            "n": 12,
+            "seed": 1,
+            "set": {"duration_s": 4.5, "ego_step_s": 0.002},
+            "fields": {
+                "road_friction": {"dist": "choice", "values": ["dry", "wet"]},
+                "margin_m": {"dist": "choice", "values": [1.0, 1.5, 2.0]},
+                "ego_speed_kmh": {"dist": "choice", "values": [20.0, 30.0, 40.0]},
+            },
+        }
+    )
     out = tmp_path_factory.mktemp("quiet") / "b"
     df = batch.run_batch(cfg, out, workers=1, chunk_size=16, progress=False).table
-    assert (df["status"] == "ok").all() and not df["collision"].any()   # it played out, all clear
+    assert (df["status"] == "ok").all() and not df["collision"].any()  # it played out, all clear
     return out
 
 
@@ -157,9 +183,9 @@ def test_a_report_says_why_a_section_has_nothing_to_show(quiet_batch):
     for cond in ("road_friction", "margin_m", "ego_speed_kmh"):
         assert f"by controller and {cond}" in text
     first = text.index("rate [95 % interval]")
-    rows = re.findall(r"<tr>\s*<td>(smc|lqr)</td>", text[first:first + 4000])
-    assert rows[:2] == ["smc", "lqr"]   # the file's order, not the alphabet's
-    assert text.count('<div class="wide"><table') == text.count("<table")   # every table scrolls in its box
+    rows = re.findall(r"<tr>\s*<td>(smc|lqr)</td>", text[first : first + 4000])
+    assert rows[:2] == ["smc", "lqr"]  # the file's order, not the alphabet's
+    assert text.count('<div class="wide"><table') == text.count("<table")  # every table scrolls in its box
 
 
 def test_the_paper_page_gives_the_papers_words_and_no_nan(tmp_path):

@@ -35,8 +35,11 @@ def test_the_choices_of_the_environment_variable(monkeypatch, tmp_path):
     monkeypatch.setenv(allocator.ENV, str(lib))
     assert allocator.worker_preload() == ("libother.so", lib.resolve())
     monkeypatch.setenv(allocator.ENV, "jemalloc")
-    with pytest.raises(allocator.AllocatorError, match=r"AEB_COSIM_WORKER_MALLOC='jemalloc': must be one of "
-                                                       r"mimalloc, system or the path of an existing"):
+    with pytest.raises(
+        allocator.AllocatorError,
+        match=r"AEB_COSIM_WORKER_MALLOC='jemalloc': must be one of "
+        r"mimalloc, system or the path of an existing",
+    ):
         allocator.worker_preload()
 
 
@@ -52,8 +55,15 @@ def test_a_bad_value_stops_the_batch_before_anything_is_written(monkeypatch, tmp
 def _child_report(queue) -> None:
     before = os.environ.get("LD_PRELOAD")
     ours = allocator.restore_preload()
-    queue.put((before, ours, allocator.is_mapped(ours), os.environ.get("LD_PRELOAD"),
-               os.environ.get(allocator.SAVED_PRELOAD_ENV)))
+    queue.put(
+        (
+            before,
+            ours,
+            allocator.is_mapped(ours),
+            os.environ.get("LD_PRELOAD"),
+            os.environ.get(allocator.SAVED_PRELOAD_ENV),
+        )
+    )
 
 
 @pytest.mark.skipif(not LINUX, reason="LD_PRELOAD and /proc/self/maps: Linux")
@@ -71,9 +81,9 @@ def test_a_spawned_worker_runs_with_mimalloc_and_gets_the_users_preload_back(mon
     with allocator.worker_environment(lib):
         proc = ctx.Process(target=_child_report, args=(queue,))
         proc.start()
-    assert os.environ.get("LD_PRELOAD") == user and allocator.SAVED_PRELOAD_ENV not in os.environ   # parent as before
+    assert os.environ.get("LD_PRELOAD") == user and allocator.SAVED_PRELOAD_ENV not in os.environ  # parent as before
     before, ours, loaded, after, saved = queue.get(timeout=60)
     proc.join(60)
     assert before == (f"{lib}:{user}" if user else str(lib))
-    assert ours == lib and loaded and not allocator.is_mapped(lib)   # mimalloc in the child, not in the parent
+    assert ours == lib and loaded and not allocator.is_mapped(lib)  # mimalloc in the child, not in the parent
     assert after == user and saved is None

@@ -14,26 +14,38 @@ import tomli_w
 from scipy import stats
 from scipy.stats import qmc
 
-from cosim.batch_config import (CONTROLLERS, BatchConfig, BatchConfigError, Distribution, batch_config_from_dict,
-                                load_batch_config, scenario_seed)
+from cosim.batch_config import (
+    CONTROLLERS,
+    BatchConfig,
+    BatchConfigError,
+    Distribution,
+    batch_config_from_dict,
+    load_batch_config,
+    scenario_seed,
+)
 from cosim.scenario import KMH, ScenarioError, apply_overrides, load_scenario
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
-def write(tmp_path: Path, fields: str = "", *, base="paper", n=40, seed=3, method="random", head: str = "",
-          name="b.toml") -> Path:
+def write(
+    tmp_path: Path, fields: str = "", *, base="paper", n=40, seed=3, method="random", head: str = "", name="b.toml"
+) -> Path:
     """A batch file in tmp_path: the top keys, then ``head`` (e.g. [set]), then [fields]."""
     f = tmp_path / name
-    f.write_text(f'name = "t"\nbase = "{base}"\ncontrollers = ["smc", "lqr"]\nn = {n}\nseed = {seed}\n'
-                 f'method = "{method}"\n{head}\n[fields]\n{fields}\n')
+    f.write_text(
+        f'name = "t"\nbase = "{base}"\ncontrollers = ["smc", "lqr"]\nn = {n}\nseed = {seed}\n'
+        f'method = "{method}"\n{head}\n[fields]\n{fields}\n'
+    )
     return f
 
 
-THREE = ('"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 80.0 }\n'
-         '"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [0.7, 0.3] }\n'
-         '"lead.time_headway_s" = { dist = "normal", mean = 1.2, std = 0.3, low = 0.5, high = 3.0 }\n'
-         '"actuator.brake_lag_s" = { dist = "fixed", value = 0.07 }\n')
+THREE = (
+    '"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 80.0 }\n'
+    '"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [0.7, 0.3] }\n'
+    '"lead.time_headway_s" = { dist = "normal", mean = 1.2, std = 0.3, low = 0.5, high = 3.0 }\n'
+    '"actuator.brake_lag_s" = { dist = "fixed", value = 0.07 }\n'
+)
 
 
 # -- reproducibility ------------------------------------------------------------------------
@@ -65,7 +77,7 @@ def test_samples_from_unit_points_made_elsewhere_are_the_same(tmp_path, method):
     unit = parent.unit_points(ids)
     assert unit.shape == (4, 3)
     assert worker.samples(ids, unit=unit) == worker.samples(ids) == parent.samples(ids)
-    assert worker.samples(ids, unit=unit[::-1]) != worker.samples(ids)   # the points are used, not remade
+    assert worker.samples(ids, unit=unit[::-1]) != worker.samples(ids)  # the points are used, not remade
 
 
 @pytest.mark.parametrize("method", ["random", "sobol"])
@@ -81,8 +93,10 @@ def test_lhs_depends_on_n(tmp_path):
 
 
 def test_the_unit_points_are_the_documented_streams(tmp_path):
-    fields = '"sensor.gap_noise_std_m" = { dist = "uniform", low = 0.0, high = 1.0 }\n' \
-             '"margin_m" = { dist = "uniform", low = 0.0, high = 1.0 }\n'
+    fields = (
+        '"sensor.gap_noise_std_m" = { dist = "uniform", low = 0.0, high = 1.0 }\n'
+        '"margin_m" = { dist = "uniform", low = 0.0, high = 1.0 }\n'
+    )
     rnd = load_batch_config(write(tmp_path, fields, seed=11))
     for k in (0, 5):
         ss = np.random.SeedSequence(11, spawn_key=(k,))
@@ -110,8 +124,9 @@ def test_scenario_seed_name_and_common_scenario(tmp_path):
 
 def test_long_base_name_is_truncated_keeping_the_id(tmp_path):
     (tmp_path / "s.toml").write_text(f'name = "{"x" * 100}"\n[lead]\ngap_m = 20.0\n')
-    cfg = batch_config_from_dict({"name": "t", "base": "s.toml", "controllers": ["smc"], "n": 12000},
-                                 base_dir=tmp_path)   # (load_batch_config would build all 12000)
+    cfg = batch_config_from_dict(
+        {"name": "t", "base": "s.toml", "controllers": ["smc"], "n": 12000}, base_dir=tmp_path
+    )  # (load_batch_config would build all 12000)
     name = cfg.sample(11999).scenario.name
     assert len(name) == 100 and name.endswith("-11999")
 
@@ -184,12 +199,14 @@ def test_marginals_through_the_batch(tmp_path):
 @pytest.mark.parametrize("method", ["sobol", "lhs"])
 def test_sobol_and_lhs_are_in_range_and_stratified(tmp_path, method):
     n = 64
-    fields = "".join(f'"{k}" = {{ dist = "uniform", low = 0.0, high = 1.0 }}\n'
-                     for k in ("sensor.gap_noise_std_m", "sensor.speed_noise_std_mps", "margin_m"))
+    fields = "".join(
+        f'"{k}" = {{ dist = "uniform", low = 0.0, high = 1.0 }}\n'
+        for k in ("sensor.gap_noise_std_m", "sensor.speed_noise_std_mps", "margin_m")
+    )
     cfg = load_batch_config(write(tmp_path, fields, n=n, method=method))
     pts = np.array([list(s.values.values()) for s in cfg.samples()])
     assert pts.min() >= 0.0 and pts.max() < 1.0
-    for j in range(3):   # one point in each of the n strata of every dimension
+    for j in range(3):  # one point in each of the n strata of every dimension
         assert sorted(np.floor(pts[:, j] * n).astype(int)) == list(range(n))
 
 
@@ -197,13 +214,30 @@ def test_sobol_and_lhs_are_in_range_and_stratified(tmp_path, method):
 SAMPLEABLE = [
     ("paper", "ego_speed_kmh", "uniform, low = 30.0, high = 80.0", lambda sc, v: sc.ego_speed_kmh == v),
     ("paper", "lead.gap_m", "uniform, low = 5.0, high = 50.0", lambda sc, v: sc.lead.gap_m == v),
-    ("paper", "lead.time_headway_s", "uniform, low = 0.5, high = 2.0",
-     lambda sc, v: sc.lead.gap_m == pytest.approx(v * sc.ego_speed_kmh * KMH)),
-    ("paper", "lead.speed_offset_kmh", "uniform, low = -30.0, high = 0.0",
-     lambda sc, v: sc.lead.speed_kmh == pytest.approx(sc.ego_speed_kmh + v)),
-    ("paper", "lead.segments.0.accel_mps2", "uniform, low = 2.0, high = 9.0",
-     lambda sc, v: sc.lead.segments[0].accel_mps2 == v),
-    ("paper", "lead.segments.0.ramp_s", "uniform, low = 0.0, high = 1.0", lambda sc, v: sc.lead.segments[0].ramp_s == v),
+    (
+        "paper",
+        "lead.time_headway_s",
+        "uniform, low = 0.5, high = 2.0",
+        lambda sc, v: sc.lead.gap_m == pytest.approx(v * sc.ego_speed_kmh * KMH),
+    ),
+    (
+        "paper",
+        "lead.speed_offset_kmh",
+        "uniform, low = -30.0, high = 0.0",
+        lambda sc, v: sc.lead.speed_kmh == pytest.approx(sc.ego_speed_kmh + v),
+    ),
+    (
+        "paper",
+        "lead.segments.0.accel_mps2",
+        "uniform, low = 2.0, high = 9.0",
+        lambda sc, v: sc.lead.segments[0].accel_mps2 == v,
+    ),
+    (
+        "paper",
+        "lead.segments.0.ramp_s",
+        "uniform, low = 0.0, high = 1.0",
+        lambda sc, v: sc.lead.segments[0].ramp_s == v,
+    ),
     ("paper", "lead.start_delay_s", "uniform, low = 0.0, high = 3.0", lambda sc, v: sc.lead.start_delay_s == v),
     ("ccrb", "ncap.target_decel_mps2", "choice, values = [2.0, 6.0]", lambda sc, v: sc.ncap.target_decel_mps2 == v),
     ("ccrb", "ncap.headway_m", "choice, values = [12.0, 40.0]", lambda sc, v: sc.ncap_test().initial_gap_m == v),
@@ -211,16 +245,36 @@ SAMPLEABLE = [
     ("paper", "assumed_friction", 'choice, values = ["same", "dry", 0.6]', lambda sc, v: sc.assumed_friction == v),
     ("paper", "margin_m", "uniform, low = 0.5, high = 2.0", lambda sc, v: sc.margin_m == v),
     ("paper", "sensor.gap_noise_std_m", "uniform, low = 0.0, high = 0.5", lambda sc, v: sc.sensor.gap_noise_std_m == v),
-    ("paper", "sensor.latency_s", "lognormal, mu = -3.5, sigma = 0.5, high = 0.2",
-     lambda sc, v: sc.sensor.latency_s == v),
-    ("paper", "actuator.brake_lag_s", "normal, mean = 0.07, std = 0.02, low = 0.0, high = 0.2",
-     lambda sc, v: sc.actuator.brake_lag_s == v),
-    ("traffic", "traffic.flow_veh_per_h_per_lane", "uniform, low = 600.0, high = 2400.0",
-     lambda sc, v: sc.traffic.flow_veh_per_h_per_lane == v),
-    ("traffic", "traffic.car_following", 'choice, values = ["EIDM", "IDM", "Krauss"]',
-     lambda sc, v: sc.traffic.car_following == v),
-    ("traffic", "traffic.hard_braking.rate_per_veh_h", "uniform, low = 0.0, high = 120.0",
-     lambda sc, v: sc.traffic.hard_braking.rate_per_veh_h == v),
+    (
+        "paper",
+        "sensor.latency_s",
+        "lognormal, mu = -3.5, sigma = 0.5, high = 0.2",
+        lambda sc, v: sc.sensor.latency_s == v,
+    ),
+    (
+        "paper",
+        "actuator.brake_lag_s",
+        "normal, mean = 0.07, std = 0.02, low = 0.0, high = 0.2",
+        lambda sc, v: sc.actuator.brake_lag_s == v,
+    ),
+    (
+        "traffic",
+        "traffic.flow_veh_per_h_per_lane",
+        "uniform, low = 600.0, high = 2400.0",
+        lambda sc, v: sc.traffic.flow_veh_per_h_per_lane == v,
+    ),
+    (
+        "traffic",
+        "traffic.car_following",
+        'choice, values = ["EIDM", "IDM", "Krauss"]',
+        lambda sc, v: sc.traffic.car_following == v,
+    ),
+    (
+        "traffic",
+        "traffic.hard_braking.rate_per_veh_h",
+        "uniform, low = 0.0, high = 120.0",
+        lambda sc, v: sc.traffic.hard_braking.rate_per_veh_h == v,
+    ),
     ("traffic", "traffic.lane_changes", "choice, values = [true, false]", lambda sc, v: sc.traffic.lane_changes is v),
     ("paper", "ego_lane", "choice, values = [0]", lambda sc, v: sc.ego_lane == v),
 ]
@@ -230,7 +284,7 @@ SAMPLEABLE = [
 def test_every_listed_field_can_be_sampled(tmp_path, base, key, dist, check):
     kind, _, params = dist.partition(", ")
     lines = f'"{key}" = {{ dist = "{kind}", {params} }}\n'
-    if base == "paper" and key != "ego_speed_kmh":   # with the ego speed sampled too (derived fields use it)
+    if base == "paper" and key != "ego_speed_kmh":  # with the ego speed sampled too (derived fields use it)
         lines += '"ego_speed_kmh" = { dist = "uniform", low = 40.0, high = 60.0 }\n'
     cfg = load_batch_config(write(tmp_path, lines, base=base, n=12))
     seen = set()
@@ -242,9 +296,11 @@ def test_every_listed_field_can_be_sampled(tmp_path, base, key, dist, check):
 
 def test_nested_table_syntax_for_fields_and_set(tmp_path):
     f = tmp_path / "b.toml"
-    f.write_text('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n'
-                 '[set.actuator]\nbrake_lag_s = 0.1\n[set.lead]\nstart_delay_s = 1.0\n'
-                 '[fields.lead.gap_m]\ndist = "uniform"\nlow = 10.0\nhigh = 20.0\n')
+    f.write_text(
+        'name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n'
+        "[set.actuator]\nbrake_lag_s = 0.1\n[set.lead]\nstart_delay_s = 1.0\n"
+        '[fields.lead.gap_m]\ndist = "uniform"\nlow = 10.0\nhigh = 20.0\n'
+    )
     cfg = load_batch_config(f)
     assert cfg.base_overrides == ("actuator.brake_lag_s=0.1", "lead.start_delay_s=1.0")
     assert cfg.method == "random" and cfg.seed == 0 and cfg.controllers == ("smc",)
@@ -270,62 +326,106 @@ def test_sampled_columns_are_all_fields_in_order(tmp_path):
 
 # -- validation -------------------------------------------------------------------------------
 BAD_FIELDS = [
-    ('"lead.gap_m" = { dist = "normal", mean = 10.0, std = -1, low = 5.0, high = 20.0 }',
-     'b.toml: fields."lead.gap_m".std = -1: expected > 0'),
-    ('"ego_speed_kmh" = { dist = "uniform", low = 80.0, high = 30.0 }',
-     'b.toml: fields."ego_speed_kmh".high = 30: expected > low = 80'),
+    (
+        '"lead.gap_m" = { dist = "normal", mean = 10.0, std = -1, low = 5.0, high = 20.0 }',
+        'b.toml: fields."lead.gap_m".std = -1: expected > 0',
+    ),
+    (
+        '"ego_speed_kmh" = { dist = "uniform", low = 80.0, high = 30.0 }',
+        'b.toml: fields."ego_speed_kmh".high = 30: expected > low = 80',
+    ),
     ('"ego_speed_kmh" = { dist = "uniform", low = 30.0 }', 'fields."ego_speed_kmh".high is required'),
-    ('"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = "fast" }', 'fields."ego_speed_kmh".high = \'fast\''),
-    ('"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 80.0, mean = 3 }',
-     'fields."ego_speed_kmh": unknown key(s) mean'),
-    ('"ego_speed_kmh" = { dist = "beta", a = 1 }', 'fields."ego_speed_kmh".dist = \'beta\''),
+    ('"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = "fast" }', "fields.\"ego_speed_kmh\".high = 'fast'"),
+    (
+        '"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 80.0, mean = 3 }',
+        'fields."ego_speed_kmh": unknown key(s) mean',
+    ),
+    ('"ego_speed_kmh" = { dist = "beta", a = 1 }', "fields.\"ego_speed_kmh\".dist = 'beta'"),
     ('"ego_speed_kmh" = { low = 1.0, high = 2.0 }', 'fields."ego_speed_kmh".dist is required'),
     ('"ego_speed_kmh" = 50.0', 'fields."ego_speed_kmh" = 50.0: expected a table'),
-    ('"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [0.7, 0.4] }',
-     'fields."road_friction".p = [0.7, 0.4]: the probabilities sum to'),
-    ('"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [1.5, -0.5] }',
-     'fields."road_friction".p = [1.5, -0.5]: -0.5 is not a probability'),
-    ('"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [1.0] }',
-     'fields."road_friction".p = [1.0]: expected a list of 2'),
+    (
+        '"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [0.7, 0.4] }',
+        'fields."road_friction".p = [0.7, 0.4]: the probabilities sum to',
+    ),
+    (
+        '"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [1.5, -0.5] }',
+        'fields."road_friction".p = [1.5, -0.5]: -0.5 is not a probability',
+    ),
+    (
+        '"road_friction" = { dist = "choice", values = ["dry", "wet"], p = [1.0] }',
+        'fields."road_friction".p = [1.0]: expected a list of 2',
+    ),
     ('"road_friction" = { dist = "choice", values = [] }', 'fields."road_friction".values = []'),
-    ('"road_friction" = { dist = "choice", values = ["mud", "dry"] }',
-     'fields."road_friction": choice on road_friction can produce \'mud\''),
-    ('"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.0 }',
-     'fields."sensor.latency_s".sigma = 0: expected > 0'),
-    ('"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, low = -1.0, high = 0.1 }',
-     'fields."sensor.latency_s".low = -1: expected >= 0'),
-    ('"sensor.latency_s" = { dist = "normal", mean = 0.0, std = 1.0, low = 30.0, high = 40.0 }',
-     'fields."sensor.latency_s".low = 30.0, high = 40.0: the truncation interval holds no probability'),
-    ('"sensor.latency_s" = { dist = "normal", mean = 0.03, std = 0.01 }',
-     'fields."sensor.latency_s": normal on sensor.latency_s can produce values below 0; give low/high to truncate'),
-    ('"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5 }',
-     'fields."sensor.latency_s": lognormal on sensor.latency_s can produce values above 1; give low/high'),
-    ('"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 300.0 }',
-     'fields."ego_speed_kmh": uniform on ego_speed_kmh can produce 300.0'),
-    ('"lead.segments.0.accel_mps2" = { dist = "uniform", low = 0.0, high = 5.0 }',
-     'fields."lead.segments.0.accel_mps2": uniform on lead.segments.0.accel_mps2 can produce 0.0'),
-    ('"lead.segments.1.accel_mps2" = { dist = "uniform", low = 1.0, high = 5.0 }',
-     'fields."lead.segments.1.accel_mps2": index 1 is out of range: lead.segments has 1 item(s), 0..0'),
-    ('"lead.nosuch" = { dist = "uniform", low = 1.0, high = 5.0 }',
-     "fields.\"lead.nosuch\": the base scenario 'paper' has no such field: lead: unknown key(s) nosuch"),
-    ('"nosuch" = { dist = "fixed", value = 1 }',
-     "fields.\"nosuch\": the base scenario 'paper' has no such field: scenario: unknown key(s) nosuch"),
+    (
+        '"road_friction" = { dist = "choice", values = ["mud", "dry"] }',
+        "fields.\"road_friction\": choice on road_friction can produce 'mud'",
+    ),
+    (
+        '"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.0 }',
+        'fields."sensor.latency_s".sigma = 0: expected > 0',
+    ),
+    (
+        '"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, low = -1.0, high = 0.1 }',
+        'fields."sensor.latency_s".low = -1: expected >= 0',
+    ),
+    (
+        '"sensor.latency_s" = { dist = "normal", mean = 0.0, std = 1.0, low = 30.0, high = 40.0 }',
+        'fields."sensor.latency_s".low = 30.0, high = 40.0: the truncation interval holds no probability',
+    ),
+    (
+        '"sensor.latency_s" = { dist = "normal", mean = 0.03, std = 0.01 }',
+        'fields."sensor.latency_s": normal on sensor.latency_s can produce values below 0; give low/high to truncate',
+    ),
+    (
+        '"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5 }',
+        'fields."sensor.latency_s": lognormal on sensor.latency_s can produce values above 1; give low/high',
+    ),
+    (
+        '"ego_speed_kmh" = { dist = "uniform", low = 30.0, high = 300.0 }',
+        'fields."ego_speed_kmh": uniform on ego_speed_kmh can produce 300.0',
+    ),
+    (
+        '"lead.segments.0.accel_mps2" = { dist = "uniform", low = 0.0, high = 5.0 }',
+        'fields."lead.segments.0.accel_mps2": uniform on lead.segments.0.accel_mps2 can produce 0.0',
+    ),
+    (
+        '"lead.segments.1.accel_mps2" = { dist = "uniform", low = 1.0, high = 5.0 }',
+        'fields."lead.segments.1.accel_mps2": index 1 is out of range: lead.segments has 1 item(s), 0..0',
+    ),
+    (
+        '"lead.nosuch" = { dist = "uniform", low = 1.0, high = 5.0 }',
+        "fields.\"lead.nosuch\": the base scenario 'paper' has no such field: lead: unknown key(s) nosuch",
+    ),
+    (
+        '"nosuch" = { dist = "fixed", value = 1 }',
+        "fields.\"nosuch\": the base scenario 'paper' has no such field: scenario: unknown key(s) nosuch",
+    ),
     ('"ego_speed_kmh.x" = { dist = "fixed", value = 1 }', 'fields."ego_speed_kmh.x": ego_speed_kmh is not a section'),
-    ('"traffic.flow_veh_per_h_per_lane" = { dist = "fixed", value = 1000.0 }',
-     "fields.\"traffic.flow_veh_per_h_per_lane\": the base scenario 'paper' has no [traffic]"),
-    ('"ego_lane" = { dist = "uniform", low = 0.0, high = 1.0 }',
-     'fields."ego_lane": uniform gives fractional values but ego_lane is an integer; use dist = "choice"'),
+    (
+        '"traffic.flow_veh_per_h_per_lane" = { dist = "fixed", value = 1000.0 }',
+        "fields.\"traffic.flow_veh_per_h_per_lane\": the base scenario 'paper' has no [traffic]",
+    ),
+    (
+        '"ego_lane" = { dist = "uniform", low = 0.0, high = 1.0 }',
+        'fields."ego_lane": uniform gives fractional values but ego_lane is an integer; use dist = "choice"',
+    ),
     ('"ego_lane" = { dist = "choice", values = [0, 1] }', 'fields."ego_lane": choice on ego_lane can produce 1'),
     ('"seed" = { dist = "fixed", value = 1 }', 'fields."seed": the batch owns'),
     ('"controller" = { dist = "choice", values = ["smc", "lqr"] }', 'fields."controller": the batch owns'),
-    ('"lead.gap_m" = { dist = "fixed", value = 10.0 }\n"lead.time_headway_s" = { dist = "fixed", value = 1.0 }',
-     'fields."lead.time_headway_s" and fields."lead.gap_m" both set lead.gap_m'),
-    ('"lead.speed_offset_kmh" = { dist = "uniform", low = -150.0, high = 0.0 }',
-     'fields."lead.speed_offset_kmh": uniform on lead.speed_offset_kmh can produce -150.0'),
-    ('"ego_speed_kmh" = { dist = "uniform", low = 10.0, high = 250.0 }\n'
-     '"lead.time_headway_s" = { dist = "uniform", low = 1.0, high = 25.0 }',
-     "fields: a corner of the fields' supports (ego_speed_kmh = 250.0, lead.time_headway_s = 25.0) is no valid "
-     "scenario: lead.gap_m"),
+    (
+        '"lead.gap_m" = { dist = "fixed", value = 10.0 }\n"lead.time_headway_s" = { dist = "fixed", value = 1.0 }',
+        'fields."lead.time_headway_s" and fields."lead.gap_m" both set lead.gap_m',
+    ),
+    (
+        '"lead.speed_offset_kmh" = { dist = "uniform", low = -150.0, high = 0.0 }',
+        'fields."lead.speed_offset_kmh": uniform on lead.speed_offset_kmh can produce -150.0',
+    ),
+    (
+        '"ego_speed_kmh" = { dist = "uniform", low = 10.0, high = 250.0 }\n'
+        '"lead.time_headway_s" = { dist = "uniform", low = 1.0, high = 25.0 }',
+        "fields: a corner of the fields' supports (ego_speed_kmh = 250.0, lead.time_headway_s = 25.0) is no valid "
+        "scenario: lead.gap_m",
+    ),
 ]
 
 
@@ -338,44 +438,71 @@ def test_field_errors_name_the_field(tmp_path, fields, message):
 
 
 def test_time_headway_needs_a_lead(tmp_path):
-    with pytest.raises(BatchConfigError, match=r'fields."lead.time_headway_s": the base scenario has no \[lead\].*'
-                                               r'ncap.headway_m'):
+    with pytest.raises(
+        BatchConfigError,
+        match=r'fields."lead.time_headway_s": the base scenario has no \[lead\].*'
+        r"ncap.headway_m",
+    ):
         load_batch_config(write(tmp_path, '"lead.time_headway_s" = { dist = "fixed", value = 1.0 }', base="ccrb"))
 
 
 def test_more_than_ten_fields_check_all_low_and_all_high(tmp_path):
-    harmless = "".join(f'"{k}" = {{ dist = "uniform", low = 0.0, high = 0.1 }}\n' for k in (
-        "margin_m", "sensor.gap_noise_std_m", "sensor.speed_noise_std_mps", "sensor.latency_s", "supervisor.intervention_end_s",
-        "actuator.dead_time_s", "actuator.feedback_time_s", "supervisor.min_dwell_s", "supervisor.release_hysteresis_m"))
+    harmless = "".join(
+        f'"{k}" = {{ dist = "uniform", low = 0.0, high = 0.1 }}\n'
+        for k in (
+            "margin_m",
+            "sensor.gap_noise_std_m",
+            "sensor.speed_noise_std_mps",
+            "sensor.latency_s",
+            "supervisor.intervention_end_s",
+            "actuator.dead_time_s",
+            "actuator.feedback_time_s",
+            "supervisor.min_dwell_s",
+            "supervisor.release_hysteresis_m",
+        )
+    )
     ok = load_batch_config(write(tmp_path, harmless + THREE, n=20))
     assert len(ok.sampled_columns()) == 13
-    bad = harmless + ('"ego_speed_kmh" = { dist = "uniform", low = 10.0, high = 250.0 }\n'
-                      '"lead.time_headway_s" = { dist = "uniform", low = 1.0, high = 25.0 }\n')
+    bad = harmless + (
+        '"ego_speed_kmh" = { dist = "uniform", low = 10.0, high = 250.0 }\n'
+        '"lead.time_headway_s" = { dist = "uniform", low = 1.0, high = 25.0 }\n'
+    )
     with pytest.raises(BatchConfigError, match="the fields all at the low / all at the high end of their supports"):
         load_batch_config(write(tmp_path, bad))
 
 
-@pytest.mark.parametrize("text, message", [
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nbogus = 1\n', "unknown key(s) bogus; allowed"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\n', "n is required"),
-    ('name = "t t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n', "name = 't t'"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc", "mpc"]\nn = 4\n', "'mpc' is not a controller; allowed 'smc', 'lqr', 'ttc', 'none'"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc", "smc"]\nn = 4\n', "each controller once"),
-    ('name = "t"\nbase = "paper"\ncontrollers = []\nn = 4\n', "controllers = []"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 0\n', "n = 0: expected an integer in [1, 10000000]"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 2.5\n', "n = 2.5: expected an integer"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nseed = -1\n', "seed = -1: expected an integer in [0, "),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nmethod = "halton"\n', "method = 'halton': allowed"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 2000000\nmethod = "lhs"\n', 'use method = "sobol"'),
-    ('name = "t"\nbase = "nosuch"\ncontrollers = ["smc"]\nn = 4\n', "base = 'nosuch': no scenario file"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\nnosuch = 1\n', "unknown key(s) nosuch"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\nduration_s = -1.0\n', "duration_s = -1.0"),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\nseed = 3\n', 'set."seed": the batch owns'),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\n"lead.time_headway_s" = 1.0\n',
-     'set."lead.time_headway_s": a derived field'),
-    ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nfields = 3\n', "fields = 3: expected a table"),
-    ('name = "t"\nbase = "paper"\nn = = 4\n', "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nbogus = 1\n', "unknown key(s) bogus; allowed"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\n', "n is required"),
+        ('name = "t t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n', "name = 't t'"),
+        (
+            'name = "t"\nbase = "paper"\ncontrollers = ["smc", "mpc"]\nn = 4\n',
+            "'mpc' is not a controller; allowed 'smc', 'lqr', 'ttc', 'none'",
+        ),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc", "smc"]\nn = 4\n', "each controller once"),
+        ('name = "t"\nbase = "paper"\ncontrollers = []\nn = 4\n', "controllers = []"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 0\n', "n = 0: expected an integer in [1, 10000000]"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 2.5\n', "n = 2.5: expected an integer"),
+        (
+            'name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nseed = -1\n',
+            "seed = -1: expected an integer in [0, ",
+        ),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nmethod = "halton"\n', "method = 'halton': allowed"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 2000000\nmethod = "lhs"\n', 'use method = "sobol"'),
+        ('name = "t"\nbase = "nosuch"\ncontrollers = ["smc"]\nn = 4\n', "base = 'nosuch': no scenario file"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\nnosuch = 1\n', "unknown key(s) nosuch"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\nduration_s = -1.0\n', "duration_s = -1.0"),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\nseed = 3\n', 'set."seed": the batch owns'),
+        (
+            'name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\n[set]\n"lead.time_headway_s" = 1.0\n',
+            'set."lead.time_headway_s": a derived field',
+        ),
+        ('name = "t"\nbase = "paper"\ncontrollers = ["smc"]\nn = 4\nfields = 3\n', "fields = 3: expected a table"),
+        ('name = "t"\nbase = "paper"\nn = = 4\n', "not valid TOML"),
+    ],
+)
 def test_top_level_errors(tmp_path, text, message):
     f = tmp_path / "b.toml"
     f.write_text(text)
@@ -400,7 +527,7 @@ def test_distribution_errors_from_python():
 
 
 def test_controllers_constant():
-    assert CONTROLLERS == ("smc", "lqr", "ttc", "none")   # the paper's two and the baselines
+    assert CONTROLLERS == ("smc", "lqr", "ttc", "none")  # the paper's two and the baselines
 
 
 # -- overrides of n and seed, round trips ----------------------------------------------------------
@@ -422,11 +549,18 @@ def test_n_and_seed_overrides(tmp_path):
 @pytest.mark.parametrize("method", ["random", "sobol", "lhs"])
 def test_to_dict_round_trip_through_toml(tmp_path, method, monkeypatch):
     (tmp_path / "sub").mkdir()
-    (tmp_path / "sub" / "base.toml").write_text('name = "mine"\nduration_s = 4.0\n[lead]\ngap_m = 20.0\n'
-                                                'segments = [{ change_to_kmh = 0.0, accel_mps2 = 6.0 }]\n')
+    (tmp_path / "sub" / "base.toml").write_text(
+        'name = "mine"\nduration_s = 4.0\n[lead]\ngap_m = 20.0\n'
+        "segments = [{ change_to_kmh = 0.0, accel_mps2 = 6.0 }]\n"
+    )
     head = '[set]\n"lead.segments.0.ramp_s" = 0.5\n"road_friction" = 0.7\n"sensor.target_rule" = "any"\n'
-    f = write(tmp_path, THREE + '"lead.segments.0.accel_mps2" = { dist = "choice", values = [2.0, 6.0] }\n',
-              base="sub/base.toml", method=method, head=head)
+    f = write(
+        tmp_path,
+        THREE + '"lead.segments.0.accel_mps2" = { dist = "choice", values = [2.0, 6.0] }\n',
+        base="sub/base.toml",
+        method=method,
+        head=head,
+    )
     cfg = load_batch_config(f)
     assert cfg.base == str((tmp_path / "sub" / "base.toml").resolve())
     d = cfg.to_dict()
@@ -453,8 +587,11 @@ def test_apply_overrides_indexes_lists():
     sc = apply_overrides(load_scenario("paper"), ["lead.segments.0.accel_mps2=6", "lead.start_delay_s=1.5"])
     assert sc.lead.segments[0].accel_mps2 == 6.0 and sc.lead.start_delay_s == 1.5
     assert load_scenario("paper", ["lead.segments.0={ hold_s = 2.0 }"]).lead.segments[0].hold_s == 2.0
-    with pytest.raises(ScenarioError, match=r"^--set lead.segments.3.accel_mps2: index 3 is out of range: "
-                                            r"lead.segments has 1 item\(s\), 0..0"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"^--set lead.segments.3.accel_mps2: index 3 is out of range: "
+        r"lead.segments has 1 item\(s\), 0..0",
+    ):
         apply_overrides(load_scenario("paper"), ["lead.segments.3.accel_mps2=6"])
     with pytest.raises(ScenarioError, match="lead.segments is a list; index it with a number 0..0, not 'first'"):
         apply_overrides(load_scenario("paper"), ["lead.segments.first.accel_mps2=6"])
@@ -470,14 +607,22 @@ def test_examples_load_and_their_first_samples_build(example, base):
     cfg = load_batch_config(EXAMPLES / example, n=16)
     assert cfg.controllers == ("smc", "lqr") and cfg.base == base
     full = load_batch_config(EXAMPLES / example)
-    assert full.samples(range(8)) == cfg.samples(range(8))   # sobol: the first samples do not depend on n
+    assert full.samples(range(8)) == cfg.samples(range(8))  # sobol: the first samples do not depend on n
 
 
 def test_lead_braking_example_samples_what_the_issue_asks():
     cfg = load_batch_config(EXAMPLES / "lead_braking_mc.toml", n=4)
-    for key in ("ego_speed_kmh", "lead.time_headway_s", "lead.segments.0.accel_mps2", "lead.start_delay_s",
-                "road_friction", "assumed_friction", "sensor.gap_noise_std_m", "sensor.latency_s",
-                "actuator.brake_lag_s"):
+    for key in (
+        "ego_speed_kmh",
+        "lead.time_headway_s",
+        "lead.segments.0.accel_mps2",
+        "lead.start_delay_s",
+        "road_friction",
+        "assumed_friction",
+        "sensor.gap_noise_std_m",
+        "sensor.latency_s",
+        "actuator.brake_lag_s",
+    ):
         assert cfg.fields[key].kind != "fixed", key
     sc = cfg.sample(1).scenario
     assert sc.traffic is None and sc.duration_s == 5.0 and sc.lead.speed_kmh == sc.ego_speed_kmh
@@ -489,6 +634,7 @@ def test_lead_braking_example_samples_what_the_issue_asks():
 @pytest.mark.parametrize("example", ["lead_braking_mc.toml", "traffic_mc.toml"])
 def test_one_sample_of_each_example_runs(example):
     from cosim.run import run_scenario
+
     cfg = load_batch_config(EXAMPLES / example, n=1)
     sample = cfg.sample(0)
     res = run_scenario(replace(sample.scenario, controller=cfg.controllers[0]))
@@ -498,8 +644,12 @@ def test_one_sample_of_each_example_runs(example):
 
 @pytest.mark.slow
 def test_building_10000_samples_is_quick(tmp_path):
-    f = write(tmp_path, THREE + '"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, high = 0.2 }\n'
-              '"lead.segments.0.accel_mps2" = { dist = "uniform", low = 2.0, high = 9.0 }\n', n=10_000)
+    f = write(
+        tmp_path,
+        THREE + '"sensor.latency_s" = { dist = "lognormal", mu = -3.5, sigma = 0.5, high = 0.2 }\n'
+        '"lead.segments.0.accel_mps2" = { dist = "uniform", low = 2.0, high = 9.0 }\n',
+        n=10_000,
+    )
     t = time.perf_counter()
     load_batch_config(f)
     assert time.perf_counter() - t < 10.0
@@ -507,12 +657,21 @@ def test_building_10000_samples_is_quick(tmp_path):
 
 def test_large_batches_check_only_the_first_samples_and_a_bad_sample_is_named():
     from cosim.batch_config import CHECK_FIRST, check_samples
-    big = batch_config_from_dict({"name": "t", "base": "paper", "controllers": ["smc"], "n": 200_000,
-                                  "fields": {"margin_m": {"dist": "uniform", "low": 0.5, "high": 2.0}}})
+
+    big = batch_config_from_dict(
+        {
+            "name": "t",
+            "base": "paper",
+            "controllers": ["smc"],
+            "n": 200_000,
+            "fields": {"margin_m": {"dist": "uniform", "low": 0.5, "high": 2.0}},
+        }
+    )
     assert check_samples(big) == CHECK_FIRST
     # built directly, nothing is checked until a sample is made; then the sample is named
-    raw = BatchConfig("raw", "paper", ("smc",), 3, 0, "random",
-                      {"ego_speed_kmh": Distribution("uniform", low=300.0, high=400.0)})
+    raw = BatchConfig(
+        "raw", "paper", ("smc",), 3, 0, "random", {"ego_speed_kmh": Distribution("uniform", low=300.0, high=400.0)}
+    )
     with pytest.raises(BatchConfigError, match=r"^raw: sample 1 \(ego_speed_kmh = 3\d\d\.\d+\): ego_speed_kmh = "):
         raw.sample(1)
     with pytest.raises(BatchConfigError, match=r"^x.toml: sample 0 \(ego_speed_kmh = "):

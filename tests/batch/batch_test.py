@@ -49,11 +49,19 @@ pytestmark = pytest.mark.usefixtures("worktree_on_path")
 BASE_SET = {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12}
 
 
-def config_dict(n: int = 8, controllers=("smc", "lqr"), seed: int = 3, name: str = "tiny",
-                low: float = 30.0, high: float = 60.0) -> dict:
+def config_dict(
+    n: int = 8, controllers=("smc", "lqr"), seed: int = 3, name: str = "tiny", low: float = 30.0, high: float = 60.0
+) -> dict:
     """A batch file's content in the real format of cosim.batch_config."""
-    return {"name": name, "base": "ccrs", "controllers": list(controllers), "n": n, "seed": seed,
-            "set": dict(BASE_SET), "fields": {"ego_speed_kmh": {"dist": "uniform", "low": low, "high": high}}}
+    return {
+        "name": name,
+        "base": "ccrs",
+        "controllers": list(controllers),
+        "n": n,
+        "seed": seed,
+        "set": dict(BASE_SET),
+        "fields": {"ego_speed_kmh": {"dist": "uniform", "low": low, "high": high}},
+    }
 
 
 def config(**kw) -> BatchConfig:
@@ -68,8 +76,10 @@ def write_config(tmp_path: Path, **kw) -> Path:
 
 def _cli_command(*args: str) -> list[str]:
     """``aeb-cosim ARGS`` in a subprocess, flushing parts every 0.2 s (so a kill finds some)."""
-    code = ("import sys; from cosim import batch; batch.FLUSH_S = 0.2; from cosim.cli import main; "
-            "sys.exit(main(sys.argv[1:]))")
+    code = (
+        "import sys; from cosim import batch; batch.FLUSH_S = 0.2; from cosim.cli import main; "
+        "sys.exit(main(sys.argv[1:]))"
+    )
     return [sys.executable, "-c", code, *args]
 
 
@@ -109,20 +119,27 @@ def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
     df = reference
     assert len(df) == 48 and not df.duplicated(["sample_id", "controller"]).any()
     assert (df["status"] == "ok").all(), df["error"].unique()
-    assert 0 < df["collision"].sum() < 48                                  # both outcomes occur
-    assert list(df.columns) == ["sample_id", "controller", "ego_speed_kmh", "weight", *OUTCOME_COLUMNS, "status",
-                                "error"]
+    assert 0 < df["collision"].sum() < 48  # both outcomes occur
+    assert list(df.columns) == [
+        "sample_id",
+        "controller",
+        "ego_speed_kmh",
+        "weight",
+        *OUTCOME_COLUMNS,
+        "status",
+        "error",
+    ]
     cfg = config(n=24)
-    drawn = {s.sample_id: s.values["ego_speed_kmh"] for s in cfg.samples()}   # the real config's draws
+    drawn = {s.sample_id: s.values["ego_speed_kmh"] for s in cfg.samples()}  # the real config's draws
     assert list(df["ego_speed_kmh"]) == [drawn[i] for i in df["sample_id"]] and len(set(drawn.values())) == 24
-    assert (df["sim_time_s"] > 4.0).all()                                # the runs played out
+    assert (df["sim_time_s"] > 4.0).all()  # the runs played out
     s = batch.run_batch(cfg, tmp_path / "w2", workers=2, chunk_size=5, progress=False)
     pd.testing.assert_frame_equal(s.table, reference)
     pd.testing.assert_frame_equal(_table(tmp_path / "w2"), reference)
     assert len(_parts(tmp_path / "w2")) >= 1
     man = tomllib.loads((tmp_path / "w2" / "batch.toml").read_text())
     assert man["command"] == "batch" and man["inputs"]["config"] == cfg.to_dict()
-    assert batch_config_from_dict(man["inputs"]["config"]).samples() == cfg.samples()   # what a worker rebuilds
+    assert batch_config_from_dict(man["inputs"]["config"]).samples() == cfg.samples()  # what a worker rebuilds
     assert {"aeb_cosim", "sumo", "python"} <= set(man["versions"]) and "started" in man and "finished" in man
     log = (tmp_path / "w2" / "batch.log").read_text()
     assert "start:" in log and "part part-" in log and "summary:" in log
@@ -130,7 +147,7 @@ def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
 
 def test_guided_chunks_cover_every_sample_once_and_shrink_towards_the_end():
     todo = {i: ("smc", "lqr") for i in range(5000)}
-    todo.update({i: ("lqr",) for i in range(100, 140)})   # a resumed batch: some samples miss one controller
+    todo.update({i: ("lqr",) for i in range(100, 140)})  # a resumed batch: some samples miss one controller
     size = batch.auto_chunk_size(len(todo), 2)
     chunks = batch.plan_chunks(todo, size, guided_workers=2)
     ids = sorted(i for c in chunks for i in c.ids)
@@ -139,11 +156,11 @@ def test_guided_chunks_cover_every_sample_once_and_shrink_towards_the_end():
     sizes = [len(c.ids) for c in chunks]
     assert max(sizes) == size == 500 and sizes[-1] <= batch.MIN_GUIDED_CHUNK
     tail = [len(c.ids) for c in chunks if c.ids[0] >= 2500]
-    assert tail == sorted(tail, reverse=True) and sum(tail[-4:]) < size   # the last four: less than one full chunk
+    assert tail == sorted(tail, reverse=True) and sum(tail[-4:]) < size  # the last four: less than one full chunk
     # in the order they run, whatever their controllers: the resumed samples' small chunks come at
     # the end too (before, ordered by first sample id, their 8-sample chunk ran among the first)
     assert sizes == sorted(sizes, reverse=True)
-    fixed = batch.plan_chunks(todo, 700)   # a size given: no guiding (4960 samples with both, 40 with one)
+    fixed = batch.plan_chunks(todo, 700)  # a size given: no guiding (4960 samples with both, 40 with one)
     assert sorted(len(c.ids) for c in fixed) == [40, 60] + [700] * 7
 
 
@@ -153,8 +170,15 @@ def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
     store = batch.PartStore(tmp_path / "r.parquet", schema)
     s = cfg.sample(0)
     store.write(batch.failed_rows(s, ["smc"], "RuntimeError: boom"))
-    ok = {"sample_id": 1, "controller": "smc", **cfg.sample(1).values, **{k: 1 for k in OUTCOME_COLUMNS},
-          "end_reason": "duration", "status": "ok", "error": ""}
+    ok = {
+        "sample_id": 1,
+        "controller": "smc",
+        **cfg.sample(1).values,
+        **{k: 1 for k in OUTCOME_COLUMNS},
+        "end_reason": "duration",
+        "status": "ok",
+        "error": "",
+    }
     store.write([ok])
     for p in store.parts():
         assert pq.read_schema(p).equals(schema, check_metadata=False)
@@ -164,9 +188,10 @@ def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
 
 def test_sampled_column_types():
     import pyarrow as pa
+
     assert batch.arrow_type([1, 2], "ego_lane") == pa.int64()
     assert batch.arrow_type([1, 2.5], "x") == pa.float64()
-    assert batch.arrow_type(["dry", 0.5], "road_friction") == pa.string()   # a preset name or a number
+    assert batch.arrow_type(["dry", 0.5], "road_friction") == pa.string()  # a preset name or a number
     assert batch.arrow_type([True, False], "b") == pa.bool_()
     with pytest.raises(batch.BatchError, match="sampled field x"):
         batch.arrow_type([object()], "x")
@@ -176,8 +201,9 @@ def test_sampled_column_types():
 def _start(tmp_path: Path, args: list[str], env: dict | None = None) -> tuple[subprocess.Popen, Path]:
     err = tmp_path / "stderr.txt"
     with open(tmp_path / "stdout.txt", "w") as fo, open(err, "w") as fe:
-        proc = subprocess.Popen(_cli_command(*args), stdout=fo, stderr=fe, cwd=tmp_path, preexec_fn=_default_sigint,
-                                env=env)
+        proc = subprocess.Popen(
+            _cli_command(*args), stdout=fo, stderr=fe, cwd=tmp_path, preexec_fn=_default_sigint, env=env
+        )
     return proc, err
 
 
@@ -210,7 +236,7 @@ def test_sigkill_then_the_same_command_resumes_to_the_same_table(tmp_path, refer
     r = subprocess.run(_cli_command("batch", *args), capture_output=True, text=True, cwd=tmp_path, timeout=TIMEOUT_S)
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"resuming: {n_kept} of 24 rows done" in r.stderr
-    for name, stamp in kept.items():                       # finished parts were not rewritten
+    for name, stamp in kept.items():  # finished parts were not rewritten
         assert (out / batch.RESULTS_DIR / name).stat().st_mtime_ns == stamp
     pd.testing.assert_frame_equal(_table(out), reference_smc)
     assert not _temp_files(out)
@@ -232,8 +258,7 @@ def test_ctrl_c_exits_130_keeps_the_rows_and_resumes(tmp_path, reference_smc):
     assert last == f"aeb-cosim batch: interrupted: {n_kept} of 24 rows kept in {out}/; run the same command to resume"
     assert 2 <= n_kept < 24 and not _temp_files(out)
     # the CLI's config (load_batch_config of the file) and a dict-built one are the same batch: it resumes
-    assert batch.run_batch(config(n=24, controllers=("smc",)), out, workers=2,
-                           progress=False).resumed_rows == n_kept
+    assert batch.run_batch(config(n=24, controllers=("smc",)), out, workers=2, progress=False).resumed_rows == n_kept
     assert load_batch_config(cfg).to_dict() == config(n=24, controllers=("smc",)).to_dict()
     pd.testing.assert_frame_equal(_table(out), reference_smc)
 
@@ -276,7 +301,7 @@ def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypat
     # the same command again, the worker healthy: only the failed row runs again, no duplicate
     monkeypatch.delenv(batch.CRASH_ENV)
     capsys.readouterr()
-    s = batch.run_batch(cfg, out, workers=1, progress=True)   # a tqdm bar
+    s = batch.run_batch(cfg, out, workers=1, progress=True)  # a tqdm bar
     assert s.ran_rows == 1 and (s.table["status"] == "ok").all() and len(_table(out)) == 6
     err = capsys.readouterr().err
     assert "resuming: 5 of 6 rows done" in err and "1 failed row(s) run again" in err
@@ -287,11 +312,10 @@ def test_a_worker_that_dies_once_is_retried_and_the_sample_succeeds(tmp_path, mo
     monkeypatch.setenv(batch.CRASH_ENV, "1")
     monkeypatch.setenv(batch.CRASH_ONCE_ENV, str(tmp_path / "crashed"))
     cfg = config(n=4, controllers=("smc",))
-    s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=4,
-                        progress=False)
+    s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=4, progress=False)
     assert (tmp_path / "crashed").exists()
     assert (s.table["status"] == "ok").all() and list(s.table["sample_id"]) == [0, 1, 2, 3]
-    err = capsys.readouterr().err            # not a terminal: plain progress lines
+    err = capsys.readouterr().err  # not a terminal: plain progress lines
     assert "batch: 4/4 samples (100 %), 0 failed," in err and "collisions" in err and "samples/s" in err
 
 
@@ -309,6 +333,7 @@ def test_full_disk_is_one_line_exit_1_and_earlier_parts_stay(tmp_path, monkeypat
 
     monkeypatch.setattr(pq, "write_table", full)
     from cosim.cli import main
+
     monkeypatch.setattr(batch, "run_batch", _with(batch.run_batch, flush_s=0.0))
     rc = main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--chunk-size", "1"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -325,12 +350,14 @@ def test_full_disk_is_one_line_exit_1_and_earlier_parts_stay(tmp_path, monkeypat
 def _with(func, **fixed):
     def call(*a, **kw):
         return func(*a, **{**kw, **fixed})
+
     return call
 
 
 # -- the folder ---------------------------------------------------------------------------------
 def test_a_different_config_is_refused_naming_it_and_force_replaces(tmp_path, capsys):
     from cosim.cli import main
+
     cfg = write_config(tmp_path, n=2, controllers=("smc",))
     out = tmp_path / "out"
     assert main(["batch", str(cfg), "--out", str(out), "--workers", "1"]) == 0
@@ -348,7 +375,7 @@ def test_a_different_config_is_refused_naming_it_and_force_replaces(tmp_path, ca
     assert main(["batch", str(other), "--out", str(out), "--workers", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--force" in err
-    assert 'inputs.config.fields.ego_speed_kmh.high: 60.0 -> 61.0' in err
+    assert "inputs.config.fields.ego_speed_kmh.high: 60.0 -> 61.0" in err
     assert 'inputs.config.set."sensor.range_m": 12 -> 13' in err
     assert main(["batch", str(cfg), "--out", str(out), "--workers", "1", "--seed", "9", "--force"]) == 0
     assert (out / "mine.txt").read_text() == "user file"
@@ -358,6 +385,7 @@ def test_a_different_config_is_refused_naming_it_and_force_replaces(tmp_path, ca
 
 def test_a_bad_config_or_argument_fails_before_anything_is_written(tmp_path, capsys):
     from cosim.cli import main
+
     bad = tmp_path / "bad.toml"
     d = config_dict()
     d["n"] = 0
@@ -368,8 +396,12 @@ def test_a_bad_config_or_argument_fails_before_anything_is_written(tmp_path, cap
     assert len(err) == 1 and "n = 0" in err[0]
     assert not out.exists()
     good = write_config(tmp_path)
-    for argv, what in ((["--workers", "0"], "--workers"), (["--n", "0"], "--n"), (["--chunk-size", "x"], "--chunk-size"),
-                       (["--controller", "smc"], "--controller")):
+    for argv, what in (
+        (["--workers", "0"], "--workers"),
+        (["--n", "0"], "--n"),
+        (["--chunk-size", "x"], "--chunk-size"),
+        (["--controller", "smc"], "--controller"),
+    ):
         with pytest.raises(SystemExit) if what != "--controller" else _nothing():
             rc = main(["batch", str(good), "--out", str(out), *argv])
             assert rc == 2
@@ -387,6 +419,7 @@ class _nothing:
 
 def test_default_out_is_results_config_name(tmp_path, monkeypatch):
     from cosim.cli import main
+
     cfg = write_config(tmp_path, n=1, controllers=("smc",), name="named")
     monkeypatch.chdir(tmp_path)
     assert main(["batch", str(cfg), "--workers", "1"]) == 0
@@ -396,13 +429,15 @@ def test_default_out_is_results_config_name(tmp_path, monkeypatch):
 # -- traces and replay -------------------------------------------------------------------------
 def test_traces_and_replay_reproduce_a_sample(tmp_path, capsys):
     from cosim.cli import main
+
     cfg = write_config(tmp_path, n=3, controllers=("smc",), low=45.0, high=65.0)
     out = tmp_path / "out"
     assert main(["batch", str(cfg), "--out", str(out), "--workers", "2", "--traces", "collisions"]) == 0
     df = _table(out)
     hits = df[df["collision"]]
-    assert len(hits) and sorted(p.name for p in (out / "traces").glob("*.parquet")) == \
-        sorted(f"{s}_{c}.parquet" for s, c in zip(hits["sample_id"], hits["controller"]))
+    assert len(hits) and sorted(p.name for p in (out / "traces").glob("*.parquet")) == sorted(
+        f"{s}_{c}.parquet" for s, c in zip(hits["sample_id"], hits["controller"])
+    )
     sid = int(hits["sample_id"].iloc[0])
     capsys.readouterr()
     assert main(["batch", str(out), "--replay", str(sid)]) == 0
@@ -410,6 +445,7 @@ def test_traces_and_replay_reproduce_a_sample(tmp_path, capsys):
     rdir = out / "replay" / str(sid)
     assert str(rdir / "scenario.toml") in text and "collision True" in text
     import json
+
     summary = json.loads((rdir / "summary.json").read_text())
     for rec in summary:
         row = df[(df["sample_id"] == sid) & (df["controller"] == rec["controller"])].iloc[0]
@@ -427,8 +463,14 @@ def test_traces_and_replay_reproduce_a_sample(tmp_path, capsys):
 # -- Dask -----------------------------------------------------------------------------------------
 def test_dask_local_cluster_gives_the_same_table(tmp_path, reference_smc):
     # SMC alone: the same rows as the local run's SMC rows (and no LQR gain schedule to build per worker)
-    s = batch.run_batch(config(n=24, controllers=("smc",)), tmp_path / "dask", workers=2,
-                        scheduler="local", chunk_size=4, progress=False)
+    s = batch.run_batch(
+        config(n=24, controllers=("smc",)),
+        tmp_path / "dask",
+        workers=2,
+        scheduler="local",
+        chunk_size=4,
+        progress=False,
+    )
     pd.testing.assert_frame_equal(s.table, reference_smc)
     pd.testing.assert_frame_equal(_table(tmp_path / "dask"), reference_smc)
     assert tomllib.loads((tmp_path / "dask" / "batch.toml").read_text())["settings"]["scheduler"] == "local"
@@ -437,8 +479,9 @@ def test_dask_local_cluster_gives_the_same_table(tmp_path, reference_smc):
 @pytest.mark.slow
 def test_dask_worker_death_becomes_a_failed_row(tmp_path, monkeypatch):
     monkeypatch.setenv(batch.CRASH_ENV, "2")
-    s = batch.run_batch(config(n=6, controllers=("smc",)), tmp_path / "dask", workers=2,
-                        scheduler="local", chunk_size=3, progress=False)
+    s = batch.run_batch(
+        config(n=6, controllers=("smc",)), tmp_path / "dask", workers=2, scheduler="local", chunk_size=3, progress=False
+    )
     df = s.table
     assert list(df["sample_id"]) == list(range(6)) and list(df.loc[df["status"] != "ok", "sample_id"]) == [2]
     # the task's helper process died, not the Dask worker (cosim.batch_worker.Helper)
@@ -468,29 +511,29 @@ def test_a_dask_task_runs_its_chunk_in_a_helper_process(monkeypatch, reference):
     cfg = config(n=24)
     d = cfg.to_dict()
     ids = [3, 4, 5]
-    with ThreadPoolExecutor(max_workers=1) as pool:   # one Dask worker thread
-        task = lambda *a: pool.submit(on_thread, *a).result(timeout=TIMEOUT_S)   # noqa: E731
+    with ThreadPoolExecutor(max_workers=1) as pool:  # one Dask worker thread
+        task = lambda *a: pool.submit(on_thread, *a).result(timeout=TIMEOUT_S)  # noqa: E731
         rows = task(d, ids, ["smc", "lqr"], "none", None, None, cfg.unit_points(ids))
         assert isinstance(rows, list), rows
         got = pd.DataFrame(rows)
         want = reference[reference["sample_id"].isin(ids)]
         assert len(got) == 6 and (got["status"] == "ok").all()
-        assert (got["sim_time_s"] > 3.0).all()   # the runs played out (the ego meets the target at about 4 s)
+        assert (got["sim_time_s"] > 3.0).all()  # the runs played out (the ego meets the target at about 4 s)
         for col in ("sample_id", "controller", "collision", "min_gap_m", "sim_time_s", "end_reason"):
             assert got.sort_values(["sample_id", "controller"])[col].tolist() == want[col].tolist(), col
         helper = pool.submit(helper_of_thread).result()
         pid = helper.proc.pid
         lib = allocator.worker_preload()[1]
-        if lib is not None:   # the helper started with it, as local workers do
+        if lib is not None:  # the helper started with it, as local workers do
             assert str(lib) in Path(f"/proc/{pid}/maps").read_text()
         assert task(d, [6], ["smc"], "none", None, None, None)[0]["sample_id"] == 6
-        assert pool.submit(helper_of_thread).result() is helper and helper.proc.poll() is None   # reused
-        monkeypatch.setenv(batch.CRASH_ENV, "7")   # the next helper dies at sample 7 (it reads this at its start)
+        assert pool.submit(helper_of_thread).result() is helper and helper.proc.poll() is None  # reused
+        monkeypatch.setenv(batch.CRASH_ENV, "7")  # the next helper dies at sample 7 (it reads this at its start)
         other = config(n=24, seed=4).to_dict()
         err = task(other, [7], ["smc"], "none", None, None, None)
         assert isinstance(err, batch_worker.WorkerDied) and "died (exit code 3)" in str(err), err
-        assert helper.proc.poll() is not None   # the last batch's helper was stopped
-        assert pool.submit(helper_of_thread).result() is None   # the dead one is not kept
+        assert helper.proc.poll() is not None  # the last batch's helper was stopped
+        assert pool.submit(helper_of_thread).result() is None  # the dead one is not kept
         monkeypatch.delenv(batch.CRASH_ENV)
         rows = task(other, [7], ["smc"], "none", None, None, None)
         assert isinstance(rows, list) and rows[0]["status"] == "ok" and rows[0]["sim_time_s"] > 3.0
@@ -528,7 +571,7 @@ def test_small_parts_are_merged_at_the_end_and_the_table_is_unchanged(tmp_path, 
     assert pq.read_schema(parts[0]).equals(batch.results_schema(cfg), check_metadata=False)
     log = (tmp_path / "c" / "batch.log").read_text()
     merged = int(log.split("compacted: ")[1].split()[0])
-    assert merged >= 3 and log.count("part part-") == merged   # every flushed part went into it
+    assert merged >= 3 and log.count("part part-") == merged  # every flushed part went into it
     # without compaction, the same batch keeps its parts
     batch.run_batch(cfg, tmp_path / "k", workers=1, chunk_size=3, flush_s=0.0, progress=False, compact=False)
     assert len(_parts(tmp_path / "k")) >= 3
@@ -555,8 +598,8 @@ def test_a_compaction_cut_short_is_finished_by_the_next_command(tmp_path, refere
         batch.PartStore(out / batch.RESULTS_DIR, batch.results_schema(cfg)).compact()
     monkeypatch.setattr(Path, "unlink", real_unlink)
     assert len(_parts(out)) == len(before) + 1
-    assert len(pd.read_parquet(out / batch.RESULTS_DIR)) == 96        # every row twice, for now
-    s = batch.run_batch(cfg, out, workers=1, progress=False)             # the same command again
+    assert len(pd.read_parquet(out / batch.RESULTS_DIR)) == 96  # every row twice, for now
+    s = batch.run_batch(cfg, out, workers=1, progress=False)  # the same command again
     assert s.ran_rows == 0 and s.resumed_rows == 48
     pd.testing.assert_frame_equal(_table(out), reference)
     assert len(_parts(out)) == 1
@@ -608,7 +651,7 @@ def test_scheduler_probe_names_what_is_not_a_dask_scheduler():
         probe_dask_scheduler(f"tcp://127.0.0.1:{closed_port}")
     assert _time.monotonic() - t0 < 2.0
 
-    silent_port, srv1 = _serve(lambda conn: conn.recv(100))   # waits for a request, as HTTP does
+    silent_port, srv1 = _serve(lambda conn: conn.recv(100))  # waits for a request, as HTTP does
     t0 = _time.monotonic()
     with pytest.raises(BatchError, match="no Dask handshake within 0.5 s"):
         probe_dask_scheduler(f"tcp://127.0.0.1:{silent_port}", timeout_s=0.5)
@@ -621,7 +664,7 @@ def test_scheduler_probe_names_what_is_not_a_dask_scheduler():
     with pytest.raises(BatchError, match="expected tcp://HOST:PORT"):
         probe_dask_scheduler("tcp://nohostport")
     with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster:
-        probe_dask_scheduler(cluster.scheduler_address)   # no error
+        probe_dask_scheduler(cluster.scheduler_address)  # no error
 
 
 def test_local_workers_are_capped_by_the_work_and_the_memory():
@@ -632,7 +675,7 @@ def test_local_workers_are_capped_by_the_work_and_the_memory():
     assert local_worker_count(2, 16, 100e9) == (2, "")
     n, why = local_worker_count(1000, 640, 24e9)
     assert n == int(24e9 // WORKER_MEMORY_BYTES) and "24.0 GB available" in why
-    assert local_worker_count(4, 8, 1e6)[0] == 1   # always at least one
+    assert local_worker_count(4, 8, 1e6)[0] == 1  # always at least one
 
 
 def test_a_batch_with_more_workers_than_samples_starts_one_per_chunk(tmp_path, capsys):
@@ -667,6 +710,9 @@ def test_the_summary_lists_the_controllers_in_the_files_order(tmp_path, capsys):
 
     cfg = write_config(tmp_path, n=2, controllers=("smc", "lqr"))
     assert main(["batch", str(cfg), "--workers", "1", "--out", str(tmp_path / "out")]) == 0
-    lines = [line.split(":")[0].strip() for line in capsys.readouterr().out.splitlines()
-             if line.startswith("  ") and "rows" in line]
+    lines = [
+        line.split(":")[0].strip()
+        for line in capsys.readouterr().out.splitlines()
+        if line.startswith("  ") and "rows" in line
+    ]
     assert lines == ["smc", "lqr"]

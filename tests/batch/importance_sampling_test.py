@@ -30,8 +30,14 @@ import pytest
 from scipy import stats
 
 import cosim
-from analysis.importance import (effective_runs, effective_sample_size, is_rate_interval, plain_mc_runs_needed,
-                                 relative_half_width, runs_needed)
+from analysis.importance import (
+    effective_runs,
+    effective_sample_size,
+    is_rate_interval,
+    plain_mc_runs_needed,
+    relative_half_width,
+    runs_needed,
+)
 from analysis.rates import rate_interval
 from cosim import batch
 from cosim.batch_config import BatchConfigError, Distribution, batch_config_from_dict
@@ -71,13 +77,20 @@ def draw(dist: Distribution, n: int, rng) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -- (a) unbiased, with a known answer ------------------------------------------------------------
-@pytest.mark.parametrize("nominal, proposal, t, exact", [
-    # P(X > 3), X ~ N(0, 1): 1.35e-3; proposal N(3, 1)
-    (dict(kind="normal", mean=0.0, std=1.0), dict(kind="normal", mean=3.0, std=1.0), 3.0, stats.norm.sf(3.0)),
-    # X ~ N(1, 0.5) truncated to [0.5, 3]: P(X > 2.5); proposal uniform on [0.5, 3] (truncated density normalised)
-    (dict(kind="normal", mean=1.0, std=0.5, low=0.5, high=3.0), dict(kind="uniform", low=0.5, high=3.0), 2.5,
-     stats.truncnorm.sf(2.5, -1.0, 4.0, loc=1.0, scale=0.5)),
-])
+@pytest.mark.parametrize(
+    "nominal, proposal, t, exact",
+    [
+        # P(X > 3), X ~ N(0, 1): 1.35e-3; proposal N(3, 1)
+        (dict(kind="normal", mean=0.0, std=1.0), dict(kind="normal", mean=3.0, std=1.0), 3.0, stats.norm.sf(3.0)),
+        # X ~ N(1, 0.5) truncated to [0.5, 3]: P(X > 2.5); proposal uniform on [0.5, 3] (truncated density normalised)
+        (
+            dict(kind="normal", mean=1.0, std=0.5, low=0.5, high=3.0),
+            dict(kind="uniform", low=0.5, high=3.0),
+            2.5,
+            stats.truncnorm.sf(2.5, -1.0, 4.0, loc=1.0, scale=0.5),
+        ),
+    ],
+)
 def test_the_weighted_estimate_is_unbiased_and_its_interval_covers(nominal, proposal, t, exact):
     kind = nominal.pop("kind")
     dist = Distribution(kind, **nominal, proposal=Distribution(proposal.pop("kind"), **proposal))
@@ -95,10 +108,10 @@ def test_the_weighted_estimate_is_unbiased_and_its_interval_covers(nominal, prop
         events += int(ev.sum())
     est = np.array(est)
     se = est.std(ddof=1) / math.sqrt(reps)
-    assert events > 20 * reps * n * exact            # the proposal made the event frequent
-    assert abs(est.mean() - exact) < 4 * se          # unbiased: the mean of the estimates is the tail
-    assert se < 0.05 * exact                         # ... and that check was sharp
-    assert abs(cover / reps - 0.95) < 0.03           # coverage about nominal (SE 0.009)
+    assert events > 20 * reps * n * exact  # the proposal made the event frequent
+    assert abs(est.mean() - exact) < 4 * se  # unbiased: the mean of the estimates is the tail
+    assert se < 0.05 * exact  # ... and that check was sharp
+    assert abs(cover / reps - 0.95) < 0.03  # coverage about nominal (SE 0.009)
     assert cover / reps >= cover_normal / reps - 0.01
 
 
@@ -115,7 +128,7 @@ def test_few_events_wilson_with_effective_runs_covers_better_than_the_normal_int
         wil += lo <= exact <= hi
         _, lo, hi = is_rate_interval(x > 3.0, w, 0.95, method="normal")
         nor += lo <= exact <= hi
-    assert wil > nor                          # measured 0.90 against 0.89 (and 0.94 / 0.91 at 100 runs, mean 1.5)
+    assert wil > nor  # measured 0.90 against 0.89 (and 0.94 / 0.91 at 100 runs, mean 1.5)
     assert wil / reps > 0.87
 
 
@@ -130,8 +143,8 @@ def test_batch_sampler_weights_have_mean_one_and_give_the_nominal_probability():
     assert abs(w.mean() - 1.0) < 4 * se and se < 0.2
     accel = np.array([s.values[ACCEL] for s in samples])
     r_a = np.exp([cfg.fields[ACCEL].log_weight(a) for a in accel])
-    q8 = stats.truncnorm.sf(8.0, -2.75, 0.75, loc=7.5, scale=2.0)   # the proposal's P(accel > 8): 0.227
-    assert abs(np.mean(accel > 8.0) - q8) < 4 * math.sqrt(q8 * (1 - q8) / len(w))   # drawn from it (nominal 1/7)
+    q8 = stats.truncnorm.sf(8.0, -2.75, 0.75, loc=7.5, scale=2.0)  # the proposal's P(accel > 8): 0.227
+    assert abs(np.mean(accel > 8.0) - q8) < 4 * math.sqrt(q8 * (1 - q8) / len(w))  # drawn from it (nominal 1/7)
     assert abs(r_a.mean() - 1.0) < 4 * r_a.std(ddof=1) / math.sqrt(len(w))
     p, lo, hi = is_rate_interval(accel > 8.0, r_a, 0.999)
     assert lo <= 1.0 / 7.0 <= hi and hi - lo < 0.03
@@ -172,9 +185,9 @@ def test_interval_helpers_reduce_to_plain_monte_carlo_and_hand_worked_numbers():
     assert effective_sample_size([1.0, 0.0, 0.0, 0.0]) == pytest.approx(1.0)
     assert effective_runs(ev, ones) == pytest.approx(1000.0)
     # plain MC at p = 1e-3, l = 0.3, 90 %: 1.645^2 x 0.999 / (1e-3 x 0.09) = 30,036 runs
-    assert plain_mc_runs_needed(1e-3, 0.3, 0.90) == pytest.approx(1.6448536 ** 2 * 0.999 / 9e-5, rel=1e-6)
+    assert plain_mc_runs_needed(1e-3, 0.3, 0.90) == pytest.approx(1.6448536**2 * 0.999 / 9e-5, rel=1e-6)
     assert 30000 < plain_mc_runs_needed(1e-3, 0.3, 0.90) < 30100
-    need = runs_needed(ev, ones, 0.3, 0.90)   # weights 1: the same need, up to s^2's n / (n - 1)
+    need = runs_needed(ev, ones, 0.3, 0.90)  # weights 1: the same need, up to s^2's n / (n - 1)
     assert need["runs_is"] == pytest.approx(need["runs_plain_mc"] * 1000 / 999, rel=1e-9)
     # half the events, each of weight 2: the same estimate, twice the variance per run
     ev2 = np.r_[np.ones(7, bool), np.zeros(1993, bool)]
@@ -184,11 +197,15 @@ def test_interval_helpers_reduce_to_plain_monte_carlo_and_hand_worked_numbers():
     assert relative_half_width(ev2, w2) > relative_half_width(ev, ones)
     assert math.isinf(relative_half_width(np.zeros(10, bool), np.ones(10)))
     _, lo, hi = is_rate_interval(np.zeros(100, bool), np.ones(100))
-    assert lo == 0.0 and hi == pytest.approx(rate_interval(0, 100)[2])   # exactly 0, not a rounding residue
+    assert lo == 0.0 and hi == pytest.approx(rate_interval(0, 100)[2])  # exactly 0, not a rounding residue
     for n in (7, 142, 1000):
         assert is_rate_interval(np.zeros(n, bool), np.ones(n))[1] == 0.0
-    for bad, word in (((ev, ones[:-1]), "same length"), ((ev, -ones), "weights"), ((ev, ones * np.inf), "weights"),
-                      ((np.full(1000, 2), ones), "events")):
+    for bad, word in (
+        ((ev, ones[:-1]), "same length"),
+        ((ev, -ones), "weights"),
+        ((ev, ones * np.inf), "weights"),
+        ((np.full(1000, 2), ones), "events"),
+    ):
         with pytest.raises(ValueError, match=word):
             is_rate_interval(*bad)
     with pytest.raises(ValueError, match="confidence"):
@@ -202,8 +219,10 @@ def test_lead_braking_weighted_estimate_agrees_with_plain_monte_carlo(tmp_path):
     """LQR, road wet half the time and believed dry half the time: about 2 % collisions
     (nearly all wet believed dry). 400 plain runs against 400 from a proposal that makes
     the wet-believed-dry trips 64 % of the runs and tilts the deceleration and headway."""
-    nominal = {"road_friction": {"dist": "choice", "values": ["dry", "wet"], "p": [0.5, 0.5]},
-               "assumed_friction": {"dist": "choice", "values": ["same", "dry"], "p": [0.5, 0.5]}}
+    nominal = {
+        "road_friction": {"dist": "choice", "values": ["dry", "wet"], "p": [0.5, 0.5]},
+        "assumed_friction": {"dist": "choice", "values": ["same", "dry"], "p": [0.5, 0.5]},
+    }
     data = rare_dict(**nominal)
     tilted = copy.deepcopy(data)
     tilted["fields"]["road_friction"]["proposal"] = {"dist": "choice", "values": ["dry", "wet"], "p": [0.2, 0.8]}
@@ -218,55 +237,146 @@ def test_lead_braking_weighted_estimate_agrees_with_plain_monte_carlo(tmp_path):
     k = int(plain["collision"].sum())
     p_mc, lo_mc, hi_mc = rate_interval(k, len(plain), 0.95)
     p_is, lo_is, hi_is = is_rate_interval(tilt["collision"], tilt["weight"], 0.95)
-    assert 3 <= k <= 25                                         # a rate of about 1-5 %
-    assert tilt["collision"].sum() >= 4 * k                     # the proposal makes collisions frequent
-    assert lo_mc <= p_is <= hi_mc                               # agreement within the intervals
+    assert 3 <= k <= 25  # a rate of about 1-5 %
+    assert tilt["collision"].sum() >= 4 * k  # the proposal makes collisions frequent
+    assert lo_mc <= p_is <= hi_mc  # agreement within the intervals
     assert lo_is <= hi_mc and lo_mc <= hi_is
-    assert hi_is - lo_is < 0.7 * (hi_mc - lo_mc)                # and the weighted interval is the narrower
+    assert hi_is - lo_is < 0.7 * (hi_mc - lo_mc)  # and the weighted interval is the narrower
     # the collisions are the wet roads believed dry, under both samplers
     wd = tilt[tilt["collision"]]
     assert ((wd["road_friction"] == "wet") & (wd["assumed_friction"] == "dry")).mean() > 0.8
 
 
 # -- (c) validation: the proposal covers the nominal's support ---------------------------------------
-@pytest.mark.parametrize("name, table, words", [
-    (ACCEL, {"dist": "uniform", "low": 2.0, "high": 9.0,
-             "proposal": {"dist": "uniform", "low": 3.0, "high": 12.0}}, ["support [3, 12]", "[2, 9]", "low <= 2"]),
-    (HEADWAY, {"dist": "normal", "mean": 1.2, "std": 0.3, "low": 0.6, "high": 2.5,
-               "proposal": {"dist": "normal", "mean": 1.5, "std": 0.3, "low": 0.8, "high": 2.5}}, ["[0.6, 2.5]"]),
-    ("lead.gap_m", {"dist": "uniform", "low": 10.0, "high": 40.0,
-                    "proposal": {"dist": "normal", "mean": 20.0, "std": 5.0, "low": 10.0, "high": 30.0}},
-     ["high >= 40"]),
-    (LATENCY, {"dist": "lognormal", "mu": -3.5, "sigma": 0.5, "high": 0.2,
-               "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "low": 0.01, "high": 0.2}},
-     ["low <= 0"]),
-    (LATENCY, {"dist": "lognormal", "mu": -3.5, "sigma": 0.5, "high": 0.2,
-               "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "high": 0.15}}, ["high >= 0.2"]),
-    ("road_friction", {"dist": "choice", "values": ["dry", "wet"], "p": [0.7, 0.3],
-                       "proposal": {"dist": "choice", "values": ["dry", "wet"], "p": [1.0, 0.0]}},
-     ["never draws 'wet'"]),
-    ("road_friction", {"dist": "choice", "values": ["dry", "wet"], "p": [0.7, 0.3],
-                       "proposal": {"dist": "choice", "values": ["dry", "ice"]}}, ["never draws 'wet'"]),
-    (ACCEL, {"dist": "uniform", "low": 2.0, "high": 9.0,
-             "proposal": {"dist": "choice", "values": [2.0, 9.0]}}, ["must be one of"]),
-    ("road_friction", {"dist": "choice", "values": ["dry", "wet"],
-                       "proposal": {"dist": "uniform", "low": 0.1, "high": 1.0}}, ["must be a choice"]),
-    ("lead.speed_offset_kmh", {"dist": "fixed", "value": 0.0,
-                               "proposal": {"dist": "uniform", "low": -1.0, "high": 1.0}}, ["takes no proposal"]),
-    (ACCEL, {"dist": "uniform", "low": 2.0, "high": 9.0,
-             "proposal": {"dist": "normal", "mean": 7.0, "std": -1.0, "low": 2.0, "high": 9.0}},
-     [".proposal.std = -1", "expected > 0"]),
-    (ACCEL, {"dist": "uniform", "low": 2.0, "high": 9.0, "proposal": {"dist": "uniform", "low": 2.0}},
-     [".proposal.high is required"]),
-    # covers the support but also draws invalid values: the validation of the drawn values
-    (LATENCY, {"dist": "lognormal", "mu": -3.5, "sigma": 0.5, "high": 0.2,
-               "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "high": 5.0}},
-     ["the proposal lognormal", "5.0"]),
-    # a far too narrow proposal: the weight at its extremes overflows
-    ("ego_speed_kmh", {"dist": "normal", "mean": 50.0, "std": 10.0, "low": 30.0, "high": 80.0,
-                       "proposal": {"dist": "normal", "mean": 50.0, "std": 0.2, "low": 30.0, "high": 80.0}},
-     ["not finite", "widen the proposal"]),
-])
+@pytest.mark.parametrize(
+    "name, table, words",
+    [
+        (
+            ACCEL,
+            {"dist": "uniform", "low": 2.0, "high": 9.0, "proposal": {"dist": "uniform", "low": 3.0, "high": 12.0}},
+            ["support [3, 12]", "[2, 9]", "low <= 2"],
+        ),
+        (
+            HEADWAY,
+            {
+                "dist": "normal",
+                "mean": 1.2,
+                "std": 0.3,
+                "low": 0.6,
+                "high": 2.5,
+                "proposal": {"dist": "normal", "mean": 1.5, "std": 0.3, "low": 0.8, "high": 2.5},
+            },
+            ["[0.6, 2.5]"],
+        ),
+        (
+            "lead.gap_m",
+            {
+                "dist": "uniform",
+                "low": 10.0,
+                "high": 40.0,
+                "proposal": {"dist": "normal", "mean": 20.0, "std": 5.0, "low": 10.0, "high": 30.0},
+            },
+            ["high >= 40"],
+        ),
+        (
+            LATENCY,
+            {
+                "dist": "lognormal",
+                "mu": -3.5,
+                "sigma": 0.5,
+                "high": 0.2,
+                "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "low": 0.01, "high": 0.2},
+            },
+            ["low <= 0"],
+        ),
+        (
+            LATENCY,
+            {
+                "dist": "lognormal",
+                "mu": -3.5,
+                "sigma": 0.5,
+                "high": 0.2,
+                "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "high": 0.15},
+            },
+            ["high >= 0.2"],
+        ),
+        (
+            "road_friction",
+            {
+                "dist": "choice",
+                "values": ["dry", "wet"],
+                "p": [0.7, 0.3],
+                "proposal": {"dist": "choice", "values": ["dry", "wet"], "p": [1.0, 0.0]},
+            },
+            ["never draws 'wet'"],
+        ),
+        (
+            "road_friction",
+            {
+                "dist": "choice",
+                "values": ["dry", "wet"],
+                "p": [0.7, 0.3],
+                "proposal": {"dist": "choice", "values": ["dry", "ice"]},
+            },
+            ["never draws 'wet'"],
+        ),
+        (
+            ACCEL,
+            {"dist": "uniform", "low": 2.0, "high": 9.0, "proposal": {"dist": "choice", "values": [2.0, 9.0]}},
+            ["must be one of"],
+        ),
+        (
+            "road_friction",
+            {"dist": "choice", "values": ["dry", "wet"], "proposal": {"dist": "uniform", "low": 0.1, "high": 1.0}},
+            ["must be a choice"],
+        ),
+        (
+            "lead.speed_offset_kmh",
+            {"dist": "fixed", "value": 0.0, "proposal": {"dist": "uniform", "low": -1.0, "high": 1.0}},
+            ["takes no proposal"],
+        ),
+        (
+            ACCEL,
+            {
+                "dist": "uniform",
+                "low": 2.0,
+                "high": 9.0,
+                "proposal": {"dist": "normal", "mean": 7.0, "std": -1.0, "low": 2.0, "high": 9.0},
+            },
+            [".proposal.std = -1", "expected > 0"],
+        ),
+        (
+            ACCEL,
+            {"dist": "uniform", "low": 2.0, "high": 9.0, "proposal": {"dist": "uniform", "low": 2.0}},
+            [".proposal.high is required"],
+        ),
+        # covers the support but also draws invalid values: the validation of the drawn values
+        (
+            LATENCY,
+            {
+                "dist": "lognormal",
+                "mu": -3.5,
+                "sigma": 0.5,
+                "high": 0.2,
+                "proposal": {"dist": "lognormal", "mu": -3.0, "sigma": 0.5, "high": 5.0},
+            },
+            ["the proposal lognormal", "5.0"],
+        ),
+        # a far too narrow proposal: the weight at its extremes overflows
+        (
+            "ego_speed_kmh",
+            {
+                "dist": "normal",
+                "mean": 50.0,
+                "std": 10.0,
+                "low": 30.0,
+                "high": 80.0,
+                "proposal": {"dist": "normal", "mean": 50.0, "std": 0.2, "low": 30.0, "high": 80.0},
+            },
+            ["not finite", "widen the proposal"],
+        ),
+    ],
+)
 def test_a_bad_proposal_is_an_error_naming_the_field(name, table, words):
     data = rare_dict(**{name: table})
     if name == "lead.gap_m":
@@ -282,14 +392,18 @@ def test_a_bad_proposal_is_an_error_naming_the_field(name, table, words):
 def test_proposals_on_the_dangerous_fields_are_accepted_and_drawn():
     """Lead deceleration, gap, friction and latency each with a proposal: the values come from it."""
     data = rare_dict(**{HEADWAY: None})
-    data["fields"]["lead.gap_m"] = {"dist": "uniform", "low": 10.0, "high": 40.0,
-                                    "proposal": {"dist": "normal", "mean": 15.0, "std": 4.0, "low": 10.0, "high": 40.0}}
+    data["fields"]["lead.gap_m"] = {
+        "dist": "uniform",
+        "low": 10.0,
+        "high": 40.0,
+        "proposal": {"dist": "normal", "mean": 15.0, "std": 4.0, "low": 10.0, "high": 40.0},
+    }
     cfg = batch_config_from_dict(data, n=400, seed=2)
     s = cfg.samples()
     gap = np.array([x.values["lead.gap_m"] for x in s])
     lat = np.array([x.values[LATENCY] for x in s])
-    assert np.median(gap) < 19.0                            # nominal median 25
-    assert np.median(lat) > math.exp(-3.5) * 1.1            # nominal median 30 ms, proposal 37 ms
+    assert np.median(gap) < 19.0  # nominal median 25
+    assert np.median(lat) > math.exp(-3.5) * 1.1  # nominal median 30 ms, proposal 37 ms
     assert all(x.scenario.lead.gap_m == x.values["lead.gap_m"] for x in s)
     assert all(x.scenario.sensor.latency_s == x.values[LATENCY] for x in s)
 
@@ -304,11 +418,16 @@ def test_weights_depend_only_on_seed_and_sample_id(method):
     assert len(set(w)) == 64 and min(w) > 0
     assert [a.sample(k).weight for k in (0, 5, 63)] == [w[0], w[5], w[63]]
     assert [s.weight for s in a.samples([40, 2, 2])] == [w[40], w[2], w[2]]
-    again = batch_config_from_dict(a.to_dict())            # what batch.toml records rebuilds them
+    again = batch_config_from_dict(a.to_dict())  # what batch.toml records rebuilds them
     assert again == a and [s.weight for s in again.samples()] == w
-    assert a.to_dict()["fields"][ACCEL]["proposal"] == {"dist": "normal", "mean": 7.5, "std": 2.0, "low": 2.0,
-                                                         "high": 9.0}
-    if method != "lhs":                                     # (an LHS design depends on n by construction)
+    assert a.to_dict()["fields"][ACCEL]["proposal"] == {
+        "dist": "normal",
+        "mean": 7.5,
+        "std": 2.0,
+        "low": 2.0,
+        "high": 9.0,
+    }
+    if method != "lhs":  # (an LHS design depends on n by construction)
         grown = batch_config_from_dict(data, n=128, seed=3)
         assert [s.weight for s in grown.samples(range(64))] == w
     assert [s.weight for s in batch_config_from_dict(data, n=64, seed=4).samples()] != w
@@ -367,17 +486,24 @@ def test_the_cli_runs_the_rare_example_and_prints_the_weighted_rate(tmp_path, ca
     """``aeb-cosim batch examples/lead_braking_rare.toml --n 40``: weighted rows, the weighted rate printed."""
     from cosim.cli import main
 
-    assert main(["batch", str(RARE), "--n", "40", "--seed", "2", "--out", str(tmp_path / "rare"),
-                 "--workers", "2"]) == 0
+    assert (
+        main(["batch", str(RARE), "--n", "40", "--seed", "2", "--out", str(tmp_path / "rare"), "--workers", "2"]) == 0
+    )
     out = capsys.readouterr().out
     df = pd.read_parquet(tmp_path / "rare" / batch.RESULTS_DIR)
     assert len(df) == 40 and (df["status"] == "ok").all() and df["weight"].nunique() == 40
     p, lo, hi = is_rate_interval(df["collision"], df["weight"], 0.95)
-    assert df["collision"].sum() >= 1                          # the proposal finds collisions in 40 runs
+    assert df["collision"].sum() >= 1  # the proposal finds collisions in 40 runs
     assert "importance-weighted collision rate" in out and f"{p:.3g}" in out and f"[{lo:.3g}, {hi:.3g}]" in out
     # a field whose proposal adds a value the nominal never draws: rows of weight 0, the right column type
-    data = rare_dict(road_friction={"dist": "choice", "values": ["dry", "wet"], "p": [0.7, 0.3],
-                                    "proposal": {"dist": "choice", "values": ["dry", "wet", "snow"]}})
+    data = rare_dict(
+        road_friction={
+            "dist": "choice",
+            "values": ["dry", "wet"],
+            "p": [0.7, 0.3],
+            "proposal": {"dist": "choice", "values": ["dry", "wet", "snow"]},
+        }
+    )
     cfg = batch_config_from_dict(data, n=30, seed=1)
     snow = [s for s in cfg.samples() if s.values["road_friction"] == "snow"]
     assert snow and all(s.weight == 0.0 for s in snow)

@@ -71,14 +71,17 @@ def test_shared_equals_alone(alone, slots):
         # a slot's two vehicles serve all its scenarios (moved into place, not added anew; a contact's
         # leave, 0 of these 12 collide), and none is left in SUMO at the end
         import libsumo
+
         assert roads._n_added == 2 * slots and libsumo.vehicle.getIDCount() == 0
     assert set(got) == set(ref)
     for i in ref:
         assert _same(ref[i], got[i], OUTCOME_COLUMNS) == [], i
     # the scenarios played out: each ran to an end of its own (a CCRm at 23 km/h starts 3.6 m behind
     # the target and is over in 0.2 s), and most braked, the noisy ones too
-    assert all(ref[i]["sim_time_s"] >= 0.1 and ref[i]["end_reason"] in ("at_rest", "slower_than_target", "duration",
-                                                                          "contact") for i in ref)
+    assert all(
+        ref[i]["sim_time_s"] >= 0.1 and ref[i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact")
+        for i in ref
+    )
     assert sum(not math.isnan(ref[i]["t_first_activation_s"]) for i in ref) >= 9
 
 
@@ -86,6 +89,7 @@ def test_compiled_calls_are_built():
     """The install built cosim._slot_calls and it found its libsumo functions (else batches fall back,
     silently slower, to the Python loops)."""
     import cosim.multiroad as mr
+
     assert mr.COMPILED_SLOT_CALLS, "cosim._slot_calls is not built (no C++ compiler at install?)"
 
 
@@ -96,11 +100,14 @@ def test_compiled_calls_are_used_only_with_the_libsumo_release_they_were_written
     import tomllib
 
     import cosim.multiroad as mr
-    assert mr.slot_calls_fit(mr.libsumo_release())          # this install's
+
+    assert mr.slot_calls_fit(mr.libsumo_release())  # this install's
     assert mr.slot_calls_fit(mr.SLOT_CALLS_LIBSUMO + ".7")
     for other in ("1.29.0", "1.2.8", "2.28.0", "unknown", ""):
         assert not mr.slot_calls_fit(other), other
-    deps = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]["dependencies"]
+    deps = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"][
+        "dependencies"
+    ]
     for wheel in ("libsumo", "eclipse-sumo", "sumolib", "sumo-data"):
         assert f"{wheel}=={mr.SLOT_CALLS_LIBSUMO}.*" in deps, wheel
 
@@ -118,7 +125,11 @@ def test_compiled_calls_equal_the_python_loops(alone):
         assert a.keys() == b.keys()
         assert [k for k in a if not (a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]))] == [], i
     # played out: every run went on past its start to an end of its own, and most braked
-    assert all(got[True][i]["sim_time_s"] >= 0.1 and got[True][i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact") for i in ref)
+    assert all(
+        got[True][i]["sim_time_s"] >= 0.1
+        and got[True][i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact")
+        for i in ref
+    )
     assert sum(not math.isnan(got[True][i]["t_first_activation_s"]) for i in ref) >= 9
 
 
@@ -130,10 +141,13 @@ def test_shared_equals_alone_at_other_steps():
     ref = {i: outcome_columns(run_scenario(replace(sc, controller=c), trace=False).outcome) for i, sc, c in jobs}
     with SharedRoads(3, 0.02, 0.002) as roads:
         got = {k: outcome_columns(o) for k, c, o in roads.run(jobs)}
-        assert roads._n_added == 6   # 3 roads' vehicles served all 6
+        assert roads._n_added == 6  # 3 roads' vehicles served all 6
     for i in ref:
         assert _same(ref[i], got[i], OUTCOME_COLUMNS) == [], i
-    assert all(ref[i]["sim_time_s"] >= 0.1 and ref[i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact") for i in ref)
+    assert all(
+        ref[i]["sim_time_s"] >= 0.1 and ref[i]["end_reason"] in ("at_rest", "slower_than_target", "duration", "contact")
+        for i in ref
+    )
     assert sum(not math.isnan(ref[i]["t_first_activation_s"]) for i in ref) >= 4
 
 
@@ -158,7 +172,7 @@ def test_paper_scenario_through_the_batched_path():
         assert rows[c]["status"] == "ok"
         assert _same(ref, rows[c], OUTCOME_COLUMNS) == []
         assert rows[c]["end_reason"] == "at_rest" and not rows[c]["collision"]
-        assert rows[c]["final_gap_m"] == pytest.approx(0.94, abs=0.01)   # the paper summary's 0.939 / 0.940
+        assert rows[c]["final_gap_m"] == pytest.approx(0.94, abs=0.01)  # the paper summary's 0.939 / 0.940
 
 
 def test_ncap_grid_through_the_batched_path():
@@ -205,7 +219,7 @@ def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch
     from cosim.batch_config import load_batch_config
 
     cfg = load_batch_config(Path(__file__).resolve().parents[2] / "examples" / "lead_braking_mc.toml", n=400)
-    samples = cfg.samples(range(300, 340))   # sample 308 collides with both controllers (seed 1)
+    samples = cfg.samples(range(300, 340))  # sample 308 collides with both controllers (seed 1)
     plain = {(r["sample_id"], r["controller"]): r for r in run_chunk(samples, ["smc", "lqr"])}
     alone = []
     real_alone = runner.run_alone
@@ -217,7 +231,7 @@ def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch
     # the runs played out: every one ran for seconds and ended for a reason, the colliding ones in contact
     assert all(r["sim_time_s"] > 3.0 and r["end_reason"] in ("at_rest", "contact", "duration") for r in rows)
     assert all(r["end_reason"] == "contact" for r in rows if r["collision"])
-    assert alone == []   # every run on the shared roads
+    assert alone == []  # every run on the shared roads
     assert sorted(p.name for p in tmp_path.glob("*.parquet")) == sorted(f"{s}_{c}.parquet" for s, c in hits)
     for r in rows:
         assert _same(plain[(r["sample_id"], r["controller"])], r, OUTCOME_COLUMNS) == []

@@ -34,8 +34,11 @@ PAIR = ("smc", "ttc")
 def _same(a: dict, b: dict) -> list[str]:
     """Keys whose values differ (NaN equals NaN), wall times aside."""
     assert set(a) == set(b)
-    return [k for k in a if k not in WALL
-            and not (a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])))]
+    return [
+        k
+        for k in a
+        if k not in WALL and not (a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])))
+    ]
 
 
 def _samples(n: int):
@@ -62,7 +65,7 @@ def test_sharing_gives_the_outcomes_of_runs_alone_bit_for_bit(four):
             assert a.shared_until_s == 0.0
             assert a.outcome["end_reason"] == "duration" and a.outcome["sim_time_s"] == pytest.approx(30.0)
         until = [r.shared_until_s for r in shared]
-        assert until[0] == until[1] > 0.0          # both shared the same start
+        assert until[0] == until[1] > 0.0  # both shared the same start
         parted += until[0] < 30.0 - 1e-9
     # the egos parted mid-run (then the run forked) in most of them: the fork was exercised
     assert parted >= 3
@@ -70,9 +73,13 @@ def test_sharing_gives_the_outcomes_of_runs_alone_bit_for_bit(four):
 
 @pytest.mark.parametrize("ego_step_s", [0.001, 0.002])
 def test_three_controllers_at_two_ego_steps(ego_step_s):
-    s = _samples(2)[1]   # the TTC ego parts from the others 3.45 s in (at 1 ms)
-    sc = replace(s.scenario, ego_step_s=ego_step_s, duration_s=12.0,
-                 sensor=replace(s.scenario.sensor, gap_noise_std_m=0.05, speed_noise_std_mps=0.05))
+    s = _samples(2)[1]  # the TTC ego parts from the others 3.45 s in (at 1 ms)
+    sc = replace(
+        s.scenario,
+        ego_step_s=ego_step_s,
+        duration_s=12.0,
+        sensor=replace(s.scenario.sensor, gap_noise_std_m=0.05, speed_noise_std_mps=0.05),
+    )
     ctl = ("smc", "lqr", "ttc")
     shared = run_controllers(sc, ctl, share_start=True)
     for c, b in zip(ctl, shared):
@@ -87,14 +94,15 @@ def test_a_copy_that_fails_has_its_controller_run_alone(monkeypatch):
     sc = replace(s.scenario, duration_s=10.0)
     real_exit = run_module._Copies.exit
 
-    def broken(self, results, error=None):   # in the forked copy only: it dies without a word
+    def broken(self, results, error=None):  # in the forked copy only: it dies without a word
         import os
+
         os._exit(7)
 
     monkeypatch.setattr(run_module._Copies, "exit", broken)
     shared = run_controllers(sc, PAIR, share_start=True)
     monkeypatch.setattr(run_module._Copies, "exit", real_exit)
-    assert shared[0].shared_until_s > 0.0 and shared[1].shared_until_s == 0.0   # ttc's copy died: run alone
+    assert shared[0].shared_until_s > 0.0 and shared[1].shared_until_s == 0.0  # ttc's copy died: run alone
     for c, b in zip(PAIR, shared):
         assert _same(run_scenario(sc, c, trace=False).outcome, b.outcome) == [], c
         assert b.outcome["end_reason"] == "duration" and b.outcome["sim_time_s"] == pytest.approx(10.0)

@@ -24,9 +24,9 @@ from aeb.ttc_aeb import FB, FCW, NONE, PB1, PB2, stopping_times_of, ttc_stage_of
 from cosim.run import ego_config, run_scenario
 from cosim.scenario import ScenarioError, load_scenario
 
-V = 50.0 / 3.6          # ego speed [m/s]
-GAP0 = 100.0            # initial gap to the stationary lead [m]
-SLIP_OFF = 4.0          # the slip controllers stand down below this speed; the stopping brake then asks 0.95 x [m/s]
+V = 50.0 / 3.6  # ego speed [m/s]
+GAP0 = 100.0  # initial gap to the stationary lead [m]
+SLIP_OFF = 4.0  # the slip controllers stand down below this speed; the stopping brake then asks 0.95 x [m/s]
 STOP_FRACTION = 0.95
 #: The slip controller's build-up: the deceleration reaches the demand a few time constants of
 #: the SMC's slip loop (eta a = 200 1/s, 5 ms) after the demand steps, and the ego covers about
@@ -40,13 +40,23 @@ TAIL_M = 0.05
 
 def stationary(h: float, *extra: str):
     """The paper preset turned into: ego 50 km/h, a lead standing 100 m ahead, ego step ``h``."""
-    return load_scenario("paper", ["ego_speed_kmh=50", "lead.speed_kmh=0", f"lead.gap_m={GAP0}", "lead.segments=[]",
-                                   f"ego_step_s={h}", "duration_s=12", *extra])
+    return load_scenario(
+        "paper",
+        [
+            "ego_speed_kmh=50",
+            "lead.speed_kmh=0",
+            f"lead.gap_m={GAP0}",
+            "lead.segments=[]",
+            f"ego_step_s={h}",
+            "duration_s=12",
+            *extra,
+        ],
+    )
 
 
 def stop_distance(v: float, a: float, v_end: float = 0.0) -> float:
     """From v to v_end [m/s] at a [m/s^2], the last 4 m/s at the stopping brake's 0.95 a."""
-    return (v * v - SLIP_OFF ** 2) / (2 * a) + (SLIP_OFF ** 2 - v_end ** 2) / (2 * STOP_FRACTION * a)
+    return (v * v - SLIP_OFF**2) / (2 * a) + (SLIP_OFF**2 - v_end**2) / (2 * STOP_FRACTION * a)
 
 
 def first(mask) -> int:
@@ -62,18 +72,20 @@ def test_ttc_stage_rule_directly():
     assert t_fcw == pytest.approx(1.2 + V / 4.0, rel=1e-15) == pytest.approx(4.6722, abs=1e-4)
     assert (t_pb1, t_pb2, t_fb) == pytest.approx((V / 3.8 + 0.08, V / 5.3 + 0.08, V / 9.8 + 0.08), rel=1e-15)
     args = (3.7, 1.2, 4.0, 3.8, 5.3, 9.8, 0.08, 1 / 3.6)
+
     def stage(before, gap, lead=0.0, v=V, det=True):
         return ttc_stage_of(before, v, gap, lead, det, *args)
+
     # the gap at which each stage begins: 3.7 + V t_stage
     for s, t in ((FCW, t_fcw), (PB1, t_pb1), (PB2, t_pb2), (FB, t_fb)):
         g = 3.7 + V * t
         assert stage(NONE, g + 1e-9) == s - 1 if s > FCW else stage(NONE, g + 1e-9) == NONE
         assert stage(NONE, g - 1e-9) == s
-    assert stage(NONE, 3.7 + V * t_pb1 - 1e-9, lead=V) == NONE          # not closing: nothing
-    assert stage(PB2, 500.0) == PB2                                     # latched: never down ...
-    assert stage(PB2, 500.0, v=1 / 3.6) == NONE                         # ... until the ego is at 1 km/h
-    assert stage(FCW, 10.0, det=False) == FCW                           # no target: kept
-    assert stage(NONE, 2.0) == FB                                       # headway < 0: straight to FB
+    assert stage(NONE, 3.7 + V * t_pb1 - 1e-9, lead=V) == NONE  # not closing: nothing
+    assert stage(PB2, 500.0) == PB2  # latched: never down ...
+    assert stage(PB2, 500.0, v=1 / 3.6) == NONE  # ... until the ego is at 1 km/h
+    assert stage(FCW, 10.0, det=False) == FCW  # no target: kept
+    assert stage(NONE, 2.0) == FB  # headway < 0: straight to FB
     with pytest.raises(ValueError, match="TTCAEBParams.pb1_decel_mps2"):
         TTCAEBParams(pb1_decel_mps2=0.0)
     with pytest.raises(ValueError, match="must not weaken"):
@@ -86,19 +98,21 @@ def test_driver_rule_directly():
     args = (True, 1.0, 3.0, 1.25)
     assert driver_stage_of(UNAWARE, 0.0, V, 3 * V + 1e-6, True, 0.0, 0.0, h, *args) == (UNAWARE, 0.0)
     assert driver_stage_of(UNAWARE, 0.0, V, 3 * V - 1e-6, True, 0.0, 0.0, h, *args) == (REACTING, 0.0)
-    assert driver_stage_of(UNAWARE, 0.0, V, 500.0, True, V, -1.01, h, *args) == (REACTING, 0.0)   # brake lights
+    assert driver_stage_of(UNAWARE, 0.0, V, 500.0, True, V, -1.01, h, *args) == (REACTING, 0.0)  # brake lights
     assert driver_stage_of(UNAWARE, 0.0, V, 500.0, True, V, -0.99, h, *args)[0] == UNAWARE
-    assert driver_stage_of(UNAWARE, 0.0, V, 1.0, False, 0.0, -5.0, h, *args)[0] == UNAWARE      # nothing reported
+    assert driver_stage_of(UNAWARE, 0.0, V, 1.0, False, 0.0, -5.0, h, *args)[0] == UNAWARE  # nothing reported
     stage, timer, k = REACTING, 0.0, 0
     while stage == REACTING:
         stage, timer = driver_stage_of(stage, timer, V, 500.0, True, V, 0.0, h, *args)
         k += 1
-    assert stage == BRAKING and k == 1250                              # 1.25 s of 1 ms steps
-    assert driver_stage_of(BRAKING, 1.3, 0.1, 500.0, True, 0.0, 0.0, h, *args)[0] == BRAKING    # held while closing ...
-    assert driver_stage_of(BRAKING, 1.3, 0.0, 500.0, True, 0.0, 0.0, h, *args)[0] == UNAWARE    # ... to rest,
-    assert driver_stage_of(BRAKING, 1.3, V, 50.0, True, V + 0.1, 0.0, h, *args)[0] == UNAWARE   # or not closing
-    assert driver_stage_of(BRAKING, 1.3, V, 50.0, True, V + 0.1, -1.01, h, *args)[0] == BRAKING  # (brake lights on: held)
-    assert driver_stage_of(BRAKING, 1.3, V, 50.0, False, 0.0, 0.0, h, *args)[0] == UNAWARE     # or no leader reported
+    assert stage == BRAKING and k == 1250  # 1.25 s of 1 ms steps
+    assert driver_stage_of(BRAKING, 1.3, 0.1, 500.0, True, 0.0, 0.0, h, *args)[0] == BRAKING  # held while closing ...
+    assert driver_stage_of(BRAKING, 1.3, 0.0, 500.0, True, 0.0, 0.0, h, *args)[0] == UNAWARE  # ... to rest,
+    assert driver_stage_of(BRAKING, 1.3, V, 50.0, True, V + 0.1, 0.0, h, *args)[0] == UNAWARE  # or not closing
+    assert (
+        driver_stage_of(BRAKING, 1.3, V, 50.0, True, V + 0.1, -1.01, h, *args)[0] == BRAKING
+    )  # (brake lights on: held)
+    assert driver_stage_of(BRAKING, 1.3, V, 50.0, False, 0.0, 0.0, h, *args)[0] == UNAWARE  # or no leader reported
     never = (False, 1.0, 3.0, 1.25)
     s = driver_stage_of(REACTING, 100.0, V, 1.0, True, 0.0, 0.0, h, *never)
     assert s[0] == REACTING
@@ -125,12 +139,12 @@ def test_ttc_stationary_target_by_hand(h):
     assert t[k_fcw] == pytest.approx((GAP0 - gap_fcw) / V, abs=h)
     assert gap_pb1 - V * h <= gap[k_pb1] < gap_pb1
     assert t[k_pb1] == pytest.approx((GAP0 - gap_pb1) / V, abs=h)
-    assert first(tr["mode"].astype(str).to_numpy() != "cruise") == k_pb1   # braking = PB1, not FCW
+    assert first(tr["mode"].astype(str).to_numpy() != "cruise") == k_pb1  # braking = PB1, not FCW
     assert o["t_first_activation_s"] == pytest.approx(t[k_pb1], abs=1e-12)
-    assert st.max() == PB1                                                 # PB2 never (docstring)
+    assert st.max() == PB1  # PB2 never (docstring)
     braking = st == PB1
     assert np.all(tr["desired_accel_mps2"].to_numpy()[braking] == -3.8)
-    assert o["peak_decel_mps2"] == pytest.approx(3.8, abs=1e-6)           # below the friction: not capped
+    assert o["peak_decel_mps2"] == pytest.approx(3.8, abs=1e-6)  # below the friction: not capped
     # stops: the stages reset at 1 km/h and the speed regulator holds the car at rest
     expected = gap[k_pb1] - stop_distance(V, 3.8, 1 / 3.6)
     assert not o["collision"] and o["end_reason"] == "at_rest" and tr["ego_speed_mps"].iloc[-1] == 0.0
@@ -146,12 +160,14 @@ def test_ttc_braking_lead_stages_in_order(g0, last):
     root of 3 t^2 + 6 T t - (g0 - 3.7) = 0. After PB1 the ego decelerates: each later stage begins at
     the first row whose logged TTC (measured gap and lead speed) falls below its stopping time. The
     stages come in order, FB's demand is capped at the friction (0.9 g), and the ego stops short."""
-    sc = load_scenario("paper", ["ego_speed_kmh=50", "lead.speed_kmh=50", f"lead.gap_m={g0}",
-                                 "lead.segments.0.accel_mps2=6", "duration_s=12"])
+    sc = load_scenario(
+        "paper",
+        ["ego_speed_kmh=50", "lead.speed_kmh=50", f"lead.gap_m={g0}", "lead.segments.0.accel_mps2=6", "duration_s=12"],
+    )
     res = run_scenario(sc, controller="ttc")
     tr, o = res.trace, res.outcome
     st, t, v = tr["decision_stage"].to_numpy(), tr["time_s"].to_numpy(), tr["ego_speed_mps"].to_numpy()
-    with np.errstate(divide="ignore", invalid="ignore"):   # not closing at t = 0 and at rest: TTC inf/NaN
+    with np.errstate(divide="ignore", invalid="ignore"):  # not closing at t = 0 and at rest: TTC inf/NaN
         ttc = (tr["measured_gap_m"].to_numpy() - 3.7) / (v - tr["measured_lead_speed_mps"].to_numpy())
     h = sc.ego_step_s
     for s, T in ((FCW, 1.2 + V / 4.0), (PB1, V / 3.8 + 0.08)):
@@ -161,11 +177,12 @@ def test_ttc_braking_lead_stages_in_order(g0, last):
     assert onsets == sorted(onsets) and st.max() == last
     for s, k in zip(range(FCW, last + 1), onsets):
         times = stopping_times_of(v[k], 1.2, 4.0, 3.8, 5.3, 9.8, 0.08)
-        assert ttc[k] < times[s - 1] and not ttc[k - 1] < stopping_times_of(v[k - 1], 1.2, 4.0, 3.8, 5.3, 9.8,
-                                                                            0.08)[s - 1]
-    assert np.all(np.diff(st[: first(st == NONE) if (st[onsets[0]:] == NONE).any() else len(st)]) >= 0)
+        assert (
+            ttc[k] < times[s - 1] and not ttc[k - 1] < stopping_times_of(v[k - 1], 1.2, 4.0, 3.8, 5.3, 9.8, 0.08)[s - 1]
+        )
+    assert np.all(np.diff(st[: first(st == NONE) if (st[onsets[0] :] == NONE).any() else len(st)]) >= 0)
     if last == FB:
-        assert o["peak_decel_mps2"] == pytest.approx(0.9 * 9.81, abs=1e-3)   # 9.8 demanded, friction caps
+        assert o["peak_decel_mps2"] == pytest.approx(0.9 * 9.81, abs=1e-3)  # 9.8 demanded, friction caps
     assert not o["collision"] and o["end_reason"] == "at_rest" and o["final_gap_m"] > 3.0
 
 
@@ -189,7 +206,7 @@ def test_driver_stopping_distance_by_hand(h):
     travelled = x[-1] - x[k_n]
     assert hand <= travelled <= hand + V * BUILD_UP_S
     assert not o["collision"] and o["end_reason"] == "at_rest" and tr["ego_speed_mps"].iloc[-1] == 0.0
-    assert st[-1] == UNAWARE                                   # released at rest, the regulator holds it
+    assert st[-1] == UNAWARE  # released at rest, the regulator holds it
 
 
 @pytest.mark.parametrize("h", [1e-3, 5e-4])
@@ -210,9 +227,17 @@ def test_driver_lets_go_when_the_leader_drives_on(h):
     """A leader slowing from 80 to 60 km/h at 3 m/s^2, 30 m ahead: the driver notices its brake lights,
     brakes 1.25 s later at 8 m/s^2, and lets go once slower than the leader with its brake lights off,
     at a speed that follows from the kinematics, instead of stopping the car behind a leader that drives on."""
-    sc = load_scenario("paper", ["ego_speed_kmh=80", "lead.speed_kmh=80", "lead.gap_m=30",
-                                 "lead.segments=[{change_to_kmh = 60.0, accel_mps2 = 3.0}, {hold_s = 6.0}]",
-                                 "duration_s=8", f"ego_step_s={h}"])
+    sc = load_scenario(
+        "paper",
+        [
+            "ego_speed_kmh=80",
+            "lead.speed_kmh=80",
+            "lead.gap_m=30",
+            "lead.segments=[{change_to_kmh = 60.0, accel_mps2 = 3.0}, {hold_s = 6.0}]",
+            "duration_s=8",
+            f"ego_step_s={h}",
+        ],
+    )
     res = run_scenario(sc, controller="none")
     tr = res.trace
     st, t, v = tr["decision_stage"].to_numpy(), tr["time_s"].to_numpy(), tr["ego_speed_mps"].to_numpy()
@@ -224,8 +249,8 @@ def test_driver_lets_go_when_the_leader_drives_on(h):
     # by the slip build-up of the brake (10-20 ms at these speeds, see the stopping-distance test)
     t_off = 1.25 + (80 - 60) / 3.6 / 8.0
     assert t_off <= t[k_off] <= t_off + 0.03 and v[k_off] == pytest.approx(60 / 3.6, abs=0.05)
-    assert v.min() > 10.0 and not res.outcome["collision"]     # never stopped, never touched
-    assert (st[k_off:] != BRAKING).all()                        # and nothing to brake for again
+    assert v.min() > 10.0 and not res.outcome["collision"]  # never stopped, never touched
+    assert (st[k_off:] != BRAKING).all()  # and nothing to brake for again
 
 
 def test_driver_brake_lights_and_reaction_time_override():
@@ -237,9 +262,9 @@ def test_driver_brake_lights_and_reaction_time_override():
         res = run_scenario(sc, controller="none")
         st, t = res.trace["decision_stage"].to_numpy(), res.trace["time_s"].to_numpy()
         k_n = first(st >= REACTING)
-        assert t[k_n] <= 0.02                                   # brake lights at once, long before TTC 3 s
+        assert t[k_n] <= 0.02  # brake lights at once, long before TTC 3 s
         assert t[first(st == BRAKING)] - t[k_n] == pytest.approx(tr_s, abs=5e-4)
-        assert res.outcome["collision"]                         # 10 m at 100 km/h: a driver cannot make it
+        assert res.outcome["collision"]  # 10 m at 100 km/h: a driver cannot make it
 
 
 def test_scenario_sections_are_validated():
@@ -262,6 +287,7 @@ def test_scenario_sections_are_validated():
 # -- selectable everywhere -------------------------------------------------------------------------
 def test_cli_run_with_the_ttc_controller(tmp_path, capsys):
     from cosim.cli import main
+
     out = tmp_path / "run"
     assert main(["run", "ccrs", "--controller", "ttc", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -269,17 +295,28 @@ def test_cli_run_with_the_ttc_controller(tmp_path, capsys):
     # CCRs starts at TTC = 4 s: headway (55.56 - 3.7) / V = 3.73 s < t_PB1 = 3.735 s, PB1 from the first step
     assert summary["t_first_activation_s"] == 0.0
     import pandas as pd
+
     assert pd.read_parquet(out / "trace.parquet")["decision_stage"].max() == PB1
 
 
 def test_batch_with_baselines_and_a_sampled_reaction_time(tmp_path):
     from cosim import batch
     from cosim.batch_config import batch_config_from_dict
-    cfg = batch_config_from_dict({
-        "name": "baselines", "base": "ccrs", "controllers": ["smc", "ttc", "none"], "n": 3, "seed": 1,
-        "set": {"duration_s": 8.0, "ego_step_s": 0.002},
-        "fields": {"ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0},
-                   "driver.reaction_time_s": {"dist": "uniform", "low": 1.0, "high": 1.5}}})
+
+    cfg = batch_config_from_dict(
+        {
+            "name": "baselines",
+            "base": "ccrs",
+            "controllers": ["smc", "ttc", "none"],
+            "n": 3,
+            "seed": 1,
+            "set": {"duration_s": 8.0, "ego_step_s": 0.002},
+            "fields": {
+                "ego_speed_kmh": {"dist": "uniform", "low": 30.0, "high": 60.0},
+                "driver.reaction_time_s": {"dist": "uniform", "low": 1.0, "high": 1.5},
+            },
+        }
+    )
     s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=3, progress=False)
     df = s.table
     assert len(df) == 9 and set(df["controller"]) == {"smc", "ttc", "none"}
@@ -294,10 +331,18 @@ def test_batch_with_baselines_and_a_sampled_reaction_time(tmp_path):
         t_pb1 = max(0.0, (4 * v - 3.7 - v * (v / 3.8 + 0.08)) / v)
         assert by.loc[("ttc", i), "t_first_activation_s"] == pytest.approx(t_pb1, abs=0.002)
         assert by.loc[("none", i), "t_first_activation_s"] == pytest.approx(
-            1.0 + by.loc[("none", i), "driver.reaction_time_s"], abs=0.004)
+            1.0 + by.loc[("none", i), "driver.reaction_time_s"], abs=0.004
+        )
     with pytest.raises(ScenarioError, match="driver.reaction_time_s"):
-        batch_config_from_dict({"name": "b", "base": "ccrs", "controllers": ["none"], "n": 2,
-                                "fields": {"driver.reaction_time_s": {"dist": "uniform", "low": -1.0, "high": 1.5}}})
+        batch_config_from_dict(
+            {
+                "name": "b",
+                "base": "ccrs",
+                "controllers": ["none"],
+                "n": 2,
+                "fields": {"driver.reaction_time_s": {"dist": "uniform", "low": -1.0, "high": 1.5}},
+            }
+        )
     with pytest.raises(ScenarioError, match="'aeb' is not a controller"):
         batch_config_from_dict({"name": "b", "base": "ccrs", "controllers": ["aeb"], "n": 2})
 
@@ -305,9 +350,16 @@ def test_batch_with_baselines_and_a_sampled_reaction_time(tmp_path):
 def test_multiroad_gives_the_single_run_outcome_for_the_baselines():
     from cosim.batch_runner import OUTCOME_COLUMNS, outcome_columns
     from cosim.multiroad import SharedRoads
+
     jobs = []
-    for i, (c, ov) in enumerate([("ttc", ["ego_speed_kmh=50"]), ("none", ["ego_speed_kmh=50"]),
-                                 ("ttc", ["ego_speed_kmh=70"]), ("none", ["ego_speed_kmh=35", "driver.brakes=false"])]):
+    for i, (c, ov) in enumerate(
+        [
+            ("ttc", ["ego_speed_kmh=50"]),
+            ("none", ["ego_speed_kmh=50"]),
+            ("ttc", ["ego_speed_kmh=70"]),
+            ("none", ["ego_speed_kmh=35", "driver.brakes=false"]),
+        ]
+    ):
         jobs.append((i, load_scenario("ccrs", ov + [f"seed={i}"]), c))
     jobs.append((4, load_scenario("ccrb", ["ego_speed_kmh=50"]), "ttc"))
     jobs.append((5, load_scenario("ccrb", ["ego_speed_kmh=50"]), "none"))
@@ -330,10 +382,14 @@ def test_aeb_controller_step_takes_the_lead_speed():
     the lead counts as standing."""
     from aeb.controller import AEBController
     from aeb.switching import CRUISE, EMERGENCY
+
     cfg = EgoConfig(controller="ttc")
     g = 3.7 + V * (V / 3.8 + 0.08)
-    for gap, lead, mode, decel in ((g - 1e-6, 0.0, EMERGENCY, 3.8), (g + 1e-6, 0.0, CRUISE, 0.0),
-                                   (g - 1e-6, 1.0, CRUISE, 0.0)):
+    for gap, lead, mode, decel in (
+        (g - 1e-6, 0.0, EMERGENCY, 3.8),
+        (g + 1e-6, 0.0, CRUISE, 0.0),
+        (g - 1e-6, 1.0, CRUISE, 0.0),
+    ):
         ctl = AEBController(cfg, [V])
         r = cfg.vehicle.wheel_radius_m
         out = ctl.step([V], [[V / r, V / r]], [gap], [True], 1e-3, lead_speed_mps=[lead])
@@ -354,7 +410,9 @@ def test_paper_command_runs_a_baseline(tmp_path, capsys):
     capsys.readouterr()
     (summary,) = json.loads((out / "summary.json").read_text())
     assert summary["controller"] == "ttc" and summary["collision"] is False
-    assert summary["t_stop_s"] > 3.0 and summary["stopping_distance_m"] > 40.0   # it braked from 100 km/h to rest
+    assert summary["t_stop_s"] > 3.0 and summary["stopping_distance_m"] > 40.0  # it braked from 100 km/h to rest
     names = sorted(p.name for p in (out / "figures").glob("*.png"))
-    assert names == sorted(f"ttc_{n}.png" for n in ("speed_desired_vs_actual", "gap_vs_threshold",
-                                                    "ego_vs_lead_speed", "front_slip", "rear_slip"))
+    assert names == sorted(
+        f"ttc_{n}.png"
+        for n in ("speed_desired_vs_actual", "gap_vs_threshold", "ego_vs_lead_speed", "front_slip", "rear_slip")
+    )

@@ -69,10 +69,21 @@ def test_wet_believed_dry_hydraulic_one_lock_and_slower_impact(controller):
 def test_wet_believed_dry_hydraulic_estimate_off_locks(controller):
     """Without the estimate the same case keeps locking and hits above 22 km/h: the checks above can fail."""
     for h in STEPS:
-        sc = replace(load_scenario("ccrs", ["road_friction='wet'", "assumed_friction='dry'", "duration_s=40.0",
-                                            f"ego_step_s={h!r}", "ego_speed_kmh=50.0",
-                                            "trace_resolution='ego_step'",
-                                            "supervisor.emergency_slip_limit=0.0"]), controller=controller)
+        sc = replace(
+            load_scenario(
+                "ccrs",
+                [
+                    "road_friction='wet'",
+                    "assumed_friction='dry'",
+                    "duration_s=40.0",
+                    f"ego_step_s={h!r}",
+                    "ego_speed_kmh=50.0",
+                    "trace_resolution='ego_step'",
+                    "supervisor.emergency_slip_limit=0.0",
+                ],
+            ),
+            controller=controller,
+        )
         res = run_scenario(sc)
         r = {"trace": res.trace}
         lock_s, _ = _lock_time_and_bound(r, "wet")
@@ -99,8 +110,11 @@ def _trace(preset: str, overrides: list[str], controller: str):
 
 @pytest.mark.parametrize("controller", ["smc", "lqr"])
 @pytest.mark.parametrize("step", STEPS)
-@pytest.mark.parametrize("preset, overrides", [("ccrs", []), ("ccrs", INSTANTANEOUS), ("paper", [])],
-                         ids=["ccrs-default", "ccrs-instantaneous", "paper"])
+@pytest.mark.parametrize(
+    "preset, overrides",
+    [("ccrs", []), ("ccrs", INSTANTANEOUS), ("paper", [])],
+    ids=["ccrs-default", "ccrs-instantaneous", "paper"],
+)
 def test_known_friction_unchanged(preset, overrides, controller, step):
     """Dry road, friction known: the estimate never engages, the traces with it on and off are identical."""
     over = overrides + [f"ego_step_s={step!r}"]
@@ -131,9 +145,14 @@ def test_hydraulic_full_stop_believed_dry_shorter_and_physical(road, gain_m, con
     dist = {}
     for h in STEPS:
         for lim in (0.5, 0.0):
-            cfg = EgoConfig(tyre=tyre, controller_tyre=friction_preset("dry"), controller=controller, step_s=h,
-                            supervisor=SupervisorParams(emergency_slip_limit=lim),
-                            actuator=ActuatorParams(**HYDRAULIC_BRAKE, feedback_time_s=0.002))
+            cfg = EgoConfig(
+                tyre=tyre,
+                controller_tyre=friction_preset("dry"),
+                controller=controller,
+                step_s=h,
+                supervisor=SupervisorParams(emergency_slip_limit=lim),
+                actuator=ActuatorParams(**HYDRAULIC_BRAKE, feedback_time_s=0.002),
+            )
             dist[h, lim] = full_braking_stop(cfg, v0)[0]
     for h in STEPS:
         assert dist[h, 0.5] >= bound, (h, dist[h, 0.5], bound)
@@ -149,13 +168,25 @@ def test_no_locked_wheel_in_the_stopping_phase_with_the_default_brake(controller
     used to be 1.00 at 1 ms and 0.44 at 0.1 ms: numerics)."""
     from cosim.run import run_scenario
     from cosim.scenario import load_scenario
+
     peaks = []
     for step in ("0.001", "0.0001"):
-        r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=50", "road_friction=wet", "assumed_friction=dry",
-                                                "duration_s=40", f"ego_step_s={step}"]), controller)
+        r = run_scenario(
+            load_scenario(
+                "ccrs",
+                [
+                    "ego_speed_kmh=50",
+                    "road_friction=wet",
+                    "assumed_friction=dry",
+                    "duration_s=40",
+                    f"ego_step_s={step}",
+                ],
+            ),
+            controller,
+        )
         tr = r.trace
         stopping = tr[tr["mode"] == "stopping"]
-        assert len(stopping) > 0 and r.outcome["end_reason"] == "contact"   # the phase was played out
+        assert len(stopping) > 0 and r.outcome["end_reason"] == "contact"  # the phase was played out
         peaks.append(float(stopping[["slip_front", "slip_rear"]].max().max()))
-    assert max(peaks) < 0.15                        # about the wet tyre's peak slip (0.09), far from locked
+    assert max(peaks) < 0.15  # about the wet tyre's peak slip (0.09), far from locked
     assert abs(peaks[0] - peaks[1]) < 0.01

@@ -19,7 +19,7 @@ from cosim.scenario import load_scenario
 @pytest.mark.parametrize("friction", ["snow", "ice"])
 def test_the_papers_lead_brakes_at_most_at_the_roads_limit(friction):
     limit = friction_tyre(friction).D * LEAD_G_MPS2
-    assert limit < 8.0                                       # the preset asks for more than the road gives
+    assert limit < 8.0  # the preset asks for more than the road gives
     r = run_scenario(load_scenario("paper", [f"road_friction={friction}", "duration_s=60"]))
     o, tr = r.outcome, r.trace
     assert o["lead_decel_capped"] and o["lead_peak_decel_mps2"] == pytest.approx(limit, rel=1e-9)

@@ -49,8 +49,12 @@ def _stop(road: str, step_s: float, ratio: float = 2.0, v0: float = 3.9, hydraul
     (largest slip in STOPPING [-], median slip in STOPPING above 1 m/s [-], distance from the first
     braking to rest [m], time with a wheel above NO_LOCK_SLIP [s]). ``hydraulic``: the presets' brake
     (aeb.actuator.HYDRAULIC_BRAKE with the 2 ms actuator-state feedback) instead."""
-    cfg = EgoConfig(tyre=friction_preset(road), controller_tyre=friction_preset("dry"), step_s=step_s,
-                    supervisor=SupervisorParams(stop_slip_limit_ratio=ratio))
+    cfg = EgoConfig(
+        tyre=friction_preset(road),
+        controller_tyre=friction_preset("dry"),
+        step_s=step_s,
+        supervisor=SupervisorParams(stop_slip_limit_ratio=ratio),
+    )
     if hydraulic:
         cfg = replace(cfg, actuator=ActuatorParams(**HYDRAULIC_BRAKE, feedback_time_s=0.002))
     ego = Ego(cfg, v0, 0.0)
@@ -60,15 +64,19 @@ def _stop(road: str, step_s: float, ratio: float = 2.0, v0: float = 3.9, hydraul
         if ego.state.speed_mps[0] == 0.0:
             break
     assert ego.state.speed_mps[0] == 0.0
-    c = {k: np.asarray(val).reshape(-1) for k, val in rec.columns().items()}   # one vehicle
+    c = {k: np.asarray(val).reshape(-1) for k, val in rec.columns().items()}  # one vehicle
     mode = c["mode"]
     st = mode == STOPPING
     slip = np.maximum(c["slip_front"], c["slip_rear"])
     x = c["ego_position_m"]
     v = c["ego_speed_mps"]
     first = int(np.argmax(mode != 0))
-    return (slip[st].max(), float(np.median(slip[st & (v > 1.0)])), float(ego.state.position_m[0] - x[first]),
-            float((slip[st] > NO_LOCK_SLIP).sum() * step_s))
+    return (
+        slip[st].max(),
+        float(np.median(slip[st & (v > 1.0)])),
+        float(ego.state.position_m[0] - x[first]),
+        float((slip[st] > NO_LOCK_SLIP).sum() * step_s),
+    )
 
 
 @pytest.mark.parametrize("road", ["wet", "snow"])
@@ -79,10 +87,10 @@ def test_stopping_brake_does_not_lock_on_overestimated_friction(road):
     for h, (peak, med, dist, above_s) in res.items():
         assert above_s <= h * (1 + 1e-9), (road, h, peak, above_s)
         assert h > 1e-4 or peak < NO_LOCK_SLIP, (road, h, peak)
-        assert abs(med - lim) < 0.01, (road, h, med)          # held at the limit, not bang-bang around it
-        assert dist >= 3.9 ** 2 / (2 * D * G), (road, h, dist)   # never beats the real road's friction
+        assert abs(med - lim) < 0.01, (road, h, med)  # held at the limit, not bang-bang around it
+        assert dist >= 3.9**2 / (2 * D * G), (road, h, dist)  # never beats the real road's friction
     d1, d2 = res[1e-3][2], res[1e-4][2]
-    assert abs(d1 - d2) / d2 < 2e-3, (d1, d2)                 # the same stop at 1 ms and 0.1 ms
+    assert abs(d1 - d2) / d2 < 2e-3, (d1, d2)  # the same stop at 1 ms and 0.1 ms
     # without the limit the same stop locks the wheels (the check can fail)
     for h in STEPS:
         assert _stop(road, h, ratio=0.0)[0] > 0.99
@@ -99,8 +107,8 @@ def test_stopping_brake_through_the_hydraulic_brake_unlocks(road):
     res = {h: _stop(road, h, hydraulic=True) for h in STEPS}
     for h, (_, med, dist, locked) in res.items():
         assert locked < 0.16, (road, h, locked)
-        assert med < NO_LOCK_SLIP, (road, h, med)              # most of the stop rolls
-        assert dist >= 3.9 ** 2 / (2 * D * G), (road, h, dist)
+        assert med < NO_LOCK_SLIP, (road, h, med)  # most of the stop rolls
+        assert dist >= 3.9**2 / (2 * D * G), (road, h, dist)
     assert abs(res[1e-3][3] - res[1e-4][3]) < 0.005
     assert abs(res[1e-3][2] - res[1e-4][2]) / res[1e-4][2] < 2e-3
     for h in STEPS:
@@ -126,8 +134,11 @@ def _trace(preset: str, overrides: list[str], controller: str):
 
 
 @pytest.mark.parametrize("controller", ["smc", "lqr"])
-@pytest.mark.parametrize("preset, overrides", [("ccrs", []), ("ccrs", INSTANTANEOUS), ("paper", [])],
-                         ids=["ccrs-default", "ccrs-instantaneous", "paper"])
+@pytest.mark.parametrize(
+    "preset, overrides",
+    [("ccrs", []), ("ccrs", INSTANTANEOUS), ("paper", [])],
+    ids=["ccrs-default", "ccrs-instantaneous", "paper"],
+)
 def test_known_friction_unchanged(preset, overrides, controller):
     """Dry road, friction known: the limit never engages, the traces with it on and off are identical."""
     on = _trace(preset, overrides, controller)
@@ -150,11 +161,11 @@ def test_dry_stopping_through_a_lagged_brake_same_at_both_steps():
         cfg = replace(cfg, supervisor=replace(cfg.supervisor, stop_slip_limit_ratio=ratio))
         r = bd.run(bd.CASES["CCRs100"], cfg)
         tr = r["trace"]
-        st = (tr["mode"].astype(str) == "stopping").to_numpy()   # the trace's mode is a name
+        st = (tr["mode"].astype(str) == "stopping").to_numpy()  # the trace's mode is a name
         assert not r["collision"]
         return float(np.maximum(tr.slip_front, tr.slip_rear).to_numpy()[st].max()), r["min_gap_m"]
 
-    assert run(1e-3, 0.0)[0] > 0.99 and run(1e-4, 0.0)[0] < 0.25    # before: the answer followed the step
+    assert run(1e-3, 0.0)[0] > 0.99 and run(1e-4, 0.0)[0] < 0.25  # before: the answer followed the step
     for h in STEPS:
         peak, gap = run(h, 2.0)
         assert peak < 0.25, (h, peak)

@@ -29,7 +29,7 @@ def test_read_back_is_the_solved_schedule(fresh):
     assert len(files) == 1
     slip_lqr._SCHEDULES.clear()
     read = gain_schedule(VehicleParams(), WET, LQRParams())
-    assert read is not made                       # it came from the file, not from memory
+    assert read is not made  # it came from the file, not from memory
     solved = slip_lqr.GainSchedule(VehicleParams(), WET, LQRParams())
     for a, b in ((read.gains, solved.gains), (read.slips, solved.slips), (read.speeds_mps, solved.speeds_mps)):
         assert a.dtype == np.float64 and np.array_equal(a, b)
@@ -52,7 +52,7 @@ def test_a_damaged_file_is_made_again(fresh):
     slip_lqr._SCHEDULES.clear()
     sch = gain_schedule(VehicleParams(), WET, LQRParams())
     assert np.array_equal(sch.gains, slip_lqr.GainSchedule(VehicleParams(), WET, LQRParams()).gains)
-    with np.load(path) as f:                      # written again, whole
+    with np.load(path) as f:  # written again, whole
         assert np.array_equal(f["gains"], sch.gains)
 
 
@@ -75,7 +75,7 @@ def test_off_and_unwritable(monkeypatch, tmp_path):
     assert gain_schedule(VehicleParams(), WET, LQRParams()).gains.shape[0] == 2
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
-    monkeypatch.setenv(CACHE_DIR_ENV, str(blocker / "cache"))   # cannot be a folder
+    monkeypatch.setenv(CACHE_DIR_ENV, str(blocker / "cache"))  # cannot be a folder
     slip_lqr._SCHEDULES.clear()
     assert gain_schedule(VehicleParams(), WET, LQRParams()).gains.shape[0] == 2
 
@@ -83,13 +83,14 @@ def test_off_and_unwritable(monkeypatch, tmp_path):
 def test_a_run_is_the_same_with_and_without_the_cache(fresh, monkeypatch):
     from cosim.run import run_scenario
     from cosim.scenario import load_scenario
+
     sc = replace(load_scenario("ccrs"), controller="lqr")
-    with_file = run_scenario(sc, trace=False).outcome          # solves and writes
+    with_file = run_scenario(sc, trace=False).outcome  # solves and writes
     slip_lqr._SCHEDULES.clear()
-    from_file = run_scenario(sc, trace=False).outcome          # reads the file
+    from_file = run_scenario(sc, trace=False).outcome  # reads the file
     monkeypatch.setenv(CACHE_DIR_ENV, "none")
     slip_lqr._SCHEDULES.clear()
-    solved = run_scenario(sc, trace=False).outcome             # solves, no disk
+    solved = run_scenario(sc, trace=False).outcome  # solves, no disk
     assert with_file["sim_time_s"] > 1.0 and with_file["n_activations"] >= 1 and with_file["end_reason"] == "at_rest"
     for key in ("min_gap_m", "final_gap_m", "peak_decel_mps2", "min_ttc_s", "sim_time_s", "collision"):
         assert from_file[key] == solved[key] == with_file[key], key
@@ -107,8 +108,9 @@ def test_the_key_follows_the_toolkit_version(monkeypatch):
     keys = []
     for fake in (None, "999.0"):
         monkeypatch.setattr(gain_cache, "_FINGERPRINT", None)
-        monkeypatch.setattr(gain_cache.metadata, "version",
-                            (lambda d, f=fake: f if d == "aeb-cosim" and f else real(d)))
+        monkeypatch.setattr(
+            gain_cache.metadata, "version", (lambda d, f=fake: f if d == "aeb-cosim" and f else real(d))
+        )
         keys.append(gain_cache.schedule_key(VehicleParams(), TyreParams(), LQRParams()))
     monkeypatch.setattr(gain_cache, "_FINGERPRINT", None)
     assert keys[0] != keys[1]

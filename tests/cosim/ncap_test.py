@@ -240,10 +240,17 @@ def test_simplified_score_and_euro_ncap_2026_score_differ_where_the_protocol_doe
     red and, since it is a CCRs test <= 20 km/h, zeroes the whole frontal score (the gate)."""
     from analysis.ncap_score import ncap_score
 
-    rows = [{"family": t.family, "test_id": t.test_id, "ego_speed_kmh": t.ego_speed_kmh,
-             "collision": t.test_id == "CCRs-20",
-             "impact_relative_speed_kmh": 3.0 if t.test_id == "CCRs-20" else math.nan, "error": ""}
-            for t in GRID]
+    rows = [
+        {
+            "family": t.family,
+            "test_id": t.test_id,
+            "ego_speed_kmh": t.ego_speed_kmh,
+            "collision": t.test_id == "CCRs-20",
+            "impact_relative_speed_kmh": 3.0 if t.test_id == "CCRs-20" else math.nan,
+            "error": "",
+        }
+        for t in GRID
+    ]
     df = pd.DataFrame(rows)
     df["score"] = [impact_score(f, v) for f, v in zip(df["family"], df["impact_relative_speed_kmh"])]
     assert ncap_table(df)["fraction"].tolist() == [1.0, 1.0, 1.0]

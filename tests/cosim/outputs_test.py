@@ -55,7 +55,8 @@ def _default_sigint() -> None:
 def _file_size_limit(limit_bytes: int):
     def preexec() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # a write beyond the limit fails with EFBIG
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write beyond the limit fails with EFBIG
+
     return preexec
 
 
@@ -113,7 +114,7 @@ def _check_resume(out: Path, tmp_path: Path, kept: dict) -> None:
     now = _chunks(out)
     assert len(now) == N_TESTS
     for name, stamp in kept.items():
-        assert now[name] == stamp, f"{name} was written again"        # a finished test did not run again
+        assert now[name] == stamp, f"{name} was written again"  # a finished test did not run again
     df = pd.read_parquet(out / "ncap.parquet")
     assert list(zip(df["controller"], df["test_id"])) == [(c, t) for c in ("smc", "lqr") for t in SUBSET_IDS]
     assert (df["error"] == "").all()
@@ -133,9 +134,9 @@ def test_ctrl_c_keeps_finished_tests_exits_130_and_the_same_command_resumes(tmp_
     kept = _chunks(out)
     assert 1 <= len(kept) < N_TESTS
     assert f"{len(kept)} of {N_TESTS} tests finished" in last
-    assert not (out / "ncap.parquet").exists()           # no merged file that looks complete
+    assert not (out / "ncap.parquet").exists()  # no merged file that looks complete
     assert not _temp_files(out)
-    for name in kept:                                     # every kept chunk is a whole, good row
+    for name in kept:  # every kept chunk is a whole, good row
         row = pd.read_parquet(out / outputs.PARTS_DIR / name).to_dict("records")
         assert len(row) == 1 and row[0]["error"] == "" and f"{row[0]['controller']}__{row[0]['test_id']}" in name
     _check_resume(out, tmp_path, kept)
@@ -151,7 +152,7 @@ def test_kill_keeps_finished_tests_and_the_same_command_resumes(tmp_path):
     assert 1 <= len(kept) < N_TESTS
     for name in kept:
         assert len(pd.read_parquet(out / outputs.PARTS_DIR / name)) == 1
-    _check_resume(out, tmp_path, kept)    # also removes a temporary file the kill may have left
+    _check_resume(out, tmp_path, kept)  # also removes a temporary file the kill may have left
 
 
 def test_a_failed_test_runs_again_on_resume(tmp_path, capsys):
@@ -160,7 +161,7 @@ def test_a_failed_test_runs_again_on_resume(tmp_path, capsys):
     assert main(args) == 0
     store = outputs.ChunkStore(out / outputs.PARTS_DIR)
     failed = store.load("smc", "CCRs-50")
-    failed["error"] = "RuntimeError: SUMO went away"      # the row a test that raised leaves
+    failed["error"] = "RuntimeError: SUMO went away"  # the row a test that raised leaves
     store.save(failed)
     before = _chunks(out)
     capsys.readouterr()
@@ -168,8 +169,9 @@ def test_a_failed_test_runs_again_on_resume(tmp_path, capsys):
     assert f"resuming: {len(SUBSET_IDS) - 1} of {len(SUBSET_IDS)} tests done" in capsys.readouterr().out
     after = _chunks(out)
     assert after["smc__CCRs-50.parquet"] != before["smc__CCRs-50.parquet"]
-    assert {k: v for k, v in after.items() if k != "smc__CCRs-50.parquet"} == \
-           {k: v for k, v in before.items() if k != "smc__CCRs-50.parquet"}
+    assert {k: v for k, v in after.items() if k != "smc__CCRs-50.parquet"} == {
+        k: v for k, v in before.items() if k != "smc__CCRs-50.parquet"
+    }
     assert store.load("smc", "CCRs-50")["error"] == ""
     assert (pd.read_parquet(out / "ncap.parquet")["error"] == "").all()
 
@@ -178,13 +180,13 @@ def test_ncap_parquet_carries_end_reason_final_gap_and_the_test_inputs(tmp_path,
     out = tmp_path / "ncap"
     assert main(["ncap", "--subset", "--controller", "smc", "--out", str(out)]) == 0
     total = [line for line in capsys.readouterr().out.splitlines() if line.startswith("total:")]
-    assert len(total) == 1 and "(--subset: 4 of the grid's 30 tests, not a rating)" in total[0]   # said plainly
+    assert len(total) == 1 and "(--subset: 4 of the grid's 30 tests, not a rating)" in total[0]  # said plainly
     df = pd.read_parquet(out / "ncap.parquet")
     assert set(df["end_reason"]) <= {"contact", "at_rest", "slower_than_target", "end_of_road", "duration"}
     assert df.set_index("test_id").loc["CCRm-50", "end_reason"] == "slower_than_target"
     assert (df["final_gap_m"] > 0).all()
     assert {"road_friction", "margin_m", "ego_step_s", "sumo_step_s", "duration_s", "seed"} <= set(df.columns)
-    for _, row in df.iterrows():   # the whole resolved scenario of each test, as TOML
+    for _, row in df.iterrows():  # the whole resolved scenario of each test, as TOML
         sc = scenario_from_dict(tomllib.loads(row["scenario_toml"]))
         assert (sc.ego_speed_kmh, sc.ncap.family, sc.controller) == (row["ego_speed_kmh"], row["family"], "smc")
         assert sc.ncap_test().test_id == row["test_id"]
@@ -206,14 +208,14 @@ def test_paper_refuses_a_folder_of_a_different_run_and_force_replaces_only_our_f
     assert "different paper run" in err and "inputs.controllers: ['smc'] -> ['lqr']" in err and "--force" in err
     assert (out / "summary.json").read_bytes() == summary and not (out / "trace_lqr.parquet").exists()
 
-    assert main(["run", "ccrs", "--out", str(out)]) == 2              # another command: refused too
+    assert main(["run", "ccrs", "--out", str(out)]) == 2  # another command: refused too
     assert "command: 'paper' -> 'run'" in capsys.readouterr().err
 
     assert main(["paper", "--controller", "lqr", "--no-figures", "--out", str(out), "--force"]) == 0
     assert [s["controller"] for s in json.loads((out / "summary.json").read_text())] == ["lqr"]
     assert not (out / "trace_smc.parquet").exists()
-    assert not list((out / "figures").glob("fig*.png"))                  # the first run's figures are gone
-    assert (out / "notes.txt").read_text() == "mine\n"                   # the user's files are not
+    assert not list((out / "figures").glob("fig*.png"))  # the first run's figures are gone
+    assert (out / "notes.txt").read_text() == "mine\n"  # the user's files are not
     assert (out / "figures" / "sketch.png").read_bytes() == b"not ours"
     assert tomllib.loads((out / "run.toml").read_text())["inputs"]["controllers"] == ["lqr"]
 
@@ -222,17 +224,17 @@ def test_same_inputs_rewrite_and_versions_count_but_times_do_not(tmp_path, capsy
     out = tmp_path / "r"
     args = ["run", "ccrs", "--set", "ego_speed_kmh=20", "--out", str(out)]
     assert main(args) == 0
-    assert main([*args[:4], "--out", str(out), "--set", "ego_speed_kmh=20"]) == 0   # same inputs, other argv
+    assert main([*args[:4], "--out", str(out), "--set", "ego_speed_kmh=20"]) == 0  # same inputs, other argv
     manifest = (out / "run.toml").read_text()
     data = tomllib.loads(manifest)
     data["started"] = "1999-01-01T00:00:00+00:00"
     outputs.write_manifest(out, data)
-    assert main(args) == 0                               # the time is not an input
+    assert main(args) == 0  # the time is not an input
     data = tomllib.loads((out / "run.toml").read_text())
     data["versions"]["sumo"] = "0.1.0"
     outputs.write_manifest(out, data)
     capsys.readouterr()
-    assert main(args) == 2                               # results of another SUMO are stale
+    assert main(args) == 2  # results of another SUMO are stale
     assert "versions.sumo: '0.1.0' ->" in capsys.readouterr().err
     assert main([*args, "--force"]) == 0
 
@@ -240,7 +242,7 @@ def test_same_inputs_rewrite_and_versions_count_but_times_do_not(tmp_path, capsy
 def test_results_without_a_manifest_are_refused(tmp_path, capsys):
     out = tmp_path / "old"
     out.mkdir()
-    pd.DataFrame({"x": [1.0]}).to_parquet(out / "ncap.parquet")      # what an older version left
+    pd.DataFrame({"x": [1.0]}).to_parquet(out / "ncap.parquet")  # what an older version left
     assert main(["ncap", "--subset", "--controller", "smc", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "ncap.parquet" in err and "run.toml" in err and "--force" in err
@@ -255,9 +257,11 @@ def test_run_toml_records_command_inputs_and_versions(tmp_path):
     m = tomllib.loads((out / "run.toml").read_text())
     assert m["command"] == "paper"
     assert m["argv"] == ["aeb-cosim", "paper", "--controller", "smc", "--no-figures", "--out", str(out)]
-    assert m["versions"] == {"aeb_cosim": importlib.metadata.version("aeb-cosim"),
-                             "sumo": libsumo.getVersion()[1].removeprefix("SUMO "),
-                             "python": platform.python_version()}
+    assert m["versions"] == {
+        "aeb_cosim": importlib.metadata.version("aeb-cosim"),
+        "sumo": libsumo.getVersion()[1].removeprefix("SUMO "),
+        "python": platform.python_version(),
+    }
     assert m["inputs"]["controllers"] == ["smc"]
     assert scenario_from_dict(m["inputs"]["scenarios"]["smc"]) == PaperScenario().scenario("smc")
     assert m["started"] <= m["finished"]
@@ -269,7 +273,7 @@ def test_run_toml_records_command_inputs_and_versions(tmp_path):
     assert [t["test_id"] for t in m["inputs"]["tests"]] == list(SUBSET_IDS)
     ccrb = m["inputs"]["tests"][-1]
     assert (ccrb["family"], ccrb["target_decel_mps2"], ccrb["headway_m"]) == ("CCRb", 6.0, 12.0)
-    assert "headway_m" not in m["inputs"]["tests"][0]                 # None is left out
+    assert "headway_m" not in m["inputs"]["tests"][0]  # None is left out
     assert sorted(m["inputs"]["presets"]) == ["ccrb", "ccrm", "ccrs"]
     assert scenario_from_dict(m["inputs"]["presets"]["ccrs"]).ncap.family == "CCRs"
 
@@ -280,21 +284,27 @@ def test_run_toml_records_command_inputs_and_versions(tmp_path):
 
 
 # -- bad --out --------------------------------------------------------------------------------
-@pytest.mark.parametrize("command", [["paper", "--no-figures"], ["run", "ccrs"], ["ncap", "--subset"]],
-                         ids=lambda c: c[0])
+@pytest.mark.parametrize(
+    "command", [["paper", "--no-figures"], ["run", "ccrs"], ["ncap", "--subset"]], ids=lambda c: c[0]
+)
 @pytest.mark.parametrize("where", ["file", "under_a_file", "proc", "sys"])
 def test_bad_out_is_a_named_error_before_any_run(tmp_path, capsys, command, where):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
-    out = {"file": a_file, "under_a_file": a_file / "results", "proc": Path("/proc/self/aeb-out"),
-           "sys": Path("/sys/aeb-out")}[where]
+    out = {
+        "file": a_file,
+        "under_a_file": a_file / "results",
+        "proc": Path("/proc/self/aeb-out"),
+        "sys": Path("/sys/aeb-out"),
+    }[where]
     t0 = time.perf_counter()
     assert main([*command, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"aeb-cosim {command[0]}: --out {out}:") and len(err.splitlines()) == 1
-    assert {"file": "is a file", "under_a_file": "Not a directory", "proc": "inside /proc",
-            "sys": "inside /sys"}[where] in err
-    assert time.perf_counter() - t0 < 5.0                # refused up front, nothing was simulated
+    assert {"file": "is a file", "under_a_file": "Not a directory", "proc": "inside /proc", "sys": "inside /sys"}[
+        where
+    ] in err
+    assert time.perf_counter() - t0 < 5.0  # refused up front, nothing was simulated
     assert a_file.read_text() == "x"
 
 
@@ -307,7 +317,7 @@ def test_check_out_dir_creates_the_folder_and_leaves_no_probe(tmp_path):
 def test_full_disk_keeps_the_previous_result_and_leaves_no_truncated_file(tmp_path, warm_kernel):
     out = tmp_path / "r"
     args = ["run", "ccrs", "--out", str(out)]
-    assert main(args) == 0                                 # a good result, then the same run on a full disk
+    assert main(args) == 0  # a good result, then the same run on a full disk
     trace, summary = (out / "trace.parquet").read_bytes(), (out / "summary.json").read_bytes()
     assert len(trace) > 64 * 1024
     r = _run(args, tmp_path, preexec_fn=_file_size_limit(64 * 1024))
@@ -315,7 +325,7 @@ def test_full_disk_keeps_the_previous_result_and_leaves_no_truncated_file(tmp_pa
     err = r.stderr.strip().splitlines()
     assert "Traceback" not in r.stderr
     assert err[-1] == f"aeb-cosim run: cannot write {out / 'trace.parquet'}: File too large"
-    assert (out / "trace.parquet").read_bytes() == trace    # not truncated, not replaced
+    assert (out / "trace.parquet").read_bytes() == trace  # not truncated, not replaced
     assert (out / "summary.json").read_bytes() == summary
     assert not _temp_files(out)
 
@@ -341,8 +351,8 @@ def test_full_disk_while_drawing_figures_is_reported_and_leaves_no_png(tmp_path)
         import pandas as pd
         from analysis.figures import paper_figures
         from cosim.outputs import OutputError, write_figures
-        trace = pd.read_parquet({str(src / 'trace_smc.parquet')!r})
-        s = json.loads(open({str(src / 'summary.json')!r}).read())[0]
+        trace = pd.read_parquet({str(src / "trace_smc.parquet")!r})
+        s = json.loads(open({str(src / "summary.json")!r}).read())[0]
         try:
             write_figures(__import__("pathlib").Path({str(figures)!r}),
                           lambda tmp: paper_figures(trace, "smc", tmp, s["t_release_s"], s["t_reengage_s"]))
@@ -350,11 +360,16 @@ def test_full_disk_while_drawing_figures_is_reported_and_leaves_no_png(tmp_path)
             print(exc, file=sys.stderr)
             sys.exit(exc.exit_code)
     """)
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT_S,
-                       preexec_fn=_file_size_limit(16 * 1024))
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+        preexec_fn=_file_size_limit(16 * 1024),
+    )
     assert r.returncode == 1, r.stderr
     assert r.stderr.strip() == f"cannot write {figures / 'fig03_smc_speed_desired_vs_actual.png'}: File too large"
-    assert figures.is_dir() and list(figures.iterdir()) == []      # no PNG, no temporary folder
+    assert figures.is_dir() and list(figures.iterdir()) == []  # no PNG, no temporary folder
 
 
 # -- the atomic writers ---------------------------------------------------------------------
@@ -362,7 +377,7 @@ def test_a_failing_writer_leaves_the_old_file_and_no_temporary_file(tmp_path):
     path = tmp_path / "x.parquet"
     outputs.write_parquet(path, pd.DataFrame({"a": [1.0, 2.0]}))
     old = path.read_bytes()
-    bad = pd.DataFrame({"a": [1.0, "text"]})                        # pyarrow cannot store this column
+    bad = pd.DataFrame({"a": [1.0, "text"]})  # pyarrow cannot store this column
     with pytest.raises((TypeError, ValueError)):
         outputs.write_parquet(path, bad)
     assert path.read_bytes() == old and not _temp_files(tmp_path)
@@ -385,8 +400,12 @@ def test_ncap_progress_in_a_log_is_plain_lines(tmp_path):
     import subprocess
     import sys
 
-    p = subprocess.run([sys.executable, "-m", "cosim.cli", "ncap", "--subset", "--controller", "smc", "--out",
-                        str(tmp_path / "ncap")], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "ncap", "--subset", "--controller", "smc", "--out", str(tmp_path / "ncap")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     assert "\r" not in p.stderr
     lines = [line for line in p.stderr.splitlines() if line.startswith("NCAP smc: ")]

@@ -45,14 +45,14 @@ def test_release_time_matches_the_kinematics(run):
     # the ego brakes at the friction peak from t = 0, so the first release is the ideal one
     # delayed only by the slip build-up (a few ms)
     t_ideal = ideal_release_time()
-    assert t_ideal == pytest.approx(1.6332, abs=1e-4)   # the formula of docs/paper-scenario.md
+    assert t_ideal == pytest.approx(1.6332, abs=1e-4)  # the formula of docs/paper-scenario.md
     assert t_ideal <= run.summary["t_release_s"] <= t_ideal + 0.02
     assert run.summary["t_release_s"] < run.summary["t_reengage_s"] < 3.0
 
 
 def test_stopping_distance_respects_the_physical_limit(run):
     # from 100 km/h nothing stops shorter than v^2/(2 D g) = 43.70 m; this run also pauses braking
-    assert run.summary["stopping_distance_m"] >= V0 ** 2 / (2 * MU_G)
+    assert run.summary["stopping_distance_m"] >= V0**2 / (2 * MU_G)
 
 
 def test_slip_tracking_in_the_first_emergency_phase(run):
@@ -64,9 +64,12 @@ def test_speed_stays_physical(run):
     tr = run.trace
     v = tr["ego_speed_mps"].to_numpy()
     # NaN by definition: no slip target outside EMERGENCY, no follower on the paper's road
-    numeric = tr.select_dtypes("number").drop(columns=["slip_ref_front", "slip_ref_rear", "follower_gap_m",
-                                                       "follower_speed_mps"])
-    assert tr["follower_id"].eq("").all() and tr["follower_gap_m"].isna().all() and tr["follower_speed_mps"].isna().all()
+    numeric = tr.select_dtypes("number").drop(
+        columns=["slip_ref_front", "slip_ref_rear", "follower_gap_m", "follower_speed_mps"]
+    )
+    assert (
+        tr["follower_id"].eq("").all() and tr["follower_gap_m"].isna().all() and tr["follower_speed_mps"].isna().all()
+    )
     assert np.all(np.isfinite(numeric.to_numpy(dtype=float)))
     assert tr["slip_ref_front"].notna().sum() > 1000  # a target exists in emergency phases
     assert np.all(v >= 0)
@@ -103,16 +106,42 @@ def test_paper_command_writes_summary_traces_and_figures(tmp_path, capsys):
     assert main(["paper", "--controller", "both", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert [s["controller"] for s in summary] == ["smc", "lqr"]
-    keys = {"controller", "collision", "min_gap_m", "final_gap_m", "t_release_s", "t_reengage_s", "t_stop_s",
-            "stopping_distance_m", "slip_error_pct_front", "slip_error_pct_rear", "wall_time_s"}
+    keys = {
+        "controller",
+        "collision",
+        "min_gap_m",
+        "final_gap_m",
+        "t_release_s",
+        "t_reengage_s",
+        "t_stop_s",
+        "stopping_distance_m",
+        "slip_error_pct_front",
+        "slip_error_pct_rear",
+        "wall_time_s",
+    }
     for s in summary:
         assert set(s) == keys
         assert s["wall_time_s"] > 0
     for c in ("smc", "lqr"):
         tr = pd.read_parquet(out / f"trace_{c}.parquet")
-        for col in ("time_s", "gap_m", "threshold_m", "ego_speed_mps", "lead_speed_mps", "desired_speed_mps",
-                    "desired_accel_mps2", "mode", "slip_front", "slip_rear", "slip_ref_front", "slip_ref_rear",
-                    "brake_torque_front_Nm", "brake_torque_rear_Nm", "normal_load_front_N", "normal_load_rear_N"):
+        for col in (
+            "time_s",
+            "gap_m",
+            "threshold_m",
+            "ego_speed_mps",
+            "lead_speed_mps",
+            "desired_speed_mps",
+            "desired_accel_mps2",
+            "mode",
+            "slip_front",
+            "slip_rear",
+            "slip_ref_front",
+            "slip_ref_rear",
+            "brake_torque_front_Nm",
+            "brake_torque_rear_Nm",
+            "normal_load_front_N",
+            "normal_load_rear_N",
+        ):
             assert col in tr.columns
     figs = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert [f[:5] for f in figs] == [f"fig{n:02d}" for n in range(3, 13)]
@@ -120,11 +149,14 @@ def test_paper_command_writes_summary_traces_and_figures(tmp_path, capsys):
     assert "t_release_s" in printed and "paper" in printed
 
 
-@pytest.mark.parametrize("args, message", [
-    (["paper", "--ego-step", "0"], "step must be in"),
-    (["paper", "--ego-step", "abc"], "expected a step"),
-    (["paper", "--controller", "pid"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["paper", "--ego-step", "0"], "step must be in"),
+        (["paper", "--ego-step", "abc"], "expected a step"),
+        (["paper", "--controller", "pid"], "invalid choice"),
+    ],
+)
 def test_paper_command_rejects_bad_input(args, message, capsys):
     with pytest.raises(SystemExit) as exc:
         main(args)
@@ -153,7 +185,7 @@ def test_no_arguments_print_the_help_and_write_nothing(tmp_path, monkeypatch, ca
     out = capsys.readouterr().out
     assert "usage: aeb-cosim" in out and "aeb-cosim paper" in out
     assert list(tmp_path.iterdir()) == []
-    assert main(["--controller", "lqr"]) == 2   # options without a command: the command is named
+    assert main(["--controller", "lqr"]) == 2  # options without a command: the command is named
     assert "aeb-cosim paper --controller lqr" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 

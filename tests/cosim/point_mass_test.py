@@ -42,8 +42,9 @@ STEPS = (1e-3, 1e-4)
 
 def _standing_target_stop(cfg: EgoConfig, v0: float, target_m: float = 400.0, outer_s: float = 0.01):
     n = int(round(12.0 / outer_s))
-    return run_point_mass(cfg, np.full(n, target_m), np.zeros(n), np.zeros(n), outer_s, v0, threat_rule=False,
-                          trace=True)
+    return run_point_mass(
+        cfg, np.full(n, target_m), np.zeros(n), np.zeros(n), outer_s, v0, threat_rule=False, trace=True
+    )
 
 
 @pytest.mark.parametrize("h", STEPS)
@@ -56,21 +57,24 @@ def test_point_mass_stop_is_reaction_plus_v2_over_2_mu_g_and_never_shorter(h: fl
     sup = SupervisorParams(margin_m=500.0)
     cfg = EgoConfig(step_s=h, supervisor=sup, actuator=ActuatorParams(dead_time_s=td, feedback_time_s=0.002))
     tr = _standing_target_stop(cfg, v0).trace
-    v_end = sup.min_speed_mps + 1.0          # above the stopping brake's speeds
+    v_end = sup.min_speed_mps + 1.0  # above the stopping brake's speeds
     k = int(np.flatnonzero(tr.speed_mps.to_numpy() <= v_end)[0])
     travelled = 400.0 - tr.gap_m.iloc[k]
-    analytic = v0 * td + (v0 ** 2 - v_end ** 2) / (2 * D * G)
+    analytic = v0 * td + (v0**2 - v_end**2) / (2 * D * G)
     assert travelled == pytest.approx(analytic, abs=2 * v0 * h)
-    assert tr.decel_mps2.max() == pytest.approx(D * G, rel=1e-12)   # the friction limit, never above
-    lagged = dataclasses.replace(cfg, actuator=ActuatorParams(dead_time_s=td, brake_lag_s=0.07,
-                                                              torque_rate_limit_Nmps=3.0e4, feedback_time_s=0.002))
+    assert tr.decel_mps2.max() == pytest.approx(D * G, rel=1e-12)  # the friction limit, never above
+    lagged = dataclasses.replace(
+        cfg,
+        actuator=ActuatorParams(dead_time_s=td, brake_lag_s=0.07, torque_rate_limit_Nmps=3.0e4, feedback_time_s=0.002),
+    )
     tr2 = _standing_target_stop(lagged, v0).trace
     k2 = int(np.flatnonzero(tr2.speed_mps.to_numpy() <= v_end)[0])
-    assert 400.0 - tr2.gap_m.iloc[k2] > travelled + 0.5   # the rate limit costs about v (rise / 2)
+    assert 400.0 - tr2.gap_m.iloc[k2] > travelled + 0.5  # the rate limit costs about v (rise / 2)
 
 
 def test_point_mass_refuses_a_belief_other_than_the_road() -> None:
     from aeb.params import TyreParams
+
     cfg = EgoConfig(controller_tyre=TyreParams(D=0.8))
     with pytest.raises(ValueError, match="believe"):
         _standing_target_stop(cfg, 20.0)
@@ -83,14 +87,14 @@ def test_lead_track_is_the_lead_sumo_moves() -> None:
     x, v, a = lead_track(sc)
     run = run_scenario(sc, "smc")
     tr = run.trace
-    assert run.outcome["end_reason"] == "at_rest" and tr.time_s.iloc[-1] > 4.0   # played out to the stop
+    assert run.outcome["end_reason"] == "at_rest" and tr.time_s.iloc[-1] > 4.0  # played out to the stop
     starts = tr[np.isclose(np.mod(tr.time_s + 1e-9, sc.sumo_step_s), 1e-9, atol=1e-7)]
     k = np.rint(starts.time_s.to_numpy() / sc.sumo_step_s).astype(int)
     seen = starts.leader_detected.to_numpy(dtype=bool)
     assert seen.sum() > 0.9 * len(k)
     np.testing.assert_allclose(starts.lead_position_m.to_numpy()[seen], x[k][seen], atol=1e-9)
     np.testing.assert_allclose(starts.lead_speed_mps.to_numpy()[seen], v[k][seen], atol=1e-9)
-    assert v.min() == 0.0 and v[0] > 20.0   # it braked to a stop
+    assert v.min() == 0.0 and v[0] > 20.0  # it braked to a stop
 
 
 # --------------------------------------------------------------------------------------
@@ -151,12 +155,23 @@ def test_slip_prediction_must_be_a_bool() -> None:
 # the whole distribution: a Monte Carlo batch, every sample against its point mass
 
 ORACLE_BATCH = {
-    "name": "point_mass_oracle", "base": "paper", "controllers": ["smc", "lqr"], "n": 256, "seed": 7,
+    "name": "point_mass_oracle",
+    "base": "paper",
+    "controllers": ["smc", "lqr"],
+    "n": 256,
+    "seed": 7,
     "method": "sobol",
-    "set": {"duration_s": 10.0, "sensor.target_rule": "threat", "actuator.feedback_time_s": 0.002,
-            "actuator.torque_rate_limit_Nmps": 3.0e4, "actuator.reaction_time_s": 0.14,
-            "supervisor.sample_time_s": 0.01, "supervisor.release_hysteresis_m": 0.5,
-            "supervisor.min_dwell_s": 0.1, "supervisor.intervention_end_s": 1.0},
+    "set": {
+        "duration_s": 10.0,
+        "sensor.target_rule": "threat",
+        "actuator.feedback_time_s": 0.002,
+        "actuator.torque_rate_limit_Nmps": 3.0e4,
+        "actuator.reaction_time_s": 0.14,
+        "supervisor.sample_time_s": 0.01,
+        "supervisor.release_hysteresis_m": 0.5,
+        "supervisor.min_dwell_s": 0.1,
+        "supervisor.intervention_end_s": 1.0,
+    },
     "fields": {
         "ego_speed_kmh": {"dist": "uniform", "low": 40.0, "high": 100.0},
         "lead.speed_offset_kmh": {"dist": "fixed", "value": 0.0},

@@ -17,15 +17,33 @@ WALL = {"wall_time_s", "warmup_wall_s"}
 
 def _same(a: dict, b: dict) -> list[str]:
     assert set(a) == set(b)
-    return [k for k in a if k not in WALL and not (a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k])
-                                                                   and isinstance(b[k], float) and math.isnan(b[k])))]
+    return [
+        k
+        for k in a
+        if k not in WALL
+        and not (
+            a[k] == b[k]
+            or (isinstance(a[k], float) and math.isnan(a[k]) and isinstance(b[k], float) and math.isnan(b[k]))
+        )
+    ]
 
 
-@pytest.mark.parametrize("preset, overrides", [
-    ("ccrs", ["controller=smc"]),
-    ("traffic", ["duration_s=4.0", "traffic.warmup_s=40.0", "traffic.hard_braking.rate_per_veh_h=3000.0",
-                 "traffic.flow_veh_per_h_per_lane=2400.0", "controller=lqr"]),
-])
+@pytest.mark.parametrize(
+    "preset, overrides",
+    [
+        ("ccrs", ["controller=smc"]),
+        (
+            "traffic",
+            [
+                "duration_s=4.0",
+                "traffic.warmup_s=40.0",
+                "traffic.hard_braking.rate_per_veh_h=3000.0",
+                "traffic.flow_veh_per_h_per_lane=2400.0",
+                "controller=lqr",
+            ],
+        ),
+    ],
+)
 @pytest.mark.parametrize("trace", [False, True])
 def test_advance_path_equals_step_path(monkeypatch, preset: str, overrides: list[str], trace: bool) -> None:
     sc = load_scenario(preset, overrides)

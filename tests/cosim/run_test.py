@@ -14,11 +14,29 @@ from cosim.ncap import ncap_grid, ncap_subset
 from cosim.run import run_ncap_test, run_scenario
 from cosim.scenario import load_scenario
 
-OUTCOME_KEYS = {"collision", "impact_speed_kmh", "impact_relative_speed_kmh", "min_gap_m", "min_ttc_s",
-                "t_first_activation_s", "n_activations", "peak_decel_mps2", "follower_collision",
-                "min_follower_gap_m", "final_gap_m", "sim_time_s", "wall_time_s"}
-PAPER_KEYS = {"t_release_s", "t_reengage_s", "t_stop_s", "stopping_distance_m", "slip_error_pct_front",
-              "slip_error_pct_rear"}
+OUTCOME_KEYS = {
+    "collision",
+    "impact_speed_kmh",
+    "impact_relative_speed_kmh",
+    "min_gap_m",
+    "min_ttc_s",
+    "t_first_activation_s",
+    "n_activations",
+    "peak_decel_mps2",
+    "follower_collision",
+    "min_follower_gap_m",
+    "final_gap_m",
+    "sim_time_s",
+    "wall_time_s",
+}
+PAPER_KEYS = {
+    "t_release_s",
+    "t_reengage_s",
+    "t_stop_s",
+    "stopping_distance_m",
+    "slip_error_pct_front",
+    "slip_error_pct_rear",
+}
 
 
 def test_run_command_with_preset_and_override(tmp_path, capsys):
@@ -44,6 +62,7 @@ def test_run_command_reports_bad_scenarios(tmp_path, capsys):
 
 def test_paper_preset_matches_the_paper_command():
     from cosim.paper import run_paper
+
     a = run_scenario(load_scenario("paper")).outcome
     b = run_paper("smc").summary
     for k in ("final_gap_m", "t_release_s", "t_reengage_s", "stopping_distance_m"):
@@ -55,14 +74,21 @@ def test_ncap_subset_avoids_collision(test):
     row = run_ncap_test(test, "smc")
     assert row["error"] == ""
     assert not row["collision"] and row["score"] == 1.0
-    assert row["peak_decel_mps2"] <= 0.9 * 9.81 + 1e-9       # never beyond the friction limit
+    assert row["peak_decel_mps2"] <= 0.9 * 9.81 + 1e-9  # never beyond the friction limit
     assert row["t_first_activation_s"] > 0
 
 
 def test_ncap_failure_is_a_row_not_a_crash():
     class Broken:
         family, test_id, ego_speed_kmh, target_speed_kmh, target_decel_mps2, headway_m = (
-            "CCRs", "CCRs-999", 999.0, 0.0, 0.0, None)
+            "CCRs",
+            "CCRs-999",
+            999.0,
+            0.0,
+            0.0,
+            None,
+        )
+
     row = run_ncap_test(Broken(), "smc")
     assert "ego_speed_kmh" in row["error"]
 
@@ -72,8 +98,18 @@ def test_ncap_command_subset(tmp_path, capsys):
     assert main(["ncap", "--subset", "--controller", "smc", "--out", str(out)]) == 0
     df = pd.read_parquet(out / "ncap.parquet")
     assert len(df) == len(ncap_subset())
-    assert {"family", "ego_speed_kmh", "target_speed_kmh", "target_decel_mps2", "headway_m", "collision",
-            "impact_speed_kmh", "score", "colour", "points"} <= set(df.columns)
+    assert {
+        "family",
+        "ego_speed_kmh",
+        "target_speed_kmh",
+        "target_decel_mps2",
+        "headway_m",
+        "collision",
+        "impact_speed_kmh",
+        "score",
+        "colour",
+        "points",
+    } <= set(df.columns)
     # the Euro NCAP 2026 colour of each test follows from its relative impact speed (analysis.ncap_score)
     for _, row in df.iterrows():
         v = row["impact_relative_speed_kmh"] if row["collision"] else None
@@ -83,7 +119,7 @@ def test_ncap_command_subset(tmp_path, capsys):
     scored = ncap_score(df)
     assert "Euro NCAP 2026 car-to-car rear score, smc" in printed
     assert f"total: {scored.loc['total', 'score']:.3f} of 5.2 points" in printed
-    assert "low-speed gate passed" in printed   # CCRs-20 is avoided
+    assert "low-speed gate passed" in printed  # CCRs-20 is avoided
 
 
 @pytest.mark.slow
@@ -104,7 +140,7 @@ def test_traffic_run_with_driver_and_hard_braking():
     o = r.outcome
     assert OUTCOME_KEYS <= set(o)
     tr = r.trace
-    assert tr["leader_id"].astype(bool).any()                # there is traffic ahead
+    assert tr["leader_id"].astype(bool).any()  # there is traffic ahead
     assert np.all(tr["ego_speed_mps"] >= 0)
     # with nothing close ahead the driver holds about the set speed (130 km/h) or follows slower traffic
     assert tr["desired_speed_mps"].max() <= 130 / 3.6 + 1e-9
@@ -125,15 +161,19 @@ def test_recorded_lead_trace_from_csv(tmp_path):
     assert not r.outcome["collision"] and r.outcome["n_activations"] >= 1
 
 
-@pytest.mark.parametrize("name, overrides, reason", [
-    ("ccrs", ["ego_speed_kmh=50"], "at_rest"),
-    ("ccrm", ["ego_speed_kmh=50"], "slower_than_target"),
-    ("ccrs", ["ego_speed_kmh=50", "ego_start_m=2900", "duration_s=20"], "end_of_road"),
-])
+@pytest.mark.parametrize(
+    "name, overrides, reason",
+    [
+        ("ccrs", ["ego_speed_kmh=50"], "at_rest"),
+        ("ccrm", ["ego_speed_kmh=50"], "slower_than_target"),
+        ("ccrs", ["ego_speed_kmh=50", "ego_start_m=2900", "duration_s=20"], "end_of_road"),
+    ],
+)
 def test_end_reason(name, overrides, reason):
     sc = load_scenario(name, overrides)
-    if reason == "end_of_road":      # no target: nothing ahead on the last 100 m of the road
+    if reason == "end_of_road":  # no target: nothing ahead on the last 100 m of the road
         from dataclasses import replace
+
         sc = replace(sc, ncap=None)
     assert run_scenario(sc).outcome["end_reason"] == reason
 
@@ -143,12 +183,18 @@ def test_contact_ends_the_run():
     from dataclasses import replace
 
     from cosim.scenario import ActuatorSpec, LeadSpec, Scenario
+
     v0 = 50 / 3.6
     # physics: braking at the friction peak from the first instant still hits at sqrt(v0^2 - 2 D g gap)
-    best = np.sqrt(v0 ** 2 - 2 * 0.9 * 9.81 * 5.0) * 3.6
+    best = np.sqrt(v0**2 - 2 * 0.9 * 9.81 * 5.0) * 3.6
     # the paper's instantaneous brake comes within 1 km/h of that bound
-    sc = Scenario(name="crash", ego_speed_kmh=50.0, duration_s=5.0, lead=LeadSpec(gap_m=5.0, speed_kmh=0.0),
-                  actuator=ActuatorSpec(**ActuatorSpec.PAPER))
+    sc = Scenario(
+        name="crash",
+        ego_speed_kmh=50.0,
+        duration_s=5.0,
+        lead=LeadSpec(gap_m=5.0, speed_kmh=0.0),
+        actuator=ActuatorSpec(**ActuatorSpec.PAPER),
+    )
     o = run_scenario(sc).outcome
     assert o["collision"] and o["end_reason"] == "contact"
     assert o["impact_relative_speed_kmh"] == pytest.approx(o["impact_speed_kmh"])
@@ -156,5 +202,5 @@ def test_contact_ends_the_run():
     # the default hydraulic brake starts braking later: never below the bound, and about as a pure
     # delay of its equivalent delay (0.14 s) would hit, sqrt(v0^2 - 2 D g (gap - v0 t_eq))
     o = run_scenario(replace(sc, actuator=ActuatorSpec())).outcome
-    delayed = np.sqrt(v0 ** 2 - 2 * 0.9 * 9.81 * (5.0 - v0 * 0.14)) * 3.6
+    delayed = np.sqrt(v0**2 - 2 * 0.9 * 9.81 * (5.0 - v0 * 0.14)) * 3.6
     assert o["collision"] and best + 1.0 < o["impact_speed_kmh"] <= delayed + 1.0

@@ -36,11 +36,12 @@ from cosim.batch_runner import OUTCOME_COLUMNS, failed_outcome
 from cosim.run import run_scenario
 from cosim.scenario import load_scenario
 
-SPAN_TOL = 1e-6   # SUMO writes 6 decimals (--precision 6): 5e-7 rounding of its TTC [s] and DRAC [m/s^2]
+SPAN_TOL = 1e-6  # SUMO writes 6 decimals (--precision 6): 5e-7 rounding of its TTC [s] and DRAC [m/s^2]
 NEW_COLUMNS = ("max_drac_mps2", "min_thw_s", "follower_min_ttc_s", "follower_max_drac_mps2", "follower_min_thw_s")
 
 
 # -- definitions, hand-worked -----------------------------------------------------------------
+
 
 def test_constant_speed_approach_in_the_kernel():
     """An ego cruising at 20 m/s onto a 10 m/s leader (no AEB target) from 40 m for 2 s: closing at
@@ -54,7 +55,7 @@ def test_constant_speed_approach_in_the_kernel():
             ego.advance(dt, lead_x, vl, True, target=False)
         o = ego.outcome_record(0)
         v = float(ego.state.speed_mps[0])
-        assert abs(v - 20.0) < 0.05 and o["t_first_activation_s"] != o["t_first_activation_s"]   # cruised, no AEB
+        assert abs(v - 20.0) < 0.05 and o["t_first_activation_s"] != o["t_first_activation_s"]  # cruised, no AEB
         # the last substep's gap and speeds, as the kernel saw them
         gap_end = x_lead0 + vl * (2.0 - step) - float(ego.state.position_m[0]) + v * step
         assert gap_end == pytest.approx(20.0, abs=0.1)
@@ -68,18 +69,26 @@ def test_constant_speed_approach_in_the_kernel():
 
 def test_trace_definitions_hand_worked():
     """outcome_record's DRAC / THW on a four-row trace, and their NaN conventions."""
-    tr = pd.DataFrame({"time_s": [0.0, 0.1, 0.2, 0.3], "gap_m": [10.0, 5.0, 2.0, np.nan],
-                       "ego_speed_mps": [12.0, 10.0, 8.0, 8.0], "lead_speed_mps": [10.0, 10.0, 4.0, np.nan],
-                       "mode": ["cruise"] * 4, "ego_accel_mps2": [0.0] * 4, "ego_position_m": [0.0, 1.1, 2.0, 2.8]})
+    tr = pd.DataFrame(
+        {
+            "time_s": [0.0, 0.1, 0.2, 0.3],
+            "gap_m": [10.0, 5.0, 2.0, np.nan],
+            "ego_speed_mps": [12.0, 10.0, 8.0, 8.0],
+            "lead_speed_mps": [10.0, 10.0, 4.0, np.nan],
+            "mode": ["cruise"] * 4,
+            "ego_accel_mps2": [0.0] * 4,
+            "ego_position_m": [0.0, 1.1, 2.0, 2.8],
+        }
+    )
     o = outcome_record(tr)
     # closing 2, 0, 4: DRAC 4/20, -, 16/4 = 4; THW 10/12, 5/10, 2/8 = 0.25; TTC 5, -, 0.5
     assert o["max_drac_mps2"] == pytest.approx(4.0) and o["min_thw_s"] == pytest.approx(0.25)
     assert o["min_ttc_s"] == pytest.approx(0.5)
-    assert math.isnan(o["follower_min_ttc_s"]) and math.isnan(o["follower_min_thw_s"])   # no follower columns
+    assert math.isnan(o["follower_min_ttc_s"]) and math.isnan(o["follower_min_thw_s"])  # no follower columns
     opening = tr.assign(ego_speed_mps=[9.0, 9.0, 3.0, 3.0])
     o2 = outcome_record(opening)
-    assert math.isnan(o2["max_drac_mps2"]) and math.isnan(o2["min_ttc_s"])   # never closing: NaN
-    assert o2["min_thw_s"] == pytest.approx(5.0 / 9.0)   # 10/9, 5/9, 2/3
+    assert math.isnan(o2["max_drac_mps2"]) and math.isnan(o2["min_ttc_s"])  # never closing: NaN
+    assert o2["min_thw_s"] == pytest.approx(5.0 / 9.0)  # 10/9, 5/9, 2/3
     # the follower: gaps 8, 3 (inf: gone), closing 2, -1, speeds 20, 15
     f = follower_measures(np.array([8.0, 3.0, np.nan]), np.array([2.0, -1.0, np.nan]), np.array([20.0, 15.0, np.nan]))
     assert f == pytest.approx({"follower_min_ttc_s": 4.0, "follower_max_drac_mps2": 0.25, "follower_min_thw_s": 0.2})
@@ -93,6 +102,7 @@ def test_batch_columns():
 
 
 # -- SUMO's SSM device -----------------------------------------------------------------------
+
 
 def _floats(text: str) -> np.ndarray:
     return np.array([math.nan if x == "NA" else float(x) for x in text.split()])
@@ -110,17 +120,35 @@ def _ssm_series(path, foe_types: tuple[int, ...]) -> pd.DataFrame:
         ttc, drac = _floats(span["TTCSpan"]), _floats(span["DRACSpan"])
         ex = np.array([float(p.split(",")[0]) for p in span["egoPosition"].split()])
         keep = np.isin(typ, foe_types)
-        rows.append(pd.DataFrame({"t_sumo": t[keep], "foe": c.get("foe"), "ttc": ttc[keep], "drac": drac[keep],
-                                  "ego_x": ex[keep]}))
-    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=["t_sumo", "foe", "ttc", "drac", "ego_x"])
+        rows.append(
+            pd.DataFrame(
+                {"t_sumo": t[keep], "foe": c.get("foe"), "ttc": ttc[keep], "drac": drac[keep], "ego_x": ex[keep]}
+            )
+        )
+    return (
+        pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=["t_sumo", "foe", "ttc", "drac", "ego_x"])
+    )
 
 
 def _run_with_ssm(sc, tmp_path, trace=True):
     out = tmp_path / f"ssm_{sc.name}.xml"
-    args = ("--device.ssm.explicit", "ego", "--device.ssm.measures", "TTC DRAC", "--device.ssm.trajectories", "true",
-            "--device.ssm.file", str(out), "--precision", "6",
-            # log every encounter within the sensor's range: TTC below 1000 s or any DRAC > 0
-            "--device.ssm.thresholds", "1000 0", "--device.ssm.range", str(sc.sensor.range_m))
+    args = (
+        "--device.ssm.explicit",
+        "ego",
+        "--device.ssm.measures",
+        "TTC DRAC",
+        "--device.ssm.trajectories",
+        "true",
+        "--device.ssm.file",
+        str(out),
+        "--precision",
+        "6",
+        # log every encounter within the sensor's range: TTC below 1000 s or any DRAC > 0
+        "--device.ssm.thresholds",
+        "1000 0",
+        "--device.ssm.range",
+        str(sc.sensor.range_m),
+    )
     return run_scenario(sc, trace=trace, extra_sumo_args=args), out
 
 
@@ -142,7 +170,7 @@ def _align(ours: pd.DataFrame, ssm: pd.DataFrame, dt: float) -> pd.DataFrame:
     assert abs(first["ego_x"] - x0) < 1e-4 and abs(offset / dt - round(offset / dt)) < 1e-6
     ssm = ssm.assign(step=np.round((ssm["t_sumo"] - offset) / dt).astype(np.int64))
     j = ours.merge(ssm, on="step")
-    assert np.allclose(j["ego_x"], j["ego_position_m"], atol=1e-5)   # the same instants
+    assert np.allclose(j["ego_x"], j["ego_position_m"], atol=1e-5)  # the same instants
     return j
 
 
@@ -154,7 +182,7 @@ def _check_leader_side(res, path, sc):
     assert len(j) > 100
     closing = j["ego_speed_mps"] - j["lead_speed_mps"]
     ours_ttc = np.where(closing > 0, j["gap_m"] / closing, np.nan)
-    ours_drac = np.where((closing > 0) & (j["gap_m"] > 0), closing ** 2 / (2 * j["gap_m"]), np.nan)
+    ours_drac = np.where((closing > 0) & (j["gap_m"] > 0), closing**2 / (2 * j["gap_m"]), np.nan)
     both = np.isfinite(ours_ttc) & np.isfinite(j["ttc"])
     assert both.sum() > 100
     # SUMO has no TTC (NA) exactly where the ego does not close in, as ours
@@ -165,8 +193,8 @@ def _check_leader_side(res, path, sc):
     # extrema: ours over 1 ms substeps at least as extreme, within one SUMO step's change of SUMO's series
     s_ttc, s_drac = j["ttc"].to_numpy(), j["drac"].to_numpy()
     k_t, k_d = np.nanargmin(s_ttc), np.nanargmax(s_drac)
-    step_change_ttc = np.nanmax(np.abs(np.diff(s_ttc[max(k_t - 1, 0):k_t + 2])))
-    step_change_drac = np.nanmax(np.abs(np.diff(s_drac[max(k_d - 1, 0):k_d + 2])))
+    step_change_ttc = np.nanmax(np.abs(np.diff(s_ttc[max(k_t - 1, 0) : k_t + 2])))
+    step_change_drac = np.nanmax(np.abs(np.diff(s_drac[max(k_d - 1, 0) : k_d + 2])))
     assert o["min_ttc_s"] <= s_ttc[k_t] + SPAN_TOL
     assert s_ttc[k_t] - o["min_ttc_s"] <= step_change_ttc + SPAN_TOL
     assert o["max_drac_mps2"] >= s_drac[k_d] - SPAN_TOL
@@ -174,25 +202,31 @@ def _check_leader_side(res, path, sc):
     return s_ttc[k_t], s_drac[k_d]
 
 
-@pytest.mark.parametrize("name, overrides", [
-    ("ccrm", ["ego_speed_kmh=50"]),                                               # approach onto a slower target
-    ("ccrb", ["ncap.target_decel_mps2=6.0", "ncap.headway_m=12.0"]),              # a braking lead
-])
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("ccrm", ["ego_speed_kmh=50"]),  # approach onto a slower target
+        ("ccrb", ["ncap.target_decel_mps2=6.0", "ncap.headway_m=12.0"]),  # a braking lead
+    ],
+)
 def test_leader_measures_match_sumo_ssm(name, overrides, tmp_path):
     sc = load_scenario(name, overrides)
     res, path = _run_with_ssm(sc, tmp_path)
     o = res.outcome
-    assert o["t_first_activation_s"] == o["t_first_activation_s"]   # the AEB braked: a real conflict
+    assert o["t_first_activation_s"] == o["t_first_activation_s"]  # the AEB braked: a real conflict
     assert 0.3 < o["min_ttc_s"] < 3.0 and o["max_drac_mps2"] > 1.0 and 0.0 < o["min_thw_s"] < 2.0
     min_ttc, max_drac = _check_leader_side(res, path, sc)
-    assert min_ttc == pytest.approx(o["min_ttc_s"], abs=0.02) and max_drac == pytest.approx(o["max_drac_mps2"], rel=0.02)
+    assert min_ttc == pytest.approx(o["min_ttc_s"], abs=0.02) and max_drac == pytest.approx(
+        o["max_drac_mps2"], rel=0.02
+    )
 
 
 def test_follower_measures_match_sumo_ssm_in_traffic(tmp_path):
     """A short traffic run: the follower's TTC / DRAC to the ego (SUMO: the ego's conflicts of type 3,
     the foe following the ego) at SUMO's steps equal ours from the trace; online = trace outcome."""
-    sc = load_scenario("traffic", ["duration_s=10", "traffic.warmup_s=20", "ego_start_m=600", "seed=3",
-                                   "trace_resolution=ego_step"])
+    sc = load_scenario(
+        "traffic", ["duration_s=10", "traffic.warmup_s=20", "ego_start_m=600", "seed=3", "trace_resolution=ego_step"]
+    )
     res, path = _run_with_ssm(sc, tmp_path)
     tr, o = res.trace, res.outcome
     ours = _at_sumo_steps(tr, sc)
@@ -206,7 +240,7 @@ def test_follower_measures_match_sumo_ssm_in_traffic(tmp_path):
     ours_ttc = np.where(c > 0, j["follower_gap_m"] / c, np.nan)
     both = np.isfinite(ours_ttc) & np.isfinite(j["ttc"])
     assert np.max(np.abs(ours_ttc[both] - j["ttc"][both])) < SPAN_TOL
-    ours_drac = np.where((c > 0) & (j["follower_gap_m"] > 0), c ** 2 / (2 * j["follower_gap_m"]), np.nan)
+    ours_drac = np.where((c > 0) & (j["follower_gap_m"] > 0), c**2 / (2 * j["follower_gap_m"]), np.nan)
     bd = np.isfinite(ours_drac) & np.isfinite(j["drac"])
     assert np.max(np.abs(ours_drac[bd] - j["drac"][bd])) < SPAN_TOL
     assert (np.isnan(ours_ttc) == np.isnan(j["ttc"].to_numpy())).all() and both.sum() > 50
@@ -266,7 +300,16 @@ def test_measures_at_two_ego_steps():
 def test_extra_sumo_args_must_be_tokens():
     """The bridge's SUMO-options hook refuses a single string or non-strings, naming the parameter."""
     from cosim.bridge import EgoBridge
+
     for bad in ("--device.ssm.probability 1", ("--precision", 6)):
         with pytest.raises(ValueError, match="extra_sumo_args"):
-            EgoBridge(road="straight", step_s=0.01, seed=0, rng=np.random.default_rng(0), ego_lane=0,
-                      ego_front_m=100.0, ego_speed_mps=10.0, extra_sumo_args=bad)
+            EgoBridge(
+                road="straight",
+                step_s=0.01,
+                seed=0,
+                rng=np.random.default_rng(0),
+                ego_lane=0,
+                ego_front_m=100.0,
+                ego_speed_mps=10.0,
+                extra_sumo_args=bad,
+            )

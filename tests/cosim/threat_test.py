@@ -19,7 +19,7 @@ from cosim.scenario import load_scenario
 
 def test_is_threat_has_a_closing_tolerance():
     v = 70 / 3.6
-    assert not is_threat("t", 19.444444, 0.0, v)               # SUMO's rounding of the same speed
+    assert not is_threat("t", 19.444444, 0.0, v)  # SUMO's rounding of the same speed
     assert not is_threat("t", v - 0.9 * CLOSING_TOLERANCE_MPS, 0.0, v)
     assert is_threat("t", v - 1.1 * CLOSING_TOLERANCE_MPS, 0.0, v)
     assert is_threat("t", v, -2.5, v) and not is_threat("", 0.0, -9.0, v)
@@ -30,16 +30,17 @@ def test_is_threat_has_a_closing_tolerance():
 @pytest.mark.parametrize("speed_kmh, headway_m", [(50.0, 10.0), (70.0, 15.0), (90.0, 20.0)])
 def test_a_target_at_the_egos_speed_is_braked_for_only_when_it_brakes(speed_kmh, headway_m):
     v = speed_kmh / 3.6
-    assert v**2 / (2 * 0.9 * 9.81) + 1.0 > headway_m          # the threshold is above the headway
-    sc = load_scenario("ccrb", [f"ego_speed_kmh={speed_kmh}", f"ncap.target_speed_kmh={speed_kmh}",
-                                f"ncap.headway_m={headway_m}"])
+    assert v**2 / (2 * 0.9 * 9.81) + 1.0 > headway_m  # the threshold is above the headway
+    sc = load_scenario(
+        "ccrb", [f"ego_speed_kmh={speed_kmh}", f"ncap.target_speed_kmh={speed_kmh}", f"ncap.headway_m={headway_m}"]
+    )
     o = run_scenario(sc).outcome
     # no AEB braking before the target starts braking (at 1 s), and more than 1 s of run
     assert o["t_first_activation_s"] >= CCRB_BRAKE_DELAY_S
     assert o["end_reason"] in ("at_rest", "contact") and o["end_reason"] != "slower_than_target"
     assert o["manoeuvre_complete"] and o["sim_time_s"] > CCRB_BRAKE_DELAY_S + 1.0
     test = sc.ncap_test()
-    t_target_stops = test.target_profile().t_end_s   # the target at rest
+    t_target_stops = test.target_profile().t_end_s  # the target at rest
     assert o["end_reason"] == "contact" or o["sim_time_s"] >= t_target_stops
 
 
@@ -47,8 +48,9 @@ def test_an_ncap_test_cut_short_is_a_failed_row_not_a_pass(monkeypatch):
     """A run that ends before the target's manoeuvre is over (here: a duration too short for
     CCRb's target to stop) is an error row with no score."""
     import cosim.scenario as scenario_module
+
     real = scenario_module.load_scenario
     monkeypatch.setattr(scenario_module, "load_scenario", lambda name, ov=(): real(name, list(ov) + ["duration_s=2.0"]))
     row = run_ncap_test(NcapTest.ccrb(6.0, 40.0), "smc")
     assert row["error"].startswith("IncompleteTest") and row["end_reason"] == "duration"
-    assert row["score"] != row["score"]   # NaN
+    assert row["score"] != row["score"]  # NaN

@@ -22,8 +22,9 @@ from cosim.scenario import ActuatorSpec, load_scenario
 def ice_contact():
     """CCRs at 60 km/h on ice: the AEB cannot stop in time, a real contact."""
     full = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=60", "road_friction=ice"]))
-    coarse = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=60", "road_friction=ice",
-                                                 'trace_resolution="sumo_step"']))
+    coarse = run_scenario(
+        load_scenario("ccrs", ["ego_speed_kmh=60", "road_friction=ice", 'trace_resolution="sumo_step"'])
+    )
     return full, coarse
 
 
@@ -56,13 +57,14 @@ def test_a_sumo_step_log_has_one_row_per_step_and_the_same_outcome(ice_contact):
     assert o_c["peak_decel_mps2"] == pytest.approx(o_f["peak_decel_mps2"], rel=0.02)
     # same simulation underneath: the ego's state at the kept rows is the full log's
     rows = full.trace.iloc[::10]
-    np.testing.assert_array_equal(coarse.trace["ego_speed_mps"].to_numpy()[:steps - 1],
-                                  rows["ego_speed_mps"].to_numpy()[:steps - 1])
+    np.testing.assert_array_equal(
+        coarse.trace["ego_speed_mps"].to_numpy()[: steps - 1], rows["ego_speed_mps"].to_numpy()[: steps - 1]
+    )
 
 
 def test_ttc_is_never_negative(ice_contact):
     for r in ice_contact:
-        assert r.outcome["min_ttc_s"] == 0.0            # at contact, not a negative number
+        assert r.outcome["min_ttc_s"] == 0.0  # at contact, not a negative number
         assert r.outcome["min_gap_m"] <= 0.0
 
 
@@ -75,7 +77,7 @@ def test_paper_metrics_that_do_not_apply_are_nan():
     assert o["end_reason"] == "at_rest" and not o["collision"]
     assert math.isnan(o["t_release_s"]) and math.isnan(o["t_reengage_s"])
     assert o["t_stop_s"] > o["t_first_activation_s"] > 0
-    assert 0.0 <= o["slip_error_pct_front"] < 2.0       # a full emergency phase of > 0.5 s: meaningful
+    assert 0.0 <= o["slip_error_pct_front"] < 2.0  # a full emergency phase of > 0.5 s: meaningful
     # CCRs-20: the emergency phase above 4 m/s lasts less than MIN_SLIP_PHASE_S: no slip error
     r = run_scenario(load_scenario("ccrs", ["ego_speed_kmh=20"] + instant))
     phase = (r.trace["mode"] == "emergency").sum() * 0.001
@@ -95,8 +97,8 @@ def test_trace_conventions(ice_contact):
     # accelerations signed: braking is negative for the ego and for the desired value
     braking = tr["mode"].astype(str).isin(["emergency", "stopping"])
     assert (tr.loc[braking, "desired_accel_mps2"] < 0).all() and (tr.loc[~braking, "desired_accel_mps2"] == 0).all()
-    assert tr["ego_accel_mps2"].min() < -0.9 and "desired_decel_mps2" not in tr   # ice: mu g = 0.98
+    assert tr["ego_accel_mps2"].min() < -0.9 and "desired_decel_mps2" not in tr  # ice: mu g = 0.98
     # absent vehicle: NaN, never inf
     for c in ("follower_gap_m", "follower_speed_mps"):
         assert tr[c].isna().all() and not np.isinf(tr[c]).any()
-    assert np.isfinite(tr["gap_m"]).all()   # the target is always there
+    assert np.isfinite(tr["gap_m"]).all()  # the target is always there

@@ -17,14 +17,21 @@ import cosim.run as run
 from cosim.bridge import EGO_ID, MAX_WAITING_PER_LANE, EgoBridge
 from cosim.scenario import HardBrakingSpec, TrafficSpec, load_scenario
 
-CAR_SPACE_M = 4.5 + 2.5     # a car and its minGap: the least room a queued car takes [m]
+CAR_SPACE_M = 4.5 + 2.5  # a car and its minGap: the least room a queued car takes [m]
 
 
 def blocked_overrides(duration_s: float) -> list[str]:
     """The traffic preset with the ego at rest 100 m from the start of lane 1 and no lane changes."""
-    return [f"duration_s={duration_s}", "ego_speed_kmh=0", "ego_set_speed_kmh=0", "ego_start_m=100",
-            "traffic.warmup_s=5", "traffic.lane_changes=false", "traffic.flow_veh_per_h_per_lane=3000",
-            "trace_resolution=sumo_step"]
+    return [
+        f"duration_s={duration_s}",
+        "ego_speed_kmh=0",
+        "ego_set_speed_kmh=0",
+        "ego_start_m=100",
+        "traffic.warmup_s=5",
+        "traffic.lane_changes=false",
+        "traffic.flow_veh_per_h_per_lane=3000",
+        "trace_resolution=sumo_step",
+    ]
 
 
 def test_queue_behind_a_standing_ego_stays_within_what_the_road_holds(monkeypatch):
@@ -51,8 +58,11 @@ def test_queue_behind_a_standing_ego_stays_within_what_the_road_holds(monkeypatc
             for vid in libsumo.simulation.getPendingVehicles():
                 waiting[lane_of[vid]] += 1
             ego_rear = libsumo.vehicle.getLanePosition(EGO_ID) - 4.5
-            queued = [v for v in libsumo.lane.getLastStepVehicleIDs("road_1")
-                      if v != EGO_ID and libsumo.vehicle.getLanePosition(v) < ego_rear + 1e-6]
+            queued = [
+                v
+                for v in libsumo.lane.getLastStepVehicleIDs("road_1")
+                if v != EGO_ID and libsumo.vehicle.getLanePosition(v) < ego_rear + 1e-6
+            ]
             seen["max_lane1"] = max(seen["max_lane1"], len(queued) + waiting[1])
             seen["max_waiting"] = [max(m, w) for m, w in zip(seen["max_waiting"], waiting)]
             return sur
@@ -61,10 +71,10 @@ def test_queue_behind_a_standing_ego_stays_within_what_the_road_holds(monkeypatc
     result = run.run_scenario(load_scenario("traffic", blocked_overrides(75.0)))
     b = seen["bridge"]
     assert result.outcome["end_reason"] == "duration" and result.outcome["sim_time_s"] == 75.0
-    holds = int(100.0 // CAR_SPACE_M) + 1                 # queued vehicles behind the ego, at most
+    holds = int(100.0 // CAR_SPACE_M) + 1  # queued vehicles behind the ego, at most
     assert seen["max_lane1"] <= holds + MAX_WAITING_PER_LANE
     assert max(seen["max_waiting"]) <= MAX_WAITING_PER_LANE
-    assert seen["max_waiting"][1] == MAX_WAITING_PER_LANE     # the blocked lane did fill its queue
+    assert seen["max_waiting"][1] == MAX_WAITING_PER_LANE  # the blocked lane did fill its queue
     assert b.rejected_arrivals > 0
     assert result.outcome["rejected_arrivals"] == b.rejected_arrivals
     # every arrival was either added to SUMO (it entered or still waits) or dropped
@@ -72,10 +82,23 @@ def test_queue_behind_a_standing_ego_stays_within_what_the_road_holds(monkeypatc
 
 
 def _blocked_bridge(max_waiting: int, hard_braking: float = 0.0) -> EgoBridge:
-    tr = TrafficSpec(flow_veh_per_h_per_lane=3000.0, warmup_s=5.0, lane_changes=False,
-                     hard_braking=HardBrakingSpec(rate_per_veh_h=hard_braking))
-    return EgoBridge(road="multilane", step_s=0.01, seed=3, rng=np.random.default_rng(3), ego_lane=1,
-                     ego_front_m=100.0, ego_speed_mps=0.0, traffic=tr, max_waiting_per_lane=max_waiting)
+    tr = TrafficSpec(
+        flow_veh_per_h_per_lane=3000.0,
+        warmup_s=5.0,
+        lane_changes=False,
+        hard_braking=HardBrakingSpec(rate_per_veh_h=hard_braking),
+    )
+    return EgoBridge(
+        road="multilane",
+        step_s=0.01,
+        seed=3,
+        rng=np.random.default_rng(3),
+        ego_lane=1,
+        ego_front_m=100.0,
+        ego_speed_mps=0.0,
+        traffic=tr,
+        max_waiting_per_lane=max_waiting,
+    )
 
 
 def test_dropping_arrivals_does_not_shift_the_random_stream():
@@ -99,8 +122,10 @@ def test_dropping_arrivals_does_not_shift_the_random_stream():
 def test_a_run_that_drops_nothing_is_the_run_without_a_cap(monkeypatch):
     """Free-flowing traffic (a few arrivals wait a moment, none is dropped) gives the same
     trace and outcome with the cap as with no cap at all."""
-    sc = load_scenario("traffic", ["duration_s=6", "traffic.warmup_s=25", "ego_start_m=600", "seed=7",
-                                   "traffic.hard_braking.rate_per_veh_h=600"])
+    sc = load_scenario(
+        "traffic",
+        ["duration_s=6", "traffic.warmup_s=25", "ego_start_m=600", "seed=7", "traffic.hard_braking.rate_per_veh_h=600"],
+    )
     capped = run.run_scenario(sc)
 
     class Uncapped(EgoBridge):
@@ -112,8 +137,9 @@ def test_a_run_that_drops_nothing_is_the_run_without_a_cap(monkeypatch):
     assert capped.outcome["rejected_arrivals"] == 0 and capped.outcome["hard_braking_events"] > 0
     pd.testing.assert_frame_equal(capped.trace, uncapped.trace, check_exact=True)
     drop = ("wall_time_s", "warmup_wall_s")
-    assert ({k: v for k, v in capped.outcome.items() if k not in drop}.keys()
-            == {k: v for k, v in uncapped.outcome.items() if k not in drop}.keys())
+    assert {k: v for k, v in capped.outcome.items() if k not in drop}.keys() == {
+        k: v for k, v in uncapped.outcome.items() if k not in drop
+    }.keys()
     for k, a in capped.outcome.items():
         if k not in drop:
             b = uncapped.outcome[k]

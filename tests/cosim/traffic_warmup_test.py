@@ -25,8 +25,14 @@ from cosim.run import run_scenario
 from cosim.scenario import HardBrakingSpec, TrafficSpec, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-OVERRIDES = ["duration_s=4", "traffic.warmup_s=20", "ego_start_m=600", "traffic.warmup_pool=4",
-             "traffic.hard_braking.rate_per_veh_h=600", "trace_resolution=sumo_step"]
+OVERRIDES = [
+    "duration_s=4",
+    "traffic.warmup_s=20",
+    "ego_start_m=600",
+    "traffic.warmup_pool=4",
+    "traffic.hard_braking.rate_per_veh_h=600",
+    "trace_resolution=sumo_step",
+]
 
 
 def pooled(seed: int, *extra: str):
@@ -49,10 +55,15 @@ def assert_same_run(a, b) -> None:
 def test_pooled_run_is_reproducible_in_a_fresh_process_and_after_other_runs():
     """Seed 11 in a fresh process, and here after runs of other seeds (some on the same warm
     state, some not): the same trace and outcome, bit for bit."""
-    code = ("import sys, tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario; "
-            "print(t.digest(run_scenario(t.pooled(11))))")
-    fresh = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True,
-                           text=True).stdout.strip().splitlines()[-1]
+    code = (
+        "import sys, tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario; "
+        "print(t.digest(run_scenario(t.pooled(11))))"
+    )
+    fresh = (
+        subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True, text=True)
+        .stdout.strip()
+        .splitlines()[-1]
+    )
     first = run_scenario(pooled(11))
     for seed in (12, 13, 14):
         run_scenario(pooled(seed))
@@ -78,7 +89,7 @@ def test_the_warm_state_depends_on_the_pool_index_not_on_the_sample():
     by_index: dict[int, list[int]] = {}
     for seed in range(40):
         by_index.setdefault(warmup_index(seed, tr.warmup_pool), []).append(seed)
-    assert sorted(by_index) == [0, 1, 2, 3]                     # every index is used
+    assert sorted(by_index) == [0, 1, 2, 3]  # every index is used
     (s1, s2), s3 = by_index[0][:2], by_index[1][0]
     keys = {s: warmup_seed("multilane", tr, 0.01, s)[2] for s in (s1, s2, s3)}
     assert keys[s1] == keys[s2] != keys[s3]
@@ -87,9 +98,10 @@ def test_the_warm_state_depends_on_the_pool_index_not_on_the_sample():
     assert a is b and a.path.read_bytes() == b.path.read_bytes()
     assert a.path != c.path and a.index == 0 and c.index == 1
 
-    def body(ws):   # the state without its header (which names the time of writing)
+    def body(ws):  # the state without its header (which names the time of writing)
         text = ws.path.read_text()
-        return text[text.index("<snapshot"):]
+        return text[text.index("<snapshot") :]
+
     assert body(a) != body(c)
     # the pool-0 warm-up is the sample's own: another seed, another state
     own = [warmup_seed("multilane", TrafficSpec(**{**tr.__dict__, "warmup_pool": 0}), 0.01, s)[2] for s in (s1, s2)]
@@ -111,20 +123,27 @@ def test_traffic_preset_with_a_pool_plays_out():
     """The shipped preset (60 s warm-up) from a pooled warm state: vehicles around the ego,
     hard-braking events, a leader and a follower; when the ego brakes the follower slows."""
     sc = load_scenario("traffic", ["traffic.warmup_pool=8", "seed=3"])
-    with EgoBridge(road=sc.road, step_s=sc.sumo_step_s, seed=sc.seed, rng=np.random.default_rng(sc.seed),
-                   ego_lane=sc.ego_lane, ego_front_m=sc.ego_start_m, ego_speed_mps=25.0,
-                   traffic=sc.traffic) as b:
+    with EgoBridge(
+        road=sc.road,
+        step_s=sc.sumo_step_s,
+        seed=sc.seed,
+        rng=np.random.default_rng(sc.seed),
+        ego_lane=sc.ego_lane,
+        ego_front_m=sc.ego_start_m,
+        ego_speed_mps=25.0,
+        traffic=sc.traffic,
+    ) as b:
         sur = b.start()
         assert b.warmup_index is not None and b.warm_state.time_s == pytest.approx(59.99)
         assert libsumo.vehicle.getIDCount() > 50
-        assert libsumo.vehicle.getSpeedFactor("t0") != 1.0      # set from our draws
+        assert libsumo.vehicle.getSpeedFactor("t0") != 1.0  # set from our draws
         x, v = sc.ego_start_m, 25.0
-        for _ in range(500):                       # 5 s at 25 m/s: the follower closes up
+        for _ in range(500):  # 5 s at 25 m/s: the follower closes up
             x += 0.25
             sur = b.step(x, v)
         assert sur.follower_id
         follower, v_follow = sur.follower_id, sur.follower_speed_mps
-        for _ in range(300):                       # the ego brakes at 6 m/s^2 for 3 s
+        for _ in range(300):  # the ego brakes at 6 m/s^2 for 3 s
             v_new = max(v - 6 * 0.01, 0.0)
             x += 0.01 * (v + v_new) / 2
             v = v_new
@@ -133,18 +152,32 @@ def test_traffic_preset_with_a_pool_plays_out():
         assert libsumo.vehicle.getLanePosition(EGO_ID) == pytest.approx(x, abs=1e-6)
         if sur.follower_id == follower:
             assert sur.follower_speed_mps < v_follow - 5.0
-        else:   # it changed lanes to pass: whoever follows now is slower than the follower was
+        else:  # it changed lanes to pass: whoever follows now is slower than the follower was
             assert sur.follower_id == "" or sur.follower_speed_mps < v_follow
 
 
 def test_hard_braking_events_come_at_the_configured_rate():
     """Event-driven injection: over 20 s the number of events is the rate times the time
     the vehicles spent eligible (on the road, within the radius, not braking), within 4 sigma."""
-    hb = HardBrakingSpec(rate_per_veh_h=600.0, decel_min_mps2=5.0, decel_max_mps2=6.0,
-                         duration_min_s=0.5, duration_max_s=0.6, radius_m=5000.0)
+    hb = HardBrakingSpec(
+        rate_per_veh_h=600.0,
+        decel_min_mps2=5.0,
+        decel_max_mps2=6.0,
+        duration_min_s=0.5,
+        duration_max_s=0.6,
+        radius_m=5000.0,
+    )
     tr = TrafficSpec(flow_veh_per_h_per_lane=1500.0, warmup_s=20.0, hard_braking=hb)
-    with EgoBridge(road="multilane", step_s=0.01, seed=4, rng=np.random.default_rng(4), ego_lane=1,
-                   ego_front_m=300.0, ego_speed_mps=25.0, traffic=tr) as b:
+    with EgoBridge(
+        road="multilane",
+        step_s=0.01,
+        seed=4,
+        rng=np.random.default_rng(4),
+        ego_lane=1,
+        ego_front_m=300.0,
+        ego_speed_mps=25.0,
+        traffic=tr,
+    ) as b:
         b.start()
         x, exposure = 300.0, 0.0
         for _ in range(2000):
@@ -162,6 +195,7 @@ def test_speed_factors_are_sumo_normc_from_our_rng():
     x = np.array([truncated_normal(rng, 1.0, 0.3, 0.5, 1.5) for _ in range(20000)])
     assert x.min() >= 0.5 and x.max() <= 1.5
     from scipy import stats
+
     ref = stats.truncnorm((0.5 - 1.0) / 0.3, (1.5 - 1.0) / 0.3, loc=1.0, scale=0.3)
     assert stats.kstest(x, ref.cdf).pvalue > 1e-3
     assert truncated_normal(rng, 1.2, 0.0, 0.2, 2.0) == 1.2
@@ -187,12 +221,23 @@ def test_shared_warm_state_folder_gives_the_same_run(tmp_path, monkeypatch):
     monkeypatch.setenv(bridge.WARM_DIR_ENV, str(tmp_path / "warm"))
     made = run_scenario(pooled(21))
     files = sorted(p.suffix for p in (tmp_path / "warm").iterdir())
-    assert files == [".json", ".lock", ".xml"]   # the state, its metadata and the lock its maker held
-    code = ("import tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario; "
-            "print(t.digest(run_scenario(t.pooled(21))))")
-    loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True, text=True,
-                            env={**__import__("os").environ, bridge.WARM_DIR_ENV: str(tmp_path / "warm")}
-                            ).stdout.strip().splitlines()[-1]
+    assert files == [".json", ".lock", ".xml"]  # the state, its metadata and the lock its maker held
+    code = (
+        "import tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario; "
+        "print(t.digest(run_scenario(t.pooled(21))))"
+    )
+    loaded = (
+        subprocess.run(
+            [sys.executable, "-c", code],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+            env={**__import__("os").environ, bridge.WARM_DIR_ENV: str(tmp_path / "warm")},
+        )
+        .stdout.strip()
+        .splitlines()[-1]
+    )
     bridge.clear_warm_cache()
     assert_same_run(own, made)
     assert loaded == digest(own)
@@ -207,14 +252,18 @@ def test_a_shared_warm_state_is_made_once(tmp_path):
     assert run.outcome["sim_time_s"] == pytest.approx(4.0) and run.outcome["end_reason"] == "duration"
     own = digest(run)
     bridge.clear_warm_cache()
-    code = ("import cosim.bridge as b, tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario\n"
-            "made = b.make_warm_state\n"
-            "def counted(*a, **k):\n    print('MADE', flush=True)\n    return made(*a, **k)\n"
-            "b.make_warm_state = counted\n"
-            "print(t.digest(run_scenario(t.pooled(21))))")
+    code = (
+        "import cosim.bridge as b, tests.cosim.traffic_warmup_test as t; from cosim.run import run_scenario\n"
+        "made = b.make_warm_state\n"
+        "def counted(*a, **k):\n    print('MADE', flush=True)\n    return made(*a, **k)\n"
+        "b.make_warm_state = counted\n"
+        "print(t.digest(run_scenario(t.pooled(21))))"
+    )
     env = {**__import__("os").environ, bridge.WARM_DIR_ENV: str(tmp_path / "warm")}
-    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
-             for _ in range(2)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
     outs = [p.communicate(timeout=300)[0].split() for p in procs]
     assert [p.returncode for p in procs] == [0, 0]
     assert sum(o.count("MADE") for o in outs) == 1, outs

@@ -52,7 +52,7 @@ ROOT = Path(cosim.__file__).resolve().parents[1]
 LEAD = ROOT / "examples" / "lead_braking_mc.toml"
 TRAFFIC = ROOT / "examples" / "traffic_mc.toml"
 LEAD_N, LEAD_SEED = 16, 28
-LEAD_COLLIDES = 3          # with --seed 28, sample 3 collides (both controllers)
+LEAD_COLLIDES = 3  # with --seed 28, sample 3 collides (both controllers)
 TRAFFIC_N = 3
 KEYS = ["sample_id", "controller"]
 
@@ -100,17 +100,31 @@ def _runs(root: Path, config: Path, common: list[str], variants: dict[str, list[
 @pytest.fixture(scope="module")
 def lead_runs(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("lead")
-    return _runs(root, LEAD, ["--n", str(LEAD_N), "--seed", str(LEAD_SEED)],
-                 {"w1": ["--workers", "1"], "w2c3": ["--workers", "2", "--chunk-size", "3"],
-                  "w2c7": ["--workers", "2", "--chunk-size", "7"]})
+    return _runs(
+        root,
+        LEAD,
+        ["--n", str(LEAD_N), "--seed", str(LEAD_SEED)],
+        {
+            "w1": ["--workers", "1"],
+            "w2c3": ["--workers", "2", "--chunk-size", "3"],
+            "w2c7": ["--workers", "2", "--chunk-size", "7"],
+        },
+    )
 
 
 @pytest.fixture(scope="module")
 def traffic_runs(tmp_path_factory, traffic_config) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("traffic")
-    return _runs(root, traffic_config, ["--n", str(TRAFFIC_N)],
-                 {"w1": ["--workers", "1", "--chunk-size", "3"], "w2c1": ["--workers", "2", "--chunk-size", "1"],
-                  "w2c2": ["--workers", "2", "--chunk-size", "2"]})
+    return _runs(
+        root,
+        traffic_config,
+        ["--n", str(TRAFFIC_N)],
+        {
+            "w1": ["--workers", "1", "--chunk-size", "3"],
+            "w2c1": ["--workers", "2", "--chunk-size", "1"],
+            "w2c2": ["--workers", "2", "--chunk-size", "2"],
+        },
+    )
 
 
 def _check_played_out(df: pd.DataFrame, config, n: int) -> None:
@@ -120,8 +134,8 @@ def _check_played_out(df: pd.DataFrame, config, n: int) -> None:
     assert sorted(set(df["sample_id"])) == list(range(n)) and sorted(set(df["controller"])) == sorted(ctl)
     assert (df["status"] == "ok").all() and (df["error"] == "").all(), df["error"].unique()
     assert list(df.columns) == [*KEYS, *config.sampled_columns(), "weight", *OUTCOME_COLUMNS, "status", "error"]
-    assert (df["weight"] == 1.0).all()                          # no proposals: plain Monte Carlo
-    assert not [c for c in df.columns if "wall" in c]          # nothing that differs from run to run
+    assert (df["weight"] == 1.0).all()  # no proposals: plain Monte Carlo
+    assert not [c for c in df.columns if "wall" in c]  # nothing that differs from run to run
     assert (df["sim_time_s"] > 1.0).mean() >= 0.9 and (df["sim_time_s"] > 0.0).all()
     for s in config.samples():
         rows = df[df["sample_id"] == s.sample_id]
@@ -137,7 +151,7 @@ def test_lead_example_same_table_with_any_workers_and_chunk_size(lead_runs):
     assert (ref["sim_time_s"] > 1.0).all()
     hit = ref[ref["collision"]]
     assert set(zip(hit["sample_id"], hit["controller"])) >= {(LEAD_COLLIDES, "smc"), (LEAD_COLLIDES, "lqr")}
-    assert len(hit) < len(ref) and (ref["n_activations"] > 0).mean() > 0.5    # the AEB acted in most runs
+    assert len(hit) < len(ref) and (ref["n_activations"] > 0).mean() > 0.5  # the AEB acted in most runs
     assert (hit["impact_speed_kmh"] > 0).all() and ref.loc[~ref["collision"], "impact_speed_kmh"].isna().all()
     chunking = {name: _chunking(out) for name, out in lead_runs.items()}
     assert chunking["w2c3"] == "6 chunks of up to 3" and chunking["w2c7"] == "3 chunks of up to 7"
@@ -151,7 +165,7 @@ def test_traffic_example_same_table_with_any_workers_and_chunk_size(traffic_runs
     config = load_batch_config(traffic_config, n=TRAFFIC_N)
     _check_played_out(ref, config, TRAFFIC_N)
     assert (ref["sim_time_s"] == 5.0).all() and (ref["end_reason"] == "duration").all()
-    assert ref["min_gap_m"].notna().all() and (ref["min_follower_gap_m"] > 0).all()   # traffic around the ego
+    assert ref["min_gap_m"].notna().all() and (ref["min_follower_gap_m"] > 0).all()  # traffic around the ego
     assert (ref["n_activations"] > 0).any()
     chunking = {name: _chunking(out) for name, out in traffic_runs.items()}
     assert chunking["w1"] == "1 chunks of up to 3"
@@ -161,8 +175,7 @@ def test_traffic_example_same_table_with_any_workers_and_chunk_size(traffic_runs
         pd.testing.assert_frame_equal(_table(traffic_runs[name]), ref, check_exact=True)
 
 
-def test_tables_do_not_depend_on_the_workers_allocator(tmp_path, monkeypatch, lead_runs, traffic_runs,
-                                                       traffic_config):
+def test_tables_do_not_depend_on_the_workers_allocator(tmp_path, monkeypatch, lead_runs, traffic_runs, traffic_config):
     """The fixtures' workers ran with mimalloc preloaded (cosim.allocator, the default); with the
     system's malloc the same batches give the same tables, bit for bit (SUMO, the kernel, the
     forks where a traffic sample's controllers part)."""
@@ -177,13 +190,25 @@ def test_tables_do_not_depend_on_the_workers_allocator(tmp_path, monkeypatch, le
         assert "workers' allocator: system" in (out / batch.LOG_NAME).read_text()
     pd.testing.assert_frame_equal(lead, _table(lead_runs["w1"]), check_exact=True)
     pd.testing.assert_frame_equal(traffic, _table(traffic_runs["w1"]), check_exact=True)
-    assert lead["collision"].any() and (traffic["sim_time_s"] == 5.0).all()   # runs that played out
+    assert lead["collision"].any() and (traffic["sim_time_s"] == 5.0).all()  # runs that played out
 
 
 def test_dask_local_cluster_gives_the_local_table(tmp_path, lead_runs):
     out = tmp_path / "dask"
-    df = _batch(LEAD, out, "--n", str(LEAD_N), "--seed", str(LEAD_SEED), "--scheduler", "local",
-                "--workers", "2", "--chunk-size", "3")
+    df = _batch(
+        LEAD,
+        out,
+        "--n",
+        str(LEAD_N),
+        "--seed",
+        str(LEAD_SEED),
+        "--scheduler",
+        "local",
+        "--workers",
+        "2",
+        "--chunk-size",
+        "3",
+    )
     man = tomllib.loads((out / batch.BATCH_MANIFEST).read_text())
     assert man["settings"]["scheduler"] == "local" and man["settings"]["workers"] == 2
     assert len(df) == 2 * LEAD_N
@@ -262,13 +287,13 @@ def test_lead_samples_same_outcome_alone_via_run_and_in_the_batch(tmp_path, lead
         outcomes = _check_sample(lead_runs["w2c3"], config, sid, tmp_path)
         assert all(o["sim_time_s"] > 1.0 for o in outcomes)
         seen += [o["collision"] for o in outcomes]
-    assert seen.count(True) >= 2 and seen.count(False) >= 2    # colliding and non-colliding samples compared
+    assert seen.count(True) >= 2 and seen.count(False) >= 2  # colliding and non-colliding samples compared
 
 
 def test_traffic_sample_same_outcome_alone_via_run_and_in_the_batch(tmp_path, traffic_runs, traffic_config):
     config = load_batch_config(traffic_config, n=TRAFFIC_N)
     df = _table(traffic_runs["w2c1"])
-    sid = int(df.loc[df["n_activations"] > 0, "sample_id"].iloc[0])   # one where the AEB acted
+    sid = int(df.loc[df["n_activations"] > 0, "sample_id"].iloc[0])  # one where the AEB acted
     outcomes = _check_sample(traffic_runs["w2c1"], config, sid, tmp_path)
     assert all(o["sim_time_s"] == 5.0 and o["n_activations"] > 0 for o in outcomes)
 
@@ -282,12 +307,12 @@ def test_traffic_batch_forked_where_a_samples_controllers_parted(traffic_runs, t
     config = load_batch_config(traffic_config, n=TRAFFIC_N)
     s = config.sample(1)
     shared = run_controllers(s.scenario, config.controllers, share_start=True)
-    assert all(0.0 < r.shared_until_s < 5.0 for r in shared)   # they parted mid-run
+    assert all(0.0 < r.shared_until_s < 5.0 for r in shared)  # they parted mid-run
     df = _table(traffic_runs["w2c1"])
     for c in config.controllers:
         row = df[(df["sample_id"] == 1) & (df["controller"] == c)].iloc[0]
         alone = run_scenario(s.scenario, c, trace=False).outcome
-        assert row["end_reason"] == "duration" and row["sim_time_s"] == 5.0   # it played out
+        assert row["end_reason"] == "duration" and row["sim_time_s"] == 5.0  # it played out
         for k in OUTCOME_COLUMNS:
             a, b = alone[k], row[k]
             assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), (c, k, a, b)

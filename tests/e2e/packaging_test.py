@@ -42,6 +42,7 @@ RUN_TIMEOUT_S = 300
 
 def _copy_project(dest: Path) -> Path:
     """Copy the project sources to ``dest``, so the build writes nothing into the checkout."""
+
     def ignore(folder: str, names: list[str]) -> set[str]:
         top = Path(folder).resolve() == REPO
         return {n for n in names if (top and n in _SKIP_TOP) or n.endswith(_SKIP_ANY)}
@@ -65,8 +66,12 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("wheel-build")
     src = _copy_project(root / "src")
     out = root / "wheels"
-    _run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--wheel-dir", str(out)],
-         timeout=PIP_TIMEOUT_S, cwd=root, env=dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1"))
+    _run(
+        [sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--wheel-dir", str(out)],
+        timeout=PIP_TIMEOUT_S,
+        cwd=root,
+        env=dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1"),
+    )
     wheels = sorted(out.glob("aeb_cosim-*.whl"))
     assert len(wheels) == 1, f"expected one aeb_cosim wheel in {out}, found {[w.name for w in out.iterdir()]}"
     return wheels[0]
@@ -102,37 +107,52 @@ def test_wheel_ships_presets_and_networks(wheel: Path) -> None:
 
 def test_installed_wheel_runs_presets_from_an_empty_folder(wheel: Path, tmp_path: Path) -> None:
     site = tmp_path / "site"
-    _run([sys.executable, "-m", "pip", "install", "--no-deps", "--target", str(site), str(wheel)],
-         timeout=PIP_TIMEOUT_S, env=dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1"))
+    _run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--target", str(site), str(wheel)],
+        timeout=PIP_TIMEOUT_S,
+        env=dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1"),
+    )
     work = tmp_path / "empty"
     work.mkdir()
     env = dict(os.environ, PYTHONPATH=str(site))
 
     # The interpreter started like the run below imports the installed copy, not the checkout.
-    probe = _run([sys.executable, "-c",
-                  "import json, cosim, cosim.cli, sumo_nets, cosim.network as n, cosim.presets as p, "
-                  "cosim.multiroad as m; "
-                  "print(json.dumps([cosim.__file__, cosim.cli.__file__, sumo_nets.__file__, m._slot_calls.__file__, "
-                  "str(n.NET_DIR), str(n.NETWORKS['straight'].net), str(p.PRESET_DIR), p.preset_names()]))"],
-                 timeout=RUN_TIMEOUT_S, cwd=work, env=env)
+    probe = _run(
+        [
+            sys.executable,
+            "-c",
+            "import json, cosim, cosim.cli, sumo_nets, cosim.network as n, cosim.presets as p, "
+            "cosim.multiroad as m; "
+            "print(json.dumps([cosim.__file__, cosim.cli.__file__, sumo_nets.__file__, m._slot_calls.__file__, "
+            "str(n.NET_DIR), str(n.NETWORKS['straight'].net), str(p.PRESET_DIR), p.preset_names()]))",
+        ],
+        timeout=RUN_TIMEOUT_S,
+        cwd=work,
+        env=env,
+    )
     *files, presets = json.loads(probe.stdout)
     for f in files:
         assert Path(f).resolve().is_relative_to(site.resolve()), f"{f} is not in the installed copy {site}"
     assert presets == preset_names()
 
     out = tmp_path / "out-ccrs"
-    run = _run([sys.executable, "-m", "cosim.cli", "run", "ccrs", "--out", str(out)],
-               timeout=RUN_TIMEOUT_S, cwd=work, env=env)
+    run = _run(
+        [sys.executable, "-m", "cosim.cli", "run", "ccrs", "--out", str(out)], timeout=RUN_TIMEOUT_S, cwd=work, env=env
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scenario"] == "ccrs" and summary["test_id"] == "CCRs-50", summary
-    assert summary["end_reason"] == "at_rest" and summary["sim_time_s"] > 1.0, summary   # a whole test, not one step
+    assert summary["end_reason"] == "at_rest" and summary["sim_time_s"] > 1.0, summary  # a whole test, not one step
     assert (out / "trace.parquet").stat().st_size > 0
     assert "results in" in run.stdout
 
     # The paper command (the issue's first symptom: "straight.net.xml not accessible").
     paper = tmp_path / "out-paper"
-    _run([sys.executable, "-m", "cosim.cli", "paper", "--controller", "smc", "--no-figures", "--out", str(paper)],
-         timeout=RUN_TIMEOUT_S, cwd=work, env=env)
+    _run(
+        [sys.executable, "-m", "cosim.cli", "paper", "--controller", "smc", "--no-figures", "--out", str(paper)],
+        timeout=RUN_TIMEOUT_S,
+        cwd=work,
+        env=env,
+    )
     [smc] = json.loads((paper / "summary.json").read_text())
     assert smc["controller"] == "smc" and smc["collision"] is False and smc["t_stop_s"] > 1.0, smc
     assert list(work.iterdir()) == [], "the runs wrote into the working folder"
@@ -151,8 +171,12 @@ def test_wheel_in_a_fresh_venv_runs_the_entry_point(wheel: Path, tmp_path: Path)
 
     work = tmp_path / "empty"
     work.mkdir()
-    probe = _run([str(python), "-c", "import cosim, sumo_nets; print(cosim.__file__); print(sumo_nets.__file__)"],
-                 timeout=RUN_TIMEOUT_S, cwd=work, env=env)
+    probe = _run(
+        [str(python), "-c", "import cosim, sumo_nets; print(cosim.__file__); print(sumo_nets.__file__)"],
+        timeout=RUN_TIMEOUT_S,
+        cwd=work,
+        env=env,
+    )
     for f in probe.stdout.split():
         assert Path(f).resolve().is_relative_to(env_dir.resolve()), f
 

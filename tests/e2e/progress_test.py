@@ -29,7 +29,7 @@ def _run_on_a_terminal(argv: list[str], env: dict, timeout_s: float = 180.0) -> 
             break
         try:
             data = os.read(master, 4096)
-        except OSError:   # the child closed the terminal
+        except OSError:  # the child closed the terminal
             break
         if not data:
             break
@@ -43,7 +43,7 @@ def test_run_shows_progress_and_announces_the_kernel_compile(tmp_path):
     rc, text = _run_on_a_terminal(["run", "ccrs", "--set", "ego_speed_kmh=40", "--out", str(tmp_path / "out")], env)
     assert rc == 0, text
     assert "compiling the ego kernel" in text
-    assert "ccrs smc (sim s):" in text and "wall" in text     # simulated and wall time
+    assert "ccrs smc (sim s):" in text and "wall" in text  # simulated and wall time
     assert "end_reason" in text and "at_rest" in text
     # second run: the kernel is cached now, nothing to announce; progress still shown
     rc, text = _run_on_a_terminal(["run", "ccrs", "--set", "ego_speed_kmh=40", "--out", str(tmp_path / "out")], env)
@@ -52,8 +52,12 @@ def test_run_shows_progress_and_announces_the_kernel_compile(tmp_path):
 
 
 def test_no_progress_bar_when_not_on_a_terminal(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "ccrs", "--out", str(tmp_path / "out")],
-                       capture_output=True, text=True, timeout=180)
+    p = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", "ccrs", "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert p.returncode == 0, p.stderr
     assert "(sim s)" not in p.stderr and "(sim s)" not in p.stdout
 
@@ -62,8 +66,13 @@ def test_every_command_announces_the_kernel_compile_in_a_log_too(tmp_path):
     """Not on a terminal (stderr to a file), `aeb-cosim paper` after installing says that it
     compiles the ego kernel before its silent first seconds, once."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
-    p = subprocess.run([sys.executable, "-m", "cosim.cli", "paper", "--controller", "smc", "--out",
-                        str(tmp_path / "out")], capture_output=True, text=True, timeout=300, env=env)
+    p = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "paper", "--controller", "smc", "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert p.returncode == 0, p.stderr
     assert p.stderr.count("compiling the ego kernel (once after install, about 15 s)") == 1, p.stderr
-    assert (tmp_path / "out" / "summary.json").exists()   # the run played out
+    assert (tmp_path / "out" / "summary.json").exists()  # the run played out

@@ -61,7 +61,7 @@ def test_every_third_party_import_is_a_declared_dependency():
         if name in sys.stdlib_module_names or name in PACKAGES or name in NEWER_STDLIB:
             continue
         owners = {re.sub(r"[-_.]+", "-", d).lower() for d in dists.get(name, [])}
-        if name == "tomli":                      # the fallback for tomllib: checked below
+        if name == "tomli":  # the fallback for tomllib: checked below
             continue
         if not owners & set(deps):
             missing[name] = where[:3]
@@ -71,14 +71,15 @@ def test_every_third_party_import_is_a_declared_dependency():
 def test_a_stdlib_module_newer_than_the_oldest_python_has_a_declared_fallback():
     deps = declared()
     found = imports()
-    assert "tomllib" in found                    # the check below checks something
+    assert "tomllib" in found  # the check below checks something
     for module, since in NEWER_STDLIB.items():
         for where in found.get(module, []):
             path, line = where.split(":")
             text = (ROOT / path).read_text().splitlines()
-            block = "\n".join(text[int(line) - 3:int(line) + 3])
+            block = "\n".join(text[int(line) - 3 : int(line) + 3])
             guarded = "except ImportError" in block or "sys.version_info >= (3, 11)" in block
-            assert guarded and "import tomli as tomllib" in block, \
+            assert guarded and "import tomli as tomllib" in block, (
                 f"{where}: {module} (Python >= {since}) imported without the tomli fallback"
+            )
         assert "tomli" in deps, "tomli is not declared"
         assert deps["tomli"].replace(" ", "") in ('python_version<"3.11"', "python_version<'3.11'"), deps["tomli"]

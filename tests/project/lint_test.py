@@ -11,8 +11,25 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_ruff_finds_nothing():
-    p = subprocess.run([sys.executable, "-m", "ruff", "check", "--output-format", "concise", "aeb", "cosim",
-                        "analysis", "tests", "benchmarks", "examples"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ruff",
+            "check",
+            "--output-format",
+            "concise",
+            "aeb",
+            "cosim",
+            "analysis",
+            "tests",
+            "benchmarks",
+            "examples",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stdout + p.stderr
     assert "All checks passed" in p.stdout

@@ -50,7 +50,7 @@ from aeb.recorder import Recorder
 from aeb.switching import MODE_NAMES
 from analysis.paper_metrics import paper_summary
 
-OUTER_S = 0.01            # outer (sensor / SUMO) step [s]
+OUTER_S = 0.01  # outer (sensor / SUMO) step [s]
 LAGS_S = (0.0, 0.02, 0.05, 0.1, 0.15)
 #: tau_c of the actuator-state feedback [s]: the applied torque follows the slip controller's
 #: torque with 2 ms (unsaturated), well inside the SMC's 5 ms slip loop (1 / (eta a)).
@@ -76,18 +76,29 @@ CASES = {
 }
 
 
-def config(controller: str, lag_s: float, after: bool, step_s: float = 1e-3, dead_time_s: float = 0.0,
-           rate_limit_Nmps: float = 0.0, slip_prediction: bool = True) -> EgoConfig:
+def config(
+    controller: str,
+    lag_s: float,
+    after: bool,
+    step_s: float = 1e-3,
+    dead_time_s: float = 0.0,
+    rate_limit_Nmps: float = 0.0,
+    slip_prediction: bool = True,
+) -> EgoConfig:
     """The ego with this brake; ``after`` adds the feedback and the reaction distance
     (``slip_prediction``: with the feed-forward and the dead-time predictor)."""
-    act = ActuatorParams(brake_lag_s=lag_s, dead_time_s=dead_time_s, torque_rate_limit_Nmps=rate_limit_Nmps,
-                         feedback_time_s=FEEDBACK_TIME_S if after else 0.0, slip_prediction=slip_prediction)
+    act = ActuatorParams(
+        brake_lag_s=lag_s,
+        dead_time_s=dead_time_s,
+        torque_rate_limit_Nmps=rate_limit_Nmps,
+        feedback_time_s=FEEDBACK_TIME_S if after else 0.0,
+        slip_prediction=slip_prediction,
+    )
     cfg = EgoConfig(controller=controller, step_s=step_s, actuator=act)
     react = equivalent_delay_s(dead_time_s, lag_s, rate_limit_Nmps, peak_torques_of(cfg)[0]) if after else 0.0
     # before: the controllers as they were, without the stopping brake's slip limit (which engages on a
     # dry road when a lagged brake without feedback drives the slip past 2 lambda*)
-    return replace(cfg, supervisor=SupervisorParams(reaction_time_s=react,
-                                                    stop_slip_limit_ratio=2.0 if after else 0.0))
+    return replace(cfg, supervisor=SupervisorParams(reaction_time_s=react, stop_slip_limit_ratio=2.0 if after else 0.0))
 
 
 def run(case: Case, cfg: EgoConfig, max_time_s: float = 15.0) -> dict:
@@ -124,12 +135,19 @@ def run(case: Case, cfg: EgoConfig, max_time_s: float = 15.0) -> dict:
         impact_kmh = 3.6 * float(tr["ego_speed_mps"].iat[j] - tr["lead_speed_mps"].iat[j])
     s = paper_summary(tr)
     slip = max(s["slip_error_pct_front"], s["slip_error_pct_rear"])
-    return {"collision": bool(contact or hit.size), "impact_kmh": impact_kmh, "min_gap_m": float(np.min(gaps)),
-            "slip_error_pct": slip, "unconverged": int(ego.unconverged_steps[0]), "trace": tr}
+    return {
+        "collision": bool(contact or hit.size),
+        "impact_kmh": impact_kmh,
+        "min_gap_m": float(np.min(gaps)),
+        "slip_error_pct": slip,
+        "unconverged": int(ego.unconverged_steps[0]),
+        "trace": tr,
+    }
 
 
-def table(step_s: float = 1e-3, dead_time_s: float = 0.0, rate_limit_Nmps: float = 0.0,
-          cases=tuple(CASES), lags=LAGS_S) -> pd.DataFrame:
+def table(
+    step_s: float = 1e-3, dead_time_s: float = 0.0, rate_limit_Nmps: float = 0.0, cases=tuple(CASES), lags=LAGS_S
+) -> pd.DataFrame:
     """The before/after table, one row per case, controller, lag and variant."""
     rows = []
     for name in cases:
@@ -137,9 +155,15 @@ def table(step_s: float = 1e-3, dead_time_s: float = 0.0, rate_limit_Nmps: float
             for lag in lags:
                 for after in (False, True):
                     r = run(CASES[name], config(ctl, lag, after, step_s, dead_time_s, rate_limit_Nmps))
-                    rows.append({"case": name, "controller": ctl, "lag_ms": round(lag * 1e3),
-                                 "variant": "after" if after else "before",
-                                 **{k: v for k, v in r.items() if k != "trace"}})
+                    rows.append(
+                        {
+                            "case": name,
+                            "controller": ctl,
+                            "lag_ms": round(lag * 1e3),
+                            "variant": "after" if after else "before",
+                            **{k: v for k, v in r.items() if k != "trace"},
+                        }
+                    )
     return pd.DataFrame(rows)
 
 
@@ -157,21 +181,31 @@ def dead_time_table(step_s: float = 1e-3, cases=tuple(CASES), dead_times=DEAD_TI
                 for pred in (False, True):
                     cfg = config(ctl, DEFAULT_LAG_S, True, step_s, td, DEFAULT_RATE_NMPS, slip_prediction=pred)
                     r = run(CASES[name], cfg)
-                    rows.append({"case": name, "controller": ctl, "lag_ms": round(td * 1e3),
-                                 "variant": "after" if pred else "before",
-                                 **{k: v for k, v in r.items() if k != "trace"}})
+                    rows.append(
+                        {
+                            "case": name,
+                            "controller": ctl,
+                            "lag_ms": round(td * 1e3),
+                            "variant": "after" if pred else "before",
+                            **{k: v for k, v in r.items() if k != "trace"},
+                        }
+                    )
     return pd.DataFrame(rows)
 
 
 def markdown(df: pd.DataFrame, first: str = "lag ms") -> str:
     """The table as Markdown: one line per case, controller and lag, before | after."""
+
     def cell(r):
         hit = f"**hit {r.impact_kmh:.1f}**" if r.collision else "clear"
         gap = "-" if r.collision else f"{r.min_gap_m:.2f}"
         slip = "-" if math.isnan(r.slip_error_pct) else f"{r.slip_error_pct:.1f}"
         return f"{hit} | {gap} | {slip}"
-    lines = [f"| case | ctrl | {first} | before: result, km/h | min gap m | slip err % | after: result, km/h | min gap m | slip err % |",
-             "|---|---|---|---|---|---|---|---|---|"]
+
+    lines = [
+        f"| case | ctrl | {first} | before: result, km/h | min gap m | slip err % | after: result, km/h | min gap m | slip err % |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for (case, ctl, lag), g in df.groupby(["case", "controller", "lag_ms"], sort=False):
         b = g[g.variant == "before"].iloc[0]
         a = g[g.variant == "after"].iloc[0]
@@ -184,21 +218,28 @@ def main(argv=None) -> None:
     ap.add_argument("--ego-step", type=float, default=1e-3)
     ap.add_argument("--dead-time", type=float, default=0.0)
     ap.add_argument("--rate-limit", type=float, default=0.0)
-    ap.add_argument("--dead-times", action="store_true",
-                    help="the dead-time table (0-300 ms behind the default lag), before and after the predictor")
+    ap.add_argument(
+        "--dead-times",
+        action="store_true",
+        help="the dead-time table (0-300 ms behind the default lag), before and after the predictor",
+    )
     args = ap.parse_args(argv)
     if args.dead_times:
         df = dead_time_table(args.ego_step)
-        print(f"ego step {args.ego_step} s, lag {DEFAULT_LAG_S} s, rate limit {DEFAULT_RATE_NMPS} N m/s, feedback "
-              f"tau_c {FEEDBACK_TIME_S} s and reaction distance; before: measured wheel state, after: predicted")
+        print(
+            f"ego step {args.ego_step} s, lag {DEFAULT_LAG_S} s, rate limit {DEFAULT_RATE_NMPS} N m/s, feedback "
+            f"tau_c {FEEDBACK_TIME_S} s and reaction distance; before: measured wheel state, after: predicted"
+        )
         print(markdown(df, "dead time ms"))
         bad = df[df.unconverged > 0]
         if len(bad):
             print(f"\nNewton solves unconverged in {len(bad)} runs")
         return
     df = table(args.ego_step, args.dead_time, args.rate_limit)
-    print(f"ego step {args.ego_step} s, dead time {args.dead_time} s, rate limit {args.rate_limit} N m/s, "
-          f"feedback tau_c {FEEDBACK_TIME_S} s (after)")
+    print(
+        f"ego step {args.ego_step} s, dead time {args.dead_time} s, rate limit {args.rate_limit} N m/s, "
+        f"feedback tau_c {FEEDBACK_TIME_S} s (after)"
+    )
     print(markdown(df))
     bad = df[df.unconverged > 0]
     if len(bad):

@@ -46,14 +46,18 @@ LAG_S, RATE_NMPS = 0.07, 3.0e4
 FEEDBACK_TIME_S = 0.002
 GOAL_MARGIN_S = 0.02
 OUTER_S = 0.01
-TARGET_M = 150.0       # the standing target's rear bumper [m]
-END_SPEED_MPS = 5.0    # the distance comparison ends here (above the stopping brake's speeds)
+TARGET_M = 150.0  # the standing target's rear bumper [m]
+END_SPEED_MPS = 5.0  # the distance comparison ends here (above the stopping brake's speeds)
 
 
 def config(controller: str, dead_time_s: float, with_lag: bool, after: bool, step_s: float) -> EgoConfig:
-    act = ActuatorParams(dead_time_s=dead_time_s, brake_lag_s=LAG_S if with_lag else 0.0,
-                         torque_rate_limit_Nmps=RATE_NMPS if with_lag else 0.0, feedback_time_s=FEEDBACK_TIME_S,
-                         slip_prediction=after)
+    act = ActuatorParams(
+        dead_time_s=dead_time_s,
+        brake_lag_s=LAG_S if with_lag else 0.0,
+        torque_rate_limit_Nmps=RATE_NMPS if with_lag else 0.0,
+        feedback_time_s=FEEDBACK_TIME_S,
+        slip_prediction=after,
+    )
     return EgoConfig(controller=controller, step_s=step_s, actuator=act, supervisor=SupervisorParams(margin_m=150.0))
 
 
@@ -103,12 +107,13 @@ def distance_lost_m(cfg: EgoConfig, end_speed_mps: float = END_SPEED_MPS) -> flo
         x0, v0 = float(ego.state.position_m[0]), float(ego.state.speed_mps[0])
         ego.advance(OUTER_S, TARGET_M, 0.0, True)
         v1 = float(ego.state.speed_mps[0])
-        if v1 <= end_speed_mps:   # linear in speed within the outer step
+        if v1 <= end_speed_mps:  # linear in speed within the outer step
             x1 = float(ego.state.position_m[0])
             x_full = x0 + (x1 - x0) * (v0 - end_speed_mps) / (v0 - v1)
             break
-    pm = run_point_mass(cfg, np.full(n, TARGET_M), np.zeros(n), np.zeros(n), OUTER_S, SPEED_MPS, threat_rule=False,
-                        trace=True).trace
+    pm = run_point_mass(
+        cfg, np.full(n, TARGET_M), np.zeros(n), np.zeros(n), OUTER_S, SPEED_MPS, threat_rule=False, trace=True
+    ).trace
     gap, v = pm.gap_m.to_numpy(), pm.speed_mps.to_numpy()
     k = int(np.flatnonzero(v <= end_speed_mps)[0])
     x_pm = (TARGET_M - gap[k - 1]) + (gap[k - 1] - gap[k]) * (v[k - 1] - end_speed_mps) / (v[k - 1] - v[k])
@@ -124,21 +129,28 @@ def table(steps=(1e-3, 1e-4), dead_times=DEAD_TIMES_S, max_time_s: float = 3.0) 
                     for after in (False, True):
                         cfg = config(ctl, td, with_lag, after, h)
                         r = rise_s(cfg, max_time_s)
-                        rows.append({"step_ms": h * 1e3, "brake": "dead time, lag, rate limit" if with_lag else "dead time",
-                                     "dead_ms": round(td * 1e3), "controller": ctl,
-                                     "variant": "after" if after else "before", "rise_ms": r["rise_s"] * 1e3,
-                                     "chain_ms": chain_response_s(cfg) * 1e3,
-                                     "distance_lost_m": distance_lost_m(cfg)})
+                        rows.append(
+                            {
+                                "step_ms": h * 1e3,
+                                "brake": "dead time, lag, rate limit" if with_lag else "dead time",
+                                "dead_ms": round(td * 1e3),
+                                "controller": ctl,
+                                "variant": "after" if after else "before",
+                                "rise_ms": r["rise_s"] * 1e3,
+                                "chain_ms": chain_response_s(cfg) * 1e3,
+                                "distance_lost_m": distance_lost_m(cfg),
+                            }
+                        )
     return pd.DataFrame(rows)
 
 
 def markdown(df: pd.DataFrame) -> str:
     def ms(x):
         return "never" if not math.isfinite(x) else f"{x:.0f}"
+
     steps = sorted(df.step_ms.unique(), reverse=True)
     head = " | ".join(f"{c} {v} {s:g} ms" for c in ("SMC", "LQR") for v in ("before", "after") for s in steps)
-    lines = [f"| brake | dead time ms | chain alone ms | goal ms | {head} |",
-             "|---" * (4 + 4 * len(steps)) + "|"]
+    lines = [f"| brake | dead time ms | chain alone ms | goal ms | {head} |", "|---" * (4 + 4 * len(steps)) + "|"]
     for (brake, td), g in df.groupby(["brake", "dead_ms"], sort=False):
         chain = g.chain_ms.iloc[0]
         cells = []

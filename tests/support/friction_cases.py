@@ -22,37 +22,62 @@ from cosim.run import run_scenario
 from cosim.scenario import ActuatorSpec, SupervisorSpec, load_scenario
 
 #: (road, what the controller believes) in the table's order
-CASES = (("dry", "same"), ("wet", "same"), ("wet", "dry"), ("snow", "same"), ("snow", "dry"),
-         ("ice", "same"), ("ice", "dry"))
-INSTANTANEOUS = ([f"actuator.{k}={v!r}" for k, v in ActuatorSpec.PAPER.items()]
-                 + [f"supervisor.{k}={v!r}" for k, v in SupervisorSpec.PAPER.items()])
+CASES = (
+    ("dry", "same"),
+    ("wet", "same"),
+    ("wet", "dry"),
+    ("snow", "same"),
+    ("snow", "dry"),
+    ("ice", "same"),
+    ("ice", "dry"),
+)
+INSTANTANEOUS = [f"actuator.{k}={v!r}" for k, v in ActuatorSpec.PAPER.items()] + [
+    f"supervisor.{k}={v!r}" for k, v in SupervisorSpec.PAPER.items()
+]
 
 
-def friction_case(road: str, believed: str, controller: str, instantaneous: bool, ego_step_s: float = 1e-3,
-                  ego_speed_kmh: float = 50.0) -> dict:
+def friction_case(
+    road: str,
+    believed: str,
+    controller: str,
+    instantaneous: bool,
+    ego_step_s: float = 1e-3,
+    ego_speed_kmh: float = 50.0,
+) -> dict:
     """One CCRs run; returns the outcome's collision and impact speed [km/h], the minimum gap [m],
     the largest slip over both axles in EMERGENCY and in STOPPING [-] (NaN: mode never ran) and the trace."""
-    over = [f"road_friction={road!r}", f"assumed_friction={believed!r}", "duration_s=40.0",
-            f"ego_step_s={ego_step_s!r}", f"ego_speed_kmh={ego_speed_kmh!r}", "trace_resolution='ego_step'"]
+    over = [
+        f"road_friction={road!r}",
+        f"assumed_friction={believed!r}",
+        "duration_s=40.0",
+        f"ego_step_s={ego_step_s!r}",
+        f"ego_speed_kmh={ego_speed_kmh!r}",
+        "trace_resolution='ego_step'",
+    ]
     if instantaneous:
         over += INSTANTANEOUS
     sc = replace(load_scenario("ccrs", over), controller=controller)
     res = run_scenario(sc)
     tr, o = res.trace, res.outcome
     slip = np.maximum(tr["slip_front"].to_numpy(), tr["slip_rear"].to_numpy())
-    mode = tr["mode"].astype(str).to_numpy()   # the trace's mode is a name (aeb.switching.MODE_NAMES)
+    mode = tr["mode"].astype(str).to_numpy()  # the trace's mode is a name (aeb.switching.MODE_NAMES)
     is_em = mode == MODE_NAMES[EMERGENCY]
     is_st = mode == MODE_NAMES[STOPPING]
-    return {"collision": bool(o["collision"]), "impact_speed_kmh": o["impact_speed_kmh"],
-            "min_gap_m": o["min_gap_m"],
-            "max_slip_emergency": float(slip[is_em].max()) if is_em.any() else math.nan,
-            "max_slip_stopping": float(slip[is_st].max()) if is_st.any() else math.nan,
-            "trace": tr, "outcome": o}
+    return {
+        "collision": bool(o["collision"]),
+        "impact_speed_kmh": o["impact_speed_kmh"],
+        "min_gap_m": o["min_gap_m"],
+        "max_slip_emergency": float(slip[is_em].max()) if is_em.any() else math.nan,
+        "max_slip_stopping": float(slip[is_st].max()) if is_st.any() else math.nan,
+        "trace": tr,
+        "outcome": o,
+    }
 
 
 def cell(r: dict) -> str:
     def s(x):
         return "-" if not np.isfinite(x) else f"{x:.2f}"
+
     head = f"**{r['impact_speed_kmh']:.1f}** / -" if r["collision"] else f"no / {r['min_gap_m']:.2f}"
     return f"{head} / {s(r['max_slip_emergency'])} / {s(r['max_slip_stopping'])}"
 

@@ -6,7 +6,7 @@ from aeb.ego import Ego
 from aeb.params import EgoConfig
 from aeb.recorder import Recorder
 
-OUTER_S = 0.01   # outer (sensor/SUMO) step [s]
+OUTER_S = 0.01  # outer (sensor/SUMO) step [s]
 
 
 def full_braking_stop(config: EgoConfig, v0: float, max_time_s: float = 40.0):
