@@ -1,6 +1,6 @@
 """Event rates from importance-sampled runs: the weighted estimate, its interval, and the runs it needs.
 
-A batch whose fields carry proposals (:mod:`cosim.batch_config`) draws sample ``i`` from
+A batch whose fields carry proposals (:mod:`cosim.batch.config`) draws sample ``i`` from
 the proposal q and records its weight ``w_i = f(x_i) / q(x_i)`` (f the nominal density,
 product over the fields). The rate of an event (a collision) under f is then estimated
 without bias by the plain importance-sampling mean

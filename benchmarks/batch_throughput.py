@@ -16,7 +16,7 @@ In one run, on the same sampled scenarios of the shipped examples:
     batched path's is (on this machine one busy core runs faster than each of two: the
     lead loop made 29.3 runs/s alone and 18.8 per core on two at once, 2026-12-20);
 (b'') the naive traffic loop in a process with the batch workers' allocator preloaded
-    (``traffic_naive_same_malloc_per_s``; :mod:`cosim.allocator`): what of the batched
+    (``traffic_naive_same_malloc_per_s``; :mod:`cosim.batch.allocator`): what of the batched
     path's gain is mimalloc's, the rest being the batch's own;
 (c) bare SUMO: SUMO alone moving the same vehicles, no ego model and no TraCI call
     beyond ``simulationStep``: for the lead scenarios, each road of the shared-road
@@ -80,7 +80,7 @@ def batched(
 ) -> tuple[float, int, object]:
     """Wall time [s] and rows of a fresh ``run_batch`` of the first ``n`` samples."""
     from cosim.batch import run_batch
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.config import load_batch_config
 
     cfg = load_batch_config(config_path, n=n)
     t = time.perf_counter()
@@ -93,7 +93,7 @@ def naive_in_child(config_path: Path, n: int, runs: int, preload: Path | None) -
     workers' allocator): (wall time [s], runs)."""
     import subprocess
 
-    from cosim.allocator import worker_environment
+    from cosim.batch.allocator import worker_environment
 
     with worker_environment(preload):
         out = subprocess.run(
@@ -109,7 +109,7 @@ def naive_in_child(config_path: Path, n: int, runs: int, preload: Path | None) -
 def _naive_share(args) -> tuple[float, int]:
     """One process's share of :func:`naive_loaded`: (wall time [s], runs) of its runs."""
     path, n, start, stop = args
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.config import load_batch_config
 
     cfg = load_batch_config(path, n=n)
     pairs = [(s, c) for s in cfg.samples(range(min(cfg.n, stop))) for c in cfg.controllers][start:stop]
@@ -133,7 +133,7 @@ def bare_lead(results, slots: int = 100, step_s: float = 0.01) -> float:
     """Wall time [s] of SUMO stepping the same lead scenarios' vehicles on shared roads (steps only)."""
     import libsumo
 
-    from cosim.multiroad import roads_network
+    from cosim.batch.shared_roads import roads_network
     from cosim.run import lead_setup
 
     rows = results
@@ -261,7 +261,7 @@ def bare_traffic(scenarios) -> tuple[float, float, int]:
     import subprocess
 
     from cosim.scenario import scenario_to_dict
-    from cosim.allocator import worker_environment, worker_preload
+    from cosim.batch.allocator import worker_environment, worker_preload
 
     total = run = 0.0
     steps = 0
@@ -285,7 +285,7 @@ def main() -> int:
         _bare_traffic_child(sys.argv[2])
         return 0
     if len(sys.argv) > 4 and sys.argv[1] == "--naive-child":
-        from cosim.batch_config import load_batch_config
+        from cosim.batch.config import load_batch_config
 
         t, k = naive(load_batch_config(Path(sys.argv[2]), n=int(sys.argv[3])), int(sys.argv[4]))
         print(json.dumps({"wall_s": t, "runs": k}))
@@ -308,20 +308,20 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix="aeb-batch-bench-"))
     import pandas as pd
 
-    import cosim.multiroad as multiroad
-    from cosim.allocator import worker_preload
+    import cosim.batch.shared_roads as multiroad
+    from cosim.batch.allocator import worker_preload
 
     compiled = multiroad.COMPILED_SLOT_CALLS
     print(
         f"lead batches make their per-road libsumo calls "
-        f"{'from C++ (cosim._slot_calls)' if compiled else 'from Python (cosim._slot_calls is not built)'}",
+        f"{'from C++ (cosim.batch._slot_calls)' if compiled else 'from Python (cosim.batch._slot_calls is not built)'}",
         flush=True,
     )
     malloc, preload = worker_preload()
     print(f"the batch workers' allocator: {malloc}" + (f" ({preload}, LD_PRELOAD)" if preload else ""), flush=True)
 
     # -- lead-vehicle scenarios ------------------------------------------------------------------
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.config import load_batch_config
 
     cfg = load_batch_config(EXAMPLES / "lead_braking_mc.toml", n=args.lead_n)
     # the naive loop before and after the batch, half its runs each: the machine's load drifts

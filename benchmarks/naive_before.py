@@ -60,7 +60,7 @@ print(json.dumps({"runs": len(scs), "wall_s": time.perf_counter() - t}))
 
 
 def jobs_of(example: str, runs: int) -> list:
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.config import load_batch_config
     from cosim.scenario import scenario_to_dict
 
     cfg = load_batch_config(ROOT / "examples" / example)

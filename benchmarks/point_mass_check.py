@@ -34,7 +34,7 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cosim import batch  # noqa: E402
-from cosim.batch_config import batch_config_from_dict  # noqa: E402
+from cosim.batch.config import batch_config_from_dict  # noqa: E402
 from cosim.point_mass import CLEAR_BAND_M, agreement, beside_point_mass  # noqa: E402
 
 

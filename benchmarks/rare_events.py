@@ -53,7 +53,7 @@ def main(argv=None) -> dict:
         runs_needed,
     )
     from analysis.rates import rate_interval
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.config import load_batch_config
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=RARE)

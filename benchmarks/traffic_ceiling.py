@@ -149,7 +149,7 @@ def measure(config: Path, start: int, stop: int) -> dict:
     """The batch's parts [s], summed over the runs of samples ``start`` .. ``stop`` - 1 of ``config``
     (see the module's text), and the warm-ups' times."""
     import cosim.bridge as bridge
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.config import load_batch_config
     from cosim.run import run_controllers, run_scenario
 
     cfg = load_batch_config(config, n=max(stop, 1))
@@ -198,7 +198,7 @@ def _children(config: str, bounds: list[tuple[int, int]], preload) -> list[dict]
     """:func:`measure` of each (start, stop) in a child process of its own, all at once, with ``preload``."""
     import subprocess
 
-    from cosim.allocator import worker_environment
+    from cosim.batch.allocator import worker_environment
 
     with worker_environment(preload):
         procs = [
@@ -282,8 +282,8 @@ def main() -> int:
 
     from naive_loop import naive  # beside this file: the naive loop as the throughput benchmark times it
 
-    from cosim.allocator import worker_preload
-    from cosim.batch_config import load_batch_config
+    from cosim.batch.allocator import worker_preload
+    from cosim.batch.config import load_batch_config
 
     full = load_batch_config(Path(args.config))
     cfg = load_batch_config(Path(args.config), n=args.samples)

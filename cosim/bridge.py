@@ -144,7 +144,7 @@ def vtype_xml(traffic: TrafficSpec | None, ego_length_m: float, lead_length_m: f
     """Vehicle types: the ego (external), a scripted lead, and the traffic mix.
 
     ``mirrored``: the ego and the lead are only moved and commanded, with no other vehicle
-    on their road (:class:`cosim.multiroad.SharedRoads`): both get Krauss without dawdling.
+    on their road (:class:`cosim.batch.shared_roads.SharedRoads`): both get Krauss without dawdling.
     Their car-following speed is computed every step and never used, and EIDM's (and the
     lead's default sigma of 0.5, a draw from SUMO's one random number generator per step)
     cost SUMO's step about a tenth more; no outcome changes (tested).

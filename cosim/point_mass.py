@@ -71,7 +71,7 @@ CLEAR_BAND_M = 0.3
 def beside_point_mass(rows: pd.DataFrame, samples) -> pd.DataFrame:
     """A batch's result ``rows`` (one per sample and controller) with the point mass of each beside
     it: columns ``pm_collision``, ``pm_min_gap_m``, ``pm_impact_speed_kmh``. ``samples``: the
-    batch's samples (:meth:`cosim.batch_config.BatchConfig.samples`)."""
+    batch's samples (:meth:`cosim.batch.config.BatchConfig.samples`)."""
     scenarios = {s.sample_id: s.scenario for s in samples}
     pm = {}
     for i, c in zip(rows.sample_id, rows.controller):

@@ -22,7 +22,7 @@ from analysis import plots
 from analysis.figures import FIGURE_NAMES, RunLabel, mode_phases, paper_figure, paper_figures
 from analysis.rates import collision_rates
 from cosim import batch
-from cosim.batch_config import batch_config_from_dict
+from cosim.batch.config import batch_config_from_dict
 from cosim.cli import main
 from cosim.paper import PaperScenario, run_paper
 

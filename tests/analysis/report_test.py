@@ -11,7 +11,7 @@ import pytest
 
 from analysis.rates import event_rates
 from cosim import batch
-from cosim.batch_config import batch_config_from_dict
+from cosim.batch.config import batch_config_from_dict
 from cosim.cli import main
 from cosim.report import REPORT_NAME, build_report, compact_rates, folder_kind
 

@@ -1,4 +1,4 @@
-"""The batch workers' allocator (:mod:`cosim.allocator`): found, preloaded, checked at input.
+"""The batch workers' allocator (:mod:`cosim.batch.allocator`): found, preloaded, checked at input.
 
 That the tables do not depend on it is tested end to end in ``tests/batch_e2e_test.py``
 (``test_tables_do_not_depend_on_the_workers_allocator``).
@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim import allocator, batch
-from cosim.batch_config import load_batch_config
+from cosim import batch
+from cosim.batch import allocator
+from cosim.batch.config import load_batch_config
 
 ROOT = Path(__file__).resolve().parents[2]
 LINUX = sys.platform.startswith("linux")

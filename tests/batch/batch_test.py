@@ -4,10 +4,10 @@ Real runs (libsumo, the ego kernel), real worker processes, real Parquet, real s
 (SIGKILL and SIGINT to an ``aeb-cosim batch`` subprocess) and a real dying worker (the
 ``AEB_COSIM_TEST_CRASH_SAMPLE`` hook makes it ``os._exit(3)``).
 
-The batch configurations are real :mod:`cosim.batch_config` ones: batch TOML files in the
+The batch configurations are real :mod:`cosim.batch.config` ones: batch TOML files in the
 real format (a ``ccrs`` base, ``[set]`` overrides, a uniform ``ego_speed_kmh``), read by
-:func:`cosim.batch_config.load_batch_config` in the CLI and built with
-:func:`cosim.batch_config.batch_config_from_dict` here; the workers rebuild them from
+:func:`cosim.batch.config.load_batch_config` in the CLI and built with
+:func:`cosim.batch.config.batch_config_from_dict` here; the workers rebuild them from
 ``config.to_dict()`` with the default factory. A CLI subprocess only flushes parts more
 often (``FLUSH_S = 0.2``, see :func:`_cli_command`).
 """
@@ -28,8 +28,11 @@ import tomli_w
 
 import cosim
 from cosim import batch
-from cosim.batch_config import BatchConfig, batch_config_from_dict, load_batch_config
-from cosim.batch_runner import OUTCOME_COLUMNS
+from cosim.batch import chunks as chunk_plan
+from cosim.batch import folder, worker
+from cosim.batch import parts as part_files
+from cosim.batch.config import BatchConfig, batch_config_from_dict, load_batch_config
+from cosim.batch.chunk_runner import OUTCOME_COLUMNS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -52,7 +55,7 @@ BASE_SET = {"duration_s": 4.5, "ego_step_s": 0.002, "sensor.range_m": 12}
 def config_dict(
     n: int = 8, controllers=("smc", "lqr"), seed: int = 3, name: str = "tiny", low: float = 30.0, high: float = 60.0
 ) -> dict:
-    """A batch file's content in the real format of cosim.batch_config."""
+    """A batch file's content in the real format of cosim.batch.config."""
     return {
         "name": name,
         "base": "ccrs",
@@ -77,7 +80,7 @@ def write_config(tmp_path: Path, **kw) -> Path:
 def _cli_command(*args: str) -> list[str]:
     """``aeb-cosim ARGS`` in a subprocess, flushing parts every 0.2 s (so a kill finds some)."""
     code = (
-        "import sys; from cosim import batch; batch.FLUSH_S = 0.2; from cosim.cli import main; "
+        "import sys; from cosim.batch import scheduler; scheduler.FLUSH_S = 0.2; from cosim.cli import main; "
         "sys.exit(main(sys.argv[1:]))"
     )
     return [sys.executable, "-c", code, *args]
@@ -148,28 +151,28 @@ def test_workers_and_chunk_sizes_give_the_same_table(tmp_path, reference):
 def test_guided_chunks_cover_every_sample_once_and_shrink_towards_the_end():
     todo = {i: ("smc", "lqr") for i in range(5000)}
     todo.update({i: ("lqr",) for i in range(100, 140)})  # a resumed batch: some samples miss one controller
-    size = batch.auto_chunk_size(len(todo), 2)
-    chunks = batch.plan_chunks(todo, size, guided_workers=2)
+    size = chunk_plan.auto_chunk_size(len(todo), 2)
+    chunks = chunk_plan.plan_chunks(todo, size, guided_workers=2)
     ids = sorted(i for c in chunks for i in c.ids)
     assert ids == list(range(5000))
     assert all(todo[i] == c.controllers for c in chunks for i in c.ids)
     sizes = [len(c.ids) for c in chunks]
-    assert max(sizes) == size == 500 and sizes[-1] <= batch.MIN_GUIDED_CHUNK
+    assert max(sizes) == size == 500 and sizes[-1] <= chunk_plan.MIN_GUIDED_CHUNK
     tail = [len(c.ids) for c in chunks if c.ids[0] >= 2500]
     assert tail == sorted(tail, reverse=True) and sum(tail[-4:]) < size  # the last four: less than one full chunk
     # in the order they run, whatever their controllers: the resumed samples' small chunks come at
     # the end too (before, ordered by first sample id, their 8-sample chunk ran among the first)
     assert sizes == sorted(sizes, reverse=True)
-    fixed = batch.plan_chunks(todo, 700)  # a size given: no guiding (4960 samples with both, 40 with one)
+    fixed = chunk_plan.plan_chunks(todo, 700)  # a size given: no guiding (4960 samples with both, 40 with one)
     assert sorted(len(c.ids) for c in fixed) == [40, 60] + [700] * 7
 
 
 def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
     cfg = config(n=3, controllers=("smc",))
-    schema = batch.results_schema(cfg)
-    store = batch.PartStore(tmp_path / "r.parquet", schema)
+    schema = part_files.results_schema(cfg)
+    store = part_files.PartStore(tmp_path / "r.parquet", schema)
     s = cfg.sample(0)
-    store.write(batch.failed_rows(s, ["smc"], "RuntimeError: boom"))
+    store.write(part_files.failed_rows(s, ["smc"], "RuntimeError: boom"))
     ok = {
         "sample_id": 1,
         "controller": "smc",
@@ -189,12 +192,12 @@ def test_every_part_has_the_same_schema_even_all_failed(tmp_path):
 def test_sampled_column_types():
     import pyarrow as pa
 
-    assert batch.arrow_type([1, 2], "ego_lane") == pa.int64()
-    assert batch.arrow_type([1, 2.5], "x") == pa.float64()
-    assert batch.arrow_type(["dry", 0.5], "road_friction") == pa.string()  # a preset name or a number
-    assert batch.arrow_type([True, False], "b") == pa.bool_()
+    assert part_files.arrow_type([1, 2], "ego_lane") == pa.int64()
+    assert part_files.arrow_type([1, 2.5], "x") == pa.float64()
+    assert part_files.arrow_type(["dry", 0.5], "road_friction") == pa.string()  # a preset name or a number
+    assert part_files.arrow_type([True, False], "b") == pa.bool_()
     with pytest.raises(batch.BatchError, match="sampled field x"):
-        batch.arrow_type([object()], "x")
+        part_files.arrow_type([object()], "x")
 
 
 # -- resume after a real SIGKILL, Ctrl-C ----------------------------------------------------------
@@ -219,7 +222,7 @@ def _wait_for_parts(proc, out: Path, err: Path, rows: int) -> None:
 
 
 def _slow_env() -> dict:
-    return dict(os.environ, **{batch.DELAY_ENV: "0.1"})
+    return dict(os.environ, **{worker.DELAY_ENV: "0.1"})
 
 
 def test_sigkill_then_the_same_command_resumes_to_the_same_table(tmp_path, reference_smc):
@@ -287,7 +290,7 @@ def test_ctrl_c_on_a_dask_cluster_keeps_the_rows_and_resumes(tmp_path, reference
 
 # -- failures ---------------------------------------------------------------------------------
 def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv(batch.CRASH_ENV, "2")
+    monkeypatch.setenv(worker.CRASH_ENV, "2")
     cfg = config(n=6, controllers=("smc",))
     out = tmp_path / "out"
     s = batch.run_batch(cfg, out, workers=2, chunk_size=3, progress=False)
@@ -299,7 +302,7 @@ def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypat
     log = (out / "batch.log").read_text()
     assert "died (exit code 3)" in log and "retrying" in log and "failing" in log
     # the same command again, the worker healthy: only the failed row runs again, no duplicate
-    monkeypatch.delenv(batch.CRASH_ENV)
+    monkeypatch.delenv(worker.CRASH_ENV)
     capsys.readouterr()
     s = batch.run_batch(cfg, out, workers=1, progress=True)  # a tqdm bar
     assert s.ran_rows == 1 and (s.table["status"] == "ok").all() and len(_table(out)) == 6
@@ -309,8 +312,8 @@ def test_a_dying_worker_is_replaced_retried_once_then_failed(tmp_path, monkeypat
 
 
 def test_a_worker_that_dies_once_is_retried_and_the_sample_succeeds(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv(batch.CRASH_ENV, "1")
-    monkeypatch.setenv(batch.CRASH_ONCE_ENV, str(tmp_path / "crashed"))
+    monkeypatch.setenv(worker.CRASH_ENV, "1")
+    monkeypatch.setenv(worker.CRASH_ONCE_ENV, str(tmp_path / "crashed"))
     cfg = config(n=4, controllers=("smc",))
     s = batch.run_batch(cfg, tmp_path / "out", workers=1, chunk_size=4, progress=False)
     assert (tmp_path / "crashed").exists()
@@ -478,13 +481,13 @@ def test_dask_local_cluster_gives_the_same_table(tmp_path, reference_smc):
 
 @pytest.mark.slow
 def test_dask_worker_death_becomes_a_failed_row(tmp_path, monkeypatch):
-    monkeypatch.setenv(batch.CRASH_ENV, "2")
+    monkeypatch.setenv(worker.CRASH_ENV, "2")
     s = batch.run_batch(
         config(n=6, controllers=("smc",)), tmp_path / "dask", workers=2, scheduler="local", chunk_size=3, progress=False
     )
     df = s.table
     assert list(df["sample_id"]) == list(range(6)) and list(df.loc[df["status"] != "ok", "sample_id"]) == [2]
-    # the task's helper process died, not the Dask worker (cosim.batch_worker.Helper)
+    # the task's helper process died, not the Dask worker (cosim.batch.worker.Helper)
     assert df.loc[2, "error"].startswith("WorkerDied: the worker's helper process died (exit code 3)")
     assert "retrying each sample alone" in (tmp_path / "dask" / "batch.log").read_text()
 
@@ -497,7 +500,7 @@ def test_a_dask_task_runs_its_chunk_in_a_helper_process(monkeypatch, reference):
     of the last; the helper ends with its thread."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from cosim import allocator, batch_worker
+    from cosim.batch import allocator, worker as batch_worker
 
     def on_thread(*args):
         try:
@@ -528,13 +531,13 @@ def test_a_dask_task_runs_its_chunk_in_a_helper_process(monkeypatch, reference):
             assert str(lib) in Path(f"/proc/{pid}/maps").read_text()
         assert task(d, [6], ["smc"], "none", None, None, None)[0]["sample_id"] == 6
         assert pool.submit(helper_of_thread).result() is helper and helper.proc.poll() is None  # reused
-        monkeypatch.setenv(batch.CRASH_ENV, "7")  # the next helper dies at sample 7 (it reads this at its start)
+        monkeypatch.setenv(worker.CRASH_ENV, "7")  # the next helper dies at sample 7 (it reads this at its start)
         other = config(n=24, seed=4).to_dict()
         err = task(other, [7], ["smc"], "none", None, None, None)
         assert isinstance(err, batch_worker.WorkerDied) and "died (exit code 3)" in str(err), err
         assert helper.proc.poll() is not None  # the last batch's helper was stopped
         assert pool.submit(helper_of_thread).result() is None  # the dead one is not kept
-        monkeypatch.delenv(batch.CRASH_ENV)
+        monkeypatch.delenv(worker.CRASH_ENV)
         rows = task(other, [7], ["smc"], "none", None, None, None)
         assert isinstance(rows, list) and rows[0]["status"] == "ok" and rows[0]["sim_time_s"] > 3.0
         last = pool.submit(helper_of_thread).result()
@@ -549,26 +552,26 @@ def test_a_folder_in_use_by_another_batch_is_refused(tmp_path):
     """Two batches into one folder would both run its missing rows: the second is refused while the
     first holds the folder's lock, and the folder is free again once the first has ended."""
     out = tmp_path / "busy"
-    held = batch.lock_batch_dir(out)
+    held = folder.lock_batch_dir(out)
     try:
         with pytest.raises(batch.BatchError, match=r"in use by another aeb-cosim batch \(pid \d+\)"):
-            batch.lock_batch_dir(out)
+            folder.lock_batch_dir(out)
     finally:
         held.close()
-    batch.lock_batch_dir(out).close()
+    folder.lock_batch_dir(out).close()
 
 
 # -- compaction ------------------------------------------------------------------------------
 def test_small_parts_are_merged_at_the_end_and_the_table_is_unchanged(tmp_path, reference, monkeypatch):
     # a part per batch of rows the worker sends (flush_s = 0), more than 2 of them: merged
-    monkeypatch.setattr(batch, "COMPACT_MIN_PARTS", 2)
+    monkeypatch.setattr(part_files, "COMPACT_MIN_PARTS", 2)
     cfg = config(n=24)
     s = batch.run_batch(cfg, tmp_path / "c", workers=1, chunk_size=3, flush_s=0.0, progress=False)
     pd.testing.assert_frame_equal(s.table, reference)
     pd.testing.assert_frame_equal(_table(tmp_path / "c"), reference)
     parts = _parts(tmp_path / "c")
     assert len(parts) == 1 and pq.read_metadata(parts[0]).num_rows == 48
-    assert pq.read_schema(parts[0]).equals(batch.results_schema(cfg), check_metadata=False)
+    assert pq.read_schema(parts[0]).equals(part_files.results_schema(cfg), check_metadata=False)
     log = (tmp_path / "c" / "batch.log").read_text()
     merged = int(log.split("compacted: ")[1].split()[0])
     assert merged >= 3 and log.count("part part-") == merged  # every flushed part went into it
@@ -579,7 +582,7 @@ def test_small_parts_are_merged_at_the_end_and_the_table_is_unchanged(tmp_path, 
 
 
 def test_a_compaction_cut_short_is_finished_by_the_next_command(tmp_path, reference, monkeypatch):
-    monkeypatch.setattr(batch, "COMPACT_MIN_PARTS", 2)
+    monkeypatch.setattr(part_files, "COMPACT_MIN_PARTS", 2)
     cfg = config(n=24)
     out = tmp_path / "c"
     batch.run_batch(cfg, out, workers=1, chunk_size=3, flush_s=0.0, progress=False, compact=False)
@@ -595,7 +598,7 @@ def test_a_compaction_cut_short_is_finished_by_the_next_command(tmp_path, refere
 
     monkeypatch.setattr(Path, "unlink", killed)
     with pytest.raises(KeyboardInterrupt):
-        batch.PartStore(out / batch.RESULTS_DIR, batch.results_schema(cfg)).compact()
+        part_files.PartStore(out / batch.RESULTS_DIR, part_files.results_schema(cfg)).compact()
     monkeypatch.setattr(Path, "unlink", real_unlink)
     assert len(_parts(out)) == len(before) + 1
     assert len(pd.read_parquet(out / batch.RESULTS_DIR)) == 96  # every row twice, for now
@@ -640,7 +643,8 @@ def test_scheduler_probe_names_what_is_not_a_dask_scheduler():
 
     from distributed import LocalCluster
 
-    from cosim.batch import BatchError, probe_dask_scheduler
+    from cosim.batch import BatchError
+    from cosim.batch.dask_cluster import probe_dask_scheduler
 
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
@@ -669,7 +673,7 @@ def test_scheduler_probe_names_what_is_not_a_dask_scheduler():
 
 def test_local_workers_are_capped_by_the_work_and_the_memory():
     """No more worker processes than chunks of work, nor than the memory holds."""
-    from cosim.batch import WORKER_MEMORY_BYTES, local_worker_count
+    from cosim.batch.local import WORKER_MEMORY_BYTES, local_worker_count
 
     assert local_worker_count(6, 2, 100e9) == (2, "2 chunk(s) of work")
     assert local_worker_count(2, 16, 100e9) == (2, "")

@@ -39,8 +39,9 @@ from analysis.importance import (
     runs_needed,
 )
 from analysis.rates import rate_interval
+from cosim.batch import parts as part_files
 from cosim import batch
-from cosim.batch_config import BatchConfigError, Distribution, batch_config_from_dict
+from cosim.batch.config import BatchConfigError, Distribution, batch_config_from_dict
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -443,7 +444,7 @@ def test_weight_column_with_one_and_two_workers_and_in_a_replay(tmp_path):
     assert one["weight"].tolist() == [s.weight for s in cfg.samples()]
     assert one["weight"].nunique() == 24
     disk = pd.read_parquet(tmp_path / "w2" / batch.RESULTS_DIR)
-    assert disk["weight"].dtype == np.float64 and "weight" in batch.results_schema(cfg).names
+    assert disk["weight"].dtype == np.float64 and "weight" in part_files.results_schema(cfg).names
     manifest = batch.read_batch_manifest(tmp_path / "w2")
     assert manifest["inputs"]["config"]["fields"]["assumed_friction"]["proposal"]["p"] == [0.5, 0.5]
     # the same command resumes (nothing to run) with the same table
@@ -507,4 +508,4 @@ def test_the_cli_runs_the_rare_example_and_prints_the_weighted_rate(tmp_path, ca
     cfg = batch_config_from_dict(data, n=30, seed=1)
     snow = [s for s in cfg.samples() if s.values["road_friction"] == "snow"]
     assert snow and all(s.weight == 0.0 for s in snow)
-    assert str(batch.results_schema(cfg).field("road_friction").type) == "string"
+    assert str(part_files.results_schema(cfg).field("road_friction").type) == "string"

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 import cosim
-import cosim.run as run_module
-from cosim.batch_config import load_batch_config
+import cosim.shared_start as shared_start_module
+from cosim.batch.config import load_batch_config
 from cosim.run import can_share_start, run_controllers, run_scenario
 
 ROOT = Path(cosim.__file__).resolve().parents[1]
@@ -92,16 +92,16 @@ def test_three_controllers_at_two_ego_steps(ego_step_s):
 def test_a_copy_that_fails_has_its_controller_run_alone(monkeypatch):
     s = _samples(2)[1]
     sc = replace(s.scenario, duration_s=10.0)
-    real_exit = run_module._Copies.exit
+    real_exit = shared_start_module.ForkedCopies.exit
 
     def broken(self, results, error=None):  # in the forked copy only: it dies without a word
         import os
 
         os._exit(7)
 
-    monkeypatch.setattr(run_module._Copies, "exit", broken)
+    monkeypatch.setattr(shared_start_module.ForkedCopies, "exit", broken)
     shared = run_controllers(sc, PAIR, share_start=True)
-    monkeypatch.setattr(run_module._Copies, "exit", real_exit)
+    monkeypatch.setattr(shared_start_module.ForkedCopies, "exit", real_exit)
     assert shared[0].shared_until_s > 0.0 and shared[1].shared_until_s == 0.0  # ttc's copy died: run alone
     for c, b in zip(PAIR, shared):
         assert _same(run_scenario(sc, c, trace=False).outcome, b.outcome) == [], c

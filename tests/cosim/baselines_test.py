@@ -301,7 +301,7 @@ def test_cli_run_with_the_ttc_controller(tmp_path, capsys):
 
 def test_batch_with_baselines_and_a_sampled_reaction_time(tmp_path):
     from cosim import batch
-    from cosim.batch_config import batch_config_from_dict
+    from cosim.batch.config import batch_config_from_dict
 
     cfg = batch_config_from_dict(
         {
@@ -348,8 +348,8 @@ def test_batch_with_baselines_and_a_sampled_reaction_time(tmp_path):
 
 
 def test_multiroad_gives_the_single_run_outcome_for_the_baselines():
-    from cosim.batch_runner import OUTCOME_COLUMNS, outcome_columns
-    from cosim.multiroad import SharedRoads
+    from cosim.batch.chunk_runner import OUTCOME_COLUMNS, outcome_columns
+    from cosim.batch.shared_roads import SharedRoads
 
     jobs = []
     for i, (c, ov) in enumerate(

@@ -25,7 +25,7 @@ from aeb.params import ActuatorParams, EgoConfig, SupervisorParams
 from aeb.point_mass import run_point_mass
 from aeb.recorder import Recorder
 from cosim import batch
-from cosim.batch_config import batch_config_from_dict
+from cosim.batch.config import batch_config_from_dict
 from cosim.point_mass import CLEAR_BAND_M, agreement, beside_point_mass, lead_track, point_mass_outcome
 from cosim.run import run_scenario
 from cosim.scenario import ScenarioError, load_scenario

@@ -32,7 +32,7 @@ import pytest
 from aeb.ego import Ego
 from aeb.params import EgoConfig
 from analysis.outcomes import follower_measures, outcome_record
-from cosim.batch_runner import OUTCOME_COLUMNS, failed_outcome
+from cosim.batch.chunk_runner import OUTCOME_COLUMNS, failed_outcome
 from cosim.run import run_scenario
 from cosim.scenario import load_scenario
 

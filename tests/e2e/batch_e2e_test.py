@@ -2,7 +2,7 @@
 
 * The same configuration and seed give the identical table (every column; sorted by
   sample_id, controller) with one worker, two workers and two chunk sizes, for the lead
-  braking example (lead samples share one SUMO on many roads, :mod:`cosim.multiroad`)
+  braking example (lead samples share one SUMO on many roads, :mod:`cosim.batch.shared_roads`)
   and for the traffic example (traffic samples run one at a time through
   :func:`cosim.run.run_scenario`), and with a Dask LocalCluster of two worker processes.
 * A sample gives the same outcome alone (``run_scenario``), through ``aeb-cosim run``
@@ -37,9 +37,10 @@ import pytest
 import tomli_w
 
 import cosim
-from cosim import allocator, batch
-from cosim.batch_config import batch_config_from_dict, load_batch_config
-from cosim.batch_runner import OUTCOME_COLUMNS
+from cosim import batch
+from cosim.batch import allocator
+from cosim.batch.config import batch_config_from_dict, load_batch_config
+from cosim.batch.chunk_runner import OUTCOME_COLUMNS
 from cosim.cli import main
 from cosim.run import run_scenario
 
@@ -176,7 +177,7 @@ def test_traffic_example_same_table_with_any_workers_and_chunk_size(traffic_runs
 
 
 def test_tables_do_not_depend_on_the_workers_allocator(tmp_path, monkeypatch, lead_runs, traffic_runs, traffic_config):
-    """The fixtures' workers ran with mimalloc preloaded (cosim.allocator, the default); with the
+    """The fixtures' workers ran with mimalloc preloaded (cosim.batch.allocator, the default); with the
     system's malloc the same batches give the same tables, bit for bit (SUMO, the kernel, the
     forks where a traffic sample's controllers part)."""
     for runs in (lead_runs, traffic_runs):

@@ -99,8 +99,10 @@ def test_wheel_ships_presets_and_networks(wheel: Path) -> None:
                 assert member in names, (name, member)
                 assert zf.read(member) == f.read_bytes(), f"{member} in the wheel differs from {f}"
     assert {"sumo_nets/straight.net.xml", "sumo_nets/multilane.net.xml"} <= names
-    # the compiled per-slot libsumo calls of lead batches (cosim/_slot_calls.cpp), built by the wheel build
-    assert [n for n in names if n.startswith("cosim/_slot_calls.") and n.endswith(".so")], "no cosim/_slot_calls*.so"
+    # the compiled per-slot libsumo calls of lead batches (cosim/batch/_slot_calls.cpp), built by the wheel build
+    assert [n for n in names if n.startswith("cosim/batch/_slot_calls.") and n.endswith(".so")], (
+        "no cosim/batch/_slot_calls*.so"
+    )
     # Only the packages: no tests, benchmarks or the old top-level preset folder.
     assert not {n for n in names if n.startswith(("tests/", "benchmarks/", "scenarios/"))}
 
@@ -122,7 +124,7 @@ def test_installed_wheel_runs_presets_from_an_empty_folder(wheel: Path, tmp_path
             sys.executable,
             "-c",
             "import json, cosim, cosim.cli, sumo_nets, cosim.network as n, cosim.presets as p, "
-            "cosim.multiroad as m; "
+            "cosim.batch.shared_roads as m; "
             "print(json.dumps([cosim.__file__, cosim.cli.__file__, sumo_nets.__file__, m._slot_calls.__file__, "
             "str(n.NET_DIR), str(n.NETWORKS['straight'].net), str(p.PRESET_DIR), p.preset_names()]))",
         ],

@@ -11,7 +11,7 @@ allocator: the tables of the same batch with the system allocator and with mimal
 the same, bit for bit (``tests/allocator_test.py``; SUMO orders its vehicles by position
 and id, never by address).
 
-Only the local workers and the helper processes of Dask workers (:class:`cosim.batch_worker.Helper`)
+Only the local workers and the helper processes of Dask workers (:class:`cosim.batch.worker.Helper`)
 get it (a process cannot change its allocator once it runs): ``aeb-cosim run``, ``paper`` and
 ``ncap`` in the user's own process keep the system's.
 
@@ -138,5 +138,5 @@ def is_mapped(lib: Path) -> bool:
     return any(line.endswith(f" {lib}") for line in maps.splitlines())
 
 
-if __name__ == "__main__":  # the library to preload, for a shell: LD_PRELOAD=$(python -m cosim.allocator)
+if __name__ == "__main__":  # the library to preload, for a shell: LD_PRELOAD=$(python -m cosim.batch.allocator)
     print(mimalloc_library() or "")

@@ -1,4 +1,4 @@
-"""The batch definition file (cosim.batch_config): sampling, reproducibility, validation."""
+"""The batch definition file (cosim.batch.config): sampling, reproducibility, validation."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import tomli_w
 from scipy import stats
 from scipy.stats import qmc
 
-from cosim.batch_config import (
+from cosim.batch.config import (
     CONTROLLERS,
     BatchConfig,
     BatchConfigError,
@@ -656,7 +656,7 @@ def test_building_10000_samples_is_quick(tmp_path):
 
 
 def test_large_batches_check_only_the_first_samples_and_a_bad_sample_is_named():
-    from cosim.batch_config import CHECK_FIRST, check_samples
+    from cosim.batch.config import CHECK_FIRST, check_samples
 
     big = batch_config_from_dict(
         {

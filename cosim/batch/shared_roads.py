@@ -24,7 +24,7 @@ the end conditions), so a scenario gives the same outcome here as alone (tested 
   SUMO step they stand exactly where the scenario starts, at its speeds; the slot keeps
   them for its next scenarios, moved back the same way (:meth:`SharedRoads._place`);
 - the per-slot calls of a step (mirror, command, leader read) are made from C++ by
-  :mod:`cosim._slot_calls` where it is built (the same calls in the same order; the
+  :mod:`cosim.batch._slot_calls` where it is built (the same calls in the same order; the
   Python loops below otherwise);
 - the outcome is computed online, from the ego kernel's accumulators
   (:meth:`aeb.ego.Ego.outcome_record`) and per-step Python bookkeeping; no trace.
@@ -69,7 +69,7 @@ from cosim.run import (
 )
 from cosim.scenario import Scenario
 
-#: The libsumo release whose C++ symbols cosim/_slot_calls.cpp looks up; any other runs the Python loops.
+#: The libsumo release whose C++ symbols cosim/batch/_slot_calls.cpp looks up; any other runs the Python loops.
 SLOT_CALLS_LIBSUMO = "1.28"
 
 
@@ -86,12 +86,12 @@ def slot_calls_fit(release: str) -> bool:
     return ".".join(release.split(".")[:2]) == SLOT_CALLS_LIBSUMO
 
 
-try:  # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python loops below otherwise
-    from cosim import _slot_calls
+try:  # the per-slot libsumo calls in C++ (cosim/batch/_slot_calls.cpp); the Python loops below otherwise
+    from cosim.batch import _slot_calls
 
     if not slot_calls_fit(libsumo_release()):
         logging.getLogger(__name__).warning(
-            "libsumo %s is not %s.*, the release cosim._slot_calls was written for: lead batches make their "
+            "libsumo %s is not %s.*, the release cosim.batch._slot_calls was written for: lead batches make their "
             "libsumo calls from Python (the same outcomes, slower)",
             libsumo_release(),
             SLOT_CALLS_LIBSUMO,
@@ -101,7 +101,7 @@ try:  # the per-slot libsumo calls in C++ (cosim/_slot_calls.cpp); the Python lo
         _slot_calls = None
 except ImportError:
     _slot_calls = None
-#: True where the per-slot libsumo calls run from C++ (cosim/_slot_calls.cpp is built and loads).
+#: True where the per-slot libsumo calls run from C++ (cosim/batch/_slot_calls.cpp is built and loads).
 COMPILED_SLOT_CALLS = _slot_calls is not None
 
 #: Lateral spacing of the road copies [m].
@@ -383,7 +383,7 @@ class SharedRoads:
     ----------
     slots : roads, i.e. scenarios at a time
     sumo_step_s, ego_step_s : the steps every scenario of this runner uses [s]
-    compiled_calls : make the per-slot libsumo calls of each step from C++ (:mod:`cosim._slot_calls`:
+    compiled_calls : make the per-slot libsumo calls of each step from C++ (:mod:`cosim.batch._slot_calls`:
         the same calls, in the same order, so the same outcomes, bit for bit; tested). ``None``
         (default): where that module is built and finds its functions in the loaded libsumo;
         ``False``: the Python loops.
@@ -391,7 +391,7 @@ class SharedRoads:
 
     def __init__(self, slots: int, sumo_step_s: float, ego_step_s: float, compiled_calls: bool | None = None) -> None:
         if compiled_calls and _slot_calls is None:
-            raise RuntimeError("cosim._slot_calls is not built, or the loaded libsumo lacks its functions")
+            raise RuntimeError("cosim.batch._slot_calls is not built, or the loaded libsumo lacks its functions")
         self._calls = None if compiled_calls is False else _slot_calls
         self.K = int(slots)
         self.dt = float(sumo_step_s)

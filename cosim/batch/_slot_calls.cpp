@@ -1,6 +1,6 @@
-// The per-slot TraCI calls of cosim.multiroad.SharedRoads, in one C++ loop per SUMO step.
+// The per-slot TraCI calls of cosim.batch.shared_roads.SharedRoads, in one C++ loop per SUMO step.
 //
-// A lead-vehicle batch runs ~100 scenarios side by side in one SUMO (cosim/multiroad.py).
+// A lead-vehicle batch runs ~100 scenarios side by side in one SUMO (cosim/batch/shared_roads.py).
 // Every SUMO step, every slot needs three libsumo calls: the ego mirrored (moveTo, setSpeed),
 // the lead commanded (setSpeed, when its command changes), and the ego's leader read back
 // (getLeader). Made one by one from Python, through libsumo's SWIG wrappers, those calls and
@@ -237,7 +237,7 @@ PyMethodDef methods[] = {
     {nullptr, nullptr, 0, nullptr}};
 
 PyModuleDef module = {PyModuleDef_HEAD_INIT, "_slot_calls",
-                      "The per-slot libsumo calls of cosim.multiroad.SharedRoads in C++ loops.", -1, methods};
+                      "The per-slot libsumo calls of cosim.batch.shared_roads.SharedRoads in C++ loops.", -1, methods};
 
 }  // namespace
 

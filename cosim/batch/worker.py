@@ -10,8 +10,8 @@ A Dask task does not run its chunk in the Dask worker's own process but in a *he
 process of ours that the task starts (once per Dask worker thread, then reused), which runs
 :func:`worker_main` as a local worker does and which the task talks to over a pipe
 (:class:`Helper`). The Dask worker is the user's process, with threads of its own, so a run
-could not fork there to share its controllers' start (:func:`cosim.run.can_share_start`), nor
-start with mimalloc (:mod:`cosim.allocator`), and two tasks on two threads would have shared
+could not fork there to share its controllers' start (:func:`cosim.shared_start.can_share_start`), nor
+start with mimalloc (:mod:`cosim.batch.allocator`), and two tasks on two threads would have shared
 its one libsumo; a helper has all three as a local worker has.
 """
 
@@ -29,9 +29,9 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
-from cosim import allocator
-from cosim.allocator import is_mapped, restore_preload
-from cosim.batch_runner import run_chunk
+from cosim.batch import allocator
+from cosim.batch.allocator import is_mapped, restore_preload
+from cosim.batch.chunk_runner import run_chunk
 
 #: Test hooks (see :mod:`cosim.batch`'s docstring).
 CRASH_ENV = "AEB_COSIM_TEST_CRASH_SAMPLE"
@@ -52,7 +52,7 @@ def worker_variables(env, lib: Path | None) -> dict[str, str]:
     """The variables a worker process (a local worker, a Dask task's helper) starts with on top of
     the environment ``env``: one BLAS / OpenMP thread (:data:`SINGLE_THREAD_ENV`, where ``env``
     does not set them; they are read when the child imports numpy) and ``lib`` preloaded
-    (:func:`cosim.allocator.preload_variables`; None: nothing)."""
+    (:func:`cosim.batch.allocator.preload_variables`; None: nothing)."""
     out = {k: v for k, v in SINGLE_THREAD_ENV.items() if k not in env}
     if lib is not None:
         out.update(allocator.preload_variables(env, lib))
@@ -60,11 +60,11 @@ def worker_variables(env, lib: Path | None) -> dict[str, str]:
 
 
 def config_api():
-    """The module that makes batch configurations (:mod:`cosim.batch_config`), imported when needed.
+    """The module that makes batch configurations (:mod:`cosim.batch.config`), imported when needed.
 
     It provides ``load_batch_config``, ``batch_config_from_dict`` and ``BatchConfigError``.
     """
-    from cosim import batch_config
+    from cosim.batch import config as batch_config
 
     return batch_config
 
@@ -164,7 +164,7 @@ class Helper:
     worker runs) in ``python -c``, started with :func:`subprocess.Popen` (a Dask worker is a
     daemonic process, and multiprocessing starts no children there) with the Dask worker's
     environment, one thread for BLAS (:data:`SINGLE_THREAD_ENV`, unless set) and the batch
-    workers' allocator preloaded (:func:`cosim.allocator.worker_preload`; the system's if
+    workers' allocator preloaded (:func:`cosim.batch.allocator.worker_preload`; the system's if
     that is not installed on this machine). It talks to the task over a socket pair (a
     :class:`multiprocessing.connection.Connection` on each end, the child's passed as a file
     descriptor). It belongs to the Dask worker thread that started it (one per thread, reused from
@@ -190,7 +190,7 @@ class Helper:
         env.update(worker_variables(env, lib))
         fd = theirs.fileno()
         # the Dask worker's import path, as multiprocessing's spawn gives its children the parent's
-        code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch_worker import _helper_main; _helper_main({fd}, {os.getpid()})"
+        code = f"import sys; sys.path[:] = {sys.path!r}; from cosim.batch.worker import _helper_main; _helper_main({fd}, {os.getpid()})"
         try:
             # its own session: a Ctrl-C on the terminal is the client's to handle, not the helper's
             self.proc = subprocess.Popen(

@@ -1,4 +1,4 @@
-"""Many scenarios in one SUMO (cosim.multiroad.SharedRoads) give what each gives alone.
+"""Many scenarios in one SUMO (cosim.batch.shared_roads.SharedRoads) give what each gives alone.
 
 Alone = :func:`cosim.run.run_scenario` with its full per-step log and
 :func:`analysis.outcomes.outcome_record`; shared = K scenarios side by side on
@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from analysis.outcomes import outcome_record
-from cosim.batch_runner import OUTCOME_COLUMNS, outcome_columns, run_chunk
-from cosim.multiroad import SharedRoads, can_share, profile_speeds
+from cosim.batch.chunk_runner import OUTCOME_COLUMNS, outcome_columns, run_chunk
+from cosim.batch.shared_roads import SharedRoads, can_share, profile_speeds
 from cosim.run import run_scenario
 from cosim.scenario import load_scenario
 
@@ -86,11 +86,11 @@ def test_shared_equals_alone(alone, slots):
 
 
 def test_compiled_calls_are_built():
-    """The install built cosim._slot_calls and it found its libsumo functions (else batches fall back,
+    """The install built cosim.batch._slot_calls and it found its libsumo functions (else batches fall back,
     silently slower, to the Python loops)."""
-    import cosim.multiroad as mr
+    import cosim.batch.shared_roads as mr
 
-    assert mr.COMPILED_SLOT_CALLS, "cosim._slot_calls is not built (no C++ compiler at install?)"
+    assert mr.COMPILED_SLOT_CALLS, "cosim.batch._slot_calls is not built (no C++ compiler at install?)"
 
 
 def test_compiled_calls_are_used_only_with_the_libsumo_release_they_were_written_for():
@@ -99,7 +99,7 @@ def test_compiled_calls_are_used_only_with_the_libsumo_release_they_were_written
     loops (with a warning), and the dependencies hold libsumo to that release."""
     import tomllib
 
-    import cosim.multiroad as mr
+    import cosim.batch.shared_roads as mr
 
     assert mr.slot_calls_fit(mr.libsumo_release())  # this install's
     assert mr.slot_calls_fit(mr.SLOT_CALLS_LIBSUMO + ".7")
@@ -215,8 +215,8 @@ def test_kept_collision_traces_do_not_end_the_shared_roads(tmp_path, monkeypatch
     shared roads' SUMO closed. Made inside the roads' loop it ended their simulation, and the rest
     of the chunk silently ran alone, one run at a time (188 of 800 runs in one chunk)."""
 
-    import cosim.batch_runner as runner
-    from cosim.batch_config import load_batch_config
+    import cosim.batch.chunk_runner as runner
+    from cosim.batch.config import load_batch_config
 
     cfg = load_batch_config(Path(__file__).resolve().parents[2] / "examples" / "lead_braking_mc.toml", n=400)
     samples = cfg.samples(range(300, 340))  # sample 308 collides with both controllers (seed 1)

@@ -1,17 +1,17 @@
 """Run a chunk of batch samples in this process and return one result row per (sample, controller).
 
 This is the worker side of ``aeb-cosim batch`` (:mod:`cosim.batch` schedules chunks on
-processes or a Dask cluster; :mod:`cosim.batch_config` makes the samples). Every
+processes or a Dask cluster; :mod:`cosim.batch.config` makes the samples). Every
 controller runs the same sample, i.e. the same resolved scenario with the same seed:
 common random numbers, so controller comparisons are paired.
 
 A row holds ``sample_id``, ``controller``, the sampled values (by their dotted field
 names), ``weight`` (the sample's importance weight f/q, 1.0 without proposals: see
-:mod:`cosim.batch_config`), the outcome columns of :data:`OUTCOME_COLUMNS`, ``status`` ("ok" or "failed")
+:mod:`cosim.batch.config`), the outcome columns of :data:`OUTCOME_COLUMNS`, ``status`` ("ok" or "failed")
 and ``error`` ("" when ok). A sample that raises becomes a failed row; the others go on.
 
 How: lead-vehicle samples (no traffic, the straight road) run many at a time in one
-SUMO, each on its own road (:class:`cosim.multiroad.SharedRoads`), with the outcome
+SUMO, each on its own road (:class:`cosim.batch.shared_roads.SharedRoads`), with the outcome
 computed online; the others (traffic) run one sample at a time through
 :func:`cosim.run.run_controllers` without a trace: its controllers share the run's start
 (SUMO's start, the warm state, every step until their egos first differ), and the
@@ -171,17 +171,17 @@ def run_chunk(
 ) -> Iterator[dict]:
     """Rows of every (sample, controller), as they finish (not in input order).
 
-    ``samples``: :class:`cosim.batch_config.Sample` objects (``sample_id``, ``values``,
+    ``samples``: :class:`cosim.batch.config.Sample` objects (``sample_id``, ``values``,
     ``scenario``). ``traces``: "none", "collisions" (keep the trace of runs with a
     collision) or "all"; kept traces go to ``trace_dir`` (required unless "none").
-    ``slots``: scenarios at a time in one SUMO (default :data:`cosim.multiroad.DEFAULT_SLOTS`).
+    ``slots``: scenarios at a time in one SUMO (default :data:`cosim.batch.shared_roads.DEFAULT_SLOTS`).
     A run with a collision whose trace is kept is yielded once the shared roads' SUMO is
     closed: the trace comes from running the sample alone, and libsumo holds one simulation
     per process (started inside the roads' loop, it ended the roads' simulation, and the
     rest of the chunk ran alone, one at a time).
     """
-    from cosim.multiroad import DEFAULT_SLOTS, SharedRoads, can_share
-    from cosim.run import can_share_start
+    from cosim.batch.shared_roads import DEFAULT_SLOTS, SharedRoads, can_share
+    from cosim.shared_start import can_share_start
 
     if traces not in TRACE_CHOICES:
         raise ValueError(f"traces = {traces!r}: expected one of {', '.join(TRACE_CHOICES)}")
