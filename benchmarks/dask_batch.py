@@ -1,6 +1,7 @@
-"""A batch on a Dask ``LocalCluster`` with the package code of two or more checkouts, alternated.
+"""A batch with the package code of two or more checkouts, alternated, on Dask or local worker processes.
 
-Each round runs ``aeb-cosim batch CONFIG --n N --workers W --scheduler local`` once per
+Each round runs ``aeb-cosim batch CONFIG --n N --workers W --scheduler local`` (with
+``--scheduler processes``: without ``--scheduler``, the local worker processes) once per
 checkout, in a child process with ``PYTHONPATH=DIR`` (the cluster's workers inherit it, so
 they run that checkout's code too), the checkouts' order reversed every other round, so that
 the code before and after a change are compared side by side on a machine whose load drifts.
@@ -11,6 +12,10 @@ the first checkout's in the same round).
 
     git archive HEAD | tar -x -C /tmp/base && cp cosim/_slot_calls*.so /tmp/base/cosim/
     python benchmarks/dask_batch.py --code /tmp/base . --rounds 4 [--config examples/traffic_mc.toml] [--n 64]
+    python benchmarks/dask_batch.py --code /tmp/base . --scheduler processes --config examples/lead_braking_mc.toml --n 2000
+
+Each checkout first runs one small batch that is not timed (its ego kernel compiled or loaded
+from its cache), so that a checkout whose cache is cold is not charged for it.
 """
 
 from __future__ import annotations
@@ -29,8 +34,9 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 CLI = "import sys; from cosim.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
-def run_once(code: Path, config: Path, n: int, workers: int, out: Path) -> float:
-    """Wall time [s] of one batch on a LocalCluster with the package code in ``code``."""
+def run_once(code: Path, config: Path, n: int, workers: int, out: Path, scheduler: str = "local") -> float:
+    """Wall time [s] of one batch (on a LocalCluster, or ``scheduler="processes"``: local worker
+    processes) with the package code in ``code``."""
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=str(code))
     t = time.perf_counter()
@@ -45,8 +51,7 @@ def run_once(code: Path, config: Path, n: int, workers: int, out: Path) -> float
             str(n),
             "--workers",
             str(workers),
-            "--scheduler",
-            "local",
+            *(["--scheduler", scheduler] if scheduler != "processes" else []),
             "--out",
             str(out),
         ],
@@ -68,15 +73,18 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--scheduler", default="local", help="'local' (a Dask LocalCluster) or 'processes'")
     a = ap.parse_args()
     import pandas as pd
 
     codes = [c.resolve() for c in a.code]
     tmp = Path(tempfile.mkdtemp(prefix="aeb-dask-bench-"))
     walls: dict[str, list[float]] = {str(c): [] for c in codes}
+    for k, code in enumerate(codes):  # not timed: imports and the kernel's cache
+        run_once(code, a.config.resolve(), min(a.n, 8), a.workers, tmp / f"warm{k}", a.scheduler)
     for r in range(a.rounds):
         for k, code in list(enumerate(codes)) if r % 2 == 0 else list(enumerate(codes))[::-1]:
-            w = run_once(code, a.config.resolve(), a.n, a.workers, tmp / f"out{k}")
+            w = run_once(code, a.config.resolve(), a.n, a.workers, tmp / f"out{k}", a.scheduler)
             walls[str(code)].append(w)
             print(f"round {r + 1}: {code}: {w:.1f} s", flush=True)
     tables = []
@@ -97,6 +105,7 @@ def main() -> int:
                 "config": str(a.config),
                 "n": a.n,
                 "workers": a.workers,
+                "scheduler": a.scheduler,
                 "wall_s": {c: [round(x, 2) for x in v] for c, v in walls.items()},
                 "ratio_to_first": ratios,
                 "same_tables": same,
