@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 from .kernel_cache import njit
+from .params import REALISTIC, ActuatorParams
 
 
 @njit(cache=True)
@@ -97,7 +98,7 @@ class BrakeLag:
 #: Limpert's "below 0.1 s" application time); first-order lag 70 ms (the vendor AEB
 #: example); rate limit 30 kN m/s (the 3.0 kN m front-axle peak torque of Table 1's car
 #: in 0.1 s, Limpert's application time). Keyword arguments of ActuatorParams.
-HYDRAULIC_BRAKE = {"dead_time_s": 0.02, "brake_lag_s": 0.07, "torque_rate_limit_Nmps": 3.0e4}
+HYDRAULIC_BRAKE = {k: REALISTIC[ActuatorParams][k] for k in ("dead_time_s", "brake_lag_s", "torque_rate_limit_Nmps")}
 
 
 def dead_steps_of(dead_time_s: float, step_s: float) -> int:

@@ -14,32 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-
-def check_range(
-    name: str,
-    value: float,
-    *,
-    lo: float | None = None,
-    hi: float | None = None,
-    lo_open: bool = False,
-    hi_open: bool = False,
-) -> None:
-    """Raise ValueError naming ``name`` unless ``lo (<|<=) value (<|<=) hi``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    bad = False
-    if lo is not None:
-        bad |= v <= lo if lo_open else v < lo
-    if hi is not None:
-        bad |= v >= hi if hi_open else v > hi
-    if bad:
-        left = "" if lo is None else f"{lo} {'<' if lo_open else '<='} "
-        right = "" if hi is None else f" {'<' if hi_open else '<='} {hi}"
-        raise ValueError(f"{name} = {value!r} is out of range: allowed {left}{name}{right}")
+from aeb.declared import check_declared, check_range, flag, param
 
 
 def _positive(obj, *names: str) -> None:
@@ -175,22 +150,20 @@ class ActuatorParams:
     Td = 20 ms, tau = 70 ms, 30 kN m/s, see :mod:`aeb.actuator` for their sources.
     """
 
-    max_brake_torque_Nm: float = 4000.0
-    max_drive_torque_Nm: float = 2000.0
-    brake_lag_s: float = 0.0
-    dead_time_s: float = 0.0
-    torque_rate_limit_Nmps: float = 0.0
-    feedback_time_s: float = 0.0
-    slip_prediction: bool = True
+    max_brake_torque_Nm: float = param(4000.0, "N m", "largest brake torque per axle", 0.0, lo_open=True)
+    max_drive_torque_Nm: float = param(2000.0, "N m", "largest drive torque per axle", 0.0)
+    brake_lag_s: float = param(0.0, "s", "time constant of the brake's first-order lag (0: none)", 0.0, 1.0)
+    dead_time_s: float = param(0.0, "s", "pure delay of the brake command, whole ego steps (0: none)", 0.0, 1.0)
+    torque_rate_limit_Nmps: float = param(0.0, "N m/s", "largest slope of the brake torque (0: no limit)", 0.0, 1.0e7)
+    feedback_time_s: float = param(
+        0.0, "s", "time constant of the slip controllers' actuator-state feedback (0: off)", 0.0, 1.0
+    )
+    slip_prediction: bool = flag(
+        True, "with the feedback: feed-forward torque and the wheel state one dead time ahead (Smith predictor)"
+    )
 
     def __post_init__(self) -> None:
-        if not isinstance(self.slip_prediction, bool):
-            raise ValueError(f"ActuatorParams.slip_prediction = {self.slip_prediction!r}: expected True or False")
-        _positive(self, "max_brake_torque_Nm")
-        _non_negative(self, "max_drive_torque_Nm", "torque_rate_limit_Nmps")
-        check_range("ActuatorParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=1.0)
-        check_range("ActuatorParams.dead_time_s", self.dead_time_s, lo=0.0, hi=1.0)
-        check_range("ActuatorParams.feedback_time_s", self.feedback_time_s, lo=0.0, hi=1.0)
+        check_declared(self)
 
 
 @dataclass(frozen=True)
@@ -213,15 +186,17 @@ class SensorParams:
         then holds its last delivered measurement (a tracker coasting)
     """
 
-    gap_noise_std_m: float = 0.0
-    speed_noise_std_mps: float = 0.0
-    latency_s: float = 0.0
-    dropout_probability: float = 0.0
+    gap_noise_std_m: float = param(0.0, "m", "standard deviation of white Gaussian noise on the gap", 0.0, 10.0)
+    speed_noise_std_mps: float = param(
+        0.0, "m/s", "standard deviation of white Gaussian noise on the lead speed", 0.0, 10.0
+    )
+    latency_s: float = param(0.0, "s", "delay from measurement to delivery, whole ego steps", 0.0, 1.0)
+    dropout_probability: float = param(
+        0.0, "-", "probability that a sample is lost (the last one is held)", 0.0, 1.0, hi_open=True
+    )
 
     def __post_init__(self) -> None:
-        _non_negative(self, "gap_noise_std_m", "speed_noise_std_mps")
-        check_range("SensorParams.latency_s", self.latency_s, lo=0.0, hi=1.0)
-        check_range("SensorParams.dropout_probability", self.dropout_probability, lo=0.0, hi=1.0, hi_open=True)
+        check_declared(self)
 
     @property
     def is_random(self) -> bool:
@@ -292,27 +267,35 @@ class SupervisorParams:
         instantaneous. Allowed 0 <= t_r <= 2 s.
     """
 
-    margin_m: float = 1.0
-    min_speed_mps: float = 4.0
-    stop_decel_fraction: float = 0.95
-    stop_slip_limit_ratio: float = 2.0
-    emergency_slip_limit: float = 0.5
-    sample_time_s: float = 0.0
-    release_hysteresis_m: float = 0.0
-    min_dwell_s: float = 0.0
-    intervention_end_s: float = 0.0
-    reaction_time_s: float = 0.0
+    margin_m: float = param(
+        1.0, "m", "static safety margin added to the minimum braking distance, eq. (2.2.1.1.2)", 0.0, 1000.0
+    )
+    min_speed_mps: float = param(4.0, "m/s", "slip-controlled braking only above this speed (Algorithm 1)", 0.0)
+    stop_decel_fraction: float = param(
+        0.95, "-", "fraction of mu g the stopping brake asks for below min_speed_mps", 0.0, 1.0, lo_open=True
+    )
+    stop_slip_limit_ratio: float = param(
+        2.0, "-", "the stopping brake's slip limit, a multiple of the believed peak slip (0: off)", 0.0, 100.0
+    )
+    emergency_slip_limit: float = param(
+        0.5, "-", "slip that starts the road-friction estimate's torque cap in EMERGENCY (0: off)", 0.0, 1.0
+    )
+    sample_time_s: float = param(
+        0.0, "s", "the supervisor decides this often and holds its output between (0: every ego step)", 0.0, 0.1
+    )
+    release_hysteresis_m: float = param(
+        0.0, "m", "a braking decision is released only this far beyond the threshold", 0.0, 10.0
+    )
+    min_dwell_s: float = param(0.0, "s", "a braking decision is held at least this long", 0.0, 2.0)
+    intervention_end_s: float = param(
+        0.0, "s", "an intervention (no drive torque) ends once released this long with no AEB target", 0.0, 60.0
+    )
+    reaction_time_s: float = param(
+        0.0, "s", "brake reaction time of the threshold: it adds V * t_r, eq. (2.2.1.1.2)", 0.0, 2.0
+    )
 
     def __post_init__(self) -> None:
-        _non_negative(self, "margin_m", "min_speed_mps")
-        check_range("SupervisorParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=2.0)
-        check_range("SupervisorParams.stop_decel_fraction", self.stop_decel_fraction, lo=0.0, hi=1.0, lo_open=True)
-        check_range("SupervisorParams.stop_slip_limit_ratio", self.stop_slip_limit_ratio, lo=0.0, hi=100.0)
-        check_range("SupervisorParams.emergency_slip_limit", self.emergency_slip_limit, lo=0.0, hi=1.0)
-        check_range("SupervisorParams.sample_time_s", self.sample_time_s, lo=0.0, hi=1.0)
-        check_range("SupervisorParams.release_hysteresis_m", self.release_hysteresis_m, lo=0.0, hi=50.0)
-        check_range("SupervisorParams.min_dwell_s", self.min_dwell_s, lo=0.0, hi=10.0)
-        check_range("SupervisorParams.intervention_end_s", self.intervention_end_s, lo=0.0, hi=60.0)
+        check_declared(self)
 
     def sample_steps(self, step_s: float) -> int:
         """The supervisor's sample period as a whole number of ego steps (>= 1).
@@ -475,22 +458,19 @@ class TTCAEBParams:
     Toolbox): 3.7 m, 1.2 s, 4.0, 3.8, 5.3, 9.8 m/s^2, 0.08 s, 1 km/h.
     """
 
-    headway_offset_m: float = 3.7
-    fcw_time_s: float = 1.2
-    fcw_decel_mps2: float = 4.0
-    pb1_decel_mps2: float = 3.8
-    pb2_decel_mps2: float = 5.3
-    fb_decel_mps2: float = 9.8
-    brake_lag_s: float = 0.08
-    reset_speed_mps: float = 1.0 / 3.6
+    headway_offset_m: float = param(3.7, "m", "headway = measured gap - this", 0.0, 50.0)
+    fcw_time_s: float = param(1.2, "s", "FCW (a warning) while TTC < fcw_time_s + v / fcw_decel_mps2", 0.0, 10.0)
+    fcw_decel_mps2: float = param(4.0, "m/s^2", "the deceleration of the FCW's stopping time", 0.0, 20.0, lo_open=True)
+    pb1_decel_mps2: float = param(
+        3.8, "m/s^2", "PB1 brakes at this while TTC < v / pb1_decel_mps2 + brake_lag_s", 0.0, 20.0, lo_open=True
+    )
+    pb2_decel_mps2: float = param(5.3, "m/s^2", "PB2's deceleration, likewise", 0.0, 20.0, lo_open=True)
+    fb_decel_mps2: float = param(9.8, "m/s^2", "full braking's deceleration, likewise", 0.0, 20.0, lo_open=True)
+    brake_lag_s: float = param(0.08, "s", "the brake lag each braking stage's stopping time allows for", 0.0, 2.0)
+    reset_speed_mps: float = param(1.0 / 3.6, "m/s", "the stages latch and reset at an ego speed <= this", 0.0, 10.0)
 
     def __post_init__(self) -> None:
-        check_range("TTCAEBParams.headway_offset_m", self.headway_offset_m, lo=0.0, hi=50.0)
-        check_range("TTCAEBParams.fcw_time_s", self.fcw_time_s, lo=0.0, hi=10.0)
-        check_range("TTCAEBParams.brake_lag_s", self.brake_lag_s, lo=0.0, hi=2.0)
-        check_range("TTCAEBParams.reset_speed_mps", self.reset_speed_mps, lo=0.0, hi=10.0)
-        for n in ("fcw_decel_mps2", "pb1_decel_mps2", "pb2_decel_mps2", "fb_decel_mps2"):
-            check_range(f"TTCAEBParams.{n}", getattr(self, n), lo=0.0, hi=20.0, lo_open=True)
+        check_declared(self)
         weaker = ttc_stages_error(self.pb1_decel_mps2, self.pb2_decel_mps2, self.fb_decel_mps2)
         if weaker:
             raise ValueError(f"TTCAEBParams: {weaker}")
@@ -513,20 +493,43 @@ class DriverParams:
     driver's stop is about as hard as the AEB's and the baseline differs in the decision only.
     """
 
-    notice_decel_mps2: float = 1.0
-    notice_ttc_s: float = 3.0
-    reaction_time_s: float = 1.25
-    decel_mps2: float = 8.0
-    brakes: bool = True
+    notice_decel_mps2: float = param(
+        1.0, "m/s^2", "notices a target braking harder than this (its brake lights)", 0.0, 20.0, lo_open=True
+    )
+    notice_ttc_s: float = param(3.0, "s", "... or a bumper-to-bumper TTC below this", 0.0, 30.0)
+    reaction_time_s: float = param(1.25, "s", "brakes this long after noticing", 0.0, 10.0)
+    decel_mps2: float = param(
+        8.0, "m/s^2", "at this deceleration (capped by the believed friction) until at rest", 0.0, 20.0, lo_open=True
+    )
+    brakes: bool = flag(True, "false: the driver notices but never brakes")
 
     def __post_init__(self) -> None:
-        check_range("DriverParams.notice_decel_mps2", self.notice_decel_mps2, lo=0.0, hi=20.0, lo_open=True)
-        check_range("DriverParams.notice_ttc_s", self.notice_ttc_s, lo=0.0, hi=30.0)
-        check_range("DriverParams.reaction_time_s", self.reaction_time_s, lo=0.0, hi=10.0)
-        check_range("DriverParams.decel_mps2", self.decel_mps2, lo=0.0, hi=20.0, lo_open=True)
-        if not isinstance(self.brakes, bool):
-            raise ValueError(f"DriverParams.brakes = {self.brakes!r}: expected True or False")
+        check_declared(self)
 
+
+#: The realistic AEB, by record: a hydraulic brake (20 ms dead time, 30 kN m/s rate limit, 70 ms
+#: lag; 75 % of full braking after 117 ms, where EEC 71/320 allows 0.36 s; sources in
+#: :mod:`aeb.actuator`) with the controllers' actuator-state feedback (2 ms), the brake's
+#: equivalent delay as the threshold's reaction time (0.02 + 0.07 + 3000 / (2 * 3e4) = 0.14 s,
+#: :func:`aeb.actuator.equivalent_delay_s`), and a supervisor that decides at a 10 ms sensor
+#: cycle, releases 0.5 m beyond the threshold, holds a decision 0.1 s and ends an intervention
+#: 1 s after letting go. It is the default of every scenario preset but ``paper``; the
+#: declared defaults of the records are the paper's (instantaneous brake, the rule at every step).
+REALISTIC: dict[type, dict[str, float]] = {
+    ActuatorParams: {
+        "dead_time_s": 0.02,
+        "brake_lag_s": 0.07,
+        "torque_rate_limit_Nmps": 3.0e4,
+        "feedback_time_s": 0.002,
+    },
+    SupervisorParams: {
+        "reaction_time_s": 0.14,
+        "sample_time_s": 0.01,
+        "release_hysteresis_m": 0.5,
+        "min_dwell_s": 0.1,
+        "intervention_end_s": 1.0,
+    },
+}
 
 #: The controllers an ego may have: the paper's slip controllers under the paper's RBSC
 #: ("smc", "lqr"), and two baselines with the SMC under another decision layer: the

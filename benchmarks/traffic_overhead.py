@@ -43,7 +43,11 @@ def measure(config: Path, samples: int, controller: str) -> dict:
     import libsumo
 
     import cosim.bridge as bridge
-    from cosim.batch.config import load_batch_config
+
+    try:
+        from cosim.batch.config import load_batch_config
+    except ImportError:  # a checkout from before the batch package (compared side by side)
+        from cosim.batch_config import load_batch_config
     from cosim.run import run_scenario
 
     cfg = load_batch_config(config, n=max(samples, 1))

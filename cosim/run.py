@@ -43,6 +43,7 @@ from aeb.params import (
     LQRParams,
     ModelParams,
     PIDParams,
+    SensorParams,
     SMCParams,
     SupervisorParams,
     TTCAEBParams,
@@ -57,7 +58,7 @@ from cosim.bridge import EgoBridge
 from cosim.gain_cache import gain_schedule
 from aeb.switching import MODE_NAMES
 from cosim.shared_start import ForkedCopies, can_share_start
-from cosim.scenario import Scenario, ScenarioError
+from cosim.scenario import Scenario, ScenarioError, aeb_values
 
 if TYPE_CHECKING:  # imported where a trace is made: a batch worker never needs pandas (0.25 s of its start)
     import pandas as pd
@@ -208,78 +209,45 @@ def _table1_parts() -> dict:
 
 
 def ego_config(sc: Scenario, controller: str | None = None) -> EgoConfig:
-    """The ego of Table 1 with the scenario's friction, estimate, margin, steps and options
-    (the baselines' ``[ttc_aeb]`` and ``[driver]`` too: they are in every config, read only by
-    the controller that uses them)."""
+    """The ego of Table 1 with the scenario's friction, estimate, steps and the :mod:`aeb`
+    parameters its keys set (:func:`cosim.scenario.aeb_values`: margin, sensor, brake chain,
+    supervisor, and the baselines' ``[ttc_aeb]`` and ``[driver]``, which are in every config and
+    read only by the controller that uses them)."""
     tyre = friction_tyre(sc.road_friction)
     assumed = None if sc.assumed_friction == "same" else friction_tyre(sc.assumed_friction)
-    sv = sc.supervisor
-    a = sc.actuator
-    cfg = EgoConfig(
+    values: dict[type, dict] = {}
+    for part in (sc, sc.sensor, sc.actuator, sc.supervisor, sc.ttc_aeb, sc.driver):
+        for record, kw in (aeb_values(part) if part is sc else _section_values(part)).items():
+            values.setdefault(record, {}).update(kw)
+    return EgoConfig(
         tyre=tyre,
         controller_tyre=assumed,
         **_table1_parts(),
-        supervisor=SupervisorParams(
-            margin_m=sc.margin_m,
-            sample_time_s=sv.sample_time_s,
-            release_hysteresis_m=sv.release_hysteresis_m,
-            min_dwell_s=sv.min_dwell_s,
-            intervention_end_s=sv.intervention_end_s,
-            stop_slip_limit_ratio=sv.stop_slip_limit_ratio,
-            emergency_slip_limit=sv.emergency_slip_limit,
-            reaction_time_s=a.reaction_time_s,
-        ),
+        supervisor=_record(SupervisorParams, values[SupervisorParams]),
         controller=controller or sc.controller,
         step_s=sc.ego_step_s,
-        actuator=ActuatorParams(
-            brake_lag_s=a.brake_lag_s,
-            dead_time_s=a.dead_time_s,
-            torque_rate_limit_Nmps=a.torque_rate_limit_Nmps,
-            feedback_time_s=a.feedback_time_s,
-            slip_prediction=a.slip_prediction,
-        ),
-    )
-    from aeb.sensor import SensorParams
-
-    s = sc.sensor
-    return replace(
-        cfg,
-        sensor=SensorParams(
-            gap_noise_std_m=s.gap_noise_std_m,
-            speed_noise_std_mps=s.speed_noise_std_mps,
-            latency_s=s.latency_s,
-            dropout_probability=s.dropout_probability,
-        ),
-        ttc_aeb=_ttc_params(sc.ttc_aeb),
-        driver=_driver_params(sc.driver),
+        actuator=_record(ActuatorParams, values[ActuatorParams]),
+        sensor=_record(SensorParams, values[SensorParams]),
+        ttc_aeb=_record(TTCAEBParams, values[TTCAEBParams]),
+        driver=_record(DriverParams, values[DriverParams]),
     )
 
 
-@functools.lru_cache(maxsize=64)
-def _ttc_params(t) -> TTCAEBParams:
-    """aeb.params.TTCAEBParams of a scenario's [ttc_aeb] (frozen, so shared between equal sections)."""
-    return TTCAEBParams(
-        headway_offset_m=t.headway_offset_m,
-        fcw_time_s=t.fcw_time_s,
-        fcw_decel_mps2=t.fcw_decel_mps2,
-        pb1_decel_mps2=t.pb1_decel_mps2,
-        pb2_decel_mps2=t.pb2_decel_mps2,
-        fb_decel_mps2=t.fb_decel_mps2,
-        brake_lag_s=t.brake_lag_s,
-        reset_speed_mps=t.reset_speed_kmh * KMH,
-    )
+@functools.lru_cache(maxsize=256)
+def _section_values(section) -> dict:
+    """:func:`cosim.scenario.aeb_values` of a frozen section (a batch's samples share most of theirs)."""
+    return aeb_values(section)
 
 
-@functools.lru_cache(maxsize=64)
-def _driver_params(d) -> DriverParams:
-    """aeb.params.DriverParams of a scenario's [driver] (frozen, so shared between equal sections)."""
-    return DriverParams(
-        notice_decel_mps2=d.notice_decel_mps2,
-        notice_ttc_s=d.notice_ttc_s,
-        reaction_time_s=d.reaction_time_s,
-        decel_mps2=d.decel_mps2,
-        brakes=d.brakes,
-    )
+def _record(record: type, kw: dict):
+    """``record(**kw)``, built and checked once per distinct set of values (records are frozen)."""
+    # repr in the key: 0.0 and -0.0 (or 1 and True) are equal as keys but not the same value
+    return _record_of(record, tuple((k, v, repr(v)) for k, v in kw.items()))
+
+
+@functools.lru_cache(maxsize=1024)
+def _record_of(record: type, items: tuple):
+    return record(**{k: v for k, v, _ in items})
 
 
 def lead_setup(sc: Scenario):

@@ -7,84 +7,29 @@ file, ``--set key=value``, or constructing the dataclasses): a bad value raises
 :class:`ScenarioError` naming the field, the value and what is allowed, and an
 unknown key is an error, never silently ignored.
 
-Layout of a file (all keys optional except ``name``; units in the key names)::
+A file (all keys optional except ``name``; units in the key names)::
 
-    name = "ccrs"                # required: letters, digits, ".", "_", "-" (it names the output folder)
-    road = "straight"            # "straight" (1 lane, 3 km, 250 km/h) or "multilane" (3 lanes, 5 km, 130 km/h)
-    duration_s = 10.0
-    seed = 1
-    controller = "smc"           # "smc" or "lqr" (the paper's RBSC with that slip controller), or a
-                                 # baseline with the SMC: "ttc" (the TTC-staged AEB, [ttc_aeb]) or
-                                 # "none" (no AEB: a driver brakes, [driver])
+    name = "ccrs"
+    road = "straight"
+    controller = "smc"
     ego_speed_kmh = 50.0
-    ego_lane = 0
-    ego_start_m = 100.0
-    ego_set_speed_kmh = 100.0    # optional: a driver holds this speed (traffic); absent = the paper's regulator
-    road_friction = "dry"        # preset ("dry", "wet", "snow", "ice") or a peak friction D
-    assumed_friction = "same"    # what the controller believes: "same", a preset or a number
-    margin_m = 1.0
-    ego_step_s = 0.001           # within the integrator's accuracy range (aeb.params.EGO_STEP_MIN_S/MAX_S)
-    sumo_step_s = 0.01
-    trace_resolution = "auto"    # per-step log: "ego_step", "sumo_step", or "auto" (ego_step up to
-                                 # LONG_RUN_S of simulated time, sumo_step beyond)
 
-    [lead]                       # a scripted lead in the ego's lane
-    gap_m = 10.0                 # bumper to bumper at t = 0
-    speed_kmh = 100.0            # default 100; not with csv
-    start_delay_s = 0.0          # the segments start after this; not with csv
-    segments = [{ change_to_kmh = 0.0, accel_mps2 = 8.0 }, { hold_s = 2.0 }]
-    # or: csv = "lead.csv"       # a recorded speed trace (columns time_s, speed_mps), relative to
-                                 # the scenario file; its first sample gives the initial speed
+    [ncap]
+    family = "CCRs"
 
-    [ncap]                       # instead of [lead]: a Euro NCAP car-to-car rear test
-    family = "CCRs"              # CCRs, CCRm, CCRb; ego speed from ego_speed_kmh (> 0)
-    target_speed_kmh = 20.0      # CCRs: 0 only; CCRm: default 20, below the ego; CCRb: default 50
-    target_decel_mps2 = 6.0      # CCRb only (default 6)
-    headway_m = 12.0             # CCRb only (default 12)
+    [actuator]
+    dead_time_s = 0.02
 
-Every speed (ego, set speed, lead, lead segments and CSV trace, NCAP target) must be
-within the road's speed limit (:data:`SPEED_LIMIT_KMH`, read from the network), since
-SUMO refuses a vehicle faster than its lane allows. Whatever loads also runs: an NCAP
-table is checked by building its :class:`cosim.ncap.NcapTest`, and a lead CSV is read
-and checked (rows, numbers, times, speeds, an acceleration of at most
-:data:`MAX_TRACE_ACCEL_MPS2`) when the scenario is built.
+Every key, its unit, default, range and meaning: ``docs/scenario-reference.md``, generated from
+the declarations (:mod:`cosim.scenario_reference`). The keys of the scenario itself are declared
+here (:func:`num`, :func:`choice`, :func:`text`, :func:`boolean`); a key that sets a controller
+parameter takes that parameter's declaration in :mod:`aeb.params` (:func:`sets`), so its bounds,
+unit and meaning are written once, and :func:`aeb_values` hands the values to the ego
+(:func:`cosim.run.ego_config`). Every speed must be within the road's speed limit
+(:data:`SPEED_LIMIT_KMH`); an NCAP table is checked by building its :class:`cosim.ncap.NcapTest`,
+and a lead CSV is read and checked when the scenario is built.
 
-    [traffic]                    # stochastic traffic around the ego (see TrafficSpec)
-    [sensor]                     # optional sensor model (see aeb.sensor when present)
-    [actuator]                   # optional real brake (aeb.params.ActuatorParams), all 0 = the paper's
-    dead_time_s = 0.02           # pure delay [s]
-    brake_lag_s = 0.07           # first-order build-up time constant [s]
-    torque_rate_limit_Nmps = 3e4 # largest torque slope [N m/s], 0 = none
-    feedback_time_s = 0.002      # the controllers' actuator-state feedback tau_c [s], 0 = off
-    reaction_time_s = 0.14       # the supervisor's threshold adds V * this [s], 0 = the paper
-                                 # (aeb.actuator.equivalent_delay_s: 0.02 + 0.07 + 3000 / (2 * 3e4))
-    slip_prediction = true       # with the feedback: feed-forward torque and the wheel state one
-                                 # dead time ahead for the slip controllers (aeb.slip_predictor)
-    [supervisor]                 # when the AEB decides (see SupervisorSpec; realistic defaults)
-    sample_time_s = 0.01         # decide every 10 ms, hold between (0 = every ego step, the paper)
-    release_hysteresis_m = 0.5   # release only 0.5 m beyond the threshold
-    min_dwell_s = 0.1            # hold a braking decision at least 0.1 s
-    intervention_end_s = 1.0     # no drive until released for 1 s with no AEB target in sight
-    [ttc_aeb]                    # controller = "ttc": the common TTC-staged AEB (aeb.ttc_aeb; defaults shown)
-    headway_offset_m = 3.7       # headway = measured gap - this; TTC = headway / (v - v_lead)
-    fcw_time_s = 1.2             # FCW (warning only) while TTC < fcw_time_s + v / fcw_decel_mps2
-    fcw_decel_mps2 = 4.0
-    pb1_decel_mps2 = 3.8         # PB1 brakes at 3.8 m/s^2 while TTC < v / 3.8 + brake_lag_s, and so on
-    pb2_decel_mps2 = 5.3
-    fb_decel_mps2 = 9.8          # (the slip target caps every demand at the believed friction)
-    brake_lag_s = 0.08
-    reset_speed_kmh = 1.0        # the stages latch (only go up) and reset at an ego speed <= this
-    [driver]                     # controller = "none": no AEB, a driver model (aeb.driver; defaults shown)
-    notice_decel_mps2 = 1.0      # notices a target braking harder than this (brake lights) ...
-    notice_ttc_s = 3.0           # ... or a bumper-to-bumper TTC gap / (v - v_lead) below this (no offset)
-    reaction_time_s = 1.25       # then brakes this much later ...
-    decel_mps2 = 8.0             # ... at this deceleration (capped by the believed friction) until at rest
-    brakes = true                # false: notices, never brakes
-
-The RBSC's ``[supervisor]`` timing and ``margin_m`` do not act on the baselines (they decide
-at every ego step); ``[actuator]``'s brake chain and ``[sensor]`` act on every controller.
-
-The dataclasses below mirror that layout; :func:`load_scenario` reads a file,
+The dataclasses below are the file's tables; :func:`load_scenario` reads a file,
 :func:`scenario_from_dict` a dict, :func:`apply_overrides` applies ``--set`` pairs.
 """
 
@@ -96,14 +41,26 @@ import re
 import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-from aeb.params import CONTROLLERS, EGO_STEP_MAX_S, EGO_STEP_MIN_S, ttc_stages_error
+from aeb.declared import declarations
+from aeb.params import (
+    CONTROLLERS,
+    EGO_STEP_MAX_S,
+    EGO_STEP_MIN_S,
+    REALISTIC,
+    ActuatorParams,
+    DriverParams,
+    SensorParams,
+    SupervisorParams,
+    TTCAEBParams,
+    ttc_stages_error,
+)
 from cosim.network import NETWORKS
 
 ROADS = tuple(NETWORKS)
@@ -133,8 +90,8 @@ class ScenarioError(ValueError):
 
 
 # -- field helpers ---------------------------------------------------------------------
-def num(default, lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False, optional=False):
-    """A numeric field with its allowed range (checked by :func:`_validate`)."""
+def num(default, lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False, optional=False, unit="", meaning=""):
+    """A numeric field of the scenario itself with its allowed range (checked by :func:`_validate`)."""
     return field(
         default=default,
         metadata={
@@ -144,16 +101,75 @@ def num(default, lo=None, hi=None, *, lo_open=False, hi_open=False, integer=Fals
             "lo_open": lo_open,
             "hi_open": hi_open,
             "optional": optional,
+            "unit": unit,
+            "meaning": meaning,
         },
     )
 
 
-def choice(default, options, *, allow_number=False):
-    return field(default=default, metadata={"kind": "choice", "options": tuple(options), "allow_number": allow_number})
+def choice(default, options, *, allow_number=False, meaning=""):
+    return field(
+        default=default,
+        metadata={"kind": "choice", "options": tuple(options), "allow_number": allow_number, "meaning": meaning},
+    )
 
 
-def text(default=""):
-    return field(default=default, metadata={"kind": "str"})
+def text(default="", meaning=""):
+    return field(default=default, metadata={"kind": "str", "meaning": meaning})
+
+
+def boolean(default: bool, meaning=""):
+    return field(default=default, metadata={"kind": "bool", "meaning": meaning})
+
+
+def sets(record: type, name: str, *, to_si: float | None = None, unit: str | None = None):
+    """A scenario key that sets the :mod:`aeb` parameter ``record.name``: its bounds, unit and
+    meaning are that parameter's declaration (:mod:`aeb.declared`), its default the parameter's
+    realistic value (:data:`aeb.params.REALISTIC`) where it has one, else its declared default.
+    ``to_si``: a key in other units than the parameter's (km/h for m/s) is multiplied by this,
+    and its bounds and default divided."""
+    d = declarations(record)[name]
+    default = REALISTIC.get(record, {}).get(name, record.__dataclass_fields__[name].default)
+
+    def scaled(v):
+        return v if v is None or to_si is None else round(v / to_si, 9)
+
+    meta = {
+        "kind": d.kind,
+        "lo": scaled(d.lo),
+        "hi": scaled(d.hi),
+        "lo_open": d.lo_open,
+        "hi_open": d.hi_open,
+        "optional": False,
+        "unit": unit or d.unit,
+        "meaning": d.meaning,
+        "sets": (record, name, to_si),
+    }
+    return field(default=scaled(default) if d.kind != "bool" else default, metadata=meta)
+
+
+def aeb_values(section) -> dict[type, dict[str, Any]]:
+    """{aeb record class: {parameter: value}} of the keys of ``section`` (a scenario or one of
+    its sections) that set :mod:`aeb` parameters (:func:`sets`), in SI units."""
+    out: dict[type, dict[str, Any]] = {}
+    for f in fields(section):
+        target = f.metadata.get("sets")
+        if target is not None:
+            record, name, to_si = target
+            value = getattr(section, f.name)
+            out.setdefault(record, {})[name] = value if to_si is None else value * to_si
+    return out
+
+
+def paper_values(section: type) -> dict[str, Any]:
+    """The keys of a section class whose realistic default differs from the paper's, at the
+    paper's value (the parameter's declared default): what the ``paper`` preset sets."""
+    out = {}
+    for f in fields(section):
+        target = f.metadata.get("sets")
+        if target is not None and target[1] in REALISTIC.get(target[0], {}):
+            out[f.name] = target[0].__dataclass_fields__[target[1]].default
+    return out
 
 
 def _range_text(m) -> str:
@@ -199,6 +215,10 @@ def _check_value(path: str, value, m):
         if not isinstance(value, str):
             raise ScenarioError(f"{path} = {value!r}: expected a string")
         return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{path} = {value!r}: expected true or false")
+        return value
     return value
 
 
@@ -214,10 +234,12 @@ def _validate(obj, prefix: str) -> None:
 class LeadSegment:
     """One piece of a scripted lead profile: hold a speed, or change speed at a rate."""
 
-    hold_s: float | None = num(None, 0.0, 3600.0, optional=True)
-    change_to_kmh: float | None = num(None, 0.0, 250.0, optional=True)
-    accel_mps2: float | None = num(None, 0.0, 15.0, lo_open=True, optional=True)
-    ramp_s: float = num(0.0, 0.0, 10.0)
+    hold_s: float | None = num(None, 0.0, 3600.0, optional=True, meaning="hold the current speed this long")
+    change_to_kmh: float | None = num(None, 0.0, 250.0, optional=True, meaning="change speed to this (with accel_mps2)")
+    accel_mps2: float | None = num(
+        None, 0.0, 15.0, lo_open=True, optional=True, meaning="at this rate (braking or speeding up)"
+    )
+    ramp_s: float = num(0.0, 0.0, 10.0, meaning="the rate builds up linearly over this long (0: at once)")
 
     def __post_init__(self) -> None:
         _validate(self, "lead.segments[].")
@@ -231,12 +253,16 @@ class LeadSegment:
 class LeadSpec:
     """A scripted lead vehicle in the ego's lane, ``gap_m`` ahead at t = 0."""
 
-    gap_m: float = num(10.0, 0.0, 1000.0, lo_open=True)
-    speed_kmh: float | None = num(None, 0.0, 250.0, optional=True)
-    start_delay_s: float | None = num(None, 0.0, 600.0, optional=True)
+    gap_m: float = num(10.0, 0.0, 1000.0, lo_open=True, meaning="bumper-to-bumper gap to the ego at t = 0")
+    speed_kmh: float | None = num(
+        None, 0.0, 250.0, optional=True, meaning="initial speed (default 100 km/h; not with csv)"
+    )
+    start_delay_s: float | None = num(
+        None, 0.0, 600.0, optional=True, meaning="the segments start after this (not with csv)"
+    )
     segments: tuple[LeadSegment, ...] = ()
-    csv: str = text("")
-    length_m: float = num(4.5, 1.0, 20.0)
+    csv: str = text("", meaning="a recorded speed trace (columns time_s, speed_mps), relative to the scenario file")
+    length_m: float = num(4.5, 1.0, 20.0, meaning="the lead vehicle's length")
 
     #: Initial speed when ``speed_kmh`` is not given and there is no CSV trace [km/h].
     DEFAULT_SPEED_KMH = 100.0
@@ -304,10 +330,16 @@ class LeadSpec:
 class NcapSpec:
     """A Euro NCAP car-to-car rear test; the ego speed is the scenario's ego_speed_kmh."""
 
-    family: str = choice("CCRs", NCAP_FAMILIES)
-    target_speed_kmh: float | None = num(None, 0.0, 250.0, optional=True)
-    target_decel_mps2: float | None = num(None, 0.0, 10.0, lo_open=True, optional=True)
-    headway_m: float | None = num(None, 1.0, 200.0, optional=True)
+    family: str = choice("CCRs", NCAP_FAMILIES, meaning="the Euro NCAP car-to-car rear test")
+    target_speed_kmh: float | None = num(
+        None, 0.0, 250.0, optional=True, meaning="target speed (CCRs: 0; CCRm: default 20; CCRb: default 50)"
+    )
+    target_decel_mps2: float | None = num(
+        None, 0.0, 10.0, lo_open=True, optional=True, meaning="CCRb only: the target's deceleration (default 6)"
+    )
+    headway_m: float | None = num(
+        None, 1.0, 200.0, optional=True, meaning="CCRb only: the initial headway (default 12)"
+    )
 
     #: Defaults per family when a field is not given (the protocol's values).
     DEFAULT_TARGET_SPEED_KMH = {"CCRs": 0.0, "CCRm": 20.0, "CCRb": 50.0}
@@ -359,12 +391,18 @@ class HardBrakingSpec:
     The bridge draws the event times per vehicle (:meth:`cosim.bridge.EgoBridge._hard_braking`).
     """
 
-    rate_per_veh_h: float = num(0.0, 0.0, 3600.0)
-    decel_min_mps2: float = num(4.0, 0.0, 12.0, lo_open=True)
-    decel_max_mps2: float = num(8.0, 0.0, 12.0, lo_open=True)
-    duration_min_s: float = num(1.0, 0.0, 60.0, lo_open=True)
-    duration_max_s: float = num(3.0, 0.0, 60.0, lo_open=True)
-    radius_m: float = num(300.0, 0.0, 5000.0, lo_open=True)
+    rate_per_veh_h: float = num(
+        0.0, 0.0, 3600.0, meaning="hard-braking events per vehicle and hour (a Poisson process)"
+    )
+    decel_min_mps2: float = num(
+        4.0, 0.0, 12.0, lo_open=True, meaning="an event's deceleration is drawn uniformly from this ..."
+    )
+    decel_max_mps2: float = num(8.0, 0.0, 12.0, lo_open=True, meaning="... to this")
+    duration_min_s: float = num(1.0, 0.0, 60.0, lo_open=True, meaning="an event lasts from this ...")
+    duration_max_s: float = num(3.0, 0.0, 60.0, lo_open=True, meaning="... to this (or to rest)")
+    radius_m: float = num(
+        300.0, 0.0, 5000.0, lo_open=True, meaning="only vehicles within this distance of the ego's front brake"
+    )
 
     def __post_init__(self) -> None:
         _validate(self, "traffic.hard_braking.")
@@ -392,15 +430,32 @@ class TrafficSpec:
     :func:`cosim.bridge.warm_state`.
     """
 
-    flow_veh_per_h_per_lane: float = num(1200.0, 0.0, 3000.0)
-    car_following: str = choice("EIDM", CAR_FOLLOWING)
-    sigma_step_s: float | None = num(None, 0.0, 60.0, lo_open=True, optional=True)  # Krauss only (default 1 s)
-    speed_factor_mean: float = num(1.0, 0.2, 2.0)
-    speed_factor_std: float = num(0.1, 0.0, 0.5)
-    truck_share: float = num(0.1, 0.0, 1.0)
-    warmup_s: float = num(60.0, 0.0, 600.0)
-    lane_changes: bool = True
-    warmup_pool: int = num(0, 0, 100000, integer=True)
+    flow_veh_per_h_per_lane: float = num(1200.0, 0.0, 3000.0, meaning="arrivals per lane (Poisson)")
+    car_following: str = choice("EIDM", CAR_FOLLOWING, meaning="SUMO's car-following model of the traffic")
+    sigma_step_s: float | None = num(
+        None,
+        0.0,
+        60.0,
+        lo_open=True,
+        optional=True,
+        meaning="Krauss only: how often its driver imperfection is drawn (default 1 s)",
+    )  # Krauss only (default 1 s)
+    speed_factor_mean: float = num(
+        1.0, 0.2, 2.0, meaning="mean of the cars' desired speed over the limit (normal, truncated to [0.2, 2])"
+    )
+    speed_factor_std: float = num(0.1, 0.0, 0.5, meaning="its standard deviation")
+    truck_share: float = num(0.1, 0.0, 1.0, meaning="share of trucks among the arrivals")
+    warmup_s: float = num(60.0, 0.0, 600.0, meaning="simulated time before the measured run (no hard braking)")
+    lane_changes: bool = boolean(
+        True, meaning="false: the traffic keeps its lanes (no strategic, speed-gain, keep-right or cooperative changes)"
+    )
+    warmup_pool: int = num(
+        0,
+        0,
+        100000,
+        integer=True,
+        meaning="P >= 1: start from one of P shared warm states (0: each run warms up itself)",
+    )
     hard_braking: HardBrakingSpec = field(default_factory=HardBrakingSpec)
 
     #: Krauss's sigmaStep when ``sigma_step_s`` is not given [s].
@@ -413,8 +468,6 @@ class TrafficSpec:
                 f'traffic.sigma_step_s = {self.sigma_step_s!r} is only for car_following = "Krauss" '
                 f"(its driver imperfection); {self.car_following} does not use it"
             )
-        if not isinstance(self.lane_changes, bool):
-            raise ScenarioError(f"traffic.lane_changes = {self.lane_changes!r}: expected true or false")
 
 
 @dataclass(frozen=True)
@@ -427,12 +480,14 @@ class SensorSpec:
     section 3, where the lead is tracked from the start.
     """
 
-    range_m: float = num(200.0, 1.0, 1000.0)
-    target_rule: str = choice("threat", ("threat", "any"))
-    gap_noise_std_m: float = num(0.0, 0.0, 10.0)
-    speed_noise_std_mps: float = num(0.0, 0.0, 10.0)
-    latency_s: float = num(0.0, 0.0, 1.0)
-    dropout_probability: float = num(0.0, 0.0, 1.0, hi_open=True)
+    range_m: float = num(200.0, 1.0, 1000.0, meaning="the sensor sees a leader up to this far")
+    target_rule: str = choice(
+        "threat", ("threat", "any"), meaning='which leader is an AEB target: "threat" (slower or braking hard) or "any"'
+    )
+    gap_noise_std_m: float = sets(SensorParams, "gap_noise_std_m")
+    speed_noise_std_mps: float = sets(SensorParams, "speed_noise_std_mps")
+    latency_s: float = sets(SensorParams, "latency_s")
+    dropout_probability: float = sets(SensorParams, "dropout_probability")
 
     def __post_init__(self) -> None:
         _validate(self, "sensor.")
@@ -454,27 +509,18 @@ class ActuatorSpec:
     the paper's instantaneous brake (its assumption g).
     """
 
-    brake_lag_s: float = num(0.07, 0.0, 1.0)
-    dead_time_s: float = num(0.02, 0.0, 1.0)
-    torque_rate_limit_Nmps: float = num(3.0e4, 0.0, 1.0e7)
-    feedback_time_s: float = num(0.002, 0.0, 1.0)
-    reaction_time_s: float = num(0.14, 0.0, 2.0)
-    #: the slip controllers' feed-forward and dead-time predictor (:attr:`aeb.params.ActuatorParams.slip_prediction`)
-    slip_prediction: bool = True
+    brake_lag_s: float = sets(ActuatorParams, "brake_lag_s")
+    dead_time_s: float = sets(ActuatorParams, "dead_time_s")
+    torque_rate_limit_Nmps: float = sets(ActuatorParams, "torque_rate_limit_Nmps")
+    feedback_time_s: float = sets(ActuatorParams, "feedback_time_s")
+    reaction_time_s: float = sets(SupervisorParams, "reaction_time_s")
+    slip_prediction: bool = sets(ActuatorParams, "slip_prediction")
 
-    #: The paper's brake: instantaneous, no compensation.
-    PAPER = {
-        "brake_lag_s": 0.0,
-        "dead_time_s": 0.0,
-        "torque_rate_limit_Nmps": 0.0,
-        "feedback_time_s": 0.0,
-        "reaction_time_s": 0.0,
-    }
+    #: The paper's brake: instantaneous, no compensation (set below, from the declarations).
+    PAPER: ClassVar[dict[str, Any]] = {}
 
     def __post_init__(self) -> None:
         _validate(self, "actuator.")
-        if not isinstance(self.slip_prediction, bool):
-            raise ScenarioError(f"actuator.slip_prediction = {self.slip_prediction!r}: expected true or false")
 
 
 @dataclass(frozen=True)
@@ -489,19 +535,17 @@ class SupervisorSpec:
     ``sample_time_s`` must be 0 or a whole multiple of ``ego_step_s``.
     """
 
-    sample_time_s: float = num(0.01, 0.0, 0.1)
-    release_hysteresis_m: float = num(0.5, 0.0, 10.0)
-    min_dwell_s: float = num(0.1, 0.0, 2.0)
-    intervention_end_s: float = num(1.0, 0.0, 60.0)
-    #: the stopping brake's slip limit (below 4 m/s), a multiple of the believed peak slip lambda* (0: off);
-    #: :attr:`aeb.params.SupervisorParams.stop_slip_limit_ratio`. It never engages when the friction is known.
-    stop_slip_limit_ratio: float = num(2.0, 0.0, 100.0)
-    #: the slip that triggers the road-friction estimate's torque cap in EMERGENCY (0: off);
-    #: :attr:`aeb.params.SupervisorParams.emergency_slip_limit`. It never engages when the friction is known.
-    emergency_slip_limit: float = num(0.5, 0.0, 1.0)
+    sample_time_s: float = sets(SupervisorParams, "sample_time_s")
+    release_hysteresis_m: float = sets(SupervisorParams, "release_hysteresis_m")
+    min_dwell_s: float = sets(SupervisorParams, "min_dwell_s")
+    intervention_end_s: float = sets(SupervisorParams, "intervention_end_s")
+    #: the stopping brake's slip limit (below 4 m/s); it never engages when the friction is known
+    stop_slip_limit_ratio: float = sets(SupervisorParams, "stop_slip_limit_ratio")
+    #: the road-friction estimate's trigger in EMERGENCY; it never engages when the friction is known
+    emergency_slip_limit: float = sets(SupervisorParams, "emergency_slip_limit")
 
-    #: The paper's timing: the rule evaluated at every ego step, nothing held.
-    PAPER = {"sample_time_s": 0.0, "release_hysteresis_m": 0.0, "min_dwell_s": 0.0, "intervention_end_s": 0.0}
+    #: The paper's timing: the rule evaluated at every ego step, nothing held (set below).
+    PAPER: ClassVar[dict[str, Any]] = {}
 
     def __post_init__(self) -> None:
         _validate(self, "supervisor.")
@@ -517,14 +561,14 @@ class TTCAEBSpec:
     an ego speed <= ``reset_speed_kmh``. Defaults: the widely used vendor example.
     """
 
-    headway_offset_m: float = num(3.7, 0.0, 50.0)
-    fcw_time_s: float = num(1.2, 0.0, 10.0)
-    fcw_decel_mps2: float = num(4.0, 0.0, 20.0, lo_open=True)
-    pb1_decel_mps2: float = num(3.8, 0.0, 20.0, lo_open=True)
-    pb2_decel_mps2: float = num(5.3, 0.0, 20.0, lo_open=True)
-    fb_decel_mps2: float = num(9.8, 0.0, 20.0, lo_open=True)
-    brake_lag_s: float = num(0.08, 0.0, 2.0)
-    reset_speed_kmh: float = num(1.0, 0.0, 36.0)
+    headway_offset_m: float = sets(TTCAEBParams, "headway_offset_m")
+    fcw_time_s: float = sets(TTCAEBParams, "fcw_time_s")
+    fcw_decel_mps2: float = sets(TTCAEBParams, "fcw_decel_mps2")
+    pb1_decel_mps2: float = sets(TTCAEBParams, "pb1_decel_mps2")
+    pb2_decel_mps2: float = sets(TTCAEBParams, "pb2_decel_mps2")
+    fb_decel_mps2: float = sets(TTCAEBParams, "fb_decel_mps2")
+    brake_lag_s: float = sets(TTCAEBParams, "brake_lag_s")
+    reset_speed_kmh: float = sets(TTCAEBParams, "reset_speed_mps", to_si=KMH, unit="km/h")
 
     def __post_init__(self) -> None:
         _validate(self, "ttc_aeb.")
@@ -542,38 +586,59 @@ class DriverSpec:
     believed friction) and holds the brake to standstill; ``brakes = false``: never brakes.
     """
 
-    notice_decel_mps2: float = num(1.0, 0.0, 20.0, lo_open=True)
-    notice_ttc_s: float = num(3.0, 0.0, 30.0)
-    reaction_time_s: float = num(1.25, 0.0, 10.0)
-    decel_mps2: float = num(8.0, 0.0, 20.0, lo_open=True)
-    brakes: bool = True
+    notice_decel_mps2: float = sets(DriverParams, "notice_decel_mps2")
+    notice_ttc_s: float = sets(DriverParams, "notice_ttc_s")
+    reaction_time_s: float = sets(DriverParams, "reaction_time_s")
+    decel_mps2: float = sets(DriverParams, "decel_mps2")
+    brakes: bool = sets(DriverParams, "brakes")
 
     def __post_init__(self) -> None:
         _validate(self, "driver.")
-        if not isinstance(self.brakes, bool):
-            raise ScenarioError(f"driver.brakes = {self.brakes!r}: expected true or false")
 
 
 @dataclass(frozen=True)
 class Scenario:
     """One co-simulation scenario (see the module docstring for the file layout)."""
 
-    name: str = text("scenario")
-    description: str = text("")
-    road: str = choice("straight", ROADS)
-    duration_s: float = num(10.0, 0.0, 3600.0, lo_open=True)
-    seed: int = num(0, 0, 2**31 - 1, integer=True)
-    controller: str = choice("smc", CONTROLLERS)
-    ego_speed_kmh: float = num(100.0, 0.0, 250.0)
-    ego_lane: int = num(0, 0, 2, integer=True)
-    ego_start_m: float = num(100.0, 0.0, 4000.0)
-    ego_set_speed_kmh: float | None = num(None, 0.0, 250.0, optional=True)
-    road_friction: str | float = choice("dry", FRICTION_NAMES, allow_number=True)
-    assumed_friction: str | float = choice("same", ("same",) + FRICTION_NAMES, allow_number=True)
-    margin_m: float = num(1.0, 0.0, 50.0)
-    ego_step_s: float = num(1e-3, EGO_STEP_MIN_S, EGO_STEP_MAX_S)
-    sumo_step_s: float = num(0.01, 0.001, 1.0)
-    trace_resolution: str = choice("auto", TRACE_RESOLUTIONS)
+    name: str = text("scenario", meaning='letters, digits, ".", "_", "-": it names the output folder')
+    description: str = text("", meaning="free text")
+    road: str = choice(
+        "straight", ROADS, meaning='"straight" (1 lane, 3 km, 250 km/h) or "multilane" (3 lanes, 5 km, 130 km/h)'
+    )
+    duration_s: float = num(10.0, 0.0, 3600.0, lo_open=True, meaning="simulated time of the run")
+    seed: int = num(0, 0, 2**31 - 1, integer=True, meaning="the run's random streams (traffic, sensor)")
+    controller: str = choice(
+        "smc",
+        CONTROLLERS,
+        meaning="the paper's AEB with SMC or LQR slip control, or a baseline: TTC-staged AEB, no AEB",
+    )
+    ego_speed_kmh: float = num(100.0, 0.0, 250.0, meaning="the ego's initial speed")
+    ego_lane: int = num(0, 0, 2, integer=True, meaning="the ego's lane (0: the rightmost)")
+    ego_start_m: float = num(100.0, 0.0, 4000.0, meaning="the ego's initial position along the road")
+    ego_set_speed_kmh: float | None = num(
+        None,
+        0.0,
+        250.0,
+        optional=True,
+        meaning="a driver holds this speed (traffic); absent: the paper's speed regulator",
+    )
+    road_friction: str | float = choice(
+        "dry", FRICTION_NAMES, allow_number=True, meaning="the road: a preset or a peak friction D"
+    )
+    assumed_friction: str | float = choice(
+        "same",
+        ("same",) + FRICTION_NAMES,
+        allow_number=True,
+        meaning='what the controller believes: "same", a preset or a peak friction',
+    )
+    margin_m: float = sets(SupervisorParams, "margin_m")
+    ego_step_s: float = num(
+        1e-3, EGO_STEP_MIN_S, EGO_STEP_MAX_S, meaning="the ego model's step (the validated range of the integrator)"
+    )
+    sumo_step_s: float = num(0.01, 0.001, 1.0, meaning="SUMO's step, a whole multiple of ego_step_s")
+    trace_resolution: str = choice(
+        "auto", TRACE_RESOLUTIONS, meaning='the per-step log: every ego step, every SUMO step, or "auto" (by duration)'
+    )
     lead: LeadSpec | None = None
     ncap: NcapSpec | None = None
     traffic: TrafficSpec | None = None
@@ -675,6 +740,9 @@ class Scenario:
         """The :class:`cosim.ncap.NcapTest` of the ``[ncap]`` table (None without one)."""
         return None if self.ncap is None else self.ncap.test(self.ego_speed_kmh)
 
+
+ActuatorSpec.PAPER = paper_values(ActuatorSpec)
+SupervisorSpec.PAPER = paper_values(SupervisorSpec)
 
 SECTIONS: dict[str, type] = {
     "lead": LeadSpec,
