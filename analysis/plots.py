@@ -417,10 +417,14 @@ def ncap_matrix_figure(
     variants = sorted(df["variant"].unique(), key=lambda s: (order.get(s.split()[0], 9), s))
     speeds = sorted(df["ego_speed_kmh"].unique())  # low speeds at the top, as Euro NCAP draws it
     panels = list(dict.fromkeys(df["controller"])) if "controller" in df.columns else [None]
+    # one panel per controller, stacked: side by side, a full grid's figure is too wide to read on a page
     fig, axes = plt.subplots(
-        1, len(panels), figsize=(1.35 * len(variants) * len(panels) + 2.5, 0.33 * len(speeds) + 2.4), squeeze=False
+        len(panels),
+        1,
+        figsize=(1.35 * len(variants) + 2.5, (0.33 * len(speeds) + 2.4) * len(panels) + 0.4),
+        squeeze=False,
     )
-    for ax, p in zip(axes[0], panels):
+    for ax, p in zip(axes[:, 0], panels):
         sub = df if p is None else df[df["controller"] == p]
         for r, v in enumerate(speeds):
             for c, var in enumerate(variants):
@@ -463,5 +467,5 @@ def ncap_matrix_figure(
         frameon=False,
     )
     fig.suptitle(title or f"Euro NCAP car-to-car rear: cell text = {col} (0 = no contact)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.tight_layout(rect=(0, 0.5 / fig.get_size_inches()[1], 1, 1))  # the legend's 0.5 in at the bottom
     return fig

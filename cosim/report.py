@@ -56,8 +56,15 @@ class Section:
         """Embed a matplotlib figure as a PNG data URI (then close it: a report may hold dozens)."""
         import matplotlib.pyplot as plt
 
+        # drawn FIGURE_PX wide whatever its size in inches, so that every chart fills the page alike:
+        # the tight box crops (or widens, for a legend outside) by a few %, so measure it once first
+        dpi = FIGURE_PX / fig.get_size_inches()[0]
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+        fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+        width = int.from_bytes(buf.getvalue()[16:20], "big")  # the PNG's IHDR width
+        if abs(width - FIGURE_PX) > 2:
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png", dpi=dpi * FIGURE_PX / width, bbox_inches="tight")
         plt.close(fig)
         self.image(buf.getvalue(), caption)
 
@@ -69,16 +76,19 @@ class Section:
         )
 
 
+#: The width every chart is drawn at and shown at [px] (the page's body is 1100 px).
+FIGURE_PX = 1000
+
 _STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; color: #222; }
 h1 { font-size: 1.6em; } h2 { font-size: 1.25em; border-bottom: 1px solid #ccc; padding-bottom: .2em; margin-top: 2em; }
 table.tab { border-collapse: collapse; font-size: .85em; margin: .8em 0; }
 table.tab th, table.tab td { padding: .25em .6em; border-bottom: 1px solid #e3e3e3; text-align: right; }
 table.tab th { background: #f4f4f4; } caption { text-align: left; font-weight: 600; padding: .3em 0; }
-figure { margin: 1em 0; } figure img { max-width: 100%; } figcaption { font-size: .85em; color: #555; }
+figure { margin: 1em 0; } figure img { width: 100%; max-width: FIGURE_PXpx; height: auto; } figcaption { font-size: .85em; color: #555; }
 p.meta { color: #666; font-size: .85em; }
 div.wide { overflow-x: auto; max-width: 100%; }
-"""
+""".replace("FIGURE_PX", str(FIGURE_PX))
 
 
 def page(title: str, meta: str, sections: list[Section]) -> str:

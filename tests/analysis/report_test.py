@@ -202,3 +202,61 @@ def test_table_captions_are_on_the_page(batch_folder):
     text = build_report(out).read_text()
     assert '<table class="tab"><caption>sampled fields</caption>' in text
     assert "<caption>rate [95 % interval] (events / runs), Wilson score interval" in text
+
+
+def _png_width(png: bytes) -> int:
+    return int.from_bytes(png[16:20], "big")  # the IHDR chunk's width
+
+
+def test_every_chart_is_drawn_for_the_page_width(batch_folder):
+    """Every chart is as wide as the page's figures are shown (none narrower than the others)."""
+    from cosim.report import FIGURE_PX
+
+    text = build_report(batch_folder[0]).read_text()
+    widths = [_png_width(p) for p in _check_self_contained(text)]
+    assert len(widths) >= 4 and all(abs(w - FIGURE_PX) <= 3 for w in widths), widths
+    assert f"figure img {{ width: 100%; max-width: {FIGURE_PX}px;" in text
+
+
+def _browser() -> str | None:
+    import shutil
+
+    return next((b for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
+
+
+@pytest.mark.skipif(_browser() is None, reason="no headless Chromium on this machine")
+@pytest.mark.parametrize("which", ["batch_folder", "quiet_batch"])
+def test_the_page_in_a_headless_browser_stays_within_its_margins(which, request, tmp_path):
+    """The real page rendered by Chromium at 1280 px: something is drawn, and nothing (a wide
+    table, a chart) runs past the right edge of the body (1100 px centred, 1 em padding)."""
+    import subprocess
+
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    folder = request.getfixturevalue(which)
+    folder = folder[0] if isinstance(folder, tuple) else folder
+    page = build_report(folder)
+    shot = tmp_path / "page.png"
+    subprocess.run(
+        [
+            _browser(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--window-size=1280,6000",
+            f"--screenshot={shot}",
+            page.resolve().as_uri(),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    img = mpimg.imread(shot)[..., :3]
+    assert img.shape[1] == 1280
+    ink = (img < 0.9).any(axis=2)  # not white (the page's background)
+    rows = np.flatnonzero(ink.any(axis=1))
+    assert len(rows) and rows[-1] - rows[0] > 1500  # a page of sections was drawn, not an error line
+    body_right = (1280 - 1100 - 2 * 16) // 2 + 1100 + 2 * 16  # the body's right edge [px]
+    assert not ink[:, body_right + 4 :].any(), "something runs past the page's right margin"
