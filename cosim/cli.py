@@ -72,6 +72,16 @@ def _parser() -> argparse.ArgumentParser:
         "for a command's options.",
     )
     sub = p.add_subparsers(dest="command")
+    _add_paper_command(sub)
+    _add_run_command(sub)
+    _add_ncap_command(sub)
+    _add_batch_command(sub)
+    _add_report_command(sub)
+    return p
+
+
+def _add_paper_command(sub) -> None:
+    """The ``paper`` command's arguments."""
     paper = sub.add_parser("paper", help="run the paper's scenario (section 3) headless")
     paper.add_argument(
         "--controller",
@@ -98,6 +108,9 @@ def _parser() -> argparse.ArgumentParser:
     paper.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     paper.add_argument("--force", action="store_true", help=FORCE_HELP)
 
+
+def _add_run_command(sub) -> None:
+    """The ``run`` command's arguments."""
     run = sub.add_parser("run", help="run one scenario (a TOML file, or a preset name: see cosim/scenarios/)")
     run.add_argument("scenario", help="path to a .toml file, or a preset: paper, ccrs, ccrm, ccrb, traffic")
     run.add_argument(
@@ -119,6 +132,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
 
+
+def _add_ncap_command(sub) -> None:
+    """The ``ncap`` command's arguments."""
     ncap = sub.add_parser("ncap", help="run the Euro NCAP CCRs/CCRm/CCRb grid")
     ncap.add_argument(
         "--controller",
@@ -134,6 +150,9 @@ def _parser() -> argparse.ArgumentParser:
         "--force", action="store_true", help=FORCE_HELP + "; without it, the same command continues an interrupted grid"
     )
 
+
+def _add_batch_command(sub) -> None:
+    """The ``batch`` command's arguments."""
     batch = sub.add_parser(
         "batch",
         help="run a sampled batch of scenarios on worker processes or a Dask cluster",
@@ -201,6 +220,9 @@ def _parser() -> argparse.ArgumentParser:
         help="with --replay: only this controller (default: the batch's controllers)",
     )
 
+
+def _add_report_command(sub) -> None:
+    """The ``report`` command's arguments."""
     report = sub.add_parser(
         "report",
         help="turn a batch, ncap, paper or run folder into DIR/report.html",
@@ -210,7 +232,6 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument(
         "folder", type=Path, metavar="DIR", help="an output folder of aeb-cosim batch, ncap, paper or run"
     )
-    return p
 
 
 def _whole(lowest: int):

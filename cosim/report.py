@@ -224,7 +224,6 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     """A batch: what was sampled, rates with intervals per controller and condition, paired
     differences, impact speeds, injury risk, and a collision map over the two parameters most
     associated with a collision."""
-    from analysis import collision_maps, injury, paired, plots, rates
     from cosim import batch
 
     manifest = batch.read_batch_manifest(folder) or {}
@@ -244,8 +243,16 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     # and each condition gets its own rate table (a cell per combination would hold a run or two)
     combos = df[conditions].drop_duplicates().shape[0] if conditions else 1
     by = ["controller", *conditions] if combos <= MAX_CONDITION_VALUES else ["controller"]
-    secs = []
+    secs = [_overview_section(folder, config, df, fields), _rates_section(df, by, conditions, combos)]
+    secs += [s for s in (_paired_section(df, by),) if s is not None]
+    secs.append(_impact_section(df, by))
+    secs += [s for s in (_surrogate_section(df, by),) if s is not None]
+    secs += [s for s in (_map_section(df, numeric, secs[-1]), _replay_section(df, fields)) if s is not None]
+    return f"AEB batch: {config.get('name', folder.name)}", secs
 
+
+def _overview_section(folder: Path, config: dict, df: pd.DataFrame, fields: list) -> Section:
+    """What the batch was: its samples, the base scenario, the controllers, the sampled fields, failures."""
     sec = Section("The batch")
     n_samples = df["sample_id"].nunique()
     sec.text(
@@ -265,7 +272,13 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     if len(failed):
         sec.text(f"{len(failed)} row(s) failed to run (not counted in any rate); the first errors:")
         sec.table(failed[["sample_id", "controller", "error"]].head(10), index=False)
-    secs.append(sec)
+    return sec
+
+
+def _rates_section(df: pd.DataFrame, by: list, conditions: list, combos: int) -> Section:
+    """Rates with intervals per controller and condition (a table per condition when the
+    combinations are too many), and their bars."""
+    from analysis import plots, rates
 
     weighted = "weight" in df and not (df["weight"] == 1.0).all()
     sec = Section("Rates with 95 % intervals")
@@ -323,7 +336,12 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
                 plots.rate_bars_figure(r, "controller", column, ylabel=f"{e.replace('_', ' ')} rate"),
                 f"{e.replace('_', ' ')} rate per controller" + (f" and {label}" if label else ""),
             )
-    secs.append(sec)
+    return sec
+
+
+def _paired_section(df: pd.DataFrame, by: list) -> Section | None:
+    """The paired differences of every pair of controllers (None with one controller)."""
+    from analysis import paired
 
     if df["controller"].nunique() > 1:
         sec = Section("Paired differences")
@@ -342,7 +360,13 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
                 "No run had a collision or a follower collision: there is no discordant pair, every "
                 "paired difference is 0 and there is nothing to test."
             )
-        secs.append(sec)
+        return sec
+    return None
+
+
+def _impact_section(df: pd.DataFrame, by: list) -> Section:
+    """MAIS3+ risk per group, and the collisions' impact speeds with their figures."""
+    from analysis import injury, plots
 
     sec = Section("Impact speed and injury risk")
     sec.text(
@@ -371,8 +395,11 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
             "No run collided, so there are no impact speeds to show (no histogram or ECDF), and no "
             "collision probability map below."
         )
-    secs.append(sec)
+    return sec
 
+
+def _surrogate_section(df: pd.DataFrame, by: list) -> Section | None:
+    """Surrogate safety quantiles per group (None without the columns)."""
     sur = surrogate_summary(df, by)
     if sur is not None:
         sec = Section("Surrogate safety")
@@ -383,11 +410,18 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
             "the runs of each group (a run that never closes in has no TTC or DRAC and is left out)."
         )
         sec.table(sur, index=False)
-        secs.append(sec)
+        return sec
+    return None
+
+
+def _map_section(df: pd.DataFrame, numeric: list, last: Section) -> Section | None:
+    """A collision map per colliding controller over the two sampled parameters most associated
+    with a collision; without two such parameters, None and a line in ``last`` saying why."""
+    from analysis import collision_maps, plots
 
     axes = map_axes(df, numeric)
     if not axes and df["collision"].astype(bool).any():
-        secs[-1].text(
+        last.text(
             "No collision probability map: it needs two numeric sampled fields with more than "
             f"{MAX_CONDITION_VALUES} distinct values"
             + (f" (this batch has {len(numeric)}: {', '.join(numeric)})" if numeric else " (this batch has none)")
@@ -410,15 +444,19 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
                 surface = None
                 sec.text(f"{c}: no logistic surface ({exc})")
             sec.figure(plots.collision_map_figure(cells, x, y, surface=surface, title=f"{c}"), f"{c}: collision map")
-        secs.append(sec)
+        return sec
+    return None
 
+
+def _replay_section(df: pd.DataFrame, fields: list) -> Section | None:
+    """The colliding samples and the replay command (None without a collision)."""
     collided = df[df["collision"].astype(bool)]
     if len(collided):
         sec = Section("Replaying a run")
         sec.text("Any sample runs again alone, with its trace: aeb-cosim batch DIR --replay ID. Colliding samples:")
         sec.table(collided[["sample_id", "controller", *fields, "impact_relative_speed_kmh"]].head(20), index=False)
-        secs.append(sec)
-    return f"AEB batch: {config.get('name', folder.name)}", secs
+        return sec
+    return None
 
 
 def ncap_sections(folder: Path) -> tuple[str, list[Section]]:

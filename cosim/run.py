@@ -372,6 +372,168 @@ def run_controllers(sc: Scenario, controllers, share_start: bool | None = None) 
     return [got[i] if got.get(i) is not None else run_scenario(sc, c, trace=False) for i, c in enumerate(controllers)]
 
 
+class _ScriptedLead:
+    """The scripted lead's commanded speed [m/s] step by step: its profile, capped by the road's
+    friction (it is on the same road: it cannot brake or speed up harder than mu g), and what
+    it really did (capped at some step, its largest deceleration, its manoeuvre over)."""
+
+    def __init__(self, profile, speed_mps: float, limit_mps2: float) -> None:
+        self.profile = profile
+        self.cmd = speed_mps
+        self.limit_mps2 = limit_mps2
+        self.capped = False
+        self.peak_decel_mps2 = 0.0
+        #: the profile has ended and the (friction-capped) lead has caught up with it
+        self.over = False
+        #: when the scripted manoeuvre is over [s] (0 for a constant speed)
+        self.end_s = getattr(profile, "t_end_s", 0.0)
+
+    def next(self, t_next: float, dt: float) -> float:
+        """The command for the step that ends at ``t_next`` [s]."""
+        wanted = self.profile.speed(t_next)
+        cmd = min(max(wanted, self.cmd - self.limit_mps2 * dt), self.cmd + self.limit_mps2 * dt)
+        self.capped |= abs(cmd - wanted) > 1e-9
+        self.peak_decel_mps2 = max(self.peak_decel_mps2, (self.cmd - cmd) / dt)
+        self.cmd = cmd
+        self.over = t_next >= self.end_s and abs(cmd - wanted) <= 1e-9
+        return cmd
+
+
+class _FollowerWatch:
+    """The outcome's follower and leader-id parts, online (a run without a trace): contact and
+    smallest gap of the follower, its measures toward the ego (:func:`follower_record`), and how
+    often the leader changed."""
+
+    __slots__ = ("contact", "min_gap_m", "min_ttc_s", "max_drac_mps2", "min_thw_s", "leader_changes", "prev_leader")
+
+    def __init__(self) -> None:
+        self.contact, self.min_gap_m = False, math.inf
+        self.min_ttc_s, self.max_drac_mps2, self.min_thw_s = math.inf, -math.inf, math.inf
+        self.leader_changes, self.prev_leader = 0, None
+
+    def update(self, leader_id, gap_m: float, speed_mps: float, ego_speed_mps: float) -> None:
+        """One SUMO step: the follower's gap and speed, the ego's speed SUMO has (the step's start)."""
+        self.contact |= gap_m <= 0.0
+        self.min_gap_m = min(self.min_gap_m, gap_m)
+        if math.isfinite(gap_m):  # it closes in on the ego at the speed SUMO has for the ego
+            closing = speed_mps - ego_speed_mps
+            if closing > 0.0:
+                self.min_ttc_s = min(self.min_ttc_s, max(gap_m, 0.0) / closing)
+                if gap_m > 0.0:
+                    self.max_drac_mps2 = max(self.max_drac_mps2, closing * closing / (2.0 * gap_m))
+            if speed_mps > 0.0:
+                self.min_thw_s = min(self.min_thw_s, max(gap_m, 0.0) / speed_mps)
+        self.leader_changes += self.prev_leader is not None and leader_id != self.prev_leader
+        self.prev_leader = leader_id
+
+    def record(self) -> dict:
+        return {
+            "follower_collision": bool(self.contact),
+            "min_follower_gap_m": self.min_gap_m if math.isfinite(self.min_gap_m) else math.nan,
+            "leader_changes": int(self.leader_changes),
+            **follower_record(self.min_ttc_s, self.max_drac_mps2, self.min_thw_s),
+        }
+
+
+class _SumoColumns:
+    """What SUMO reports per step, kept for a trace (:data:`SUMO_COLUMNS`), and how many log rows
+    each SUMO step wrote."""
+
+    def __init__(self) -> None:
+        self.cols: dict[str, list] = {k: [] for k in SUMO_COLUMNS}
+        self.rows_per_step: list[int] = []
+
+    def add(self, rec: Recorder, contact: bool, lid, s_la, fid, s_fgap, s_fs, ego_v, s_col) -> None:
+        c = self.cols
+        c["leader_id"].append(lid)
+        c["lead_accel_mps2"].append(s_la)
+        c["follower_id"].append(fid)
+        c["follower_gap_m"].append(s_fgap)
+        c["follower_speed_mps"].append(s_fs)
+        c["sumo_ego_speed_mps"].append(ego_v)
+        c["sumo_collision"].append(bool(s_col))
+        if contact:
+            rec.expand_last()  # the contact step's log is kept at full resolution
+        self.rows_per_step.append(rec.last_block_rows)
+
+    def trace(self, rec: Recorder):
+        """The trace: the ego's log with SUMO's columns repeated onto its rows."""
+        log = trace_frame(rec)
+        repeats = np.asarray(self.rows_per_step, dtype=np.int64)
+        for key, vals in self.cols.items():  # per SUMO step -> per logged row
+            dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
+            col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
+            if key == "follower_gap_m":
+                col[~np.isfinite(col)] = np.nan  # no follower: NaN, as every absent vehicle's quantity
+            log[key] = col
+        return log
+
+
+def _progress_bar(sc: Scenario, controller: str, n_steps: int, dt: float, progress: bool):
+    """A tqdm bar of simulated seconds, or none at all (even a disabled tqdm bar starts tqdm's
+    monitor thread)."""
+    if not progress:
+        return _NO_BAR
+    announce_kernel_compile()
+    return tqdm(
+        total=round(n_steps * dt, 3),
+        unit="s",
+        unit_scale=False,
+        desc=f"{sc.name} {controller} (sim s)",
+        disable=None,
+        leave=False,
+        bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]",
+    )
+
+
+def _egos(sc: Scenario, cfgs: list, rng, v0: float, lqr_schedule: GainSchedule | None) -> tuple:
+    """(the first controller's ego, the other controllers' egos); each other ego gets the sensor
+    streams this one gets (the children its generator's seed sequence spawns next)."""
+    cfg = cfgs[0]
+    if lqr_schedule is None and cfg.controller == "lqr":  # read from the disk cache if there (cosim.gain_cache)
+        lqr_schedule = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr)
+    ss = rng.bit_generator.seed_seq
+    others = [
+        Ego(
+            c,
+            v0,
+            sc.ego_start_m,
+            lqr_schedule=gain_schedule(c.vehicle, c.assumed_tyre, c.lqr) if c.controller == "lqr" else None,
+            rng=np.random.default_rng(
+                np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key, n_children_spawned=ss.n_children_spawned)
+            ),
+        )
+        for c in cfgs[1:]
+    ]
+    ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
+    for e in (ego, *others):
+        e.rearm_s = REARM_S
+    return ego, others
+
+
+def _bridge_stepper(bridge: EgoBridge):
+    """The bridge's step as a function of (x, v, lead_next, collisions) returning what SUMO
+    reports (the fields of :class:`cosim.bridge.Surroundings`), bound once per run."""
+    if type(bridge).step is bridge_module.EgoBridge.step:
+        return bridge.advance
+
+    # a bridge with a step of its own (a subclass that watches it, an older bridge): through it
+    def bridge_advance(x, v, lead_next, collisions, _step=bridge.step):
+        s = _step(x, v, lead_next)
+        return (
+            s.leader_id,
+            s.gap_m,
+            s.leader_speed_mps,
+            s.leader_accel_mps2,
+            s.follower_id,
+            s.follower_gap_m,
+            s.follower_speed_mps,
+            s.sumo_collisions,
+        )
+
+    return bridge_advance
+
+
 def _run(
     sc: Scenario,
     controllers: tuple,
@@ -389,43 +551,18 @@ def _run(
     t_wall = time.perf_counter()
     rng = np.random.default_rng(sc.seed)
     cfgs = [ego_config(sc, c) for c in controllers]
-    cfg = cfgs[0]
     if len(cfgs) > 1 and (trace or copies is None):
         raise ValueError("_run: several controllers only without a trace, with copies")
     lead = lead_setup(sc)
     dt = sc.sumo_step_s
     v0 = sc.ego_speed_kmh * KMH
     sub = int(round(dt / sc.ego_step_s))
-    sumo_cols: dict[str, list] = {k: [] for k in SUMO_COLUMNS}
-    rows_per_step: list[int] = []
     rec = Recorder(every=sub if sc.effective_trace_resolution() == "sumo_step" else 1) if trace else None
-    fol_contact, fol_min_gap, leader_changes, prev_leader = False, math.inf, 0, None
-    fm_ttc, fm_drac, fm_thw = math.inf, -math.inf, math.inf  # the follower's measures (follower_record)
-    lead_spec = (sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None
+    sumo = _SumoColumns() if rec is not None else None
+    watch = _FollowerWatch()
+    scripted = _ScriptedLead(lead[2], lead[1], friction_tyre(sc.road_friction).D * LEAD_G_MPS2) if lead else None
     n_steps = int(round(sc.duration_s / dt))
-    # the scripted lead's commanded speed [m/s], its friction limit [m/s^2], what it really did
-    lead_cmd = lead[1] if lead is not None else math.nan
-    lead_limit_mps2 = friction_tyre(sc.road_friction).D * LEAD_G_MPS2
-    lead_capped, lead_peak_decel = False, 0.0
-    manoeuvre_over = False  # the lead's profile has ended and the lead (friction-capped) has caught up with it
-    # when the lead's scripted manoeuvre is over (0 for a constant speed; inf for none)
-    manoeuvre_end_s = getattr(lead[2], "t_end_s", 0.0) if lead is not None else math.inf
-    if progress:
-        announce_kernel_compile()
-    # no bar at all without progress: even a disabled tqdm bar starts tqdm's monitor thread
-    bar = (
-        tqdm(
-            total=round(n_steps * dt, 3),
-            unit="s",
-            unit_scale=False,
-            desc=f"{sc.name} {cfg.controller} (sim s)",
-            disable=None,
-            leave=False,
-            bar_format="{desc}: {n:.1f}/{total:.1f} [{elapsed} wall, {rate_fmt}]",
-        )
-        if progress
-        else _NO_BAR
-    )
+    bar = _progress_bar(sc, cfgs[0].controller, n_steps, dt, progress)
     with (
         EgoBridge(
             road=sc.road,
@@ -435,9 +572,9 @@ def _run(
             ego_lane=sc.ego_lane,
             ego_front_m=sc.ego_start_m,
             ego_speed_mps=v0,
-            lead=lead_spec,
+            lead=(sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None,
             traffic=sc.traffic,
-            ego_length_m=cfg.vehicle.length_m,
+            ego_length_m=cfgs[0].vehicle.length_m,
             sensor_range_m=sc.sensor.range_m,
             extra_sumo_args=extra_sumo_args,
         ) as bridge,
@@ -457,27 +594,7 @@ def _run(
         )
         # SUMO's start, the traffic warm-up (made or loaded) and the insertion [s of wall time]
         warmup_wall_s = time.perf_counter() - t_wall
-        if lqr_schedule is None and cfg.controller == "lqr":  # read from the disk cache if there (cosim.gain_cache)
-            lqr_schedule = gain_schedule(cfg.vehicle, cfg.assumed_tyre, cfg.lqr)
-        # the other controllers' egos, each with the sensor streams this one gets (the children
-        # its generator's seed sequence spawns next)
-        ss = rng.bit_generator.seed_seq
-        others = [
-            Ego(
-                c,
-                v0,
-                sc.ego_start_m,
-                lqr_schedule=gain_schedule(c.vehicle, c.assumed_tyre, c.lqr) if c.controller == "lqr" else None,
-                rng=np.random.default_rng(
-                    np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key, n_children_spawned=ss.n_children_spawned)
-                ),
-            )
-            for c in cfgs[1:]
-        ]
-        ego = Ego(cfg, v0, sc.ego_start_m, lqr_schedule=lqr_schedule, rng=rng)
-        ego.rearm_s = REARM_S
-        for e in others:
-            e.rearm_s = REARM_S
+        ego, others = _egos(sc, cfgs, rng, v0, lqr_schedule)
         if copies is not None:
             copies.bridge = bridge
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
@@ -488,27 +605,12 @@ def _run(
         is_ncap = sc.ncap is not None
         end_of_road_m = bridge.length_m - END_OF_ROAD_M
         # per step, bound once: the bridge's step and the ego's (with a log: Ego.advance; without: advance_one)
-        if type(bridge).step is bridge_module.EgoBridge.step:
-            bridge_advance = bridge.advance
-        else:  # a bridge with a step of its own (a subclass that watches it, an older bridge): through it
-
-            def bridge_advance(x, v, lead_next, collisions, _step=bridge.step):
-                s = _step(x, v, lead_next)
-                return (
-                    s.leader_id,
-                    s.gap_m,
-                    s.leader_speed_mps,
-                    s.leader_accel_mps2,
-                    s.follower_id,
-                    s.follower_gap_m,
-                    s.follower_speed_mps,
-                    s.sumo_collisions,
-                )
-
+        bridge_advance = _bridge_stepper(bridge)
         driver_speed = bridge.driver_speed
         bar_update = bar.update if bar is not _NO_BAR and not bar.disable else None
         ego_advance = ego.advance
         ego_advance_one = ego.advance_one
+        watch_update = watch.update
         st = ego.state
         ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
         for k in range(n_steps):
@@ -546,47 +648,17 @@ def _run(
                     ego_advance_one = ego.advance_one
             steps_done = k + 1
             contact = bool(lid) and min_gap <= 0.0  # judged on our gap
-            if rec is not None:
-                sumo_cols["leader_id"].append(lid)
-                sumo_cols["lead_accel_mps2"].append(s_la)
-                sumo_cols["follower_id"].append(fid)
-                sumo_cols["follower_gap_m"].append(s_fgap)
-                sumo_cols["follower_speed_mps"].append(s_fs)
-                sumo_cols["sumo_ego_speed_mps"].append(ego_v)
-                sumo_cols["sumo_collision"].append(bool(s_col))
-                if contact:
-                    rec.expand_last()  # the contact step's log is kept at full resolution
-                rows_per_step.append(rec.last_block_rows)
-            else:  # the outcome's follower and leader-id parts, online
-                fol_contact |= s_fgap <= 0.0
-                fol_min_gap = min(fol_min_gap, s_fgap)
-                # the follower's measures (follower_record): it closes in on the ego at the speed
-                # SUMO has for the ego (this step's start)
-                if math.isfinite(s_fgap):
-                    closing = s_fs - ego_v
-                    if closing > 0.0:
-                        fm_ttc = min(fm_ttc, max(s_fgap, 0.0) / closing)
-                        if s_fgap > 0.0:
-                            fm_drac = max(fm_drac, closing * closing / (2.0 * s_fgap))
-                    if s_fs > 0.0:
-                        fm_thw = min(fm_thw, max(s_fgap, 0.0) / s_fs)
-                leader_changes += prev_leader is not None and lid != prev_leader
-                prev_leader = lid
+            if sumo is not None:
+                sumo.add(rec, contact, lid, s_la, fid, s_fgap, s_fs, ego_v, s_col)
+            else:
+                watch_update(lid, s_fgap, s_fs, ego_v)
             if contact:
                 end_reason = "contact"
                 break
             t_next = (k + 1) * dt
             if bar_update is not None:
                 bar_update(dt)
-            lead_next = None
-            if lead is not None:
-                # the scripted lead is on the same road: it cannot brake (or accelerate) harder than mu g
-                wanted = lead[2].speed(t_next)
-                lead_next = min(max(wanted, lead_cmd - lead_limit_mps2 * dt), lead_cmd + lead_limit_mps2 * dt)
-                lead_capped |= abs(lead_next - wanted) > 1e-9
-                lead_peak_decel = max(lead_peak_decel, (lead_cmd - lead_next) / dt)
-                lead_cmd = lead_next
-                manoeuvre_over = t_next >= manoeuvre_end_s and abs(lead_next - wanted) <= 1e-9
+            lead_next = scripted.next(t_next, dt) if scripted is not None else None
             st = ego.state
             ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
             lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = bridge_advance(ego_x, ego_v, lead_next, rec is not None)
@@ -595,7 +667,7 @@ def _run(
                 is_ncap
                 and lid
                 and s_ls > 0.0
-                and manoeuvre_over
+                and scripted.over
                 and ego_v < s_ls + CLOSING_TOLERANCE_MPS
                 and ego.has_braked[0]
             ):
@@ -613,67 +685,60 @@ def _run(
                     break
             else:
                 rest_since = None
-        hard_braking_events = bridge.hard_braking_events
-        rejected_arrivals = bridge.rejected_arrivals
-    results = {}
+        events = {"hard_braking_events": bridge.hard_braking_events, "rejected_arrivals": bridge.rejected_arrivals}
     shared_s = (
         0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None else steps_done * dt)
     )
+    run = {
+        "end_reason": end_reason,
+        "sim_time_s": steps_done * dt,
+        "trace_resolution": sc.effective_trace_resolution(),
+        "lead_peak_decel_mps2": scripted.peak_decel_mps2 if scripted is not None else math.nan,
+        "lead_decel_capped": scripted.capped if scripted is not None else False,
+        **events,
+    }
+    complete = end_reason == "contact" or (scripted is not None and scripted.over)
+    results = {}
     for index, e in zip(copies.index if copies is not None else (0,), [ego, *others]):
-        if rec is not None:
-            log = trace_frame(rec)
-            repeats = np.asarray(rows_per_step, dtype=np.int64)
-            for key, vals in sumo_cols.items():  # per SUMO step -> per logged row
-                dtype = object if key.endswith("_id") else (bool if key == "sumo_collision" else float)
-                col = np.repeat(np.asarray(vals, dtype=dtype), repeats)
-                if key == "follower_gap_m":
-                    col[~np.isfinite(col)] = np.nan  # no follower: NaN, as every absent vehicle's quantity
-                log[key] = col
-            outcome = outcome_record(log)
-        else:
-            log = None
-            outcome = e.outcome_record(0)
-            outcome.pop("ego_steps")
-            outcome.update(
-                {
-                    "follower_collision": bool(fol_contact),
-                    "min_follower_gap_m": fol_min_gap if math.isfinite(fol_min_gap) else math.nan,
-                    "leader_changes": int(leader_changes),
-                    **follower_record(fm_ttc, fm_drac, fm_thw),
-                }
-            )
-        outcome.update(
-            {
-                "scenario": sc.name,
-                "controller": cfgs[index].controller,
-                "end_reason": end_reason,
-                "sim_time_s": steps_done * dt,
-                "trace_resolution": sc.effective_trace_resolution(),
-                "lead_peak_decel_mps2": lead_peak_decel if lead is not None else math.nan,
-                "lead_decel_capped": lead_capped,
-                "hard_braking_events": hard_braking_events,
-                "rejected_arrivals": rejected_arrivals,
-                "unconverged_steps": int(e.unconverged_steps[0]),
-                "wall_time_s": time.perf_counter() - t_wall,
-                "warmup_wall_s": warmup_wall_s,
-            }
-        )
-        if sc.ncap is not None:
-            from cosim.ncap import impact_score
-
-            test = sc.ncap_test()
-            # a test counts only if it played out: contact, or the target's manoeuvre over (a braking target stopped)
-            complete = end_reason == "contact" or manoeuvre_over
-            outcome.update(
-                {
-                    "family": test.family,
-                    "test_id": test.test_id,
-                    "manoeuvre_complete": complete,
-                    "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete else math.nan,
-                }
-            )
+        log = sumo.trace(rec) if sumo is not None else None
+        outcome = _outcome(sc, e, cfgs[index].controller, log, watch, run, complete, t_wall, warmup_wall_s)
         results[index] = RunResult(sc, log, outcome, shared_s)
     return results
+
+
+def _outcome(sc, ego, controller, log, watch, run, complete, t_wall, warmup_wall_s) -> dict:
+    """One ego's outcome record: from its trace, or from its accumulators and the follower's
+    watch; then the run's facts (``run``: how it ended, the scripted lead, SUMO's events), and
+    an NCAP test's score if it played out (``complete``: contact, or the target's manoeuvre over)."""
+    if log is not None:
+        outcome = outcome_record(log)
+    else:
+        outcome = ego.outcome_record(0)
+        outcome.pop("ego_steps")
+        outcome.update(watch.record())
+    outcome.update(
+        {
+            "scenario": sc.name,
+            "controller": controller,
+            **run,
+            "unconverged_steps": int(ego.unconverged_steps[0]),
+            "wall_time_s": time.perf_counter() - t_wall,
+            "warmup_wall_s": warmup_wall_s,
+        }
+    )
+    if sc.ncap is not None:
+        from cosim.ncap import impact_score
+
+        test = sc.ncap_test()
+        outcome.update(
+            {
+                "family": test.family,
+                "test_id": test.test_id,
+                "manoeuvre_complete": complete,
+                "score": impact_score(test.family, outcome["impact_relative_speed_kmh"]) if complete else math.nan,
+            }
+        )
+    return outcome
 
 
 def run_ncap_test(test, controller: str) -> dict:

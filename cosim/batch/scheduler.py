@@ -206,21 +206,7 @@ def _run_locked(
     )
     if "worker_malloc" in settings:
         log(f"workers' allocator: {settings['worker_malloc']}" + (f" ({preload}, LD_PRELOAD)" if preload else ""))
-    done: set[tuple[int, str]] = set()
-    if same:
-        replaced = store.finish_compaction()
-        if replaced:
-            log(f"resuming: {replaced} part(s) already merged into another removed (a compaction was cut short)")
-        upgraded = store.add_unit_weights()
-        if upgraded:
-            log(f"resuming: {upgraded} part(s) from before the weight column given weight = 1.0")
-        purged = store.purge_failed()
-        done = {k for k, st in store.scan().items() if st == "ok" and k[1] in controllers and 0 <= k[0] < n}
-        msg = f"resuming: {len(done)} of {total} rows done in {store.folder}/"
-        if purged:
-            msg += f"; {purged} failed row(s) run again"
-        log(msg)
-        print(msg, file=sys.stderr, flush=True)
+    done = _resume(store, log, controllers, n, total) if same else set()
     todo = {sid: tuple(c for c in controllers if (sid, c) not in done) for sid in range(n)}
     todo = {s: c for s, c in todo.items() if c}
     size = chunk_size or auto_chunk_size(len(todo), workers)
@@ -235,24 +221,8 @@ def _run_locked(
             raise OutputError(
                 f"cannot create the folder {out / TRACE_DIR}: {outputs.os_error_reason(exc)}", 1
             ) from None
-    left = {s: len(c) for s, c in todo.items()}  # rows still missing per sample
     bar = BatchProgress(n, n - len(todo), 0, 0, progress)
-    buffer: list[dict] = []
-    keys: set[tuple[int, str]] = set()
-    ran = 0
-    t_flush = time.monotonic()
-
-    def flush() -> None:
-        nonlocal buffer, t_flush
-        if buffer:
-            p = store.write(buffer)
-            done.update((int(r["sample_id"]), r["controller"]) for r in buffer)
-            nf = sum(r["status"] != "ok" for r in buffer)
-            log(f"part {p.name}: {len(buffer)} rows ({nf} failed); {len(done)} of {total} rows on disk")
-            buffer = []
-            keys.clear()
-        t_flush = time.monotonic()
-
+    sink = _RowSink(store, log, done, todo, total)
     log(
         f"running {len(todo)} samples ({sum(len(c) for c in todo.values())} rows) in {len(chunks)} chunks "
         f"of up to {size}"
@@ -276,25 +246,10 @@ def _run_locked(
     try:
         try:
             for rows in rows_iter:
-                finished = failed = collisions = 0
-                for r in rows:
-                    k = (int(r["sample_id"]), str(r["controller"]))
-                    if k in done or k in keys or k[0] not in left:
-                        continue  # a second row of a pair (a retried sample): the first one stays
-                    keys.add(k)
-                    buffer.append(r)
-                    ran += 1
-                    if r["status"] != "ok":
-                        failed += 1
-                        log(f"failed: sample {k[0]} {k[1]}: {r['error']}")
-                    elif r.get("collision"):
-                        collisions += 1
-                    left[k[0]] -= 1
-                    finished += left[k[0]] == 0
-                bar.update(finished, failed, collisions)
-                if buffer and (time.monotonic() - t_flush >= flush_s or len(buffer) >= part_rows):
-                    flush()
-            flush()
+                bar.update(*sink.take(rows))
+                if sink.buffer and (time.monotonic() - sink.t_flush >= flush_s or len(sink.buffer) >= part_rows):
+                    sink.flush()
+            sink.flush()
         finally:
             close = getattr(rows_iter, "close", None)
             if close is not None:
@@ -305,8 +260,8 @@ def _run_locked(
     except KeyboardInterrupt:
         try:
             disk = store.scan()  # a part the interrupt caught just after its rename is not written twice
-            buffer = [r for r in buffer if (int(r["sample_id"]), str(r["controller"])) not in disk]
-            flush()
+            sink.buffer = [r for r in sink.buffer if (int(r["sample_id"]), str(r["controller"])) not in disk]
+            sink.flush()
         except (OutputError, KeyboardInterrupt):
             pass
         kept = len(store.scan())
@@ -318,11 +273,77 @@ def _run_locked(
     table = store.read()
     manifest["finished"] = now_utc()
     write_batch_manifest(out, manifest)
-    summary = BatchSummary(out, table, total, ran, len(done) - ran, tuple(controllers))
+    summary = BatchSummary(out, table, total, sink.ran, len(done) - sink.ran, tuple(controllers))
     for line in summary_lines(summary):
         log(f"summary: {line}")
     log("end")
     return summary
+
+
+def _resume(store: PartStore, log: BatchLog, controllers: tuple, n: int, total: int) -> set[tuple[int, str]]:
+    """The (sample, controller) rows of this batch already done in its folder, after finishing a
+    compaction that was cut short, giving old parts the weight column and dropping failed rows
+    (they run again)."""
+    replaced = store.finish_compaction()
+    if replaced:
+        log(f"resuming: {replaced} part(s) already merged into another removed (a compaction was cut short)")
+    upgraded = store.add_unit_weights()
+    if upgraded:
+        log(f"resuming: {upgraded} part(s) from before the weight column given weight = 1.0")
+    purged = store.purge_failed()
+    done = {k for k, st in store.scan().items() if st == "ok" and k[1] in controllers and 0 <= k[0] < n}
+    msg = f"resuming: {len(done)} of {total} rows done in {store.folder}/"
+    if purged:
+        msg += f"; {purged} failed row(s) run again"
+    log(msg)
+    print(msg, file=sys.stderr, flush=True)
+    return done
+
+
+class _RowSink:
+    """Where the executors' rows go: at most one row per (sample, controller) (a retried
+    sample's second row is dropped), buffered and written as parts (:meth:`flush`); ``done``
+    (updated in place) holds the rows on disk."""
+
+    def __init__(self, store: PartStore, log: BatchLog, done: set, todo: dict, total: int) -> None:
+        self.store, self.log, self.done, self.total = store, log, done, total
+        self.left = {s: len(c) for s, c in todo.items()}  # rows still missing per sample
+        self.buffer: list[dict] = []
+        self.keys: set[tuple[int, str]] = set()
+        self.ran = 0
+        self.t_flush = time.monotonic()
+
+    def take(self, rows) -> tuple[int, int, int]:
+        """Keep the new rows; (samples finished, rows failed, rows that collided) among them."""
+        finished = failed = collisions = 0
+        for r in rows:
+            k = (int(r["sample_id"]), str(r["controller"]))
+            if k in self.done or k in self.keys or k[0] not in self.left:
+                continue  # a second row of a pair (a retried sample): the first one stays
+            self.keys.add(k)
+            self.buffer.append(r)
+            self.ran += 1
+            if r["status"] != "ok":
+                failed += 1
+                self.log(f"failed: sample {k[0]} {k[1]}: {r['error']}")
+            elif r.get("collision"):
+                collisions += 1
+            self.left[k[0]] -= 1
+            finished += self.left[k[0]] == 0
+        return finished, failed, collisions
+
+    def flush(self) -> None:
+        """Write the buffered rows as one part (if any)."""
+        if self.buffer:
+            p = self.store.write(self.buffer)
+            self.done.update((int(r["sample_id"]), r["controller"]) for r in self.buffer)
+            nf = sum(r["status"] != "ok" for r in self.buffer)
+            self.log(
+                f"part {p.name}: {len(self.buffer)} rows ({nf} failed); {len(self.done)} of {self.total} rows on disk"
+            )
+            self.buffer = []
+            self.keys.clear()
+        self.t_flush = time.monotonic()
 
 
 # -- the summary -------------------------------------------------------------------------------
