@@ -221,14 +221,25 @@ def controller_params(
     }
 
 
-# columns of AEBController.stopping_state: last sampled speed [m/s], stopping limiter engaged front,
-# rear (1/0), friction estimate engaged (1/0), largest measured deceleration of the intervention [m/s^2],
-# and the last slip target with the friction it was computed for (a cache: the supervisor's deceleration
-# is held between its samples, so the inverse magic formula of an unchanged demand is not recomputed;
-# all zero is a valid entry, slip 0 at friction +0), and per axle whether the feed-forward of this
-# EMERGENCY engagement is over (1/0: the slip the slip controllers act on has reached the target)
-(ST_V_PREV, ST_LIM_F, ST_LIM_R, ST_EM, ST_AMAX, ST_MU_TARGET, ST_SLIP_REF, ST_FF_DONE_F, ST_FF_DONE_R) = range(9)
-STOPPING_STATE_COLUMNS = 9
+#: The controller's braking state, one record per vehicle (all float64): the stopping brake's
+#: limiter, the friction estimate, a cache of the slip target (the supervisor's deceleration is
+#: held between its samples, so the inverse magic formula of an unchanged demand is not
+#: recomputed; all zero is a valid entry, slip 0 at friction +0), and the feed-forward per axle.
+STOPPING_STATE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("speed_prev_mps", "the speed at the last step [m/s] (a_x by odometry)"),
+    ("limit_front", "1 once the stopping brake's slip limiter engaged, front"),
+    ("limit_rear", "the same, rear"),
+    ("estimate_on", "1 once the road-friction estimate engaged in this intervention"),
+    ("peak_decel_mps2", "the largest measured deceleration of the intervention [m/s^2]"),
+    ("mu_target", "the friction the cached slip target was computed for"),
+    ("slip_ref", "the cached slip target"),
+    (
+        "feedforward_done_front",
+        "1 once this EMERGENCY engagement's feed-forward is over (the slip reached the target), front",
+    ),
+    ("feedforward_done_rear", "the same, rear"),
+)
+STOPPING_STATE_DTYPE = np.dtype([(name, np.float64) for name, _ in STOPPING_STATE_FIELDS])
 
 
 @dataclass
@@ -353,7 +364,7 @@ def control_one(
     ``lead_speed`` [m/s], ``lead_accel`` [m/s^2]: the measured lead speed and the lead's
     acceleration, read only by the baselines' decision layers (``par.decision_kind`` 1: the
     TTC AEB of :mod:`aeb.ttc_aeb`, 2: the driver of :mod:`aeb.driver`, in place of step 1;
-    their stage is ``sup_state[i, S_STAGE]``).
+    their stage is ``sup_state[i].stage``).
 
     ``tyre``: the measured slip, modelled friction, loads and forces at (v, wf, wr) with the
     controller's own tyre model, :func:`aeb.vehicle.tyre_forces_of` of ``par``'s values (the caller
@@ -405,12 +416,12 @@ def control_one(
     lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre
     # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
     mu_target = fmin(decel / g, mu_peak)
-    if same_bits(mu_target, stop_state[i, ST_MU_TARGET]):  # the same demand as last time, bit for bit
-        slip_ref = stop_state[i, ST_SLIP_REF]
+    if same_bits(mu_target, stop_state[i].mu_target):  # the same demand as last time, bit for bit
+        slip_ref = stop_state[i].slip_ref
     else:
         slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
-        stop_state[i, ST_MU_TARGET] = mu_target
-        stop_state[i, ST_SLIP_REF] = slip_ref
+        stop_state[i].mu_target = mu_target
+        stop_state[i].slip_ref = slip_ref
     emergency = mode == EMERGENCY
     bf = 0.0
     br = 0.0
@@ -459,19 +470,19 @@ def control_one(
         # T_ref, with load transfer); then the slip loop alone (a floor kept on would switch on and off
         # at the target and, on a road wetter than believed, cycle)
         if lam_sf >= slip_ref:
-            stop_state[i, ST_FF_DONE_F] = 1.0
+            stop_state[i].feedforward_done_front = 1.0
         if lam_sr >= slip_ref:
-            stop_state[i, ST_FF_DONE_R] = 1.0
+            stop_state[i].feedforward_done_rear = 1.0
         ff_f, ff_r = holding_torque_of(
             mu_target, slip_ref, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g
         )
-        if stop_state[i, ST_FF_DONE_F] == 0.0:
+        if stop_state[i].feedforward_done_front == 0.0:
             bf = fmax(bf, ff_f)
-        if stop_state[i, ST_FF_DONE_R] == 0.0:
+        if stop_state[i].feedforward_done_rear == 0.0:
             br = fmax(br, ff_r)
     elif not emergency:
-        stop_state[i, ST_FF_DONE_F] = 0.0
-        stop_state[i, ST_FF_DONE_R] = 0.0
+        stop_state[i].feedforward_done_front = 0.0
+        stop_state[i].feedforward_done_rear = 0.0
     # road-friction estimate for a road wetter than believed (EMERGENCY): mu_est is the largest
     # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds emergency_slip_limit
     # (0.5: past the peak of every preset) the friction peak has been passed, and from then on to
@@ -482,15 +493,15 @@ def control_one(
     em_lim = par.emergency_slip_limit
     if em_lim > 0.0:
         if mode == CRUISE and not intervention:
-            stop_state[i, ST_EM] = 0.0
-            stop_state[i, ST_AMAX] = 0.0
+            stop_state[i].estimate_on = 0.0
+            stop_state[i].peak_decel_mps2 = 0.0
         elif emergency:
-            a_x = (v - stop_state[i, ST_V_PREV]) / dt  # measured deceleration (odometry), m/s^2
-            stop_state[i, ST_AMAX] = fmax(stop_state[i, ST_AMAX], -a_x)
+            a_x = (v - stop_state[i].speed_prev_mps) / dt  # measured deceleration (odometry), m/s^2
+            stop_state[i].peak_decel_mps2 = fmax(stop_state[i].peak_decel_mps2, -a_x)
             if lam_f > em_lim or lam_r > em_lim:
-                stop_state[i, ST_EM] = 1.0
-            if stop_state[i, ST_EM] != 0.0:
-                mu_est = fmin(stop_state[i, ST_AMAX] / g, mu_peak)
+                stop_state[i].estimate_on = 1.0
+            if stop_state[i].estimate_on != 0.0:
+                mu_est = fmin(stop_state[i].peak_decel_mps2 / g, mu_peak)
                 cap_f, cap_r = peak_torque_at_of(
                     mu_est,
                     par.weight_N,
@@ -510,8 +521,8 @@ def control_one(
         # road-friction estimate has engaged in EMERGENCY (the road is wetter than believed), it asks
         # for a fraction of mu_est instead of the believed friction (with the friction known: no effect)
         mu_base = mu_target
-        if em_lim > 0.0 and stop_state[i, ST_EM] != 0.0:
-            mu_base = fmin(mu_target, stop_state[i, ST_AMAX] / g)
+        if em_lim > 0.0 and stop_state[i].estimate_on != 0.0:
+            mu_base = fmin(mu_target, stop_state[i].peak_decel_mps2 / g)
         mu_stop = par.stop_decel_fraction * mu_base
         fzs_f = front_load_of(mu_stop, mu_stop, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
         bf = fzs_f * mu_stop * R
@@ -525,21 +536,21 @@ def control_one(
     lim = par.stop_slip_limit
     if mode == STOPPING and lim > 0.0:
         if lam_f > lim:
-            stop_state[i, ST_LIM_F] = 1.0
+            stop_state[i].limit_front = 1.0
         if lam_r > lim:
-            stop_state[i, ST_LIM_R] = 1.0
-        if stop_state[i, ST_LIM_F] != 0.0 or stop_state[i, ST_LIM_R] != 0.0:
-            a_x = (v - stop_state[i, ST_V_PREV]) / dt  # measured deceleration (odometry), m/s^2
+            stop_state[i].limit_rear = 1.0
+        if stop_state[i].limit_front != 0.0 or stop_state[i].limit_rear != 0.0:
+            a_x = (v - stop_state[i].speed_prev_mps) / dt  # measured deceleration (odometry), m/s^2
             mu_hat = max(-a_x, 0.0) / g
             fzh_f = front_load_of(mu_hat, mu_hat, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
-            if stop_state[i, ST_LIM_F] != 0.0:
+            if stop_state[i].limit_front != 0.0:
                 bf = fmin(
                     bf,
                     stopping_limit_torque_of(
                         lam_f, lim, v, fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
                     ),
                 )
-            if stop_state[i, ST_LIM_R] != 0.0:
+            if stop_state[i].limit_rear != 0.0:
                 br = fmin(
                     br,
                     stopping_limit_torque_of(
@@ -547,9 +558,9 @@ def control_one(
                     ),
                 )
     else:
-        stop_state[i, ST_LIM_F] = 0.0
-        stop_state[i, ST_LIM_R] = 0.0
-    stop_state[i, ST_V_PREV] = v
+        stop_state[i].limit_front = 0.0
+        stop_state[i].limit_rear = 0.0
+    stop_state[i].speed_prev_mps = v
     # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
     limit = par.pid_drive_limit_Nm if vd >= v else par.pid_brake_limit_Nm
     if intervention and vd >= v:
@@ -700,8 +711,8 @@ class AEBController:
         for name, value in row.items():
             par[name] = value
         self.supervisor_state = supervisor_state(self.n)  # sampled decision, dwell, intervention (in place)
-        self.stopping_state = np.zeros((self.n, STOPPING_STATE_COLUMNS))  # ST_* columns (in place)
-        self.stopping_state[:, ST_V_PREV] = v0  # a_x = 0 at the first sample
+        self.stopping_state = np.zeros(self.n, dtype=STOPPING_STATE_DTYPE)  # records, updated in place
+        self.stopping_state["speed_prev_mps"] = v0  # a_x = 0 at the first sample
         self.params = par
         if self.lqr is None:  # placeholders of the right types for the compiled kernel
             self._lqr_dummy = (

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 from .kernel_cache import njit
 
-from .supervisor import S_STAGE, S_TIMER
 
 #: The stages (``decision_stage`` in the per-step log while the controller is "none").
 UNAWARE, REACTING, BRAKING = 0, 1, 2
@@ -82,15 +81,15 @@ def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, stat
     """The driver's decision for vehicle ``i`` (the place of :func:`aeb.supervisor.supervise_held_one`).
 
     ``par``: the vehicle's record of :data:`aeb.controller.CONTROLLER_FIELDS`; ``state``: the
-    supervisor state (columns ``S_STAGE``, ``S_TIMER``, updated in place). Returns (threshold
+    supervisor state (its fields ``stage`` and ``timer_s``, updated in place). Returns (threshold
     [m], brake, |a_desired| [m/s^2], slip_control_ok, intervention, halt): the threshold is the
     gap at which the driver notices by TTC (notice_ttc_s max(closing, 0)); ``halt`` is True at
     the sample the brake is released at rest (the controller then sets its desired speed to 0).
     """
-    before = int(state[i, S_STAGE])
+    before = int(state[i].stage)
     stage, timer = driver_stage_of(
         before,
-        state[i, S_TIMER],
+        state[i].timer_s,
         v,
         gap,
         detected,
@@ -102,8 +101,8 @@ def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, stat
         par.driver_notice_ttc_s,
         par.driver_reaction_time_s,
     )
-    state[i, S_STAGE] = stage
-    state[i, S_TIMER] = timer
+    state[i].stage = stage
+    state[i].timer_s = timer
     brake = stage == BRAKING
     decel = par.driver_decel_mps2 if brake else 0.0
     closing = max(v - lead_speed, 0.0) if detected else 0.0

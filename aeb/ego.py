@@ -48,12 +48,12 @@ from .actuator import (
     feedback_command,
     feedback_ratio_of,
 )
-from .controller import CONTROLLER_FIELDS, ST_V_PREV, AEBController, control_one, controller_params, controller_tyre_of
+from .controller import CONTROLLER_FIELDS, AEBController, control_one, controller_params, controller_tyre_of
 from .integrator import newton_solve_forces, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
-from .supervisor import S_STAGE, supervisor_state
+from .supervisor import supervisor_state
 from .slip_lqr import GainSchedule, gain_schedule, restart_reference
 from .slip_predictor import (
     advance_beside,
@@ -480,7 +480,7 @@ def _advance_kernel(
             emergency = mode == EMERGENCY
             upf = upr = 0.0
             # the stopping brake's slip limit, once engaged, is slip control too (aeb.controller.stopping_limit_torque_of)
-            limiting = mode == STOPPING and (stop_state[i, 1] != 0.0 or stop_state[i, 2] != 0.0)
+            limiting = mode == STOPPING and (stop_state[i].limit_front != 0.0 or stop_state[i].limit_rear != 0.0)
             if fb_ratio > 0.0 and (
                 emergency or limiting
             ):  # slip control: actuator-state feedback on the predicted torque
@@ -643,7 +643,7 @@ def _advance_kernel(
                     cdr,
                     fz_f,
                     fz_r,
-                    sup_state[i, S_STAGE],
+                    sup_state[i].stage,
                 )
                 for c in range(len(row)):
                     log[c, k, i] = row[c]
@@ -942,7 +942,7 @@ class Ego:
         reg.active[i] = False
         ctl.supervisor_state[i] = supervisor_state(1)[0]
         ctl.stopping_state[i] = 0.0
-        ctl.stopping_state[i, ST_V_PREV] = initial_speed_mps
+        ctl.stopping_state["speed_prev_mps"][i] = initial_speed_mps
         self._speed_ref[i] = 0.0
         self._engaged[i] = False
         self.sensor.reset_vehicle(i, config.sensor, rng)

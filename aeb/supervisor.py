@@ -65,21 +65,29 @@ def supervise_one(v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, re
     return thr, brake, decel, v > min_speed_mps
 
 
-#: Columns of the supervisor's timing state (one row per vehicle, float64), see
+#: The supervisor's timing state, one record per vehicle (all float64), see
 #: :func:`supervise_held_one` and :class:`aeb.params.SupervisorParams`. The last two are the
-#: baseline decision layers' (unused by the paper's rule): ``S_STAGE`` the stage (the TTC
-#: AEB's, :mod:`aeb.ttc_aeb`, or the driver's, :mod:`aeb.driver`; 0 = none) and ``S_TIMER``
-#: the driver's time since noticing the threat [s].
-(S_COUNTDOWN, S_THRESHOLD, S_BRAKE, S_DECEL, S_OK, S_BRAKE_TIME, S_RELEASE_TIME, S_INTERVENTION, S_STAGE, S_TIMER) = (
-    range(10)
+#: baseline decision layers' (unused by the paper's rule).
+SUPERVISOR_STATE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("countdown", "ego steps to the next sample (<= 0: a sample is due)"),
+    ("threshold_m", "the held threshold of eq. (2.2.1.1.2) [m]"),
+    ("brake", "1 while the held decision is to brake"),
+    ("decel_mps2", "the held |a_desired| [m/s^2]"),
+    ("slip_control_ok", "1 while slip control may act (above min_speed_mps)"),
+    ("brake_time_s", "how long the braking decision has lasted [s]"),
+    ("release_time_s", "how long since the supervisor let go [s] (inf: never braked)"),
+    ("intervention", "1 during an AEB intervention (no drive torque)"),
+    ("stage", "the baselines' stage (the TTC AEB's, aeb.ttc_aeb, or the driver's, aeb.driver; 0 = none)"),
+    ("timer_s", "the driver's time since noticing the threat [s]"),
 )
-N_SUPERVISOR_STATE = 10
+SUPERVISOR_STATE_DTYPE = np.dtype([(name, np.float64) for name, _ in SUPERVISOR_STATE_FIELDS])
 
 
 def supervisor_state(n: int) -> np.ndarray:
-    """A fresh timing state for ``n`` vehicles: a sample is due, no braking, no intervention."""
-    st = np.zeros((n, N_SUPERVISOR_STATE))
-    st[:, S_RELEASE_TIME] = np.inf
+    """A fresh timing state for ``n`` vehicles (records of :data:`SUPERVISOR_STATE_DTYPE`): a
+    sample is due, no braking, no intervention."""
+    st = np.zeros(n, dtype=SUPERVISOR_STATE_DTYPE)
+    st["release_time_s"] = np.inf
     return st
 
 
@@ -111,42 +119,48 @@ def supervise_held_one(
     With sample_steps = 1 and hysteresis = dwell = 0 this is :func:`supervise_one`
     exactly (the paper).
 
-    Updates ``state[i]`` (columns ``S_*``). Returns (threshold [m], brake, |a_desired|
+    Updates the record ``state[i]`` (:data:`SUPERVISOR_STATE_DTYPE`). Returns (threshold [m], brake, |a_desired|
     [m/s^2], slip_control_ok, intervention): ``intervention`` is True from a braking
     decision until the rule has let go for at least ``intervention_end_s`` with no AEB
     target reported (``detected`` False: no leader, or one that is no threat, e.g.
     slower than the ego no more). With intervention_end_s = 0 it is True only while
     braking (the paper: nothing outlasts the braking decision).
     """
-    if state[i, S_COUNTDOWN] <= 0.0:
+    if state[i].countdown <= 0.0:
         thr, brake, decel, ok = supervise_one(
             v, gap, detected, mu_peak, margin_m, min_speed_mps, g_mps2, reaction_time_s
         )
-        held = state[i, S_BRAKE] != 0.0
+        held = state[i].brake != 0.0
         if held and not brake:
             # times are sums of dt: compared half a step early so rounding cannot add a step
-            keep = (detected and gap <= thr + hysteresis_m) or state[i, S_BRAKE_TIME] < min_dwell_s - 0.5 * dt
+            keep = (detected and gap <= thr + hysteresis_m) or state[i].brake_time_s < min_dwell_s - 0.5 * dt
             if keep:
                 brake = True
                 decel = mu_peak * g_mps2  # eq. (2.2.1.1.3), as when braking
         if brake and not held:
-            state[i, S_BRAKE_TIME] = 0.0
-        state[i, S_THRESHOLD] = thr
-        state[i, S_BRAKE] = 1.0 if brake else 0.0
-        state[i, S_DECEL] = decel
-        state[i, S_OK] = 1.0 if ok else 0.0
-        state[i, S_COUNTDOWN] = sample_steps
-    state[i, S_COUNTDOWN] -= 1.0
-    brake = state[i, S_BRAKE] != 0.0
+            state[i].brake_time_s = 0.0
+        state[i].threshold_m = thr
+        state[i].brake = 1.0 if brake else 0.0
+        state[i].decel_mps2 = decel
+        state[i].slip_control_ok = 1.0 if ok else 0.0
+        state[i].countdown = sample_steps
+    state[i].countdown -= 1.0
+    brake = state[i].brake != 0.0
     if brake:
-        state[i, S_BRAKE_TIME] += dt
-        state[i, S_RELEASE_TIME] = 0.0
-        state[i, S_INTERVENTION] = 1.0
-    else:  # S_RELEASE_TIME: time let go before this step
-        if intervention_end_s == 0.0 or (state[i, S_RELEASE_TIME] >= intervention_end_s - 0.5 * dt and not detected):
-            state[i, S_INTERVENTION] = 0.0
-        state[i, S_RELEASE_TIME] += dt
-    return (state[i, S_THRESHOLD], brake, state[i, S_DECEL], state[i, S_OK] != 0.0, state[i, S_INTERVENTION] != 0.0)
+        state[i].brake_time_s += dt
+        state[i].release_time_s = 0.0
+        state[i].intervention = 1.0
+    else:  # release_time_s: time let go before this step
+        if intervention_end_s == 0.0 or (state[i].release_time_s >= intervention_end_s - 0.5 * dt and not detected):
+            state[i].intervention = 0.0
+        state[i].release_time_s += dt
+    return (
+        state[i].threshold_m,
+        brake,
+        state[i].decel_mps2,
+        state[i].slip_control_ok != 0.0,
+        state[i].intervention != 0.0,
+    )
 
 
 @njit(cache=True)

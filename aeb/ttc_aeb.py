@@ -27,7 +27,6 @@ from __future__ import annotations
 
 from .kernel_cache import njit
 
-from .supervisor import S_STAGE
 
 #: The stages (``decision_stage`` in the per-step log while the controller is "ttc").
 NONE, FCW, PB1, PB2, FB = 0, 1, 2, 3, 4
@@ -104,13 +103,13 @@ def ttc_decide_one(i, v, gap, detected, lead_speed, par, state):
     """The TTC AEB's decision for vehicle ``i`` (the place of :func:`aeb.supervisor.supervise_held_one`).
 
     ``par``: the vehicle's record of :data:`aeb.controller.CONTROLLER_FIELDS`; ``state``: the
-    supervisor state, whose column ``S_STAGE`` holds the stage (updated in place). Returns
+    supervisor state, whose field ``stage`` holds the stage (updated in place). Returns
     (threshold [m], brake, |a_desired| [m/s^2], slip_control_ok, intervention, halt): the
     threshold is the gap at which PB1 starts at the current closing speed (d_0 + max(closing, 0) t_PB1);
     ``halt`` is True at the sample a braking stage resets (the ego is at rest: the controller
     then sets its desired speed to 0, so the speed regulator holds the car).
     """
-    before = int(state[i, S_STAGE])
+    before = int(state[i].stage)
     stage = ttc_stage_of(
         before,
         v,
@@ -126,7 +125,7 @@ def ttc_decide_one(i, v, gap, detected, lead_speed, par, state):
         par.ttc_brake_lag_s,
         par.ttc_reset_speed_mps,
     )
-    state[i, S_STAGE] = stage
+    state[i].stage = stage
     brake = stage >= PB1
     decel = stage_decel_of(stage, par.ttc_pb1_decel_mps2, par.ttc_pb2_decel_mps2, par.ttc_fb_decel_mps2)
     closing = max(v - lead_speed, 0.0) if detected else 0.0

@@ -17,7 +17,7 @@ from aeb.ego import Ego
 from aeb.params import EgoConfig, SupervisorParams
 from aeb.recorder import Recorder
 from aeb.slip_lqr import gain_schedule
-from aeb.supervisor import S_BRAKE, supervise_held_one, supervise_one, supervisor_state
+from aeb.supervisor import supervise_held_one, supervise_one, supervisor_state
 from analysis.chatter import chatter_metrics, intervention_window
 from cosim.run import ego_config, trace_frame
 
@@ -140,7 +140,7 @@ def test_intervention_ends_after_release_with_no_target() -> None:
     out = held(p, dt, [(v, math.inf, False)] * 1100, st)
     interv = np.array([o[4] for o in out])
     assert interv[:1000].all() and not interv[1000:].any()  # exactly 1 s of release
-    assert st[0, S_BRAKE] == 0.0
+    assert st[0]["brake"] == 0.0
 
 
 def test_sample_time_must_be_a_whole_number_of_steps() -> None:
