@@ -105,6 +105,18 @@ LOG_COLUMNS = (
     "normal_load_rear_N",
     "decision_stage",
 )
+#: The inputs of one outer step, one record per vehicle (all float64), written by :meth:`Ego.advance`
+#: and :meth:`Ego.advance_one` and read by name in the kernel.
+INPUT_FIELDS: tuple[tuple[str, str], ...] = (
+    ("lead_rear_m", "the leader's rear bumper [m] (on the ego's axis)"),
+    ("lead_speed_mps", "the leader's speed [m/s]"),
+    ("lead_accel_mps2", "the leader's acceleration [m/s^2]"),
+    ("leader_detected", "1 if there is a leader"),
+    ("aeb_target", "1 if it is an AEB target"),
+    ("driver_speed_mps", "the driver's speed command [m/s] (NaN: none)"),
+)
+INPUT_NAMES = tuple(name for name, _ in INPUT_FIELDS)
+INPUT_DTYPE = np.dtype([(name, np.float64) for name in INPUT_NAMES])
 _LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8, "decision_stage": np.int8}
 _N_LOG = len(LOG_COLUMNS)
 _PY_SCALARS = {float, int, bool}
@@ -236,9 +248,9 @@ def _advance_kernel(
 ):
     """``K`` substeps of ``h`` seconds for every active vehicle; see :meth:`Ego.advance` for the physics.
 
-    ``inp`` (6, n) holds this outer step's inputs: leader rear bumper [m], speed [m/s],
-    acceleration [m/s^2], detected (1/0), AEB target (1/0), driver speed command
-    [m/s] (NaN: none). ``par`` (n,) records of :data:`EGO_DTYPE`: each vehicle's
+    ``inp`` (n,) records of :data:`INPUT_DTYPE`: this outer step's inputs (leader rear bumper [m],
+    speed [m/s], acceleration [m/s^2], detected (1/0), AEB target (1/0), driver speed command
+    [m/s] (NaN: none)). ``par`` (n,) records of :data:`EGO_DTYPE`: each vehicle's
     controller, plant, brake and sensor parameters, by name. Updates in place the plant
     state (x, v, w), the Newton predictor (inc_v, inc_w, has_inc), the step counters, the
     brake chain (:mod:`aeb.actuator`), sensor and controller state, has_braked,
@@ -356,10 +368,10 @@ def _advance_kernel(
         gains_i, slips_i, speeds_i = gains[sch], slips[sch], speeds[sch]
         gap_std, speed_std, dropout_p, latency_steps = s_gap_std[i], s_speed_std[i], s_dropout[i], s_latency[i]
         steps0 = steps[i]
-        lx, lv, la = inp[0, i], inp[1, i], inp[2, i]
-        det = inp[3, i] != 0.0
-        target = inp[4, i] != 0.0
-        driver = inp[5, i]
+        lx, lv, la = inp[i].lead_rear_m, inp[i].lead_speed_mps, inp[i].lead_accel_mps2
+        det = inp[i].leader_detected != 0.0
+        target = inp[i].aeb_target != 0.0
+        driver = inp[i].driver_speed_mps
         # time until the leader would stop at this acceleration (inf if not braking)
         t_stop = lv / max(-la, 1e-12) if la < 0.0 else np.inf
         gap_min = np.inf
@@ -879,7 +891,7 @@ class Ego:
         self.predictor = fresh_predictor(n)  # the slip controllers' view one dead time ahead (aeb.slip_predictor)
         self._inc_v = np.zeros(n)  # Newton predictor, updated in place by the kernel
         self._inc_w = np.zeros((n, 2))
-        self._inputs = np.empty((6, n))
+        self._inputs = np.empty(n, dtype=INPUT_DTYPE)
         self._no_log = np.empty((_N_LOG, 0, 0))
         self._last_duration: float | None = None
         self._last_K = 0
@@ -1127,9 +1139,10 @@ class Ego:
         pre, mid, post = self._kernel_args()
         out = np.empty((2, 1))
         self._one_out, self._one_accel = out, out[0]
-        # the (6, 1) inputs, flat; the ignore: an ndarray has the buffer protocol, but numpy's stubs
-        # declare its __buffer__ (PEP 688) only for Python >= 3.12, so for 3.10 it is no "Buffer"
-        self._one_inputs = memoryview(self._inputs).cast("B").cast("d")  # type: ignore[arg-type]
+        # the one vehicle's input record as its six float64s, in INPUT_FIELDS order; the ignore: an
+        # ndarray has the buffer protocol, but numpy's stubs declare its __buffer__ (PEP 688) only
+        # for Python >= 3.12, so for 3.10 it is no "Buffer"
+        self._one_inputs = memoryview(self._inputs.view(np.float64))  # type: ignore[arg-type]
         self._one_rearm = self.rearm_s
         self._one_call = (
             K,
@@ -1189,7 +1202,7 @@ class Ego:
         else:
             K = self.substeps_for(duration_s)
             self._last_duration, self._last_K = duration_s, K
-        inp = self._inputs  # (6, n), rewritten every call
+        inp = self._inputs  # records of INPUT_DTYPE, rewritten every call
         vals = (
             lead_rear_pos_m,
             lead_speed_mps,
@@ -1199,10 +1212,10 @@ class Ego:
             np.nan if driver_speed_mps is None else driver_speed_mps,
         )
         if n == 1 and {type(a) for a in vals} <= _PY_SCALARS:  # one vehicle, plain numbers (co-simulation)
-            inp[:, 0] = vals
+            inp[0] = vals
         else:
-            for row, a in enumerate(vals):
-                inp[row] = a
+            for name, a in zip(INPUT_NAMES, vals):
+                inp[name] = a
         s = self.state  # copied: a state handed out stays as it was
         x = np.array(s.position_m, dtype=float, order="C")
         v = np.array(s.speed_mps, dtype=float, order="C")
