@@ -33,31 +33,6 @@ class Declared:
     hi_open: bool = False
     kind: str = "float"
 
-    def admits(self, value: Any) -> bool:
-        """Whether ``value`` is of the kind and within the range."""
-        if self.kind == "bool":
-            return isinstance(value, bool)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return False
-        v = float(value)
-        if not math.isfinite(v) or (self.kind == "int" and not v.is_integer()):
-            return False
-        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
-            return False
-        return not (self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi))
-
-    def range_text(self) -> str:
-        """The range as a scenario error states it, e.g. "a number >= 0.0 and <= 1.0"."""
-        if self.kind == "bool":
-            return "true or false"
-        parts = []
-        if self.lo is not None:
-            parts.append(f"{'>' if self.lo_open else '>='} {self.lo}")
-        if self.hi is not None:
-            parts.append(f"{'<' if self.hi_open else '<='} {self.hi}")
-        kind = "an integer" if self.kind == "int" else "a number"
-        return f"{kind} {' and '.join(parts)}".strip()
-
 
 def check_range(
     name: str,

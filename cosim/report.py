@@ -57,14 +57,11 @@ class Section:
         import matplotlib.pyplot as plt
 
         # drawn FIGURE_PX wide whatever its size in inches, so that every chart fills the page alike:
-        # the tight box crops (or widens, for a legend outside) by a few %, so measure it once first
-        dpi = FIGURE_PX / fig.get_size_inches()[0]
+        # the dpi from the tight box's width (it crops, or widens for a legend outside, by a few %)
+        box = fig.get_tightbbox(fig.canvas.get_renderer())
+        dpi = FIGURE_PX / (box.width + 2 * plt.rcParams["savefig.pad_inches"])
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-        width = int.from_bytes(buf.getvalue()[16:20], "big")  # the PNG's IHDR width
-        if abs(width - FIGURE_PX) > 2:
-            buf = io.BytesIO()
-            fig.savefig(buf, format="png", dpi=dpi * FIGURE_PX / width, bbox_inches="tight")
         plt.close(fig)
         self.image(buf.getvalue(), caption)
 

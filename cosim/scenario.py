@@ -48,7 +48,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from aeb.declared import declarations
+from aeb.declared import declarations, defaults
 from aeb.params import (
     CONTROLLERS,
     EGO_STEP_MAX_S,
@@ -129,7 +129,7 @@ def sets(record: type, name: str, *, to_si: float | None = None, unit: str | Non
     ``to_si``: a key in other units than the parameter's (km/h for m/s) is multiplied by this,
     and its bounds and default divided."""
     d = declarations(record)[name]
-    default = REALISTIC.get(record, {}).get(name, record.__dataclass_fields__[name].default)
+    default = REALISTIC.get(record, {}).get(name, defaults(record)[name])
 
     def scaled(v):
         return v if v is None or to_si is None else round(v / to_si, 9)
@@ -145,7 +145,7 @@ def sets(record: type, name: str, *, to_si: float | None = None, unit: str | Non
         "meaning": d.meaning,
         "sets": (record, name, to_si),
     }
-    return field(default=scaled(default) if d.kind != "bool" else default, metadata=meta)
+    return field(default=scaled(default), metadata=meta)
 
 
 def aeb_values(section) -> dict[type, dict[str, Any]]:
@@ -168,7 +168,7 @@ def paper_values(section: type) -> dict[str, Any]:
     for f in fields(section):
         target = f.metadata.get("sets")
         if target is not None and target[1] in REALISTIC.get(target[0], {}):
-            out[f.name] = target[0].__dataclass_fields__[target[1]].default
+            out[f.name] = defaults(target[0])[target[1]]
     return out
 
 

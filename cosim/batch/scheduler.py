@@ -247,7 +247,7 @@ def _run_locked(
         try:
             for rows in rows_iter:
                 bar.update(*sink.take(rows))
-                if sink.buffer and (time.monotonic() - sink.t_flush >= flush_s or len(sink.buffer) >= part_rows):
+                if sink.due(flush_s, part_rows):
                     sink.flush()
             sink.flush()
         finally:
@@ -331,6 +331,10 @@ class _RowSink:
             self.left[k[0]] -= 1
             finished += self.left[k[0]] == 0
         return finished, failed, collisions
+
+    def due(self, flush_s: float, part_rows: int) -> bool:
+        """Whether the buffered rows should be written: they waited ``flush_s`` or number ``part_rows``."""
+        return bool(self.buffer) and (time.monotonic() - self.t_flush >= flush_s or len(self.buffer) >= part_rows)
 
     def flush(self) -> None:
         """Write the buffered rows as one part (if any)."""
