@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 from .kernel_cache import njit
+from .numerics import FieldView
 from .params import REALISTIC, ActuatorParams
 
 
@@ -132,57 +133,75 @@ def equivalent_delay_s(dead_time_s: float, lag_s: float, rate_limit_Nmps: float,
     return dead_time_s + lag_s + ramp
 
 
+#: The brake chain's state per vehicle (one record each, updated in place by the kernels); the
+#: commands inside the dead time are a separate ring buffer (n, N, 2) of N = dead-time steps.
+BRAKE_STATE_DTYPE = np.dtype(
+    [
+        ("torque_Nm", np.float64, (2,)),  # applied torque T per axle (front, rear) [N m]
+        ("held_Nm", np.float64, (2,)),  # the lag's input u (after the rate limit) [N m]
+        ("pred_torque_Nm", np.float64, (2,)),  # T once every buffered command has acted [N m]
+        ("pred_held_Nm", np.float64, (2,)),  # u then [N m] (all zero: at rest)
+    ]
+)
+
+
 @njit(cache=True, inline="always")
-def actuator_one(i, axle, command_Nm, slot, dead_steps, rate_step_Nm, lag_gain, buf, held, torque):
+def actuator_one(i, axle, command_Nm, slot, dead_steps, rate_step_Nm, lag_gain, buf, chain):
     """One ego step of one axle's brake chain; returns the applied torque T(t + h) [N m].
 
     ``slot`` = (step count) % dead_steps is the ring-buffer cell of the oldest command;
     ``rate_step_Nm`` = r h (0: no limit); ``lag_gain`` = 1 - exp(-h / tau) (1: no lag).
-    Updates ``buf`` (n, N, 2), ``held`` (n, 2, the lag's input u) and ``torque`` (n, 2).
+    Updates ``buf`` (n, N, 2) and the record ``chain[i]`` (:data:`BRAKE_STATE_DTYPE`: the
+    lag's input u and the applied torque).
     """
+    held = chain[i].held_Nm
+    torque = chain[i].torque_Nm
     if dead_steps > 0:  # dead time: the command of Td ago comes out
         c = buf[i, slot, axle]
         buf[i, slot, axle] = command_Nm
     else:
         c = command_Nm
     if rate_step_Nm > 0.0:  # rate limit on the lag's input
-        u0 = held[i, axle]
+        u0 = held[axle]
         c = u0 + min(max(c - u0, -rate_step_Nm), rate_step_Nm)
-    held[i, axle] = c
+    held[axle] = c
     if lag_gain < 1.0:  # exact first-order lag, u held over the step
-        torque[i, axle] = lag_update(torque[i, axle], c, lag_gain)
+        torque[axle] = lag_update(torque[axle], c, lag_gain)
     else:
-        torque[i, axle] = c
-    return torque[i, axle]
+        torque[axle] = c
+    return torque[axle]
 
 
 @njit(cache=True, inline="always")
-def advance_prediction(i, axle, command_Nm, rate_step_Nm, lag_gain, pred_held, pred_torque):
+def advance_prediction(i, axle, command_Nm, rate_step_Nm, lag_gain, chain):
     """Carry the dead-time prediction of :func:`predicted_state` one step on, with the command
     just put into the dead-time buffer: the chain's rate limit and lag applied to it from the
     last prediction. The prediction is the chain run over the buffered commands from the
     present state; one step later the present state has taken the oldest of them, and the
     newest has joined: the same commands in the same order, so the same floating-point
     operations as :func:`predicted_state`, at one step per ego step instead of ``dead_steps``.
+    Updates ``chain[i]``'s ``pred_held_Nm`` and ``pred_torque_Nm``.
     """
+    pred_held = chain[i].pred_held_Nm
+    pred_torque = chain[i].pred_torque_Nm
     c = command_Nm
     if rate_step_Nm > 0.0:
-        u0 = pred_held[i, axle]
+        u0 = pred_held[axle]
         c = u0 + min(max(c - u0, -rate_step_Nm), rate_step_Nm)
-    pred_held[i, axle] = c
+    pred_held[axle] = c
     if lag_gain < 1.0:
-        pred_torque[i, axle] = lag_update(pred_torque[i, axle], c, lag_gain)
+        pred_torque[axle] = lag_update(pred_torque[axle], c, lag_gain)
     else:
-        pred_torque[i, axle] = c
+        pred_torque[axle] = c
 
 
 @njit(cache=True, inline="always")
-def predicted_state(i, axle, slot, dead_steps, rate_step_Nm, lag_gain, buf, held, torque):
+def predicted_state(i, axle, slot, dead_steps, rate_step_Nm, lag_gain, buf, chain):
     """(T, u) [N m] when a command issued now starts to act: the chain run over the
     ``dead_steps`` commands already in the buffer (a Smith-type predictor with the exact
     actuator model); the present state when there is no dead time."""
-    T = torque[i, axle]
-    u = held[i, axle]
+    T = chain[i].torque_Nm[axle]
+    u = chain[i].held_Nm[axle]
     for j in range(dead_steps):
         c = buf[i, (slot + j) % dead_steps, axle]
         if rate_step_Nm > 0.0:
@@ -258,10 +277,17 @@ class BrakeActuator:
     n : batch size
     step_s : ego step h [s], > 0
 
-    State (numpy arrays, updated in place by the ego kernel): ``torque_Nm`` (n, 2)
-    applied torque, ``held_Nm`` (n, 2) the lag's input u, ``buffer_Nm`` (n, N, 2) the
-    commands in the dead time; ``count`` the steps taken (the ring index).
+    State (updated in place by the ego kernel): :attr:`state`, one record per vehicle
+    (:data:`BRAKE_STATE_DTYPE`), with the views ``torque_Nm`` (n, 2) applied torque, ``held_Nm``
+    (n, 2) the lag's input u, ``pred_torque_Nm``, ``pred_held_Nm`` (n, 2) their prediction once
+    the dead time has passed; ``buffer_Nm`` (n, N, 2) the commands in the dead time; ``count``
+    the steps taken (the ring index).
     """
+
+    torque_Nm = FieldView("torque_Nm", "(n, 2) applied torque [N m]")
+    held_Nm = FieldView("held_Nm", "(n, 2) the lag's input u [N m]")
+    pred_torque_Nm = FieldView("pred_torque_Nm", "(n, 2) T once every buffered command has acted [N m]")
+    pred_held_Nm = FieldView("pred_held_Nm", "(n, 2) u then [N m]")
 
     def __init__(self, dead_time_s: float, rate_limit_Nmps: float, lag_s: float, n: int, step_s: float) -> None:
         for name, val in (("dead_time_s", dead_time_s), ("rate_limit_Nmps", rate_limit_Nmps)):
@@ -271,12 +297,9 @@ class BrakeActuator:
         self.step_s = float(step_s)
         self.dead_steps = dead_steps_of(dead_time_s, step_s)
         self.rate_step_Nm = float(rate_limit_Nmps) * self.step_s
-        self.torque_Nm = self.lag.torque_Nm
-        self.held_Nm = np.zeros((n, 2))
+        self.state = np.zeros(n, dtype=BRAKE_STATE_DTYPE)
+        self.lag.torque_Nm = self.torque_Nm  # the chain's lag works on the chain's torque
         self.buffer_Nm = np.zeros((n, max(self.dead_steps, 1), 2))
-        # (T, u) once every buffered command has acted (:func:`advance_prediction`); all zero = at rest
-        self.pred_torque_Nm = np.zeros((n, 2))
-        self.pred_held_Nm = np.zeros((n, 2))
         self.count = 0
 
     @property
@@ -293,15 +316,14 @@ class BrakeActuator:
             self.rate_step_Nm,
             self.lag.gain,
             self.buffer_Nm,
-            self.held_Nm,
-            self.torque_Nm,
+            self.state,
         )
         self.count += 1
         return self.torque_Nm.copy()
 
 
 @njit(cache=True)
-def _apply_batch(cmd, slot, dead_steps, rate_step, gain, buf, held, torque):
+def _apply_batch(cmd, slot, dead_steps, rate_step, gain, buf, chain):
     for i in range(cmd.shape[0]):
         for axle in range(2):
-            actuator_one(i, axle, cmd[i, axle], slot, dead_steps, rate_step, gain, buf, held, torque)
+            actuator_one(i, axle, cmd[i, axle], slot, dead_steps, rate_step, gain, buf, chain)

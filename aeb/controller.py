@@ -66,7 +66,7 @@ from .numerics import fmax, fmin, same_bits, vec
 from .actuator import feedback_ratio_of
 from .driver import driver_decide_one
 from .params import DECISION_KIND, EgoConfig
-from .slip_lqr import GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_torque_one
+from .slip_lqr import LQR_STATE_DTYPE, GainSchedule, ScheduledLQRSlipControl, gain_schedule, lqr_torque_one
 from .slip_smc import smc_torque_of
 from .speed_regulator import SpeedRegulator, desired_speed_step, driver_desired_speed, load_shares, pid_torque_one
 from .supervisor import supervise_held_one, supervisor_state
@@ -329,14 +329,9 @@ def control_one(
     driver_speed,
     dt,
     par,
-    desired,
-    integral,
-    derivative,
-    prev_error,
-    pid_active,
+    pid,
     use_lqr,
-    speed_ref,
-    engaged,
+    lqr,
     gains,
     slips,
     speeds,
@@ -352,12 +347,14 @@ def control_one(
 
     Inputs are what the controller measures: speed ``v`` [m/s], wheel speeds [rad/s],
     gap [m], detection, and the driver's speed command [m/s] (NaN: none). Updates the
-    state arrays at ``i`` (desired speed, PID, LQR reference, the supervisor's timing
-    state ``sup_state``, see :func:`aeb.supervisor.supervise_held_one`). The
+    records at ``i`` of the speed regulator ``pid`` (:data:`aeb.speed_regulator.PID_STATE_DTYPE`:
+    desired speed and PID), the LQR ``lqr`` (:data:`aeb.slip_lqr.LQR_STATE_DTYPE`), the
+    supervisor's timing state ``sup_state`` (:func:`aeb.supervisor.supervise_held_one`) and
+    ``stop_state`` (:data:`STOPPING_STATE_DTYPE`). The
     supervisor's decision is sampled and held as ``SupervisorParams`` says; during an
-    AEB intervention the PID regulator never drives (drive limit 0). ``stop_state`` (n, 3)
-    holds the last sampled speed (for the measured deceleration a_x = (V - V_prev) / dt
-    [m/s^2]) and whether the stopping brake's slip limit is engaged per axle. Returns
+    AEB intervention the PID regulator never drives (drive limit 0). ``stop_state`` holds
+    the last sampled speed (for the measured deceleration a_x = (V - V_prev) / dt [m/s^2])
+    and whether the stopping brake's slip limit is engaged per axle. Returns
     (brake_f, brake_r, drive_f, drive_r [N m], mode, threshold [m], |a_desired| [m/s^2],
     desired speed [m/s], slip target (NaN outside EMERGENCY), measured slip f, r).
 
@@ -407,11 +404,11 @@ def control_one(
                 i, v, gap, detected, lead_speed, lead_accel, dt, par, sup_state
             )
         if halt:  # the baseline let go at rest: the speed regulator holds the car there
-            desired[i] = 0.0
+            pid[i].desired_speed_mps = 0.0
     mode = mode_of(brake, ok)  # 2.
-    vd = desired_speed_step(desired[i], decel, dt)  # 3. eq. (2.2.1.2.1)
+    vd = desired_speed_step(pid[i].desired_speed_mps, decel, dt)  # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par.resume_accel_mps2, dt)
-    desired[i] = vd
+    pid[i].desired_speed_mps = vd
     # measured slip, modelled friction, loads and forces (the controller's own tyre model)
     lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre
     # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
@@ -440,8 +437,7 @@ def control_one(
             slip_ref,
             emergency,
             dt,
-            speed_ref,
-            engaged,
+            lqr,
             gains,
             slips,
             speeds,
@@ -576,10 +572,7 @@ def control_one(
         par.ki,
         par.kd,
         par.pid_filter_N,
-        integral,
-        derivative,
-        prev_error,
-        pid_active,
+        pid,
     )
     if mode == CRUISE:
         k_f, k_r = load_shares(fz_f, fz_r)
@@ -610,14 +603,9 @@ def _control_batch(
     lead_accel,
     dt,
     par,
-    desired,
-    integral,
-    derivative,
-    prev_error,
-    pid_active,
+    pid,
     use_lqr,
-    speed_ref,
-    engaged,
+    lqr,
     gains,
     slips,
     speeds,
@@ -658,14 +646,9 @@ def _control_batch(
             driver[i],
             dt,
             par[i],
-            desired,
-            integral,
-            derivative,
-            prev_error,
-            pid_active,
+            pid,
             use_lqr,
-            speed_ref,
-            engaged,
+            lqr,
             gains,
             slips,
             speeds,
@@ -716,8 +699,7 @@ class AEBController:
         self.params = par
         if self.lqr is None:  # placeholders of the right types for the compiled kernel
             self._lqr_dummy = (
-                np.zeros((self.n, 2)),
-                np.zeros(self.n, dtype=bool),
+                np.zeros(self.n, dtype=LQR_STATE_DTYPE),
                 np.zeros((2, 2, 2, 2)),
                 np.array([0.0, 1.0]),
                 np.array([0.0, 1.0]),
@@ -731,8 +713,7 @@ class AEBController:
             sch = self.lqr.schedule
             lqr = (
                 True,
-                self.lqr.speed_ref_mps,
-                self.lqr.engaged,
+                self.lqr.state,
                 sch.gains,
                 sch.slips,
                 sch.speeds_mps,
@@ -740,11 +721,7 @@ class AEBController:
             )
         else:
             lqr = (False,) + self._lqr_dummy
-        return (
-            (self.params, r.desired_speed_mps, r.integral, r.derivative, r.prev_error, r.active)
-            + lqr
-            + (self.supervisor_state, self.stopping_state)
-        )
+        return (self.params, r.state) + lqr + (self.supervisor_state, self.stopping_state)
 
     def step(
         self,

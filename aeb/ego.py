@@ -34,13 +34,15 @@ the sensor's own order (:meth:`aeb.sensor.LeadSensor.draw`).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from collections.abc import Callable
 
 import numpy as np
 from .kernel_cache import njit
 
-from .numerics import borrowed, fmin, same_bits
+from .numerics import FieldView, borrowed, fmin, same_bits
 from .actuator import (
+    BRAKE_STATE_DTYPE,
     BrakeActuator,
     actuator_one,
     advance_prediction,
@@ -54,7 +56,7 @@ from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
 from .supervisor import supervisor_state
-from .slip_lqr import GainSchedule, gain_schedule, restart_reference
+from .slip_lqr import LQR_STATE_DTYPE, GainSchedule, gain_schedule, restart_reference
 from .slip_predictor import (
     advance_beside,
     advance_predicted,
@@ -118,7 +120,9 @@ INPUT_FIELDS: tuple[tuple[str, str], ...] = (
 INPUT_NAMES = tuple(name for name, _ in INPUT_FIELDS)
 INPUT_DTYPE = np.dtype([(name, np.float64) for name in INPUT_NAMES])
 _LOG_DTYPES = {"leader_detected": bool, "aeb_target": bool, "mode": np.int8, "decision_stage": np.int8}
-_N_LOG = len(LOG_COLUMNS)
+#: One row of the log per substep and vehicle: the fields of LOG_COLUMNS, all float64 (the kernel
+#: writes them by name; :meth:`Ego.advance` hands the block to the Recorder column by column).
+LOG_DTYPE = np.dtype([(name, np.float64) for name in LOG_COLUMNS])
 _PY_SCALARS = {float, int, bool}
 _MAX_ITER = 25  # Newton iterations per step (aeb.integrator.backward_euler_step's default)
 _MAX_SPLIT = 8  # a step whose Newton solve does not converge is retried in 2, 4, 8 equal parts
@@ -193,170 +197,70 @@ def fresh_outcome(acc: np.ndarray) -> None:
     acc["min_thw_s"] = np.inf
 
 
+#: The plant's state per vehicle (one record each, updated in place by the kernel), with the
+#: vehicle's clock and diagnostics and the outputs of the last kernel call.
+PLANT_STATE_DTYPE = np.dtype(
+    [
+        ("position_m", np.float64),  # front bumper [m]
+        ("speed_mps", np.float64),  # V [m/s]
+        ("wheel_speed_radps", np.float64, (2,)),  # omega (front, rear) [rad/s]
+        ("newton_step_known", np.bool_),  # the Newton predictor has the last step's increment
+        ("newton_step_speed_mps", np.float64),  # that increment of V [m/s]
+        ("newton_step_wheel_radps", np.float64, (2,)),  # and of omega [rad/s]
+        ("steps", np.int64),  # ego steps taken (the vehicle's own clock)
+        ("has_braked", np.bool_),  # any AEB braking so far
+        ("unconverged_steps", np.int64),  # Newton diagnostics: steps that did not converge
+        ("accel_mps2", np.float64),  # the last step's acceleration (dynamics, before a snap to rest) [m/s^2]
+        ("min_gap_m", np.float64),  # the smallest gap at the substeps of the last call [m]
+    ]
+)
+
+#: Every block's state, as the kernel takes it: records per vehicle (plant: :data:`PLANT_STATE_DTYPE`;
+#: brake: :data:`aeb.actuator.BRAKE_STATE_DTYPE`; sensor: :data:`aeb.sensor.SENSOR_STATE_DTYPE`; pid:
+#: :data:`aeb.speed_regulator.PID_STATE_DTYPE`; lqr: :data:`aeb.slip_lqr.LQR_STATE_DTYPE`; supervisor,
+#: stopping, predictor: :data:`aeb.supervisor.SUPERVISOR_STATE_DTYPE`, :data:`aeb.controller.STOPPING_STATE_DTYPE`,
+#: :data:`aeb.slip_predictor.PREDICTOR_DTYPE`; outcome: :data:`OUTCOME_DTYPE`) and the buffers that are
+#: not one record per vehicle: the dead-time commands (n, N, 2), the sensor's latency ring (L + 1, n) and
+#: its random pools (3, n, POOL).
+KernelState = namedtuple(
+    "KernelState",
+    "plant brake brake_buffer sensor sensor_ring sensor_pool pid lqr supervisor stopping predictor outcome",
+)
+#: The stacked LQR gain schedules (:class:`aeb.slip_lqr.GainSchedule`'s arrays); vehicle i uses number
+#: ``par[i].lqr_schedule``.
+GainTables = namedtuple("GainTables", "gains slips speeds")
+
+
 @njit(cache=True)
-def _advance_kernel(
-    K,
-    h,
-    active,
-    inp,
-    par,
-    steps,
-    has_inc,
-    x,
-    v,
-    w,
-    inc_v,
-    inc_w,
-    lag_torque,
-    act_held,
-    act_buf,
-    pred_torque,
-    pred_held,
-    s_count,
-    s_pool,
-    s_cursor,
-    s_gap_std,
-    s_speed_std,
-    s_dropout,
-    s_latency,
-    buf_gap,
-    buf_speed,
-    buf_det,
-    held_gap,
-    held_speed,
-    held_det,
-    has_braked,
-    unconverged,
-    out,
-    acc,
-    rearm_s,
-    record,
-    log,
-    desired,
-    integral,
-    derivative,
-    prev_error,
-    pid_active,
-    speed_ref,
-    engaged,
-    gains,
-    slips,
-    speeds,
-    sup_state,
-    stop_state,
-    pred,
-):
-    """``K`` substeps of ``h`` seconds for every active vehicle; see :meth:`Ego.advance` for the physics.
+def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log):
+    """``K`` substeps of ``h`` seconds for every ``active`` vehicle; see :meth:`Ego.advance` for the physics.
 
     ``inp`` (n,) records of :data:`INPUT_DTYPE`: this outer step's inputs (leader rear bumper [m],
     speed [m/s], acceleration [m/s^2], detected (1/0), AEB target (1/0), driver speed command
-    [m/s] (NaN: none)). ``par`` (n,) records of :data:`EGO_DTYPE`: each vehicle's
-    controller, plant, brake and sensor parameters, by name. Updates in place the plant
-    state (x, v, w), the Newton predictor (inc_v, inc_w, has_inc), the step counters, the
-    brake chain (:mod:`aeb.actuator`), sensor and controller state, has_braked,
-    unconverged, ``out`` (2, n) = (last acceleration [m/s^2], smallest gap [m]), the
-    outcome accumulators ``acc`` (:data:`OUTCOME_DTYPE`) and (if ``record``) the log
-    block (columns of LOG_COLUMNS, K, n). ``gains``, ``slips``, ``speeds``: the stacked LQR
-    gain schedules; vehicle i uses number ``par[i].lqr_schedule``. The sensor's random
-    numbers are read from ``s_pool`` (3, n, POOL) at the vehicle's cursor; a vehicle whose
-    sensor is not ideal moves its sample count ``s_count`` and cursor ``s_cursor`` on by K
-    (:meth:`aeb.sensor.LeadSensor.reserve` must have made K numbers available beforehand).
+    [m/s] (NaN: none)). ``par`` (n,) records of :data:`EGO_DTYPE`: each vehicle's controller,
+    plant, brake and sensor parameters. ``state``: a :data:`KernelState`, every block's state,
+    updated in place (the plant's outputs ``accel_mps2`` and ``min_gap_m`` included), and the
+    outcome accumulators. ``tables``: the :data:`GainTables`. If ``record``, the log block
+    ``log`` (K, n) of :data:`LOG_DTYPE` gets one row per substep. The sensor's random numbers
+    are read from its pools at the vehicle's cursor; a vehicle whose sensor is not ideal moves
+    its sample count and cursor on by K (:meth:`aeb.sensor.LeadSensor.reserve` must have made K
+    numbers available beforehand). ``rearm_s`` [s]: see :attr:`Ego.rearm_s`.
     """
     # borrowed views (aeb.numerics.borrowed): the blocks inlined below bind these arrays at every
     # substep, and counting references to them was 40 % of this kernel; the caller holds them
-    (
-        active,
-        inp,
-        par,
-        steps,
-        has_inc,
-        x,
-        v,
-        w,
-        inc_v,
-        inc_w,
-        lag_torque,
-        act_held,
-        act_buf,
-        pred_torque,
-        pred_held,
-        s_count,
-        s_pool,
-        s_cursor,
-        s_gap_std,
-        s_speed_std,
-        s_dropout,
-        s_latency,
-    ) = (
-        borrowed(active),
-        borrowed(inp),
-        borrowed(par),
-        borrowed(steps),
-        borrowed(has_inc),
-        borrowed(x),
-        borrowed(v),
-        borrowed(w),
-        borrowed(inc_v),
-        borrowed(inc_w),
-        borrowed(lag_torque),
-        borrowed(act_held),
-        borrowed(act_buf),
-        borrowed(pred_torque),
-        borrowed(pred_held),
-        borrowed(s_count),
-        borrowed(s_pool),
-        borrowed(s_cursor),
-        borrowed(s_gap_std),
-        borrowed(s_speed_std),
-        borrowed(s_dropout),
-        borrowed(s_latency),
-    )
-    pred = borrowed(pred)
-    (buf_gap, buf_speed, buf_det, held_gap, held_speed, held_det, has_braked, unconverged, out, acc, log) = (
-        borrowed(buf_gap),
-        borrowed(buf_speed),
-        borrowed(buf_det),
-        borrowed(held_gap),
-        borrowed(held_speed),
-        borrowed(held_det),
-        borrowed(has_braked),
-        borrowed(unconverged),
-        borrowed(out),
-        borrowed(acc),
-        borrowed(log),
-    )
-    (
-        desired,
-        integral,
-        derivative,
-        prev_error,
-        pid_active,
-        speed_ref,
-        engaged,
-        gains,
-        slips,
-        speeds,
-        sup_state,
-        stop_state,
-    ) = (
-        borrowed(desired),
-        borrowed(integral),
-        borrowed(derivative),
-        borrowed(prev_error),
-        borrowed(pid_active),
-        borrowed(speed_ref),
-        borrowed(engaged),
-        borrowed(gains),
-        borrowed(slips),
-        borrowed(speeds),
-        borrowed(sup_state),
-        borrowed(stop_state),
-    )
-    n = v.shape[0]
+    active, inp, par, log = borrowed(active), borrowed(inp), borrowed(par), borrowed(log)
+    plant, chain, act_buf = borrowed(state.plant), borrowed(state.brake), borrowed(state.brake_buffer)
+    sensor, ring, s_pool = borrowed(state.sensor), borrowed(state.sensor_ring), borrowed(state.sensor_pool)
+    pid, lqr, sup_state = borrowed(state.pid), borrowed(state.lqr), borrowed(state.supervisor)
+    stop_state, pred, acc = borrowed(state.stopping), borrowed(state.predictor), borrowed(state.outcome)
+    gains, slips, speeds = borrowed(tables.gains), borrowed(tables.slips), borrowed(tables.speeds)
+    n = plant.shape[0]
     for i in range(n):
         if not active[i]:
             continue
         p = par[i]
+        st = plant[i]
+        wheel, inc_w = st.wheel_speed_radps, st.newton_step_wheel_radps
         m, g, lr, L, hc = p.plant_mass_kg, p.plant_g_mps2, p.plant_lr_m, p.plant_wheelbase_m, p.plant_h_cg_m
         R, J, B, C, D = p.plant_wheel_radius_m, p.plant_wheel_inertia_kgm2, p.road_B, p.road_C, p.road_D
         floor, rest, mg = p.plant_slip_floor_mps, p.plant_rest_speed_mps, p.plant_weight_N
@@ -366,8 +270,9 @@ def _advance_kernel(
         use_lqr = p.use_lqr != 0.0
         sch = int(p.lqr_schedule)
         gains_i, slips_i, speeds_i = gains[sch], slips[sch], speeds[sch]
-        gap_std, speed_std, dropout_p, latency_steps = s_gap_std[i], s_speed_std[i], s_dropout[i], s_latency[i]
-        steps0 = steps[i]
+        sens = sensor[i]
+        gap_std, speed_std, dropout_p = sens.gap_std_m, sens.speed_std_mps, sens.dropout_p
+        steps0 = st.steps
         lx, lv, la = inp[i].lead_rear_m, inp[i].lead_speed_mps, inp[i].lead_accel_mps2
         det = inp[i].leader_detected != 0.0
         target = inp[i].aeb_target != 0.0
@@ -414,39 +319,20 @@ def _advance_kernel(
         for k in range(K):
             tau = fmin(k * h, t_stop)
             lead_now = lx + lv * tau + 0.5 * la * tau * tau
-            gap = lead_now - x[i] if det else np.inf
+            gap = lead_now - st.position_m if det else np.inf
             gap_min = fmin(gap_min, gap)
             lead_v_now = lv + la * tau
             if ideal:
                 mgap, mv, mdet = gap, lead_v_now, det
             else:
                 # a stream's pool is read only where it is drawn (LeadSensor.reserve keeps those within POOL)
-                c = s_cursor[i] + k
+                c = sens.cursor + k
                 z_gap = s_pool[0, i, c] if gap_std > 0.0 else 0.0
                 z_speed = s_pool[1, i, c] if speed_std > 0.0 else 0.0
                 u = s_pool[2, i, c] if dropout_p > 0.0 else 1.0
-                mgap, mv, mdet = sense_one(
-                    i,
-                    s_count[i] + k,
-                    gap,
-                    lead_v_now,
-                    det,
-                    z_gap,
-                    z_speed,
-                    u,
-                    gap_std,
-                    speed_std,
-                    dropout_p,
-                    latency_steps,
-                    buf_gap,
-                    buf_speed,
-                    buf_det,
-                    held_gap,
-                    held_speed,
-                    held_det,
-                )
+                mgap, mv, mdet = sense_one(i, sens.count + k, gap, lead_v_now, det, z_gap, z_speed, u, sensor, ring)
             mdet = mdet and target
-            x0, v0, w0f, w0r = x[i], v[i], w[i, 0], w[i, 1]
+            x0, v0, w0f, w0r = st.position_m, st.speed_mps, wheel[0], wheel[1]
             if same_tyre and same_bits(v0, fv) and same_bits(w0f, fwf) and same_bits(w0r, fwr):
                 tyre = forces
             else:
@@ -466,14 +352,9 @@ def _advance_kernel(
                 driver,
                 h,
                 p,
-                desired,
-                integral,
-                derivative,
-                prev_error,
-                pid_active,
+                pid,
                 use_lqr,
-                speed_ref,
-                engaged,
+                lqr,
                 gains_i,
                 slips_i,
                 speeds_i,
@@ -486,7 +367,7 @@ def _advance_kernel(
                 la,
             )
             if mode != CRUISE:
-                has_braked[i] = True
+                st.has_braked = True
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
             slot = (steps0 + k) % dead_steps if dead_steps > 0 else 0
             emergency = mode == EMERGENCY
@@ -496,12 +377,13 @@ def _advance_kernel(
             if fb_ratio > 0.0 and (
                 emergency or limiting
             ):  # slip control: actuator-state feedback on the predicted torque
+                b = chain[i]
                 if dead_steps > 0:  # the dead time's prediction, carried along (aeb.actuator.advance_prediction)
-                    tpf, upf = pred_torque[i, 0], pred_held[i, 0]
-                    tpr, upr = pred_torque[i, 1], pred_held[i, 1]
+                    tpf, upf = b.pred_torque_Nm[0], b.pred_held_Nm[0]
+                    tpr, upr = b.pred_torque_Nm[1], b.pred_held_Nm[1]
                 else:
-                    tpf, upf = lag_torque[i, 0], act_held[i, 0]
-                    tpr, upr = lag_torque[i, 1], act_held[i, 1]
+                    tpf, upf = b.torque_Nm[0], b.held_Nm[0]
+                    tpr, upr = b.torque_Nm[1], b.held_Nm[1]
                 # with a dead time or a rate limit the feedback never aims above the torque the
                 # modelled tyre holds at its peak (an overshoot could not be taken back in time); past
                 # the peak of a road wetter than believed, control_one's friction estimate has already
@@ -513,15 +395,15 @@ def _advance_kernel(
             building = False
             if fb_ratio > 0.0 and use_lqr and emergency:
                 building = max(cbf, cbr) >= tb_max or (rate_step > 0.0 and max(cbf - upf, cbr - upr) > rate_step)
-            tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
-            tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, act_held, lag_torque)
+            tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, chain)
+            tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, chain)
             if dead_steps > 0:
-                advance_prediction(i, 0, cbf, rate_step, lag_gain, pred_held, pred_torque)
-                advance_prediction(i, 1, cbr, rate_step, lag_gain, pred_held, pred_torque)
+                advance_prediction(i, 0, cbf, rate_step, lag_gain, chain)
+                advance_prediction(i, 1, cbr, rate_step, lag_gain, chain)
             if predict:
                 q.zero_commands = q.zero_commands + 1.0 if (cbf == 0.0 and cbr == 0.0) else 0.0
-            if has_inc[i] or k > 0:  # Newton predictor: last step's increment
-                vg, wgf, wgr = v0 + inc_v[i], w0f + inc_w[i, 0], w0r + inc_w[i, 1]
+            if st.newton_step_known or k > 0:  # Newton predictor: last step's increment
+                vg, wgf, wgr = v0 + st.newton_step_speed_mps, w0f + inc_w[0], w0r + inc_w[1]
             else:
                 vg, wgf, wgr = v0, w0f, w0r
             vn, wfn, wrn, _, conv, _, _, v_dyn, forces_at, forces = newton_solve_forces(
@@ -591,10 +473,10 @@ def _advance_kernel(
                 nsub *= 2
             fv, fwf, fwr = forces_at
             if not conv:
-                unconverged[i] += 1
-            inc_v[i] = vn - v0
-            inc_w[i, 0] = wfn - w0f
-            inc_w[i, 1] = wrn - w0r
+                st.unconverged_steps += 1
+            st.newton_step_speed_mps = vn - v0
+            inc_w[0] = wfn - w0f
+            inc_w[1] = wrn - w0r
             accel = (v_dyn - v0) / h  # the dynamics' acceleration: the snap to rest is not one
             t_row = float(steps0 + k) * h
             # the outcome, online (analysis.outcomes.outcome_record on the same rows gives the same)
@@ -626,47 +508,46 @@ def _advance_kernel(
             a.peak_decel_mps2 = max(a.peak_decel_mps2, -accel)
             if record:
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
-                row = (
-                    t_row,
-                    gap,
-                    thr,
-                    x0,
-                    v0,
-                    lead_v_now,
-                    1.0 if det else 0.0,
-                    mgap,
-                    mv,
-                    1.0 if mdet else 0.0,
-                    vd,
-                    -decel,
-                    float(mode),
-                    accel,
-                    lam_f,
-                    lam_r,
-                    slip_ref,
-                    slip_ref,
-                    w0f,
-                    w0r,
-                    tbf,
-                    tbr,
-                    cbf,
-                    cbr,
-                    cdf,
-                    cdr,
-                    fz_f,
-                    fz_r,
-                    sup_state[i].stage,
-                )
-                for c in range(len(row)):
-                    log[c, k, i] = row[c]
+                r = log[k, i]  # the row of LOG_COLUMNS
+                r.time_s = t_row
+                r.gap_m = gap
+                r.threshold_m = thr
+                r.ego_position_m = x0
+                r.ego_speed_mps = v0
+                r.lead_speed_mps = lead_v_now
+                r.leader_detected = 1.0 if det else 0.0
+                r.measured_gap_m = mgap
+                r.measured_lead_speed_mps = mv
+                r.aeb_target = 1.0 if mdet else 0.0
+                r.desired_speed_mps = vd
+                r.desired_accel_mps2 = -decel
+                r.mode = float(mode)
+                r.ego_accel_mps2 = accel
+                r.slip_front = lam_f
+                r.slip_rear = lam_r
+                r.slip_ref_front = slip_ref
+                r.slip_ref_rear = slip_ref
+                r.wheel_speed_front_radps = w0f
+                r.wheel_speed_rear_radps = w0r
+                r.brake_torque_front_Nm = tbf
+                r.brake_torque_rear_Nm = tbr
+                r.brake_torque_cmd_front_Nm = cbf
+                r.brake_torque_cmd_rear_Nm = cbr
+                r.drive_torque_front_Nm = cdf
+                r.drive_torque_rear_Nm = cdr
+                r.normal_load_front_N = fz_f
+                r.normal_load_rear_N = fz_r
+                r.decision_stage = sup_state[i].stage
             if predict:  # the prediction one dead time ahead, for the next step's slip controllers
                 if q.running != 0.0:
-                    if not emergency and chain_quiet(i, q.zero_commands, dead_steps, act_held, lag_torque):
+                    if not emergency and chain_quiet(i, q.zero_commands, dead_steps, chain):
                         q.running = 0.0  # the brake is at rest: the prediction is the measured state again
                     else:
                         if not model_is_plant:  # the Smith predictor's model beside the car
                             advance_beside(i, p, tbf, tbr, cdf, cdr, h, pred)
-                        advance_predicted(i, p, pred_torque[i, 0], pred_torque[i, 1], cdf, cdr, h, pred)
+                        advance_predicted(
+                            i, p, chain[i].pred_torque_Nm[0], chain[i].pred_torque_Nm[1], cdf, cdr, h, pred
+                        )
                 elif emergency:  # the first EMERGENCY sample: from the car through the commands in the dead time
                     start_prediction(
                         i,
@@ -679,28 +560,27 @@ def _advance_kernel(
                         rate_step,
                         lag_gain,
                         act_buf,
-                        act_held,
-                        lag_torque,
+                        chain,
                         h,
                         pred,
                     )
             if building:
                 restart_reference(
                     i,
-                    speed_ref,
+                    lqr,
                     predicted_view(q, vn, wfn, wrn, model_is_plant)[0] if predict and q.running != 0.0 else vn,
                 )
-            x[i] = trapezoid_position(x0, v0, vn, h)
-            v[i] = vn
-            w[i, 0] = wfn
-            w[i, 1] = wrn
-            out[0, i] = accel
-        out[1, i] = gap_min
-        steps[i] = steps0 + K
-        has_inc[i] = True
+            st.position_m = trapezoid_position(x0, v0, vn, h)
+            st.speed_mps = vn
+            wheel[0] = wfn
+            wheel[1] = wrn
+            st.accel_mps2 = accel
+        st.min_gap_m = gap_min
+        st.steps = steps0 + K
+        st.newton_step_known = True
         if not ideal:  # the sensor's sample count and its streams' cursor (LeadSensor.reserve drew these K)
-            s_count[i] += K
-            s_cursor[i] += K
+            sens.count += K
+            sens.cursor += K
 
 
 def peak_torques_of(config: EgoConfig) -> tuple[float, float]:
@@ -839,6 +719,12 @@ class Ego:
         if the sensor needs random numbers and ``rng`` is None
     """
 
+    steps = FieldView("steps", "(n,) ego steps each vehicle has taken (its own clock)", "plant_state")
+    has_braked = FieldView("has_braked", "(n,) bool, whether each vehicle's AEB has braked so far", "plant_state")
+    unconverged_steps = FieldView(
+        "unconverged_steps", "(n,) steps whose Newton solve did not converge (diagnostics)", "plant_state"
+    )
+
     #: An AEB intervention counts as new only after the AEB was off this long [s]
     #: (:data:`analysis.outcomes.REARM_S`; the co-simulation sets it from there).
     rearm_s = 1.0
@@ -870,18 +756,14 @@ class Ego:
         self.brake_lag = self.brake_actuator.lag
         self.time_s = 0.0
         self._steps = 0
-        self.steps = np.zeros(n, dtype=np.int64)  # ego steps per vehicle (its own clock)
-        self._has_inc = np.zeros(n, dtype=bool)  # the Newton predictor has an increment
-        self.active = np.ones(n, dtype=bool)  # slots that advance
+        #: the plant's records (PLANT_STATE_DTYPE), updated in place by the kernel; :attr:`state` is
+        #: loaded into them before a call and taken out after it (advance_one: views of them)
+        self.plant_state = np.zeros(n, dtype=PLANT_STATE_DTYPE)
+        self.active = np.ones(n, dtype=bool)  # slots that advance (a C-contiguous mask: SUMO's C++ calls read it)
         self.last_accel_mps2 = np.zeros(n)
-        self.has_braked = np.zeros(n, dtype=bool)  # any AEB braking so far
-        self.unconverged_steps = np.zeros(n, dtype=np.int64)  # Newton diagnostics
         self._schedules = _Schedules()
         lqr = self.controller.lqr
-        if lqr is not None:
-            self._speed_ref, self._engaged = lqr.speed_ref_mps, lqr.engaged
-        else:
-            self._speed_ref, self._engaged = np.zeros((n, 2)), np.zeros(n, dtype=bool)
+        self._lqr_state = lqr.state if lqr is not None else np.zeros(n, dtype=LQR_STATE_DTYPE)
         schedule = lqr.schedule if lqr is not None else None
         self.params = np.empty(n, dtype=EGO_DTYPE)
         for name, value in ego_params(config, self._schedules.index_of(schedule), schedule).items():
@@ -889,10 +771,8 @@ class Ego:
         self.outcome = np.empty(n, dtype=OUTCOME_DTYPE)
         fresh_outcome(self.outcome)
         self.predictor = fresh_predictor(n)  # the slip controllers' view one dead time ahead (aeb.slip_predictor)
-        self._inc_v = np.zeros(n)  # Newton predictor, updated in place by the kernel
-        self._inc_w = np.zeros((n, 2))
         self._inputs = np.empty(n, dtype=INPUT_DTYPE)
-        self._no_log = np.empty((_N_LOG, 0, 0))
+        self._no_log = np.empty((0, 0), dtype=LOG_DTYPE)
         self._last_duration: float | None = None
         self._last_K = 0
         # advance_one: its kernel argument list (the same objects every call), the state it advances in
@@ -901,7 +781,7 @@ class Ego:
         self._one_call: tuple | None = None
         self._one_state: EgoState | None = None
         self._one_inputs: memoryview[float] | None = None
-        self._one_out: np.ndarray | None = None
+        self._one_gap: np.ndarray | None = None
         self._one_accel: np.ndarray | None = None
         self._one_entry: Callable[..., object] | None = None
         self._one_rearm: float | None = None
@@ -955,8 +835,7 @@ class Ego:
         ctl.supervisor_state[i] = supervisor_state(1)[0]
         ctl.stopping_state[i] = 0.0
         ctl.stopping_state["speed_prev_mps"][i] = initial_speed_mps
-        self._speed_ref[i] = 0.0
-        self._engaged[i] = False
+        self._lqr_state[i : i + 1] = np.zeros(1, dtype=LQR_STATE_DTYPE)
         self.sensor.reset_vehicle(i, config.sensor, rng)
         ba = self.brake_actuator
         dead = int(row["brake_dead_steps"])
@@ -965,18 +844,10 @@ class Ego:
             grown[:, : ba.buffer_Nm.shape[1]] = ba.buffer_Nm
             ba.buffer_Nm = grown
         ba.buffer_Nm[i] = 0.0
-        ba.held_Nm[i] = 0.0
-        ba.torque_Nm[i] = 0.0
-        ba.pred_torque_Nm[i] = 0.0
-        ba.pred_held_Nm[i] = 0.0
+        ba.state[i : i + 1] = np.zeros(1, dtype=BRAKE_STATE_DTYPE)
         self.predictor[i] = fresh_predictor(1)[0]
-        self.steps[i] = 0
-        self._has_inc[i] = False
-        self._inc_v[i] = 0.0
-        self._inc_w[i] = 0.0
+        self.plant_state[i : i + 1] = np.zeros(1, dtype=PLANT_STATE_DTYPE)  # loaded from self.state when it runs
         self.last_accel_mps2[i] = 0.0
-        self.has_braked[i] = False
-        self.unconverged_steps[i] = 0
         fresh_outcome(self.outcome[i : i + 1])
         self.configs[i] = config
         self.active[i] = True
@@ -1021,48 +892,34 @@ class Ego:
             )
         return k
 
-    def _kernel_args(self) -> tuple[tuple, tuple, tuple]:
-        """The kernel's arguments that stay the same arrays from call to call, in three runs around
-        the per-call ones: (active .. has_inc), (inc_v .. outcome), (the controller's state .. stopping)."""
-        sensor = self.sensor
+    def _kernel_state(self) -> tuple[KernelState, GainTables]:
+        """The kernel's :data:`KernelState` and :data:`GainTables`: the blocks' own arrays, updated in place."""
         ctl = self.controller
-        reg = ctl.regulator
-        sch = self._schedules
+        sensor = self.sensor
         ba = self.brake_actuator
-        return (
-            (self.active, self._inputs, self.params, self.steps, self._has_inc),
-            (
-                self._inc_v,
-                self._inc_w,
-                ba.torque_Nm,
-                ba.held_Nm,
-                ba.buffer_Nm,
-                ba.pred_torque_Nm,
-                ba.pred_held_Nm,
-                sensor._count,
-                sensor.pool,
-                sensor.cursor,
-                *sensor.kernel_params(),
-                *sensor.kernel_state(),
-                self.has_braked,
-                self.unconverged_steps,
-            ),
-            (
-                reg.desired_speed_mps,
-                reg.integral,
-                reg.derivative,
-                reg.prev_error,
-                reg.active,
-                self._speed_ref,
-                self._engaged,
-                sch.gains,
-                sch.slips,
-                sch.speeds,
-                ctl.supervisor_state,
-                ctl.stopping_state,
-                self.predictor,
-            ),
+        sch = self._schedules
+        state = KernelState(
+            self.plant_state,
+            ba.state,
+            ba.buffer_Nm,
+            sensor.state,
+            sensor.ring,
+            sensor.pool,
+            ctl.regulator.state,
+            self._lqr_state,
+            ctl.supervisor_state,
+            ctl.stopping_state,
+            self.predictor,
+            self.outcome,
         )
+        return state, GainTables(sch.gains, sch.slips, sch.speeds)
+
+    def _load_state(self) -> None:
+        """Put :attr:`state` (position, speed, wheel speeds) into :attr:`plant_state`."""
+        s, p = self.state, self.plant_state
+        p["position_m"] = s.position_m
+        p["speed_mps"] = s.speed_mps
+        p["wheel_speed_radps"] = s.wheel_speed_radps
 
     def advance_one(
         self,
@@ -1082,12 +939,12 @@ class Ego:
         smallest gap seen at the substeps [m] as a float (<= 0 means contact).
 
         Unlike :meth:`advance`, it updates :attr:`state` (and :attr:`last_accel_mps2`) IN PLACE:
-        the first call (or the first after :attr:`state` was replaced) takes a copy of the state
-        it finds, and from then on the kernel advances that copy's arrays; a state object read
-        before a call changes with it (copy it to keep it). The kernel's whole argument list
+        the first call (or the first after :attr:`state` was replaced) loads the state it finds
+        into :attr:`plant_state` and replaces :attr:`state` by views of it, which the kernel then
+        advances; a state object read before a call changes with it (copy it to keep it). The kernel's whole argument list
         (parameters, the brake chain's, sensor's and controller's state, accumulators, the state)
         is then the same objects every call and is gathered once (:meth:`reset_vehicle`, a new
-        state, step or ``rearm_s`` gather it again); numba's dispatch still unboxes all 49.
+        state, step or ``rearm_s`` gather it again).
         """
         if self.n != 1:
             raise ValueError(f"Ego.advance_one: a batch of one vehicle only (this one has {self.n}); use advance")
@@ -1111,9 +968,9 @@ class Ego:
         ideal = sensor.all_ideal
         if not ideal:
             sensor.reserve(K)  # the kernel moves the counts and cursors
-        out = self._one_out
-        assert out is not None  # gathered with call
-        out[1, 0] = np.inf
+        min_gap = self._one_gap
+        assert min_gap is not None  # gathered with call
+        min_gap[0] = np.inf
         entry = self._one_entry
         if entry is not None:
             entry(*call)
@@ -1124,40 +981,32 @@ class Ego:
         self.last_accel_mps2 = self._one_accel
         self._steps += K
         self.time_s = self._steps * self.config.step_s
-        return float(out[1, 0])
+        return float(min_gap[0])
 
     def _one_gather(self, K: int) -> tuple:
         """advance_one's kernel arguments for ``K`` substeps, on a copy of the current state (float64, C order)."""
-        s = self.state
-        if s is not self._one_state:
-            s = EgoState(
-                np.array(s.position_m, dtype=float, order="C"),
-                np.array(s.speed_mps, dtype=float, order="C"),
-                np.array(s.wheel_speed_radps, dtype=float, order="C"),
-            )
-            self.state = self._one_state = s
-        pre, mid, post = self._kernel_args()
-        out = np.empty((2, 1))
-        self._one_out, self._one_accel = out, out[0]
+        if self.state is not self._one_state:
+            self._load_state()
+            p = self.plant_state
+            self.state = self._one_state = EgoState(p["position_m"], p["speed_mps"], p["wheel_speed_radps"])
+        self._one_gap, self._one_accel = self.plant_state["min_gap_m"], self.plant_state["accel_mps2"]
         # the one vehicle's input record as its six float64s, in INPUT_FIELDS order; the ignore: an
         # ndarray has the buffer protocol, but numpy's stubs declare its __buffer__ (PEP 688) only
         # for Python >= 3.12, so for 3.10 it is no "Buffer"
         self._one_inputs = memoryview(self._inputs.view(np.float64))  # type: ignore[arg-type]
         self._one_rearm = self.rearm_s
+        state, tables = self._kernel_state()
         self._one_call = (
             K,
             self.config.step_s,
-            *pre,
-            s.position_m,
-            s.speed_mps,
-            s.wheel_speed_radps,
-            *mid,
-            out,
-            self.outcome,
             float(self.rearm_s),
             False,
+            self.active,
+            self._inputs,
+            self.params,
+            state,
+            tables,
             self._no_log,
-            *post,
         )
         self._one_entry = None
         return self._one_call
@@ -1216,24 +1065,23 @@ class Ego:
         else:
             for name, a in zip(INPUT_NAMES, vals):
                 inp[name] = a
-        s = self.state  # copied: a state handed out stays as it was
-        x = np.array(s.position_m, dtype=float, order="C")
-        v = np.array(s.speed_mps, dtype=float, order="C")
-        w = np.array(s.wheel_speed_radps, dtype=float, order="C")
+        self._load_state()
+        plant = self.plant_state
+        plant["min_gap_m"] = np.inf
         sensor = self.sensor
         ideal = sensor.all_ideal  # then nothing to draw or count (the kernel never calls the sensor)
         if not ideal:
             sensor.reserve(K)  # the kernel moves the counts and cursors
         record = recorder is not None
-        log = np.empty((_N_LOG, K, n)) if record else self._no_log
-        out = np.empty((2, n))
-        out[1] = np.inf
-        pre, mid, post = self._kernel_args()
-        _advance_kernel(K, h, *pre, x, v, w, *mid, out, self.outcome, float(self.rearm_s), record, log, *post)
-        if recorder is not None:
-            recorder.record_packed(LOG_COLUMNS, log, _LOG_DTYPES)
-        self.state = EgoState(x, v, w)
-        self.last_accel_mps2 = out[0]
+        log = np.empty((K, n), dtype=LOG_DTYPE) if record else self._no_log
+        state, tables = self._kernel_state()
+        _advance_kernel(K, h, float(self.rearm_s), record, self.active, inp, self.params, state, tables, log)
+        if recorder is not None:  # the block as (column, substep, vehicle), column c named LOG_COLUMNS[c]
+            block = log.view(np.float64).reshape(K, n, len(LOG_COLUMNS)).transpose(2, 0, 1)
+            recorder.record_packed(LOG_COLUMNS, block, _LOG_DTYPES)
+        # copies: a state handed out stays as it was
+        self.state = EgoState(plant["position_m"].copy(), plant["speed_mps"].copy(), plant["wheel_speed_radps"].copy())
+        self.last_accel_mps2 = plant["accel_mps2"].copy()
         self._steps += K
         self.time_s = self._steps * h
-        return out[1]
+        return plant["min_gap_m"].copy()

@@ -80,3 +80,27 @@ def borrowed(typingctx, arr):
         return view._getvalue()
 
     return arr(arr), codegen
+
+
+class FieldView:
+    """A class attribute that reads and writes one field of the instance's records.
+
+    ``FieldView("torque_Nm", "(n, 2) applied torque [N m]")`` on a class whose instances keep
+    their state in a structured array ``self.state`` makes ``obj.torque_Nm`` the view
+    ``obj.state["torque_Nm"]`` (writes through it change the records) and ``obj.torque_Nm = x``
+    an assignment to the field. The records stay the one place where the state lives: the
+    compiled kernels take them whole, Python code reads the fields by their names.
+    """
+
+    def __init__(self, field: str, doc: str, records: str = "state") -> None:
+        self.field = field
+        self.records = records
+        self.__doc__ = f"{doc} (a view of ``{records}[{field!r}]``)"
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        return getattr(obj, self.records)[self.field]
+
+    def __set__(self, obj, value) -> None:
+        getattr(obj, self.records)[self.field] = value

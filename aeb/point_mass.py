@@ -33,9 +33,16 @@ from dataclasses import dataclass
 import numpy as np
 from .kernel_cache import njit
 
-from .actuator import actuator_one, advance_prediction, dead_steps_of, feedback_command, feedback_ratio_of
+from .actuator import (
+    BRAKE_STATE_DTYPE,
+    actuator_one,
+    advance_prediction,
+    dead_steps_of,
+    feedback_command,
+    feedback_ratio_of,
+)
 from .params import EgoConfig
-from .speed_regulator import desired_speed_step, load_shares, pid_torque_one
+from .speed_regulator import desired_speed_step, load_shares, pid_state, pid_torque_one
 from .supervisor import supervisor_state, supervise_held_one
 from .switching import CRUISE, EMERGENCY, STOPPING, mode_of
 from .vehicle import front_load_of
@@ -97,9 +104,11 @@ POINT_MASS_DTYPE = np.dtype([(name, np.float64) for name, _ in POINT_MASS_FIELDS
 
 
 @njit(cache=True)
-def _run(log, st, lead_x, lead_v, lead_a, K, h, x0, v0, P):
+def _run(log, st, pid, chain, buf, lead_x, lead_v, lead_a, K, h, x0, v0, P):
     """The point mass behind the lead (per outer step: rear bumper, speed, acceleration), ``K``
     steps of ``h`` [s] per outer step, from (x0, v0); ``P`` a :data:`POINT_MASS_DTYPE` record.
+    ``st``, ``pid``, ``chain``, ``buf``: a fresh state of one vehicle of the supervisor, the speed
+    regulator, the brake chain and its dead-time buffer (the full ego's records, updated in place).
     Returns (contact, impact speed, smallest gap, final speed, first braking time, steps)."""
     threat_rule, closing_tol, braking_lead = P.threat_rule != 0.0, P.closing_tolerance_mps, P.braking_leader_mps2
     mu, g, margin, min_speed = P.mu, P.g_mps2, P.margin_m, P.min_speed_mps
@@ -130,15 +139,8 @@ def _run(log, st, lead_x, lead_v, lead_a, K, h, x0, v0, P):
         P.rate_tau_Nm,
     )
     n_outer = lead_x.shape[0]
-    buf = np.zeros((1, max(dead_steps, 1), 2))
-    held = np.zeros((1, 2))
-    torque = np.zeros((1, 2))
-    p_held = np.zeros((1, 2))
-    p_torque = np.zeros((1, 2))
-    integral = np.zeros(1)
-    derivative = np.zeros(1)
-    prev_error = np.zeros(1)
-    pid_on = np.zeros(1, dtype=np.bool_)
+    torque = chain[0].torque_Nm
+    p_torque = chain[0].pred_torque_Nm
     x = x0
     v = v0
     vd = v0  # the desired speed of eq. (2.2.1.2.1)
@@ -170,14 +172,12 @@ def _run(log, st, lead_x, lead_v, lead_a, K, h, x0, v0, P):
             limit = pid_drive_limit if vd >= v else pid_brake_limit
             if intervention and vd >= v:
                 limit = 0.0
-            total = pid_torque_one(
-                0, vd, v, mode == CRUISE, limit, h, kp, ki, kd, filter_N, integral, derivative, prev_error, pid_on
-            )
+            total = pid_torque_one(0, vd, v, mode == CRUISE, limit, h, kp, ki, kd, filter_N, pid)
             cf = cr = df = dr = 0.0
             if mode == EMERGENCY:  # the ideal slip controller: the peak torques at once
                 cf, cr = tf_peak, tr_peak
                 if fb_ratio > 0.0:  # the full ego's actuator-state feedback, on the predicted torque
-                    tpf, tpr = (p_torque[0, 0], p_torque[0, 1]) if dead_steps > 0 else (torque[0, 0], torque[0, 1])
+                    tpf, tpr = (p_torque[0], p_torque[1]) if dead_steps > 0 else (torque[0], torque[1])
                     cf = feedback_command(cf, tpf, fb_ratio, tb_max, rate_tau)
                     cr = feedback_command(cr, tpr, fb_ratio, tb_max, rate_tau)
             elif mode == STOPPING:
@@ -194,11 +194,11 @@ def _run(log, st, lead_x, lead_v, lead_a, K, h, x0, v0, P):
             cf = min(cf, tb_max)
             cr = min(cr, tb_max)
             slot = step % dead_steps if dead_steps > 0 else 0
-            af = actuator_one(0, 0, cf, slot, dead_steps, rate_step, lag_gain, buf, held, torque)
-            ar = actuator_one(0, 1, cr, slot, dead_steps, rate_step, lag_gain, buf, held, torque)
+            af = actuator_one(0, 0, cf, slot, dead_steps, rate_step, lag_gain, buf, chain)
+            ar = actuator_one(0, 1, cr, slot, dead_steps, rate_step, lag_gain, buf, chain)
             if dead_steps > 0:
-                advance_prediction(0, 0, cf, rate_step, lag_gain, p_held, p_torque)
-                advance_prediction(0, 1, cr, rate_step, lag_gain, p_held, p_torque)
+                advance_prediction(0, 0, cf, rate_step, lag_gain, chain)
+                advance_prediction(0, 1, cr, rate_step, lag_gain, chain)
             a = min((af + ar) * decel_per_Nm, max_decel)
             a_net = a - (df + dr) * decel_per_Nm  # drive: the motors' force T / R (not through the brake chain)
             if log.shape[0] > step:
@@ -296,6 +296,9 @@ def run_point_mass(
     out = _run(
         log,
         supervisor_state(1),
+        pid_state(ego_speed_mps),
+        np.zeros(1, dtype=BRAKE_STATE_DTYPE),
+        np.zeros((1, max(int(P["dead_steps"]), 1), 2)),
         np.ascontiguousarray(lead_x, dtype=float),
         np.ascontiguousarray(lead_v, dtype=float),
         np.ascontiguousarray(lead_a, dtype=float),

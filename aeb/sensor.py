@@ -40,76 +40,63 @@ from typing import cast
 import numpy as np
 from .kernel_cache import njit
 
+from .numerics import FieldView
 from .params import SensorParams
 
 __all__ = ["LeadSensor", "SensorParams"]
 
 
+#: The sensor's settings and state per vehicle (one record each; the kernels update the state in place).
+SENSOR_STATE_DTYPE = np.dtype(
+    [
+        ("gap_std_m", np.float64),  # gap noise standard deviation [m]
+        ("speed_std_mps", np.float64),  # lead speed noise standard deviation [m/s]
+        ("dropout_p", np.float64),  # probability that a delivered sample is lost
+        ("latency_steps", np.int64),  # L: samples between measurement and delivery
+        ("ideal", np.bool_),  # no noise, latency or dropouts: the true leader passes through
+        ("count", np.int64),  # samples pushed so far
+        ("cursor", np.int64),  # next unread random number in the vehicle's pools
+        ("held_gap_m", np.float64),  # the last delivered measurement (what a dropout repeats)
+        ("held_speed_mps", np.float64),
+        ("held_detected", np.bool_),
+    ]
+)
+#: One cell of the latency ring buffer (L + 1 cells per vehicle, shape (cells, n)).
+SENSOR_SAMPLE_DTYPE = np.dtype([("gap_m", np.float64), ("speed_mps", np.float64), ("detected", np.bool_)])
+
+
 @njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
-def sense_one(
-    i,
-    count,
-    gap,
-    speed,
-    det,
-    z_gap,
-    z_speed,
-    u,
-    gap_std,
-    speed_std,
-    dropout_p,
-    latency_steps,
-    buf_gap,
-    buf_speed,
-    buf_det,
-    held_gap,
-    held_speed,
-    held_det,
-):
+def sense_one(i, count, gap, speed, det, z_gap, z_speed, u, state, ring):
     """One sensor step for vehicle ``i`` (the ``count``-th step): steps 1-3 of the module docstring.
 
     ``z_gap``, ``z_speed`` are this step's standard normal draws and ``u`` its uniform
-    draw (unused where the matching setting is zero). Updates the ring buffers
-    (L + 1, n) and the held measurement at ``i``; returns (gap [m], speed [m/s], detected).
+    draw (unused where the matching setting is zero). ``state[i]``: the vehicle's settings
+    and held measurement (:data:`SENSOR_STATE_DTYPE`, the latter updated); ``ring`` (L + 1, n)
+    the latency buffer (:data:`SENSOR_SAMPLE_DTYPE`). Returns (gap [m], speed [m/s], detected).
     """
-    if gap_std > 0.0 and det:  # 1. noise
-        gap = gap + gap_std * z_gap
-    if speed_std > 0.0 and det:
-        speed = speed + speed_std * z_speed
+    st = state[i]
+    latency_steps = st.latency_steps
+    if st.gap_std_m > 0.0 and det:  # 1. noise
+        gap = gap + st.gap_std_m * z_gap
+    if st.speed_std_mps > 0.0 and det:
+        speed = speed + st.speed_std_mps * z_speed
     size = latency_steps + 1  # 2. latency
-    slot = count % size
-    buf_gap[slot, i] = gap
-    buf_speed[slot, i] = speed
-    buf_det[slot, i] = det
-    out = max(count - latency_steps, 0) % size
-    gap, speed, det = buf_gap[out, i], buf_speed[out, i], buf_det[out, i]
-    if dropout_p > 0.0 and u < dropout_p:  # 3. dropout: repeat the last delivered measurement
-        gap, speed, det = held_gap[i], held_speed[i], held_det[i]
-    held_gap[i] = gap
-    held_speed[i] = speed
-    held_det[i] = det
+    cell = ring[count % size, i]
+    cell.gap_m = gap
+    cell.speed_mps = speed
+    cell.detected = det
+    out = ring[max(count - latency_steps, 0) % size, i]
+    gap, speed, det = out.gap_m, out.speed_mps, out.detected
+    if st.dropout_p > 0.0 and u < st.dropout_p:  # 3. dropout: repeat the last delivered measurement
+        gap, speed, det = st.held_gap_m, st.held_speed_mps, st.held_detected
+    st.held_gap_m = gap
+    st.held_speed_mps = speed
+    st.held_detected = det
     return gap, speed, det
 
 
 @njit(cache=True)
-def _sense_batch(
-    count,
-    gap,
-    speed,
-    det,
-    pool,
-    cursor,
-    gap_std,
-    speed_std,
-    dropout_p,
-    latency_steps,
-    buf_gap,
-    buf_speed,
-    buf_det,
-    held_gap,
-    held_speed,
-    held_det,
-):
+def _sense_batch(gap, speed, det, pool, cursor, state, ring):
     n = gap.shape[0]
     og = np.empty(n)
     osp = np.empty(n)
@@ -117,24 +104,7 @@ def _sense_batch(
     for i in range(n):
         c = cursor[i]
         og[i], osp[i], od[i] = sense_one(
-            i,
-            count[i],
-            gap[i],
-            speed[i],
-            det[i],
-            pool[0, i, c],
-            pool[1, i, c],
-            pool[2, i, c],
-            gap_std[i],
-            speed_std[i],
-            dropout_p[i],
-            latency_steps[i],
-            buf_gap,
-            buf_speed,
-            buf_det,
-            held_gap,
-            held_speed,
-            held_det,
+            i, state[i].count, gap[i], speed[i], det[i], pool[0, i, c], pool[1, i, c], pool[2, i, c], state, ring
         )
     return og, osp, od
 
@@ -176,6 +146,13 @@ class LeadSensor:
     #: Random numbers drawn at once per stream (the kernel reads them through a cursor).
     POOL = 1024
 
+    gap_std = FieldView("gap_std_m", "(n,) gap noise standard deviation [m]")
+    speed_std = FieldView("speed_std_mps", "(n,) lead speed noise standard deviation [m/s]")
+    dropout_p = FieldView("dropout_p", "(n,) dropout probability")
+    latency = FieldView("latency_steps", "(n,) latency in ego steps")
+    ideal = FieldView("ideal", "(n,) bool, the sensor passes the true leader through")
+    cursor = FieldView("cursor", "(n,) the next unread number of each vehicle's pools")
+
     def __init__(self, params: SensorParams, n: int, step_s: float, rng: np.random.Generator | None = None) -> None:
         if not (np.isfinite(step_s) and step_s > 0.0):
             raise ValueError(f"LeadSensor step_s = {step_s!r} is out of range: allowed 0.0 < step_s")
@@ -186,27 +163,25 @@ class LeadSensor:
         self.step_s = float(step_s)
         self.latency_steps = _latency_steps(params, step_s)
         n = self.n
-        self.gap_std = np.full(n, float(params.gap_noise_std_m))
-        self.speed_std = np.full(n, float(params.speed_noise_std_mps))
-        self.dropout_p = np.full(n, float(params.dropout_probability))
-        self.latency = np.full(n, self.latency_steps, dtype=np.int64)
-        self.ideal = np.full(n, params.is_ideal, dtype=bool)
-        size = self.latency_steps + 1
-        self._buf_gap = np.empty((size, n))
-        self._buf_speed = np.empty((size, n))
-        self._buf_det = np.zeros((size, n), dtype=bool)
-        self._count = np.zeros(n, dtype=np.int64)  # samples pushed so far, per vehicle
-        # last delivered measurement (what a dropout repeats); none yet
-        self._held_gap = np.full(n, np.inf)
-        self._held_speed = np.full(n, np.nan)
-        self._held_det = np.zeros(n, dtype=bool)
+        #: one record per vehicle (SENSOR_STATE_DTYPE): its settings, sample count, pool cursor and
+        #: last delivered measurement (none yet)
+        self.state = np.zeros(n, dtype=SENSOR_STATE_DTYPE)
+        st = self.state
+        st["gap_std_m"] = float(params.gap_noise_std_m)
+        st["speed_std_mps"] = float(params.speed_noise_std_mps)
+        st["dropout_p"] = float(params.dropout_probability)
+        st["latency_steps"] = self.latency_steps
+        st["ideal"] = params.is_ideal
+        st["held_gap_m"] = np.inf
+        st["held_speed_mps"] = np.nan
+        self.ring = np.zeros((self.latency_steps + 1, n), dtype=SENSOR_SAMPLE_DTYPE)  # the latency buffer
         self._streams: list = [None] * n
         if params.is_random:
             assert rng is not None  # checked above: a random sensor raises without rng
             children = rng.spawn(3 * n)
             self._streams = [tuple(children[3 * i : 3 * i + 3]) for i in range(n)]
         self.pool = np.zeros((3, n, self.POOL))
-        self.cursor = np.full(n, self.POOL, dtype=np.int64)  # at the end: refilled before use
+        self.cursor[:] = self.POOL  # at the end: refilled before use
         self._budget = 0  # numbers left at least at every cursor (reserve's cheap path): none known
         self._update_ideal()
 
@@ -215,19 +190,18 @@ class LeadSensor:
         if params.is_random and rng is None:
             raise ValueError("LeadSensor: SensorParams with noise or dropouts needs a numpy.random.Generator (rng)")
         lat = _latency_steps(params, self.step_s)
-        if lat + 1 > self._buf_gap.shape[0]:  # grow the ring buffers (a vehicle uses its first lat + 1 rows)
-            extra = lat + 1 - self._buf_gap.shape[0]
-            self._buf_gap = np.vstack([self._buf_gap, np.empty((extra, self.n))])
-            self._buf_speed = np.vstack([self._buf_speed, np.empty((extra, self.n))])
-            self._buf_det = np.vstack([self._buf_det, np.zeros((extra, self.n), dtype=bool)])
-        self.gap_std[i] = params.gap_noise_std_m
-        self.speed_std[i] = params.speed_noise_std_mps
-        self.dropout_p[i] = params.dropout_probability
-        self.latency[i] = lat
-        self.ideal[i] = params.is_ideal
-        self._buf_det[:, i] = False
-        self._count[i] = 0
-        self._held_gap[i], self._held_speed[i], self._held_det[i] = np.inf, np.nan, False
+        if lat + 1 > self.ring.shape[0]:  # grow the ring buffer (a vehicle uses its first lat + 1 rows)
+            extra = lat + 1 - self.ring.shape[0]
+            self.ring = np.concatenate([self.ring, np.zeros((extra, self.n), dtype=SENSOR_SAMPLE_DTYPE)])
+        st = self.state[i]
+        st["gap_std_m"] = params.gap_noise_std_m
+        st["speed_std_mps"] = params.speed_noise_std_mps
+        st["dropout_p"] = params.dropout_probability
+        st["latency_steps"] = lat
+        st["ideal"] = params.is_ideal
+        self.ring["detected"][:, i] = False
+        st["count"] = 0
+        st["held_gap_m"], st["held_speed_mps"], st["held_detected"] = np.inf, np.nan, False
         was_random = self._streams[i] is not None
         if params.is_random:
             assert rng is not None  # checked above: a random sensor raises without rng
@@ -298,11 +272,12 @@ class LeadSensor:
         the random vehicles' cursors (of the ``active`` vehicles only, if given: the others took no
         samples)."""
         self._budget -= steps
+        count = self.state["count"]
         if active is None:
-            self._count += steps
+            count += steps
             self.cursor[~self.ideal] += steps
         else:
-            self._count[active] += steps
+            count[active] += steps
             self.cursor[active & ~self.ideal] += steps
 
     def measure(self, gap_m, lead_speed_mps, detected) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -321,23 +296,6 @@ class LeadSensor:
         speed = np.broadcast_to(np.asarray(lead_speed_mps, dtype=float), (n,)).copy()
         det = np.broadcast_to(np.asarray(detected, dtype=bool), (n,)).copy()
         self.ensure(1)
-        out = _sense_batch(
-            self._count,
-            gap,
-            speed,
-            det,
-            self.pool,
-            np.minimum(self.cursor, self.POOL - 1),
-            *self.kernel_params(),
-            *self.kernel_state(),
-        )
+        out = _sense_batch(gap, speed, det, self.pool, np.minimum(self.cursor, self.POOL - 1), self.state, self.ring)
         self.advance(1)
         return out
-
-    def kernel_params(self) -> tuple:
-        """Per-vehicle (gap std, speed std, dropout probability, latency steps) arrays."""
-        return (self.gap_std, self.speed_std, self.dropout_p, self.latency)
-
-    def kernel_state(self) -> tuple:
-        """The arrays :func:`sense_one` updates in place: ring buffers and the held measurement."""
-        return (self._buf_gap, self._buf_speed, self._buf_det, self._held_gap, self._held_speed, self._held_det)

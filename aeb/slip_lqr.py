@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 from .kernel_cache import njit
 
-from .numerics import as_float, fmax, fmin
+from .numerics import FieldView, as_float, fmax, fmin
 from .params import LQRParams, TyreParams, VehicleParams
 from .tyre import friction, friction_of, friction_slope
 
@@ -74,6 +74,15 @@ def gain_of(gains, slips, speeds, axle, slip, speed_mps):
     return k0, k1
 
 
+#: The LQR's state per vehicle (one record each, updated in place by the kernels).
+LQR_STATE_DTYPE = np.dtype(
+    [
+        ("speed_ref_mps", np.float64, (2,)),  # V_ref of eq. (2.2.3.3) per axle (front, rear) [m/s]
+        ("engaged", np.bool_),  # a reference trajectory is running
+    ]
+)
+
+
 @njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
 def lqr_torque_one(
     i,
@@ -84,8 +93,7 @@ def lqr_torque_one(
     slip_ref_r,
     active,
     dt,
-    speed_ref,
-    engaged,
+    state,
     gains,
     slips,
     speeds,
@@ -104,17 +112,19 @@ def lqr_torque_one(
 ):
     """Brake torque (front, rear) [N m] of vehicle ``i``, zero when inactive, eq. (2.2.3.3)-(2.2.3.12).
 
-    Updates the reference speeds ``speed_ref[i]`` (n, 2) and ``engaged[i]``: a reference
-    trajectory starts at the measured speed when the vehicle becomes active, then
-    decelerates at g mu(lambda_ref), never below standstill.
+    Updates the record ``state[i]`` (:data:`LQR_STATE_DTYPE`: the reference speeds and
+    whether they run): a reference trajectory starts at the measured speed when the
+    vehicle becomes active, then decelerates at g mu(lambda_ref), never below standstill.
     """
+    s = state[i]
+    speed_ref = s.speed_ref_mps
     if not active:
-        engaged[i] = False
+        s.engaged = False
         return 0.0, 0.0
-    if not engaged[i]:
-        speed_ref[i, 0] = speed_mps
-        speed_ref[i, 1] = speed_mps
-    engaged[i] = True
+    if not s.engaged:
+        speed_ref[0] = speed_mps
+        speed_ref[1] = speed_mps
+    s.engaged = True
     mu_f = friction_of(slip_ref_f, B, C, D)
     mu_r = friction_of(slip_ref_r, B, C, D)
     m_f, m_r = axle_masses_of((mu_f + mu_r) / 2.0, m, lf, lr, hc, L)  # eq. (2.2.3.5)
@@ -125,14 +135,14 @@ def lqr_torque_one(
         mu = mu_f if axle == 0 else mu_r
         m_i = m_f if axle == 0 else m_r
         w = wf if axle == 0 else wr
-        v_ref = speed_ref[i, axle]
+        v_ref = speed_ref[axle]
         w_ref = v_ref * (1.0 - lam) / R  # eq. (2.2.3.4)
         dv_ref = -g * mu  # eq. (2.2.3.3)
         t_ref = m_i * g * mu * R - J * dv_ref * (1.0 - lam) / R  # eq. (2.2.3.5)
         k0, k1 = gain_of(gains, slips, speeds, axle, fmin(lam, max_design_slip), v_ref)
         torque = t_ref - (k0 * (speed_mps - v_ref) + k1 * (w - w_ref))  # eq. (2.2.3.11)-(2.2.3.12)
         # advance the reference to the next sample (it never goes below standstill)
-        speed_ref[i, axle] = fmax(v_ref + dv_ref * dt, 0.0)
+        speed_ref[axle] = fmax(v_ref + dv_ref * dt, 0.0)
         if axle == 0:
             tf = torque
         else:
@@ -141,7 +151,7 @@ def lqr_torque_one(
 
 
 @njit(cache=True, inline="always")
-def restart_reference(i, speed_ref, speed_mps):
+def restart_reference(i, state, speed_mps):
     """Put the reference speeds of vehicle ``i`` back on the measured speed [m/s].
 
     With a lagged brake (:mod:`aeb.actuator`) the car cannot follow the reference
@@ -152,8 +162,8 @@ def restart_reference(i, speed_ref, speed_mps):
     commanded at its limit (still building up), so the trajectory starts, at the
     measured speed, when the brake has caught up.
     """
-    speed_ref[i, 0] = speed_mps
-    speed_ref[i, 1] = speed_mps
+    state[i].speed_ref_mps[0] = speed_mps
+    state[i].speed_ref_mps[1] = speed_mps
 
 
 @njit(cache=True)
@@ -173,8 +183,7 @@ def _lqr_batch(
     slip_ref,
     active,
     dt,
-    speed_ref,
-    engaged,
+    state,
     gains,
     slips,
     speeds,
@@ -203,8 +212,7 @@ def _lqr_batch(
             slip_ref[i, 1],
             active[i],
             dt,
-            speed_ref,
-            engaged,
+            state,
             gains,
             slips,
             speeds,
@@ -323,12 +331,14 @@ class ScheduledLQRSlipControl:
     n : batch size
     """
 
+    speed_ref_mps = FieldView("speed_ref_mps", "(n, 2) V_ref per axle [m/s]")
+    engaged = FieldView("engaged", "(n,) bool, a reference trajectory runs")
+
     def __init__(self, schedule: GainSchedule, vehicle: VehicleParams, tyre: TyreParams, n: int) -> None:
         self.schedule = schedule
         self.vehicle = vehicle
         self.tyre = tyre
-        self.speed_ref_mps = np.zeros((n, 2))  # V_ref per axle [m/s]
-        self.engaged = np.zeros(n, dtype=bool)
+        self.state = np.zeros(n, dtype=LQR_STATE_DTYPE)  # records, updated in place
 
     def torque(
         self, speed_mps: np.ndarray, wheel_speed_radps: np.ndarray, slip_ref: np.ndarray, active: np.ndarray, dt: float
@@ -338,15 +348,14 @@ class ScheduledLQRSlipControl:
         A reference trajectory starts at the measured speed when a vehicle becomes
         active and then decelerates at g mu(lambda_ref), eq. (2.2.3.3).
         """
-        n = self.engaged.shape[0]
+        n = self.state.shape[0]
         return _lqr_batch(
             np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,)).copy(),
             np.ascontiguousarray(wheel_speed_radps, dtype=float),
             np.broadcast_to(np.asarray(slip_ref, dtype=float), (n, 2)).copy(),
             np.broadcast_to(np.asarray(active, dtype=bool), (n,)).copy(),
             float(dt),
-            self.speed_ref_mps,
-            self.engaged,
+            self.state,
             *self.kernel_args(),
         )
 

@@ -108,15 +108,15 @@ def model_step(p, v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h):
 
 
 @njit(cache=True, inline="always")
-def start_prediction(i, p, v, wf, wr, oldest_slot, dead_steps, rate_step_Nm, lag_gain, buf, held, torque, h, pred):
+def start_prediction(i, p, v, wf, wr, oldest_slot, dead_steps, rate_step_Nm, lag_gain, buf, chain, h, pred):
     """Start vehicle ``i``'s prediction from the measured state (v, wf, wr): the model run
     through the ``dead_steps`` commands in the dead-time buffer (``oldest_slot`` the cell of
     the one that acts next), with the chain's rate limit and lag from its present state
-    (``held``, ``torque``), no drive. Writes ``pred[i]``."""
-    tf = torque[i, 0]
-    tr = torque[i, 1]
-    uf = held[i, 0]
-    ur = held[i, 1]
+    (``chain[i]``, :data:`aeb.actuator.BRAKE_STATE_DTYPE`), no drive. Writes ``pred[i]``."""
+    tf = chain[i].torque_Nm[0]
+    tr = chain[i].torque_Nm[1]
+    uf = chain[i].held_Nm[0]
+    ur = chain[i].held_Nm[1]
     x0, x1, x2 = v, wf, wr
     d0 = d1 = d2 = 0.0
     for j in range(dead_steps):
@@ -222,13 +222,14 @@ def predicted_view(q, v, wf, wr, model_is_plant):
 
 
 @njit(cache=True, inline="always")
-def chain_quiet(i, zero_commands, dead_steps, held, torque):
-    """Whether vehicle ``i``'s brake chain is at rest: its last ``dead_steps`` commands were 0,
-    the lag's input is 0 and the applied torque below :data:`QUIET_TORQUE_NM` on both axles."""
+def chain_quiet(i, zero_commands, dead_steps, chain):
+    """Whether vehicle ``i``'s brake chain (``chain[i]``) is at rest: its last ``dead_steps`` commands
+    were 0, the lag's input is 0 and the applied torque below :data:`QUIET_TORQUE_NM` on both axles."""
+    c = chain[i]
     return (
         zero_commands >= dead_steps
-        and held[i, 0] == 0.0
-        and held[i, 1] == 0.0
-        and torque[i, 0] < QUIET_TORQUE_NM
-        and torque[i, 1] < QUIET_TORQUE_NM
+        and c.held_Nm[0] == 0.0
+        and c.held_Nm[1] == 0.0
+        and c.torque_Nm[0] < QUIET_TORQUE_NM
+        and c.torque_Nm[1] < QUIET_TORQUE_NM
     )

@@ -21,8 +21,9 @@ it into drive and brake torque per axle.
 
 The equations are compiled scalar functions (:func:`desired_speed_step`,
 :func:`driver_desired_speed`, :func:`pid_torque_one`, :func:`load_shares`) called per
-vehicle by the batch kernels; :class:`SpeedRegulator` keeps its state in numpy arrays
-that those kernels update in place, and its methods are batch wrappers.
+vehicle by the batch kernels; :class:`SpeedRegulator` keeps its state in one record per
+vehicle (:data:`PID_STATE_DTYPE`) that those kernels update in place, and its methods are
+batch wrappers.
 """
 
 from __future__ import annotations
@@ -30,8 +31,27 @@ from __future__ import annotations
 import numpy as np
 from .kernel_cache import njit
 
-from .numerics import fmax, fmin, vec
+from .numerics import FieldView, fmax, fmin, vec
 from .params import PIDParams
+
+
+#: The regulator's state per vehicle (one record each, updated in place by the kernels).
+PID_STATE_FIELDS: tuple[tuple[str, str, type], ...] = (
+    ("desired_speed_mps", "V_desired of eq. (2.2.1.2.1) [m/s]", np.float64),
+    ("integral_m", "int e dt [m]", np.float64),
+    ("derivative_Nm", "the filtered kd de/dt [N m]", np.float64),
+    ("prev_error_mps", "e at the last sample [m/s]", np.float64),
+    ("active", "Algorithm 3's isActive at the last sample", np.bool_),
+)
+PID_STATE_DTYPE = np.dtype([(name, kind) for name, _, kind in PID_STATE_FIELDS])
+
+
+def pid_state(initial_speed_mps) -> np.ndarray:
+    """Fresh regulator records (:data:`PID_STATE_DTYPE`) holding V(0) = ``initial_speed_mps`` [m/s], switched off."""
+    v0 = np.atleast_1d(np.asarray(initial_speed_mps, dtype=float))
+    st = np.zeros(v0.shape[0], dtype=PID_STATE_DTYPE)
+    st["desired_speed_mps"] = v0
+    return st
 
 
 @njit(cache=True)
@@ -50,45 +70,31 @@ def driver_desired_speed(desired_speed_mps, driver_speed_mps, braking, resume_ac
 
 
 @njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
-def pid_torque_one(
-    i,
-    desired_speed_mps,
-    speed_mps,
-    active,
-    torque_limit_Nm,
-    dt,
-    kp,
-    ki,
-    kd,
-    filter_N,
-    integral,
-    derivative,
-    prev_error,
-    was_active,
-):
+def pid_torque_one(i, desired_speed_mps, speed_mps, active, torque_limit_Nm, dt, kp, ki, kd, filter_N, state):
     """Eq. (2.2.1.2.2)-(2.2.1.2.3) for vehicle ``i``: total torque [N m], 0 when inactive.
 
-    Updates the PID state arrays at ``i`` (integral [m], filtered derivative [N m],
-    previous error [m/s], isActive): bumpless start on switch-on, backward-Euler
-    derivative filter, conditional integration (no wind-up while saturated).
+    Updates the record ``state[i]`` (:data:`PID_STATE_DTYPE`: integral, filtered derivative,
+    previous error, isActive): bumpless start on switch-on, backward-Euler derivative
+    filter, conditional integration (no wind-up while saturated).
     """
+    s = state[i]
     if not active:
-        was_active[i] = False
+        s.active = False
         return 0.0
     e = desired_speed_mps - speed_mps  # eq. (2.2.1.2.2)
-    if not was_active[i]:  # bumpless start
-        integral[i] = 0.0
-        derivative[i] = 0.0
-        prev_error[i] = e
-    derivative[i] = (derivative[i] + kd * filter_N * (e - prev_error[i])) / (1.0 + filter_N * dt)
-    integral_new = integral[i] + e * dt
-    raw = kp * e + ki * integral_new + derivative[i]  # eq. (2.2.1.2.3)
+    if not s.active:  # bumpless start
+        s.integral_m = 0.0
+        s.derivative_Nm = 0.0
+        s.prev_error_mps = e
+    s.derivative_Nm = (s.derivative_Nm + kd * filter_N * (e - s.prev_error_mps)) / (1.0 + filter_N * dt)
+    integral_new = s.integral_m + e * dt
+    raw = kp * e + ki * integral_new + s.derivative_Nm  # eq. (2.2.1.2.3)
     out = fmin(fmax(raw, -torque_limit_Nm), torque_limit_Nm)
     # conditional integration: keep the new integral only while not saturated
     if out == raw:
-        integral[i] = integral_new
-    prev_error[i] = e
-    was_active[i] = True
+        s.integral_m = integral_new
+    s.prev_error_mps = e
+    s.active = True
     return out
 
 
@@ -108,24 +114,11 @@ def _driver_batch(desired, driver, braking, resume, dt):
 
 
 @njit(cache=True)
-def _pid_batch(desired, speed, active, limit, dt, kp, ki, kd, filter_N, integral, derivative, prev_error, was_active):
+def _pid_batch(speed, active, limit, dt, kp, ki, kd, filter_N, state):
     out = np.empty(speed.shape[0])
     for i in range(speed.shape[0]):
         out[i] = pid_torque_one(
-            i,
-            desired[i],
-            speed[i],
-            active[i],
-            limit[i],
-            dt,
-            kp,
-            ki,
-            kd,
-            filter_N,
-            integral,
-            derivative,
-            prev_error,
-            was_active,
+            i, state[i].desired_speed_mps, speed[i], active[i], limit[i], dt, kp, ki, kd, filter_N, state
         )
     return out
 
@@ -147,14 +140,15 @@ class SpeedRegulator:
     initial_speed_mps : (n,) V(0) of eq. (2.2.1.2.1) [m/s]
     """
 
+    desired_speed_mps = FieldView("desired_speed_mps", "(n,) V_desired [m/s]")
+    integral = FieldView("integral_m", "(n,) int e dt [m]")
+    derivative = FieldView("derivative_Nm", "(n,) the filtered kd de/dt [N m]")
+    prev_error = FieldView("prev_error_mps", "(n,) the last error [m/s]")
+    active = FieldView("active", "(n,) bool, isActive at the last sample")
+
     def __init__(self, params: PIDParams, initial_speed_mps: np.ndarray) -> None:
         self.params = params
-        v0 = np.atleast_1d(np.asarray(initial_speed_mps, dtype=float))
-        self.desired_speed_mps = v0.copy()
-        self.integral = np.zeros_like(v0)  # int e dt [m]
-        self.derivative = np.zeros_like(v0)  # filtered kd de/dt [N m]
-        self.prev_error = np.zeros_like(v0)  # [m/s]
-        self.active = np.zeros(v0.shape, dtype=bool)
+        self.state = pid_state(initial_speed_mps)  # records of PID_STATE_DTYPE, updated in place
 
     def integrate_desired_speed(self, target_decel_mps2: np.ndarray, dt: float) -> None:
         """Eq. (2.2.1.2.1): V_desired -= |a_desired| dt, never below zero."""
@@ -190,7 +184,6 @@ class SpeedRegulator:
         p = self.params
         n = self.n
         return _pid_batch(
-            self.desired_speed_mps,
             vec(speed_mps, n),
             vec(active, n, bool),
             vec(torque_limit_Nm, n),
@@ -199,16 +192,13 @@ class SpeedRegulator:
             p.ki,
             p.kd,
             p.filter_N,
-            self.integral,
-            self.derivative,
-            self.prev_error,
-            self.active,
+            self.state,
         )
 
     @property
     def n(self) -> int:
         """Batch size."""
-        return self.desired_speed_mps.shape[0]
+        return self.state.shape[0]
 
 
 def load_allocation(normal_load_N: np.ndarray) -> np.ndarray:

@@ -194,10 +194,8 @@ def test_carried_prediction_is_the_buffer_run_bit_for_bit(dead_time_s, rate, lag
     rng = np.random.default_rng(3)
     for k in range(400):
         slot = k % ba.dead_steps
-        expect = predicted_state(
-            0, 0, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm, ba.torque_Nm
-        )
+        expect = predicted_state(0, 0, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.state)
         assert (ba.pred_torque_Nm[0, 0], ba.pred_held_Nm[0, 0]) == expect, k
         c = float(rng.uniform(0.0, 3000.0)) if k % 50 < 30 else 0.0
-        actuator_one(0, 0, c, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.held_Nm, ba.torque_Nm)
-        advance_prediction(0, 0, c, ba.rate_step_Nm, gain, ba.pred_held_Nm, ba.pred_torque_Nm)
+        actuator_one(0, 0, c, slot, ba.dead_steps, ba.rate_step_Nm, gain, ba.buffer_Nm, ba.state)
+        advance_prediction(0, 0, c, ba.rate_step_Nm, gain, ba.state)

@@ -114,9 +114,7 @@ def test_predictor_is_the_torque_a_dead_time_later() -> None:
     history, predicted = [], []
     for k in range(300):
         slot = act.count % N
-        predicted.append(
-            predicted_state(0, 0, slot, N, act.rate_step_Nm, act.lag_gain, act.buffer_Nm, act.held_Nm, act.torque_Nm)[0]
-        )
+        predicted.append(predicted_state(0, 0, slot, N, act.rate_step_Nm, act.lag_gain, act.buffer_Nm, act.state)[0])
         history.append(act.torque_Nm[0, 0])
         act.apply(np.full((1, 2), rng.uniform(0.0, 4000.0)))
     history.append(act.torque_Nm[0, 0])
