@@ -318,6 +318,277 @@ def controller_tyre_of(v, wf, wr, par):
     )
 
 
+@njit(cache=True, inline="always")
+def _decide(i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel):
+    """Step 1 of :func:`control_one`: the decision layer, the paper's RBSC (Algorithm 1-2, sampled and held,
+    :func:`aeb.supervisor.supervise_held_one`) or a baseline's (``par.decision_kind`` 1: :mod:`aeb.ttc_aeb`,
+    2: :mod:`aeb.driver`). Returns (threshold [m], brake, |a_desired| [m/s^2], ok, intervention)."""
+    g = par.g_mps2
+    mu_peak = par.tyre_D
+    kind = par.decision_kind
+    if kind == 0.0:  # the paper's RBSC                                                              # 1.
+        thr, brake, decel, ok, intervention = supervise_held_one(
+            i,
+            v,
+            gap,
+            detected,
+            mu_peak,
+            par.margin_m,
+            par.min_speed_mps,
+            g,
+            dt,
+            par.sample_steps,
+            par.release_hysteresis_m,
+            par.min_dwell_s,
+            par.intervention_end_s,
+            sup_state,
+            par.reaction_time_s,
+        )
+    else:  # a baseline's decision layer (aeb.ttc_aeb, aeb.driver)
+        if kind == 1.0:
+            thr, brake, decel, ok, intervention, halt = ttc_decide_one(i, v, gap, detected, lead_speed, par, sup_state)
+        else:
+            thr, brake, decel, ok, intervention, halt = driver_decide_one(
+                i, v, gap, detected, lead_speed, lead_accel, dt, par, sup_state
+            )
+        if halt:  # the baseline let go at rest: the speed regulator holds the car there
+            pid[i].desired_speed_mps = 0.0
+    return thr, brake, decel, ok, intervention
+
+
+@njit(cache=True, inline="always")
+def _slip_target(i, decel, par, stop_state):
+    """Step 4 of :func:`control_one`: the friction the demand ``decel`` [m/s^2] needs and the slip target
+    that gives it on the believed tyre (equal friction on both axles gives exactly |a| = mu g with load
+    transfer); the inverse magic formula of an unchanged demand is not computed again (``stop_state[i]``
+    caches it). Returns (mu_target, slip_ref)."""
+    g = par.g_mps2
+    mu_peak = par.tyre_D
+    mu_target = fmin(decel / g, mu_peak)
+    if same_bits(mu_target, stop_state[i].mu_target):  # the same demand as last time, bit for bit
+        slip_ref = stop_state[i].slip_ref
+    else:
+        slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
+        stop_state[i].mu_target = mu_target
+        stop_state[i].slip_ref = slip_ref
+    return mu_target, slip_ref
+
+
+@njit(cache=True, inline="always")
+def _slip_control(
+    i,
+    emergency,
+    slip_ref,
+    mu_target,
+    slip_view,
+    dt,
+    par,
+    use_lqr,
+    lqr,
+    gains,
+    slips,
+    speeds,
+    max_design_slip,
+    stop_state,
+):
+    """Step 5 of :func:`control_one`: the active low-level block's brake torques (front, rear) [N m], the
+    LQR (eq. 2.2.3.3-2.2.3.12) or, in EMERGENCY, the SMC (eq. 2.2.2.11), on the wheel state ``slip_view``
+    they act on (measured, or predicted over the dead time), with the feed-forward of ``par.slip_feedforward``."""
+    R = par.wheel_radius_m
+    g = par.g_mps2
+    bf = 0.0
+    br = 0.0
+    vs, wsf, wsr, tyre_s = slip_view
+    lam_sf, lam_sr, _, _, _, _, F_sf, F_sr = tyre_s
+    if use_lqr:
+        tf, tr = lqr_torque_one(
+            i,
+            vs,
+            wsf,
+            wsr,
+            slip_ref,
+            slip_ref,
+            emergency,
+            dt,
+            lqr,
+            gains,
+            slips,
+            speeds,
+            max_design_slip,
+            par.tyre_B,
+            par.tyre_C,
+            par.tyre_D,
+            par.mass_kg,
+            par.lf_m,
+            par.lr_m,
+            par.h_cg_m,
+            par.wheelbase_m,
+            R,
+            par.wheel_inertia_kgm2,
+            g,
+        )
+        if emergency:
+            bf, br = tf, tr
+    elif emergency:
+        accel = acceleration_of(F_sf, F_sr, par.mass_kg)
+        bf = smc_torque_of(lam_sf, slip_ref, vs, F_sf, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
+        br = smc_torque_of(lam_sr, slip_ref, vs, F_sr, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
+    if emergency and par.slip_feedforward != 0.0:
+        # feed-forward: from the start of EMERGENCY until an axle's slip first reaches the target, at
+        # least the torque that holds the believed tyre there at the deceleration it gives (eq. 2.2.3.5's
+        # T_ref, with load transfer); then the slip loop alone (a floor kept on would switch on and off
+        # at the target and, on a road wetter than believed, cycle)
+        if lam_sf >= slip_ref:
+            stop_state[i].feedforward_done_front = 1.0
+        if lam_sr >= slip_ref:
+            stop_state[i].feedforward_done_rear = 1.0
+        ff_f, ff_r = holding_torque_of(
+            mu_target, slip_ref, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g
+        )
+        if stop_state[i].feedforward_done_front == 0.0:
+            bf = fmax(bf, ff_f)
+        if stop_state[i].feedforward_done_rear == 0.0:
+            br = fmax(br, ff_r)
+    elif not emergency:
+        stop_state[i].feedforward_done_front = 0.0
+        stop_state[i].feedforward_done_rear = 0.0
+    return bf, br
+
+
+@njit(cache=True, inline="always")
+def _friction_cap(i, v, mode, intervention, emergency, lam_f, lam_r, dt, par, stop_state, bf, br):
+    """The road-friction estimate's cap on the EMERGENCY torques (bf, br) [N m] for a road wetter than
+    believed (see the comment inside). Returns the capped (bf, br)."""
+    R = par.wheel_radius_m
+    g = par.g_mps2
+    mu_peak = par.tyre_D
+    # road-friction estimate for a road wetter than believed (EMERGENCY): mu_est is the largest
+    # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds emergency_slip_limit
+    # (0.5: past the peak of every preset) the friction peak has been passed, and from then on to
+    # the end of the intervention each axle's torque is capped at the one that holds the believed
+    # tyre shape at the peak friction mu_est (peak_torque_at_of), instead of the believed tyre's
+    # peak: through a brake with dead time and lag the next lock is then not commanded. With the
+    # friction known the slip never reaches 0.5: no effect.
+    em_lim = par.emergency_slip_limit
+    if em_lim > 0.0:
+        if mode == CRUISE and not intervention:
+            stop_state[i].estimate_on = 0.0
+            stop_state[i].peak_decel_mps2 = 0.0
+        elif emergency:
+            a_x = (v - stop_state[i].speed_prev_mps) / dt  # measured deceleration (odometry), m/s^2
+            stop_state[i].peak_decel_mps2 = fmax(stop_state[i].peak_decel_mps2, -a_x)
+            if lam_f > em_lim or lam_r > em_lim:
+                stop_state[i].estimate_on = 1.0
+            if stop_state[i].estimate_on != 0.0:
+                mu_est = fmin(stop_state[i].peak_decel_mps2 / g, mu_peak)
+                cap_f, cap_r = peak_torque_at_of(
+                    mu_est,
+                    par.weight_N,
+                    par.lr_m,
+                    par.h_cg_m,
+                    par.wheelbase_m,
+                    R,
+                    par.wheel_inertia_kgm2,
+                    g,
+                    par.tyre_B,
+                    par.tyre_C,
+                )
+                bf = fmin(bf, cap_f)
+                br = fmin(br, cap_r)
+    return bf, br
+
+
+@njit(cache=True, inline="always")
+def _stopping_brake(i, v, mode, mu_target, lam_f, lam_r, dt, par, stop_state, bf, br):
+    """The STOPPING phase's brake torques [N m]: open loop at a fraction of the friction, under the slip
+    limit (an ABS's job) once engaged; elsewhere (bf, br) pass through and the limit is released."""
+    R = par.wheel_radius_m
+    g = par.g_mps2
+    em_lim = par.emergency_slip_limit
+    if mode == STOPPING:
+        # open-loop stopping brake: T_i = F_iz mu_stop R at the loads of that deceleration; once the
+        # road-friction estimate has engaged in EMERGENCY (the road is wetter than believed), it asks
+        # for a fraction of mu_est instead of the believed friction (with the friction known: no effect)
+        mu_base = mu_target
+        if em_lim > 0.0 and stop_state[i].estimate_on != 0.0:
+            mu_base = fmin(mu_target, stop_state[i].peak_decel_mps2 / g)
+        mu_stop = par.stop_decel_fraction * mu_base
+        fzs_f = front_load_of(mu_stop, mu_stop, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
+        bf = fzs_f * mu_stop * R
+        br = (par.weight_N - fzs_f) * mu_stop * R
+    # the stopping brake's slip limit (an ABS's job; the slip controllers still stand down below 4 m/s):
+    # engaged per axle once the measured slip exceeds lim in STOPPING (it stays engaged until the
+    # STOPPING phase ends), then T = min(open-loop T, the torque that holds lim at the measured
+    # deceleration). With the friction known the slip never reaches lim (2 lambda*): no effect.
+    # (Not in EMERGENCY: there a limit from the believed tyre lies below the peak slip of snow and
+    # ice, 0.31 and 0.39, and lengthened the dry-believing stop on ice by 16 %; see docs/friction.md.)
+    lim = par.stop_slip_limit
+    if mode == STOPPING and lim > 0.0:
+        if lam_f > lim:
+            stop_state[i].limit_front = 1.0
+        if lam_r > lim:
+            stop_state[i].limit_rear = 1.0
+        if stop_state[i].limit_front != 0.0 or stop_state[i].limit_rear != 0.0:
+            a_x = (v - stop_state[i].speed_prev_mps) / dt  # measured deceleration (odometry), m/s^2
+            mu_hat = max(-a_x, 0.0) / g
+            fzh_f = front_load_of(mu_hat, mu_hat, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
+            if stop_state[i].limit_front != 0.0:
+                bf = fmin(
+                    bf,
+                    stopping_limit_torque_of(
+                        lam_f, lim, v, fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
+                    ),
+                )
+            if stop_state[i].limit_rear != 0.0:
+                br = fmin(
+                    br,
+                    stopping_limit_torque_of(
+                        lam_r, lim, v, par.weight_N - fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
+                    ),
+                )
+    else:
+        stop_state[i].limit_front = 0.0
+        stop_state[i].limit_rear = 0.0
+    return bf, br
+
+
+@njit(cache=True, inline="always")
+def _cruise_torques(i, v, vd, mode, intervention, dt, par, pid, fz_f, fz_r, bf, br):
+    """The PID speed regulator's torque (eq. 2.2.1.2.2-2.2.1.2.3), split by the adhesion-based allocation
+    K (eq. 2.2.1.2.4-2.2.1.2.5) into brake and drive per axle in CRUISE. Returns (bf, br, df, dr) [N m]."""
+    df = 0.0
+    dr = 0.0
+    # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
+    limit = par.pid_drive_limit_Nm if vd >= v else par.pid_brake_limit_Nm
+    if intervention and vd >= v:
+        limit = 0.0  # no drive during an AEB intervention; sat at 0 also stops the integrator winding up
+    total = pid_torque_one(
+        i,
+        vd,
+        v,
+        mode == CRUISE,
+        limit,
+        dt,
+        par.kp,
+        par.ki,
+        par.kd,
+        par.pid_filter_N,
+        pid,
+    )
+    if mode == CRUISE:
+        k_f, k_r = load_shares(fz_f, fz_r)
+        per_f = k_f * total
+        per_r = k_r * total
+        bf = fmax(-per_f, 0.0)
+        br = fmax(-per_r, 0.0)
+        df = fmax(per_f, 0.0)
+        dr = fmax(per_r, 0.0)
+        if intervention:  # a braking derivative kick with vd >= v may be negative: never drive anyway
+            df = 0.0
+            dr = 0.0
+    return bf, br, df, dr
+
+
 @njit(cache=True, inline="always")  # array arguments: inlined, no call and refcount cost
 def control_one(
     i,
@@ -374,217 +645,37 @@ def control_one(
     the believed tyre at the slip target (:func:`holding_torque_of`) from the start of EMERGENCY
     until that axle's slip first reaches the target: the brake goes at once to the torque it needs.
     """
-    R = par.wheel_radius_m
-    g = par.g_mps2
-    mu_peak = par.tyre_D
-    kind = par.decision_kind
-    if kind == 0.0:  # the paper's RBSC                                                              # 1.
-        thr, brake, decel, ok, intervention = supervise_held_one(
-            i,
-            v,
-            gap,
-            detected,
-            mu_peak,
-            par.margin_m,
-            par.min_speed_mps,
-            g,
-            dt,
-            par.sample_steps,
-            par.release_hysteresis_m,
-            par.min_dwell_s,
-            par.intervention_end_s,
-            sup_state,
-            par.reaction_time_s,
-        )
-    else:  # a baseline's decision layer (aeb.ttc_aeb, aeb.driver)
-        if kind == 1.0:
-            thr, brake, decel, ok, intervention, halt = ttc_decide_one(i, v, gap, detected, lead_speed, par, sup_state)
-        else:
-            thr, brake, decel, ok, intervention, halt = driver_decide_one(
-                i, v, gap, detected, lead_speed, lead_accel, dt, par, sup_state
-            )
-        if halt:  # the baseline let go at rest: the speed regulator holds the car there
-            pid[i].desired_speed_mps = 0.0
+    thr, brake, decel, ok, intervention = _decide(
+        i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel
+    )  # 1.
     mode = mode_of(brake, ok)  # 2.
     vd = desired_speed_step(pid[i].desired_speed_mps, decel, dt)  # 3. eq. (2.2.1.2.1)
     vd = driver_desired_speed(vd, driver_speed, brake, par.resume_accel_mps2, dt)
     pid[i].desired_speed_mps = vd
     # measured slip, modelled friction, loads and forces (the controller's own tyre model)
     lam_f, lam_r, mu_f, mu_r, fz_f, fz_r, F_f, F_r = tyre
-    # 4. slip target: equal friction on both axles gives exactly |a| = mu g with load transfer
-    mu_target = fmin(decel / g, mu_peak)
-    if same_bits(mu_target, stop_state[i].mu_target):  # the same demand as last time, bit for bit
-        slip_ref = stop_state[i].slip_ref
-    else:
-        slip_ref = slip_for_friction_of(mu_target, par.tyre_B, par.tyre_C, par.tyre_D)
-        stop_state[i].mu_target = mu_target
-        stop_state[i].slip_ref = slip_ref
+    mu_target, slip_ref = _slip_target(i, decel, par, stop_state)  # 4.
     emergency = mode == EMERGENCY
-    bf = 0.0
-    br = 0.0
-    df = 0.0
-    dr = 0.0
-    # 5. the active low-level block, on the wheel state it acts on (measured, or predicted over the dead time)
-    vs, wsf, wsr, tyre_s = slip_view
-    lam_sf, lam_sr, _, _, _, _, F_sf, F_sr = tyre_s
-    if use_lqr:
-        tf, tr = lqr_torque_one(
-            i,
-            vs,
-            wsf,
-            wsr,
-            slip_ref,
-            slip_ref,
-            emergency,
-            dt,
-            lqr,
-            gains,
-            slips,
-            speeds,
-            max_design_slip,
-            par.tyre_B,
-            par.tyre_C,
-            par.tyre_D,
-            par.mass_kg,
-            par.lf_m,
-            par.lr_m,
-            par.h_cg_m,
-            par.wheelbase_m,
-            R,
-            par.wheel_inertia_kgm2,
-            g,
-        )
-        if emergency:
-            bf, br = tf, tr
-    elif emergency:
-        accel = acceleration_of(F_sf, F_sr, par.mass_kg)
-        bf = smc_torque_of(lam_sf, slip_ref, vs, F_sf, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
-        br = smc_torque_of(lam_sr, slip_ref, vs, F_sr, accel, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R)
-    if emergency and par.slip_feedforward != 0.0:
-        # feed-forward: from the start of EMERGENCY until an axle's slip first reaches the target, at
-        # least the torque that holds the believed tyre there at the deceleration it gives (eq. 2.2.3.5's
-        # T_ref, with load transfer); then the slip loop alone (a floor kept on would switch on and off
-        # at the target and, on a road wetter than believed, cycle)
-        if lam_sf >= slip_ref:
-            stop_state[i].feedforward_done_front = 1.0
-        if lam_sr >= slip_ref:
-            stop_state[i].feedforward_done_rear = 1.0
-        ff_f, ff_r = holding_torque_of(
-            mu_target, slip_ref, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m, R, par.wheel_inertia_kgm2, g
-        )
-        if stop_state[i].feedforward_done_front == 0.0:
-            bf = fmax(bf, ff_f)
-        if stop_state[i].feedforward_done_rear == 0.0:
-            br = fmax(br, ff_r)
-    elif not emergency:
-        stop_state[i].feedforward_done_front = 0.0
-        stop_state[i].feedforward_done_rear = 0.0
-    # road-friction estimate for a road wetter than believed (EMERGENCY): mu_est is the largest
-    # measured deceleration |a_x| / g of this intervention. Once a wheel's slip exceeds emergency_slip_limit
-    # (0.5: past the peak of every preset) the friction peak has been passed, and from then on to
-    # the end of the intervention each axle's torque is capped at the one that holds the believed
-    # tyre shape at the peak friction mu_est (peak_torque_at_of), instead of the believed tyre's
-    # peak: through a brake with dead time and lag the next lock is then not commanded. With the
-    # friction known the slip never reaches 0.5: no effect.
-    em_lim = par.emergency_slip_limit
-    if em_lim > 0.0:
-        if mode == CRUISE and not intervention:
-            stop_state[i].estimate_on = 0.0
-            stop_state[i].peak_decel_mps2 = 0.0
-        elif emergency:
-            a_x = (v - stop_state[i].speed_prev_mps) / dt  # measured deceleration (odometry), m/s^2
-            stop_state[i].peak_decel_mps2 = fmax(stop_state[i].peak_decel_mps2, -a_x)
-            if lam_f > em_lim or lam_r > em_lim:
-                stop_state[i].estimate_on = 1.0
-            if stop_state[i].estimate_on != 0.0:
-                mu_est = fmin(stop_state[i].peak_decel_mps2 / g, mu_peak)
-                cap_f, cap_r = peak_torque_at_of(
-                    mu_est,
-                    par.weight_N,
-                    par.lr_m,
-                    par.h_cg_m,
-                    par.wheelbase_m,
-                    R,
-                    par.wheel_inertia_kgm2,
-                    g,
-                    par.tyre_B,
-                    par.tyre_C,
-                )
-                bf = fmin(bf, cap_f)
-                br = fmin(br, cap_r)
-    if mode == STOPPING:
-        # open-loop stopping brake: T_i = F_iz mu_stop R at the loads of that deceleration; once the
-        # road-friction estimate has engaged in EMERGENCY (the road is wetter than believed), it asks
-        # for a fraction of mu_est instead of the believed friction (with the friction known: no effect)
-        mu_base = mu_target
-        if em_lim > 0.0 and stop_state[i].estimate_on != 0.0:
-            mu_base = fmin(mu_target, stop_state[i].peak_decel_mps2 / g)
-        mu_stop = par.stop_decel_fraction * mu_base
-        fzs_f = front_load_of(mu_stop, mu_stop, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
-        bf = fzs_f * mu_stop * R
-        br = (par.weight_N - fzs_f) * mu_stop * R
-    # the stopping brake's slip limit (an ABS's job; the slip controllers still stand down below 4 m/s):
-    # engaged per axle once the measured slip exceeds lim in STOPPING (it stays engaged until the
-    # STOPPING phase ends), then T = min(open-loop T, the torque that holds lim at the measured
-    # deceleration). With the friction known the slip never reaches lim (2 lambda*): no effect.
-    # (Not in EMERGENCY: there a limit from the believed tyre lies below the peak slip of snow and
-    # ice, 0.31 and 0.39, and lengthened the dry-believing stop on ice by 16 %; see docs/friction.md.)
-    lim = par.stop_slip_limit
-    if mode == STOPPING and lim > 0.0:
-        if lam_f > lim:
-            stop_state[i].limit_front = 1.0
-        if lam_r > lim:
-            stop_state[i].limit_rear = 1.0
-        if stop_state[i].limit_front != 0.0 or stop_state[i].limit_rear != 0.0:
-            a_x = (v - stop_state[i].speed_prev_mps) / dt  # measured deceleration (odometry), m/s^2
-            mu_hat = max(-a_x, 0.0) / g
-            fzh_f = front_load_of(mu_hat, mu_hat, par.weight_N, par.lr_m, par.h_cg_m, par.wheelbase_m)
-            if stop_state[i].limit_front != 0.0:
-                bf = fmin(
-                    bf,
-                    stopping_limit_torque_of(
-                        lam_f, lim, v, fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
-                    ),
-                )
-            if stop_state[i].limit_rear != 0.0:
-                br = fmin(
-                    br,
-                    stopping_limit_torque_of(
-                        lam_r, lim, v, par.weight_N - fzh_f, a_x, par.smc_eta, par.smc_a, par.wheel_inertia_kgm2, R, g
-                    ),
-                )
-    else:
-        stop_state[i].limit_front = 0.0
-        stop_state[i].limit_rear = 0.0
-    stop_state[i].speed_prev_mps = v
-    # PID speed regulator with the adhesion-based allocation K, eq. (2.2.1.2.3)-(2.2.1.2.5)
-    limit = par.pid_drive_limit_Nm if vd >= v else par.pid_brake_limit_Nm
-    if intervention and vd >= v:
-        limit = 0.0  # no drive during an AEB intervention; sat at 0 also stops the integrator winding up
-    total = pid_torque_one(
+    bf, br = _slip_control(  # 5.
         i,
-        vd,
-        v,
-        mode == CRUISE,
-        limit,
+        emergency,
+        slip_ref,
+        mu_target,
+        slip_view,
         dt,
-        par.kp,
-        par.ki,
-        par.kd,
-        par.pid_filter_N,
-        pid,
+        par,
+        use_lqr,
+        lqr,
+        gains,
+        slips,
+        speeds,
+        max_design_slip,
+        stop_state,
     )
-    if mode == CRUISE:
-        k_f, k_r = load_shares(fz_f, fz_r)
-        per_f = k_f * total
-        per_r = k_r * total
-        bf = fmax(-per_f, 0.0)
-        br = fmax(-per_r, 0.0)
-        df = fmax(per_f, 0.0)
-        dr = fmax(per_r, 0.0)
-        if intervention:  # a braking derivative kick with vd >= v may be negative: never drive anyway
-            df = 0.0
-            dr = 0.0
+    bf, br = _friction_cap(i, v, mode, intervention, emergency, lam_f, lam_r, dt, par, stop_state, bf, br)
+    bf, br = _stopping_brake(i, v, mode, mu_target, lam_f, lam_r, dt, par, stop_state, bf, br)
+    stop_state[i].speed_prev_mps = v
+    bf, br, df, dr = _cruise_torques(i, v, vd, mode, intervention, dt, par, pid, fz_f, fz_r, bf, br)
     bf = fmin(fmax(bf, 0.0), par.max_brake_Nm)
     br = fmin(fmax(br, 0.0), par.max_brake_Nm)
     df = fmin(fmax(df, 0.0), par.max_drive_Nm)

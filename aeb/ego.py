@@ -51,7 +51,7 @@ from .actuator import (
     feedback_ratio_of,
 )
 from .controller import CONTROLLER_FIELDS, AEBController, control_one, controller_params, controller_tyre_of
-from .integrator import newton_solve_forces, trapezoid_position
+from .integrator import PlantModel, newton_solve_forces, trapezoid_position
 from .params import EgoConfig
 from .recorder import Recorder
 from .sensor import LeadSensor, sense_one
@@ -231,6 +231,194 @@ KernelState = namedtuple(
 GainTables = namedtuple("GainTables", "gains slips speeds")
 
 
+@njit(cache=True, inline="always")
+def plant_model_of(p):
+    """The true plant of a vehicle's record ``p`` (:data:`EGO_DTYPE`) as :data:`aeb.integrator.PlantModel`."""
+    return PlantModel(
+        p.plant_mass_kg,
+        p.plant_g_mps2,
+        p.plant_lr_m,
+        p.plant_wheelbase_m,
+        p.plant_h_cg_m,
+        p.plant_wheel_radius_m,
+        p.plant_wheel_inertia_kgm2,
+        p.road_B,
+        p.road_C,
+        p.road_D,
+        p.plant_slip_floor_mps,
+        p.plant_rest_speed_mps,
+    )
+
+
+@njit(cache=True, inline="always")
+def _controller_knows_plant(p):
+    """(same_tyre, model_is_plant) of a vehicle's record ``p`` (:data:`EGO_DTYPE`).
+
+    ``same_tyre``: the controller's tyre model is the plant's (the friction is known); then its
+    measured slip, friction, loads and forces at a substep's start are the Newton solve's at the
+    point it ended on (:func:`aeb.integrator.newton_solve_forces`) and need not be computed again.
+    ``model_is_plant``: the controller's whole model is the plant, so the Smith correction of the
+    slip predictor is zero (:mod:`aeb.slip_predictor`).
+    """
+    R, floor = p.plant_wheel_radius_m, p.plant_slip_floor_mps
+    m, g, lr, L, hc = p.plant_mass_kg, p.plant_g_mps2, p.plant_lr_m, p.plant_wheelbase_m, p.plant_h_cg_m
+    tyre = p.tyre_B == p.road_B and p.tyre_C == p.road_C and p.tyre_D == p.road_D
+    shape = p.wheel_radius_m == R and p.slip_floor_mps == floor and p.lr_m == lr and p.h_cg_m == hc
+    same_tyre = shape and floor > 0.0 and tyre and p.weight_N == m * g and p.wheelbase_m == L
+    model_is_plant = (
+        shape
+        and tyre
+        and p.mass_kg == m
+        and p.g_mps2 == g
+        and p.wheelbase_m == L
+        and p.wheel_inertia_kgm2 == p.plant_wheel_inertia_kgm2
+    )
+    return same_tyre, model_is_plant
+
+
+@njit(cache=True, inline="always")
+def _measure(i, k, sensor, ring, pool, gap, lead_speed, detected):
+    """What vehicle ``i``'s sensor delivers at substep ``k`` of a call (:func:`aeb.sensor.sense_one`), its
+    random numbers read from ``pool`` at its cursor (:meth:`aeb.sensor.LeadSensor.reserve` keeps those
+    within the pool; a stream is read only where it is drawn). Returns (gap [m], speed [m/s], detected)."""
+    sens = sensor[i]
+    c = sens.cursor + k
+    z_gap = pool[0, i, c] if sens.gap_std_m > 0.0 else 0.0
+    z_speed = pool[1, i, c] if sens.speed_std_mps > 0.0 else 0.0
+    u = pool[2, i, c] if sens.dropout_p > 0.0 else 1.0
+    return sense_one(i, sens.count + k, gap, lead_speed, detected, z_gap, z_speed, u, sensor, ring)
+
+
+@njit(cache=True, inline="always")
+def _brake_chain_step(i, p, chain, buf, slot, emergency, limiting, use_lqr, cbf, cbr):
+    """One ego step of vehicle ``i``'s brake chain (:mod:`aeb.actuator`: dead time -> rate limit -> lag)
+    for the commands (cbf, cbr) [N m], after the actuator-state feedback where slip control acts
+    (EMERGENCY, or the stopping brake's slip limit: ``limiting``). Updates ``chain[i]`` and ``buf``.
+    Returns (command front, rear, applied torque front, rear [N m], building): ``building`` says the
+    brake still builds up (commanded at its limit, or its input ramping at the rate limit), when the
+    LQR's speed reference restarts (:func:`aeb.slip_lqr.restart_reference`)."""
+    lag_gain, dead_steps, rate_step = p.brake_lag_gain, int(p.brake_dead_steps), p.brake_rate_step_Nm
+    fb_ratio, tb_max, rate_tau = p.brake_feedback_ratio, p.brake_max_Nm, p.brake_rate_tau_Nm
+    upf = upr = 0.0
+    if fb_ratio > 0.0 and (emergency or limiting):  # slip control: actuator-state feedback on the predicted torque
+        b = chain[i]
+        if dead_steps > 0:  # the dead time's prediction, carried along (aeb.actuator.advance_prediction)
+            tpf, upf = b.pred_torque_Nm[0], b.pred_held_Nm[0]
+            tpr, upr = b.pred_torque_Nm[1], b.pred_held_Nm[1]
+        else:
+            tpf, upf = b.torque_Nm[0], b.held_Nm[0]
+            tpr, upr = b.torque_Nm[1], b.held_Nm[1]
+        # with a dead time or a rate limit the feedback never aims above the torque the
+        # modelled tyre holds at its peak (an overshoot could not be taken back in time); past
+        # the peak of a road wetter than believed, control_one's friction estimate has already
+        # capped cbf, cbr lower, at the peak of mu_est = max |a_x| / g (aeb.controller)
+        cbf = feedback_command(min(cbf, p.brake_peak_front_Nm), tpf, fb_ratio, tb_max, rate_tau)
+        cbr = feedback_command(min(cbr, p.brake_peak_rear_Nm), tpr, fb_ratio, tb_max, rate_tau)
+    building = False
+    if fb_ratio > 0.0 and use_lqr and emergency:
+        building = max(cbf, cbr) >= tb_max or (rate_step > 0.0 and max(cbf - upf, cbr - upr) > rate_step)
+    tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, buf, chain)
+    tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, buf, chain)
+    if dead_steps > 0:
+        advance_prediction(i, 0, cbf, rate_step, lag_gain, chain)
+        advance_prediction(i, 1, cbr, rate_step, lag_gain, chain)
+    return cbf, cbr, tbf, tbr, building
+
+
+@njit(cache=True, inline="always")
+def _plant_step(car, v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h):
+    """One backward-Euler step of the true plant ``car`` (:class:`aeb.integrator.PlantModel`) from
+    (v0, w0f, w0r), Newton started at (vg, wgf, wgr), under brake and drive torques [N m].
+
+    Near a fold of the implicit equation (a wheel past its friction peak below the slip floor's
+    speed: dF/domega * h R / J ~ 1) Newton may not converge; the same step in 2, 4, 8 equal parts
+    moves away from the fold (a converged step is never split). Returns (V, omega_f, omega_r,
+    converged, V_dynamics, forces_at, forces) as :func:`aeb.integrator.newton_solve_forces`.
+    """
+    brake, drive = (tbf, tbr), (tdf, tdr)
+    vn, wfn, wrn, _, conv, _, _, v_dyn, forces_at, forces = newton_solve_forces(
+        (v0, w0f, w0r), (vg, wgf, wgr), brake, drive, h, car, _MAX_ITER, _TOL_SPEED_MPS
+    )
+    nsub = 2
+    while not conv and nsub <= _MAX_SPLIT:
+        sv, swf, swr, sok = v0, w0f, w0r, True
+        for _ in range(nsub):
+            sv, swf, swr, _, sc, _, _, v_dyn, forces_at, forces = newton_solve_forces(
+                (sv, swf, swr), (sv, swf, swr), brake, drive, h / nsub, car, _MAX_ITER, _TOL_SPEED_MPS
+            )
+            sok = sok and sc
+        if sok:
+            vn, wfn, wrn, conv = sv, swf, swr, True
+        nsub *= 2
+    return vn, wfn, wrn, conv, v_dyn, forces_at, forces
+
+
+@njit(cache=True, inline="always")
+def _accumulate_outcome(a, t_row, detected, gap, speed, lead_speed, braking, accel, rearm_s):
+    """Add one ego step to the outcome record ``a`` (:data:`OUTCOME_DTYPE`): the gap [m], speeds [m/s]
+    and acceleration [m/s^2] at ``t_row`` [s], and whether the AEB brakes (an intervention counts as
+    new after ``rearm_s`` [s] off). :func:`analysis.outcomes.outcome_record` on the same rows gives the same."""
+    a.rows += 1.0
+    if detected:
+        a.min_gap_m = fmin(a.min_gap_m, gap)
+        closing = speed - lead_speed
+        if closing > 0.0:
+            a.min_ttc_s = fmin(a.min_ttc_s, max(gap, 0.0) / closing)
+            if gap > 0.0:  # DRAC (Cooper & Ferguson 1976): the deceleration that just avoids contact
+                a.max_drac_mps2 = max(a.max_drac_mps2, closing * closing / (2.0 * gap))
+        if speed > 0.0:
+            a.min_thw_s = fmin(a.min_thw_s, max(gap, 0.0) / speed)
+        if gap <= 0.0 and a.contact == 0.0:
+            a.contact = 1.0
+            a.impact_speed_mps = speed
+            a.impact_closing_mps = closing
+    a.final_gap_m = gap
+    if braking and a.braking == 0.0:
+        if a.n_activations == 0.0 or t_row - a.last_release_s >= rearm_s:
+            a.n_activations += 1.0
+        if a.first_brake_s != a.first_brake_s:  # NaN: the first braking of the run
+            a.first_brake_s = t_row
+    elif a.braking != 0.0 and not braking:
+        a.last_release_s = t_row
+    a.braking = 1.0 if braking else 0.0
+    a.peak_decel_mps2 = max(a.peak_decel_mps2, -accel)
+
+
+@njit(cache=True, inline="always")
+def _carry_prediction(i, p, pred, chain, buf, slot, emergency, model_is_plant, now, torques, h):
+    """Carry vehicle ``i``'s prediction one dead time ahead (:mod:`aeb.slip_predictor`) over the step just
+    taken, for the next step's slip controllers: started at the first EMERGENCY sample from the car's
+    state ``now`` = (V, omega_f, omega_r) through the commands in the dead time, stopped once the brake is
+    at rest outside EMERGENCY. ``torques`` = (brake f, r, drive f, r) [N m] applied in the step."""
+    dead_steps = int(p.brake_dead_steps)
+    q = pred[i]
+    tbf, tbr, tdf, tdr = torques
+    if q.running != 0.0:
+        if not emergency and chain_quiet(i, q.zero_commands, dead_steps, chain):
+            q.running = 0.0  # the brake is at rest: the prediction is the measured state again
+        else:
+            if not model_is_plant:  # the Smith predictor's model beside the car
+                advance_beside(i, p, tbf, tbr, tdf, tdr, h, pred)
+            advance_predicted(i, p, chain[i].pred_torque_Nm[0], chain[i].pred_torque_Nm[1], tdf, tdr, h, pred)
+    elif emergency:  # the first EMERGENCY sample: from the car through the commands in the dead time
+        v, wf, wr = now
+        start_prediction(
+            i,
+            p,
+            v,
+            wf,
+            wr,
+            (slot + 1) % dead_steps,
+            dead_steps,
+            p.brake_rate_step_Nm,
+            p.brake_lag_gain,
+            buf,
+            chain,
+            h,
+            pred,
+        )
+
+
 @njit(cache=True)
 def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log):
     """``K`` substeps of ``h`` seconds for every ``active`` vehicle; see :meth:`Ego.advance` for the physics.
@@ -261,17 +449,14 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
         p = par[i]
         st = plant[i]
         wheel, inc_w = st.wheel_speed_radps, st.newton_step_wheel_radps
-        m, g, lr, L, hc = p.plant_mass_kg, p.plant_g_mps2, p.plant_lr_m, p.plant_wheelbase_m, p.plant_h_cg_m
-        R, J, B, C, D = p.plant_wheel_radius_m, p.plant_wheel_inertia_kgm2, p.road_B, p.road_C, p.road_D
-        floor, rest, mg = p.plant_slip_floor_mps, p.plant_rest_speed_mps, p.plant_weight_N
-        lag_gain, dead_steps, rate_step = p.brake_lag_gain, int(p.brake_dead_steps), p.brake_rate_step_Nm
-        fb_ratio, tb_max, rate_tau = p.brake_feedback_ratio, p.brake_max_Nm, p.brake_rate_tau_Nm
+        car = plant_model_of(p)  # the true plant (aeb.integrator.PlantModel)
+        R, floor, B, C, D, mg = car.R, car.slip_floor, car.B, car.C, car.D, p.plant_weight_N
+        lr, hc, L = car.lr, car.h_cg, car.wheelbase
+        dead_steps = int(p.brake_dead_steps)
         ideal = p.sensor_ideal != 0.0
         use_lqr = p.use_lqr != 0.0
         sch = int(p.lqr_schedule)
         gains_i, slips_i, speeds_i = gains[sch], slips[sch], speeds[sch]
-        sens = sensor[i]
-        gap_std, speed_std, dropout_p = sens.gap_std_m, sens.speed_std_mps, sens.dropout_p
         steps0 = st.steps
         lx, lv, la = inp[i].lead_rear_m, inp[i].lead_speed_mps, inp[i].lead_accel_mps2
         det = inp[i].leader_detected != 0.0
@@ -280,39 +465,12 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
         # time until the leader would stop at this acceleration (inf if not braking)
         t_stop = lv / max(-la, 1e-12) if la < 0.0 else np.inf
         gap_min = np.inf
-        # the controller's tyre model is the plant's (the friction is known): then its measured slip,
-        # friction, loads and forces at a substep's start are the Newton solve's at the point it ended
-        # on (its magic formula extrapolated to first order when the last Newton step was within the
-        # tolerance: aeb.integrator.newton_solve_forces), and are taken from there (fv, fwf, fwr: that
-        # point; NaN: none yet). A snap to rest or a differing zero sign moves the point: computed again
-        same_tyre = (
-            p.wheel_radius_m == R
-            and p.slip_floor_mps == floor
-            and floor > 0.0
-            and p.tyre_B == B
-            and p.tyre_C == C
-            and p.tyre_D == D
-            and p.weight_N == m * g
-            and p.lr_m == lr
-            and p.h_cg_m == hc
-            and p.wheelbase_m == L
-        )
-        # behind a dead time the slip controllers act on the wheel state one dead time ahead (aeb.slip_predictor);
-        # when the controller's model is the plant the Smith correction is zero
+        # with the controller's tyre the plant's, its tyre numbers at a substep's start are those the
+        # Newton solve ended on (fv, fwf, fwr: that point; NaN: none yet; a snap to rest or a differing
+        # zero sign moves the point: computed again)
+        same_tyre, model_is_plant = _controller_knows_plant(p)
+        # behind a dead time the slip controllers act on the wheel state one dead time ahead (aeb.slip_predictor)
         predict = dead_steps > 0 and p.slip_feedforward != 0.0
-        model_is_plant = (
-            p.wheel_radius_m == R
-            and p.slip_floor_mps == floor
-            and p.tyre_B == B
-            and p.tyre_C == C
-            and p.tyre_D == D
-            and p.mass_kg == m
-            and p.g_mps2 == g
-            and p.lr_m == lr
-            and p.h_cg_m == hc
-            and p.wheelbase_m == L
-            and p.wheel_inertia_kgm2 == J
-        )
         q = pred[i]
         fv, fwf, fwr = np.nan, np.nan, np.nan
         forces = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -325,12 +483,7 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
             if ideal:
                 mgap, mv, mdet = gap, lead_v_now, det
             else:
-                # a stream's pool is read only where it is drawn (LeadSensor.reserve keeps those within POOL)
-                c = sens.cursor + k
-                z_gap = s_pool[0, i, c] if gap_std > 0.0 else 0.0
-                z_speed = s_pool[1, i, c] if speed_std > 0.0 else 0.0
-                u = s_pool[2, i, c] if dropout_p > 0.0 else 1.0
-                mgap, mv, mdet = sense_one(i, sens.count + k, gap, lead_v_now, det, z_gap, z_speed, u, sensor, ring)
+                mgap, mv, mdet = _measure(i, k, sensor, ring, s_pool, gap, lead_v_now, det)
             mdet = mdet and target
             x0, v0, w0f, w0r = st.position_m, st.speed_mps, wheel[0], wheel[1]
             if same_tyre and same_bits(v0, fv) and same_bits(w0f, fwf) and same_bits(w0r, fwr):
@@ -371,106 +524,20 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
             # brake chain (aeb.actuator): dead time -> rate limit -> first-order lag
             slot = (steps0 + k) % dead_steps if dead_steps > 0 else 0
             emergency = mode == EMERGENCY
-            upf = upr = 0.0
             # the stopping brake's slip limit, once engaged, is slip control too (aeb.controller.stopping_limit_torque_of)
             limiting = mode == STOPPING and (stop_state[i].limit_front != 0.0 or stop_state[i].limit_rear != 0.0)
-            if fb_ratio > 0.0 and (
-                emergency or limiting
-            ):  # slip control: actuator-state feedback on the predicted torque
-                b = chain[i]
-                if dead_steps > 0:  # the dead time's prediction, carried along (aeb.actuator.advance_prediction)
-                    tpf, upf = b.pred_torque_Nm[0], b.pred_held_Nm[0]
-                    tpr, upr = b.pred_torque_Nm[1], b.pred_held_Nm[1]
-                else:
-                    tpf, upf = b.torque_Nm[0], b.held_Nm[0]
-                    tpr, upr = b.torque_Nm[1], b.held_Nm[1]
-                # with a dead time or a rate limit the feedback never aims above the torque the
-                # modelled tyre holds at its peak (an overshoot could not be taken back in time); past
-                # the peak of a road wetter than believed, control_one's friction estimate has already
-                # capped cbf, cbr lower, at the peak of mu_est = max |a_x| / g (aeb.controller)
-                cbf = feedback_command(min(cbf, p.brake_peak_front_Nm), tpf, fb_ratio, tb_max, rate_tau)
-                cbr = feedback_command(min(cbr, p.brake_peak_rear_Nm), tpr, fb_ratio, tb_max, rate_tau)
-            # the LQR's speed reference restarts while the brake still builds up: commanded at its
-            # limit, or its input still ramping at the rate limit
-            building = False
-            if fb_ratio > 0.0 and use_lqr and emergency:
-                building = max(cbf, cbr) >= tb_max or (rate_step > 0.0 and max(cbf - upf, cbr - upr) > rate_step)
-            tbf = actuator_one(i, 0, cbf, slot, dead_steps, rate_step, lag_gain, act_buf, chain)
-            tbr = actuator_one(i, 1, cbr, slot, dead_steps, rate_step, lag_gain, act_buf, chain)
-            if dead_steps > 0:
-                advance_prediction(i, 0, cbf, rate_step, lag_gain, chain)
-                advance_prediction(i, 1, cbr, rate_step, lag_gain, chain)
+            cbf, cbr, tbf, tbr, building = _brake_chain_step(
+                i, p, chain, act_buf, slot, emergency, limiting, use_lqr, cbf, cbr
+            )
             if predict:
                 q.zero_commands = q.zero_commands + 1.0 if (cbf == 0.0 and cbr == 0.0) else 0.0
             if st.newton_step_known or k > 0:  # Newton predictor: last step's increment
                 vg, wgf, wgr = v0 + st.newton_step_speed_mps, w0f + inc_w[0], w0r + inc_w[1]
             else:
                 vg, wgf, wgr = v0, w0f, w0r
-            vn, wfn, wrn, _, conv, _, _, v_dyn, forces_at, forces = newton_solve_forces(
-                v0,
-                w0f,
-                w0r,
-                vg,
-                wgf,
-                wgr,
-                tbf,
-                tbr,
-                cdf,
-                cdr,
-                h,
-                m,
-                g,
-                lr,
-                L,
-                hc,
-                R,
-                J,
-                B,
-                C,
-                D,
-                floor,
-                rest,
-                _MAX_ITER,
-                _TOL_SPEED_MPS,
+            vn, wfn, wrn, conv, v_dyn, forces_at, forces = _plant_step(
+                car, v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, cdf, cdr, h
             )
-            nsub = 2
-            while not conv and nsub <= _MAX_SPLIT:
-                # near a fold of the implicit equation (a wheel past its friction peak below the slip
-                # floor's speed: dF/domega * h R / J ~ 1) Newton may not converge; the same step in
-                # nsub equal parts moves away from the fold (a converged step is never split)
-                sv, swf, swr, sok = v0, w0f, w0r, True
-                for _ in range(nsub):
-                    sv, swf, swr, _, sc, _, _, v_dyn, forces_at, forces = newton_solve_forces(
-                        sv,
-                        swf,
-                        swr,
-                        sv,
-                        swf,
-                        swr,
-                        tbf,
-                        tbr,
-                        cdf,
-                        cdr,
-                        h / nsub,
-                        m,
-                        g,
-                        lr,
-                        L,
-                        hc,
-                        R,
-                        J,
-                        B,
-                        C,
-                        D,
-                        floor,
-                        rest,
-                        _MAX_ITER,
-                        _TOL_SPEED_MPS,
-                    )
-                    sok = sok and sc
-                if sok:
-                    vn, wfn, wrn, conv = sv, swf, swr, True
-                nsub *= 2
             fv, fwf, fwr = forces_at
             if not conv:
                 st.unconverged_steps += 1
@@ -479,33 +546,7 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
             inc_w[1] = wrn - w0r
             accel = (v_dyn - v0) / h  # the dynamics' acceleration: the snap to rest is not one
             t_row = float(steps0 + k) * h
-            # the outcome, online (analysis.outcomes.outcome_record on the same rows gives the same)
-            a = acc[i]
-            a.rows += 1.0
-            if det:
-                a.min_gap_m = fmin(a.min_gap_m, gap)
-                closing = v0 - lead_v_now
-                if closing > 0.0:
-                    a.min_ttc_s = fmin(a.min_ttc_s, max(gap, 0.0) / closing)
-                    if gap > 0.0:  # DRAC (Cooper & Ferguson 1976): the deceleration that just avoids contact
-                        a.max_drac_mps2 = max(a.max_drac_mps2, closing * closing / (2.0 * gap))
-                if v0 > 0.0:
-                    a.min_thw_s = fmin(a.min_thw_s, max(gap, 0.0) / v0)
-                if gap <= 0.0 and a.contact == 0.0:
-                    a.contact = 1.0
-                    a.impact_speed_mps = v0
-                    a.impact_closing_mps = closing
-            a.final_gap_m = gap
-            braking_now = mode != CRUISE
-            if braking_now and a.braking == 0.0:
-                if a.n_activations == 0.0 or t_row - a.last_release_s >= rearm_s:
-                    a.n_activations += 1.0
-                if a.first_brake_s != a.first_brake_s:  # NaN: the first braking of the run
-                    a.first_brake_s = t_row
-            elif a.braking != 0.0 and not braking_now:
-                a.last_release_s = t_row
-            a.braking = 1.0 if braking_now else 0.0
-            a.peak_decel_mps2 = max(a.peak_decel_mps2, -accel)
+            _accumulate_outcome(acc[i], t_row, det, gap, v0, lead_v_now, mode != CRUISE, accel, rearm_s)
             if record:
                 lam_f, lam_r, _, _, fz_f, fz_r, _, _ = tyre_forces_of(v0, w0f, w0r, R, floor, B, C, D, mg, lr, hc, L)
                 r = log[k, i]  # the row of LOG_COLUMNS
@@ -539,31 +580,9 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
                 r.normal_load_rear_N = fz_r
                 r.decision_stage = sup_state[i].stage
             if predict:  # the prediction one dead time ahead, for the next step's slip controllers
-                if q.running != 0.0:
-                    if not emergency and chain_quiet(i, q.zero_commands, dead_steps, chain):
-                        q.running = 0.0  # the brake is at rest: the prediction is the measured state again
-                    else:
-                        if not model_is_plant:  # the Smith predictor's model beside the car
-                            advance_beside(i, p, tbf, tbr, cdf, cdr, h, pred)
-                        advance_predicted(
-                            i, p, chain[i].pred_torque_Nm[0], chain[i].pred_torque_Nm[1], cdf, cdr, h, pred
-                        )
-                elif emergency:  # the first EMERGENCY sample: from the car through the commands in the dead time
-                    start_prediction(
-                        i,
-                        p,
-                        vn,
-                        wfn,
-                        wrn,
-                        (slot + 1) % dead_steps,
-                        dead_steps,
-                        rate_step,
-                        lag_gain,
-                        act_buf,
-                        chain,
-                        h,
-                        pred,
-                    )
+                _carry_prediction(
+                    i, p, pred, chain, act_buf, slot, emergency, model_is_plant, (vn, wfn, wrn), (tbf, tbr, cdf, cdr), h
+                )
             if building:
                 restart_reference(
                     i,
@@ -579,8 +598,8 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
         st.steps = steps0 + K
         st.newton_step_known = True
         if not ideal:  # the sensor's sample count and its streams' cursor (LeadSensor.reserve drew these K)
-            sens.count += K
-            sens.cursor += K
+            sensor[i].count += K
+            sensor[i].cursor += K
 
 
 def peak_torques_of(config: EgoConfig) -> tuple[float, float]:

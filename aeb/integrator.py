@@ -27,12 +27,41 @@ applies them.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 from .kernel_cache import njit
 
 from .vehicle import EgoState, Plant, TyreState
+
+
+#: The car as the Newton solve sees it (SI units): mass [kg], g [m/s^2], CG to rear axle ``lr``,
+#: ``wheelbase`` and CG height ``h_cg`` [m], wheel radius ``R`` [m] and inertia ``J`` [kg m^2], the
+#: magic formula's ``B``, ``C``, ``D``, the slip definition's speed floor and the snap-to-rest speed
+#: [m/s]. Built by :func:`plant_model` from a :class:`~aeb.vehicle.Plant`, or in compiled code from
+#: a vehicle's record (:func:`aeb.ego.plant_model_of`, the controller's own model in
+#: :mod:`aeb.slip_predictor`).
+PlantModel = namedtuple("PlantModel", "mass g lr wheelbase h_cg R J B C D slip_floor rest_speed")
+
+
+def plant_model(plant: Plant) -> PlantModel:
+    """The :data:`PlantModel` of ``plant`` (its vehicle, tyre and model settings)."""
+    p, t, mp = plant.vehicle, plant.tyre, plant.model
+    return PlantModel(
+        float(p.mass_kg),
+        float(p.g_mps2),
+        float(p.lr_m),
+        float(p.wheelbase_m),
+        float(p.h_m),
+        float(p.wheel_radius_m),
+        float(p.wheel_inertia_kgm2),
+        float(t.B),
+        float(t.C),
+        float(t.D),
+        float(mp.slip_speed_floor_mps),
+        float(mp.rest_speed_mps),
+    )
 
 
 @dataclass
@@ -73,7 +102,6 @@ def backward_euler_step(
     -------
     new_state, info
     """
-    p, t, mp = plant.vehicle, plant.tyre, plant.model
     src = state if guess is None else guess
     v, w, iters, conv, locked = _backward_euler_kernel(
         state.speed_mps,
@@ -83,18 +111,7 @@ def backward_euler_step(
         np.ascontiguousarray(brake_torque_Nm, dtype=float),
         np.ascontiguousarray(drive_torque_Nm, dtype=float),
         float(h),
-        p.mass_kg,
-        p.g_mps2,
-        p.lr_m,
-        p.wheelbase_m,
-        p.h_m,
-        p.wheel_radius_m,
-        p.wheel_inertia_kgm2,
-        t.B,
-        t.C,
-        t.D,
-        mp.slip_speed_floor_mps,
-        mp.rest_speed_mps,
+        plant_model(plant),
         int(max_iter),
         float(tol_speed_mps),
     )
@@ -195,49 +212,21 @@ def residual(v, wf, wr, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R,
 
 
 @njit(cache=True)
-def newton_solve(
-    v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol
-):
+def newton_solve(start, guess, brake, drive, h, car, max_iter, tol):
     """:func:`newton_solve_forces` without the forces: (V, omega_f, omega_r, iterations, converged, locked_f,
     locked_r, V_dynamics)."""
-    out = newton_solve_forces(
-        v0,
-        w0f,
-        w0r,
-        vg,
-        wgf,
-        wgr,
-        tbf,
-        tbr,
-        tdf,
-        tdr,
-        h,
-        m,
-        g,
-        lr,
-        L,
-        hc,
-        R,
-        J,
-        B,
-        C,
-        D,
-        floor,
-        rest_speed,
-        max_iter,
-        tol,
-    )
+    out = newton_solve_forces(start, guess, brake, drive, h, car, max_iter, tol)
     return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7]
 
 
 @njit(cache=True)
-def newton_solve_forces(
-    v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol
-):
-    """Backward Euler + damped Newton for one vehicle (compiled, scalar maths).
+def newton_solve_forces(start, guess, brake, drive, h, car, max_iter, tol):
+    """Backward Euler + damped Newton for one vehicle ``car`` (a :data:`PlantModel`; compiled, scalar maths).
 
-    Unknowns: V, omega_f, omega_r, from the start state (v0, w0f, w0r) and the first
-    iterate (vg, wgf, wgr). The Newton step is damped by a backtracking line search on
+    Unknowns: V, omega_f, omega_r, from the ``start`` state (V [m/s], omega_f, omega_r [rad/s])
+    and the first iterate ``guess`` (the same), under the ``brake`` and ``drive`` torques
+    (front, rear) [N m] held over the step of ``h`` [s]; at most ``max_iter`` iterations to the
+    tolerance ``tol`` [m/s]. The Newton step is damped by a backtracking line search on
     the residual norm (omega scaled by R): near the friction peak mu' -> 0 and a full
     Newton step from there can jump across the slip curve and cycle; the line search
     makes every accepted step reduce the error. A Newton step that moves V and omega R by
@@ -261,6 +250,12 @@ def newton_solve_forces(
     same expressions (mu extrapolated after a step within ``tol``, to within 2e-10): a caller
     whose next step starts at exactly that point can reuse them.
     """
+    v0, w0f, w0r = start
+    vg, wgf, wgr = guess
+    tbf, tbr = brake
+    tdf, tdr = drive
+    m, g, lr, L, hc, R, J = car.mass, car.g, car.lr, car.wheelbase, car.h_cg, car.R, car.J
+    B, C, D, floor, rest_speed = car.B, car.C, car.D, car.slip_floor, car.rest_speed
     v = max(vg, 0.0)
     wf = max(wgf, 0.0)
     wr = max(wgr, 0.0)
@@ -409,10 +404,8 @@ def trapezoid_position(x0, v0, v, h):
 
 
 @njit(cache=True)
-def _backward_euler_kernel(
-    v0s, w0s, vgs, wgs, tb, td, h, m, g, lr, L, hc, R, J, B, C, D, floor, rest_speed, max_iter, tol
-):
-    """:func:`newton_solve` for each vehicle of the batch."""
+def _backward_euler_kernel(v0s, w0s, vgs, wgs, tb, td, h, car, max_iter, tol):
+    """:func:`newton_solve` for each vehicle of the batch (all alike: ``car``, a :data:`PlantModel`)."""
     n = v0s.shape[0]
     v_out = np.empty(n)
     w_out = np.empty((n, 2))
@@ -421,29 +414,12 @@ def _backward_euler_kernel(
     locked = np.zeros((n, 2), dtype=np.bool_)
     for i in range(n):
         (v_out[i], w_out[i, 0], w_out[i, 1], iters[i], conv[i], locked[i, 0], locked[i, 1], _) = newton_solve(
-            v0s[i],
-            w0s[i, 0],
-            w0s[i, 1],
-            vgs[i],
-            wgs[i, 0],
-            wgs[i, 1],
-            tb[i, 0],
-            tb[i, 1],
-            td[i, 0],
-            td[i, 1],
+            (v0s[i], w0s[i, 0], w0s[i, 1]),
+            (vgs[i], wgs[i, 0], wgs[i, 1]),
+            (tb[i, 0], tb[i, 1]),
+            (td[i, 0], td[i, 1]),
             h,
-            m,
-            g,
-            lr,
-            L,
-            hc,
-            R,
-            J,
-            B,
-            C,
-            D,
-            floor,
-            rest_speed,
+            car,
             max_iter,
             tol,
         )

@@ -37,7 +37,7 @@ import numpy as np
 from .kernel_cache import njit
 
 from .actuator import lag_update
-from .integrator import newton_solve_forces
+from .integrator import PlantModel, newton_solve_forces
 
 #: Applied torque [N m] below which a released brake counts as quiet (the lag's output
 #: decays exponentially and reaches 0 only by underflow): 1 mN m decelerates the car by
@@ -77,18 +77,7 @@ def model_step(p, v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h):
     """One backward-Euler step of the controller's model (record ``p`` of aeb.ego.EGO_DTYPE:
     its believed tyre and car) from (v0, w0f, w0r) with brake and drive torques held [N m].
     Returns (V, omega_f, omega_r) at the end of the step."""
-    vn, wfn, wrn, _, _, _, _, _, _, _ = newton_solve_forces(
-        v0,
-        w0f,
-        w0r,
-        vg,
-        wgf,
-        wgr,
-        tbf,
-        tbr,
-        tdf,
-        tdr,
-        h,
+    car = PlantModel(
         p.mass_kg,
         p.g_mps2,
         p.lr_m,
@@ -101,8 +90,9 @@ def model_step(p, v0, w0f, w0r, vg, wgf, wgr, tbf, tbr, tdf, tdr, h):
         p.tyre_D,
         p.slip_floor_mps,
         p.plant_rest_speed_mps,
-        _MAX_ITER,
-        _TOL_SPEED_MPS,
+    )
+    vn, wfn, wrn, _, _, _, _, _, _, _ = newton_solve_forces(
+        (v0, w0f, w0r), (vg, wgf, wgr), (tbf, tbr), (tdf, tdr), h, car, _MAX_ITER, _TOL_SPEED_MPS
     )
     return vn, wfn, wrn
 
