@@ -28,10 +28,10 @@ CHILD = """
 import json, sys, time
 import numpy as np
 from aeb.ego import Ego
-from aeb.params import REALISTIC, ActuatorParams, EgoConfig, SensorParams
+from aeb.params import ActuatorParams, EgoConfig, SensorParams
 
 repeats = int(sys.argv[1])
-act = ActuatorParams(**REALISTIC[ActuatorParams])
+act = ActuatorParams(dead_time_s=0.02, brake_lag_s=0.07, torque_rate_limit_Nmps=3.0e4)  # the realistic chain
 cfgs = [EgoConfig(controller=c, actuator=act, sensor=SensorParams(latency_s=0.03)) for c in ("smc", "lqr")]
 dt, steps = 0.01, 300
 

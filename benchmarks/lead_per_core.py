@@ -6,8 +6,9 @@ started together, each pinned to its own core (``taskset``) and each on the pack
 one checkout (``PYTHONPATH=DIR``); the cores are swapped every round, so that a core that is
 busier than the other, or load that drifts, falls on both checkouts alike. Each child first
 runs 50 samples untimed (imports, the kernel's cache, SUMO's start). Printed: each round's
-rows per second, the ratio of the second checkout to the first per round, and their median;
-the last line is one JSON object.
+rows per second, the ratio of the second checkout to the first per round and their median,
+and the ratio of each checkout's best round (on a shared machine the least disturbed one); the
+last line is one JSON object.
 
     python benchmarks/lead_per_core.py --code /tmp/old . --rounds 6 [--n 1500]
 """
@@ -72,8 +73,11 @@ def main() -> int:
             flush=True,
         )
     ratios = [b / a for a, b in zip(per[dirs[0]], per[dirs[1]])]
+    best = max(per[dirs[1]]) / max(per[dirs[0]])
     print(f"{dirs[1]} / {dirs[0]} per round: {[round(x, 3) for x in ratios]}; median {statistics.median(ratios):.3f}")
-    print(json.dumps({"n": args.n, "rows_per_s": per, "ratio": ratios, "median_ratio": statistics.median(ratios)}))
+    print(f"best round of each: {max(per[dirs[0]]):.0f} and {max(per[dirs[1]]):.0f} rows/s, ratio {best:.3f}")
+    summary = {"n": args.n, "rows_per_s": per, "ratio": ratios, "median_ratio": statistics.median(ratios)}
+    print(json.dumps({**summary, "best_ratio": best}))
     return 0
 
 

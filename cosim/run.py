@@ -534,6 +534,64 @@ def _bridge_stepper(bridge: EgoBridge):
     return bridge_advance
 
 
+def _bridge_of(sc: Scenario, rng, v0: float, lead, ego_length_m: float, extra_sumo_args: tuple[str, ...]) -> EgoBridge:
+    """The :class:`EgoBridge` of a run of ``sc`` (not started): its road, traffic and lead (``lead``:
+    :func:`lead_setup`'s), the ego at ``v0`` [m/s] and ``ego_length_m`` [m] long."""
+    return EgoBridge(
+        road=sc.road,
+        step_s=sc.sumo_step_s,
+        seed=sc.seed,
+        rng=rng,
+        ego_lane=sc.ego_lane,
+        ego_front_m=sc.ego_start_m,
+        ego_speed_mps=v0,
+        lead=(sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None,
+        traffic=sc.traffic,
+        ego_length_m=ego_length_m,
+        sensor_range_m=sc.sensor.range_m,
+        extra_sumo_args=extra_sumo_args,
+    )
+
+
+class _EndRules:
+    """When a run ends before its duration, checked after each step (in this order): an Euro NCAP
+    test once the braked ego no longer closes in on the target after its manoeuvre
+    (``slower_than_target``), the end of the road (``end_of_road``), and the ego at rest behind a
+    standing or no leader for ``SETTLE_S`` without a driver (``at_rest``). A contact ends the run
+    where it is found."""
+
+    def __init__(self, is_ncap: bool, end_of_road_m: float, no_driver: bool) -> None:
+        self.is_ncap = is_ncap
+        self.end_of_road_m = end_of_road_m
+        self.no_driver = no_driver
+        self.rest_since: float | None = None  # since when the ego has been at rest [s]
+
+    def check(self, t_next: float, ego_x: float, ego_v: float, lid: str, lead_v: float, scripted, ego) -> str | None:
+        """The end reason at ``t_next`` [s] (the ego at ``ego_x`` [m], ``ego_v`` [m/s]; leader ``lid`` at
+        ``lead_v`` [m/s]; ``scripted`` the scripted lead or None), or None to go on."""
+        if (
+            self.is_ncap
+            and lid
+            and lead_v > 0.0
+            and scripted.over
+            and ego_v < lead_v + CLOSING_TOLERANCE_MPS
+            and ego.has_braked[0]
+        ):
+            # Euro NCAP: the test ends when the ego, having braked, no longer closes in (within the
+            # threat rule's tolerance), once the target's manoeuvre is over
+            return "slower_than_target"
+        if ego_x >= self.end_of_road_m:
+            return "end_of_road"
+        lead_still = (not lid) or lead_v == 0.0
+        if ego_v == 0.0 and lead_still and self.no_driver:
+            self.rest_since = t_next if self.rest_since is None else self.rest_since
+            if t_next - self.rest_since >= SETTLE_S - 1e-9:
+                return "at_rest"
+        else:
+            self.rest_since = None
+        return None
+
+
 def _run(
     sc: Scenario,
     controllers: tuple,
@@ -563,23 +621,7 @@ def _run(
     scripted = _ScriptedLead(lead[2], lead[1], friction_tyre(sc.road_friction).D * LEAD_G_MPS2) if lead else None
     n_steps = int(round(sc.duration_s / dt))
     bar = _progress_bar(sc, cfgs[0].controller, n_steps, dt, progress)
-    with (
-        EgoBridge(
-            road=sc.road,
-            step_s=dt,
-            seed=sc.seed,
-            rng=rng,
-            ego_lane=sc.ego_lane,
-            ego_front_m=sc.ego_start_m,
-            ego_speed_mps=v0,
-            lead=(sc.ego_start_m + lead[0], lead[1], lead[3]) if lead is not None else None,
-            traffic=sc.traffic,
-            ego_length_m=cfgs[0].vehicle.length_m,
-            sensor_range_m=sc.sensor.range_m,
-            extra_sumo_args=extra_sumo_args,
-        ) as bridge,
-        bar,
-    ):
+    with _bridge_of(sc, rng, v0, lead, cfgs[0].vehicle.length_m, extra_sumo_args) as bridge, bar:
         sur = bridge.start()
         # what SUMO reports around the ego, per step (the fields of cosim.bridge.Surroundings; EgoBridge.advance)
         lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = (
@@ -598,12 +640,11 @@ def _run(
         if copies is not None:
             copies.bridge = bridge
         driver = sc.ego_set_speed_kmh * KMH if sc.ego_set_speed_kmh is not None else None
-        rest_since = None
         end_reason = "duration"
         steps_done = 0
         threat_rule = sc.sensor.target_rule == "threat"
         is_ncap = sc.ncap is not None
-        end_of_road_m = bridge.length_m - END_OF_ROAD_M
+        ends = _EndRules(is_ncap, bridge.length_m - END_OF_ROAD_M, driver is None)
         # per step, bound once: the bridge's step and the ego's (with a log: Ego.advance; without: advance_one)
         bridge_advance = _bridge_stepper(bridge)
         driver_speed = bridge.driver_speed
@@ -662,29 +703,10 @@ def _run(
             st = ego.state
             ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
             lid, s_gap, s_ls, s_la, fid, s_fgap, s_fs, s_col = bridge_advance(ego_x, ego_v, lead_next, rec is not None)
-            lead_still = (not lid) or s_ls == 0.0
-            if (
-                is_ncap
-                and lid
-                and s_ls > 0.0
-                and scripted.over
-                and ego_v < s_ls + CLOSING_TOLERANCE_MPS
-                and ego.has_braked[0]
-            ):
-                # Euro NCAP: the test ends when the ego, having braked, no longer closes in (within the
-                # threat rule's tolerance), once the target's manoeuvre is over
-                end_reason = "slower_than_target"
+            ended = ends.check(t_next, ego_x, ego_v, lid, s_ls, scripted, ego)
+            if ended is not None:
+                end_reason = ended
                 break
-            if ego_x >= end_of_road_m:
-                end_reason = "end_of_road"
-                break
-            if ego_v == 0.0 and lead_still and driver is None:
-                rest_since = t_next if rest_since is None else rest_since
-                if t_next - rest_since >= SETTLE_S - 1e-9:
-                    end_reason = "at_rest"
-                    break
-            else:
-                rest_since = None
         events = {"hard_braking_events": bridge.hard_braking_events, "rejected_arrivals": bridge.rejected_arrivals}
     shared_s = (
         0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None else steps_done * dt)

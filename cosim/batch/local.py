@@ -68,18 +68,38 @@ def local_rows(run: BatchRun, chunks: list[Chunk], workers: int, poll_s: float =
     Chunks go to idle workers one at a time; a dead worker is replaced and its lost
     samples retried once each (:func:`retry_or_fail`).
     """
-    from multiprocessing.connection import wait
+    pool = _LocalPool(run, chunks, workers)
+    try:
+        pool.start()
+        while pool.has_work():
+            pool.hand_out()
+            yield pool.collect(poll_s)
+    finally:
+        pool.close()
 
-    ctx = mp.get_context("spawn")
-    queue: deque[Chunk] = deque(chunks)
-    pool: list[_Worker] = []
-    next_id = 0
-    stillborn = 0  # workers in a row that died before they were ready
-    gone: list[_Worker] = []
 
-    def start() -> _Worker:
-        parent, child = ctx.Pipe(duplex=True)
-        proc = ctx.Process(
+class _LocalPool:
+    """The worker processes of :func:`local_rows`, the chunks they have not yet been given, and
+    what a worker that died leaves behind (its lost samples, retried once)."""
+
+    def __init__(self, run: BatchRun, chunks: list[Chunk], workers: int) -> None:
+        self.run = run
+        self.workers = workers
+        self.ctx = mp.get_context("spawn")
+        self.queue: deque[Chunk] = deque(chunks)
+        self.pool: list[_Worker] = []
+        self.next_id = 0
+        self.stillborn = 0  # workers in a row that died before they were ready
+
+    def start(self) -> None:
+        """Start the first workers: one per chunk, at most ``workers``."""
+        for _ in range(max(1, min(self.workers, len(self.queue)))):
+            self.pool.append(self._start())
+
+    def _start(self) -> _Worker:
+        run = self.run
+        parent, child = self.ctx.Pipe(duplex=True)
+        proc = self.ctx.Process(
             target=worker_main,
             args=(child, run.config_dict, run.factory, run.traces, run.trace_dir),
             daemon=True,
@@ -91,76 +111,100 @@ def local_rows(run: BatchRun, chunks: list[Chunk], workers: int, poll_s: float =
         child.close()
         return _Worker(proc, parent)
 
-    try:
-        for _ in range(max(1, min(workers, len(queue)))):
-            pool.append(start())
-        while queue or any(w.chunk is not None for w in pool):
-            for w in pool:
-                if w.ready and w.chunk is None and queue:
-                    c = queue.popleft()
-                    w.chunk, w.got = (next_id, c), set()
-                    next_id += 1
-                    w.conn.send((w.chunk[0], list(c.ids), list(c.controllers), run.unit_points(c.ids)))
-            wait([w.conn for w in pool] + [w.proc.sentinel for w in pool], timeout=poll_s)
-            out: list[dict] = []
-            for w in pool:
-                dead = False
-                try:
-                    while w.conn.poll():
-                        msg = w.conn.recv()
-                        if msg[0] == "ready":
-                            w.ready, stillborn = True, 0
-                            if len(msg) > 1 and msg[1] is False and run.preload is not None:  # ld.so ignored it
-                                run.log(f"a worker runs with the system's allocator: {run.preload} was not preloaded")
-                                run.preload = None  # the next workers start without it
-                        elif msg[0] == "fatal":
-                            raise BatchError(f"the worker processes cannot start: {msg[1]}")
-                        elif msg[0] == "rows":
-                            out += msg[2]
-                            w.got.update((int(r["sample_id"]), r["controller"]) for r in msg[2])
-                        elif msg[0] == "done":
-                            w.chunk = None
-                        elif msg[0] == "chunk_error":
-                            c = w.chunk[1]
-                            out += run.failed(c.ids, c.controllers, msg[2])
-                            w.chunk = None
-                except (EOFError, OSError):
-                    dead = True
-                if not dead and w.proc.is_alive():
-                    continue
-                w.proc.join(timeout=5)
-                if w.proc.is_alive():
-                    continue  # its pipe broke but it still runs: look again next time
-                why = f"WorkerDied: the worker process died ({_death(w.proc.exitcode)}) while running this sample"
-                if not w.ready:
-                    stillborn += 1
-                    if stillborn >= 3:
-                        raise BatchError(
-                            f"the worker processes cannot start: 3 died before they were ready "
-                            f"({_death(w.proc.exitcode)})"
-                        )
-                if w.chunk is not None:
+    def has_work(self) -> bool:
+        """Chunks are left to hand out, or a worker still runs one."""
+        return bool(self.queue) or any(w.chunk is not None for w in self.pool)
+
+    def hand_out(self) -> None:
+        """Give each ready, idle worker the next chunk."""
+        for w in self.pool:
+            if w.ready and w.chunk is None and self.queue:
+                c = self.queue.popleft()
+                w.chunk, w.got = (self.next_id, c), set()
+                self.next_id += 1
+                w.conn.send((w.chunk[0], list(c.ids), list(c.controllers), self.run.unit_points(c.ids)))
+
+    def collect(self, poll_s: float) -> list[dict]:
+        """Wait up to ``poll_s`` [s] for the workers, and return the rows they sent; a worker that died
+        is buried (its lost samples requeued or failed) and replaced while there is work for it."""
+        from multiprocessing.connection import wait
+
+        pool = self.pool
+        wait([w.conn for w in pool] + [w.proc.sentinel for w in pool], timeout=poll_s)
+        out: list[dict] = []
+        gone: list[_Worker] = []
+        for w in pool:
+            dead = self._read(w, out)
+            if not dead and w.proc.is_alive():
+                continue
+            w.proc.join(timeout=5)
+            if w.proc.is_alive():
+                continue  # its pipe broke but it still runs: look again next time
+            out += self._bury(w)
+            gone.append(w)
+        self.pool = pool = [w for w in pool if w not in gone]
+        busy = sum(w.chunk is not None for w in pool)
+        while len(pool) < min(self.workers, busy + len(self.queue)):
+            pool.append(self._start())  # a dead worker's replacement, while there is work for it
+        return out
+
+    def _read(self, w: _Worker, out: list[dict]) -> bool:
+        """Take in what worker ``w`` sent (rows into ``out``); True if its pipe is broken."""
+        run = self.run
+        try:
+            while w.conn.poll():
+                msg = w.conn.recv()
+                if msg[0] == "ready":
+                    w.ready, self.stillborn = True, 0
+                    if len(msg) > 1 and msg[1] is False and run.preload is not None:  # ld.so ignored it
+                        run.log(f"a worker runs with the system's allocator: {run.preload} was not preloaded")
+                        run.preload = None  # the next workers start without it
+                elif msg[0] == "fatal":
+                    raise BatchError(f"the worker processes cannot start: {msg[1]}")
+                elif msg[0] == "rows":
+                    out += msg[2]
+                    w.got.update((int(r["sample_id"]), r["controller"]) for r in msg[2])
+                elif msg[0] == "done":
+                    w.chunk = None
+                elif msg[0] == "chunk_error":
+                    assert w.chunk is not None  # a worker reports an error only of the chunk it runs
                     c = w.chunk[1]
-                    missing: dict[int, list[str]] = {}
-                    for sid in c.ids:
-                        left = [k for k in c.controllers if (sid, k) not in w.got]
-                        if left:
-                            missing[sid] = left
-                    run.log(
-                        f"worker {w.proc.pid} died ({_death(w.proc.exitcode)}) running samples "
-                        f"{c.ids[0]}-{c.ids[-1]}; {'failing' if c.retry else 'retrying'} "
-                        f"{len(missing)} sample(s)"
-                    )
-                    out += retry_or_fail(run, c, missing, why, queue)
-                w.conn.close()
-                gone.append(w)
-            pool = [w for w in pool if w not in gone]
-            gone.clear()
-            busy = sum(w.chunk is not None for w in pool)
-            while len(pool) < min(workers, busy + len(queue)):
-                pool.append(start())  # a dead worker's replacement, while there is work for it
-            yield out
-    finally:
+                    out += run.failed(c.ids, c.controllers, msg[2])
+                    w.chunk = None
+        except (EOFError, OSError):
+            return True
+        return False
+
+    def _bury(self, w: _Worker) -> list[dict]:
+        """A dead worker's lost samples, retried once each (or their failure rows); three workers in a
+        row that die before they are ready end the batch."""
+        why = f"WorkerDied: the worker process died ({_death(w.proc.exitcode)}) while running this sample"
+        out: list[dict] = []
+        if not w.ready:
+            self.stillborn += 1
+            if self.stillborn >= 3:
+                raise BatchError(
+                    f"the worker processes cannot start: 3 died before they were ready ({_death(w.proc.exitcode)})"
+                )
+        if w.chunk is not None:
+            c = w.chunk[1]
+            missing: dict[int, list[str]] = {}
+            for sid in c.ids:
+                left = [k for k in c.controllers if (sid, k) not in w.got]
+                if left:
+                    missing[sid] = left
+            self.run.log(
+                f"worker {w.proc.pid} died ({_death(w.proc.exitcode)}) running samples "
+                f"{c.ids[0]}-{c.ids[-1]}; {'failing' if c.retry else 'retrying'} "
+                f"{len(missing)} sample(s)"
+            )
+            out += retry_or_fail(self.run, c, missing, why, self.queue)
+        w.conn.close()
+        return out
+
+    def close(self) -> None:
+        """Let the idle workers go, stop the busy ones, and wait for all of them."""
+        pool = self.pool
         for w in pool:
             try:
                 if w.chunk is None and w.proc.is_alive():

@@ -449,6 +449,10 @@ class SharedRoads:
         self.end = np.zeros(K, dtype=np.int64)  # END_REASONS code, 0 while running
         self.busy = np.zeros(K, dtype=bool)  # the slot holds a scenario (started or starting)
         self._n_busy = 0
+        # the jobs of the running :meth:`run`, whether more may come, and where a failed start goes
+        self._jobs: Iterator[tuple[object, Scenario, str]] = iter(())
+        self._pending = False
+        self._on_error: Callable[[object, str, Exception], None] | None = None
         self.sensor_range_m = np.zeros(K)
         self.leader_changes = np.zeros(K, dtype=np.int64)
         if self._calls is not None:
@@ -654,39 +658,9 @@ class SharedRoads:
         A job that fails to start (bad input that got this far) is passed to ``on_error``
         (key, controller, exception) if given, else raised; the others go on.
         """
-        jobs = iter(jobs)
+        self._jobs, self._pending, self._on_error = iter(jobs), True, on_error
         dt, K = self.dt, self.K
-        pending = True
-
-        def refill() -> None:
-            nonlocal pending
-            if not pending:
-                return
-            for j in np.flatnonzero(~self.busy).tolist():
-                while pending and self.slots[j] is None:
-                    try:
-                        key, sc, controller = next(jobs)
-                    except StopIteration:
-                        pending = False
-                        for i in range(K):  # no scenario is coming for a free slot: its kept vehicles leave
-                            if self.slots[i] is None:
-                                self._drop_kept(i)
-                        break
-                    if sc.sumo_step_s != self.dt or sc.ego_step_s != self.h or can_share(sc):
-                        raise ValueError(
-                            f"{sc.name}: cannot run on this SharedRoads ({can_share(sc) or 'its steps differ'})"
-                        )
-                    try:
-                        self._start(j, key, sc, controller)
-                    except Exception as exc:  # noqa: BLE001 - one bad scenario must not stop the others
-                        if on_error is None:
-                            raise
-                        on_error(key, controller, exc)
-                        self._release(j)  # vehicles placed before it failed serve the next one
-
-        get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
-        move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
-        lid_ok = np.zeros(K, dtype=bool)
+        lid_ok = np.zeros(K, dtype=bool)  # what each ego sees: a leader, its gap [m], speed [m/s], accel [m/s^2]
         gap, ls, la = np.full(K, math.inf), np.full(K, math.nan), np.full(K, math.nan)
         # per-step work arrays, rewritten by the numba helpers below every step
         lead_x, lead_v, lead_a, target = np.empty(K), np.empty(K), np.empty(K), np.empty(K, dtype=bool)
@@ -698,7 +672,7 @@ class SharedRoads:
         self.busy[:] = False
         self._n_busy = 0
         calls = self._calls
-        refill()
+        self._refill()
         while self._n_busy:  # any slot busy (self.busy.any(), counted)
             ego = self.ego
             running = ego.active.copy()  # started and not finished
@@ -732,19 +706,7 @@ class SharedRoads:
             if calls is not None:
                 calls.mirror(mirror, cmd_pos, ego.state.speed_mps, changed, lead_next)
             else:
-                cmd_pos_l, v_new, changed_l, lead_next_l = (
-                    cmd_pos.tolist(),
-                    ego.state.speed_mps.tolist(),
-                    changed.tolist(),
-                    lead_next.tolist(),
-                )
-                slots, lanes = self.slots, self._lanes
-                for j in np.flatnonzero(mirror).tolist():
-                    s = slots[j]
-                    move_to(s.ego_id, lanes[j], cmd_pos_l[j], 0)
-                    set_speed(s.ego_id, v_new[j])
-                    if changed_l[j]:
-                        set_speed(s.lead_id, lead_next_l[j])
+                self._mirror_through_python(mirror, cmd_pos, changed, lead_next)
             for j in np.flatnonzero(contact).tolist():
                 yield self._finish(j, keep=False)  # SUMO's step comes before a refill: they leave now
             # 3. SUMO steps every road at once
@@ -769,32 +731,7 @@ class SharedRoads:
                     self.leader_changes,
                 )
             else:
-                starting = self.starting.tolist()
-                ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
-                lead_next_l, acc_next_l = lead_next.tolist(), acc_next.tolist()
-                for j, s in enumerate(self.slots):
-                    if s is None:
-                        continue
-                    lid, g = get_leader(s.ego_id, s.sensor_range_m)
-                    rng = s.sensor_range_m
-                    if lid and g + ego_min_gap <= rng:
-                        ok_l[j] = True
-                        gap_l[j] = g + ego_min_gap
-                        if lid == s.lead_id:
-                            ls_l[j] = lead_next_l[j]
-                            la_l[j] = acc_next_l[j]
-                        else:  # not this road's lead (cannot happen on a road of its own): ask SUMO
-                            ls_l[j] = get_speed(lid)
-                            la_l[j] = get_accel(lid)
-                    else:
-                        lid, ok_l[j], gap_l[j], ls_l[j], la_l[j] = "", False, math.inf, math.nan, math.nan
-                    if starting[j]:
-                        self.starting[j] = False
-                        ego.active[j] = True
-                    elif lid != s.lead_id_now:
-                        self.leader_changes[j] += 1
-                    s.lead_id_now = lid
-                lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
+                self._leaders_through_python(lead_next, acc_next, lid_ok, gap, ls, la)
             # 5. the end conditions of run_scenario, in its order
             _end_conditions(
                 running,
@@ -815,8 +752,85 @@ class SharedRoads:
                 ending,
             )
             for j in np.flatnonzero(ending).tolist():
-                yield self._finish(j, keep=pending)
-            refill()
+                yield self._finish(j, keep=self._pending)
+            self._refill()
+
+    def _refill(self) -> None:
+        """Start the next jobs of :meth:`run` in the free slots while there are jobs; once there are
+        none, the vehicles kept for a free slot leave. A job that fails to start goes to ``on_error``."""
+        if not self._pending:
+            return
+        for j in np.flatnonzero(~self.busy).tolist():
+            while self._pending and self.slots[j] is None:
+                try:
+                    key, sc, controller = next(self._jobs)
+                except StopIteration:
+                    self._pending = False
+                    for i in range(self.K):  # no scenario is coming for a free slot: its kept vehicles leave
+                        if self.slots[i] is None:
+                            self._drop_kept(i)
+                    break
+                if sc.sumo_step_s != self.dt or sc.ego_step_s != self.h or can_share(sc):
+                    raise ValueError(
+                        f"{sc.name}: cannot run on this SharedRoads ({can_share(sc) or 'its steps differ'})"
+                    )
+                try:
+                    self._start(j, key, sc, controller)
+                except Exception as exc:  # noqa: BLE001 - one bad scenario must not stop the others
+                    if self._on_error is None:
+                        raise
+                    self._on_error(key, controller, exc)
+                    self._release(j)  # vehicles placed before it failed serve the next one
+
+    def _mirror_through_python(self, mirror, cmd_pos, changed, lead_next) -> None:
+        """Step 2 of :meth:`run` through libsumo's Python calls (where the compiled calls do not load):
+        each ``mirror`` ego moved to ``cmd_pos`` at its new speed, its lead's command where ``changed``."""
+        move_to, set_speed = _ls.vehicle_moveTo, _ls.vehicle_setSpeed
+        cmd_pos_l, v_new, changed_l, lead_next_l = (
+            cmd_pos.tolist(),
+            self.ego.state.speed_mps.tolist(),
+            changed.tolist(),
+            lead_next.tolist(),
+        )
+        slots, lanes = self.slots, self._lanes
+        for j in np.flatnonzero(mirror).tolist():
+            s = slots[j]
+            move_to(s.ego_id, lanes[j], cmd_pos_l[j], 0)
+            set_speed(s.ego_id, v_new[j])
+            if changed_l[j]:
+                set_speed(s.lead_id, lead_next_l[j])
+
+    def _leaders_through_python(self, lead_next, acc_next, lid_ok, gap, ls, la) -> None:
+        """Step 4 of :meth:`run` through libsumo's Python calls: what each ego sees after SUMO's step
+        (written into ``lid_ok``, ``gap``, ``ls``, ``la``); a slot added before the step starts running."""
+        get_leader, get_speed, get_accel = _ls.vehicle_getLeader, _ls.vehicle_getSpeed, _ls.vehicle_getAcceleration
+        ego_min_gap = br.EGO_MIN_GAP_M
+        starting = self.starting.tolist()
+        ok_l, gap_l, ls_l, la_l = lid_ok.tolist(), gap.tolist(), ls.tolist(), la.tolist()
+        lead_next_l, acc_next_l = lead_next.tolist(), acc_next.tolist()
+        for j, s in enumerate(self.slots):
+            if s is None:
+                continue
+            lid, g = get_leader(s.ego_id, s.sensor_range_m)
+            rng = s.sensor_range_m
+            if lid and g + ego_min_gap <= rng:
+                ok_l[j] = True
+                gap_l[j] = g + ego_min_gap
+                if lid == s.lead_id:
+                    ls_l[j] = lead_next_l[j]
+                    la_l[j] = acc_next_l[j]
+                else:  # not this road's lead (cannot happen on a road of its own): ask SUMO
+                    ls_l[j] = get_speed(lid)
+                    la_l[j] = get_accel(lid)
+            else:
+                lid, ok_l[j], gap_l[j], ls_l[j], la_l[j] = "", False, math.inf, math.nan, math.nan
+            if starting[j]:
+                self.starting[j] = False
+                self.ego.active[j] = True
+            elif lid != s.lead_id_now:
+                self.leader_changes[j] += 1
+            s.lead_id_now = lid
+        lid_ok[:], gap[:], ls[:], la[:] = ok_l, gap_l, ls_l, la_l
 
     def close(self) -> None:
         if self._open:
