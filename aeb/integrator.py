@@ -219,6 +219,71 @@ def newton_solve(start, guess, brake, drive, h, car, max_iter, tol):
     return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7]
 
 
+@njit(cache=True, inline="always")
+def _extrapolated_forces(v, wf, wr, lam_f, lam_r, muf, mur, dmuf, dmur, car):
+    """The forces at the end of a converged Newton step, (V, omega_f, omega_r), from those at its start
+    (slips ``lam_*``, friction ``mu*`` and its slope ``dmu*`` = dmu/dlambda) to first order in the step,
+    instead of a magic-formula evaluation there: the slips exactly, each mu by its slope (the error,
+    |mu''| dlambda^2 / 2 with dlambda <= 3 tol / max(V, floor), is below 2e-10 at the 0.5 m/s slip floor
+    and 2e-12 at 5 m/s for the friction presets, whose |mu''| <= 870), the loads and forces from those
+    mu exactly as :func:`_forces` computes them. Returns (slip f, r, mu f, r, F_fz, F_rz, F_f, F_r)."""
+    m, g, lr, L, hc, R = car.mass, car.g, car.lr, car.wheelbase, car.h_cg, car.R
+    den = max(v, car.slip_floor)
+    lam_f_new = (v - wf * R) / den  # eq. (2.1.2)
+    lam_r_new = (v - wr * R) / den
+    muf = muf + dmuf * (lam_f_new - lam_f)  # eq. (2.1.3), to first order
+    mur = mur + dmur * (lam_r_new - lam_r)
+    dn = L - hc * (muf - mur)
+    ffz = m * g * (lr + hc * mur) / dn  # eq. (2.1.4)
+    frz = m * g - ffz  # eq. (2.1.5)
+    Ff = muf * ffz  # eq. (2.1.6)
+    Fr = mur * frz
+    return lam_f_new, lam_r_new, muf, mur, ffz, frz, Ff, Fr
+
+
+@njit(cache=True, inline="always")
+def _line_search(v, wf, wr, d0, d1, d2, merit, start, brake, drive, h, car):
+    """Backtracking line search along the Newton step (d0, d1, d2) from (v, wf, wr), whose merit is
+    ``merit``: the full step's residual is computed first (usually accepted), shorter trial steps are
+    judged on the merit alone. Returns the accepted point, its :func:`_forces` and
+    :func:`_residual_rows`, its merit, and ``stalled``: no step moves the point (it stays)."""
+    v0, w0f, w0r = start
+    tbf, tbr = brake
+    tdf, tdr = drive
+    m, g, lr, L, hc, R, J = car.mass, car.g, car.lr, car.wheelbase, car.h_cg, car.R, car.J
+    B, C, D, floor = car.B, car.C, car.D, car.slip_floor
+    alpha = 1.0
+    v_new = max(v - d0, 0.0)
+    wf_new = max(wf - d1, 0.0)
+    wr_new = max(wr - d2, 0.0)
+    fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
+    rows = _residual_rows(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, fo[10], fo[11])
+    merit_new = rows[0] * rows[0] + (R * rows[1]) ** 2 + (R * rows[2]) ** 2
+    stalled = False
+    if not (merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0):
+        for _ in range(29):
+            alpha *= 0.5
+            v_new = max(v - alpha * d0, 0.0)
+            wf_new = max(wf - alpha * d1, 0.0)
+            wr_new = max(wr - alpha * d2, 0.0)
+            if v_new == v and wf_new == wf and wr_new == wr:
+                # the step rounds to no move: so do all shorter ones (rounding is monotone),
+                # and the current point fails the test at every remaining alpha
+                stalled = True
+                break
+            merit_new = _merit(
+                v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor
+            )
+            if merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0:
+                break
+        if stalled:  # stay: the current point's residual and Jacobian go on
+            merit_new = merit
+        else:
+            fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
+            rows = _residual_rows(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, fo[10], fo[11])
+    return v_new, wf_new, wr_new, fo, rows, merit_new, stalled
+
+
 @njit(cache=True)
 def newton_solve_forces(start, guess, brake, drive, h, car, max_iter, tol):
     """Backward Euler + damped Newton for one vehicle ``car`` (a :data:`PlantModel`; compiled, scalar maths).
@@ -286,61 +351,18 @@ def newton_solve_forces(start, guess, brake, drive, h, car, max_iter, tol):
             and wr - d2 > 0.0
         ):
             # Converged: the full step moves V and omega R by no more than tol. It is taken without the
-            # line search (a step this short always passes it), and the forces at the new point follow
-            # from this point's to first order in the step, instead of a magic-formula evaluation there:
-            # the slips exactly, each mu by its slope dmu/dlambda (the error, |mu''| dlambda^2 / 2 with
-            # dlambda <= 3 tol / max(V, floor), is below 2e-10 at the 0.5 m/s slip floor and 2e-12 at
-            # 5 m/s for the friction presets, whose |mu''| <= 870), the loads and forces from those mu
-            # exactly as _forces computes them.
+            # line search (a step this short always passes it), its forces extrapolated to first order
             v, wf, wr = v - d0, wf - d1, wr - d2
-            den = max(v, floor)
-            lam_f_new = (v - wf * R) / den  # eq. (2.1.2)
-            lam_r_new = (v - wr * R) / den
-            muf = muf + dmuf * (lam_f_new - lam_f)  # eq. (2.1.3), to first order
-            mur = mur + dmur * (lam_r_new - lam_r)
-            lam_f, lam_r = lam_f_new, lam_r_new
-            dn = L - hc * (muf - mur)
-            ffz = m * g * (lr + hc * mur) / dn  # eq. (2.1.4)
-            frz = m * g - ffz  # eq. (2.1.5)
-            Ff = muf * ffz  # eq. (2.1.6)
-            Fr = mur * frz
+            lam_f, lam_r, muf, mur, ffz, frz, Ff, Fr = _extrapolated_forces(
+                v, wf, wr, lam_f, lam_r, muf, mur, dmuf, dmur, car
+            )
             fv, fwf, fwr = v, wf, wr
             iters = it + 1
             conv = True
             break
-        # backtracking line search; the full step's residual is computed first (usually
-        # accepted), shorter trial steps are judged on the merit alone
-        alpha = 1.0
-        v_new = max(v - d0, 0.0)
-        wf_new = max(wf - d1, 0.0)
-        wr_new = max(wr - d2, 0.0)
-        fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
-        rows = _residual_rows(v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, fo[10], fo[11])
-        merit_new = rows[0] * rows[0] + (R * rows[1]) ** 2 + (R * rows[2]) ** 2
-        stalled = False
-        if not (merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0):
-            for _ in range(29):
-                alpha *= 0.5
-                v_new = max(v - alpha * d0, 0.0)
-                wf_new = max(wf - alpha * d1, 0.0)
-                wr_new = max(wr - alpha * d2, 0.0)
-                if v_new == v and wf_new == wf and wr_new == wr:
-                    # the step rounds to no move: so do all shorter ones (rounding is monotone),
-                    # and the current point fails the test at every remaining alpha
-                    stalled = True
-                    break
-                merit_new = _merit(
-                    v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, g, lr, L, hc, R, J, B, C, D, floor
-                )
-                if merit_new <= (1.0 - 1e-4 * alpha) * merit or merit_new == 0.0:
-                    break
-            if stalled:  # stay: the current point's residual and Jacobian go on
-                merit_new = merit
-            else:
-                fo = _forces(v_new, wf_new, wr_new, m, g, lr, L, hc, R, B, C, D, floor)
-                rows = _residual_rows(
-                    v_new, wf_new, wr_new, v0, w0f, w0r, tbf, tbr, tdf, tdr, h, m, R, J, fo[10], fo[11]
-                )
+        v_new, wf_new, wr_new, fo, rows, merit_new, stalled = _line_search(
+            v, wf, wr, d0, d1, d2, merit, start, brake, drive, h, car
+        )
         change = max(abs(v_new - v), abs(wf_new - wf) * R, abs(wr_new - wr) * R)
         v, wf, wr = v_new, wf_new, wr_new
         if not stalled:
