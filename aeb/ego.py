@@ -24,11 +24,11 @@ All arrays are over a batch of ``n`` egos; ``position_m`` is the front bumper.
 Speed. :meth:`Ego.advance` runs all substeps of an outer step for the whole batch in
 one compiled (numba) kernel, :func:`_advance_kernel`: per vehicle and substep it
 calls the blocks' own scalar equations (sensor, :func:`aeb.controller.control_one`,
-brake lag, :func:`aeb.integrator.newton_solve`) and writes the per-substep log into
-a preallocated block that the :class:`~aeb.recorder.Recorder` receives whole. The
-controller's, sensor's and lag's state stays in their numpy arrays, which the kernel
-updates in place; a random sensor's numbers are drawn before the kernel runs, in
-the sensor's own order (:meth:`aeb.sensor.LeadSensor.draw`).
+brake chain, :func:`aeb.integrator.newton_solve_forces`) and writes the per-substep log
+into a preallocated block that the :class:`~aeb.recorder.Recorder` receives whole. Each
+block's state is one record per vehicle, kept by the block's own object and updated in
+place by the kernel (:data:`KernelState`; docs/kernel.md); a random sensor's numbers are
+drawn before the kernel runs, in the sensor's own order (:meth:`aeb.sensor.LeadSensor.reserve`).
 """
 
 from __future__ import annotations
