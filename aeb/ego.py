@@ -765,6 +765,8 @@ class Ego:
         self.plant = Plant(config.vehicle, config.tyre, config.model)
         self.state = EgoState.rolling(initial_speed_mps, initial_position_m, config.vehicle.wheel_radius_m)
         n = self.state.n
+        #: (n,) where each vehicle started [m] (front bumper): :meth:`distance_m` is measured from here
+        self.start_position_m = self.state.position_m.copy()
         self.configs: list[EgoConfig] = [config] * n
         self.controller = AEBController(config, self.state.speed_mps, lqr_schedule)
         self.sensor = LeadSensor(config.sensor, n, config.step_s, rng)
@@ -837,6 +839,7 @@ class Ego:
         r = config.vehicle.wheel_radius_m
         st = EgoState(self.state.position_m.copy(), self.state.speed_mps.copy(), self.state.wheel_speed_radps.copy())
         st.position_m[i] = initial_position_m
+        self.start_position_m[i] = initial_position_m
         st.speed_mps[i] = initial_speed_mps
         st.wheel_speed_radps[i] = initial_speed_mps / r
         self.state = st
@@ -901,6 +904,10 @@ class Ego:
             "min_thw_s": finite(a["min_thw_s"]),
             "ego_steps": int(a["rows"]),
         }
+
+    def distance_m(self, i: int = 0) -> float:
+        """The distance vehicle ``i`` has driven since it started [m] (its exposure, with its time)."""
+        return float(self.state.position_m[i] - self.start_position_m[i])
 
     def substeps_for(self, duration_s: float) -> int:
         """Number of ego steps in ``duration_s``; it must be a whole multiple of the step."""

@@ -241,7 +241,7 @@ def batch_sections(folder: Path) -> tuple[str, list[Section]]:
     combos = df[conditions].drop_duplicates().shape[0] if conditions else 1
     by = ["controller", *conditions] if combos <= MAX_CONDITION_VALUES else ["controller"]
     secs = [_overview_section(folder, config, df, fields), _rates_section(df, by, conditions, combos)]
-    secs += [s for s in (_paired_section(df, by),) if s is not None]
+    secs += [s for s in (_exposure_section(df), _paired_section(df, by)) if s is not None]
     secs.append(_impact_section(df, by))
     secs += [s for s in (_surrogate_section(df, by),) if s is not None]
     secs += [s for s in (_map_section(df, numeric, secs[-1]), _replay_section(df, fields)) if s is not None]
@@ -392,6 +392,47 @@ def _impact_section(df: pd.DataFrame, by: list) -> Section:
             "No run collided, so there are no impact speeds to show (no histogram or ECDF), and no "
             "collision probability map below."
         )
+    return sec
+
+
+def _exposure_section(df: pd.DataFrame) -> Section | None:
+    """Rates per million vehicle-km and vehicle-hours per controller, and their ratios to the baseline
+    ``none`` where it ran (None for results without the exposure column)."""
+    from analysis.exposure import exposure_rates, rate_ratios
+
+    from analysis.rates import failed_mask
+
+    if "distance_m" not in df.columns or df.loc[~failed_mask(df), "distance_m"].isna().any():
+        return None  # results from before the exposure was recorded (or a mix of old and new parts)
+    events = [
+        e for e in ("collision", "follower_collision", "conflict", "n_activations") if e != "n_activations" or e in df
+    ]
+    km = exposure_rates(df, events=events, by="controller", per="km")
+    hours = exposure_rates(df, events=events, by="controller", per="h")
+    tab = km[["controller", "event", "runs", "events", "exposure"]].rename(columns={"exposure": "vehicle-km"})
+    tab["per million km"] = [f"{r:,.4g} [{lo:,.4g}, {hi:,.4g}]" for r, lo, hi in zip(km.rate, km.ci_low, km.ci_high)]
+    tab["per million h"] = [
+        f"{r:,.4g} [{lo:,.4g}, {hi:,.4g}]" for r, lo, hi in zip(hours.rate, hours.ci_low, hours.ci_high)
+    ]
+    sec = Section("Rates per exposure")
+    sec.text(
+        "Events per million vehicle-km and per million vehicle-hours that the ego drove in the measured "
+        "windows (95 % exact Poisson intervals; Fay and Feuer's for importance-sampled rows): collision = "
+        "the ego struck its leader, follower_collision = the vehicle behind struck the ego, conflict = a run "
+        "with TTC below 1.5 s or DRAC above 3.35 m/s^2, n_activations = AEB interventions."
+    )
+    sec.table(tab, index=False)
+    weighted = "weight" in df.columns and not pd.to_numeric(df["weight"], errors="coerce").eq(1.0).all()
+    if "none" in set(df["controller"]) and df["controller"].nunique() > 1 and not weighted:
+        ratios = rate_ratios(df, reference="none", events=[e for e in events if e != "n_activations"])
+        ratios["ratio to none"] = [
+            f"{r:.3g} [{lo:.3g}, {hi:.3g}]" for r, lo, hi in zip(ratios.ratio, ratios.ci_low, ratios.ci_high)
+        ]
+        sec.text(
+            "Each controller's rate per km over the baseline's (no AEB), with the exact conditional "
+            "interval (conservative on the same samples)."
+        )
+        sec.table(ratios[["controller", "event", "events", "ref_events", "ratio to none"]], index=False)
     return sec
 
 

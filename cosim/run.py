@@ -743,6 +743,7 @@ def _outcome(sc, ego, controller, log, watch, run, complete, t_wall, warmup_wall
             "scenario": sc.name,
             "controller": controller,
             **run,
+            "distance_m": ego.distance_m(0),
             "unconverged_steps": int(ego.unconverged_steps[0]),
             "wall_time_s": time.perf_counter() - t_wall,
             "warmup_wall_s": warmup_wall_s,

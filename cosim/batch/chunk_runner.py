@@ -48,6 +48,7 @@ OUTCOME_COLUMNS: dict[str, str] = {
     "follower_min_thw_s": "float64",
     "leader_changes": "int64",
     "sim_time_s": "float64",
+    "distance_m": "float64",
     "end_reason": "string",
     "lead_peak_decel_mps2": "float64",
     "lead_decel_capped": "bool",

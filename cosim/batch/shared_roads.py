@@ -623,6 +623,7 @@ class SharedRoads:
                 "follower_min_thw_s": math.nan,
                 "leader_changes": int(self.leader_changes[j]),
                 "sim_time_s": k * self.dt,
+                "distance_m": self.ego.distance_m(j),
                 "end_reason": reason,
                 "lead_peak_decel_mps2": float(s.peak[k]),
                 "lead_decel_capped": bool(s.capped[k]),

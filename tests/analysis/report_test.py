@@ -72,8 +72,14 @@ def test_report_of_a_batch(batch_folder, capsys):
         "Surrogate safety",
         "max DRAC",
         "Collision probability over",
+        "Rates per exposure",
     ):
         assert title in text
+    # the rates per million vehicle-km on the page are analysis.exposure's own
+    from analysis.exposure import exposure_rates
+
+    for _, r in exposure_rates(df, events="collision", by="controller").iterrows():
+        assert r.events > 0 and f"{r.rate:,.4g} [{r.ci_low:,.4g}, {r.ci_high:,.4g}]" in text
     # the rates on the page are the analysis functions' own, group by group
     by = ["controller", "road_friction"]
     expect = compact_rates(event_rates(df, by=by), by)
