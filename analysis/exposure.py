@@ -111,6 +111,7 @@ def exposure_rates(
     ``scale`` of them: per million vehicle-km by default), ``ci_low``, ``ci_high`` (Garwood's exact
     interval, or Fay and Feuer's where the rows are importance-sampled: see the module docstring).
     Events (:func:`event_counts`): boolean columns (``collision``: the ego struck its leader;
+    ``cut_in_collision``: within 5 s of a cut-in;
     ``follower_collision``: the vehicle behind struck the ego), ``any_collision``, ``conflict`` and
     ``follower_conflict`` (at most one per row), or counts (``n_activations``).
     """

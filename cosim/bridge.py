@@ -73,6 +73,8 @@ EGO_MIN_GAP_M = 2.5
 # speed mode for a vehicle under a hard-braking event: all checks but "regard max decel" (bit 2)
 SPEED_MODE_HARD_BRAKE = 27
 SPEED_MODE_DEFAULT = 31
+#: SUMO's default lane-change mode (``setLaneChangeMode``); 0: no lane changes of its own.
+LANE_CHANGE_MODE_DEFAULT = 1621
 # at most this many arrivals per lane wait for room at the road's start (a queue of about
 # 200 m upstream); a further arrival is dropped and counted in ``rejected_arrivals``
 MAX_WAITING_PER_LANE = 30
@@ -302,7 +304,7 @@ class WarmState:
 
 
 #: Traffic fields that act only after the warm-up (not part of a warm state's key).
-POST_WARMUP_FIELDS = ("hard_braking", "warmup_pool")
+POST_WARMUP_FIELDS = ("hard_braking", "cut_ins", "warmup_pool")
 _NET_DIGEST: dict[str, str] = {}
 _WARM_CACHE: dict[str, WarmState] = {}
 _CACHE_DIR: Path | None = None
@@ -680,6 +682,15 @@ class EgoBridge:
         self.ego_lane = ego_lane
         self.lead_present = lead is not None
         self.hard_braking_events = 0
+        ci = traffic.cut_ins if traffic is not None else None
+        self._ci_rate_per_m = ci.rate_per_km / 1000.0 if ci is not None else 0.0
+        self._ci_next_m = math.inf  # the ego's distance [m] at the next cut-in (drawn at the start)
+        self._cutting: dict[str, float] = {}  # cutter -> the end of its hold [s]
+        #: cut-ins made and skipped (no vehicle to move, or the ego's leader nearer), and the time of
+        #: the last one [s of the run] (NaN: none)
+        self.cut_ins = 0
+        self.cut_ins_skipped = 0
+        self.last_cut_in_s = math.nan
         self._ego_y = self._lane_y[ego_lane]
         self._follower_id, self._follower_min_gap_m = "", math.nan  # the last follower seen and its minGap [m]
         self._sumo_step = libsumo.simulationStep  # start() takes the C++ step itself when no step listeners
@@ -736,6 +747,8 @@ class EgoBridge:
             libsumo.vehicle.setLaneChangeMode(vid, 0)
             libsumo.vehicle.setSpeed(vid, libsumo.vehicle.getSpeed(vid))
         self._t0 = self.time_s
+        if self._ci_rate_per_m > 0:  # the first cut-in's distance (drawn only where there are cut-ins)
+            self._ci_next_m = self.rng.exponential(1.0 / self._ci_rate_per_m)
         # the step of every run-phase step: SUMO's own C++ step, without libsumo.simulationStep's Python
         # wrapper, when no TraCI step listener is registered (the wrapper then does nothing more)
         listeners = getattr(getattr(libsumo, "_stepManager", None), "_stepListeners", None)
@@ -799,6 +812,8 @@ class EgoBridge:
                 arrivals.spawn(self.rng, now, self._schedule_new if self._hb_rate_per_s > 0 else None)
             if self._hb_rate_per_s > 0 and (self._braking or (self._events and self._events[0][0] <= now)):
                 self._hard_braking(ego_front_m, now)
+        if self._ci_rate_per_m > 0 and (self._cutting or ego_front_m - self._ego_spec[1] >= self._ci_next_m):
+            self._cut_ins(ego_front_m, ego_speed_mps)
         self._sumo_step()
         col = tuple((c.collider, c.victim) for c in lib.simulation_getCollisions()) if collisions else None
         rng_m = self.sensor_range_m
@@ -912,6 +927,62 @@ class EgoBridge:
                     v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
                     self.hard_braking_events += 1
             self._schedule(vid, t, self.rng)
+
+    def _cut_ins(self, ego_front_m: float, ego_speed_mps: float) -> None:
+        """End the holds that are over, and make the cut-ins whose distance the ego has reached
+        (:class:`cosim.scenario.CutInSpec`). Event driven: the next cut-in's distance is drawn at the
+        last one, so a step without one costs a comparison."""
+        now = libsumo.simulation.getTime()
+        v = libsumo.vehicle
+        for vid, end in list(self._cutting.items()):
+            if now >= end or vid not in v.getIDList():
+                if vid in v.getIDList():
+                    v.setSpeed(vid, -1)  # back to its car-following model and lane changes
+                    v.setLaneChangeMode(vid, LANE_CHANGE_MODE_DEFAULT if self.traffic.lane_changes else 0)
+                del self._cutting[vid]
+        ci = self.traffic.cut_ins
+        rng = self.rng
+        while ego_front_m - self._ego_spec[1] >= self._ci_next_m:
+            self._ci_next_m += rng.exponential(1.0 / self._ci_rate_per_m)
+            while True:  # the gap: a lognormal truncated by rejection
+                gap = float(ci.gap_median_m * math.exp(ci.gap_log_sd * rng.standard_normal()))
+                if ci.gap_min_m <= gap <= ci.gap_max_m:
+                    break
+            speed = max(ego_speed_mps + rng.uniform(ci.rel_speed_min_mps, ci.rel_speed_max_mps), 0.0)
+            self._cut_in(ego_front_m, gap, speed, now)
+
+    def _cut_in(self, ego_front_m: float, gap_m: float, speed_mps: float, now: float) -> None:
+        """Move the adjacent lanes' traffic vehicle whose rear is nearest to ``gap_m`` ahead of the ego's
+        front into the ego's lane there, at ``speed_mps``; skipped when none is within ``search_m`` or
+        the ego's own leader is nearer than the cut-in's place."""
+        ci = self.traffic.cut_ins
+        v = libsumo.vehicle
+        rear_target = ego_front_m + gap_m
+        lead = v.getLeader(EGO_ID, gap_m + 50.0)
+        best: tuple[float, str, float] | None = None
+        for lane in (self.ego_lane - 1, self.ego_lane + 1):
+            if not 0 <= lane < self.lanes:
+                continue
+            for vid in libsumo.lane.getLastStepVehicleIDs(f"road_{lane}"):
+                if vid[:1] != "t" or vid in self._braking or vid in self._cutting:
+                    continue
+                length = v.getLength(vid)
+                d = abs(v.getLanePosition(vid) - length - rear_target)
+                if d <= ci.search_m and (best is None or d < best[0]):
+                    best = (d, vid, length)
+        if best is None or (lead and lead[0] and lead[1] + EGO_MIN_GAP_M < gap_m + best[2] + 2.5):
+            self.cut_ins_skipped += 1
+            return
+        _, vid, length = best
+        v.setLaneChangeMode(vid, 0)
+        # placed so that SUMO's step, which moves it by its speed times the step (ballistic, the speed
+        # held), ends with it at the gap ahead of the ego's mirrored front (where the ego is after the step)
+        v.moveTo(vid, f"road_{self.ego_lane}", rear_target + length - speed_mps * self.step_s)
+        v.setPreviousSpeed(vid, speed_mps)
+        v.setSpeed(vid, speed_mps)
+        self._cutting[vid] = now + ci.hold_s
+        self.cut_ins += 1
+        self.last_cut_in_s = now - getattr(self, "_t0", 0.0)
 
     # -- clean-up ----------------------------------------------------------------------
     def close(self) -> None:

@@ -405,7 +405,9 @@ def _exposure_section(df: pd.DataFrame) -> Section | None:
     if "distance_m" not in df.columns or df.loc[~failed_mask(df), "distance_m"].isna().any():
         return None  # results from before the exposure was recorded (or a mix of old and new parts)
     events = [
-        e for e in ("collision", "follower_collision", "conflict", "n_activations") if e != "n_activations" or e in df
+        e
+        for e in ("collision", "follower_collision", "cut_in_collision", "conflict", "n_activations")
+        if e == "conflict" or e in df
     ]
     km = exposure_rates(df, events=events, by="controller", per="km")
     hours = exposure_rates(df, events=events, by="controller", per="h")
@@ -418,7 +420,8 @@ def _exposure_section(df: pd.DataFrame) -> Section | None:
     sec.text(
         "Events per million vehicle-km and per million vehicle-hours that the ego drove in the measured "
         "windows (95 % exact Poisson intervals; Fay and Feuer's for importance-sampled rows): collision = "
-        "the ego struck its leader, follower_collision = the vehicle behind struck the ego, conflict = a run "
+        "the ego struck its leader, follower_collision = the vehicle behind struck the ego, cut_in_collision = "
+        "the ego struck a leader that cut in within 5 s before, conflict = a run "
         "with TTC below 1.5 s or DRAC above 3.35 m/s^2, n_activations = AEB interventions."
     )
     sec.table(tab, index=False)

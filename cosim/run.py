@@ -111,6 +111,11 @@ def follower_record(min_ttc_s: float, max_drac_mps2: float, min_thw_s: float) ->
     }
 
 
+#: A contact counts as a crash after a cut-in when the last cut-in (``[traffic.cut_ins]``) was at most
+#: this long before it [s]: the ego's reaction to the new leader is then what decided it.
+CUT_IN_WINDOW_S = 5.0
+
+
 @dataclass
 class RunResult:
     """A finished run: the per-step log and the outcome record."""
@@ -707,7 +712,15 @@ def _run(
             if ended is not None:
                 end_reason = ended
                 break
-        events = {"hard_braking_events": bridge.hard_braking_events, "rejected_arrivals": bridge.rejected_arrivals}
+        events = {
+            "hard_braking_events": bridge.hard_braking_events,
+            "rejected_arrivals": bridge.rejected_arrivals,
+            "cut_ins": bridge.cut_ins,
+            "cut_ins_skipped": bridge.cut_ins_skipped,
+            # the ego struck a leader that had cut in within CUT_IN_WINDOW_S before the contact
+            "cut_in_collision": end_reason == "contact"
+            and steps_done * dt - bridge.last_cut_in_s <= CUT_IN_WINDOW_S + 1e-9,
+        }
     shared_s = (
         0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None else steps_done * dt)
     )

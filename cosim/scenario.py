@@ -413,6 +413,50 @@ class HardBrakingSpec:
 
 
 @dataclass(frozen=True)
+class CutInSpec:
+    """Cut-ins: a traffic vehicle from an adjacent lane forced into the ego's lane just ahead of it.
+
+    Events come at the points of a Poisson process in the distance the ego drives,
+    ``rate_per_km`` per km (none during the warm-up). At an event the gap (the cutter's rear to
+    the ego's front) is drawn from a lognormal of median ``gap_median_m`` and log standard
+    deviation ``gap_log_sd``, truncated to [``gap_min_m``, ``gap_max_m``] by rejection (the field
+    notes: cut-ins ahead of human drivers accept a median gap of 9.6 m, 52 % below 10 m), and the
+    cutter's speed relative to the ego's from [``rel_speed_min_mps``, ``rel_speed_max_mps``]. The
+    traffic vehicle on an adjacent lane whose rear is nearest to the cut-in place, within
+    ``search_m``, is moved there through TraCI (where SUMO's lane changer would not go), at that
+    speed, which it then holds for ``hold_s`` (as far as its own leader lets it) before it drives
+    on by its car-following model. No such vehicle, or the ego's leader nearer than the cut-in
+    place: the event is skipped (counted). The bridge draws every number from the run's
+    generator (:meth:`cosim.bridge.EgoBridge._cut_in`).
+    """
+
+    rate_per_km: float = num(0.0, 0.0, 100.0, meaning="cut-ins per km the ego drives (a Poisson process)")
+    gap_median_m: float = num(9.6, 0.5, 100.0, meaning="median gap of a cut-in, its rear to the ego's front [m]")
+    gap_log_sd: float = num(0.6, 0.0, 3.0, meaning="log standard deviation of the gap (lognormal)")
+    gap_min_m: float = num(2.0, 0.0, 100.0, meaning="the gap is truncated to at least this ...")
+    gap_max_m: float = num(40.0, 0.0, 200.0, lo_open=True, meaning="... and at most this [m]")
+    rel_speed_min_mps: float = num(
+        -5.0, -30.0, 30.0, meaning="the cutter's speed minus the ego's is drawn uniformly from this ..."
+    )
+    rel_speed_max_mps: float = num(0.0, -30.0, 30.0, meaning="... to this [m/s]")
+    hold_s: float = num(2.0, 0.0, 30.0, meaning="the cutter holds its speed this long, then drives on")
+    search_m: float = num(
+        30.0,
+        0.0,
+        500.0,
+        lo_open=True,
+        meaning="the cutter is the adjacent lane's vehicle nearest the place, within this",
+    )
+
+    def __post_init__(self) -> None:
+        _validate(self, "traffic.cut_ins.")
+        if self.gap_max_m < self.gap_min_m:
+            raise ScenarioError("traffic.cut_ins.gap_max_m must be >= gap_min_m")
+        if self.rel_speed_max_mps < self.rel_speed_min_mps:
+            raise ScenarioError("traffic.cut_ins.rel_speed_max_mps must be >= rel_speed_min_mps")
+
+
+@dataclass(frozen=True)
 class TrafficSpec:
     """Stochastic traffic on the multi-lane road: random arrivals, a vehicle-type mix with
     a spread of desired speeds, a car-following model, lane changes, hard braking.
@@ -457,6 +501,7 @@ class TrafficSpec:
         meaning="P >= 1: start from one of P shared warm states (0: each run warms up itself)",
     )
     hard_braking: HardBrakingSpec = field(default_factory=HardBrakingSpec)
+    cut_ins: CutInSpec = field(default_factory=CutInSpec)
 
     #: Krauss's sigmaStep when ``sigma_step_s`` is not given [s].
     DEFAULT_SIGMA_STEP_S = 1.0
@@ -769,6 +814,8 @@ def _build(cls, data: Any, path: str):
     for key, value in data.items():
         if cls is TrafficSpec and key == "hard_braking":
             value = _build(HardBrakingSpec, value, f"{path}{key}.")
+        elif cls is TrafficSpec and key == "cut_ins":
+            value = _build(CutInSpec, value, f"{path}{key}.")
         elif cls is Scenario and key in SECTIONS:
             value = _build(SECTIONS[key], value, f"{key}.")
         elif cls is LeadSpec and key == "segments":

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from cosim.scenario import (
     SECTIONS,
+    CutInSpec,
     HardBrakingSpec,
     LeadSegment,
     Scenario,
@@ -54,6 +55,7 @@ TABLES = (
     ),
     ("[traffic]", TrafficSpec, 'Stochastic traffic around the ego (needs `road = "multilane"`).'),
     ("[traffic.hard_braking]", HardBrakingSpec, "Random hard braking of the traffic vehicles near the ego."),
+    ("[traffic.cut_ins]", CutInSpec, "Traffic vehicles forced into the ego's lane just ahead of it."),
     ("[sensor]", SECTIONS["sensor"], "The gap and lead-speed sensor."),
     ("[actuator]", SECTIONS["actuator"], "The brake chain and the slip controllers' compensation of it."),
     ("[supervisor]", SECTIONS["supervisor"], "When the AEB decides (the paper's rule with a real AEB's timing)."),

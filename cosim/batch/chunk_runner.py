@@ -54,6 +54,9 @@ OUTCOME_COLUMNS: dict[str, str] = {
     "lead_decel_capped": "bool",
     "hard_braking_events": "int64",
     "rejected_arrivals": "int64",
+    "cut_ins": "int64",
+    "cut_ins_skipped": "int64",
+    "cut_in_collision": "bool",
 }
 #: Columns every row has besides the sampled values and the outcome.
 KEY_COLUMNS: dict[str, str] = {

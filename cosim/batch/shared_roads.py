@@ -629,6 +629,9 @@ class SharedRoads:
                 "lead_decel_capped": bool(s.capped[k]),
                 "hard_braking_events": 0,
                 "rejected_arrivals": 0,
+                "cut_ins": 0,
+                "cut_ins_skipped": 0,
+                "cut_in_collision": False,
                 "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
                 "unconverged_steps": int(self.ego.unconverged_steps[j]),
             }
