@@ -304,7 +304,7 @@ class WarmState:
 
 
 #: Traffic fields that act only after the warm-up (not part of a warm state's key).
-POST_WARMUP_FIELDS = ("hard_braking", "cut_ins", "warmup_pool")
+POST_WARMUP_FIELDS = ("hard_braking", "cut_ins", "stops", "warmup_pool")
 _NET_DIGEST: dict[str, str] = {}
 _WARM_CACHE: dict[str, WarmState] = {}
 _CACHE_DIR: Path | None = None
@@ -691,6 +691,14 @@ class EgoBridge:
         self.cut_ins = 0
         self.cut_ins_skipped = 0
         self.last_cut_in_s = math.nan
+        st = traffic.stops if traffic is not None else None
+        self._st_rate_per_m = st.rate_per_km / 1000.0 if st is not None else 0.0
+        self._st_next_m = math.inf  # the ego's distance [m] at the next stop (drawn at the start)
+        # stopping or stopped vehicle -> [when it is at rest and held there, when it drives on, held] [s]
+        self._stopped: dict[str, list] = {}
+        #: stops made and skipped (no vehicle near the drawn place)
+        self.stops = 0
+        self.stops_skipped = 0
         self._ego_y = self._lane_y[ego_lane]
         self._follower_id, self._follower_min_gap_m = "", math.nan  # the last follower seen and its minGap [m]
         self._sumo_step = libsumo.simulationStep  # start() takes the C++ step itself when no step listeners
@@ -749,6 +757,8 @@ class EgoBridge:
         self._t0 = self.time_s
         if self._ci_rate_per_m > 0:  # the first cut-in's distance (drawn only where there are cut-ins)
             self._ci_next_m = self.rng.exponential(1.0 / self._ci_rate_per_m)
+        if self._st_rate_per_m > 0:  # the first stop's distance (drawn only where there are stops)
+            self._st_next_m = self.rng.exponential(1.0 / self._st_rate_per_m)
         # the step of every run-phase step: SUMO's own C++ step, without libsumo.simulationStep's Python
         # wrapper, when no TraCI step listener is registered (the wrapper then does nothing more)
         listeners = getattr(getattr(libsumo, "_stepManager", None), "_stepListeners", None)
@@ -814,6 +824,8 @@ class EgoBridge:
                 self._hard_braking(ego_front_m, now)
         if self._ci_rate_per_m > 0 and (self._cutting or ego_front_m - self._ego_spec[1] >= self._ci_next_m):
             self._cut_ins(ego_front_m, ego_speed_mps)
+        if self._st_rate_per_m > 0 and (self._stopped or ego_front_m - self._ego_spec[1] >= self._st_next_m):
+            self._stops(ego_front_m)
         self._sumo_step()
         col = tuple((c.collider, c.victim) for c in lib.simulation_getCollisions()) if collisions else None
         rng_m = self.sensor_range_m
@@ -983,6 +995,48 @@ class EgoBridge:
         self._cutting[vid] = now + ci.hold_s
         self.cut_ins += 1
         self.last_cut_in_s = now - getattr(self, "_t0", 0.0)
+
+    def _stops(self, ego_front_m: float) -> None:
+        """Let the stopped vehicles whose time is over drive on, and make the stops whose distance the
+        ego has reached (:class:`cosim.scenario.StopSpec`); event driven like :meth:`_cut_ins`."""
+        now = libsumo.simulation.getTime()
+        v = libsumo.vehicle
+        present = None
+        for vid, phase in list(self._stopped.items()):
+            present = present if present is not None else set(v.getIDList())
+            hold_from, end, held = phase
+            if vid not in present:
+                del self._stopped[vid]
+            elif now >= end:
+                v.setSpeed(vid, -1)  # drives on by its car-following model
+                v.setLaneChangeMode(vid, LANE_CHANGE_MODE_DEFAULT if self.traffic.lane_changes else 0)
+                del self._stopped[vid]
+            elif not held and now >= hold_from:
+                v.setSpeed(vid, 0.0)  # at rest (slowDown's end): held there
+                phase[2] = True
+        st = self.traffic.stops
+        rng = self.rng
+        while ego_front_m - self._ego_spec[1] >= self._st_next_m:
+            self._st_next_m += rng.exponential(1.0 / self._st_rate_per_m)
+            ahead = rng.uniform(st.ahead_min_m, st.ahead_max_m)
+            decel = rng.uniform(st.decel_min_mps2, st.decel_max_mps2)
+            duration = rng.uniform(st.duration_min_s, st.duration_max_s)
+            best: tuple[float, str] | None = None
+            for vid in libsumo.lane.getLastStepVehicleIDs(f"road_{self.ego_lane}"):
+                if vid[:1] != "t" or vid in self._braking or vid in self._cutting or vid in self._stopped:
+                    continue
+                d = abs(v.getLanePosition(vid) - v.getLength(vid) - (ego_front_m + ahead))
+                if d <= st.search_m and (best is None or d < best[0]):
+                    best = (d, vid)
+            if best is None:
+                self.stops_skipped += 1
+                continue
+            vid = best[1]
+            speed = v.getSpeed(vid)
+            v.setLaneChangeMode(vid, 0)
+            v.slowDown(vid, 0.0, speed / decel)  # to a stop at decel, then held there (above)
+            self._stopped[vid] = [now + speed / decel, now + speed / decel + duration, False]
+            self.stops += 1
 
     # -- clean-up ----------------------------------------------------------------------
     def close(self) -> None:

@@ -717,6 +717,8 @@ def _run(
             "rejected_arrivals": bridge.rejected_arrivals,
             "cut_ins": bridge.cut_ins,
             "cut_ins_skipped": bridge.cut_ins_skipped,
+            "stops": bridge.stops,
+            "stops_skipped": bridge.stops_skipped,
             # the ego struck a leader that had cut in within CUT_IN_WINDOW_S before the contact
             "cut_in_collision": end_reason == "contact"
             and steps_done * dt - bridge.last_cut_in_s <= CUT_IN_WINDOW_S + 1e-9,

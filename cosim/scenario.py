@@ -457,6 +457,50 @@ class CutInSpec:
 
 
 @dataclass(frozen=True)
+class StopSpec:
+    """Stopped vehicles ahead (a breakdown, or a queue's tail): a traffic vehicle in the ego's lane
+    slows to a stop and stays there, so that the ego meets the stopped queue behind it at speed.
+
+    Events come at the points of a Poisson process in the distance the ego drives,
+    ``rate_per_km`` per km (none during the warm-up). At an event a place is drawn uniformly
+    [``ahead_min_m``, ``ahead_max_m``] ahead of the ego's front, and the traffic vehicle in the
+    ego's lane whose rear is nearest to it (within ``search_m``) slows to a stop at a deceleration
+    drawn from [``decel_min_mps2``, ``decel_max_mps2``] (SUMO's ``slowDown``), stays stopped, without
+    lane changes, for a time drawn from [``duration_min_s``, ``duration_max_s``], then drives on.
+    The vehicles behind it queue by their car-following model. No such vehicle: the event is
+    skipped (counted). The bridge draws every number from the run's generator
+    (:meth:`cosim.bridge.EgoBridge._stops`).
+    """
+
+    rate_per_km: float = num(0.0, 0.0, 100.0, meaning="stops per km the ego drives (a Poisson process)")
+    ahead_min_m: float = num(150.0, 0.0, 2000.0, meaning="the stop's place is drawn from this far ahead of the ego ...")
+    ahead_max_m: float = num(400.0, 0.0, 2000.0, lo_open=True, meaning="... to this far [m]")
+    decel_min_mps2: float = num(
+        1.0, 0.0, 10.0, lo_open=True, meaning="the stopping vehicle's deceleration, from this ..."
+    )
+    decel_max_mps2: float = num(4.0, 0.0, 10.0, lo_open=True, meaning="... to this [m/s^2]")
+    duration_min_s: float = num(10.0, 0.0, 3600.0, meaning="it stays stopped from this ...")
+    duration_max_s: float = num(60.0, 0.0, 3600.0, meaning="... to this long [s]")
+    search_m: float = num(
+        100.0,
+        0.0,
+        2000.0,
+        lo_open=True,
+        meaning="the stopping vehicle is the lane's vehicle nearest the place, within this",
+    )
+
+    def __post_init__(self) -> None:
+        _validate(self, "traffic.stops.")
+        for lo, hi in (
+            ("ahead_min_m", "ahead_max_m"),
+            ("decel_min_mps2", "decel_max_mps2"),
+            ("duration_min_s", "duration_max_s"),
+        ):
+            if getattr(self, hi) < getattr(self, lo):
+                raise ScenarioError(f"traffic.stops.{hi} must be >= {lo}")
+
+
+@dataclass(frozen=True)
 class TrafficSpec:
     """Stochastic traffic on the multi-lane road: random arrivals, a vehicle-type mix with
     a spread of desired speeds, a car-following model, lane changes, hard braking.
@@ -502,6 +546,7 @@ class TrafficSpec:
     )
     hard_braking: HardBrakingSpec = field(default_factory=HardBrakingSpec)
     cut_ins: CutInSpec = field(default_factory=CutInSpec)
+    stops: StopSpec = field(default_factory=StopSpec)
 
     #: Krauss's sigmaStep when ``sigma_step_s`` is not given [s].
     DEFAULT_SIGMA_STEP_S = 1.0
@@ -816,6 +861,8 @@ def _build(cls, data: Any, path: str):
             value = _build(HardBrakingSpec, value, f"{path}{key}.")
         elif cls is TrafficSpec and key == "cut_ins":
             value = _build(CutInSpec, value, f"{path}{key}.")
+        elif cls is TrafficSpec and key == "stops":
+            value = _build(StopSpec, value, f"{path}{key}.")
         elif cls is Scenario and key in SECTIONS:
             value = _build(SECTIONS[key], value, f"{key}.")
         elif cls is LeadSpec and key == "segments":

@@ -19,6 +19,7 @@ from pathlib import Path
 from cosim.scenario import (
     SECTIONS,
     CutInSpec,
+    StopSpec,
     HardBrakingSpec,
     LeadSegment,
     Scenario,
@@ -56,6 +57,7 @@ TABLES = (
     ("[traffic]", TrafficSpec, 'Stochastic traffic around the ego (needs `road = "multilane"`).'),
     ("[traffic.hard_braking]", HardBrakingSpec, "Random hard braking of the traffic vehicles near the ego."),
     ("[traffic.cut_ins]", CutInSpec, "Traffic vehicles forced into the ego's lane just ahead of it."),
+    ("[traffic.stops]", StopSpec, "Traffic vehicles ahead of the ego that stop in its lane (a breakdown, a queue)."),
     ("[sensor]", SECTIONS["sensor"], "The gap and lead-speed sensor."),
     ("[actuator]", SECTIONS["actuator"], "The brake chain and the slip controllers' compensation of it."),
     ("[supervisor]", SECTIONS["supervisor"], "When the AEB decides (the paper's rule with a real AEB's timing)."),

@@ -56,6 +56,8 @@ OUTCOME_COLUMNS: dict[str, str] = {
     "rejected_arrivals": "int64",
     "cut_ins": "int64",
     "cut_ins_skipped": "int64",
+    "stops": "int64",
+    "stops_skipped": "int64",
     "cut_in_collision": "bool",
 }
 #: Columns every row has besides the sampled values and the outcome.

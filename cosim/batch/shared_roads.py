@@ -631,6 +631,8 @@ class SharedRoads:
                 "rejected_arrivals": 0,
                 "cut_ins": 0,
                 "cut_ins_skipped": 0,
+                "stops": 0,
+                "stops_skipped": 0,
                 "cut_in_collision": False,
                 "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
                 "unconverged_steps": int(self.ego.unconverged_steps[j]),
