@@ -319,7 +319,7 @@ def controller_tyre_of(v, wf, wr, par):
 
 
 @njit(cache=True, inline="always")
-def _decide(i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel):
+def _decide(i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel, attentive):
     """Step 1 of :func:`control_one`: the decision layer, the paper's RBSC (Algorithm 1-2, sampled and held,
     :func:`aeb.supervisor.supervise_held_one`) or a baseline's (``par.decision_kind`` 1: :mod:`aeb.ttc_aeb`,
     2: :mod:`aeb.driver`). Returns (threshold [m], brake, |a_desired| [m/s^2], ok, intervention)."""
@@ -349,7 +349,7 @@ def _decide(i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel
             thr, brake, decel, ok, intervention, halt = ttc_decide_one(i, v, gap, detected, lead_speed, par, sup_state)
         else:
             thr, brake, decel, ok, intervention, halt = driver_decide_one(
-                i, v, gap, detected, lead_speed, lead_accel, dt, par, sup_state
+                i, v, gap, detected, lead_speed, lead_accel, dt, par, sup_state, attentive
             )
         if halt:  # the baseline let go at rest: the speed regulator holds the car there
             pid[i].desired_speed_mps = 0.0
@@ -613,6 +613,7 @@ def control_one(
     slip_view,
     lead_speed=0.0,
     lead_accel=0.0,
+    attentive=True,
 ):
     """One control sample of vehicle ``i`` (Figure 2): steps 1-5 of the module docstring.
 
@@ -646,7 +647,7 @@ def control_one(
     until that axle's slip first reaches the target: the brake goes at once to the torque it needs.
     """
     thr, brake, decel, ok, intervention = _decide(
-        i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel
+        i, v, gap, detected, dt, par, sup_state, pid, lead_speed, lead_accel, attentive
     )  # 1.
     mode = mode_of(brake, ok)  # 2.
     vd = desired_speed_step(pid[i].desired_speed_mps, decel, dt)  # 3. eq. (2.2.1.2.1)

@@ -19,6 +19,10 @@ The driver notices a threat, reacts, then brakes hard until the car is at rest:
    to 0, so the speed regulator holds the car (in traffic, with a set speed, it resumes as
    after an AEB intervention).
 
+Distraction: while the driver looks away (the kernel's input ``driver_attentive`` is 0, during
+the episodes of :func:`distraction_episodes`), no new threat is noticed (stage 0 stays 0); a
+driver who has noticed already goes on reacting and braking.
+
 With ``brakes = False`` the driver notices (stage 1 is logged) but never brakes. While
 noticing and reacting the speed regulator keeps the speed as before (no AEB, no coasting).
 Parameters: :class:`aeb.params.DriverParams` (fields ``driver_*`` of
@@ -26,6 +30,8 @@ Parameters: :class:`aeb.params.DriverParams` (fields ``driver_*`` of
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from .kernel_cache import njit
 
@@ -57,15 +63,28 @@ def over(v, detected, lead_speed, lead_accel, notice_decel_mps2):
 
 @njit(cache=True)
 def driver_stage_of(
-    stage, timer, v, gap, detected, lead_speed, lead_accel, dt, brakes, notice_decel_mps2, notice_ttc_s, reaction_time_s
+    stage,
+    timer,
+    v,
+    gap,
+    detected,
+    lead_speed,
+    lead_accel,
+    dt,
+    brakes,
+    notice_decel_mps2,
+    notice_ttc_s,
+    reaction_time_s,
+    attentive=True,
 ):
-    """(stage, timer [s]) after one sample of ``dt`` [s] from (stage, timer) before (module docstring)."""
+    """(stage, timer [s]) after one sample of ``dt`` [s] from (stage, timer) before (module docstring);
+    a driver who is not ``attentive`` notices nothing new."""
     if stage == BRAKING:
         if v <= 0.0 or over(v, detected, lead_speed, lead_accel, notice_decel_mps2):
             return UNAWARE, 0.0
         return BRAKING, timer + dt
     if stage == UNAWARE:
-        if not notices(v, gap, detected, lead_speed, lead_accel, notice_decel_mps2, notice_ttc_s):
+        if not attentive or not notices(v, gap, detected, lead_speed, lead_accel, notice_decel_mps2, notice_ttc_s):
             return UNAWARE, 0.0
         stage, timer = REACTING, 0.0
     else:
@@ -77,7 +96,7 @@ def driver_stage_of(
 
 
 @njit(cache=True, inline="always")  # array argument: inlined, no call and refcount cost
-def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, state):
+def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, state, attentive=True):
     """The driver's decision for vehicle ``i`` (the place of :func:`aeb.supervisor.supervise_held_one`).
 
     ``par``: the vehicle's record of :data:`aeb.controller.CONTROLLER_FIELDS`; ``state``: the
@@ -100,6 +119,7 @@ def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, stat
         par.driver_notice_decel_mps2,
         par.driver_notice_ttc_s,
         par.driver_reaction_time_s,
+        attentive,
     )
     state[i].stage = stage
     state[i].timer_s = timer
@@ -114,3 +134,27 @@ def driver_decide_one(i, v, gap, detected, lead_speed, lead_accel, dt, par, stat
         brake,
         before == BRAKING and stage == UNAWARE and v <= 0.0,
     )
+
+
+def distraction_episodes(
+    rate_per_h: float, min_s: float, max_s: float, duration_s: float, rng: np.random.Generator
+) -> np.ndarray:
+    """The driver's distraction episodes over a run of ``duration_s`` [s]: starts of a Poisson process
+    of ``rate_per_h`` per hour of driving, each lasting a time drawn uniformly from [``min_s``,
+    ``max_s``] [s]. Returns (k, 2) rows of (start, end) [s]; no draws at all for a rate of 0."""
+    if rate_per_h <= 0.0:
+        return np.zeros((0, 2))
+    rows = []
+    t = rng.exponential(3600.0 / rate_per_h)
+    while t < duration_s:
+        rows.append((t, t + rng.uniform(min_s, max_s)))
+        t += rng.exponential(3600.0 / rate_per_h)
+    return np.array(rows, dtype=float).reshape(-1, 2)
+
+
+def attentive_at(episodes: np.ndarray, t_s: float) -> bool:
+    """Whether the driver looks at the road at ``t_s`` [s] (outside every episode [start, end))."""
+    for start, end in episodes:
+        if start <= t_s < end:
+            return False
+    return True

@@ -116,6 +116,7 @@ INPUT_FIELDS: tuple[tuple[str, str], ...] = (
     ("leader_detected", "1 if there is a leader"),
     ("aeb_target", "1 if it is an AEB target"),
     ("driver_speed_mps", "the driver's speed command [m/s] (NaN: none)"),
+    ("driver_attentive", "1 while the driver of controller 'none' looks at the road (aeb.driver)"),
 )
 INPUT_NAMES = tuple(name for name, _ in INPUT_FIELDS)
 INPUT_DTYPE = np.dtype([(name, np.float64) for name in INPUT_NAMES])
@@ -462,6 +463,7 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
         det = inp[i].leader_detected != 0.0
         target = inp[i].aeb_target != 0.0
         driver = inp[i].driver_speed_mps
+        attentive = inp[i].driver_attentive != 0.0
         # time until the leader would stop at this acceleration (inf if not braking)
         t_stop = lv / max(-la, 1e-12) if la < 0.0 else np.inf
         gap_min = np.inf
@@ -518,6 +520,7 @@ def _advance_kernel(K, h, rearm_s, record, active, inp, par, state, tables, log)
                 slip_view,
                 mv,
                 la,
+                attentive,
             )
             if mode != CRUISE:
                 st.has_braked = True
@@ -956,6 +959,7 @@ class Ego:
         lead_accel_mps2: float = 0.0,
         driver_speed_mps: float = math.nan,
         target: bool = True,
+        attentive: bool = True,
     ) -> float:
         """:meth:`advance` for a batch of one vehicle, with plain numbers and no log (a co-simulation
         without a trace calls this once per SUMO step): the same kernel on the same numbers, so the
@@ -990,6 +994,7 @@ class Ego:
         inp[3] = 1.0 if leader_detected else 0.0
         inp[4] = 1.0 if target else 0.0
         inp[5] = driver_speed_mps
+        inp[6] = 1.0 if attentive else 0.0
         sensor = self.sensor
         ideal = sensor.all_ideal
         if not ideal:
@@ -1016,7 +1021,7 @@ class Ego:
             p = self.plant_state
             self.state = self._one_state = EgoState(p["position_m"], p["speed_mps"], p["wheel_speed_radps"])
         self._one_gap, self._one_accel = self.plant_state["min_gap_m"], self.plant_state["accel_mps2"]
-        # the one vehicle's input record as its six float64s, in INPUT_FIELDS order; the ignore: an
+        # the one vehicle's input record as its float64s, in INPUT_FIELDS order; the ignore: an
         # ndarray has the buffer protocol, but numpy's stubs declare its __buffer__ (PEP 688) only
         # for Python >= 3.12, so for 3.10 it is no "Buffer"
         self._one_inputs = memoryview(self._inputs.view(np.float64))  # type: ignore[arg-type]
@@ -1047,6 +1052,7 @@ class Ego:
         lead_accel_mps2=0.0,
         driver_speed_mps=None,
         target=None,
+        attentive=None,
     ) -> np.ndarray:
         """Advance all active egos by ``duration_s`` with the leader information of this outer step.
 
@@ -1085,6 +1091,7 @@ class Ego:
             leader_detected,
             True if target is None else target,
             np.nan if driver_speed_mps is None else driver_speed_mps,
+            True if attentive is None else attentive,
         )
         if n == 1 and {type(a) for a in vals} <= _PY_SCALARS:  # one vehicle, plain numbers (co-simulation)
             inp[0] = vals

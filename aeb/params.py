@@ -502,9 +502,19 @@ class DriverParams:
         8.0, "m/s^2", "at this deceleration (capped by the believed friction) until at rest", 0.0, 20.0, lo_open=True
     )
     brakes: bool = flag(True, "false: the driver notices but never brakes")
+    distraction_rate_per_h: float = param(
+        0.0, "1/h", "distraction episodes per hour of driving (a Poisson process; 0: always attentive)", 0.0, 3600.0
+    )
+    distraction_min_s: float = param(1.0, "s", "an episode lasts from this ...", 0.0, 60.0)
+    distraction_max_s: float = param(3.0, "s", "... to this (uniform); no new threat is noticed meanwhile", 0.0, 60.0)
 
     def __post_init__(self) -> None:
         check_declared(self)
+        if self.distraction_max_s < self.distraction_min_s:
+            raise ValueError(
+                f"DriverParams distraction_max_s = {self.distraction_max_s} must be >= "
+                f"distraction_min_s = {self.distraction_min_s}"
+            )
 
 
 #: The realistic AEB, by record: a hydraulic brake (20 ms dead time, 30 kN m/s rate limit, 70 ms

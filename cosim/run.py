@@ -35,6 +35,7 @@ import numpy as np
 
 from tqdm import tqdm
 
+from aeb.driver import attentive_at, distraction_episodes
 from aeb.ego import LOG_COLUMNS, Ego, kernel_cached
 from aeb.params import (
     ActuatorParams,
@@ -111,6 +112,8 @@ def follower_record(min_ttc_s: float, max_drac_mps2: float, min_thw_s: float) ->
     }
 
 
+#: The spawn key of a run's distraction episodes in its seed's SeedSequence (a stream apart from the traffic's).
+DISTRACTION_STREAM = 7
 #: A contact counts as a crash after a cut-in when the last cut-in (``[traffic.cut_ins]``) was at most
 #: this long before it [s]: the ego's reaction to the new leader is then what decided it.
 CUT_IN_WINDOW_S = 5.0
@@ -659,7 +662,20 @@ def _run(
         watch_update = watch.update
         st = ego.state
         ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
+        # the driver's distraction episodes (controller "none"), from a stream of their own: the same for
+        # every controller of a sample, and no draw at all without them (aeb.driver.distraction_episodes)
+        dp = cfgs[0].driver
+        episodes = distraction_episodes(
+            dp.distraction_rate_per_h,
+            dp.distraction_min_s,
+            dp.distraction_max_s,
+            sc.duration_s,
+            np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(DISTRACTION_STREAM,))),
+        )
+        attentive = True
         for k in range(n_steps):
+            if len(episodes):
+                attentive = attentive_at(episodes, k * dt)
             # ego_x, ego_v: the ego's state at this step's start (its state after the last step)
             if threat_rule:  # is_threat, inline
                 threat = bool(lid) and (
@@ -682,13 +698,15 @@ def _run(
                     lead_accel_mps2=lead_a,
                     driver_speed_mps=driver_cmd,
                     target=threat,
+                    attentive=attentive,
                 )[0]
             else:
                 driver_cmd = driver_speed(driver, ego_v, gap, lead_v) if driver is not None else math.nan
-                min_gap = ego_advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat)
+                min_gap = ego_advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat, attentive)
                 if others:  # the other controllers' egos, on the same inputs; a fork where they part
                     gaps = [min_gap] + [
-                        e.advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat) for e in others
+                        e.advance_one(dt, lead_x, lead_v, bool(lid), lead_a, driver_cmd, threat, attentive)
+                        for e in others
                     ]
                     ego, others, min_gap = copies.split([ego, *others], gaps, bool(lid), is_ncap, (k + 1) * dt)
                     ego_advance_one = ego.advance_one

@@ -681,9 +681,14 @@ class DriverSpec:
     reaction_time_s: float = sets(DriverParams, "reaction_time_s")
     decel_mps2: float = sets(DriverParams, "decel_mps2")
     brakes: bool = sets(DriverParams, "brakes")
+    distraction_rate_per_h: float = sets(DriverParams, "distraction_rate_per_h")
+    distraction_min_s: float = sets(DriverParams, "distraction_min_s")
+    distraction_max_s: float = sets(DriverParams, "distraction_max_s")
 
     def __post_init__(self) -> None:
         _validate(self, "driver.")
+        if self.distraction_max_s < self.distraction_min_s:
+            raise ScenarioError("driver.distraction_max_s must be >= distraction_min_s")
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,8 @@ def can_share(sc: Scenario) -> str:
         return "it has a driver set speed"
     if sc.ego_lane != 0:
         return "its ego lane is not 0"
+    if sc.driver.distraction_rate_per_h > 0:
+        return "its driver has distraction episodes"
     return ""
 
 
