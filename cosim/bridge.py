@@ -130,15 +130,25 @@ def truncated_normal(rng: np.random.Generator, mean: float, std: float, lo: floa
 
 
 def _traffic_vtype_lines(traffic: TrafficSpec) -> list[str]:
-    """The traffic mix's vTypes ("car", "truck"); speed factors are set per vehicle."""
+    """The traffic mix's vTypes ("car", "truck"); speed factors are set per vehicle. The drivers'
+    reaction time (``actionStepLength``), time headway (``tau``) and hardest braking
+    (``emergencyDecel``) are the types' own unless ``traffic`` sets them."""
     cf = traffic.car_following
     extra = f' sigma="0.5" sigmaStep="{traffic.sigma_step_s or traffic.DEFAULT_SIGMA_STEP_S}"' if cf == "Krauss" else ""
+    if traffic.reaction_time_s is not None:
+        extra += f' actionStepLength="{float(traffic.reaction_time_s)!r}"'
     lc = "" if traffic.lane_changes else ' lcStrategic="-1" lcSpeedGain="0" lcKeepRight="0" lcCooperative="0"'
+
+    def given(value, default: str) -> str:
+        return default if value is None else repr(float(value))
+
+    tau, ed = traffic.tau_s, traffic.emergency_decel_mps2
     return [
         f'    <vType id="car" vClass="passenger" carFollowModel="{cf}" length="4.5" minGap="2.5" accel="2.6" '
-        f'decel="4.5" emergencyDecel="9" tau="1.0" speedFactor="1"{extra}{lc}/>',
+        f'decel="4.5" emergencyDecel="{given(ed, "9")}" tau="{given(tau, "1.0")}" speedFactor="1"{extra}{lc}/>',
         f'    <vType id="truck" vClass="truck" carFollowModel="{cf}" length="12" minGap="3" accel="1.3" '
-        f'decel="4" emergencyDecel="7" tau="1.2" maxSpeed="25" speedFactor="1"{extra}{lc}/>',
+        f'decel="4" emergencyDecel="{given(ed, "7")}" tau="{given(tau, "1.2")}" maxSpeed="25" speedFactor="1"'
+        f"{extra}{lc}/>",
     ]
 
 
@@ -303,6 +313,9 @@ class WarmState:
     key: str
 
 
+#: Traffic fields left out of a warm state's key while unset (None), so that a configuration that does
+#: not set them has the key, and so the pooled warm-up seeds, it had before they existed.
+UNSET_OUT_OF_KEY = ("reaction_time_s", "tau_s", "emergency_decel_mps2")
 #: Traffic fields that act only after the warm-up (not part of a warm state's key).
 POST_WARMUP_FIELDS = ("hard_braking", "cut_ins", "stops", "warmup_pool")
 _NET_DIGEST: dict[str, str] = {}
@@ -342,7 +355,11 @@ def warmup_config(road: str, traffic: TrafficSpec, step_s: float, max_waiting_pe
     net_file = Path(NETWORKS[road][2])
     if road not in _NET_DIGEST:
         _NET_DIGEST[road] = hashlib.sha256(net_file.read_bytes()).hexdigest()
-    spec = {f.name: getattr(traffic, f.name) for f in fields(traffic) if f.name not in POST_WARMUP_FIELDS}
+    spec = {
+        f.name: getattr(traffic, f.name)
+        for f in fields(traffic)
+        if f.name not in POST_WARMUP_FIELDS and not (f.name in UNSET_OUT_OF_KEY and getattr(traffic, f.name) is None)
+    }
     return {
         "version": WARMUP_VERSION,
         "sumo": libsumo.getVersion()[1],

@@ -544,6 +544,28 @@ class TrafficSpec:
         integer=True,
         meaning="P >= 1: start from one of P shared warm states (0: each run warms up itself)",
     )
+    reaction_time_s: float | None = num(
+        None,
+        0.0,
+        3.0,
+        lo_open=True,
+        optional=True,
+        meaning="the traffic's reaction time, SUMO's actionStepLength, a whole multiple of sumo_step_s (default: every step)",
+    )
+    tau_s: float | None = num(
+        None,
+        0.1,
+        5.0,
+        optional=True,
+        meaning="the traffic's desired time headway, SUMO's tau (default: cars 1.0 s, trucks 1.2 s)",
+    )
+    emergency_decel_mps2: float | None = num(
+        None,
+        1.0,
+        12.0,
+        optional=True,
+        meaning="the traffic's hardest braking, SUMO's emergencyDecel (default: cars 9, trucks 7 m/s^2)",
+    )
     hard_braking: HardBrakingSpec = field(default_factory=HardBrakingSpec)
     cut_ins: CutInSpec = field(default_factory=CutInSpec)
     stops: StopSpec = field(default_factory=StopSpec)
@@ -787,6 +809,12 @@ class Scenario:
             )
         if self.traffic is not None and self.road != "multilane":
             raise ScenarioError('[traffic] needs road = "multilane"')
+        rt = self.traffic.reaction_time_s if self.traffic is not None else None
+        if rt is not None and abs(rt / self.sumo_step_s - round(rt / self.sumo_step_s)) > 1e-6:
+            raise ScenarioError(
+                f"traffic.reaction_time_s = {rt} must be a whole multiple of sumo_step_s = {self.sumo_step_s} "
+                "(SUMO's action steps are whole steps)"
+            )
         ratio = self.sumo_step_s / self.ego_step_s
         if abs(ratio - round(ratio)) > 1e-6:
             raise ScenarioError(
