@@ -29,7 +29,7 @@ from scipy import stats
 
 from analysis.binomial import check_confidence
 from analysis.rates import event_column, failed_mask
-from analysis.tables import check_table, group_keys
+from analysis.tables import check_table, group_keys, is_weighted
 
 #: Exposure units: name -> (the row's column, factor from the column's unit to the rate's unit).
 EXPOSURES: dict[str, tuple[str, float]] = {"km": ("distance_m", 1e-3), "h": ("sim_time_s", 1.0 / 3600.0)}
@@ -135,7 +135,7 @@ def exposure_rates(
     bad = ~failed & ~(np.isfinite(exposure) & (exposure >= 0))
     if bad.any():
         raise ValueError(f"{column}: {int(bad.sum())} row(s) with an outcome have no finite exposure >= 0")
-    weighted = "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all()
+    weighted = is_weighted(outcomes)
     weight = pd.to_numeric(outcomes["weight"], errors="coerce") if weighted else pd.Series(1.0, index=outcomes.index)
     counts = {e: event_counts(outcomes, e) for e in events}
     df = pd.DataFrame({"_failed": failed, "_x": exposure, "_w": weight}, index=outcomes.index)
@@ -223,7 +223,7 @@ def rate_ratios(
     """
     if "controller" not in outcomes.columns:
         raise ValueError("rate_ratios: the table has no 'controller' column")
-    if "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all():
+    if is_weighted(outcomes):
         raise ValueError("rate_ratios: importance-sampled rows (weight != 1) are not supported; use exposure_rates")
     rates = exposure_rates(outcomes, events=events, by="controller", per=per, confidence=confidence)
     if reference not in set(rates["controller"]):

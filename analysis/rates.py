@@ -14,7 +14,7 @@ from collections.abc import Callable
 import pandas as pd
 
 from analysis.binomial import check_confidence, rate_interval  # rate_interval: also this module's API
-from analysis.tables import check_table, group_keys
+from analysis.tables import check_table, group_keys, is_weighted
 
 
 def collision_rates(
@@ -41,7 +41,7 @@ def collision_rates(
     keys = group_keys(outcomes, by)
     # a batch without proposals has weight 1.0 on every row: then the plain binomial interval (and
     # ``method``) applies; with all weights 1 the importance interval would be Wilson's anyway
-    weighted = "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all()
+    weighted = is_weighted(outcomes)
     is_rate_interval: Callable[..., tuple[float, float, float]] | None = None
     if weighted:
         try:
@@ -156,7 +156,7 @@ def event_rates(
     if not events:
         raise ValueError("events is empty: give at least one event column")
     keys = group_keys(outcomes, by)
-    if "weight" in outcomes.columns and not pd.to_numeric(outcomes["weight"], errors="coerce").eq(1.0).all():
+    if is_weighted(outcomes):
         # importance-sampled rows: each event's weighted estimate (collision_rates' weighted path)
         parts = [
             collision_rates(outcomes, by=keys or None, event=e, confidence=confidence).reset_index().assign(event=e)

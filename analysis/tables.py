@@ -23,3 +23,9 @@ def group_keys(df: pd.DataFrame, by) -> list[str]:
 
 
 __all__ = ["check_table", "group_keys"]
+
+
+def is_weighted(df: pd.DataFrame) -> bool:
+    """Whether the rows are importance-sampled: a ``weight`` column that is not 1.0 throughout (a batch
+    without proposals writes weight 1.0 on every row)."""
+    return "weight" in df.columns and not pd.to_numeric(df["weight"], errors="coerce").eq(1.0).all()

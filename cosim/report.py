@@ -399,6 +399,7 @@ def _exposure_section(df: pd.DataFrame) -> Section | None:
     """Rates per million vehicle-km and vehicle-hours per controller, and their ratios to the baseline
     ``none`` where it ran (None for results without the exposure column)."""
     from analysis.exposure import exposure_rates, rate_ratios
+    from analysis.tables import is_weighted
 
     from analysis.rates import failed_mask
 
@@ -425,7 +426,7 @@ def _exposure_section(df: pd.DataFrame) -> Section | None:
         "with TTC below 1.5 s or DRAC above 3.35 m/s^2, n_activations = AEB interventions."
     )
     sec.table(tab, index=False)
-    weighted = "weight" in df.columns and not pd.to_numeric(df["weight"], errors="coerce").eq(1.0).all()
+    weighted = is_weighted(df)
     if "none" in set(df["controller"]) and df["controller"].nunique() > 1 and not weighted:
         ratios = rate_ratios(df, reference="none", events=[e for e in events if e != "n_activations"])
         ratios["ratio to none"] = [

@@ -542,6 +542,14 @@ def _bridge_stepper(bridge: EgoBridge):
     return bridge_advance
 
 
+def distraction_schedule(sc: Scenario) -> np.ndarray:
+    """The driver's distraction episodes of a run of ``sc`` ((k, 2) rows of start, end [s]; none without
+    them), from a stream of the seed's own (:data:`DISTRACTION_STREAM`): the same for every controller."""
+    d = sc.driver
+    rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(DISTRACTION_STREAM,)))
+    return distraction_episodes(d.distraction_rate_per_h, d.distraction_min_s, d.distraction_max_s, sc.duration_s, rng)
+
+
 def _bridge_of(sc: Scenario, rng, v0: float, lead, ego_length_m: float, extra_sumo_args: tuple[str, ...]) -> EgoBridge:
     """The :class:`EgoBridge` of a run of ``sc`` (not started): its road, traffic and lead (``lead``:
     :func:`lead_setup`'s), the ego at ``v0`` [m/s] and ``ego_length_m`` [m] long."""
@@ -664,14 +672,7 @@ def _run(
         ego_x, ego_v = float(st.position_m[0]), float(st.speed_mps[0])
         # the driver's distraction episodes (controller "none"), from a stream of their own: the same for
         # every controller of a sample, and no draw at all without them (aeb.driver.distraction_episodes)
-        dp = cfgs[0].driver
-        episodes = distraction_episodes(
-            dp.distraction_rate_per_h,
-            dp.distraction_min_s,
-            dp.distraction_max_s,
-            sc.duration_s,
-            np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(DISTRACTION_STREAM,))),
-        )
+        episodes = distraction_schedule(sc)
         attentive = True
         for k in range(n_steps):
             if len(episodes):

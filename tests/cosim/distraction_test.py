@@ -18,7 +18,7 @@ from aeb.ego import Ego
 from aeb.params import DriverParams, EgoConfig
 from aeb.recorder import Recorder
 from analysis.exposure import garwood_interval
-from cosim.run import DISTRACTION_STREAM, run_scenario
+from cosim.run import distraction_schedule, run_scenario
 from cosim.scenario import ScenarioError, load_scenario
 
 
@@ -69,14 +69,7 @@ def test_the_aeb_does_not_care_and_the_driver_does():
         assert all((a[k] == b[k]) or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])) for k in keys)
     a, b = run_scenario(plain, "none").outcome, run_scenario(distracted, "none").outcome
     # the run's episodes, as cosim.run draws them (a stream of the seed's own)
-    dp = distracted.driver
-    episodes = distraction_episodes(
-        dp.distraction_rate_per_h,
-        dp.distraction_min_s,
-        dp.distraction_max_s,
-        distracted.duration_s,
-        np.random.default_rng(np.random.SeedSequence(2, spawn_key=(DISTRACTION_STREAM,))),
-    )
+    episodes = distraction_schedule(distracted)
     react = DriverParams().reaction_time_s
     notice = a["t_first_activation_s"] - react  # when the attentive driver noticed
     assert not attentive_at(episodes, notice)  # this seed's schedule: the driver looked away then
