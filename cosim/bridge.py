@@ -61,8 +61,9 @@ import libsumo
 import numpy as np
 from libsumo import _libsumo as _lib  # libsumo's C functions (the wrappers in libsumo.vehicle call these)
 
+from cosim.event_proposal import BoostedProcess, TiltedUniform, TruncatedLognormal, importance_rng
 from cosim.network import NETWORKS
-from cosim.scenario import TrafficSpec
+from cosim.scenario import ImportanceSpec, TrafficSpec
 
 EGO_ID = "ego"
 LEAD_ID = "lead"
@@ -616,6 +617,7 @@ class EgoBridge:
         sensor_range_m: float = 200.0,
         max_waiting_per_lane: int = MAX_WAITING_PER_LANE,
         extra_sumo_args: tuple[str, ...] | list[str] = (),
+        importance: ImportanceSpec | None = None,
     ) -> None:
         global _ACTIVE
         if simulation_open():
@@ -719,6 +721,68 @@ class EgoBridge:
         self._ego_y = self._lane_y[ego_lane]
         self._follower_id, self._follower_min_gap_m = "", math.nan  # the last follower seen and its minGap [m]
         self._sumo_step = libsumo.simulationStep  # start() takes the C++ step itself when no step listeners
+        self._boosts(importance, seed)
+
+    def _boosts(self, imp: ImportanceSpec | None, seed: int) -> None:
+        """The proposal's boost processes and their likelihood ratios (:mod:`cosim.event_proposal`):
+        hard braking of the ego's leader (in time), cut-ins and stops (in the ego's distance)."""
+        self._hb_is = self._ci_is = self._st_is = None
+        self._leader = ""  # the ego's leader at the end of the last step ("" none)
+        self._front_seen_m = math.nan  # the ego's front at the last step the distance processes saw [m]
+        self._ci_boost_next_m = self._st_boost_next_m = math.inf  # the ego's distance at the next boost event
+        self._hb_boost_next_s = math.inf  # the time of the next boost hard braking [s]
+        self._distance_boosts = False
+        if imp is None or not imp.active or self.traffic is None:
+            return
+        self._is_rng = importance_rng(seed)
+        tr = self.traffic
+        if imp.hard_braking_boost_per_h > 0:
+            hb = tr.hard_braking
+            nominal = TiltedUniform(hb.decel_min_mps2, hb.decel_max_mps2)
+            self._hb_boost_marks = TiltedUniform(hb.decel_min_mps2, hb.decel_max_mps2, imp.hard_braking_decel_tilt)
+            self._hb_is = BoostedProcess(
+                self._hb_rate_per_s, imp.hard_braking_boost_per_h / 3600.0, nominal, self._hb_boost_marks
+            )
+        if imp.cut_in_boost_per_km > 0:
+            ci = tr.cut_ins
+            nominal = TruncatedLognormal(ci.gap_median_m, ci.gap_log_sd, ci.gap_min_m, ci.gap_max_m)
+            median = imp.cut_in_gap_median_m if imp.cut_in_gap_median_m is not None else ci.gap_median_m
+            self._ci_boost_marks = TruncatedLognormal(median, ci.gap_log_sd, ci.gap_min_m, ci.gap_max_m)
+            self._ci_is = BoostedProcess(
+                self._ci_rate_per_m, imp.cut_in_boost_per_km / 1000.0, nominal, self._ci_boost_marks, math.log
+            )
+        if imp.stop_boost_per_km > 0:
+            st = tr.stops
+            nominal = TiltedUniform(st.decel_min_mps2, st.decel_max_mps2)
+            self._st_boost_marks = TiltedUniform(st.decel_min_mps2, st.decel_max_mps2, imp.stop_decel_tilt)
+            self._st_is = BoostedProcess(
+                self._st_rate_per_m, imp.stop_boost_per_km / 1000.0, nominal, self._st_boost_marks
+            )
+        self._distance_boosts = self._ci_is is not None or self._st_is is not None
+
+    @property
+    def event_log_weight(self) -> float:
+        """log f/q of the traffic events so far under the proposal (0.0 without one)."""
+        lw = 0.0
+        # the distance processes are observed up to the ego's front at the last step that checked them
+        seen = self._front_seen_m - self._ego_spec[1] if math.isfinite(self._front_seen_m) else 0.0
+        for p in (self._ci_is, self._st_is):
+            if p is not None:
+                p.exposure = seen
+        for p in (self._hb_is, self._ci_is, self._st_is):
+            if p is not None:
+                lw += p.log_weight
+        return lw
+
+    def event_stats(self) -> dict:
+        """The boosted traffic processes' statistics columns (:data:`cosim.event_proposal.STATS_COLUMNS`;
+        those of a process without a boost are empty)."""
+        self.event_log_weight  # noqa: B018 - brings the distance processes' exposure up to date
+        out = {}
+        for name, p in (("leader_braking", self._hb_is), ("cut_in", self._ci_is), ("stop", self._st_is)):
+            if p is not None:
+                out.update(p.stats(name))
+        return out
 
     # bookkeeping of the arrivals (names the tests and benchmarks use)
     @property
@@ -776,6 +840,7 @@ class EgoBridge:
             self._ci_next_m = self.rng.exponential(1.0 / self._ci_rate_per_m)
         if self._st_rate_per_m > 0:  # the first stop's distance (drawn only where there are stops)
             self._st_next_m = self.rng.exponential(1.0 / self._st_rate_per_m)
+        self._start_boosts()
         # the step of every run-phase step: SUMO's own C++ step, without libsumo.simulationStep's Python
         # wrapper, when no TraCI step listener is registered (the wrapper then does nothing more)
         listeners = getattr(getattr(libsumo, "_stepManager", None), "_stepListeners", None)
@@ -791,6 +856,18 @@ class EgoBridge:
             else libsumo.simulationStep
         )
         return self.surroundings(())
+
+    def _start_boosts(self) -> None:
+        """The boost processes' first events (from their own stream), at the run's start."""
+        if self._hb_is is not None:
+            self._hb_boost_next_s = self._t0 + self._is_rng.exponential(1.0 / self._hb_is.boost)
+            self._hb_checked_s = self._t0
+        if self._ci_is is not None:
+            self._ci_boost_next_m = self._is_rng.exponential(1.0 / self._ci_is.boost)
+        if self._st_is is not None:
+            self._st_boost_next_m = self._is_rng.exponential(1.0 / self._st_is.boost)
+        if self._distance_boosts:
+            self._front_seen_m = self._ego_spec[1]
 
     def _clear_place(self, lane: int, front_m: float, behind_m: float = 30.0) -> None:
         """Remove traffic vehicles in the ego's lane from ``behind_m`` behind its rear to 60 m ahead
@@ -837,12 +914,24 @@ class EgoBridge:
             now = lib.simulation_getTime()
             if arrivals is not None and now + 1e-9 >= arrivals.next_due_s:
                 arrivals.spawn(self.rng, now, self._schedule_new if self._hb_rate_per_s > 0 else None)
-            if self._hb_rate_per_s > 0 and (self._braking or (self._events and self._events[0][0] <= now)):
+            if self._hb_rate_per_s > 0 and (
+                self._braking or (self._events and self._events[0][0] <= now) or self._hb_is is not None
+            ):
                 self._hard_braking(ego_front_m, now)
-        if self._ci_rate_per_m > 0 and (self._cutting or ego_front_m - self._ego_spec[1] >= self._ci_next_m):
+        if self._ci_rate_per_m > 0 and (
+            self._cutting
+            or ego_front_m - self._ego_spec[1] >= self._ci_next_m
+            or ego_front_m - self._ego_spec[1] >= self._ci_boost_next_m
+        ):
             self._cut_ins(ego_front_m, ego_speed_mps)
-        if self._st_rate_per_m > 0 and (self._stopped or ego_front_m - self._ego_spec[1] >= self._st_next_m):
+        if self._st_rate_per_m > 0 and (
+            self._stopped
+            or ego_front_m - self._ego_spec[1] >= self._st_next_m
+            or ego_front_m - self._ego_spec[1] >= self._st_boost_next_m
+        ):
             self._stops(ego_front_m)
+        if self._distance_boosts:
+            self._front_seen_m = ego_front_m
         self._sumo_step()
         col = tuple((c.collider, c.victim) for c in lib.simulation_getCollisions()) if collisions else None
         rng_m = self.sensor_range_m
@@ -852,6 +941,7 @@ class EgoBridge:
             ls, la = lib.vehicle_getSpeed(lid), lib.vehicle_getAcceleration(lid)
         else:
             lid, gap, ls, la = "", math.inf, math.nan, math.nan
+        self._leader = lid
         fid, d = lib.vehicle_getFollower(EGO_ID, rng_m)
         if fid:
             if fid != self._follower_id:  # a vehicle's minGap is its type's: asked once per follower
@@ -870,6 +960,7 @@ class EgoBridge:
             ls, la = v.getSpeed(lid), v.getAcceleration(lid)
         else:
             lid, gap, ls, la = "", math.inf, math.nan, math.nan
+        self._leader = lid
         fol = v.getFollower(EGO_ID, self.sensor_range_m)
         if fol and fol[0]:
             fid = fol[0]
@@ -940,6 +1031,8 @@ class EgoBridge:
                 del self._braking[vid]
             else:
                 set_speed(vid, max(speed - decel * step_s, 0.0))
+        boost, lid = self._hb_is, self._leader
+        lead_ok = boost is not None and self._leader_can_brake(lid, ego_front_m, now)
         events = self._events
         while events and events[0][0] <= now:
             t, _, vid = heapq.heappop(events)
@@ -951,11 +1044,47 @@ class EgoBridge:
                 if abs(pos - ego_front_m) <= hb.radius_m:
                     decel = self.rng.uniform(hb.decel_min_mps2, hb.decel_max_mps2)
                     duration = self.rng.uniform(hb.duration_min_s, hb.duration_max_s)
-                    self._braking[vid] = (decel, now + duration)
-                    v.setSpeedMode(vid, SPEED_MODE_HARD_BRAKE)
-                    v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
-                    self.hard_braking_events += 1
+                    if lead_ok and vid == lid:
+                        boost.event(decel)
+                    self._brake(vid, decel, now + duration)
+            elif lead_ok and vid == lid:  # it began braking in this step: the event's mark is never drawn
+                boost.event(None)
             self._schedule(vid, t, self.rng)
+        if boost is not None:
+            rng = self._is_rng
+            while self._hb_boost_next_s <= now:
+                self._hb_boost_next_s += rng.exponential(1.0 / boost.boost)
+                if not lead_ok:  # no leader that could brake: the boost does not act
+                    continue
+                if lid in self._braking:
+                    boost.event(None)
+                    continue
+                decel = self._hb_boost_marks.sample(rng)
+                duration = rng.uniform(hb.duration_min_s, hb.duration_max_s)
+                boost.event(decel)
+                self._brake(lid, decel, now + duration)
+
+    def _brake(self, vid: str, decel: float, end_s: float) -> None:
+        """Start a hard braking of ``vid`` at ``decel`` [m/s^2] until ``end_s`` [s] (or to rest)."""
+        v = libsumo.vehicle
+        self._braking[vid] = (decel, end_s)
+        v.setSpeedMode(vid, SPEED_MODE_HARD_BRAKE)
+        v.setSpeed(vid, max(v.getSpeed(vid) - decel * self.step_s, 0.0))
+        self.hard_braking_events += 1
+
+    def _leader_can_brake(self, lid: str, ego_front_m: float, now: float) -> bool:
+        """Whether the boost acts in this step: the ego's leader is a traffic vehicle, not braking, within
+        the hard-braking radius (the nominal's rule); the exposure of the step counts then."""
+        ok = False
+        if lid[:1] == "t" and lid not in self._braking:
+            try:
+                ok = abs(libsumo.vehicle.getLanePosition(lid) - ego_front_m) <= self.traffic.hard_braking.radius_m
+            except libsumo.TraCIException:
+                ok = False
+        if ok:
+            self._hb_is.observe(now - self._hb_checked_s)
+        self._hb_checked_s = now
+        return ok
 
     def _cut_ins(self, ego_front_m: float, ego_speed_mps: float) -> None:
         """End the holds that are over, and make the cut-ins whose distance the ego has reached
@@ -978,7 +1107,17 @@ class EgoBridge:
                 if ci.gap_min_m <= gap <= ci.gap_max_m:
                     break
             speed = max(ego_speed_mps + rng.uniform(ci.rel_speed_min_mps, ci.rel_speed_max_mps), 0.0)
+            if self._ci_is is not None:
+                self._ci_is.event(gap)
             self._cut_in(ego_front_m, gap, speed, now)
+        if self._ci_is is not None:
+            rng = self._is_rng
+            while ego_front_m - self._ego_spec[1] >= self._ci_boost_next_m:
+                self._ci_boost_next_m += rng.exponential(1.0 / self._ci_is.boost)
+                gap = self._ci_boost_marks.sample(rng)
+                speed = max(ego_speed_mps + rng.uniform(ci.rel_speed_min_mps, ci.rel_speed_max_mps), 0.0)
+                self._ci_is.event(gap)
+                self._cut_in(ego_front_m, gap, speed, now)
 
     def _cut_in(self, ego_front_m: float, gap_m: float, speed_mps: float, now: float) -> None:
         """Move the adjacent lanes' traffic vehicle whose rear is nearest to ``gap_m`` ahead of the ego's
@@ -1038,22 +1177,40 @@ class EgoBridge:
             ahead = rng.uniform(st.ahead_min_m, st.ahead_max_m)
             decel = rng.uniform(st.decel_min_mps2, st.decel_max_mps2)
             duration = rng.uniform(st.duration_min_s, st.duration_max_s)
-            best: tuple[float, str] | None = None
-            for vid in libsumo.lane.getLastStepVehicleIDs(f"road_{self.ego_lane}"):
-                if vid[:1] != "t" or vid in self._braking or vid in self._cutting or vid in self._stopped:
-                    continue
-                d = abs(v.getLanePosition(vid) - v.getLength(vid) - (ego_front_m + ahead))
-                if d <= st.search_m and (best is None or d < best[0]):
-                    best = (d, vid)
-            if best is None:
-                self.stops_skipped += 1
+            if self._st_is is not None:
+                self._st_is.event(decel)
+            self._stop_at(ego_front_m + ahead, decel, duration, now)
+        if self._st_is is not None:
+            rng = self._is_rng
+            while ego_front_m - self._ego_spec[1] >= self._st_boost_next_m:
+                self._st_boost_next_m += rng.exponential(1.0 / self._st_is.boost)
+                ahead = rng.uniform(st.ahead_min_m, st.ahead_max_m)
+                decel = self._st_boost_marks.sample(rng)
+                duration = rng.uniform(st.duration_min_s, st.duration_max_s)
+                self._st_is.event(decel)
+                self._stop_at(ego_front_m + ahead, decel, duration, now)
+
+    def _stop_at(self, place_m: float, decel: float, duration: float, now: float) -> None:
+        """Stop the ego lane's traffic vehicle whose rear is nearest ``place_m`` (within ``search_m``) at
+        ``decel`` [m/s^2], held ``duration`` [s]; skipped (counted) when there is none."""
+        st = self.traffic.stops
+        v = libsumo.vehicle
+        best: tuple[float, str] | None = None
+        for vid in libsumo.lane.getLastStepVehicleIDs(f"road_{self.ego_lane}"):
+            if vid[:1] != "t" or vid in self._braking or vid in self._cutting or vid in self._stopped:
                 continue
-            vid = best[1]
-            speed = v.getSpeed(vid)
-            v.setLaneChangeMode(vid, 0)
-            v.slowDown(vid, 0.0, speed / decel)  # to a stop at decel, then held there (above)
-            self._stopped[vid] = [now + speed / decel, now + speed / decel + duration, False]
-            self.stops += 1
+            d = abs(v.getLanePosition(vid) - v.getLength(vid) - place_m)
+            if d <= st.search_m and (best is None or d < best[0]):
+                best = (d, vid)
+        if best is None:
+            self.stops_skipped += 1
+            return
+        vid = best[1]
+        speed = v.getSpeed(vid)
+        v.setLaneChangeMode(vid, 0)
+        v.slowDown(vid, 0.0, speed / decel)  # to a stop at decel, then held there (above)
+        self._stopped[vid] = [now + speed / decel, now + speed / decel + duration, False]
+        self.stops += 1
 
     # -- clean-up ----------------------------------------------------------------------
     def close(self) -> None:

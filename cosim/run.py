@@ -56,6 +56,14 @@ from aeb.slip_lqr import GainSchedule
 from analysis.outcomes import REARM_S, outcome_record
 from cosim import bridge as bridge_module
 from cosim.bridge import EgoBridge
+from cosim.event_proposal import (
+    TiltedUniform,
+    boost_episodes,
+    empty_stats,
+    episodes_log_weight,
+    episodes_process,
+    importance_rng,
+)
 from cosim.gain_cache import gain_schedule
 from aeb.switching import MODE_NAMES
 from cosim.shared_start import ForkedCopies, can_share_start
@@ -547,7 +555,40 @@ def distraction_schedule(sc: Scenario) -> np.ndarray:
     them), from a stream of the seed's own (:data:`DISTRACTION_STREAM`): the same for every controller."""
     d = sc.driver
     rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(DISTRACTION_STREAM,)))
-    return distraction_episodes(d.distraction_rate_per_h, d.distraction_min_s, d.distraction_max_s, sc.duration_s, rng)
+    episodes = distraction_episodes(
+        d.distraction_rate_per_h, d.distraction_min_s, d.distraction_max_s, sc.duration_s, rng
+    )
+    imp = sc.importance
+    if imp is not None and imp.distraction_boost_per_h > 0:  # the proposal's extra episodes, a stream of their own
+        durations = TiltedUniform(d.distraction_min_s, d.distraction_max_s, imp.distraction_duration_tilt)
+        boost = boost_episodes(imp.distraction_boost_per_h, durations, sc.duration_s, importance_rng(sc.seed))
+        episodes = np.concatenate([episodes, boost])
+    return episodes
+
+
+def distraction_stats(sc: Scenario, episodes: np.ndarray, t_end_s: float) -> dict:
+    """The distraction process's statistics columns under a distraction boost (else none)."""
+    imp, d = sc.importance, sc.driver
+    if imp is None or imp.distraction_boost_per_h <= 0:
+        return {}
+    nominal = TiltedUniform(d.distraction_min_s, d.distraction_max_s)
+    boosted = TiltedUniform(d.distraction_min_s, d.distraction_max_s, imp.distraction_duration_tilt)
+    p = episodes_process(episodes, d.distraction_rate_per_h, imp.distraction_boost_per_h, nominal, boosted, t_end_s)
+    return p.stats("distraction")
+
+
+def distraction_log_weight(sc: Scenario, episodes: np.ndarray, controller: str, t_end_s: float) -> float:
+    """log f/q of a run's distraction episodes under the proposal, over [0, ``t_end_s``) (0.0 without
+    a distraction boost). Only the ``none`` driver looks away: for the other controllers the
+    episodes change nothing, so their ratio is replaced by its expectation, 1 (no added variance)."""
+    imp, d = sc.importance, sc.driver
+    if imp is None or imp.distraction_boost_per_h <= 0 or controller != "none":
+        return 0.0
+    nominal = TiltedUniform(d.distraction_min_s, d.distraction_max_s)
+    boosted = TiltedUniform(d.distraction_min_s, d.distraction_max_s, imp.distraction_duration_tilt)
+    return episodes_log_weight(
+        episodes, d.distraction_rate_per_h, imp.distraction_boost_per_h, nominal, boosted, t_end_s
+    )
 
 
 def _bridge_of(sc: Scenario, rng, v0: float, lead, ego_length_m: float, extra_sumo_args: tuple[str, ...]) -> EgoBridge:
@@ -566,6 +607,7 @@ def _bridge_of(sc: Scenario, rng, v0: float, lead, ego_length_m: float, extra_su
         ego_length_m=ego_length_m,
         sensor_range_m=sc.sensor.range_m,
         extra_sumo_args=extra_sumo_args,
+        importance=sc.importance,
     )
 
 
@@ -741,6 +783,10 @@ def _run(
             # the ego struck a leader that had cut in within CUT_IN_WINDOW_S before the contact
             "cut_in_collision": end_reason == "contact"
             and steps_done * dt - bridge.last_cut_in_s <= CUT_IN_WINDOW_S + 1e-9,
+            # log f/q of the traffic's events under the proposal of [importance] (0.0 without one)
+            "event_log_weight": bridge.event_log_weight,
+            **empty_stats(),  # the boosted processes' statistics (empty without a proposal)
+            **bridge.event_stats(),
         }
     shared_s = (
         0.0 if copies is None else (copies.alone_since_s if copies.alone_since_s is not None else steps_done * dt)
@@ -758,6 +804,10 @@ def _run(
     for index, e in zip(copies.index if copies is not None else (0,), [ego, *others]):
         log = sumo.trace(rec) if sumo is not None else None
         outcome = _outcome(sc, e, cfgs[index].controller, log, watch, run, complete, t_wall, warmup_wall_s)
+        outcome["event_log_weight"] = run["event_log_weight"] + distraction_log_weight(
+            sc, episodes, cfgs[index].controller, run["sim_time_s"]
+        )
+        outcome.update(distraction_stats(sc, episodes, run["sim_time_s"]))
         results[index] = RunResult(sc, log, outcome, shared_s)
     return results
 

@@ -714,6 +714,54 @@ class DriverSpec:
 
 
 @dataclass(frozen=True)
+class ImportanceSpec:
+    """A proposal over the traffic's own events, for importance sampling (:mod:`cosim.event_proposal`).
+
+    Each ``*_boost_*`` key adds a boost process of that rate to a nominal one, near the ego: extra
+    hard brakings of the ego's current leader (per hour it is the leader within the hard-braking
+    radius), extra cut-ins and stops (per km the ego drives), extra distraction episodes of the
+    ``none`` driver (per hour). The ``*_tilt`` keys lean the boost's marks towards the severe end
+    (harder braking, longer distraction: an exponential tilt of the nominal uniform, in 1 / the
+    mark's unit), ``cut_in_gap_median_m`` gives the boost's cut-ins a shorter median gap. Every row
+    then carries ``event_log_weight``, the log of the exact likelihood ratio of the events that
+    happened and of those that did not, and its ``weight`` includes it. All boosts 0: plain Monte
+    Carlo. The accelerated batch (``[accelerate]`` of a batch file) sets this section itself.
+    """
+
+    hard_braking_boost_per_h: float = num(
+        0.0, 0.0, 36000.0, meaning="extra hard brakings of the ego's leader per hour (a Poisson process)"
+    )
+    hard_braking_decel_tilt: float = num(
+        0.0, -20.0, 20.0, meaning="their deceleration's density leans by exp(tilt * decel) [s^2/m]"
+    )
+    cut_in_boost_per_km: float = num(0.0, 0.0, 100.0, meaning="extra cut-ins per km the ego drives")
+    cut_in_gap_median_m: float | None = num(
+        None, 0.5, 100.0, optional=True, meaning="their gap's median (default: the nominal's) [m]"
+    )
+    stop_boost_per_km: float = num(0.0, 0.0, 100.0, meaning="extra stopped vehicles per km the ego drives")
+    stop_decel_tilt: float = num(0.0, -20.0, 20.0, meaning="their deceleration's density leans by exp(tilt * decel)")
+    distraction_boost_per_h: float = num(
+        0.0, 0.0, 36000.0, meaning="extra distraction episodes of the none driver per hour"
+    )
+    distraction_duration_tilt: float = num(
+        0.0, -20.0, 20.0, meaning="their duration's density leans by exp(tilt * duration) [1/s]"
+    )
+
+    def __post_init__(self) -> None:
+        _validate(self, "importance.")
+
+    @property
+    def active(self) -> bool:
+        """Whether any boost is on (else the section changes nothing)."""
+        return (
+            self.hard_braking_boost_per_h > 0
+            or self.cut_in_boost_per_km > 0
+            or self.stop_boost_per_km > 0
+            or self.distraction_boost_per_h > 0
+        )
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One co-simulation scenario (see the module docstring for the file layout)."""
 
@@ -764,6 +812,7 @@ class Scenario:
     supervisor: SupervisorSpec = field(default_factory=SupervisorSpec)
     ttc_aeb: TTCAEBSpec = field(default_factory=TTCAEBSpec)
     driver: DriverSpec = field(default_factory=DriverSpec)
+    importance: ImportanceSpec | None = None
 
     def __post_init__(self) -> None:
         _validate(self, "")
@@ -783,11 +832,13 @@ class Scenario:
             ("supervisor", SupervisorSpec),
             ("ttc_aeb", TTCAEBSpec),
             ("driver", DriverSpec),
+            ("importance", ImportanceSpec),
         ):
             value = getattr(self, key)
             if value is not None and not isinstance(value, section):
                 raise ScenarioError(f"{key}: expected a {section.__name__}, got {type(value).__name__}")
         self._check_speed_limits()
+        self._check_importance()
         if self.ncap is not None:
             test = self.ncap.test(self.ego_speed_kmh)
             if self.ego_start_m + test.initial_gap_m + 4.5 > ROAD_LENGTH_M[self.road]:
@@ -828,6 +879,34 @@ class Scenario:
         ):
             raise ScenarioError(
                 f"supervisor.sample_time_s = {ts} must be 0 or a whole multiple of ego_step_s = {self.ego_step_s}"
+            )
+
+    def _check_importance(self) -> None:
+        """A boost needs the nominal process it boosts: the proposal can only make events more
+        frequent where the nominal has them (else every boosted event would weigh 0)."""
+        imp = self.importance
+        if imp is None or not imp.active:
+            return
+        tr = self.traffic
+        needs = (
+            (
+                "hard_braking_boost_per_h",
+                tr.hard_braking.rate_per_veh_h if tr else 0.0,
+                "traffic.hard_braking.rate_per_veh_h",
+            ),
+            ("cut_in_boost_per_km", tr.cut_ins.rate_per_km if tr else 0.0, "traffic.cut_ins.rate_per_km"),
+            ("stop_boost_per_km", tr.stops.rate_per_km if tr else 0.0, "traffic.stops.rate_per_km"),
+            ("distraction_boost_per_h", self.driver.distraction_rate_per_h, "driver.distraction_rate_per_h"),
+        )
+        for key, nominal, where in needs:
+            if getattr(imp, key) > 0 and not nominal > 0:
+                raise ScenarioError(
+                    f"importance.{key} = {getattr(imp, key)!r} needs {where} > 0: a proposal boosts a "
+                    "nominal process, it cannot make one of events that never happen"
+                )
+        if imp.cut_in_gap_median_m is not None and tr is not None and tr.cut_ins.gap_log_sd == 0.0:
+            raise ScenarioError(
+                "importance.cut_in_gap_median_m needs traffic.cut_ins.gap_log_sd > 0 (with 0 every gap is the median)"
             )
 
     def _check_speed_limits(self) -> None:
@@ -876,6 +955,7 @@ SECTIONS: dict[str, type] = {
     "supervisor": SupervisorSpec,
     "ttc_aeb": TTCAEBSpec,
     "driver": DriverSpec,
+    "importance": ImportanceSpec,
 }
 
 

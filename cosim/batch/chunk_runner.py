@@ -28,6 +28,8 @@ import math
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from cosim.event_proposal import STATS_COLUMNS, empty_stats
+
 #: The outcome columns of a batch row and their dtypes (a failed row has NaN / "" / 0 / False).
 OUTCOME_COLUMNS: dict[str, str] = {
     "collision": "bool",
@@ -59,6 +61,8 @@ OUTCOME_COLUMNS: dict[str, str] = {
     "stops": "int64",
     "stops_skipped": "int64",
     "cut_in_collision": "bool",
+    "event_log_weight": "float64",
+    **STATS_COLUMNS,
 }
 #: Columns every row has besides the sampled values and the outcome.
 KEY_COLUMNS: dict[str, str] = {
@@ -78,11 +82,23 @@ def failed_outcome() -> dict:
 
 
 def outcome_columns(outcome: dict) -> dict:
-    """The batch columns of a run's outcome record (:func:`cosim.run.run_scenario`)."""
+    """The batch columns of a run's outcome record (:func:`cosim.run.run_scenario`); the statistics
+    of processes without a boost are empty (:func:`cosim.event_proposal.empty_stats`)."""
     row = failed_outcome()
+    row.update(empty_stats())
     for k in OUTCOME_COLUMNS:
         if k in outcome:
             row[k] = outcome[k]
+    return row
+
+
+def add_outcome(row: dict, outcome: dict) -> dict:
+    """Put a run's outcome into its ``row``; the row's ``weight`` (the sample's f/q over its fields)
+    takes in the likelihood ratio of the traffic's events (``event_log_weight``, 0 without a proposal)."""
+    row.update(outcome_columns(outcome))
+    lw = row["event_log_weight"]
+    if lw == lw and lw != 0.0:  # finite and set
+        row["weight"] = float(row["weight"]) * math.exp(lw)
     return row
 
 
@@ -117,7 +133,7 @@ def run_alone(sample, controller: str, traces: str, trace_dir: Path | None) -> d
     try:
         keep = traces == "all"
         res = run_scenario(replace(sample.scenario, controller=controller), trace=keep)
-        row.update(outcome_columns(res.outcome))
+        add_outcome(row, res.outcome)
         row.update(status="ok", error="")
         if keep:
             write_parquet(trace_path(trace_dir, sample.sample_id, controller), res.trace)
@@ -142,7 +158,7 @@ def _together(sample, controllers: list[str], traces: str, trace_dir: Path | Non
         return
     for controller, res in zip(controllers, results):
         row = _row(sample, controller)
-        row.update(outcome_columns(res.outcome))
+        add_outcome(row, res.outcome)
         row.update(status="ok", error="")
         if traces == "collisions" and res.outcome["collision"]:
             _keep_trace_of_row(row, sample, controller, trace_dir)
@@ -220,7 +236,7 @@ def run_chunk(
                 ):
                     sample = by_key[(sid, controller)]
                     row = _row(sample, controller)
-                    row.update(outcome_columns(outcome))
+                    add_outcome(row, outcome)
                     row.update(status="ok", error="")
                     done.add((sid, controller))
                     if traces == "collisions" and outcome["collision"]:

@@ -54,6 +54,7 @@ from aeb.numerics import fmax, fmin
 from aeb.ego import Ego
 from analysis.outcomes import REARM_S
 from cosim import bridge as br
+from cosim.event_proposal import empty_stats
 from cosim.gain_cache import gain_schedule
 from cosim.network import NETWORKS, build_network
 from cosim.run import (
@@ -124,6 +125,8 @@ def can_share(sc: Scenario) -> str:
         return "its ego lane is not 0"
     if sc.driver.distraction_rate_per_h > 0:
         return "its driver has distraction episodes"
+    if sc.importance is not None and sc.importance.active:
+        return "it has a proposal over its events ([importance])"
     return ""
 
 
@@ -636,6 +639,8 @@ class SharedRoads:
                 "stops": 0,
                 "stops_skipped": 0,
                 "cut_in_collision": False,
+                "event_log_weight": 0.0,
+                **empty_stats(),
                 "manoeuvre_complete": reason == "contact" or bool(s.over[k]),
                 "unconverged_steps": int(self.ego.unconverged_steps[j]),
             }
