@@ -69,6 +69,8 @@ __all__ = [
     "plain_mc_runs_needed",
     "relative_half_width",
     "runs_needed",
+    "weighted_rate",
+    "weighted_rate_ratio",
 ]
 
 INTERVAL_METHODS = ("wilson", "normal")
@@ -212,3 +214,68 @@ def runs_needed(events, weights, rel_half_width: float = 0.3, confidence: float 
         "pilot_runs": n,
         "pilot_events": int(e.sum()),
     }
+
+
+def weighted_rate(events, exposure, weights, confidence: float = 0.90) -> dict:
+    """A rate per unit of exposure from importance-sampled rows, with the stopping rule's half-width.
+
+    R = sum(w k) / sum(w x) over the rows (k events, x exposure, w the likelihood ratio f/q): the
+    ratio of two unbiased sums, consistent for the nominal rate E_f[k] / E_f[x]. Its standard
+    error is the delta method's (the ratio estimator of survey sampling, Cochran, *Sampling
+    techniques*, 3rd ed., 1977, 6.3): SE^2 = sum((w (k - R x))^2) / (sum(w x))^2. Returns a dict:
+    ``rate``, ``se``, ``low``, ``high`` (R -+ z SE, the low end clipped at 0), ``rel_half_width``
+    (z SE / R, inf with no event: what NADE and D2RL stop on, 0.3 at 90 %), ``runs``, ``events``
+    (rows with k > 0) and ``exposure`` (sum of x, unweighted). With every weight 1 it is the
+    plain rate with its normal interval.
+    """
+    z = _z(confidence)
+    k = np.asarray(events, dtype=float)
+    x = np.asarray(exposure, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    if not (k.shape == x.shape == w.shape):
+        raise ValueError(f"events {k.shape}, exposure {x.shape} and weights {w.shape} differ in shape")
+    if not (np.isfinite(w).all() and (w >= 0).all() and np.isfinite(x).all() and (x >= 0).all()):
+        raise ValueError("weighted_rate: expected finite weights and exposures >= 0")
+    wx = float(np.sum(w * x))
+    if wx <= 0.0:
+        raise ValueError("weighted_rate: no exposure")
+    rate = float(np.sum(w * k)) / wx
+    se = math.sqrt(float(np.sum((w * (k - rate * x)) ** 2))) / wx
+    return {
+        "rate": rate,
+        "se": se,
+        "low": max(rate - z * se, 0.0),
+        "high": rate + z * se,
+        "rel_half_width": z * se / rate if rate > 0 else math.inf,
+        "runs": int(k.size),
+        "events": int(np.count_nonzero(k)),
+        "exposure": float(x.sum()),
+    }
+
+
+def weighted_rate_ratio(a: dict, b: dict, confidence: float = 0.95) -> dict:
+    """The ratio of two weighted rates measured on the same samples (paired): R_a / R_b.
+
+    ``a`` and ``b``: dicts of equal-length arrays ``events``, ``exposure`` and ``weights``, row i of
+    both the same sample (two controllers of one batch; each row its own weight, since their runs
+    part). The log ratio's standard error is the delta method's over the samples, so the pairing
+    (the covariance of the two rates) is in it: with u_i = w_ai (k_ai - R_a x_ai) / (R_a sum(w_a x_a))
+    - w_bi (k_bi - R_b x_bi) / (R_b sum(w_b x_b)), SE^2 = sum(u_i^2). Returns ``ratio``, ``low``,
+    ``high`` (exp(log ratio -+ z SE)); NaN where either rate has no event.
+    """
+    z = _z(confidence)
+    parts = []
+    for d in (a, b):
+        k, x, w = (np.asarray(d[key], dtype=float) for key in ("events", "exposure", "weights"))
+        wx = float(np.sum(w * x))
+        r = float(np.sum(w * k)) / wx if wx > 0 else math.nan
+        parts.append((k, x, w, wx, r))
+    (ka, xa, wa, sa, ra), (kb, xb, wb, sb, rb) = parts
+    if ka.shape != kb.shape:
+        raise ValueError(f"weighted_rate_ratio: {ka.shape} and {kb.shape} rows: the same samples are needed")
+    if not (ra > 0 and rb > 0):
+        return {"ratio": math.nan if not rb > 0 else 0.0, "low": math.nan, "high": math.nan}
+    u = wa * (ka - ra * xa) / (ra * sa) - wb * (kb - rb * xb) / (rb * sb)
+    se = math.sqrt(float(np.sum(u * u)))
+    ratio = ra / rb
+    return {"ratio": ratio, "low": ratio * math.exp(-z * se), "high": ratio * math.exp(z * se), "se_log": se}

@@ -63,6 +63,12 @@ TABLES = (
     ("[supervisor]", SECTIONS["supervisor"], "When the AEB decides (the paper's rule with a real AEB's timing)."),
     ("[ttc_aeb]", SECTIONS["ttc_aeb"], 'The TTC-staged AEB of `controller = "ttc"`.'),
     ("[driver]", SECTIONS["driver"], 'The driver of `controller = "none"` (no AEB).'),
+    (
+        "[importance]",
+        SECTIONS["importance"],
+        "A proposal over the traffic's events for importance sampling (docs/rare-events.md); "
+        "an accelerated batch sets it itself.",
+    ),
 )
 
 

@@ -85,7 +85,7 @@ RESERVED = ("name", "seed", "controller")
 #: spawn_key of the Sobol' scrambling and of the LHS design (above any sample id).
 SOBOL_KEY, LHS_KEY = 2**32, 2**32 + 1
 
-TOP_KEYS = ("name", "base", "controllers", "n", "seed", "method", "set", "fields")
+TOP_KEYS = ("name", "base", "controllers", "n", "seed", "method", "set", "fields", "accelerate")
 
 
 # -- samples ----------------------------------------------------------------------------

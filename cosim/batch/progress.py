@@ -10,12 +10,15 @@ import time
 class BatchProgress:
     """A tqdm bar on a terminal (samples done / total, failed and collisions in the postfix), else log lines."""
 
-    def __init__(self, total: int, done: int, failed: int, collisions: int, enabled: bool | None) -> None:
+    def __init__(
+        self, total: int, done: int, failed: int, collisions: int, enabled: bool | None, label: str = "batch"
+    ) -> None:
         from tqdm import tqdm
 
+        self.label = label
         self.total, self.done, self.failed, self.collisions = total, done, failed, collisions
         tty = sys.stderr.isatty() if enabled is None else enabled
-        self.bar = tqdm(total=total, initial=done, unit="sample", desc="batch", dynamic_ncols=True) if tty else None
+        self.bar = tqdm(total=total, initial=done, unit="sample", desc=label, dynamic_ncols=True) if tty else None
         self.t0 = self.t_last = time.monotonic()
         self.start_done = done
         self.next_frac = (math.floor(10 * done / total) + 1) / 10 if total else 1.0
@@ -42,7 +45,7 @@ class BatchProgress:
             left = (self.total - self.done) / rate if rate > 0 else math.inf
             eta = f"{left:.0f} s left" if math.isfinite(left) else "time left unknown"
             print(
-                f"batch: {self.done}/{self.total} samples ({100 * self.done / self.total:.0f} %), "
+                f"{self.label}: {self.done}/{self.total} samples ({100 * self.done / self.total:.0f} %), "
                 f"{self.failed} failed, {self.collisions} collisions, {rate:.2f} samples/s, {eta}",
                 file=sys.stderr,
                 flush=True,

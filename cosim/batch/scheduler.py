@@ -77,6 +77,7 @@ def run_batch(
     flush_s: float | None = None,
     part_rows: int | None = None,
     compact: bool = True,
+    label: str = "batch",
 ) -> BatchSummary:
     """Run (or resume) the batch ``config`` into the folder ``out``; return its summary.
 
@@ -110,6 +111,9 @@ def run_batch(
         (default: :data:`FLUSH_S`, :data:`PART_ROWS`).
     compact
         At the end (not on Ctrl-C), merge the small parts (:meth:`PartStore.compact`).
+    label
+        What the progress bar (or line) starts with (the accelerated batch puts its round and
+        its estimate so far there).
 
     Raises
     ------
@@ -167,6 +171,7 @@ def run_batch(
             settings=settings,
             compact=compact,
             preload=preload,
+            label=label,
         )
     finally:
         lock.close()
@@ -193,6 +198,7 @@ def _run_locked(
     settings,
     compact,
     preload=None,
+    label="batch",
 ) -> BatchSummary:
     """The body of :func:`run_batch`, with the folder's lock held."""
     same = claim_batch_dir(out, manifest, force)
@@ -221,7 +227,7 @@ def _run_locked(
             raise OutputError(
                 f"cannot create the folder {out / TRACE_DIR}: {outputs.os_error_reason(exc)}", 1
             ) from None
-    bar = BatchProgress(n, n - len(todo), 0, 0, progress)
+    bar = BatchProgress(n, n - len(todo), 0, 0, progress, label)
     sink = _RowSink(store, log, done, todo, total)
     log(
         f"running {len(todo)} samples ({sum(len(c) for c in todo.values())} rows) in {len(chunks)} chunks "
