@@ -223,7 +223,8 @@ def weighted_rate(events, exposure, weights, confidence: float = 0.90) -> dict:
     ratio of two unbiased sums, consistent for the nominal rate E_f[k] / E_f[x]. Its standard
     error is the delta method's (the ratio estimator of survey sampling, Cochran, *Sampling
     techniques*, 3rd ed., 1977, 6.3): SE^2 = sum((w (k - R x))^2) / (sum(w x))^2. Returns a dict:
-    ``rate``, ``se``, ``low``, ``high`` (R -+ z SE, the low end clipped at 0), ``rel_half_width``
+    ``rate``, ``se``, ``low``, ``high`` (R -+ z SE, the low end clipped at 0; with no event at all
+    the high end is Fay and Feuer's, max(w) chi2(c'; 2) / (2 sum(w x)), c' = (1 + c) / 2), ``rel_half_width``
     (z SE / R, inf with no event: what NADE and D2RL stop on, 0.3 at 90 %), ``runs``, ``events``
     (rows with k > 0) and ``exposure`` (sum of x, unweighted). With every weight 1 it is the
     plain rate with its normal interval.
@@ -241,11 +242,16 @@ def weighted_rate(events, exposure, weights, confidence: float = 0.90) -> dict:
         raise ValueError("weighted_rate: no exposure")
     rate = float(np.sum(w * k)) / wx
     se = math.sqrt(float(np.sum((w * (k - rate * x)) ** 2))) / wx
+    high = rate + z * se
+    if rate == 0.0:  # no event: the normal interval is the point 0; Fay and Feuer's bound is not
+        from analysis.exposure import weighted_poisson_interval
+
+        high = weighted_poisson_interval(k, w / wx, confidence)[2]
     return {
         "rate": rate,
         "se": se,
         "low": max(rate - z * se, 0.0),
-        "high": rate + z * se,
+        "high": high,
         "rel_half_width": z * se / rate if rate > 0 else math.inf,
         "runs": int(k.size),
         "events": int(np.count_nonzero(k)),

@@ -106,6 +106,8 @@ def folder_kind(folder: Path) -> str:
     folder = Path(folder)
     if not folder.is_dir():
         raise ReportError(f"{folder} is not a folder; give the output folder of aeb-cosim batch, ncap or paper")
+    if (folder / "accelerate.json").is_file() and (folder / "final.parquet").is_file():
+        return "accelerated"
     if (folder / batch.RESULTS_DIR).exists() and (folder / batch.BATCH_MANIFEST).is_file():
         return "batch"
     if (folder / "ncap.parquet").is_file():
@@ -125,6 +127,7 @@ def build_report(folder: Path) -> Path:
     kind = folder_kind(folder)
     builders: dict[str, Callable[[Path], tuple[str, list[Section]]]] = {
         "batch": batch_sections,
+        "accelerated": accelerated_sections,
         "ncap": ncap_sections,
         "paper": paper_sections,
     }
@@ -499,6 +502,112 @@ def _replay_section(df: pd.DataFrame, fields: list) -> Section | None:
         sec.table(collided[["sample_id", "controller", *fields, "impact_relative_speed_kmh"]].head(20), index=False)
         return sec
     return None
+
+
+#: Events an accelerated batch's report gives weighted rates for (where the columns exist).
+ACCELERATED_EVENTS = ("collision", "follower_collision", "cut_in_collision")
+
+
+def accelerated_sections(folder: Path) -> tuple[str, list[Section]]:
+    """An accelerated batch (:mod:`cosim.batch.accelerate`): its rounds, the weighted rates per
+    million km of each controller with their ratios to ``none`` (paired), MAIS3+ per million km,
+    and the crashes' impact speeds."""
+    from analysis.importance import weighted_rate, weighted_rate_ratio
+    from analysis.injury import run_risk
+
+    state = _read_json(folder / "accelerate.json") or {}
+    estimate = _read_json(folder / "estimate.json") or {}
+    spec = state.get("accelerate") or {}
+    config = state.get("config") or {}
+    conf = float(spec.get("confidence", 0.9))
+    df = pd.read_parquet(folder / "final.parquet")
+    df = df[df["status"] == "ok"].reset_index(drop=True)
+    if df.empty:
+        raise ReportError(f"{folder / 'final.parquet'} holds no rows that ran")
+    df["mais3"] = run_risk(df)
+    over = Section("The accelerated batch")
+    over.text(
+        f"{config.get('name', folder.name)}: base scenario {config.get('base', '?')!r}, {config.get('n', '?')} samples "
+        f"per round, controllers {', '.join(config.get('controllers', []))}. The proposal over the traffic's events "
+        f"was tuned for {spec.get('controller', '?')!r} by the cross-entropy method in "
+        f"{len(state.get('pilots', []))} pilot round(s); the final round ran in steps until the relative "
+        f"half-width of its {spec.get('event', 'collision')} rate at {100 * conf:.0f} % was at most "
+        f"{spec.get('rel_half_width', '?')} (docs/rare-events.md)."
+    )
+    pilots = pd.DataFrame(
+        [
+            {
+                "round": p["round"],
+                "rows": p["rows"],
+                "events": p["events"],
+                "level (min TTC) [s]": p["level"],
+                "elite": p["elite"],
+                "proposal": ", ".join(f"{k} = {v:.3g}" for k, v in p["proposal"].items()),
+            }
+            for p in state.get("pilots", [])
+        ]
+    )
+    if len(pilots):
+        over.table(pilots, "pilot rounds: the proposal each ran and what it found", index=False)
+    if estimate:
+        over.text(
+            f"{estimate['controller']}: {estimate['simulated_km']:.0f} km simulated (pilots included) where plain "
+            f"Monte Carlo would need {estimate['plain_mc_km']:.3g} km at the estimated rate: "
+            f"{estimate['km_gain']:.3g}x fewer, in {estimate['wall_time_s'] / 60:.1f} min of wall time; the goal "
+            + ("was reached." if estimate.get("reached") else "was NOT reached (max_samples).")
+        )
+    rates = Section("Rates per million km (importance-sampled)")
+    rates.text(
+        f"sum(w k) / sum(w x) over the final round's rows (w the exact likelihood ratio of the traffic's events), "
+        f"{100 * conf:.0f} % intervals from the ratio estimator's standard error; MAIS3+ = the expected number of "
+        "occupants with MAIS3+ injuries per million km (the Lubbe et al. risk at each crash's closing speed)."
+    )
+    rows = []
+    km = df["distance_m"] / 1000.0
+    for c in df["controller"].unique():
+        m = df["controller"] == c
+        for e in [*(e for e in ACCELERATED_EVENTS if e in df), "mais3"]:
+            r = weighted_rate(df.loc[m, e].astype(float), km[m], df.loc[m, "weight"], conf)
+            rows.append(
+                {
+                    "controller": c,
+                    "event": e,
+                    "per million km": f"{1e6 * r['rate']:,.4g} [{1e6 * r['low']:,.4g}, {1e6 * r['high']:,.4g}]",
+                    "half-width / rate": f"{r['rel_half_width']:.2f}",
+                    "event rows": r["events"],
+                    "runs": r["runs"],
+                    "km": round(r["exposure"]),
+                }
+            )
+    rates.table(pd.DataFrame(rows), index=False)
+    if "none" in set(df["controller"]) and df["controller"].nunique() > 1:
+        base = df[df["controller"] == "none"].set_index("sample_id")
+        ratios = []
+        for c in [c for c in df["controller"].unique() if c != "none"]:
+            other = df[df["controller"] == c].set_index("sample_id")
+            ids = base.index.intersection(other.index)
+            for e in [e for e in ACCELERATED_EVENTS if e in df]:
+
+                def part(t, e=e, ids=ids):
+                    t = t.loc[ids]
+                    return {"events": t[e].astype(float), "exposure": t["distance_m"] / 1e3, "weights": t["weight"]}
+
+                r = weighted_rate_ratio(part(other), part(base), conf)
+                ratios.append(
+                    {
+                        "controller": c,
+                        "event": e,
+                        "ratio to none": f"{r['ratio']:.3g} [{r['low']:.3g}, {r['high']:.3g}]",
+                    }
+                )
+        rates.text("Each controller's rate over the baseline's (no AEB) on the same samples, paired (delta method).")
+        rates.table(pd.DataFrame(ratios), index=False)
+    impact = _impact_section(df, ["controller"])
+    impact.text(
+        "The impact speeds above are the crashes as sampled under the proposal (unweighted); the weighted "
+        "MAIS3+ rate is in the table of rates."
+    )
+    return f"AEB accelerated batch: {config.get('name', folder.name)}", [over, rates, impact]
 
 
 def ncap_sections(folder: Path) -> tuple[str, list[Section]]:

@@ -11,8 +11,8 @@ stops, the ``none`` driver's distraction) and the precision wanted. The batch th
    the cross-entropy method (de Boer, Kroese, Mannor & Rubinstein, "A tutorial on the
    cross-entropy method", Ann. Oper. Res. 134:19-67, 2005; for driving, Zhao et al., IEEE T-ITS
    18(3), 2017) refits the proposal: the rows of the target controller are scored (0 for a row
-   with the event, else its minimum TTC), the ``elite_fraction`` lowest are the elite (all event
-   rows once they are as many), and each boosted process takes the likelihood-ratio-weighted
+   with the event, else its minimum TTC), the ``elite_fraction`` lowest are the elite (the event
+   rows alone once they are as many, or :data:`ELITE_EVENTS`), and each boosted process takes the likelihood-ratio-weighted
    maximum-likelihood fit over the elite: the rate where the boost acts = sum(w N) / sum(w E)
    (events over exposure), the tilted mark's mean (harder braking, shorter cut-in gaps, longer
    distraction) = the weighted mean of the elite's marks; smoothed by ``smoothing``.
@@ -52,6 +52,8 @@ from cosim.scenario import ImportanceSpec, Scenario
 STATE_NAME = "accelerate.json"
 ESTIMATE_NAME = "estimate.json"
 FINAL_NAME = "final.parquet"
+#: Event rows enough for the elite to be the event rows alone (fewer: the rows of lowest score).
+ELITE_EVENTS = 5
 #: Events an accelerated batch can estimate, and the score column that ranks the rows without one.
 EVENT_SCORES = {"collision": "min_ttc_s", "cut_in_collision": "min_ttc_s", "follower_collision": "follower_min_ttc_s"}
 
@@ -256,7 +258,10 @@ def next_proposal(
     info = {"rows": n, "events": int(hit.sum())}
     if n == 0:
         return dict(proposal), {**info, "level": math.inf, "elite": 0}
-    level = 0.0 if hit.mean() >= spec.elite_fraction else float(np.quantile(score, spec.elite_fraction))
+    # the elite: the rows with the event once there are elite_fraction of them, or ELITE_EVENTS (a
+    # handful of real events is a better guide than rows that only came near one), else the lowest scores
+    enough = hit.mean() >= spec.elite_fraction or hit.sum() >= ELITE_EVENTS
+    level = 0.0 if enough else float(np.quantile(score, spec.elite_fraction))
     info["level"] = level
     if not math.isfinite(level):  # nothing near an event: boost harder
         info["elite"] = 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 from typing import Callable
 
@@ -54,7 +56,13 @@ def replay(folder: Path, sample_id: int, controller: str | None = None, factory:
         res = run_scenario(replace(sample.scenario, controller=c))
         traces[c] = outputs.write_parquet(rdir / f"trace_{c}.parquet", res.trace)
         records.append(
-            {"sample_id": int(sample_id), **dict(sample.values), "weight": float(sample.weight), **res.outcome}
+            {
+                "sample_id": int(sample_id),
+                **dict(sample.values),
+                # the row's weight as the batch wrote it: the fields' f/q times the events' likelihood ratio
+                "weight": float(sample.weight) * math.exp(res.outcome.get("event_log_weight", 0.0)),
+                **res.outcome,
+            }
         )
         outputs.write_json(rdir / "summary.json", records)
     return {

@@ -25,7 +25,9 @@ def test_all_weights_one_is_the_plain_rate():
     r = weighted_rate(k, x, np.ones(4), 0.9)
     assert r["rate"] == pytest.approx(3 / 8) and r["events"] == 2 and r["exposure"] == 8.0
     assert r["rel_half_width"] == pytest.approx(1.6448536 * r["se"] / r["rate"])
-    assert weighted_rate([0, 0], [1.0, 1.0], [1.0, 1.0])["rel_half_width"] == math.inf
+    none = weighted_rate([0, 0], [1.0, 1.0], [1.0, 1.0], 0.95)
+    assert none["rel_half_width"] == math.inf and none["low"] == 0.0
+    assert none["high"] == pytest.approx(3.6889 / 2.0, rel=1e-4)  # Garwood's 95 % bound of 0 events, over 2
     with pytest.raises(ValueError, match="differ in shape"):
         weighted_rate([0], [1.0, 2.0], [1.0])
 

@@ -146,6 +146,12 @@ def test_an_accelerated_batch_runs_its_rounds_and_resumes_to_the_same_estimate(t
     assert np.allclose(final["weight"], np.exp(final["event_log_weight"]))  # no field proposals: the events' ratio
     state = json.loads((out / "accelerate.json").read_text())
     assert [p["round"] for p in state["pilots"]] == [1, 2] and state["final"][-1]["runs"] == 2
+    report = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "report", str(out)], capture_output=True, text=True, timeout=300
+    )
+    assert report.returncode == 0, report.stderr[-2000:]
+    page = (out / "report.html").read_text()
+    assert "Rates per million km (importance-sampled)" in page and "pilot rounds" in page
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]
     assert json.loads((out / "estimate.json").read_text())["estimates"] == est["estimates"]
@@ -158,3 +164,24 @@ def test_every_setting_is_in_the_docs():
     page = (Path(__file__).resolve().parents[2] / "docs" / "rare-events.md").read_text()
     for key in ("controller", "event", *__import__("cosim.batch.accelerate", fromlist=["SETTINGS"]).SETTINGS):
         assert f"| `{key}` |" in page, key
+
+
+@pytest.mark.parametrize("example", ["naturalistic_none.toml", "naturalistic_compare.toml"])
+def test_the_naturalistic_examples_load_with_their_accelerate_table(example):
+    from pathlib import Path
+
+    from cosim.batch.accelerate import load_accelerate
+    from cosim.batch.config import load_batch_config
+
+    path = Path(__file__).resolve().parents[2] / "examples" / example
+    cfg = load_batch_config(path)
+    spec = load_accelerate(path, cfg)
+    assert cfg.base == "naturalistic" and spec is not None and spec.controller == "none"
+    assert spec.rel_half_width == 0.3 and spec.confidence == 0.9
+    start = initial_proposal(cfg.base_scenario(), spec)  # every event process of the preset is boosted
+    assert set(start) >= {
+        "hard_braking_boost_per_h",
+        "cut_in_boost_per_km",
+        "stop_boost_per_km",
+        "distraction_boost_per_h",
+    }
