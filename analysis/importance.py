@@ -57,7 +57,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import norm
+from scipy.stats import chi2, norm
 
 from analysis.run_planning import plain_mc_runs
 
@@ -244,9 +244,8 @@ def weighted_rate(events, exposure, weights, confidence: float = 0.90) -> dict:
     se = math.sqrt(float(np.sum((w * (k - rate * x)) ** 2))) / wx
     high = rate + z * se
     if rate == 0.0:  # no event: the normal interval is the point 0; Fay and Feuer's bound is not
-        from analysis.exposure import weighted_poisson_interval
-
-        high = weighted_poisson_interval(k, w / wx, confidence)[2]
+        # (analysis.exposure.weighted_poisson_interval at zero events: the largest weight's gamma bound)
+        high = float(w.max()) / wx * float(chi2.ppf(0.5 + confidence / 2.0, 2)) / 2.0
     return {
         "rate": rate,
         "se": se,

@@ -430,6 +430,17 @@ def _exposure_section(df: pd.DataFrame) -> Section | None:
     )
     sec.table(tab, index=False)
     weighted = is_weighted(df)
+    if weighted:
+        ok = df[~failed_mask(df)]
+        tab_w, ratios_w = weighted_rate_tables(ok, 0.9)
+        sec.text(
+            "Importance-sampled rows: the rates as sum(w k) / sum(w x) with the ratio estimator's 90 % "
+            "interval (narrower than Fay and Feuer's above, which bound the largest weight), MAIS3+ per "
+            "million km, and each controller's paired ratio to the baseline (no AEB) where it ran."
+        )
+        sec.table(tab_w, index=False)
+        if ratios_w is not None:
+            sec.table(ratios_w, index=False)
     if "none" in set(df["controller"]) and df["controller"].nunique() > 1 and not weighted:
         ratios = rate_ratios(df, reference="none", events=[e for e in events if e != "n_activations"])
         ratios["ratio to none"] = [
@@ -508,13 +519,55 @@ def _replay_section(df: pd.DataFrame, fields: list) -> Section | None:
 ACCELERATED_EVENTS = ("collision", "follower_collision", "cut_in_collision")
 
 
+def weighted_rate_tables(df: pd.DataFrame, conf: float) -> tuple[pd.DataFrame, pd.DataFrame | None]:
+    """Importance-sampled rows: each controller's weighted rate per million km of each event and of
+    MAIS3+ (:func:`analysis.importance.weighted_rate`), and, where ``none`` ran, each other
+    controller's paired ratio to it (:func:`analysis.importance.weighted_rate_ratio`)."""
+    from analysis.importance import weighted_rate, weighted_rate_ratio
+    from analysis.injury import run_risk
+
+    df = df.assign(mais3=run_risk(df))
+    rows = []
+    km = df["distance_m"] / 1000.0
+    for c in df["controller"].unique():
+        m = df["controller"] == c
+        for e in [*(e for e in ACCELERATED_EVENTS if e in df), "mais3"]:
+            r = weighted_rate(df.loc[m, e].astype(float), km[m], df.loc[m, "weight"], conf)
+            rows.append(
+                {
+                    "controller": c,
+                    "event": e,
+                    "per million km": f"{1e6 * r['rate']:,.4g} [{1e6 * r['low']:,.4g}, {1e6 * r['high']:,.4g}]",
+                    "half-width / rate": f"{r['rel_half_width']:.2f}",
+                    "event rows": r["events"],
+                    "runs": r["runs"],
+                    "km": round(r["exposure"]),
+                }
+            )
+    if not ("none" in set(df["controller"]) and df["controller"].nunique() > 1):
+        return pd.DataFrame(rows), None
+    base = df[df["controller"] == "none"].set_index("sample_id")
+    ratios = []
+    for c in [c for c in df["controller"].unique() if c != "none"]:
+        other = df[df["controller"] == c].set_index("sample_id")
+        ids = base.index.intersection(other.index)
+        for e in [e for e in ACCELERATED_EVENTS if e in df]:
+
+            def part(t, e=e, ids=ids):
+                t = t.loc[ids]
+                return {"events": t[e].astype(float), "exposure": t["distance_m"] / 1e3, "weights": t["weight"]}
+
+            r = weighted_rate_ratio(part(other), part(base), conf)
+            ratios.append(
+                {"controller": c, "event": e, "ratio to none": f"{r['ratio']:.3g} [{r['low']:.3g}, {r['high']:.3g}]"}
+            )
+    return pd.DataFrame(rows), pd.DataFrame(ratios)
+
+
 def accelerated_sections(folder: Path) -> tuple[str, list[Section]]:
     """An accelerated batch (:mod:`cosim.batch.accelerate`): its rounds, the weighted rates per
     million km of each controller with their ratios to ``none`` (paired), MAIS3+ per million km,
     and the crashes' impact speeds."""
-    from analysis.importance import weighted_rate, weighted_rate_ratio
-    from analysis.injury import run_risk
-
     state = _read_json(folder / "accelerate.json") or {}
     estimate = _read_json(folder / "estimate.json") or {}
     spec = state.get("accelerate") or {}
@@ -524,7 +577,6 @@ def accelerated_sections(folder: Path) -> tuple[str, list[Section]]:
     df = df[df["status"] == "ok"].reset_index(drop=True)
     if df.empty:
         raise ReportError(f"{folder / 'final.parquet'} holds no rows that ran")
-    df["mais3"] = run_risk(df)
     over = Section("The accelerated batch")
     over.text(
         f"{config.get('name', folder.name)}: base scenario {config.get('base', '?')!r}, {config.get('n', '?')} samples "
@@ -562,46 +614,11 @@ def accelerated_sections(folder: Path) -> tuple[str, list[Section]]:
         f"{100 * conf:.0f} % intervals from the ratio estimator's standard error; MAIS3+ = the expected number of "
         "occupants with MAIS3+ injuries per million km (the Lubbe et al. risk at each crash's closing speed)."
     )
-    rows = []
-    km = df["distance_m"] / 1000.0
-    for c in df["controller"].unique():
-        m = df["controller"] == c
-        for e in [*(e for e in ACCELERATED_EVENTS if e in df), "mais3"]:
-            r = weighted_rate(df.loc[m, e].astype(float), km[m], df.loc[m, "weight"], conf)
-            rows.append(
-                {
-                    "controller": c,
-                    "event": e,
-                    "per million km": f"{1e6 * r['rate']:,.4g} [{1e6 * r['low']:,.4g}, {1e6 * r['high']:,.4g}]",
-                    "half-width / rate": f"{r['rel_half_width']:.2f}",
-                    "event rows": r["events"],
-                    "runs": r["runs"],
-                    "km": round(r["exposure"]),
-                }
-            )
-    rates.table(pd.DataFrame(rows), index=False)
-    if "none" in set(df["controller"]) and df["controller"].nunique() > 1:
-        base = df[df["controller"] == "none"].set_index("sample_id")
-        ratios = []
-        for c in [c for c in df["controller"].unique() if c != "none"]:
-            other = df[df["controller"] == c].set_index("sample_id")
-            ids = base.index.intersection(other.index)
-            for e in [e for e in ACCELERATED_EVENTS if e in df]:
-
-                def part(t, e=e, ids=ids):
-                    t = t.loc[ids]
-                    return {"events": t[e].astype(float), "exposure": t["distance_m"] / 1e3, "weights": t["weight"]}
-
-                r = weighted_rate_ratio(part(other), part(base), conf)
-                ratios.append(
-                    {
-                        "controller": c,
-                        "event": e,
-                        "ratio to none": f"{r['ratio']:.3g} [{r['low']:.3g}, {r['high']:.3g}]",
-                    }
-                )
+    tab, ratios = weighted_rate_tables(df, conf)
+    rates.table(tab, index=False)
+    if ratios is not None:
         rates.text("Each controller's rate over the baseline's (no AEB) on the same samples, paired (delta method).")
-        rates.table(pd.DataFrame(ratios), index=False)
+        rates.table(ratios, index=False)
     impact = _impact_section(df, ["controller"])
     impact.text(
         "The impact speeds above are the crashes as sampled under the proposal (unweighted); the weighted "

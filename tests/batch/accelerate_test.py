@@ -166,7 +166,7 @@ def test_every_setting_is_in_the_docs():
         assert f"| `{key}` |" in page, key
 
 
-@pytest.mark.parametrize("example", ["naturalistic_none.toml", "naturalistic_compare.toml"])
+@pytest.mark.parametrize("example", ["naturalistic_none.toml"])
 def test_the_naturalistic_examples_load_with_their_accelerate_table(example):
     from pathlib import Path
 
@@ -185,3 +185,16 @@ def test_the_naturalistic_examples_load_with_their_accelerate_table(example):
         "stop_boost_per_km",
         "distraction_boost_per_h",
     }
+
+
+def test_the_comparison_example_runs_its_controllers_under_a_proposal():
+    from pathlib import Path
+
+    from cosim.batch.accelerate import load_accelerate
+    from cosim.batch.config import load_batch_config
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "naturalistic_compare.toml"
+    cfg = load_batch_config(path, n=2)
+    assert load_accelerate(path, cfg) is None and cfg.controllers == ("smc", "lqr", "ttc", "none")
+    imp = cfg.base_scenario().importance
+    assert imp is not None and imp.active and imp.stop_boost_per_km > 0
