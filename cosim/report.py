@@ -515,7 +515,8 @@ def _replay_section(df: pd.DataFrame, fields: list) -> Section | None:
     return None
 
 
-#: Events an accelerated batch's report gives weighted rates for (where the columns exist).
+#: Events an accelerated batch's report gives weighted rates for (where the columns exist), besides
+#: MAIS3+ and conflicts (TTC < 1.5 s or DRAC > 3.35 m/s^2, :data:`analysis.exposure.CONFLICTS`).
 ACCELERATED_EVENTS = ("collision", "follower_collision", "cut_in_collision")
 
 
@@ -523,15 +524,18 @@ def weighted_rate_tables(df: pd.DataFrame, conf: float) -> tuple[pd.DataFrame, p
     """Importance-sampled rows: each controller's weighted rate per million km of each event and of
     MAIS3+ (:func:`analysis.importance.weighted_rate`), and, where ``none`` ran, each other
     controller's paired ratio to it (:func:`analysis.importance.weighted_rate_ratio`)."""
+    from analysis.exposure import event_counts
     from analysis.importance import weighted_rate, weighted_rate_ratio
     from analysis.injury import run_risk
 
     df = df.assign(mais3=run_risk(df))
+    if "min_ttc_s" in df and "max_drac_mps2" in df:
+        df = df.assign(conflict=event_counts(df, "conflict"))
     rows = []
     km = df["distance_m"] / 1000.0
     for c in df["controller"].unique():
         m = df["controller"] == c
-        for e in [*(e for e in ACCELERATED_EVENTS if e in df), "mais3"]:
+        for e in [*(e for e in ACCELERATED_EVENTS if e in df), "mais3", *(["conflict"] if "conflict" in df else [])]:
             r = weighted_rate(df.loc[m, e].astype(float), km[m], df.loc[m, "weight"], conf)
             rows.append(
                 {
@@ -541,7 +545,7 @@ def weighted_rate_tables(df: pd.DataFrame, conf: float) -> tuple[pd.DataFrame, p
                     "half-width / rate": f"{r['rel_half_width']:.2f}",
                     "event rows": r["events"],
                     "runs": r["runs"],
-                    "km": round(r["exposure"]),
+                    "km simulated": round(r["exposure"]),
                 }
             )
     if not ("none" in set(df["controller"]) and df["controller"].nunique() > 1):
