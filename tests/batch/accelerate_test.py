@@ -198,3 +198,48 @@ def test_the_comparison_example_runs_its_controllers_under_a_proposal():
     assert load_accelerate(path, cfg) is None and cfg.controllers == ("smc", "lqr", "ttc", "none")
     imp = cfg.base_scenario().importance
     assert imp is not None and imp.active and imp.stop_boost_per_km > 0
+
+
+@pytest.mark.slow
+def test_a_killed_accelerated_batch_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path):
+    """SIGKILL to the whole process group once the final round has begun; the same command then
+    finishes it, and the final rows equal those of a run that was never interrupted."""
+    import os
+    import signal
+    import time
+
+    path = tmp_path / "acc.toml"
+    path.write_text(
+        tomli_w.dumps(
+            {
+                "name": "acc",
+                "base": "traffic",
+                "controllers": ["none"],
+                "n": 3,
+                "seed": 4,
+                "set": SET,
+                "accelerate": {"pilot_rounds": 2, "max_samples": 6, "min_events": 1},
+            }
+        )
+    )
+
+    def cmd(out):
+        return [sys.executable, "-m", "cosim.cli", "batch", str(path), "--out", str(out), "--workers", "1"]
+
+    whole = subprocess.run(cmd(tmp_path / "a"), capture_output=True, text=True, timeout=900)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    b = tmp_path / "b"
+    p = subprocess.Popen(cmd(b), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    t0 = time.time()
+    while not (b / "final-1" / "batch.toml").exists() and time.time() - t0 < 600 and p.poll() is None:
+        time.sleep(0.2)
+    assert p.poll() is None, "the batch ended before the final round could be interrupted"
+    time.sleep(2.0)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    assert not (b / "estimate.json").exists()
+    resumed = subprocess.run(cmd(b), capture_output=True, text=True, timeout=900)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    fa, fb = pd.read_parquet(tmp_path / "a" / "final.parquet"), pd.read_parquet(b / "final.parquet")
+    cols = [c for c in fa.columns if "wall" not in c]
+    pd.testing.assert_frame_equal(fa[cols], fb[cols])
