@@ -182,11 +182,18 @@ def _describe(spec: dict) -> str:
     return f"{spec.get('dist', '?')}({args})"
 
 
+def _probability(p: float) -> str:
+    """A rate per run for a table: 4 decimals, or 3 significant digits below 0.001 (an
+    importance-sampled rate of 2.5e-07 is not 0.0000)."""
+    return f"{p:.4f}" if p == 0 or abs(p) >= 1e-3 or p != p else f"{p:.3g}"
+
+
 def compact_rates(tab: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     """One row per group, one column per event: "rate [low, high] (events/runs)"."""
+    f = _probability
     cell = tab.apply(
         lambda r: (
-            f"{r['rate']:.4f} [{r['ci_low']:.4f}, {r['ci_high']:.4f}] ({int(r['events'])}/{int(r['runs'])})"
+            f"{f(r['rate'])} [{f(r['ci_low'])}, {f(r['ci_high'])}] ({int(r['events'])}/{int(r['runs'])})"
             if r["runs"]
             else "no runs"
         ),

@@ -266,3 +266,20 @@ def test_the_page_in_a_headless_browser_stays_within_its_margins(which, request,
     assert len(rows) and rows[-1] - rows[0] > 1500  # a page of sections was drawn, not an error line
     body_right = (1280 - 1100 - 2 * 16) // 2 + 1100 + 2 * 16  # the body's right edge [px]
     assert not ink[:, body_right + 4 :].any(), "something runs past the page's right margin"
+
+
+def test_small_rates_keep_their_digits():
+    from cosim.report import compact_rates as compact
+
+    tab = pd.DataFrame(
+        {
+            "controller": ["smc"],
+            "event": ["collision"],
+            "rate": [2.5e-07],
+            "ci_low": [4.42e-08],
+            "ci_high": [0.0123],
+            "events": [1],
+            "runs": [1500],
+        }
+    )
+    assert compact(tab, ["controller"])["collision"][0] == "2.5e-07 [4.42e-08, 0.0123] (1/1500)"
