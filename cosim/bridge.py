@@ -763,26 +763,25 @@ class EgoBridge:
     @property
     def event_log_weight(self) -> float:
         """log f/q of the traffic events so far under the proposal (0.0 without one)."""
-        lw = 0.0
-        # the distance processes are observed up to the ego's front at the last step that checked them
-        seen = self._front_seen_m - self._ego_spec[1] if math.isfinite(self._front_seen_m) else 0.0
-        for p in (self._ci_is, self._st_is):
-            if p is not None:
-                p.exposure = seen
-        for p in (self._hb_is, self._ci_is, self._st_is):
-            if p is not None:
-                lw += p.log_weight
-        return lw
+        return sum((p.log_weight for _, p in self._boosted()), 0.0)
 
     def event_stats(self) -> dict:
         """The boosted traffic processes' statistics columns (:data:`cosim.event_proposal.STATS_COLUMNS`;
         those of a process without a boost are empty)."""
-        self.event_log_weight  # noqa: B018 - brings the distance processes' exposure up to date
-        out = {}
+        out: dict = {}
+        for name, p in self._boosted():
+            out.update(p.stats(name))
+        return out
+
+    def _boosted(self):
+        """(name, process) of each boost; the distance processes observed up to the ego's front at
+        the last step that checked them (their exposure)."""
+        seen = self._front_seen_m - self._ego_spec[1] if math.isfinite(self._front_seen_m) else 0.0
         for name, p in (("leader_braking", self._hb_is), ("cut_in", self._ci_is), ("stop", self._st_is)):
             if p is not None:
-                out.update(p.stats(name))
-        return out
+                if p is not self._hb_is:
+                    p.exposure = seen
+                yield name, p
 
     # bookkeeping of the arrivals (names the tests and benchmarks use)
     @property

@@ -539,26 +539,31 @@ def batch_command(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"aeb-cosim batch: {exc}", file=sys.stderr)
         return 2
-    if spec is not None:
-        return _accelerated(args, config, spec, out, api)
+    run = {
+        "force": args.force,
+        "workers": args.workers,
+        "scheduler": args.scheduler,
+        "chunk_size": args.chunk_size,
+        "traces": args.traces,
+        "argv": _argv(args),
+        "factory": api.batch_config_from_dict,
+    }
     try:
-        summary = batch.run_batch(
-            config,
-            out,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            chunk_size=args.chunk_size,
-            traces=args.traces,
-            force=args.force,
-            argv=_argv(args),
-            factory=api.batch_config_from_dict,
-        )
+        if spec is not None:  # pilot rounds, then the final round until the estimate is precise enough
+            result = accelerate.run_accelerated(config, spec, out, **run)
+        else:
+            summary = batch.run_batch(config, out, **run)
     except batch.BatchInterrupted as exc:
         print(f"aeb-cosim batch: {exc}", file=sys.stderr)
         return 130
     except batch.BatchError as exc:
         print(f"aeb-cosim batch: {exc}", file=sys.stderr)
         return exc.exit_code
+    if spec is not None:
+        for line in accelerate.summary_lines(result):
+            print(line)
+        print(f"\nfinal rows in {out / accelerate.FINAL_NAME}; the estimate in {out / accelerate.ESTIMATE_NAME}")
+        return 0
     for line in batch.summary_lines(summary):
         print(line)
     print(
@@ -570,41 +575,6 @@ def batch_command(args: argparse.Namespace) -> int:
             f"{failed} row(s) failed to run; see the 'error' column (the same command runs them again)", file=sys.stderr
         )
     return 1 if failed else 0
-
-
-def _accelerated(args: argparse.Namespace, config, spec, out: Path, api) -> int:
-    """``aeb-cosim batch`` of a file with ``[accelerate]``: pilot rounds, then the final round until the
-    estimate is precise enough (:mod:`cosim.batch.accelerate`)."""
-    from cosim import batch
-    from cosim.batch import accelerate
-    from cosim.outputs import OutputError
-
-    try:
-        result = accelerate.run_accelerated(
-            config,
-            spec,
-            out,
-            force=args.force,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            chunk_size=args.chunk_size,
-            traces=args.traces,
-            argv=_argv(args),
-            factory=api.batch_config_from_dict,
-        )
-    except batch.BatchInterrupted as exc:
-        print(f"aeb-cosim batch: {exc} (the same command resumes the accelerated batch)", file=sys.stderr)
-        return 130
-    except batch.BatchError as exc:
-        print(f"aeb-cosim batch: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except OutputError as exc:
-        print(f"aeb-cosim batch: {exc}", file=sys.stderr)
-        return getattr(exc, "exit_code", 2)
-    for line in accelerate.summary_lines(result):
-        print(line)
-    print(f"\nfinal rows in {out / accelerate.FINAL_NAME}; the estimate in {out / accelerate.ESTIMATE_NAME}")
-    return 0
 
 
 def _batch_replay(args: argparse.Namespace) -> int:

@@ -240,19 +240,6 @@ def boost_episodes(rate_per_h: float, durations: TiltedUniform, horizon_s: float
     return np.array(rows, dtype=float).reshape(-1, 2)
 
 
-def episodes_log_weight(
-    episodes: np.ndarray,
-    rate_per_h: float,
-    boost_per_h: float,
-    nominal: TiltedUniform,
-    boosted: TiltedUniform,
-    t_end_s: float,
-) -> float:
-    """log f/q of the distraction episodes (nominal and boost together) that began before ``t_end_s``,
-    over the window [0, t_end_s): :class:`BoostedProcess` in time."""
-    return episodes_process(episodes, rate_per_h, boost_per_h, nominal, boosted, t_end_s).log_weight
-
-
 def episodes_process(
     episodes: np.ndarray,
     rate_per_h: float,
@@ -261,7 +248,8 @@ def episodes_process(
     boosted: TiltedUniform,
     t_end_s: float,
 ) -> BoostedProcess:
-    """The :class:`BoostedProcess` (per second) of the distraction episodes begun before ``t_end_s``."""
+    """The :class:`BoostedProcess` (per second) of the distraction episodes (nominal and boost together)
+    begun before ``t_end_s``, over the window [0, t_end_s): its ``log_weight`` is their log f/q."""
     p = BoostedProcess(rate_per_h / 3600.0, boost_per_h / 3600.0, nominal, boosted)
     p.observe(t_end_s)
     for start, end in np.asarray(episodes, dtype=float).reshape(-1, 2):

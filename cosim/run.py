@@ -60,7 +60,6 @@ from cosim.event_proposal import (
     TiltedUniform,
     boost_episodes,
     empty_stats,
-    episodes_log_weight,
     episodes_process,
     importance_rng,
 )
@@ -550,45 +549,47 @@ def _bridge_stepper(bridge: EgoBridge):
     return bridge_advance
 
 
+def _distraction_marks(sc: Scenario) -> tuple[TiltedUniform, TiltedUniform]:
+    """The episodes' durations: nominal (uniform) and under the proposal's tilt."""
+    d, imp = sc.driver, sc.importance
+    tilt = imp.distraction_duration_tilt if imp is not None else 0.0
+    return TiltedUniform(d.distraction_min_s, d.distraction_max_s), TiltedUniform(
+        d.distraction_min_s, d.distraction_max_s, tilt
+    )
+
+
+def _distraction_boosted(sc: Scenario) -> bool:
+    return sc.importance is not None and sc.importance.distraction_boost_per_h > 0
+
+
 def distraction_schedule(sc: Scenario) -> np.ndarray:
     """The driver's distraction episodes of a run of ``sc`` ((k, 2) rows of start, end [s]; none without
-    them), from a stream of the seed's own (:data:`DISTRACTION_STREAM`): the same for every controller."""
+    them), from a stream of the seed's own (:data:`DISTRACTION_STREAM`): the same for every controller;
+    under a distraction boost the proposal's extra episodes too, from a stream of their own."""
     d = sc.driver
     rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(DISTRACTION_STREAM,)))
     episodes = distraction_episodes(
         d.distraction_rate_per_h, d.distraction_min_s, d.distraction_max_s, sc.duration_s, rng
     )
-    imp = sc.importance
-    if imp is not None and imp.distraction_boost_per_h > 0:  # the proposal's extra episodes, a stream of their own
-        durations = TiltedUniform(d.distraction_min_s, d.distraction_max_s, imp.distraction_duration_tilt)
-        boost = boost_episodes(imp.distraction_boost_per_h, durations, sc.duration_s, importance_rng(sc.seed))
-        episodes = np.concatenate([episodes, boost])
+    if _distraction_boosted(sc):
+        boosted = _distraction_marks(sc)[1]
+        extra = boost_episodes(sc.importance.distraction_boost_per_h, boosted, sc.duration_s, importance_rng(sc.seed))
+        episodes = np.concatenate([episodes, extra])
     return episodes
 
 
-def distraction_stats(sc: Scenario, episodes: np.ndarray, t_end_s: float) -> dict:
-    """The distraction process's statistics columns under a distraction boost (else none)."""
-    imp, d = sc.importance, sc.driver
-    if imp is None or imp.distraction_boost_per_h <= 0:
-        return {}
-    nominal = TiltedUniform(d.distraction_min_s, d.distraction_max_s)
-    boosted = TiltedUniform(d.distraction_min_s, d.distraction_max_s, imp.distraction_duration_tilt)
-    p = episodes_process(episodes, d.distraction_rate_per_h, imp.distraction_boost_per_h, nominal, boosted, t_end_s)
-    return p.stats("distraction")
-
-
-def distraction_log_weight(sc: Scenario, episodes: np.ndarray, controller: str, t_end_s: float) -> float:
-    """log f/q of a run's distraction episodes under the proposal, over [0, ``t_end_s``) (0.0 without
-    a distraction boost). Only the ``none`` driver looks away: for the other controllers the
-    episodes change nothing, so their ratio is replaced by its expectation, 1 (no added variance)."""
-    imp, d = sc.importance, sc.driver
-    if imp is None or imp.distraction_boost_per_h <= 0 or controller != "none":
-        return 0.0
-    nominal = TiltedUniform(d.distraction_min_s, d.distraction_max_s)
-    boosted = TiltedUniform(d.distraction_min_s, d.distraction_max_s, imp.distraction_duration_tilt)
-    return episodes_log_weight(
-        episodes, d.distraction_rate_per_h, imp.distraction_boost_per_h, nominal, boosted, t_end_s
+def distraction_columns(sc: Scenario, episodes: np.ndarray, controller: str, t_end_s: float) -> tuple[float, dict]:
+    """Under a distraction boost: the log f/q of a run's episodes over [0, ``t_end_s``) and the
+    process's statistics columns (else 0.0 and none). Only the ``none`` driver looks away: for the
+    other controllers the episodes change nothing, so their ratio is replaced by its expectation, 1
+    (no added variance)."""
+    if not _distraction_boosted(sc):
+        return 0.0, {}
+    nominal, boosted = _distraction_marks(sc)
+    p = episodes_process(
+        episodes, sc.driver.distraction_rate_per_h, sc.importance.distraction_boost_per_h, nominal, boosted, t_end_s
     )
+    return (p.log_weight if controller == "none" else 0.0), p.stats("distraction")
 
 
 def _bridge_of(sc: Scenario, rng, v0: float, lead, ego_length_m: float, extra_sumo_args: tuple[str, ...]) -> EgoBridge:
@@ -804,10 +805,9 @@ def _run(
     for index, e in zip(copies.index if copies is not None else (0,), [ego, *others]):
         log = sumo.trace(rec) if sumo is not None else None
         outcome = _outcome(sc, e, cfgs[index].controller, log, watch, run, complete, t_wall, warmup_wall_s)
-        outcome["event_log_weight"] = run["event_log_weight"] + distraction_log_weight(
-            sc, episodes, cfgs[index].controller, run["sim_time_s"]
-        )
-        outcome.update(distraction_stats(sc, episodes, run["sim_time_s"]))
+        log_weight, stats = distraction_columns(sc, episodes, cfgs[index].controller, run["sim_time_s"])
+        outcome["event_log_weight"] = run["event_log_weight"] + log_weight
+        outcome.update(stats)
         results[index] = RunResult(sc, log, outcome, shared_s)
     return results
 

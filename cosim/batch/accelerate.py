@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, fields
@@ -354,8 +355,6 @@ def run_accelerated(config: BatchConfig, spec: AccelerateSpec, out: Path, *, for
             )
     if force:
         for p in sorted(out.glob("pilot-*")) + sorted(out.glob("final-*")):
-            import shutil
-
             shutil.rmtree(p)
     sc = config.base_scenario()
     state: dict[str, Any] = {**key, "pilots": [], "final": []}

@@ -95,6 +95,7 @@ def test_the_leaders_hard_brakings_come_at_the_nominal_rate_plus_the_boost(sumo_
             ],
         )
         o = run_scenario(sc, "smc").outcome
+        assert o["end_reason"] in ("duration", "contact"), o["end_reason"]
         assert 0.0 < o["is_leader_braking_exposure"] <= o["sim_time_s"] + 1e-9
         assert o["hard_braking_events"] >= o["is_leader_braking_events"] - 3  # a few may find it braking
         events += o["is_leader_braking_events"]
@@ -118,6 +119,8 @@ def test_distraction_episodes_weigh_for_the_none_driver_only():
     )
     rows = {r.outcome["controller"]: r.outcome for r in run_controllers(sc, ("none", "smc"))}
     none, smc = rows["none"], rows["smc"]
+    assert smc["end_reason"] == "duration" and smc["sim_time_s"] == pytest.approx(30.0)
+    assert none["end_reason"] in ("duration", "contact") and none["sim_time_s"] > 0.0
     assert none["is_distraction_events"] >= 3 and none["is_distraction_exposure"] == none["sim_time_s"]
     assert 1.0 <= none["is_distraction_mark_mean"] <= 3.0
     assert none["event_log_weight"] != 0.0

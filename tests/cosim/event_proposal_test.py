@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from cosim.event_proposal import BoostedProcess, TiltedUniform, TruncatedLognormal, boost_episodes, episodes_log_weight
+from cosim.event_proposal import BoostedProcess, TiltedUniform, TruncatedLognormal, boost_episodes, episodes_process
 
 
 @pytest.mark.parametrize("tilt", [-3.0, -0.2, 0.0, 0.7, 5.0])
@@ -124,7 +124,7 @@ def test_no_boost_is_weight_one_and_episodes_weigh_as_a_process():
     assert p.log_weight == 0.0
     # two episodes, one begun after the window's end: only the first and the window's 30 s count
     episodes = np.array([[5.0, 7.0], [40.0, 41.0]])
-    lw = episodes_log_weight(episodes, 36.0, 360.0, f, TiltedUniform(1.0, 3.0, 1.0), 30.0)
+    lw = episodes_process(episodes, 36.0, 360.0, f, TiltedUniform(1.0, 3.0, 1.0), 30.0).log_weight
     lam, beta = 36.0 / 3600, 360.0 / 3600
     g = TiltedUniform(1.0, 3.0, 1.0)
     expected = beta * 30.0 + math.log(lam * 0.5) - math.log(lam * 0.5 + beta * math.exp(g.logpdf(2.0)))
